@@ -1,0 +1,440 @@
+"""An FDS case: meshes, obstructions and every volume quantity, frame by frame, in SI units.
+
+`open_case(smv)` reads the index, opens (memory-maps) every 3D slice, Plot3D and Smoke3D
+file it names, and checks each file's header and record markers. No frame data is read
+until a frame is asked for with `FdsCase.read`.
+
+Quantities (names carry their units):
+
+| key            | field              | VDB grid     | from FDS                                  |
+|----------------|--------------------|--------------|-------------------------------------------|
+| temperature    | temperature_k      | temperature  | TEMPERATURE (C, +273.15)                   |
+| hrrpuv         | hrrpuv_kw_m3       | hrrpuv       | HRRPUV                                    |
+| soot_density   | soot_kg_m3         | density      | SOOT DENSITY (FDS 5 Smoke3D: SOOT MASS FRACTION, see smoke3d.py) |
+| absorption     | absorption_per_m   | absorption   | ABSORPTION COEFFICIENT (grey gas, infrared) |
+| extinction     | extinction_per_m   | extinction   | SOOT EXTINCTION COEFFICIENT (visible)      |
+
+Where several files hold a quantity, 3D slices are preferred, then Plot3D, then Smoke3D
+(`SOURCE_PREFERENCE`); a caller may ask for one source. A quantity the case lacks is
+derived where a rule exists (`derivations` in the summary says which):
+- extinction = K soot density, K the mass extinction coefficient (8700 m2/kg unless the
+  `SMOKF3D` line says otherwise); soot density = extinction / K the other way round;
+- absorption (soot only) = 3.83 C0 f_v T / C2 (Modest, *Radiative Heat Transfer*, 3rd
+  ed., Planck-mean absorption of small soot particles), f_v = soot density / 1800 kg/m3
+  (FDS's RHO_SOOT), C0 = 4.89 from the Dalzell-Sarofim refractive index 1.57 - 0.56i,
+  C2 = 1.4388e-2 m K. It leaves out CO2 and H2O, so it is lower than FDS's own value.
+
+Cells inside obstructions (from the `OBST` index boxes) are not gas: their soot,
+HRRPUV and coefficients are set to 0 and their temperature to ambient, and the solid
+mask is returned as its own grid. Cells outside every mesh are empty the same way.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import smoke3d as s3d
+from .errors import FdsFormatError
+from .grid import AxisRemap, GridSpec, nodes_to_cells, regular_grid_over
+from .plot3d import Plot3DFile
+from .slices import SliceFile
+from .smv import DEFAULT_MASS_EXTINCTION_M2_KG, MeshIndex, SmvIndex, parse_smv, plot3d_time_s
+
+AMBIENT_TEMPERATURE_K = 293.15
+RHO_SOOT_KG_M3 = 1800.0
+C2_M_K = 1.4388e-2
+SOOT_C0 = 4.89  # 36 pi n k / ((n^2 - k^2 + 2)^2 + 4 n^2 k^2) for m = 1.57 - 0.56i
+
+FIELDS = {  # key: (field name, VDB grid name, units)
+    "temperature": ("temperature_k", "temperature", "K"),
+    "hrrpuv": ("hrrpuv_kw_m3", "hrrpuv", "kW/m3"),
+    "soot_density": ("soot_kg_m3", "density", "kg/m3"),
+    "absorption": ("absorption_per_m", "absorption", "1/m"),
+    "extinction": ("extinction_per_m", "extinction", "1/m"),
+}
+SOURCE_PREFERENCE = ("slice", "plot3d", "smoke3d")
+
+
+def quantity_key(long_label: str) -> str | None:
+    """The firesmoke quantity an FDS label names, or None for quantities it does not use."""
+    label = long_label.upper()
+    if label == "TEMPERATURE":
+        return "temperature"
+    if label == "HRRPUV":
+        return "hrrpuv"
+    if "SOOT" in label and ("DENSITY" in label or "MASS FRACTION" in label):
+        return "soot_density"
+    if label == "ABSORPTION COEFFICIENT":
+        return "absorption"
+    if "EXTINCTION COEFFICIENT" in label:
+        return "extinction"
+    return None
+
+
+def to_si(key: str, values: np.ndarray, units: str) -> np.ndarray:
+    if key == "temperature" and units.strip().upper() in ("C", "DEG C", "CELSIUS"):
+        return (values + np.float32(273.15)).astype(np.float32)
+    return np.asarray(values, dtype=np.float32)
+
+
+@dataclass
+class Mesh:
+    """One FDS mesh: 1-based number, id, cell counts and node coordinates (m)."""
+
+    number: int
+    id: str
+    ijk: tuple[int, int, int]
+    nodes_m: tuple[np.ndarray, np.ndarray, np.ndarray]
+    solid: np.ndarray  # bool [i, j, k], True in obstruction cells
+    index: MeshIndex
+
+    @property
+    def bounds_m(self) -> tuple[float, ...]:
+        return tuple(v for nodes in self.nodes_m for v in (float(nodes[0]), float(nodes[-1])))
+
+    @property
+    def uniform(self) -> bool:
+        return all(np.allclose(np.diff(n), (n[-1] - n[0]) / (len(n) - 1), rtol=1e-4, atol=1e-7) for n in self.nodes_m)
+
+    @property
+    def min_cell_size_m(self) -> float:
+        return float(min(np.min(np.diff(n)) for n in self.nodes_m))
+
+    @property
+    def own_grid(self) -> GridSpec:
+        """The regular grid of this mesh alone (its own cells if uniform, resampled if stretched)."""
+        return regular_grid_over([self.nodes_m])
+
+    def solid_nodes(self) -> np.ndarray:
+        """Nodes all of whose neighbouring cells are solid: Plot3D and Smoke3D values there
+        are not gas values (Plot3D soot density reads ~1.195 kg/m3 inside OBSTs)."""
+        padded = np.pad(self.solid, 1, mode="edge")
+        ni, nj, nk = (n + 1 for n in self.ijk)
+        inside = np.ones((ni, nj, nk), bool)
+        for a in (0, 1):
+            for b in (0, 1):
+                for c in (0, 1):
+                    inside &= padded[a:a + ni, b:b + nj, c:c + nk]
+        return inside
+
+
+def _solid_mask(index: MeshIndex, path: str) -> np.ndarray:
+    solid = np.zeros(index.ijk, bool)
+    for n, ob in enumerate(index.obstructions):
+        if ob.node_box is None:
+            continue
+        i1, i2, j1, j2, k1, k2 = ob.node_box
+        box = (i1, i2, j1, j2, k1, k2)
+        if min(box) < 0 or i2 > index.ijk[0] or j2 > index.ijk[1] or k2 > index.ijk[2] or i2 < i1 or j2 < j1 or k2 < k1:
+            raise FdsFormatError(path, f"obstruction {n + 1} index box {box} lies outside mesh {index.id!r} "
+                                 f"of {index.ijk} cells", record=f"OBST of mesh {index.number}")
+        # Node box i1..i2 holds cells i1+1..i2, i.e. 0-based cell indices i1..i2-1.
+        solid[i1:i2, j1:j2, k1:k2] = True
+    return solid
+
+
+@dataclass
+class Source:
+    """One quantity on one mesh from one kind of file, with its frame times."""
+
+    kind: str  # "slice", "plot3d" or "smoke3d"
+    key: str
+    mesh: Mesh
+    times_s: np.ndarray
+    paths: list[str]
+    truncated: bool = False
+    truncation: str = ""
+    _reader: object = None
+    _units: str = ""
+    _extra: dict = field(default_factory=dict)
+
+    @property
+    def complete_frames(self) -> int:
+        return len(self.times_s)
+
+    def cells(self, frame: int) -> np.ndarray:
+        """Frame `frame` as float32 [i, j, k] cell values of the mesh in SI units (solids not yet masked)."""
+        if self.kind == "slice":
+            sf: SliceFile = self._reader
+            values = sf.cells(frame) if sf.cell_centred else nodes_to_cells(sf.frame(frame))
+        elif self.kind == "plot3d":
+            path, q = self._extra["files"][frame]
+            p3 = Plot3DFile(path, 5, tuple(n + 1 for n in self.mesh.ijk))
+            values = nodes_to_cells(p3.quantity(q), ~self.mesh.solid_nodes())
+        else:
+            sm: s3d.Smoke3DFile = self._reader
+            b = sm.frame_bytes(frame)
+            if self.key == "soot_density":
+                nodes = s3d.decode_soot_kg_m3(b, self._extra["mass_extinction_m2_kg"], self.mesh.min_cell_size_m)
+            elif self.key == "hrrpuv":
+                nodes = s3d.decode_hrrpuv_kw_m3(b)
+            else:
+                nodes = s3d.decode_temperature_c(b)
+            values = nodes_to_cells(nodes, ~self.mesh.solid_nodes())
+        values = to_si(self.key, values, self._units)
+        if not np.all(np.isfinite(values)):
+            raise FdsFormatError(self.paths[min(frame, len(self.paths) - 1)],
+                                 f"non-finite values in {self.key}", record=f"frame {frame}")
+        return values
+
+
+@dataclass
+class Frame:
+    """Quantities of one time on one regular grid; arrays float32 [i, j, k] at cell centres."""
+
+    time_s: float
+    grid: GridSpec
+    fields: dict[str, np.ndarray]
+    solid: np.ndarray  # float32, 1 in obstruction cells
+    inside: np.ndarray  # bool, False outside every mesh
+    source_times_s: dict[str, list[float]]
+    derived: dict[str, str]
+    mesh: int | None = None  # mesh number for a per-mesh frame, None for the global grid
+
+
+class FdsCase:
+    """An opened FDS case. See the module docstring for quantities and sources."""
+
+    def __init__(self, index: SmvIndex):
+        self.index = index
+        self.path = index.path
+        self.chid = index.chid or os.path.splitext(os.path.basename(index.path))[0]
+        self.fds_version = index.fds_version
+        self.warnings: list[str] = list(index.warnings)
+        self.meshes = [
+            Mesh(m.number, m.id, m.ijk, (m.x_nodes_m, m.y_nodes_m, m.z_nodes_m), _solid_mask(m, index.path), m)
+            for m in index.meshes
+        ]
+        self.mass_extinction_m2_kg = DEFAULT_MASS_EXTINCTION_M2_KG
+        self.sources: dict[tuple[str, int], dict[str, Source]] = {}
+        self._open_sources()
+        self._grid: GridSpec | None = None
+        self._remaps: dict[tuple[int, GridSpec], AxisRemap] = {}
+
+    # -- opening ----------------------------------------------------------------------
+    def _add(self, source: Source) -> None:
+        kinds = self.sources.setdefault((source.key, source.mesh.number), {})
+        if source.kind in kinds:
+            first = kinds[source.kind]._reader
+            if source.kind == "slice" and first.cell_centred and not source._reader.cell_centred:
+                return  # a node-centred twin of a cell-centred slice adds nothing
+            self.warnings.append(f"{os.path.basename(source.paths[0])}: a second {source.kind} of "
+                                 f"{source.key} on mesh {source.mesh.number}; the first is used")
+            return
+        kinds[source.kind] = source
+
+    def _open_sources(self) -> None:
+        plot3d: dict[int, list] = {}
+        for entry in self.index.files:
+            mesh = self.meshes[entry.mesh_number - 1]
+            name = os.path.basename(entry.path)
+            if not os.path.exists(entry.path):
+                raise FdsFormatError(entry.path, f"named in {os.path.basename(self.path)} line {entry.line} "
+                                     "but missing")
+            if entry.keyword == "PL3D":
+                plot3d.setdefault(mesh.number, []).append(entry)
+                continue
+            key = quantity_key(entry.labels[0][0])
+            if key is None:
+                continue
+            units = entry.labels[0][2]
+            if entry.keyword in ("SLCC", "SLCF"):
+                sf = SliceFile(entry.path, cell_centred=entry.keyword == "SLCC")
+                if not sf.is_3d:
+                    continue
+                full = (0, mesh.ijk[0], 0, mesh.ijk[1], 0, mesh.ijk[2])
+                if sf.extent != full:
+                    self.warnings.append(f"{name}: 3D slice over {sf.extent}, not the whole mesh {full}; not used")
+                    continue
+                if entry.extent is not None and tuple(entry.extent) != sf.extent:
+                    raise FdsFormatError(entry.path, f"header extents {sf.extent} disagree with the .smv "
+                                         f"line {entry.line} ({entry.extent})", record="header index extents")
+                src = Source("slice", key, mesh, sf.times_s, [entry.path], sf.truncated, sf.truncation, sf, units)
+            else:
+                sm = s3d.Smoke3DFile(entry.path)
+                nodes = (0, mesh.ijk[0], 0, mesh.ijk[1], 0, mesh.ijk[2])
+                if sm.extent != nodes:
+                    raise FdsFormatError(entry.path, f"extents {sm.extent} disagree with mesh {mesh.id!r} {nodes}",
+                                         record="header")
+                k = entry.mass_extinction_m2_kg or DEFAULT_MASS_EXTINCTION_M2_KG
+                if key == "soot_density":
+                    self.mass_extinction_m2_kg = k
+                src = Source("smoke3d", key, mesh, sm.times_s, [entry.path], sm.truncated, sm.truncation, sm,
+                             "C" if key == "temperature" else units, {"mass_extinction_m2_kg": k})
+            if src.truncated:
+                self.warnings.append(f"{name}: {src.complete_frames} complete frames, {src.truncation}")
+            self._add(src)
+        for number, entries in plot3d.items():
+            self._open_plot3d(self.meshes[number - 1], entries)
+
+    def _open_plot3d(self, mesh: Mesh, entries: list) -> None:
+        per_key: dict[str, list] = {}
+        for entry in sorted(entries, key=plot3d_time_s):
+            try:
+                Plot3DFile(entry.path, len(entry.labels), tuple(n + 1 for n in mesh.ijk))
+            except FdsFormatError as exc:
+                # One dump per file: a dump FDS has not finished is dropped, the rest stay.
+                if "past the end" in exc.what or "file ends" in exc.what:
+                    self.warnings.append(f"{os.path.basename(entry.path)}: incomplete Plot3D dump skipped ({exc.what})")
+                    continue
+                raise
+            for q, (long_label, _, units) in enumerate(entry.labels):
+                key = quantity_key(long_label)
+                if key is not None:
+                    per_key.setdefault(key, []).append((plot3d_time_s(entry), entry.path, q, units))
+        for key, items in per_key.items():
+            self._add(Source("plot3d", key, mesh, np.array([t for t, *_ in items]), [p for _, p, _, _ in items],
+                             _units=items[0][3], _extra={"files": [(p, q) for _, p, q, _ in items]}))
+
+    # -- choosing sources ---------------------------------------------------------------
+    def source(self, key: str, mesh_number: int, kind: str = "auto") -> Source | None:
+        kinds = self.sources.get((key, mesh_number), {})
+        if kind != "auto":
+            return kinds.get(kind)
+        for k in SOURCE_PREFERENCE:
+            if k in kinds and kinds[k].complete_frames:
+                return kinds[k]
+        return None
+
+    def available(self, key: str, kind: str = "auto") -> bool:
+        return all(self.source(key, m.number, kind) is not None for m in self.meshes)
+
+    def derivation(self, key: str, kind: str = "auto") -> str | None:
+        """How a quantity the case lacks is derived, or None if it is read (or cannot be had)."""
+        if self.available(key, kind):
+            return None
+        if key == "extinction" and self.available("soot_density", kind):
+            return f"extinction_per_m = {self.mass_extinction_m2_kg:g} m2/kg x soot_kg_m3"
+        if key == "soot_density" and self.available("extinction", kind):
+            return f"soot_kg_m3 = extinction_per_m / {self.mass_extinction_m2_kg:g} m2/kg"
+        if key == "absorption" and self.available("temperature", kind) and (
+                self.available("soot_density", kind) or self.available("extinction", kind)):
+            return "absorption_per_m = 3.83 C0 f_v T / C2 (soot only, Modest), f_v = soot_kg_m3 / 1800"
+        return None
+
+    # -- grids --------------------------------------------------------------------------
+    def global_grid(self) -> GridSpec:
+        if self._grid is None:
+            self._grid = regular_grid_over([m.nodes_m for m in self.meshes])
+        return self._grid
+
+    def _remap(self, mesh: Mesh, grid: GridSpec) -> AxisRemap:
+        key = (mesh.number, grid)
+        if key not in self._remaps:
+            self._remaps[key] = AxisRemap(grid, mesh.nodes_m)
+        return self._remaps[key]
+
+    # -- reading ------------------------------------------------------------------------
+    @staticmethod
+    def frame_weights(times_s: np.ndarray, time_s: float, interpolation: str = "nearest") -> list[tuple[int, float]]:
+        """Frames and weights that give `time_s`: the nearest frame, or the linear blend of
+        the two around it (clamped to the first and last frame)."""
+        if len(times_s) == 0:
+            raise ValueError("no complete frames")
+        if not np.isfinite(time_s):
+            raise ValueError(f"time {time_s} s is not finite")
+        if interpolation == "nearest" or len(times_s) == 1:
+            return [(int(np.argmin(np.abs(times_s - time_s))), 1.0)]
+        if interpolation != "linear":
+            raise ValueError(f"interpolation {interpolation!r} is not 'nearest' or 'linear'")
+        if time_s <= times_s[0]:
+            return [(0, 1.0)]
+        if time_s >= times_s[-1]:
+            return [(len(times_s) - 1, 1.0)]
+        hi = int(np.searchsorted(times_s, time_s, side="right"))
+        lo = hi - 1
+        w = float((time_s - times_s[lo]) / (times_s[hi] - times_s[lo]))
+        return [(lo, 1.0 - w), (hi, w)]
+
+    def _mesh_cells(self, key: str, mesh: Mesh, time_s: float, interpolation: str, kind: str,
+                    used: list[float]) -> np.ndarray:
+        src = self.source(key, mesh.number, kind)
+        total = None
+        for frame, w in self.frame_weights(src.times_s, time_s, interpolation):
+            used.append(float(src.times_s[frame]))
+            part = src.cells(frame) if w == 1.0 else src.cells(frame) * np.float32(w)
+            total = part if total is None else total + part
+        return total
+
+    def read(self, time_s: float, quantities: list[str] | None = None, interpolation: str = "nearest",
+             source: str = "auto", mesh: int | None = None) -> Frame:
+        """Read the quantities at `time_s` onto the global grid (or one mesh's own grid).
+
+        Derived quantities follow `derivation`. Quantities that can be neither read nor
+        derived are left out (and named in `FdsCase.summary()` warnings).
+        """
+        if source not in ("auto",) + SOURCE_PREFERENCE:
+            raise ValueError(f"source {source!r} is not one of auto, slice, plot3d, smoke3d")
+        keys = list(FIELDS) if quantities is None else list(quantities)
+        for key in keys:
+            if key not in FIELDS:
+                raise ValueError(f"unknown quantity {key!r}; expected one of {', '.join(FIELDS)}")
+        meshes = self.meshes if mesh is None else [self.meshes[mesh - 1]]
+        grid = self.global_grid() if mesh is None else meshes[0].own_grid
+        fields: dict[str, np.ndarray] = {}
+        used: dict[str, list[float]] = {}
+        inside = np.zeros(grid.shape, bool)
+        solid = np.zeros(grid.shape, np.float32)
+        # Coarse meshes first, so where meshes overlap the finest one wins.
+        order = sorted(meshes, key=lambda m: -np.prod([np.mean(np.diff(n)) for n in m.nodes_m]))
+        for m in order:
+            remap = self._remap(m, grid)
+            sl = remap.target_slices
+            ins = remap.inside()
+            inside[sl] |= ins
+            solid[sl] = np.where(ins, (remap.apply(m.solid.astype(np.float32)) >= 0.5).astype(np.float32), solid[sl])
+        needed = set(keys)
+        derived: dict[str, str] = {}
+        for key in list(keys):
+            rule = self.derivation(key, source)
+            if rule:
+                derived[key] = rule
+                needed |= {"soot_density", "extinction", "temperature"} & {
+                    k for k in FIELDS if self.available(k, source)}
+        for key in needed:
+            if not self.available(key, source):
+                continue
+            out = np.zeros(grid.shape, np.float32)
+            used[key] = []
+            for m in order:
+                remap = self._remap(m, grid)
+                sl = remap.target_slices
+                values = remap.apply(self._mesh_cells(key, m, time_s, interpolation, source, used[key]))
+                out[sl] = np.where(remap.inside(), values, out[sl])
+            fields[key] = out
+        k_ext = self.mass_extinction_m2_kg
+        if "extinction" in derived:
+            fields["extinction"] = (fields["soot_density"] * np.float32(k_ext)).astype(np.float32)
+        if "soot_density" in derived:
+            fields["soot_density"] = (fields["extinction"] / np.float32(k_ext)).astype(np.float32)
+        if "absorption" in derived:
+            soot = fields["soot_density"] if "soot_density" in fields else fields["extinction"] / np.float32(k_ext)
+            fields["absorption"] = soot_absorption_per_m(soot, fields["temperature"])
+        gas = inside & (solid < 0.5)
+        result = {}
+        for key in keys:
+            if key not in fields:
+                continue
+            fill = AMBIENT_TEMPERATURE_K if key == "temperature" else 0.0
+            result[FIELDS[key][0]] = np.where(gas, fields[key], np.float32(fill)).astype(np.float32)
+        return Frame(float(time_s), grid, result, solid, inside, {k: sorted(set(v)) for k, v in used.items()},
+                     {FIELDS[k][0]: v for k, v in derived.items()}, mesh)
+
+    def times(self, key: str, kind: str = "auto") -> np.ndarray:
+        src = self.source(key, 1, kind)
+        return np.zeros(0) if src is None else src.times_s
+
+
+def soot_absorption_per_m(soot_kg_m3: np.ndarray, temperature_k: np.ndarray) -> np.ndarray:
+    """Planck-mean absorption of soot (1/m), 3.83 C0 f_v T / C2 (Modest); soot only."""
+    f_v = np.maximum(soot_kg_m3, 0.0) / RHO_SOOT_KG_M3
+    return (3.83 * SOOT_C0 * f_v * temperature_k / C2_M_K).astype(np.float32)
+
+
+def open_case(smv_path: str | os.PathLike) -> FdsCase:
+    """Open an FDS case from its `.smv` index. Raises FdsFormatError for bad input."""
+    return FdsCase(parse_smv(smv_path))
+

@@ -1,0 +1,68 @@
+"""Fortran unformatted sequential records, read from a memory map.
+
+FDS writes its slice, Plot3D and (FDS 6) Smoke3D files as little-endian Fortran
+unformatted records: a 4-byte length, the payload, the same 4-byte length again.
+Every length is checked against the file size *before* anything is allocated, so a
+corrupt or hostile header produces an `FdsFormatError`, never a huge allocation.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .errors import FdsFormatError
+
+MARKER = np.dtype("<i4")
+
+
+class RecordFile:
+    """A read-only memory map of one FDS binary file with checked record access."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = os.fspath(path)
+        try:
+            self.size = os.path.getsize(self.path)
+        except OSError as exc:
+            raise FdsFormatError(self.path, f"cannot open: {exc.strerror or exc}") from None
+        # np.memmap refuses empty files; an empty array keeps the checks uniform.
+        self.data = (
+            np.memmap(self.path, dtype=np.uint8, mode="r")
+            if self.size
+            else np.zeros(0, np.uint8)
+        )
+
+    def int32s(self, offset: int, count: int, what: str) -> np.ndarray:
+        """`count` little-endian int32 at byte `offset`, or FdsFormatError if past the end."""
+        end = offset + 4 * count
+        if offset < 0 or end > self.size:
+            raise FdsFormatError(
+                self.path, f"file ends at byte {self.size}, expected {end - offset} more bytes at {offset}",
+                record=what)
+        return self.data[offset:end].view(MARKER)
+
+    def record(self, offset: int, what: str, expected_length: int | None = None) -> tuple[np.ndarray, int]:
+        """The payload bytes of the record starting at `offset`, and the offset after it."""
+        (length,) = self.int32s(offset, 1, what + " start marker")
+        if length < 0:
+            raise FdsFormatError(self.path, f"negative record length {length} at byte {offset}", record=what)
+        if expected_length is not None and length != expected_length:
+            raise FdsFormatError(
+                self.path, f"record length {length} at byte {offset}, expected {expected_length}", record=what)
+        end = offset + 4 + length
+        if end + 4 > self.size:
+            raise FdsFormatError(
+                self.path,
+                f"record of {length} bytes at byte {offset} runs past the end of the file ({self.size} bytes)",
+                record=what)
+        (closing,) = self.int32s(end, 1, what + " end marker")
+        if closing != length:
+            raise FdsFormatError(
+                self.path, f"end marker {closing} at byte {end} does not match start marker {length}", record=what)
+        return self.data[offset + 4:end], end + 4
+
+
+def fixed_string(payload: np.ndarray) -> str:
+    """A Fortran CHARACTER record as a stripped Python string (FDS pads with blanks)."""
+    return payload.tobytes().decode("latin-1").strip()

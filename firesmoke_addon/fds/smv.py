@@ -1,0 +1,347 @@
+"""The Smokeview index (`CHID.smv`) of FDS 6.x and FDS 5.5, parsed into plain records.
+
+The `.smv` is a text file of blocks: a keyword at column 0, then its data lines. FDS
+writes one group of mesh blocks per mesh (`OFFSET`, `GRID`, `PDIM`, `TRNX/Y/Z`, `OBST`,
+`VENT`), then one block per output file (`SLCC`/`SLCF`, `PL3D`, `SMOKE3D`/`SMOKF3D`).
+
+The two dialects differ where this reader cares:
+- FDS 6 slice lines carry the mesh number and the index extents
+  (`SLCC 1 # STRUCTURED & 0 80 0 40 0 20 ! 1 1 0`); FDS 5 lines carry only the mesh
+  number (`SLCC 1`), so the extents come from the slice file's own header.
+- FDS 6 writes `SMOKF3D mesh mass_extinction_m2_kg`; FDS 5 writes `SMOKE3D mesh`.
+- FDS 6 writes `FDSVERSION` with the version at column 0; FDS 5 writes `VERSION`.
+
+Unknown keywords are skipped with one warning each, so a newer FDS does not stop the
+import. A block cut short (the file ends, or a new keyword starts, before the lines the
+block announces) is an `FdsFormatError` naming the line.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import FdsFormatError
+
+# Keywords whose blocks carry nothing the importer needs: skipped without a warning.
+IGNORED_KEYWORDS = {
+    "TITLE", "INPF", "CSVF", "TIMES", "VIEWTIMES", "IBLANK", "GVEC", "SURFDEF", "SURFACE",
+    "OUTLINE", "TOFFSET", "HoC", "FUEL", "PROP", "DEVICE", "DEVICE_ACT", "VENTORIG", "CVENT",
+    "RAMP", "ENDF", "MATL", "CLASS_OF_PARTICLES", "PRT5", "PART", "ISOF", "TISOF", "ISOG",
+    "BNDF", "BNDC", "BNDE", "BNDS", "XYZ", "INPF", "CADGEOM", "GEOM", "SMOKEDIFF", "ENDIAN",
+    "SMVFILE", "HRRPUVMAX", "XLEVEL", "YLEVEL", "ZLEVEL", "LABEL", "TICKS", "VIEWPOINT",
+    "CHECKSUM", "MINMAXBNDF", "MINMAXPL3D", "MINMAXSLCF", "DEFINE_SMOKEVIEW_QUANTITIES",
+    "DEFAULT_SETTINGS", "SPRK", "HEAT", "SMOD", "THCP", "TREE", "MOVIE", "HVACNODE",
+    "HVACDUCT", "HVACVALS", "SHOW_OBST", "HIDE_OBST", "OPEN_VENT", "CLOSE_VENT",
+    "SHOW_HVACDUCT_VAL", "CSVFILE", "STAT_GEOM", "INCLUDE_GEOM", "OBSTVIS", "TERRAIN",
+    "BOUNDS", "GEOMDIAG",
+}
+SLICE_KEYWORDS = {"SLCC", "SLCF"}
+SMOKE3D_KEYWORDS = {"SMOKE3D", "SMOKF3D", "SMOKG3D"}
+# Default mass extinction coefficient of soot (m2/kg) that FDS uses when the index
+# does not state one (FDS 5 `SMOKE3D` lines, FDS User's Guide MASS_EXTINCTION_COEFFICIENT).
+DEFAULT_MASS_EXTINCTION_M2_KG = 8700.0
+
+
+@dataclass
+class Obstruction:
+    """An `OBST` box: world bounds (m) and its node-index box from the index block."""
+
+    bounds_m: tuple[float, float, float, float, float, float]
+    node_box: tuple[int, int, int, int, int, int] | None
+    label: str = ""
+
+
+@dataclass
+class Vent:
+    bounds_m: tuple[float, float, float, float, float, float]
+    node_box: tuple[int, int, int, int, int, int] | None
+
+
+@dataclass
+class MeshIndex:
+    """One `GRID` mesh: cell counts, node coordinates (m) and its obstructions."""
+
+    number: int  # 1-based, as FDS numbers meshes in file names and slice lines
+    id: str
+    ijk: tuple[int, int, int]
+    pdim_m: tuple[float, float, float, float, float, float] | None = None
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    x_nodes_m: np.ndarray | None = None
+    y_nodes_m: np.ndarray | None = None
+    z_nodes_m: np.ndarray | None = None
+    obstructions: list[Obstruction] = field(default_factory=list)
+    vents: list[Vent] = field(default_factory=list)
+
+
+@dataclass
+class FileEntry:
+    """One output file named in the index.
+
+    `labels` holds (long label, short label, units) per quantity: one for slices and
+    Smoke3D, five for Plot3D. `extent` is the FDS 6 slice index box (None for FDS 5).
+    """
+
+    keyword: str
+    mesh_number: int
+    path: str
+    labels: list[tuple[str, str, str]]
+    line: int
+    extent: tuple[int, int, int, int, int, int] | None = None
+    time_s: float | None = None
+    mass_extinction_m2_kg: float | None = None
+
+
+@dataclass
+class SmvIndex:
+    path: str
+    chid: str = ""
+    fds_version: str = ""
+    nmeshes: int = 0
+    meshes: list[MeshIndex] = field(default_factory=list)
+    files: list[FileEntry] = field(default_factory=list)
+    hrrpuv_cut_kw_m3: list[float] = field(default_factory=list)
+    albedo: float | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+class _Lines:
+    """A cursor over the index's lines that names the line of every error."""
+
+    def __init__(self, path: str, text: str):
+        self.path = path
+        self.lines = text.splitlines()
+        self.pos = 0
+
+    def error(self, what: str, keyword: str) -> FdsFormatError:
+        return FdsFormatError(self.path, what, record=f"line {self.pos + 1}, block {keyword}")
+
+    def take(self, keyword: str, what: str) -> str:
+        """The next data line of a block; a missing line is an error naming what it should hold."""
+        if self.pos >= len(self.lines):
+            raise self.error(f"file ends inside the {keyword} block, expected {what}", keyword)
+        line = self.lines[self.pos]
+        if not line.strip():
+            raise self.error(f"blank line inside the {keyword} block, expected {what}", keyword)
+        self.pos += 1
+        return line
+
+    def numbers(self, keyword: str, what: str, count: int, kind=float) -> list:
+        line = self.take(keyword, what)
+        tokens = line.split("!")[0].split()
+        if len(tokens) < count:
+            self.pos -= 1
+            raise self.error(f"expected {count} numbers ({what}), found {line.strip()!r}", keyword)
+        try:
+            return [kind(float(t)) if kind is int else kind(t) for t in tokens[:count]]
+        except (ValueError, OverflowError):
+            self.pos -= 1
+            raise self.error(f"expected {count} numbers ({what}), found {line.strip()!r}", keyword) from None
+
+    def skip_block(self):
+        while self.pos < len(self.lines) and not _is_keyword_line(self.lines[self.pos]):
+            self.pos += 1
+
+
+def _is_keyword_line(line: str) -> bool:
+    return bool(line) and not line[0].isspace() and line[0].isalpha()
+
+
+def _finite(values, lines: _Lines, keyword: str, what: str):
+    if not np.all(np.isfinite(values)):
+        raise lines.error(f"{what} must be finite numbers, found {values}", keyword)
+    return values
+
+
+def parse_smv(path: str | os.PathLike) -> SmvIndex:
+    """Parse a `.smv` file. Raises `FdsFormatError` for a missing or malformed index."""
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            text = fh.read().decode("latin-1")
+    except OSError as exc:
+        raise FdsFormatError(path, f"cannot read the Smokeview index: {exc.strerror or exc}") from None
+    if "\x00" in text:
+        raise FdsFormatError(path, "contains NUL bytes: this is not a Smokeview text index")
+    index = SmvIndex(path=path)
+    folder = os.path.dirname(os.path.abspath(path))
+    lines = _Lines(path, text)
+    unknown: dict[str, int] = {}
+    pending_offset = (0.0, 0.0, 0.0)
+
+    def current_mesh(keyword: str) -> MeshIndex:
+        if not index.meshes:
+            raise lines.error(f"{keyword} block before any GRID block", keyword)
+        return index.meshes[-1]
+
+    while lines.pos < len(lines.lines):
+        line = lines.lines[lines.pos]
+        if not _is_keyword_line(line):
+            lines.pos += 1
+            continue
+        tokens = line.split()
+        keyword = tokens[0]
+        lines.pos += 1
+        if keyword == "CHID":
+            index.chid = lines.take(keyword, "the case name").strip()
+        elif keyword == "FDSVERSION":
+            index.fds_version = lines.take(keyword, "the FDS version").strip()
+        elif keyword == "VERSION":  # FDS 5: "5.0  5.5.3" (Smokeview format, FDS version)
+            parts = lines.take(keyword, "the FDS version").split()
+            index.fds_version = "FDS " + parts[-1]
+        elif keyword == "REVISION":
+            lines.take(keyword, "the revision")
+        elif keyword == "NMESHES":
+            (index.nmeshes,) = lines.numbers(keyword, "mesh count", 1, int)
+            if not 0 < index.nmeshes <= 100_000:
+                raise lines.error(f"mesh count {index.nmeshes} is not between 1 and 100000", keyword)
+        elif keyword == "ALBEDO":
+            (index.albedo,) = lines.numbers(keyword, "smoke albedo", 1)
+        elif keyword == "HRRPUVCUT":
+            (count,) = lines.numbers(keyword, "count", 1, int)
+            if not 0 <= count <= 1000:
+                raise lines.error(f"count {count} is not between 0 and 1000", keyword)
+            index.hrrpuv_cut_kw_m3 = [lines.numbers(keyword, "HRRPUV cut-off", 1)[0] for _ in range(count)]
+        elif keyword == "OFFSET":
+            pending_offset = tuple(_finite(lines.numbers(keyword, "mesh offset", 3), lines, keyword, "offset"))
+        elif keyword == "GRID":
+            mesh_id = line[len("GRID"):].strip() or f"MESH {len(index.meshes) + 1}"
+            ijk = tuple(lines.numbers(keyword, "IBAR JBAR KBAR", 3, int))
+            if min(ijk) < 1 or max(ijk) > 100_000:
+                raise lines.error(f"cell counts {ijk} must be between 1 and 100000", keyword)
+            index.meshes.append(MeshIndex(len(index.meshes) + 1, mesh_id, ijk, offset_m=pending_offset))
+        elif keyword == "PDIM":
+            mesh = current_mesh(keyword)
+            mesh.pdim_m = tuple(_finite(lines.numbers(keyword, "XMIN XMAX YMIN YMAX ZMIN ZMAX", 6),
+                                        lines, keyword, "mesh bounds"))
+        elif keyword in ("TRNX", "TRNY", "TRNZ"):
+            mesh = current_mesh(keyword)
+            axis = "xyz".index(keyword[-1].lower())
+            (n_custom,) = lines.numbers(keyword, "count of stretching points", 1, int)
+            if not 0 <= n_custom <= 100_000:
+                raise lines.error(f"count of stretching points {n_custom} out of range", keyword)
+            for _ in range(n_custom):
+                lines.take(keyword, "a stretching point")
+            n_nodes = mesh.ijk[axis] + 1
+            nodes = np.empty(n_nodes)
+            for i in range(n_nodes):
+                number, coordinate = lines.numbers(keyword, f"node {i} index and coordinate", 2)
+                if int(number) != i:
+                    lines.pos -= 1
+                    raise lines.error(f"node index {int(number)}, expected {i}", keyword)
+                nodes[i] = coordinate
+            _finite(nodes, lines, keyword, "node coordinates")
+            if np.any(np.diff(nodes) <= 0):
+                raise lines.error("node coordinates must increase strictly", keyword)
+            setattr(mesh, f"{'xyz'[axis]}_nodes_m", nodes)
+        elif keyword == "OBST":
+            mesh = current_mesh(keyword)
+            (count,) = lines.numbers(keyword, "obstruction count", 1, int)
+            if not 0 <= count <= 10_000_000:
+                raise lines.error(f"obstruction count {count} out of range", keyword)
+            boxes = []
+            for n in range(count):
+                raw = lines.take(keyword, f"obstruction {n + 1} bounds")
+                label = raw.split("!", 1)[1].strip() if "!" in raw else ""
+                lines.pos -= 1
+                bounds = tuple(lines.numbers(keyword, f"obstruction {n + 1} bounds", 6))
+                boxes.append((_finite(bounds, lines, keyword, "obstruction bounds"), label))
+            for n, (bounds, label) in enumerate(boxes):
+                node_box = tuple(lines.numbers(keyword, f"obstruction {n + 1} index box", 6, int))
+                mesh.obstructions.append(Obstruction(bounds, node_box, label))
+        elif keyword == "VENT":
+            mesh = current_mesh(keyword)
+            count, _ = lines.numbers(keyword, "vent counts", 2, int)
+            if not 0 <= count <= 10_000_000:
+                raise lines.error(f"vent count {count} out of range", keyword)
+            bounds = [tuple(lines.numbers(keyword, f"vent {n + 1} bounds", 6)) for n in range(count)]
+            for n in range(count):
+                node_box = tuple(lines.numbers(keyword, f"vent {n + 1} index box", 6, int))
+                mesh.vents.append(Vent(bounds[n], node_box))
+        elif keyword in SLICE_KEYWORDS or keyword in SMOKE3D_KEYWORDS or keyword == "PL3D":
+            index.files.append(_file_entry(keyword, tokens, line, lines, folder))
+        elif keyword in IGNORED_KEYWORDS:
+            lines.skip_block()
+        else:
+            unknown[keyword] = unknown.get(keyword, 0) + 1
+            lines.skip_block()
+
+    for keyword, count in unknown.items():
+        times = f" ({count} blocks)" if count > 1 else ""
+        index.warnings.append(f"{os.path.basename(path)}: skipped unknown keyword {keyword}{times}")
+    _check_index(index)
+    return index
+
+
+def _file_entry(keyword: str, tokens: list[str], line: str, lines: _Lines, folder: str) -> FileEntry:
+    line_number = lines.pos
+    try:
+        if keyword == "PL3D":
+            time_s, mesh_number = float(tokens[1]), int(tokens[2])
+        else:
+            mesh_number = int(tokens[1])
+    except (IndexError, ValueError):
+        lines.pos -= 1
+        raise lines.error(f"cannot read the mesh number from {line.strip()!r}", keyword) from None
+    entry = FileEntry(keyword, mesh_number, "", [], line_number)
+    if keyword == "PL3D":
+        entry.time_s = time_s
+    if keyword in SLICE_KEYWORDS and "&" in line:
+        try:
+            extent = tuple(int(t) for t in line.split("&", 1)[1].split("!")[0].split()[:6])
+        except ValueError:
+            extent = ()
+        if len(extent) != 6:
+            lines.pos -= 1
+            raise lines.error(f"cannot read six index extents from {line.strip()!r}", keyword)
+        entry.extent = extent
+    if keyword in SMOKE3D_KEYWORDS:
+        entry.mass_extinction_m2_kg = float(tokens[2]) if len(tokens) > 2 else None
+    entry.path = os.path.join(folder, lines.take(keyword, "the file name").strip())
+    n_quantities = 5 if keyword == "PL3D" else 1
+    for q in range(n_quantities):
+        labels = tuple(lines.take(keyword, f"quantity {q + 1} {part}").strip()
+                       for part in ("long label", "short label", "units"))
+        entry.labels.append(labels)
+    return entry
+
+
+def _check_index(index: SmvIndex) -> None:
+    """Whole-index consistency: mesh count, coordinates and file mesh numbers."""
+    if not index.meshes:
+        raise FdsFormatError(index.path, "no GRID block: the index ends before any mesh is described")
+    if index.nmeshes and len(index.meshes) != index.nmeshes:
+        raise FdsFormatError(
+            index.path, f"NMESHES says {index.nmeshes} meshes but {len(index.meshes)} GRID blocks were found "
+            "(the index may have been cut short)")
+    for mesh in index.meshes:
+        for axis in "xyz":
+            if getattr(mesh, f"{axis}_nodes_m") is None:
+                if mesh.pdim_m is None:
+                    raise FdsFormatError(index.path, f"mesh {mesh.id!r} has neither TRN{axis.upper()} nor PDIM")
+                a = "xyz".index(axis)
+                lo, hi = mesh.pdim_m[2 * a], mesh.pdim_m[2 * a + 1]
+                setattr(mesh, f"{axis}_nodes_m", np.linspace(lo, hi, mesh.ijk[a] + 1))
+    for entry in index.files:
+        if not 1 <= entry.mesh_number <= len(index.meshes):
+            raise FdsFormatError(
+                index.path, f"{os.path.basename(entry.path)} names mesh {entry.mesh_number}, "
+                f"but the case has {len(index.meshes)} meshes", record=f"line {entry.line}")
+
+
+_PL3D_TIME_FDS6 = re.compile(r"_(\d+)p(\d+)\.q$")        # CHID_1_12p00.q -> 12.00 s
+_PL3D_TIME_FDS5 = re.compile(r"_(\d{8})_(\d{2})\.q$")    # CHID_0001_00000001_02.q -> 1.02 s
+
+
+def plot3d_time_s(entry: FileEntry) -> float:
+    """The Plot3D dump time. The file name holds it to 0.01 s; the `.smv` rounds to 0.1 s
+    (`PL3D 2.1` for a dump at t = 2.01 s), so the name wins when it parses."""
+    name = os.path.basename(entry.path)
+    match = _PL3D_TIME_FDS6.search(name) or _PL3D_TIME_FDS5.search(name)
+    if match:
+        whole, hundredths = match.groups()
+        return int(whole) + int(hundredths) / 10 ** len(hundredths)
+    return float(entry.time_s)
