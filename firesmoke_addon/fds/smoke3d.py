@@ -28,7 +28,12 @@ HRRPUV_MAX_SMV = 1200 kW/m3, TEMP_MIN_SMV = 20 C, TEMP_MAX_SMV = 2000 C):
   b = 0). Values above 1200 kW/m3 are clipped by FDS and cannot be recovered: the
   decoder counts saturated nodes so the case summary can warn.
 - temperature: b = INT(254 (T - 20)/1980), T clipped to [20, 2000] C. Decoded at the
-  middle of its bin, T = 20 + (b + 0.5) 1980/254 C and b = 0 as 20 C; error at most 3.9 K.
+  middle of its bin, T = 20 + (b + 0.5) 1980/254 C, b = 0 as 20 C and b = 254 as
+  2000 C; error at most 3.9 K.
+- These decodings agree with fdsreader's `to_physical` (tests/test_against_fdsreader.py).
+- FDS 6.11 changed the format (header version 1: soot linear in the frame maximum,
+  rounding instead of truncation). No such output exists here to test against, so a
+  version-1 file is refused with a clear error rather than decoded by guesswork.
 """
 
 from __future__ import annotations
@@ -81,6 +86,9 @@ class Smoke3DFile:
         if int(header[0]) != 1:
             raise FdsFormatError(self.path, f"header starts with {int(header[0])}, expected 1 (Smoke3D format id)",
                                  record="header")
+        if int(header[1]) != 0:
+            raise FdsFormatError(self.path, f"Smoke3D format version {int(header[1])} (FDS 6.11 or later) is not "
+                                 "supported yet; version 0 (FDS 5 to 6.10) is", record="header")
         self.extent = tuple(int(v) for v in header[2:8])
         i1, i2, j1, j2, k1, k2 = self.extent
         if min(self.extent) < 0 or i2 < i1 or j2 < j1 or k2 < k1:
@@ -185,10 +193,11 @@ def soot_quantisation_kg_m3(b: np.ndarray, mass_extinction_m2_kg: float, cell_si
 def decode_hrrpuv_kw_m3(b: np.ndarray) -> np.ndarray:
     """HRRPUV (kW/m3) at the middle of each byte's bin; byte 0 is 0."""
     step = HRRPUV_MAX_SMV_KW_M3 / BYTE_MAX
-    return np.where(b > 0, (b + 0.5) * step, 0.0).astype(np.float32)
+    return np.minimum(np.where(b > 0, (b + 0.5) * step, 0.0), HRRPUV_MAX_SMV_KW_M3).astype(np.float32)
 
 
 def decode_temperature_c(b: np.ndarray) -> np.ndarray:
     """Temperature (C) at the middle of each byte's bin; byte 0 is TEMP_MIN_SMV (20 C)."""
     step = (TEMP_MAX_SMV_C - TEMP_MIN_SMV_C) / BYTE_MAX
-    return np.where(b > 0, TEMP_MIN_SMV_C + (b + 0.5) * step, TEMP_MIN_SMV_C).astype(np.float32)
+    decoded = np.where(b > 0, TEMP_MIN_SMV_C + (b + 0.5) * step, TEMP_MIN_SMV_C)
+    return np.minimum(decoded, TEMP_MAX_SMV_C).astype(np.float32)

@@ -1,0 +1,126 @@
+"""OpenVDB files of FDS frames: written with the OpenVDB module that ships in Blender.
+
+No `bpy` import: inside Blender `openvdb` (Blender 4.4+) or `pyopenvdb` (before 4.4)
+is importable as is; outside, in a venv with the `bpy` wheel, its module sits in the
+wheel's own site-packages (`bpy/<version>/python/lib/pythonX.Y/site-packages`), which
+is found from the installed package's location without importing Blender.
+
+One file per frame. Float grids, in metres, at cell centres (the transform maps voxel
+(0, 0, 0) to the centre of the first cell, so the FDS origin is kept):
+`density` (soot, kg/m3), `temperature` (K), `hrrpuv` (kW/m3), `absorption` (1/m),
+`extinction` (1/m), `solid` (1 in obstruction cells). Voxels equal to a grid's
+background (0; ambient 293.15 K for temperature) are left inactive, so the files stay
+sparse. Each grid carries `units`; the file carries `chid`, `fds_version`, `time_s` and
+the frame times each quantity came from.
+"""
+
+from __future__ import annotations
+
+import glob
+import importlib
+import importlib.util
+import json
+import os
+import sys
+
+import numpy as np
+
+from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS, Frame
+
+GRID_NAMES = {field: (grid, units) for field, grid, units in FIELDS.values()}
+_openvdb = None
+
+
+def import_openvdb():
+    """The OpenVDB Python module of Blender or of the `bpy` wheel."""
+    global _openvdb
+    if _openvdb is not None:
+        return _openvdb
+    for name in ("openvdb", "pyopenvdb"):
+        try:
+            _openvdb = importlib.import_module(name)
+            return _openvdb
+        except ImportError:
+            pass
+    spec = importlib.util.find_spec("bpy")
+    if spec is not None and spec.origin:
+        pattern = os.path.join(os.path.dirname(spec.origin), "*", "python", "lib",
+                               "python%d.%d" % sys.version_info[:2], "site-packages")
+        for folder in sorted(glob.glob(pattern)):
+            if folder not in sys.path:
+                sys.path.append(folder)
+            for name in ("openvdb", "pyopenvdb"):
+                try:
+                    _openvdb = importlib.import_module(name)
+                    return _openvdb
+                except ImportError:
+                    pass
+    raise ImportError("no OpenVDB Python module: run inside Blender, or install the bpy wheel "
+                      "(the README's `make test` does) so its bundled openvdb can be used")
+
+
+def _transform(vdb, frame: Frame):
+    m = frame.grid.world_from_index()
+    # OpenVDB takes row vectors: the translation is the last row.
+    return vdb.createLinearTransform([[float(m[r, c]) for r in range(4)] for c in range(4)])
+
+
+def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: str) -> str:
+    """Write one frame as a `.vdb`; the file is written beside and renamed, so a failed
+    write never leaves half a file where a good one was."""
+    vdb = import_openvdb()
+    path = os.fspath(path)
+    transform = _transform(vdb, frame)
+    grids = []
+    arrays = dict(frame.fields)
+    arrays["solid"] = frame.solid
+    for field, values in arrays.items():
+        name, units = GRID_NAMES.get(field, ("solid", "1"))
+        background = AMBIENT_TEMPERATURE_K if name == "temperature" else 0.0
+        grid = vdb.FloatGrid(background)
+        grid.copyFromArray(np.ascontiguousarray(values, dtype=np.float32))
+        grid.name = name
+        grid.transform = transform
+        grid["units"] = units
+        grids.append(grid)
+    metadata = {
+        "chid": chid,
+        "fds_version": fds_version,
+        "time_s": float(frame.time_s),
+        "source_times_s": json.dumps(frame.source_times_s),
+        "derived": json.dumps(frame.derived),
+        "index_order": "i,j,k = x,y,z; values at cell centres",
+        "creator": "firesmoke",
+    }
+    tmp = path + ".part"
+    vdb.write(tmp, grids=grids, metadata=metadata)
+    os.replace(tmp, path)
+    return path
+
+
+def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None) -> tuple[dict, dict]:
+    """Read a firesmoke `.vdb` back: ({grid name: (array, world_from_index 4x4)}, file metadata).
+
+    `shape` is the dense array shape to copy into (from the voxel (0,0,0) corner); by
+    default the active bounding box's upper corner + 1.
+    """
+    vdb = import_openvdb()
+    grids, metadata = vdb.readAll(os.fspath(path))
+    out = {}
+    for grid in grids:
+        if shape is None:
+            (lo, hi) = grid.evalActiveVoxelBoundingBox()
+            dims = tuple(int(h) + 1 for h in hi)
+        else:
+            dims = tuple(shape)
+        values = np.full(dims, grid.background, dtype=np.float32)
+        grid.copyToArray(values)
+        m = np.eye(4)
+        origin = np.array(grid.transform.indexToWorld((0, 0, 0)))
+        for a in range(3):
+            unit = [0, 0, 0]
+            unit[a] = 1
+            m[:3, a] = np.array(grid.transform.indexToWorld(tuple(unit))) - origin
+        m[:3, 3] = origin
+        out[grid.name] = (values, m)
+    return out, dict(metadata)
