@@ -106,7 +106,7 @@ class SliceFile:
         """Frame n as written: float32 [i, j, k] (a read-only view of the memory map)."""
         if not 0 <= n < self.complete_frames:
             raise IndexError(f"{self.path}: frame {n} outside 0..{self.complete_frames - 1}")
-        start = int(self._frame_offsets(n + 1)[n]) + 20
+        start = int(self._frame_offsets(n + 1)[n]) + 16  # markers 4, time 4, marker 4, marker 4
         values = self.file.data[start:start + self._values_bytes].view("<f4")
         ni, nj, nk = self.shape
         return values.reshape(nk, nj, ni).transpose(2, 1, 0)

@@ -1,0 +1,57 @@
+"""Shared paths and fixtures. Sample cases ship in tests/data/fds; the other real cases
+are read from ../shared/fds_cases when that folder is there, and skipped otherwise."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import warnings
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SAMPLE_DIR = os.path.join(ROOT, "tests", "data", "fds")
+SHARED_DIR = os.path.normpath(os.path.join(ROOT, "..", "shared", "fds_cases"))
+
+SAMPLE_CASES = ["room_fire_small", "tiny_burner"]
+SHARED_ONLY = ["multimesh", "room_fire", "tiny_burner_fds5"]
+FDS6_CASES = ["room_fire_small", "tiny_burner", "multimesh", "room_fire"]
+ALL_CASES = FDS6_CASES + ["tiny_burner_fds5"]
+
+
+def case_dir(name: str) -> str:
+    """The folder of a real FDS case: the shipped copy if there is one, else shared/."""
+    shipped = os.path.join(SAMPLE_DIR, name)
+    if os.path.isdir(shipped):
+        return shipped
+    shared = os.path.join(SHARED_DIR, name)
+    if not os.path.isdir(shared):
+        pytest.skip(f"case {name} needs {SHARED_DIR} (the project's shared FDS cases), which is absent")
+    return shared
+
+
+def smv_path(name: str) -> str:
+    return os.path.join(case_dir(name), f"{name}.smv")
+
+
+@pytest.fixture
+def copy_case(tmp_path):
+    """Copy a real case into a writable folder, for tests that damage files."""
+
+    def _copy(name: str) -> str:
+        dest = tmp_path / name
+        shutil.copytree(case_dir(name), dest)
+        for path in dest.iterdir():
+            path.chmod(0o644)
+        return str(dest / f"{name}.smv")
+
+    return _copy
+
+
+def fdsreader_simulation(name: str):
+    fdsreader = pytest.importorskip("fdsreader")
+    # fdsreader would write a pickle cache into the (read-only) case folder.
+    fdsreader.settings.ENABLE_CACHING = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return fdsreader.Simulation(case_dir(name))
