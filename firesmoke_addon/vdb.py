@@ -75,7 +75,7 @@ def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: s
     arrays = dict(frame.fields)
     arrays["solid"] = frame.solid
     for field, values in arrays.items():
-        name, units = GRID_NAMES.get(field, ("solid", "1"))
+        name, units = GRID_NAMES.get(field, ("solid", "fraction"))
         background = AMBIENT_TEMPERATURE_K if name == "temperature" else 0.0
         grid = vdb.FloatGrid(background)
         grid.copyFromArray(np.ascontiguousarray(values, dtype=np.float32))
