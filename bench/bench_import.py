@@ -2,7 +2,7 @@
 
 Run: `make bench` (or `.venv/bin/python bench/bench_import.py`). Prints a table and
 writes bench/results/import.json. The baseline, measured in the same run, is reading the
-same slice files' bytes with numpy alone (np.fromfile), the floor any importer pays.
+same frame's values with numpy alone (np.fromfile), the floor any importer pays.
 
 The thesis (Shin 2013, chapter 4) reports precomputation of 0.541 s for room_fire's
 81x41x21 grid and 7.975 s for 201x101x51 (4-core i7 Q740); firesmoke's target is under
@@ -49,11 +49,15 @@ def best_of(fn, repeat: int = 5) -> float:
     return min(times)
 
 
-def raw_read(case) -> None:
+def raw_read(case, time_s: float) -> None:
+    """The same frame's values of every quantity and mesh, read with np.fromfile alone."""
     for key in ("temperature", "hrrpuv", "soot_density", "absorption", "extinction"):
         for m in case.meshes:
             src = case.source(key, m.number)
-            np.fromfile(src.paths[0], dtype=np.uint8).view(np.uint8)
+            reader = src._reader
+            n = int(np.argmin(np.abs(src.times_s - time_s)))
+            offset = reader._header_bytes + n * reader._frame_bytes + 16
+            np.fromfile(src.paths[0], dtype="<f4", count=reader._values_bytes // 4, offset=offset)
 
 
 def main() -> int:
@@ -70,16 +74,16 @@ def main() -> int:
         open_s = best_of(lambda: open_case(smv))
         one_s = best_of(lambda: case.read(t12))
         all_s = best_of(lambda: [case.read(float(t)) for t in times], repeat=2)
-        raw_s = best_of(lambda: raw_read(case))
+        raw_s = best_of(lambda: raw_read(case, t12))
         rows.append({"case": name, "cells": cells, "frames": len(times), "open_s": open_s,
-                     "one_frame_s": one_s, "all_frames_s": all_s, "raw_read_all_files_s": raw_s,
+                     "one_frame_s": one_s, "all_frames_s": all_s, "raw_read_one_frame_s": raw_s,
                      "us_per_cell_frame": 1e6 * one_s / cells})
     print(f"machine: {machine()}")
     print(f"{'case':16s} {'cells':>7s} {'frames':>6s} {'open s':>8s} {'1 frame s':>10s} {'all s':>8s} "
-          f"{'raw read s':>10s} {'us/cell':>8s}")
+          f"{'raw 1 fr s':>10s} {'us/cell':>8s}")
     for r in rows:
         print(f"{r['case']:16s} {r['cells']:7d} {r['frames']:6d} {r['open_s']:8.4f} {r['one_frame_s']:10.4f} "
-              f"{r['all_frames_s']:8.3f} {r['raw_read_all_files_s']:10.4f} {r['us_per_cell_frame']:8.3f}")
+              f"{r['all_frames_s']:8.3f} {r['raw_read_one_frame_s']:10.4f} {r['us_per_cell_frame']:8.3f}")
     room = next((r for r in rows if r["case"] == "room_fire"), None) or next(
         (r for r in rows if r["case"] == "room_fire_small"), None)
     if room:
@@ -87,8 +91,8 @@ def main() -> int:
         print(f"\n{room['case']} at t = 12 s, five quantities (open + read): {total:.4f} s; thesis "
               f"precomputation {THESIS_ROOM_FIRE_S} s: {THESIS_ROOM_FIRE_S / total:.0f}x faster; "
               f"target 0.1 s: {'met' if total < 0.1 else 'NOT met'}")
-        print(f"one frame against reading all five slice files' bytes raw (baseline, same run): "
-              f"{room['one_frame_s'] / room['raw_read_all_files_s']:.2f}x")
+        print(f"one frame against reading the same frame's bytes with numpy alone (baseline, same run): "
+              f"{room['one_frame_s'] / room['raw_read_one_frame_s']:.2f}x")
     if len(rows) > 1:
         per_cell = [r["us_per_cell_frame"] for r in rows]
         print(f"time per cell and frame across cases: {min(per_cell):.3f}..{max(per_cell):.3f} us "

@@ -33,10 +33,10 @@ def _seed(name: str, file: str, keep: int | None = None) -> bytes:
 
 SEEDS = {
     # A real slice cut to its header and three frames keeps the fuzz fast.
-    "slice": _seed("tiny_burner", "tiny_burner_1_1.sf", 146 + 3 * (20 + 4 * 7225)),
-    "plot3d": _seed("tiny_burner", "tiny_burner_1_1p00.q"),
-    "smoke3d_fds6": _seed("tiny_burner", "tiny_burner_1_1.s3d", 4000),
-    "smoke3d_fds5": _seed("tiny_burner_fds5", "tiny_burner_fds5_01.s3d", 3000),
+    "slice": ("tiny_burner", "tiny_burner_1_1.sf", 146 + 3 * (20 + 4 * 7225)),
+    "plot3d": ("tiny_burner", "tiny_burner_1_1p00.q", None),
+    "smoke3d_fds6": ("tiny_burner", "tiny_burner_1_1.s3d", 4000),
+    "smoke3d_fds5": ("tiny_burner_fds5", "tiny_burner_fds5_01.s3d", 3000),
 }
 
 
@@ -63,7 +63,7 @@ def _mutations(size: int):
 
 @pytest.mark.parametrize("kind", sorted(SEEDS))
 def test_mutated_binary_files(tmp_path, kind):
-    seed = SEEDS[kind]
+    seed = _seed(*SEEDS[kind])
     path = str(tmp_path / f"fuzz_{kind}.bin")
 
     @FUZZ

@@ -213,6 +213,7 @@ class FdsCase:
         self._open_sources()
         self._grid: GridSpec | None = None
         self._remaps: dict[tuple[int, GridSpec], AxisRemap] = {}
+        self._occupancies: dict[tuple[tuple[int, ...], GridSpec], tuple[np.ndarray, np.ndarray]] = {}
 
     # -- opening ----------------------------------------------------------------------
     def _add(self, source: Source) -> None:
@@ -327,6 +328,25 @@ class FdsCase:
             self._remaps[key] = AxisRemap(grid, mesh.nodes_m)
         return self._remaps[key]
 
+    def _occupancy(self, numbers: tuple[int, ...], grid: GridSpec) -> tuple[np.ndarray, np.ndarray]:
+        """Cells inside some mesh, and the solid mask (1 in obstruction cells), on `grid`."""
+        key = (numbers, grid)
+        if key not in self._occupancies:
+            inside = np.zeros(grid.shape, bool)
+            solid = np.zeros(grid.shape, np.float32)
+            for number in numbers:
+                mesh = self.meshes[number - 1]
+                remap = self._remap(mesh, grid)
+                sl = remap.target_slices
+                ins = remap.inside()
+                inside[sl] |= ins
+                remapped = (remap.apply(mesh.solid.astype(np.float32)) >= 0.5).astype(np.float32)
+                solid[sl] = np.where(ins, remapped, solid[sl])
+            for array in (inside, solid):
+                array.flags.writeable = False  # shared by every frame read on this grid
+            self._occupancies[key] = (inside, solid)
+        return self._occupancies[key]
+
     # -- reading ------------------------------------------------------------------------
     @staticmethod
     def frame_weights(times_s: np.ndarray, time_s: float, interpolation: str = "nearest") -> list[tuple[int, float]]:
@@ -376,16 +396,9 @@ class FdsCase:
         grid = self.global_grid() if mesh is None else meshes[0].own_grid
         fields: dict[str, np.ndarray] = {}
         used: dict[str, list[float]] = {}
-        inside = np.zeros(grid.shape, bool)
-        solid = np.zeros(grid.shape, np.float32)
         # Coarse meshes first, so where meshes overlap the finest one wins.
         order = sorted(meshes, key=lambda m: -np.prod([np.mean(np.diff(n)) for n in m.nodes_m]))
-        for m in order:
-            remap = self._remap(m, grid)
-            sl = remap.target_slices
-            ins = remap.inside()
-            inside[sl] |= ins
-            solid[sl] = np.where(ins, (remap.apply(m.solid.astype(np.float32)) >= 0.5).astype(np.float32), solid[sl])
+        inside, solid = self._occupancy(tuple(m.number for m in order), grid)
         needed = set(keys)
         derived: dict[str, str] = {}
         for key in list(keys):
@@ -420,7 +433,7 @@ class FdsCase:
                 continue
             fill = AMBIENT_TEMPERATURE_K if key == "temperature" else 0.0
             result[FIELDS[key][0]] = np.where(gas, fields[key], np.float32(fill)).astype(np.float32)
-        return Frame(float(time_s), grid, result, solid, inside, {k: sorted(set(v)) for k, v in used.items()},
+        return Frame(float(time_s), grid, result, solid.copy(), inside.copy(), {k: sorted(set(v)) for k, v in used.items()},
                      {FIELDS[k][0]: v for k, v in derived.items()}, mesh)
 
     def times(self, key: str, kind: str = "auto") -> np.ndarray:
