@@ -23,9 +23,9 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
 
-from machine import machine  # noqa: E402
+from machine import machine
 
-from firesmoke_addon.fds import open_case  # noqa: E402
+from firesmoke_addon.fds import open_case
 
 THESIS_ROOM_FIRE_S = 0.541
 SHARED = os.path.normpath(os.path.join(ROOT, "..", "shared", "fds_cases"))
@@ -71,10 +71,10 @@ def main() -> int:
         cells = int(np.prod(case.global_grid().shape))
         times = case.times("soot_density")
         t12 = min(12.0, float(times[len(times) // 2]))
-        open_s = best_of(lambda: open_case(smv))
-        one_s = best_of(lambda: case.read(t12))
-        all_s = best_of(lambda: [case.read(float(t)) for t in times], repeat=2)
-        raw_s = best_of(lambda: raw_read(case, t12))
+        open_s = best_of(lambda smv=smv: open_case(smv))
+        one_s = best_of(lambda case=case, t12=t12: case.read(t12))
+        all_s = best_of(lambda case=case, times=times: [case.read(float(t)) for t in times], repeat=2)
+        raw_s = best_of(lambda case=case, t12=t12: raw_read(case, t12))
         rows.append({"case": name, "cells": cells, "frames": len(times), "open_s": open_s,
                      "one_frame_s": one_s, "all_frames_s": all_s, "raw_read_one_frame_s": raw_s,
                      "us_per_cell_frame": 1e6 * one_s / cells})

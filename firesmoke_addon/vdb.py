@@ -44,8 +44,8 @@ def import_openvdb():
             pass
     spec = importlib.util.find_spec("bpy")
     if spec is not None and spec.origin:
-        pattern = os.path.join(os.path.dirname(spec.origin), "*", "python", "lib",
-                               "python%d.%d" % sys.version_info[:2], "site-packages")
+        python = f"python{sys.version_info[0]}.{sys.version_info[1]}"
+        pattern = os.path.join(os.path.dirname(spec.origin), "*", "python", "lib", python, "site-packages")
         for folder in sorted(glob.glob(pattern)):
             if folder not in sys.path:
                 sys.path.append(folder)
@@ -109,7 +109,7 @@ def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None)
     out = {}
     for grid in grids:
         if shape is None:
-            (lo, hi) = grid.evalActiveVoxelBoundingBox()
+            _, hi = grid.evalActiveVoxelBoundingBox()
             dims = tuple(int(h) + 1 for h in hi)
         else:
             dims = tuple(shape)

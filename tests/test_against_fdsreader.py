@@ -10,8 +10,8 @@ import warnings
 
 import numpy as np
 import pytest
-
 from conftest import FDS6_CASES, fdsreader_simulation, smv_path
+
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.fds import smoke3d as s3d
 from firesmoke_addon.fds.case import quantity_key

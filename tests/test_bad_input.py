@@ -9,8 +9,8 @@ import tracemalloc
 
 import numpy as np
 import pytest
-
 from conftest import smv_path
+
 from firesmoke_addon.fds import FdsFormatError, open_case
 from firesmoke_addon.fds.plot3d import Plot3DFile
 from firesmoke_addon.fds.slices import SliceFile
@@ -207,8 +207,11 @@ def test_smv_binary_garbage(tmp_path):
 
 def test_smv_slice_extents_disagree_with_file(tmp_path, copy_case):
     smv = copy_case("room_fire_small")
-    text = open(smv).read().replace("SLCC     1 # STRUCTURED &     0    80     0    40     0    20 !      3",
+    with open(smv) as fh:
+        text = fh.read()
+    text = text.replace("SLCC     1 # STRUCTURED &     0    80     0    40     0    20 !      3",
                                     "SLCC     1 # STRUCTURED &     0    80     0    40     0    19 !      3")
-    open(smv, "w").write(text)
+    with open(smv, "w") as fh:
+        fh.write(text)
     with pytest.raises(FdsFormatError, match=r"room_fire_small_1_3\.sf.*disagree"):
         open_case(smv)

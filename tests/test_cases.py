@@ -9,8 +9,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import ALL_CASES, ROOT, smv_path
+
 from firesmoke_addon.fds import FIELDS, open_case
 from firesmoke_addon.fds.summary import summarise
 
@@ -159,6 +159,6 @@ def test_info_json_command():
 def test_info_text_and_clear_error_for_missing_case(tmp_path):
     bad = tmp_path / "nothing.smv"
     run = subprocess.run([sys.executable, "-m", "firesmoke_addon.fds", "info", str(bad)],
-                         capture_output=True, text=True, cwd=ROOT)
+                         capture_output=True, text=True, cwd=ROOT, check=False)
     assert run.returncode == 2 and "nothing.smv" in run.stderr and "cannot read" in run.stderr
     assert not os.path.exists(bad)

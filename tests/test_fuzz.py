@@ -13,10 +13,10 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from conftest import smv_path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import smv_path
 from firesmoke_addon.fds import FdsFormatError, open_case
 from firesmoke_addon.fds.plot3d import Plot3DFile
 from firesmoke_addon.fds.slices import SliceFile

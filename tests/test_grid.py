@@ -7,8 +7,8 @@ import copy
 
 import numpy as np
 import pytest
-
 from conftest import smv_path
+
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.fds.case import FdsCase
 from firesmoke_addon.fds.grid import AxisRemap, overlap_matrix, regular_grid_over

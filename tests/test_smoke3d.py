@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import smv_path
+
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.fds import smoke3d as s3d
 from firesmoke_addon.fds.errors import FdsFormatError
@@ -100,8 +100,8 @@ def test_version_1_smoke3d_is_refused_clearly(copy_case):
 
     smv = copy_case("tiny_burner")
     path = os.path.join(os.path.dirname(smv), "tiny_burner_1_1.s3d")
-    data = bytearray(open(path, "rb").read())
-    data[8:12] = (1).to_bytes(4, "little")  # header: 1, version, ...
-    open(path, "wb").write(data)
+    with open(path, "r+b") as fh:
+        fh.seek(8)  # header record: marker, 1, version, ...
+        fh.write((1).to_bytes(4, "little"))
     with pytest.raises(FdsFormatError, match="version 1"):
         s3d.Smoke3DFile(path)

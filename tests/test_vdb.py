@@ -9,8 +9,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, smv_path
+
 from firesmoke_addon.fds import open_case
 
 vdb_module = pytest.importorskip("firesmoke_addon.vdb")
@@ -56,12 +56,13 @@ def test_grids_carry_units(tmp_path):
 def test_export_command(tmp_path):
     out = tmp_path / "vdb"
     run = subprocess.run([sys.executable, "-m", "firesmoke_addon.fds", "export", smv_path("tiny_burner"),
-                          "--frames", "2:5", "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
+                          "--frames", "2:5", "--out", str(out)], capture_output=True, text=True, cwd=ROOT, check=False)
     assert run.returncode == 0, run.stderr
     assert sorted(os.listdir(out)) == ["tiny_burner_0002.vdb", "tiny_burner_0003.vdb", "tiny_burner_0004.vdb",
                                        "tiny_burner_summary.json"]
     assert "3/3" in run.stderr  # the progress bar reached the end
-    summary = json.load(open(out / "tiny_burner_summary.json"))
+    with open(out / "tiny_burner_summary.json") as fh:
+        summary = json.load(fh)
     assert [e["file"] for e in summary["exported"]] == ["tiny_burner_0002.vdb", "tiny_burner_0003.vdb",
                                                         "tiny_burner_0004.vdb"]
     times = open_case(smv_path("tiny_burner")).times("soot_density")
@@ -76,6 +77,6 @@ def test_failed_export_keeps_earlier_files(tmp_path, copy_case):
     before = (out / "tiny_burner_0000.vdb").read_bytes()
     os.remove(os.path.join(os.path.dirname(smv), "tiny_burner_1_2.sf"))
     run = subprocess.run([sys.executable, "-m", "firesmoke_addon.fds", "export", smv, "--frames", "0:1",
-                          "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
+                          "--out", str(out)], capture_output=True, text=True, cwd=ROOT, check=False)
     assert run.returncode == 2 and "tiny_burner_1_2.sf" in run.stderr
     assert (out / "tiny_burner_0000.vdb").read_bytes() == before

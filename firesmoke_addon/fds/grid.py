@@ -103,7 +103,7 @@ def regular_grid_over(node_sets: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
     lo = [min(nodes[a][0] for nodes in node_sets) for a in range(3)]
     hi = [max(nodes[a][-1] for nodes in node_sets) for a in range(3)]
     finest = [min(float(np.min(np.diff(nodes[a]))) for nodes in node_sets) for a in range(3)]
-    shape = [max(1, int(round((hi[a] - lo[a]) / finest[a]))) for a in range(3)]
+    shape = [max(1, round((hi[a] - lo[a]) / finest[a])) for a in range(3)]
     spacing = [(hi[a] - lo[a]) / shape[a] for a in range(3)]
     return GridSpec(tuple(lo), tuple(spacing), tuple(shape))
 

@@ -42,7 +42,7 @@ def summarise(case: FdsCase, source: str = "auto", peaks: bool = True) -> dict:
             base = "soot_density" if key == "extinction" else "extinction" if key == "soot_density" else "temperature"
             times = case.times(base, source)
             quantities[key] = {"source": "derived", "rule": rule, "times": [round(float(t), 4) for t in times],
-                               "complete_frames": int(len(times)), "truncated": False}
+                               "complete_frames": len(times), "truncated": False}
             warnings.append(f"{key}: not in the case, derived as {rule}")
         else:
             quantities[key] = {"source": None, "times": [], "complete_frames": 0, "truncated": False}
@@ -100,7 +100,7 @@ def format_text(summary: dict) -> str:
         span = f"{len(times)} frames, t = {times[0]:g}..{times[-1]:g} s" if times else "no frames"
         cut = "  (file cut: FDS still writing?)" if q["truncated"] else ""
         src = q["source"] if q["source"] != "derived" else f"derived: {q['rule']}"
-        lines.append(f"    {key:13s} {str(src):10s} {span}{cut}")
+        lines.append(f"    {key:13s} {src!s:10s} {span}{cut}")
     if "peaks" in summary:
         lines.append("  peaks over gas cells, all frames:")
         for name, v in summary["peaks"].items():
