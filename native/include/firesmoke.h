@@ -1,0 +1,132 @@
+/* firesmoke native core: a volumetric ray marcher for FDS fire and smoke.
+ *
+ * Plain data in, plain data out: dense float32 grids in C order indexed [i][j][k]
+ * (x slowest, z fastest), values at cell centres, on a regular grid given by its
+ * minimum corner and per-axis spacing (metres). No Python, no Blender here; the
+ * CPython binding (fs_module.c) validates every input before it reaches this API.
+ *
+ * Integrators (docs/theory.md):
+ *   FS_MODE_THESIS     ray marching with fixed steps, fire voxels as point lights:
+ *                      single scattering (Shin 2013, Eq. 3.5), multiple scattering
+ *                      (Eq. 3.6) with HG directions (Eqs. 3.14-3.19), light selection
+ *                      and placement (Section 3.3).
+ *   FS_MODE_REFERENCE  unbiased solution of the radiative transfer equation for the
+ *                      same medium and volumetric emission: exact free-flight sampling
+ *                      through the piecewise-constant grid, analytic emission along
+ *                      every path segment, scattering to any depth.
+ */
+#ifndef FIRESMOKE_H
+#define FIRESMOKE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+enum { FS_MODE_THESIS = 0, FS_MODE_REFERENCE = 1 };
+enum { FS_SELECT_MONTE_CARLO = 0, FS_SELECT_INDEX_GRID = 1, FS_SELECT_ALL = 2 };
+enum { FS_PLACE_POINT = 0, FS_PLACE_SPHERE = 1, FS_PLACE_VOXEL = 2 };
+enum { FS_FALLOFF_INVERSE_SQUARE = 0, FS_FALLOFF_THESIS = 1 };
+enum { FS_COMBINE_UNBIASED = 0, FS_COMBINE_THESIS = 1 };
+enum { FS_LAMP_POINT = 0, FS_LAMP_SPOT = 1, FS_LAMP_SUN = 2 };
+
+/* Output layers, each width*height*4 floats (RGBA, or value in all of RGB). */
+enum {
+    FS_LAYER_COMBINED = 0,       /* linear RGB radiance, alpha = 1 - mean transmittance */
+    FS_LAYER_TRANSMITTANCE = 1,  /* transmittance of the camera ray to the far side */
+    FS_LAYER_EMISSION = 2,       /* emission seen directly along the camera ray */
+    FS_LAYER_SINGLE = 3,         /* single-scattered light */
+    FS_LAYER_MULTIPLE = 4,       /* light scattered more than once */
+    FS_LAYER_COUNT = 5
+};
+
+typedef struct FsLamp {
+    int type;                 /* FS_LAMP_* */
+    float position[3];        /* m (point, spot) */
+    float direction[3];       /* unit, the way the light travels (spot axis, sun) */
+    float rgb[3];             /* point/spot: intensity W/sr; sun: irradiance W/m2 */
+    float cos_outer, cos_inner; /* spot cone */
+} FsLamp;
+
+typedef struct FsSettings {
+    int mode;
+    float step_m;             /* ray-marching step (thesis mode) */
+    int emission;             /* add the emission term j along camera rays */
+    int single_scattering;    /* in-scattering from fire lights and lamps */
+    int light_selection;      /* FS_SELECT_* */
+    int lights_per_step;      /* Monte-Carlo lights sampled per step */
+    float light_scale;        /* multiplier on fire-light contributions (thesis normalisation) */
+    int placement;            /* FS_PLACE_* */
+    int falloff;              /* FS_FALLOFF_* */
+    int ms_directions;        /* multiple scattering directions per point, 0 = single only */
+    int ms_depth;             /* scattering depth limit (thesis: 2) */
+    float g;                  /* Henyey-Greenstein asymmetry of the medium */
+    float direction_g;        /* HG parameter of the sampled directions (thesis Eq. 3.14) */
+    int gradient_rotation;    /* Section 3.4 method 1 */
+    int gradient_adaptive;    /* Section 3.4 method 2: one more direction per adaptive_kw_m3 */
+    float adaptive_kw_m3;
+    int adaptive_max;
+    int combine;              /* FS_COMBINE_* (Eq. 3.20 or unbiased phase/pdf weights) */
+    int max_depth;            /* reference mode path depth */
+    float background[3];      /* radiance of the environment (W/(m2 sr)) */
+    uint32_t seed;
+    int threads;
+} FsSettings;
+
+typedef struct FsCamera {
+    float position[3];
+    float forward[3], up[3];  /* orthonormalised by the core */
+    float fov_y;              /* vertical field of view, radians */
+    int width, height;
+} FsCamera;
+
+typedef struct FsSceneDesc {
+    int nx, ny, nz;
+    float min_corner[3], spacing[3];
+    const float *sigma_t;     /* extinction, 1/m */
+    const float *sigma_s;     /* scattering, 1/m (negative values clamped to 0, counted) */
+    const float *emission;    /* j, W/(m3 sr), RGB interleaved: nx*ny*nz*3, or NULL */
+    const float *solid;       /* >= 0.5 opaque, or NULL */
+    const float *gradient;    /* HRRPUV gradient (kW/m3 per voxel), xyz interleaved, or NULL */
+    const int32_t *light_index; /* per-voxel light for FS_SELECT_INDEX_GRID (-1 none), or NULL */
+    const float *lights;      /* n_lights * 7: x y z (m), r g b intensity (W/sr), voxel radius (m) */
+    int n_lights;
+    const float *placement;   /* n_placement * 3 offsets in voxel units [-0.5, 0.5], or NULL */
+    int n_placement;
+    const FsLamp *lamps;
+    int n_lamps;
+} FsSceneDesc;
+
+typedef struct FsRenderer FsRenderer;
+
+typedef struct FsStats {
+    uint64_t samples;              /* camera samples per pixel so far */
+    uint64_t negative_sigma_s;     /* voxels whose scattering coefficient was clamped */
+    uint64_t empty_bricks;         /* majorant bricks with nothing in them */
+    uint64_t total_bricks;
+} FsStats;
+
+/* Returns NULL and writes a message into err (err_len bytes) on failure. The scene's
+ * arrays are copied: the caller may free them afterwards. */
+FsRenderer *fs_renderer_create(const FsSceneDesc *scene, const FsCamera *camera,
+                               const FsSettings *settings, char *err, size_t err_len);
+void fs_renderer_destroy(FsRenderer *r);
+/* Adds `samples` camera samples to every pixel. Thread-safe to call from any one thread. */
+int fs_renderer_pass(FsRenderer *r, int samples);
+/* Copies the mean of a layer so far into out (width*height*4 floats, rows top to bottom). */
+void fs_renderer_read(const FsRenderer *r, int layer, float *out);
+FsStats fs_renderer_stats(const FsRenderer *r);
+void fs_settings_default(FsSettings *s);
+
+/* Samplers, exposed for their statistical tests. */
+void fs_sample_hg(float g, float u, float v, float out[3]);
+float fs_hg_pdf(float g, float cos_theta);
+uint32_t fs_sobol2(uint32_t index);          /* second Sobol dimension, unscrambled */
+uint32_t fs_van_der_corput(uint32_t index);  /* first Sobol dimension (bit reversal) */
+
+#ifdef __cplusplus
+}
+#endif
+#endif

@@ -1,0 +1,528 @@
+/* CPython binding of the firesmoke core, on the stable ABI (limited API 3.11): one
+ * abi3 build serves Python 3.11 (Blender 4.2-5.0) and 3.13 (Blender 5.1+).
+ *
+ * The only file that includes Python.h. Every input is checked here before the core
+ * sees it: buffer format (float32 / int32), dimensions, C contiguity, finiteness,
+ * settings ranges and sizes that fit in memory. A bad input is a Python exception
+ * (TypeError, ValueError, MemoryError), never a crash of the host (Blender).
+ * render_pass releases the GIL and returns after each pass, so the caller can show
+ * progress and cancel between passes.
+ */
+#ifndef Py_LIMITED_API
+#define Py_LIMITED_API 0x030B0000
+#endif
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "firesmoke.h"
+
+#define MAX_VOXELS ((Py_ssize_t)1 << 31)
+#define MAX_LIGHTS 50000000
+#define MAX_PIXELS ((Py_ssize_t)1 << 26) /* 8192 x 8192 */
+
+typedef struct {
+    FsRenderer *renderer;
+    int width, height;
+    int busy;
+} Handle;
+
+static const char *CAPSULE = "firesmoke_native.Renderer";
+
+/* ------------------------------------------------------------------ buffers */
+typedef struct {
+    Py_buffer view;
+    int held;
+} Buf;
+
+static void buf_release(Buf *b) {
+    if (b->held) PyBuffer_Release(&b->view);
+    b->held = 0;
+}
+
+static int is_format(const char *fmt, char code) {
+    if (!fmt) return code == 'B';
+    if (fmt[0] == '<' || fmt[0] == '=' || fmt[0] == '@') fmt++;
+    return fmt[0] == code && fmt[1] == '\0';
+}
+
+/* Gets a C-contiguous buffer of float32 ('f') or int32 ('i') with `ndim` dimensions;
+ * shape entries < 0 are free, others must match. Checks finiteness of float data. */
+static int get_array(PyObject *obj, const char *name, char code, int ndim, const Py_ssize_t *shape, Buf *out,
+                     int writable) {
+    out->held = 0;
+    if (obj == NULL || obj == Py_None) return 0;
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, &out->view, flags) != 0) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous %s array%s", name,
+                     code == 'f' ? "float32" : "int32", writable ? " (writable)" : "");
+        return -1;
+    }
+    out->held = 1;
+    Py_buffer *v = &out->view;
+    int ok_format = (code == 'f' && is_format(v->format, 'f')) ||
+                    (code == 'i' && (is_format(v->format, 'i') || is_format(v->format, 'l')) && v->itemsize == 4);
+    if (!ok_format || v->itemsize != 4) {
+        PyErr_Format(PyExc_TypeError, "%s must have dtype %s, got format '%s'", name,
+                     code == 'f' ? "float32" : "int32", v->format ? v->format : "B");
+        buf_release(out);
+        return -1;
+    }
+    if (v->ndim != ndim) {
+        PyErr_Format(PyExc_ValueError, "%s must have %d dimensions, got %d", name, ndim, v->ndim);
+        buf_release(out);
+        return -1;
+    }
+    for (int a = 0; a < ndim; ++a) {
+        if (shape && shape[a] >= 0 && v->shape[a] != shape[a]) {
+            PyErr_Format(PyExc_ValueError, "%s has size %zd on axis %d, expected %zd", name, v->shape[a], a,
+                         shape[a]);
+            buf_release(out);
+            return -1;
+        }
+    }
+    if (code == 'f' && !writable) {
+        const float *f = (const float *)v->buf;
+        Py_ssize_t n = v->len / 4;
+        for (Py_ssize_t i = 0; i < n; ++i) {
+            if (!isfinite(f[i])) {
+                PyErr_Format(PyExc_ValueError, "%s holds a non-finite value (NaN or Inf) at flat index %zd", name, i);
+                buf_release(out);
+                return -1;
+            }
+        }
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ dict helpers */
+static int dict_float(PyObject *d, const char *key, float *out, double lo, double hi) {
+    PyObject *v = d ? PyDict_GetItemString(d, key) : NULL;
+    if (!v) return 0;
+    double x = PyFloat_AsDouble(v);
+    if (x == -1.0 && PyErr_Occurred()) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_TypeError, "setting %s must be a number", key);
+        return -1;
+    }
+    if (!(x >= lo && x <= hi)) {
+        char msg[256];
+        snprintf(msg, sizeof(msg), "setting %s = %g is outside [%g, %g]", key, x, lo, hi);
+        PyErr_SetString(PyExc_ValueError, msg);
+        return -1;
+    }
+    *out = (float)x;
+    return 0;
+}
+
+static int dict_int(PyObject *d, const char *key, int *out, long lo, long hi) {
+    PyObject *v = d ? PyDict_GetItemString(d, key) : NULL;
+    if (!v) return 0;
+    long x = PyLong_AsLong(v);
+    if (x == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_TypeError, "setting %s must be an integer", key);
+        return -1;
+    }
+    if (x < lo || x > hi) {
+        PyErr_Format(PyExc_ValueError, "setting %s = %ld is outside [%ld, %ld]", key, x, lo, hi);
+        return -1;
+    }
+    *out = (int)x;
+    return 0;
+}
+
+static int dict_vec3(PyObject *d, const char *key, float out[3], int required) {
+    PyObject *v = d ? PyDict_GetItemString(d, key) : NULL;
+    if (!v) {
+        if (required) PyErr_Format(PyExc_KeyError, "%s is required", key);
+        return required ? -1 : 0;
+    }
+    PyObject *seq = PySequence_Fast(v, "");
+    if (!seq) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_TypeError, "%s must be a sequence of 3 numbers", key);
+        return -1;
+    }
+    int status = 0;
+    if (PySequence_Size(seq) != 3) {
+        PyErr_Format(PyExc_ValueError, "%s must have 3 numbers", key);
+        status = -1;
+    }
+    for (Py_ssize_t a = 0; status == 0 && a < 3; ++a) {
+        PyObject *item = PySequence_GetItem(seq, a);
+        double x = item ? PyFloat_AsDouble(item) : -1.0;
+        Py_XDECREF(item);
+        if ((x == -1.0 && PyErr_Occurred()) || !isfinite(x)) {
+            PyErr_Clear();
+            PyErr_Format(PyExc_ValueError, "%s must hold 3 finite numbers", key);
+            status = -1;
+        } else {
+            out[a] = (float)x;
+        }
+    }
+    Py_DECREF(seq);
+    return status;
+}
+
+static const char *SETTING_KEYS[] = {
+    "mode", "step_m", "emission", "single_scattering", "light_selection", "lights_per_step", "light_scale",
+    "placement", "falloff", "ms_directions", "ms_depth", "g", "direction_g", "gradient_rotation",
+    "gradient_adaptive", "adaptive_kw_m3", "adaptive_max", "combine", "max_depth", "background", "seed",
+    "threads", NULL};
+
+static int parse_settings(PyObject *d, FsSettings *s) {
+    fs_settings_default(s);
+    if (!d || d == Py_None) return 0;
+    if (!PyDict_Check(d)) {
+        PyErr_SetString(PyExc_TypeError, "settings must be a dict");
+        return -1;
+    }
+    PyObject *key, *value;
+    Py_ssize_t pos = 0;
+    while (PyDict_Next(d, &pos, &key, &value)) {
+        const char *k = PyUnicode_Check(key) ? PyUnicode_AsUTF8AndSize(key, NULL) : NULL;
+        int known = 0;
+        for (int i = 0; k && SETTING_KEYS[i]; ++i) known |= strcmp(k, SETTING_KEYS[i]) == 0;
+        if (!known) {
+            PyErr_Format(PyExc_KeyError, "unknown setting %R", key);
+            return -1;
+        }
+    }
+    int seed = 1;
+    if (dict_int(d, "mode", &s->mode, 0, 1) || dict_float(d, "step_m", &s->step_m, 1e-6, 1e6) ||
+        dict_int(d, "emission", &s->emission, 0, 1) || dict_int(d, "single_scattering", &s->single_scattering, 0, 1) ||
+        dict_int(d, "light_selection", &s->light_selection, 0, 2) ||
+        dict_int(d, "lights_per_step", &s->lights_per_step, 1, 1 << 20) ||
+        dict_float(d, "light_scale", &s->light_scale, 0.0, 1e30) || dict_int(d, "placement", &s->placement, 0, 2) ||
+        dict_int(d, "falloff", &s->falloff, 0, 1) || dict_int(d, "ms_directions", &s->ms_directions, 0, 4096) ||
+        dict_int(d, "ms_depth", &s->ms_depth, 1, 16) || dict_float(d, "g", &s->g, -0.999, 0.999) ||
+        dict_float(d, "direction_g", &s->direction_g, -0.999, 0.999) ||
+        dict_int(d, "gradient_rotation", &s->gradient_rotation, 0, 1) ||
+        dict_int(d, "gradient_adaptive", &s->gradient_adaptive, 0, 1) ||
+        dict_float(d, "adaptive_kw_m3", &s->adaptive_kw_m3, 1e-6, 1e12) ||
+        dict_int(d, "adaptive_max", &s->adaptive_max, 1, 4096) || dict_int(d, "combine", &s->combine, 0, 1) ||
+        dict_int(d, "max_depth", &s->max_depth, 1, 100000) || dict_vec3(d, "background", s->background, 0) ||
+        dict_int(d, "seed", &seed, 0, 0x7fffffff) || dict_int(d, "threads", &s->threads, 0, 1024))
+        return -1;
+    s->seed = (uint32_t)seed;
+    for (int a = 0; a < 3; ++a)
+        if (s->background[a] < 0) {
+            PyErr_SetString(PyExc_ValueError, "background radiance must be >= 0");
+            return -1;
+        }
+    return 0;
+}
+
+static int parse_camera(PyObject *d, FsCamera *c) {
+    if (!d || !PyDict_Check(d)) {
+        PyErr_SetString(PyExc_TypeError, "camera must be a dict with position, forward, up, fov_y, width, height");
+        return -1;
+    }
+    memset(c, 0, sizeof(*c));
+    c->width = c->height = -1;
+    c->fov_y = -1.0f;
+    if (dict_vec3(d, "position", c->position, 1) || dict_vec3(d, "forward", c->forward, 1) ||
+        dict_vec3(d, "up", c->up, 1) || dict_float(d, "fov_y", &c->fov_y, 1e-4, 3.1) ||
+        dict_int(d, "width", &c->width, 1, 16384) || dict_int(d, "height", &c->height, 1, 16384))
+        return -1;
+    if (c->width < 0 || c->height < 0 || c->fov_y < 0) {
+        PyErr_SetString(PyExc_KeyError, "camera needs width, height and fov_y");
+        return -1;
+    }
+    if ((Py_ssize_t)c->width * c->height > MAX_PIXELS) {
+        PyErr_Format(PyExc_MemoryError, "image of %d x %d pixels is larger than %zd pixels", c->width, c->height,
+                     MAX_PIXELS);
+        return -1;
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ module functions */
+static void handle_free(PyObject *capsule) {
+    Handle *h = (Handle *)PyCapsule_GetPointer(capsule, CAPSULE);
+    if (h) {
+        fs_renderer_destroy(h->renderer);
+        PyMem_Free(h);
+    }
+}
+
+static Handle *get_handle(PyObject *obj) {
+    Handle *h = (Handle *)PyCapsule_GetPointer(obj, CAPSULE);
+    if (!h) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "expected a renderer handle from create()");
+    }
+    return h;
+}
+
+static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
+    (void)self;
+    static char *kw[] = {"sigma_t", "sigma_s", "emission", "solid", "gradient", "light_index", "lights",
+                         "placement", "lamps", "min_corner", "spacing", "camera", "settings", NULL};
+    PyObject *o_st, *o_ss = NULL, *o_em = NULL, *o_solid = NULL, *o_grad = NULL, *o_li = NULL, *o_lights = NULL,
+                    *o_place = NULL, *o_lamps = NULL, *o_corner = NULL, *o_spacing = NULL, *o_cam = NULL,
+                    *o_set = NULL;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "O|OOOOOOOOOOOO", kw, &o_st, &o_ss, &o_em, &o_solid, &o_grad,
+                                     &o_li, &o_lights, &o_place, &o_lamps, &o_corner, &o_spacing, &o_cam, &o_set))
+        return NULL;
+    Buf st = {0}, ss = {0}, em = {0}, solid = {0}, grad = {0}, li = {0}, lights = {0}, place = {0}, lamps = {0};
+    FsLamp *lamp_array = NULL;
+    PyObject *result = NULL;
+    FsSettings settings;
+    FsCamera camera;
+    FsSceneDesc scene;
+    memset(&scene, 0, sizeof(scene));
+    if (!o_st || o_st == Py_None) {
+        PyErr_SetString(PyExc_TypeError, "sigma_t is required");
+        goto done;
+    }
+    if (get_array(o_st, "sigma_t", 'f', 3, NULL, &st, 0)) goto done;
+    Py_ssize_t shape[4] = {st.view.shape[0], st.view.shape[1], st.view.shape[2], 3};
+    if (shape[0] < 1 || shape[1] < 1 || shape[2] < 1 || shape[0] * shape[1] > MAX_VOXELS / shape[2]) {
+        PyErr_Format(PyExc_ValueError, "sigma_t shape (%zd, %zd, %zd) must be >= 1 and hold at most 2^31 voxels",
+                     shape[0], shape[1], shape[2]);
+        goto done;
+    }
+    if (get_array(o_ss, "sigma_s", 'f', 3, shape, &ss, 0) || get_array(o_em, "emission", 'f', 4, shape, &em, 0) ||
+        get_array(o_solid, "solid", 'f', 3, shape, &solid, 0) ||
+        get_array(o_grad, "gradient", 'f', 4, shape, &grad, 0) ||
+        get_array(o_li, "light_index", 'i', 3, shape, &li, 0))
+        goto done;
+    Py_ssize_t light_shape[2] = {-1, 7}, place_shape[2] = {-1, 3}, lamp_shape[2] = {-1, 12};
+    if (get_array(o_lights, "lights", 'f', 2, light_shape, &lights, 0) ||
+        get_array(o_place, "placement", 'f', 2, place_shape, &place, 0) ||
+        get_array(o_lamps, "lamps", 'f', 2, lamp_shape, &lamps, 0))
+        goto done;
+    if (parse_settings(o_set, &settings) || parse_camera(o_cam, &camera)) goto done;
+    PyObject *geometry = PyDict_New();
+    if (!geometry) goto done;
+    if (o_corner) PyDict_SetItemString(geometry, "min_corner", o_corner);
+    if (o_spacing) PyDict_SetItemString(geometry, "spacing", o_spacing);
+    float one[3] = {1, 1, 1};
+    memcpy(scene.spacing, one, sizeof(one));
+    int bad = dict_vec3(geometry, "min_corner", scene.min_corner, 0) || dict_vec3(geometry, "spacing", scene.spacing, 0);
+    Py_DECREF(geometry);
+    if (bad) goto done;
+    for (int a = 0; a < 3; ++a)
+        if (!(scene.spacing[a] > 0)) {
+            PyErr_SetString(PyExc_ValueError, "spacing must be > 0 on every axis");
+            goto done;
+        }
+    Py_ssize_t n_lights = lights.held ? lights.view.shape[0] : 0;
+    if (n_lights > MAX_LIGHTS) {
+        PyErr_Format(PyExc_ValueError, "%zd lights is more than %d", n_lights, MAX_LIGHTS);
+        goto done;
+    }
+    if (li.held) {
+        const int32_t *idx = (const int32_t *)li.view.buf;
+        for (Py_ssize_t i = 0; i < li.view.len / 4; ++i)
+            if (idx[i] < -1 || idx[i] >= n_lights) {
+                PyErr_Format(PyExc_ValueError, "light_index[%zd] = %d is not -1 or a light number below %zd", i,
+                             (int)idx[i], n_lights);
+                goto done;
+            }
+    }
+    if (lights.held) {
+        const float *L = (const float *)lights.view.buf;
+        for (Py_ssize_t i = 0; i < n_lights; ++i)
+            if (L[7 * i + 3] < 0 || L[7 * i + 4] < 0 || L[7 * i + 5] < 0 || L[7 * i + 6] < 0) {
+                PyErr_Format(PyExc_ValueError, "light %zd has a negative intensity or radius", i);
+                goto done;
+            }
+    }
+    Py_ssize_t n_lamps = lamps.held ? lamps.view.shape[0] : 0;
+    if (n_lamps > 0) {
+        lamp_array = (FsLamp *)PyMem_Calloc((size_t)n_lamps, sizeof(FsLamp));
+        if (!lamp_array) { PyErr_NoMemory(); goto done; }
+        const float *L = (const float *)lamps.view.buf;
+        for (Py_ssize_t i = 0; i < n_lamps; ++i) {
+            const float *row = L + 12 * i;
+            int type = (int)row[0];
+            if (row[0] != (float)type || type < 0 || type > 2) {
+                char msg[160];
+                snprintf(msg, sizeof(msg), "lamp %d type %g is not 0 (point), 1 (spot) or 2 (sun)", (int)i, row[0]);
+                PyErr_SetString(PyExc_ValueError, msg);
+                goto done;
+            }
+            FsLamp *lp = &lamp_array[i];
+            lp->type = type;
+            for (int a = 0; a < 3; ++a) {
+                lp->position[a] = row[1 + a];
+                lp->direction[a] = row[4 + a];
+                lp->rgb[a] = row[7 + a];
+                if (row[7 + a] < 0) {
+                    PyErr_Format(PyExc_ValueError, "lamp %zd has a negative colour", i);
+                    goto done;
+                }
+            }
+            lp->cos_outer = row[10];
+            lp->cos_inner = row[11];
+            double dl = (double)row[4] * row[4] + (double)row[5] * row[5] + (double)row[6] * row[6];
+            if (type != FS_LAMP_POINT && dl < 1e-12) {
+                PyErr_Format(PyExc_ValueError, "lamp %zd (spot or sun) needs a direction", i);
+                goto done;
+            }
+        }
+    }
+    scene.nx = (int)shape[0];
+    scene.ny = (int)shape[1];
+    scene.nz = (int)shape[2];
+    scene.sigma_t = (const float *)st.view.buf;
+    scene.sigma_s = ss.held ? (const float *)ss.view.buf : NULL;
+    scene.emission = em.held ? (const float *)em.view.buf : NULL;
+    scene.solid = solid.held ? (const float *)solid.view.buf : NULL;
+    scene.gradient = grad.held ? (const float *)grad.view.buf : NULL;
+    scene.light_index = li.held ? (const int32_t *)li.view.buf : NULL;
+    scene.lights = lights.held ? (const float *)lights.view.buf : NULL;
+    scene.n_lights = (int)n_lights;
+    scene.placement = place.held ? (const float *)place.view.buf : NULL;
+    scene.n_placement = place.held ? (int)place.view.shape[0] : 0;
+    scene.lamps = lamp_array;
+    scene.n_lamps = (int)n_lamps;
+    char err[256] = {0};
+    FsRenderer *r;
+    Py_BEGIN_ALLOW_THREADS
+    r = fs_renderer_create(&scene, &camera, &settings, err, sizeof(err));
+    Py_END_ALLOW_THREADS
+    if (!r) {
+        if (strstr(err, "out of memory")) PyErr_Format(PyExc_MemoryError, "%s", err);
+        else PyErr_Format(PyExc_ValueError, "%s", err);
+        goto done;
+    }
+    Handle *h = (Handle *)PyMem_Calloc(1, sizeof(Handle));
+    if (!h) {
+        fs_renderer_destroy(r);
+        PyErr_NoMemory();
+        goto done;
+    }
+    h->renderer = r;
+    h->width = camera.width;
+    h->height = camera.height;
+    result = PyCapsule_New(h, CAPSULE, handle_free);
+    if (!result) {
+        fs_renderer_destroy(r);
+        PyMem_Free(h);
+    }
+done:
+    buf_release(&st); buf_release(&ss); buf_release(&em); buf_release(&solid); buf_release(&grad);
+    buf_release(&li); buf_release(&lights); buf_release(&place); buf_release(&lamps);
+    PyMem_Free(lamp_array);
+    return result;
+}
+
+static PyObject *py_render_pass(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *cap;
+    int samples;
+    if (!PyArg_ParseTuple(args, "Oi", &cap, &samples)) return NULL;
+    Handle *h = get_handle(cap);
+    if (!h) return NULL;
+    if (samples < 1 || samples > 1 << 20) {
+        PyErr_Format(PyExc_ValueError, "samples per pass %d must be in 1..%d", samples, 1 << 20);
+        return NULL;
+    }
+    if (h->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "this renderer is already rendering a pass in another thread");
+        return NULL;
+    }
+    h->busy = 1;
+    Py_BEGIN_ALLOW_THREADS
+    fs_renderer_pass(h->renderer, samples);
+    Py_END_ALLOW_THREADS
+    h->busy = 0;
+    return PyLong_FromUnsignedLongLong(fs_renderer_stats(h->renderer).samples);
+}
+
+static PyObject *py_read(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *cap, *out;
+    int layer;
+    if (!PyArg_ParseTuple(args, "OiO", &cap, &layer, &out)) return NULL;
+    Handle *h = get_handle(cap);
+    if (!h) return NULL;
+    if (layer < 0 || layer >= FS_LAYER_COUNT) {
+        PyErr_Format(PyExc_ValueError, "layer %d outside 0..%d", layer, FS_LAYER_COUNT - 1);
+        return NULL;
+    }
+    Py_ssize_t shape[3] = {h->height, h->width, 4};
+    Buf b;
+    if (get_array(out, "out", 'f', 3, shape, &b, 1)) return NULL;
+    if (h->busy) {
+        buf_release(&b);
+        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
+        return NULL;
+    }
+    fs_renderer_read(h->renderer, layer, (float *)b.view.buf);
+    buf_release(&b);
+    Py_RETURN_NONE;
+}
+
+static PyObject *py_stats(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    Handle *h = get_handle(cap);
+    if (!h) return NULL;
+    FsStats s = fs_renderer_stats(h->renderer);
+    return Py_BuildValue("{s:K,s:K,s:K,s:K}", "samples", (unsigned long long)s.samples, "negative_sigma_s",
+                         (unsigned long long)s.negative_sigma_s, "empty_bricks", (unsigned long long)s.empty_bricks,
+                         "total_bricks", (unsigned long long)s.total_bricks);
+}
+
+static PyObject *py_sample_hg(PyObject *self, PyObject *args) {
+    (void)self;
+    float g, u, v, out[3];
+    if (!PyArg_ParseTuple(args, "fff", &g, &u, &v)) return NULL;
+    if (!(g > -1.0f && g < 1.0f) || !(u >= 0 && u <= 1) || !(v >= 0 && v <= 1)) {
+        PyErr_SetString(PyExc_ValueError, "need -1 < g < 1 and u, v in [0, 1]");
+        return NULL;
+    }
+    fs_sample_hg(g, u, v, out);
+    return Py_BuildValue("(fff)", out[0], out[1], out[2]);
+}
+
+static PyObject *py_hg_pdf(PyObject *self, PyObject *args) {
+    (void)self;
+    float g, mu;
+    if (!PyArg_ParseTuple(args, "ff", &g, &mu)) return NULL;
+    return PyFloat_FromDouble(fs_hg_pdf(g, mu));
+}
+
+static PyObject *py_sequence(PyObject *self, PyObject *args) {
+    (void)self;
+    const char *name;
+    unsigned int index;
+    if (!PyArg_ParseTuple(args, "sI", &name, &index)) return NULL;
+    if (strcmp(name, "sobol2") == 0) return PyLong_FromUnsignedLong(fs_sobol2(index));
+    if (strcmp(name, "van_der_corput") == 0) return PyLong_FromUnsignedLong(fs_van_der_corput(index));
+    PyErr_Format(PyExc_ValueError, "unknown sequence %s", name);
+    return NULL;
+}
+
+static PyMethodDef METHODS[] = {
+    {"create", (PyCFunction)(void (*)(void))py_create, METH_VARARGS | METH_KEYWORDS,
+     "create(sigma_t, sigma_s=None, emission=None, solid=None, gradient=None, light_index=None, lights=None, "
+     "placement=None, lamps=None, min_corner=(0,0,0), spacing=(1,1,1), camera={...}, settings={...}) -> handle"},
+    {"render_pass", py_render_pass, METH_VARARGS, "render_pass(handle, samples) -> samples per pixel so far"},
+    {"read", py_read, METH_VARARGS, "read(handle, layer, out) copies a layer's mean into out (H, W, 4) float32"},
+    {"stats", py_stats, METH_VARARGS, "stats(handle) -> dict"},
+    {"sample_hg", py_sample_hg, METH_VARARGS, "sample_hg(g, u, v) -> direction about +z (Eqs. 3.14-3.18)"},
+    {"hg_pdf", py_hg_pdf, METH_VARARGS, "hg_pdf(g, cos_theta) -> pdf per steradian (Eq. 3.19 / 2 pi)"},
+    {"sequence", py_sequence, METH_VARARGS, "sequence(name, index) -> uint32 ('sobol2' or 'van_der_corput')"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef MODULE = {PyModuleDef_HEAD_INIT, "_core", "firesmoke native core", -1, METHODS,
+                                    NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__core(void) {
+    PyObject *m = PyModule_Create(&MODULE);
+    if (!m) return NULL;
+    PyModule_AddIntConstant(m, "LAYER_COUNT", FS_LAYER_COUNT);
+    return m;
+}

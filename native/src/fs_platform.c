@@ -1,0 +1,98 @@
+/* Threads behind fs_parallel_for: pthreads on POSIX, Win32 threads on Windows. */
+#include "fs_platform.h"
+
+#include <stdlib.h>
+
+#ifdef _WIN32
+#include <windows.h>
+typedef HANDLE FsThread;
+#else
+#include <pthread.h>
+#include <unistd.h>
+typedef pthread_t FsThread;
+#endif
+
+typedef struct {
+    FsWorkFn fn;
+    void *context;
+    int n_items;
+    volatile long next;
+} FsQueue;
+
+typedef struct {
+    FsQueue *queue;
+    int thread;
+} FsWorker;
+
+static long fs_fetch_add(volatile long *value) {
+#ifdef _WIN32
+    return InterlockedIncrement((volatile LONG *)value) - 1;
+#else
+    return __atomic_fetch_add(value, 1, __ATOMIC_RELAXED);
+#endif
+}
+
+static void fs_work(FsWorker *w) {
+    for (;;) {
+        long item = fs_fetch_add(&w->queue->next);
+        if (item >= w->queue->n_items) break;
+        w->queue->fn(w->queue->context, (int)item, w->thread);
+    }
+}
+
+#ifdef _WIN32
+static DWORD WINAPI fs_thread_main(LPVOID arg) { fs_work((FsWorker *)arg); return 0; }
+#else
+static void *fs_thread_main(void *arg) { fs_work((FsWorker *)arg); return NULL; }
+#endif
+
+int fs_cpu_count(void) {
+#ifdef _WIN32
+    SYSTEM_INFO info;
+    GetSystemInfo(&info);
+    return (int)info.dwNumberOfProcessors;
+#else
+    long n = sysconf(_SC_NPROCESSORS_ONLN);
+    return n > 0 ? (int)n : 1;
+#endif
+}
+
+int fs_parallel_for(int n_items, int n_threads, FsWorkFn fn, void *context) {
+    FsQueue queue = {fn, context, n_items, 0};
+    if (n_threads < 1) n_threads = 1;
+    if (n_threads > n_items) n_threads = n_items > 0 ? n_items : 1;
+    FsWorker *workers = (FsWorker *)calloc((size_t)n_threads, sizeof(FsWorker));
+    FsThread *threads = (FsThread *)calloc((size_t)n_threads, sizeof(FsThread));
+    int started = 0, status = 0;
+    if (!workers || !threads) {
+        FsWorker self = {&queue, 0};
+        fs_work(&self);
+        free(workers);
+        free(threads);
+        return -1;
+    }
+    for (int t = 0; t < n_threads; ++t) workers[t] = (FsWorker){&queue, t};
+    /* Thread 0 is the caller; the others are started here. */
+    for (int t = 1; t < n_threads; ++t) {
+#ifdef _WIN32
+        threads[t] = CreateThread(NULL, 0, fs_thread_main, &workers[t], 0, NULL);
+        if (!threads[t]) break;
+#else
+        if (pthread_create(&threads[t], NULL, fs_thread_main, &workers[t]) != 0) break;
+#endif
+        started = t;
+    }
+    fs_work(&workers[0]);
+    for (int t = 1; t <= started; ++t) {
+#ifdef _WIN32
+        WaitForSingleObject(threads[t], INFINITE);
+        CloseHandle(threads[t]);
+#else
+        pthread_join(threads[t], NULL);
+#endif
+    }
+    if (started < n_threads - 1 && n_threads > 1) status = started == 0 ? -1 : 0;
+    free(workers);
+    free(threads);
+    return status;
+}

@@ -1,0 +1,734 @@
+/* The integrators of firesmoke (docs/theory.md has the equations this file cites).
+ *
+ * One physical model: the radiative transfer equation in a grey medium with extinction
+ * sigma_t, scattering sigma_s (albedo sigma_s/sigma_t), a Henyey-Greenstein phase
+ * function with asymmetry g, and an emission source j (W/(m3 sr), RGB) per voxel.
+ *
+ *   dL/ds = -sigma_t L + sigma_s \int p(w.w') L(w') dw' + j
+ *
+ * Two ways of solving it:
+ * - FS_MODE_THESIS (Shin 2013): fixed-step ray marching. Each lit voxel is a point light
+ *   of intensity j V (W/sr); single scattering sums light from them (Eq. 3.5) with the
+ *   shadow transmittance of Algorithm 5; multiple scattering shoots N directions per
+ *   step (Eq. 3.6) up to a depth limit. Each approximation is marked BIASED below.
+ * - FS_MODE_REFERENCE: an unbiased estimator of the same equation. Free-flight distances
+ *   are sampled exactly through the piecewise-constant grid (the optical depth is summed
+ *   voxel by voxel, so no majorant and no null collisions are needed), emission is
+ *   integrated analytically along every path segment, scattering continues to any depth
+ *   (Russian roulette after a few bounces), lamps by next-event estimation.
+ *
+ * Grids are C-order [i][j][k] (x slowest), values at cell centres, piecewise constant
+ * within a cell. Empty-space skipping: 8^3-voxel bricks that hold nothing (no
+ * extinction, no emission, no solid) are stepped over in one jump by the marcher.
+ */
+#include <float.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "firesmoke.h"
+#include "fs_platform.h"
+#include "fs_sample.h"
+
+#define FS_BRICK 8
+#define FS_T_MIN 1e-7 /* BIASED: camera rays stop once transmittance is below this */
+
+struct FsRenderer {
+    FsSettings s;
+    FsCamera cam;
+    int n[3];
+    size_t n_voxels;
+    double lo[3], d[3], hi[3];
+    float *sigma_t, *sigma_s, *emission, *gradient;
+    uint8_t *solid;
+    int32_t *light_index;
+    float *lights;
+    int n_lights;
+    float *placement;
+    int n_placement;
+    FsLamp *lamps;
+    int n_lamps;
+    int nb[3];
+    uint8_t *brick_active;
+    double right[3], up[3], fwd[3], tan_half;
+    double *accum[FS_LAYER_COUNT];
+    uint64_t samples;
+    FsStats stats;
+};
+
+typedef struct {
+    FsRng rng;
+    uint32_t light_counter; /* van der Corput index for light selection (Section 3.3.3) */
+    uint32_t place_counter; /* van der Corput index for voxel placement (Section 3.3.3) */
+    float light_rotation;   /* Cranley-Patterson rotation of that sequence, per sample */
+} FsSampler;
+
+/* ---------------------------------------------------------------- vector helpers */
+static inline double dot3(const double a[3], const double b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+static inline void normalize3(double a[3]) {
+    double l = sqrt(dot3(a, a));
+    if (l > 0) { a[0] /= l; a[1] /= l; a[2] /= l; }
+}
+static inline void cross3(const double a[3], const double b[3], double out[3]) {
+    out[0] = a[1] * b[2] - a[2] * b[1];
+    out[1] = a[2] * b[0] - a[0] * b[2];
+    out[2] = a[0] * b[1] - a[1] * b[0];
+}
+static inline float frac1(float x) { return x - floorf(x); }
+
+/* Orthonormal basis with b3 = pivot (Section 3.4: basis1 = p x a, basis2 = basis1 x p). */
+static void basis_from(const double p[3], double b1[3], double b2[3]) {
+    double a[3] = {1, 0, 0};
+    if (fabs(p[0]) > 0.9) { a[0] = 0; a[1] = 1; }
+    cross3(p, a, b1);
+    normalize3(b1);
+    cross3(b1, p, b2);
+}
+
+static void to_world(const float local[3], const double pivot[3], double out[3]) {
+    double b1[3], b2[3];
+    basis_from(pivot, b1, b2);
+    for (int a = 0; a < 3; ++a) out[a] = local[0] * b1[a] + local[1] * b2[a] + local[2] * pivot[a];
+    normalize3(out);
+}
+
+static inline double hg_phase(double g, double cos_theta) { return fs_hg_pdf((float)g, (float)cos_theta); }
+
+/* ---------------------------------------------------------------- grid access */
+static inline size_t vindex(const FsRenderer *r, int i, int j, int k) {
+    return ((size_t)i * (size_t)r->n[1] + (size_t)j) * (size_t)r->n[2] + (size_t)k;
+}
+
+/* Voxel containing p, clamped to the grid (callers stay inside the box). */
+static inline size_t voxel_at(const FsRenderer *r, const double p[3], int ijk[3]) {
+    for (int a = 0; a < 3; ++a) {
+        int c = (int)floor((p[a] - r->lo[a]) / r->d[a]);
+        if (c < 0) c = 0;
+        if (c >= r->n[a]) c = r->n[a] - 1;
+        ijk[a] = c;
+    }
+    return vindex(r, ijk[0], ijk[1], ijk[2]);
+}
+
+/* Ray against an axis-aligned box; safe for direction components of 0 and -0.0. */
+static int box_hit(const double lo[3], const double hi[3], const double o[3], const double dir[3], double *t0,
+                   double *t1) {
+    double a = 0.0, b = DBL_MAX;
+    for (int k = 0; k < 3; ++k) {
+        if (dir[k] == 0.0) {
+            if (o[k] < lo[k] || o[k] > hi[k]) return 0;
+            continue;
+        }
+        double inv = 1.0 / dir[k];
+        double ta = (lo[k] - o[k]) * inv, tb = (hi[k] - o[k]) * inv;
+        if (ta > tb) { double t = ta; ta = tb; tb = t; }
+        if (ta > a) a = ta;
+        if (tb < b) b = tb;
+        if (a > b) return 0;
+    }
+    *t0 = a;
+    *t1 = b;
+    return 1;
+}
+
+/* 3D-DDA over the voxels a ray crosses between t0 and t1 (Amanatides & Woo). */
+typedef struct {
+    int ijk[3], step[3];
+    double tnext[3], tdelta[3];
+    double t, tend;
+} FsDda;
+
+static void dda_begin(const FsRenderer *r, const double o[3], const double dir[3], double t0, double t1, FsDda *w) {
+    double tmid = t0 + 1e-9 * (t1 - t0); /* guard: start just inside, off the cell boundary */
+    double p[3] = {o[0] + tmid * dir[0], o[1] + tmid * dir[1], o[2] + tmid * dir[2]};
+    voxel_at(r, p, w->ijk);
+    for (int a = 0; a < 3; ++a) {
+        if (dir[a] > 0) {
+            w->step[a] = 1;
+            w->tdelta[a] = r->d[a] / dir[a];
+            w->tnext[a] = (r->lo[a] + (w->ijk[a] + 1) * r->d[a] - o[a]) / dir[a];
+        } else if (dir[a] < 0) {
+            w->step[a] = -1;
+            w->tdelta[a] = -r->d[a] / dir[a];
+            w->tnext[a] = (r->lo[a] + w->ijk[a] * r->d[a] - o[a]) / dir[a];
+        } else {
+            w->step[a] = 0;
+            w->tdelta[a] = DBL_MAX;
+            w->tnext[a] = DBL_MAX;
+        }
+    }
+    w->t = t0;
+    w->tend = t1;
+}
+
+/* Next segment [*ta, *tb] in voxel *v; 0 when the ray has left [t0, t1] or the grid. */
+static int dda_next(const FsRenderer *r, FsDda *w, size_t *v, double *ta, double *tb) {
+    if (w->t >= w->tend) return 0;
+    for (int a = 0; a < 3; ++a)
+        if (w->ijk[a] < 0 || w->ijk[a] >= r->n[a]) return 0;
+    int axis = w->tnext[0] < w->tnext[1] ? (w->tnext[0] < w->tnext[2] ? 0 : 2) : (w->tnext[1] < w->tnext[2] ? 1 : 2);
+    double exit = w->tnext[axis] < w->tend ? w->tnext[axis] : w->tend;
+    if (exit < w->t) exit = w->t; /* round-off at cell boundaries never steps backwards */
+    *v = vindex(r, w->ijk[0], w->ijk[1], w->ijk[2]);
+    *ta = w->t;
+    *tb = exit;
+    w->t = exit;
+    w->ijk[axis] += w->step[axis];
+    w->tnext[axis] += w->tdelta[axis];
+    return 1;
+}
+
+/* Transmittance from o along dir over distance dist (Algorithm 5 line 3, exact for the
+ * piecewise-constant grid); 0 if a solid voxel is in the way. */
+static double transmittance(const FsRenderer *r, const double o[3], const double dir[3], double dist) {
+    double t0, t1;
+    if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return 1.0;
+    if (t0 < 0) t0 = 0;
+    if (t1 > dist) t1 = dist;
+    if (t0 >= t1) return 1.0;
+    FsDda w;
+    dda_begin(r, o, dir, t0, t1, &w);
+    size_t v;
+    double ta, tb, tau = 0.0;
+    while (dda_next(r, &w, &v, &ta, &tb)) {
+        if (r->solid && r->solid[v]) return 0.0;
+        tau += r->sigma_t[v] * (tb - ta);
+        if (tau > 700.0) return 0.0; /* exp underflows to 0 anyway */
+    }
+    return exp(-tau);
+}
+
+/* ---------------------------------------------------------------- light sources */
+/* Light from lamps scattered at p towards -dir, without sigma_s. */
+static void lamps_inscatter(const FsRenderer *r, const double p[3], const double dir[3], double out[3]) {
+    for (int l = 0; l < r->n_lamps; ++l) {
+        const FsLamp *lamp = &r->lamps[l];
+        double wi[3], dist, scale;
+        if (lamp->type == FS_LAMP_SUN) {
+            for (int a = 0; a < 3; ++a) wi[a] = -lamp->direction[a];
+            normalize3(wi);
+            dist = DBL_MAX;
+            scale = 1.0;
+        } else {
+            for (int a = 0; a < 3; ++a) wi[a] = lamp->position[a] - p[a];
+            double d2 = dot3(wi, wi);
+            if (d2 < 1e-12) continue;
+            dist = sqrt(d2);
+            for (int a = 0; a < 3; ++a) wi[a] /= dist;
+            scale = 1.0 / d2;
+            if (lamp->type == FS_LAMP_SPOT) {
+                double axis[3] = {lamp->direction[0], lamp->direction[1], lamp->direction[2]};
+                normalize3(axis);
+                double c = -dot3(wi, axis);
+                if (c <= lamp->cos_outer) continue;
+                if (c < lamp->cos_inner && lamp->cos_inner > lamp->cos_outer) {
+                    double x = (c - lamp->cos_outer) / (lamp->cos_inner - lamp->cos_outer);
+                    scale *= x * x * (3.0 - 2.0 * x); /* smoothstep blend, as Blender's spot */
+                }
+            }
+        }
+        double tr = transmittance(r, p, wi, dist);
+        if (tr <= 0.0) continue;
+        double ph = hg_phase(r->s.g, dot3(wi, dir)); /* light travels -wi, scatters to -dir */
+        for (int a = 0; a < 3; ++a) out[a] += ph * tr * scale * lamp->rgb[a];
+    }
+}
+
+/* One fire light's contribution at p (Algorithm 5), without sigma_s. */
+static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const double p[3], const double dir[3],
+                       double out[3], double weight) {
+    const float *L = r->lights + 7 * (size_t)index;
+    double y[3] = {L[0], L[1], L[2]};
+    double radius = L[6];
+    if (r->s.placement == FS_PLACE_SPHERE && radius > 0) {
+        /* Spherical sampling: a uniform point in the voxel's sphere, by rejection. */
+        double q[3];
+        for (int tries = 0; tries < 64; ++tries) {
+            for (int a = 0; a < 3; ++a) q[a] = 2.0 * fs_rng_float(&sp->rng) - 1.0;
+            if (dot3(q, q) <= 1.0) break;
+        }
+        for (int a = 0; a < 3; ++a) y[a] += radius * q[a];
+    } else if (r->s.placement == FS_PLACE_VOXEL && r->n_placement > 0) {
+        /* Voxel sampling: one of the stratified, half-jittered mini-voxel points, chosen
+         * by the van der Corput sequence. */
+        float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->place_counter++)) + sp->light_rotation);
+        int m = (int)(u * r->n_placement);
+        if (m >= r->n_placement) m = r->n_placement - 1;
+        for (int a = 0; a < 3; ++a) y[a] += r->placement[3 * m + a] * r->d[a];
+    }
+    double wi[3] = {y[0] - p[0], y[1] - p[1], y[2] - p[2]};
+    double d2 = dot3(wi, wi);
+    /* BIASED: a point light stands for a voxel-sized emitter; closer than R/sqrt(3) its
+     * 1/d^2 is capped at the fluence at the centre of a uniform sphere of radius R. */
+    double d2_min = radius > 0 ? radius * radius / 3.0 : 1e-12;
+    double dist = sqrt(d2);
+    double dcap2 = d2 > d2_min ? d2 : d2_min;
+    if (dist > 0) for (int a = 0; a < 3; ++a) wi[a] /= dist;
+    else { wi[0] = dir[0]; wi[1] = dir[1]; wi[2] = dir[2]; }
+    double tr = transmittance(r, p, wi, dist);
+    if (tr <= 0.0) return;
+    double falloff;
+    if (r->s.falloff == FS_FALLOFF_THESIS)
+        falloff = tr / sqrt(dcap2); /* Algorithm 5: tau = e^{-T} / distance */
+    else
+        falloff = tr / dcap2;       /* physical inverse square */
+    double ph = hg_phase(r->s.g, dot3(wi, dir));
+    for (int a = 0; a < 3; ++a) out[a] += weight * ph * falloff * L[3 + a];
+}
+
+/* In-scattered light at p from fire lights and lamps, without sigma_s (Eq. 3.5's inner integral). */
+static void inscatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                      double out[3]) {
+    out[0] = out[1] = out[2] = 0.0;
+    if (r->n_lights > 0) {
+        double scale = r->s.light_scale;
+        if (r->s.light_selection == FS_SELECT_ALL) {
+            for (int l = 0; l < r->n_lights; ++l) fire_light(r, sp, l, p, dir, out, scale);
+        } else if (r->s.light_selection == FS_SELECT_INDEX_GRID) {
+            /* BIASED: one light per voxel (closest, Section 3.3.2, or strongest, Algorithm 6). */
+            int l = r->light_index ? r->light_index[v] : -1;
+            if (l >= 0 && l < r->n_lights) fire_light(r, sp, l, p, dir, out, scale);
+        } else {
+            /* Monte-Carlo light selection: index from a van der Corput sequence, weighted
+             * by n_lights / lights_per_step so the sum over all lights is unbiased. */
+            int k = r->s.lights_per_step > 0 ? r->s.lights_per_step : 1;
+            double w = scale * (double)r->n_lights / k;
+            for (int c = 0; c < k; ++c) {
+                float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
+                int l = (int)(u * r->n_lights);
+                if (l >= r->n_lights) l = r->n_lights - 1;
+                fire_light(r, sp, l, p, dir, out, w);
+            }
+        }
+    }
+    if (r->n_lamps > 0) lamps_inscatter(r, p, dir, out);
+}
+
+/* ---------------------------------------------------------------- thesis marcher */
+typedef struct {
+    double emission[3], single[3], multiple[3];
+    double transmittance;
+    int blocked;
+} FsMarch;
+
+static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
+                         FsMarch *out);
+
+/* Eq. 3.6, second term: N directions around a pivot, each traced for the light it brings. */
+static void multiple_scatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                             int depth, double out[3]) {
+    const FsSettings *s = &r->s;
+    int n = s->ms_directions;
+    double pivot[3] = {dir[0], dir[1], dir[2]};
+    if (r->gradient && (s->gradient_rotation || s->gradient_adaptive)) {
+        double gvec[3] = {r->gradient[3 * v], r->gradient[3 * v + 1], r->gradient[3 * v + 2]};
+        double mag = sqrt(dot3(gvec, gvec));
+        if (s->gradient_adaptive && s->adaptive_kw_m3 > 0) {
+            /* Section 3.4 method 2: one more direction per adaptive_kw_m3 of gradient. */
+            int extra = (int)fmin(mag / s->adaptive_kw_m3, 1e6);
+            n += extra;
+            if (n > s->adaptive_max) n = s->adaptive_max;
+        }
+        if (s->gradient_rotation && mag > 0) {
+            /* Section 3.4 method 1: the direction set turned towards rising HRRPUV (Eq. 3.13). */
+            for (int a = 0; a < 3; ++a) pivot[a] = gvec[a] / mag;
+        }
+    }
+    out[0] = out[1] = out[2] = 0.0;
+    if (n <= 0) return;
+    float ru = fs_rng_float(&sp->rng), rv = fs_rng_float(&sp->rng);
+    double acc[3] = {0, 0, 0}, pdf_sum = 0.0;
+    for (int i = 0; i < n; ++i) {
+        /* 2D Sobol points (rotated per scattering point) through the inverse HG, Eqs. 3.14-3.18. */
+        float u = frac1(fs_u32_to_unit(fs_van_der_corput((uint32_t)i)) + ru);
+        float w2 = frac1(fs_u32_to_unit(fs_sobol2((uint32_t)i)) + rv);
+        float local[3];
+        fs_sample_hg(s->direction_g, u, w2, local);
+        double wdir[3];
+        to_world(local, pivot, wdir);
+        double pdf = fs_hg_pdf(s->direction_g, local[2]); /* Eq. 3.19 per solid angle */
+        double ph = hg_phase(s->g, dot3(wdir, dir));
+        FsMarch sub;
+        march_thesis(r, sp, p, wdir, depth + 1, &sub);
+        double li[3];
+        for (int a = 0; a < 3; ++a) li[a] = sub.single[a] + sub.multiple[a];
+        if (s->combine == FS_COMBINE_THESIS) {
+            /* Eq. 3.20: BIASED unless every pdf is equal (then it is Eq. 3.6's 4 pi / N). */
+            for (int a = 0; a < 3; ++a) acc[a] += ph * li[a] * pdf;
+            pdf_sum += pdf;
+        } else {
+            for (int a = 0; a < 3; ++a) acc[a] += ph / pdf * li[a];
+        }
+    }
+    double norm = s->combine == FS_COMBINE_THESIS ? (pdf_sum > 0 ? 4.0 * FS_PI / pdf_sum : 0.0) : 1.0 / n;
+    for (int a = 0; a < 3; ++a) out[a] = acc[a] * norm;
+}
+
+/* Fixed-step marching along one ray (Algorithm 4). Secondary rays (depth > 0) carry only
+ * scattered light: fire light reaches a scattering point through the point lights, so
+ * their emission is not counted a second time along the secondary ray. */
+static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
+                         FsMarch *out) {
+    memset(out, 0, sizeof(*out));
+    out->transmittance = 1.0;
+    double t0, t1;
+    if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return;
+    if (t0 < 0) t0 = 0;
+    if (t1 <= t0) return;
+    const FsSettings *s = &r->s;
+    double step = s->step_m;
+    double offset = fs_rng_float(&sp->rng); /* one jitter per ray: stratified steps */
+    long n_steps = (long)ceil((t1 - t0) / step);
+    double T = 1.0;
+    int want_ms = s->ms_directions > 0 && depth + 1 < s->ms_depth;
+    for (long k = 0; k < n_steps; ++k) {
+        double ta = t0 + k * step;
+        double len = fmin(step, t1 - ta);
+        if (len <= 0) break;
+        double t = ta + offset * len;
+        double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
+        int ijk[3];
+        size_t v = voxel_at(r, p, ijk);
+        int b = ((ijk[0] / FS_BRICK) * r->nb[1] + ijk[1] / FS_BRICK) * r->nb[2] + ijk[2] / FS_BRICK;
+        if (!r->brick_active[b]) {
+            /* Empty-space skip: jump to the first step that starts past this brick. */
+            double blo[3], bhi[3], e0, e1;
+            for (int a = 0; a < 3; ++a) {
+                int c = (ijk[a] / FS_BRICK) * FS_BRICK;
+                blo[a] = r->lo[a] + c * r->d[a];
+                bhi[a] = r->lo[a] + (c + FS_BRICK < r->n[a] ? c + FS_BRICK : r->n[a]) * r->d[a];
+            }
+            if (box_hit(blo, bhi, o, dir, &e0, &e1)) {
+                long next = (long)floor((e1 - t0) / step);
+                if (next > k) k = next - 1; /* the loop's ++k lands on the step holding e1 */
+            }
+            continue;
+        }
+        if (r->solid && r->solid[v]) {
+            out->blocked = 1;
+            T = 0.0;
+            break;
+        }
+        double st = r->sigma_t[v];
+        double ss = r->sigma_s[v];
+        /* Integral of the transmittance over this step, from its start: exact for a
+         * homogeneous step, where the thesis's sum uses T * step. */
+        double seg = st > 0 ? -expm1(-st * len) / st : len;
+        if (depth == 0 && s->emission && r->emission) {
+            /* Eq. 3.5, L_e: the emission source j along the camera ray. */
+            for (int a = 0; a < 3; ++a) out->emission[a] += T * seg * r->emission[3 * v + a];
+        }
+        if (ss > 0) {
+            if (s->single_scattering) {
+                double ls[3];
+                inscatter(r, sp, v, p, dir, ls); /* Eq. 3.6, first term (Eq. 3.5 for one bounce) */
+                double* dst = depth == 0 ? out->single : out->multiple;
+                for (int a = 0; a < 3; ++a) dst[a] += T * seg * ss * ls[a];
+            }
+            if (want_ms) {
+                double lm[3];
+                multiple_scatter(r, sp, v, p, dir, depth, lm);
+                for (int a = 0; a < 3; ++a) out->multiple[a] += T * seg * ss * lm[a];
+            }
+        }
+        T *= exp(-st * len); /* Eq. 3.6, third term: attenuation of what lies behind */
+        if (T < FS_T_MIN) { T = 0.0; break; }
+    }
+    out->transmittance = T;
+}
+
+/* ---------------------------------------------------------------- reference estimator */
+static void sample_direction(const FsRenderer *r, FsSampler *sp, const double dir[3], double out[3]) {
+    float local[3];
+    fs_sample_hg(r->s.g, fs_rng_float(&sp->rng), fs_rng_float(&sp->rng), local);
+    to_world(local, dir, out);
+}
+
+static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
+                            FsMarch *out) {
+    memset(out, 0, sizeof(*out));
+    double o[3] = {o_in[0], o_in[1], o_in[2]}, dir[3] = {d_in[0], d_in[1], d_in[2]};
+    double beta = 1.0;
+    const FsSettings *s = &r->s;
+    for (int depth = 0;; ++depth) {
+        double *layer = depth == 0 ? out->emission : depth == 1 ? out->single : out->multiple;
+        double t0, t1;
+        int collided = 0, blocked = 0;
+        double tc = 0.0;
+        size_t vc = 0;
+        double T = 1.0;
+        if (box_hit(r->lo, r->hi, o, dir, &t0, &t1) && t1 > (t0 > 0 ? t0 : 0)) {
+            if (t0 < 0) t0 = 0;
+            double tau_target = -log(1.0 - (double)fs_rng_float(&sp->rng)); /* free flight */
+            FsDda w;
+            dda_begin(r, o, dir, t0, t1, &w);
+            size_t v;
+            double ta, tb;
+            double e[3] = {0, 0, 0};
+            while (dda_next(r, &w, &v, &ta, &tb)) {
+                if (r->solid && r->solid[v]) { blocked = !collided; break; }
+                double st = r->sigma_t[v], len = tb - ta;
+                if (s->emission && r->emission) {
+                    /* Emission: analytic integral of T j over the segment (expected value). */
+                    double seg = st > 0 ? -expm1(-st * len) / st : len;
+                    for (int a = 0; a < 3; ++a) e[a] += T * seg * r->emission[3 * v + a];
+                }
+                if (!collided && st > 0) {
+                    double tau = st * len;
+                    if (tau >= tau_target) {
+                        collided = 1;
+                        tc = ta + tau_target / st;
+                        vc = v;
+                    } else {
+                        tau_target -= tau;
+                    }
+                }
+                T *= exp(-st * len);
+                if (collided && T < 1e-12) break; /* BIASED: below 1e-12 of the emission is dropped */
+            }
+            for (int a = 0; a < 3; ++a) layer[a] += beta * e[a];
+        }
+        if (depth == 0) {
+            out->transmittance = blocked ? 0.0 : T;
+            out->blocked = blocked;
+        }
+        if (!collided) {
+            if (!blocked && depth > 0)
+                for (int a = 0; a < 3; ++a) layer[a] += beta * s->background[a];
+            break; /* the camera ray's background is added by the caller with T */
+        }
+        double p[3] = {o[0] + tc * dir[0], o[1] + tc * dir[1], o[2] + tc * dir[2]};
+        double st = r->sigma_t[vc], ss = r->sigma_s[vc];
+        double albedo = st > 0 ? ss / st : 0.0;
+        if (albedo > 1.0) albedo = 1.0;
+        beta *= albedo;
+        if (beta <= 0.0 || depth + 1 >= s->max_depth) break;
+        if (r->n_lamps > 0) {
+            /* Next-event estimation towards the lamps (delta lights cannot be hit). */
+            double ll[3] = {0, 0, 0};
+            lamps_inscatter(r, p, dir, ll);
+            double *next = depth == 0 ? out->single : out->multiple;
+            for (int a = 0; a < 3; ++a) next[a] += beta * ll[a];
+        }
+        if (depth >= 3) {
+            double q = beta < 0.05 ? 0.05 : (beta > 1.0 ? 1.0 : beta); /* Russian roulette */
+            if (fs_rng_float(&sp->rng) >= q) break;
+            beta /= q;
+        }
+        double nd[3];
+        sample_direction(r, sp, dir, nd);
+        for (int a = 0; a < 3; ++a) { o[a] = p[a]; dir[a] = nd[a]; }
+    }
+}
+
+/* ---------------------------------------------------------------- camera and passes */
+typedef struct {
+    FsRenderer *r;
+    int first_sample, samples;
+} FsPassJob;
+
+static void render_row(void *context, int row, int thread) {
+    (void)thread;
+    FsPassJob *job = (FsPassJob *)context;
+    FsRenderer *r = job->r;
+    const FsCamera *c = &r->cam;
+    double aspect = (double)c->width / c->height;
+    for (int x = 0; x < c->width; ++x) {
+        uint32_t pixel = (uint32_t)(row * c->width + x);
+        uint32_t scramble_x = fs_hash32(r->s.seed * 0x68bc21ebu ^ fs_hash32(pixel * 2u + 1u));
+        uint32_t scramble_y = fs_hash32(r->s.seed * 0x02e5be93u ^ fs_hash32(pixel * 2u + 2u));
+        double sum[FS_LAYER_COUNT][4];
+        memset(sum, 0, sizeof(sum));
+        for (int si = 0; si < job->samples; ++si) {
+            uint32_t sample = (uint32_t)(job->first_sample + si);
+            FsSampler sp;
+            fs_rng_seed(&sp.rng, r->s.seed, pixel, sample);
+            /* Each camera sample walks the sequences from index 0, decorrelated by a
+             * random rotation, so the lights picked along one ray stay stratified. */
+            sp.light_counter = 0;
+            sp.place_counter = 0;
+            sp.light_rotation = fs_rng_float(&sp.rng);
+            /* Pixel position: the (0,2)-sequence (first two Sobol dimensions) with a
+             * random digital shift per pixel: stratified in every elementary interval. */
+            float jx = fs_u32_to_unit(fs_van_der_corput(sample) ^ scramble_x);
+            float jy = fs_u32_to_unit(fs_sobol2(sample) ^ scramble_y);
+            double sx = (2.0 * (x + jx) / c->width - 1.0) * r->tan_half * aspect;
+            double sy = (1.0 - 2.0 * (row + jy) / c->height) * r->tan_half;
+            double dir[3], o[3] = {c->position[0], c->position[1], c->position[2]};
+            for (int a = 0; a < 3; ++a) dir[a] = r->fwd[a] + sx * r->right[a] + sy * r->up[a];
+            normalize3(dir);
+            FsMarch m;
+            if (r->s.mode == FS_MODE_REFERENCE)
+                trace_reference(r, &sp, o, dir, &m);
+            else
+                march_thesis(r, &sp, o, dir, 0, &m);
+            double bg = m.blocked ? 0.0 : m.transmittance;
+            for (int a = 0; a < 3; ++a) {
+                double total = m.emission[a] + m.single[a] + m.multiple[a] + bg * r->s.background[a];
+                sum[FS_LAYER_COMBINED][a] += total;
+                sum[FS_LAYER_TRANSMITTANCE][a] += m.transmittance;
+                sum[FS_LAYER_EMISSION][a] += m.emission[a];
+                sum[FS_LAYER_SINGLE][a] += m.single[a];
+                sum[FS_LAYER_MULTIPLE][a] += m.multiple[a];
+            }
+            sum[FS_LAYER_COMBINED][3] += 1.0 - m.transmittance;
+            for (int l = 1; l < FS_LAYER_COUNT; ++l) sum[l][3] += 1.0;
+        }
+        size_t base = 4 * (size_t)pixel;
+        for (int l = 0; l < FS_LAYER_COUNT; ++l)
+            for (int a = 0; a < 4; ++a) r->accum[l][base + a] += sum[l][a];
+    }
+}
+
+int fs_renderer_pass(FsRenderer *r, int samples) {
+    if (samples <= 0) return 0;
+    FsPassJob job = {r, (int)r->samples, samples};
+    int threads = r->s.threads > 0 ? r->s.threads : fs_cpu_count();
+    fs_parallel_for(r->cam.height, threads, render_row, &job);
+    r->samples += (uint64_t)samples;
+    r->stats.samples = r->samples;
+    return 0;
+}
+
+void fs_renderer_read(const FsRenderer *r, int layer, float *out) {
+    size_t n = 4 * (size_t)r->cam.width * r->cam.height;
+    double inv = r->samples ? 1.0 / (double)r->samples : 0.0;
+    for (size_t i = 0; i < n; ++i) out[i] = (float)(r->accum[layer][i] * inv);
+}
+
+FsStats fs_renderer_stats(const FsRenderer *r) { return r->stats; }
+
+void fs_settings_default(FsSettings *s) {
+    memset(s, 0, sizeof(*s));
+    s->mode = FS_MODE_THESIS;
+    s->step_m = 0.05f;
+    s->emission = 1;
+    s->single_scattering = 1;
+    s->light_selection = FS_SELECT_MONTE_CARLO;
+    s->lights_per_step = 1;
+    s->light_scale = 1.0f;
+    s->placement = FS_PLACE_POINT;
+    s->falloff = FS_FALLOFF_INVERSE_SQUARE;
+    s->ms_directions = 0;
+    s->ms_depth = 2;
+    s->g = 0.0f;
+    s->direction_g = 0.0f;
+    s->adaptive_kw_m3 = 100.0f;
+    s->adaptive_max = 10;
+    s->combine = FS_COMBINE_UNBIASED;
+    s->max_depth = 64;
+    s->seed = 1;
+    s->threads = 0;
+}
+
+/* ---------------------------------------------------------------- creation */
+static void *copy_array(const void *src, size_t bytes) {
+    if (!src || !bytes) return NULL;
+    void *dst = malloc(bytes);
+    if (dst) memcpy(dst, src, bytes);
+    return dst;
+}
+
+void fs_renderer_destroy(FsRenderer *r) {
+    if (!r) return;
+    free(r->sigma_t);
+    free(r->sigma_s);
+    free(r->emission);
+    free(r->gradient);
+    free(r->solid);
+    free(r->light_index);
+    free(r->lights);
+    free(r->placement);
+    free(r->lamps);
+    free(r->brick_active);
+    for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
+    free(r);
+}
+
+#define FAIL(...) do { snprintf(err, err_len, __VA_ARGS__); fs_renderer_destroy(r); return NULL; } while (0)
+
+FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const FsSettings *set, char *err,
+                               size_t err_len) {
+    FsRenderer *r = (FsRenderer *)calloc(1, sizeof(FsRenderer));
+    if (!r) { snprintf(err, err_len, "out of memory"); return NULL; }
+    r->s = *set;
+    r->cam = *cam;
+    int dims[3] = {sc->nx, sc->ny, sc->nz};
+    for (int a = 0; a < 3; ++a) {
+        if (dims[a] < 1) FAIL("grid dimension %d is %d, must be >= 1", a, dims[a]);
+        if (!(sc->spacing[a] > 0) || !isfinite(sc->spacing[a]) || !isfinite(sc->min_corner[a]))
+            FAIL("grid spacing and corner must be finite, spacing > 0");
+        r->n[a] = dims[a];
+        r->lo[a] = sc->min_corner[a];
+        r->d[a] = sc->spacing[a];
+        r->hi[a] = r->lo[a] + r->d[a] * r->n[a];
+    }
+    if (!(set->step_m > 0) || !isfinite(set->step_m)) FAIL("step_m must be > 0");
+    if (cam->width < 1 || cam->height < 1) FAIL("image size must be at least 1x1");
+    if (!(cam->fov_y > 0 && cam->fov_y < 3.1)) FAIL("fov_y must be in (0, 3.1) radians");
+    size_t n = (size_t)r->n[0] * r->n[1] * r->n[2];
+    r->n_voxels = n;
+    r->sigma_t = (float *)copy_array(sc->sigma_t, n * sizeof(float));
+    r->sigma_s = (float *)malloc(n * sizeof(float));
+    if (!r->sigma_t || !r->sigma_s) FAIL("out of memory for %zu voxels", n);
+    for (size_t v = 0; v < n; ++v) {
+        float st = r->sigma_t[v] > 0 ? r->sigma_t[v] : 0.0f;
+        float ss = sc->sigma_s ? sc->sigma_s[v] : 0.0f;
+        if (ss < 0) { ss = 0; r->stats.negative_sigma_s++; } /* FDS extinction < absorption */
+        if (ss > st) ss = st; /* albedo at most 1 */
+        r->sigma_t[v] = st;
+        r->sigma_s[v] = ss;
+    }
+    if (sc->emission) {
+        r->emission = (float *)copy_array(sc->emission, 3 * n * sizeof(float));
+        if (!r->emission) FAIL("out of memory");
+        for (size_t v = 0; v < 3 * n; ++v) if (r->emission[v] < 0) r->emission[v] = 0; /* FDS small negatives */
+    }
+    if (sc->gradient && !(r->gradient = (float *)copy_array(sc->gradient, 3 * n * sizeof(float)))) FAIL("out of memory");
+    if (sc->solid) {
+        r->solid = (uint8_t *)malloc(n);
+        if (!r->solid) FAIL("out of memory");
+        for (size_t v = 0; v < n; ++v) r->solid[v] = sc->solid[v] >= 0.5f;
+    }
+    if (sc->light_index && !(r->light_index = (int32_t *)copy_array(sc->light_index, n * sizeof(int32_t))))
+        FAIL("out of memory");
+    r->n_lights = sc->n_lights;
+    if (sc->n_lights > 0 && !(r->lights = (float *)copy_array(sc->lights, 7 * (size_t)sc->n_lights * sizeof(float))))
+        FAIL("out of memory for %d lights", sc->n_lights);
+    r->n_placement = sc->n_placement;
+    if (sc->n_placement > 0 &&
+        !(r->placement = (float *)copy_array(sc->placement, 3 * (size_t)sc->n_placement * sizeof(float))))
+        FAIL("out of memory");
+    r->n_lamps = sc->n_lamps;
+    if (sc->n_lamps > 0 && !(r->lamps = (FsLamp *)copy_array(sc->lamps, (size_t)sc->n_lamps * sizeof(FsLamp))))
+        FAIL("out of memory");
+    /* Bricks that hold nothing are skipped by the marcher. */
+    for (int a = 0; a < 3; ++a) r->nb[a] = (r->n[a] + FS_BRICK - 1) / FS_BRICK;
+    size_t nbricks = (size_t)r->nb[0] * r->nb[1] * r->nb[2];
+    r->brick_active = (uint8_t *)calloc(nbricks, 1);
+    if (!r->brick_active) FAIL("out of memory");
+    for (int i = 0; i < r->n[0]; ++i)
+        for (int j = 0; j < r->n[1]; ++j)
+            for (int k = 0; k < r->n[2]; ++k) {
+                size_t v = vindex(r, i, j, k);
+                int active = r->sigma_t[v] > 0 || (r->solid && r->solid[v]);
+                if (r->emission) active |= r->emission[3 * v] > 0 || r->emission[3 * v + 1] > 0 || r->emission[3 * v + 2] > 0;
+                if (active) r->brick_active[((i / FS_BRICK) * r->nb[1] + j / FS_BRICK) * r->nb[2] + k / FS_BRICK] = 1;
+            }
+    r->stats.total_bricks = nbricks;
+    for (size_t b = 0; b < nbricks; ++b) r->stats.empty_bricks += !r->brick_active[b];
+    /* Camera basis: forward, right = forward x up, up = right x forward. */
+    for (int a = 0; a < 3; ++a) { r->fwd[a] = cam->forward[a]; r->up[a] = cam->up[a]; }
+    normalize3(r->fwd);
+    if (dot3(r->fwd, r->fwd) < 0.5) FAIL("camera forward vector is zero");
+    cross3(r->fwd, r->up, r->right);
+    if (dot3(r->right, r->right) < 1e-12) FAIL("camera up vector is parallel to forward");
+    normalize3(r->right);
+    cross3(r->right, r->fwd, r->up);
+    r->tan_half = tan(0.5 * cam->fov_y);
+    size_t npix = 4 * (size_t)cam->width * cam->height;
+    for (int l = 0; l < FS_LAYER_COUNT; ++l)
+        if (!(r->accum[l] = (double *)calloc(npix, sizeof(double)))) FAIL("out of memory for the image");
+    return r;
+}
