@@ -5,10 +5,12 @@ PYTHON ?= python3.11
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cksum < requirements.txt | cut -d' ' -f1)
+NATIVE_SRC := $(wildcard native/src/*.c native/src/*.h native/include/*.h) native/setup.py native/pyproject.toml
+NATIVE := $(VENV)/.native-built
 SAMPLE := tests/data/fds/room_fire_small/room_fire_small.smv
 OUT    := out
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench clean native
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,15 +18,24 @@ $(STAMP): requirements.txt
 	rm -f $(VENV)/.installed-*
 	touch $@
 
-demo: $(STAMP)
+# The native core: one cp311-abi3 wheel in dist/, installed into the venv.
+$(NATIVE): $(STAMP) $(NATIVE_SRC)
+	rm -rf native/build dist/firesmoke_native-*.whl
+	$(PY) -m pip wheel --disable-pip-version-check -q --no-deps --no-build-isolation -w dist ./native
+	$(PY) -m pip install --disable-pip-version-check -q --no-deps --force-reinstall dist/firesmoke_native-*.whl
+	touch $@
+
+native: $(NATIVE)
+
+demo: $(STAMP) $(NATIVE)
 	$(PY) -m firesmoke_addon.fds info $(SAMPLE)
 	$(PY) -m firesmoke_addon.fds export $(SAMPLE) --frames 0: --out $(OUT)/room_fire_small
 
-test: $(STAMP)
+test: $(STAMP) $(NATIVE)
 	$(PY) -m pytest
 
-bench: $(STAMP)
+bench: $(STAMP) $(NATIVE)
 	$(PY) bench/bench_import.py
 
 clean:
-	rm -rf $(OUT) .pytest_cache
+	rm -rf $(OUT) .pytest_cache native/build dist $(NATIVE)

@@ -31,8 +31,10 @@
 #include "fs_platform.h"
 #include "fs_sample.h"
 
-#define FS_BRICK 8
-#define FS_T_MIN 1e-7 /* BIASED: camera rays stop once transmittance is below this */
+#define FS_BRICK_LOG2 3
+#define FS_BRICK (1 << FS_BRICK_LOG2)
+#define FS_T_MIN 1e-7 /* BIASED: rays stop once transmittance is below this */
+#define FS_RR_T 0.02  /* in-scattering behind a transmittance below this plays Russian roulette */
 
 struct FsRenderer {
     FsSettings s;
@@ -132,17 +134,24 @@ static int box_hit(const double lo[3], const double hi[3], const double o[3], co
     return 1;
 }
 
-/* 3D-DDA over the voxels a ray crosses between t0 and t1 (Amanatides & Woo). */
+/* 3D-DDA over the voxels a ray crosses between t0 and t1 (Amanatides & Woo): the one
+ * walker that turns a ray into voxel segments for the marcher and the reference. */
 typedef struct {
     int ijk[3], step[3];
+    long stride[3];
+    size_t idx;
     double tnext[3], tdelta[3];
     double t, tend;
+    int done;
 } FsDda;
 
 static void dda_begin(const FsRenderer *r, const double o[3], const double dir[3], double t0, double t1, FsDda *w) {
     double tmid = t0 + 1e-9 * (t1 - t0); /* guard: start just inside, off the cell boundary */
     double p[3] = {o[0] + tmid * dir[0], o[1] + tmid * dir[1], o[2] + tmid * dir[2]};
-    voxel_at(r, p, w->ijk);
+    w->idx = voxel_at(r, p, w->ijk);
+    w->stride[0] = (long)r->n[1] * r->n[2];
+    w->stride[1] = r->n[2];
+    w->stride[2] = 1;
     for (int a = 0; a < 3; ++a) {
         if (dir[a] > 0) {
             w->step[a] = 1;
@@ -160,43 +169,81 @@ static void dda_begin(const FsRenderer *r, const double o[3], const double dir[3
     }
     w->t = t0;
     w->tend = t1;
+    w->done = t0 >= t1;
 }
 
-/* Next segment [*ta, *tb] in voxel *v; 0 when the ray has left [t0, t1] or the grid. */
-static int dda_next(const FsRenderer *r, FsDda *w, size_t *v, double *ta, double *tb) {
-    if (w->t >= w->tend) return 0;
-    for (int a = 0; a < 3; ++a)
-        if (w->ijk[a] < 0 || w->ijk[a] >= r->n[a]) return 0;
+/* Next segment [*ta, *tb] in voxel *v (index triple in cur); 0 when the ray has left
+ * [t0, t1] or the grid. */
+static inline int dda_next(const FsRenderer *r, FsDda *w, size_t *v, double *ta, double *tb, int cur[3]) {
+    if (w->done) return 0;
     int axis = w->tnext[0] < w->tnext[1] ? (w->tnext[0] < w->tnext[2] ? 0 : 2) : (w->tnext[1] < w->tnext[2] ? 1 : 2);
     double exit = w->tnext[axis] < w->tend ? w->tnext[axis] : w->tend;
     if (exit < w->t) exit = w->t; /* round-off at cell boundaries never steps backwards */
-    *v = vindex(r, w->ijk[0], w->ijk[1], w->ijk[2]);
+    *v = w->idx;
     *ta = w->t;
     *tb = exit;
+    if (cur) { cur[0] = w->ijk[0]; cur[1] = w->ijk[1]; cur[2] = w->ijk[2]; }
     w->t = exit;
-    w->ijk[axis] += w->step[axis];
-    w->tnext[axis] += w->tdelta[axis];
+    if (exit >= w->tend) {
+        w->done = 1;
+    } else {
+        w->ijk[axis] += w->step[axis];
+        if (w->ijk[axis] < 0 || w->ijk[axis] >= r->n[axis]) w->done = 1;
+        else w->idx = (size_t)((long)w->idx + w->step[axis] * w->stride[axis]);
+        w->tnext[axis] += w->tdelta[axis];
+    }
     return 1;
 }
 
 /* Transmittance from o along dir over distance dist (Algorithm 5 line 3, exact for the
- * piecewise-constant grid); 0 if a solid voxel is in the way. */
-static double transmittance(const FsRenderer *r, const double o[3], const double dir[3], double dist) {
-    double t0, t1;
-    if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return 1.0;
-    if (t0 < 0) t0 = 0;
-    if (t1 > dist) t1 = dist;
-    if (t0 >= t1) return 1.0;
-    FsDda w;
-    dda_begin(r, o, dir, t0, t1, &w);
-    size_t v;
-    double ta, tb, tau = 0.0;
-    while (dda_next(r, &w, &v, &ta, &tb)) {
-        if (r->solid && r->solid[v]) return 0.0;
-        tau += r->sigma_t[v] * (tb - ta);
-        if (tau > 700.0) return 0.0; /* exp underflows to 0 anyway */
+ * piecewise-constant grid); 0 if a solid voxel is in the way. The hot loop of every
+ * shadow ray, so it is a tight 3D-DDA of its own rather than dda_next. */
+static double transmittance(const FsRenderer *r, const double o_in[3], const double dir[3], double dist) {
+    double o[3] = {o_in[0], o_in[1], o_in[2]};
+    double t = 0.0;
+    int inside = 1;
+    for (int a = 0; a < 3; ++a) inside &= o[a] >= r->lo[a] && o[a] <= r->hi[a];
+    if (!inside) {
+        double t0, t1;
+        if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1) || t0 >= dist) return 1.0;
+        t = t0;
     }
-    return exp(-tau);
+    int ijk[3];
+    double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
+    size_t idx = voxel_at(r, p, ijk);
+    const long stride[3] = {(long)r->n[1] * r->n[2], r->n[2], 1};
+    int step[3];
+    double tnext[3], tdelta[3];
+    for (int a = 0; a < 3; ++a) {
+        if (dir[a] > 0) {
+            step[a] = 1;
+            tdelta[a] = r->d[a] / dir[a];
+            tnext[a] = (r->lo[a] + (ijk[a] + 1) * r->d[a] - o[a]) / dir[a];
+        } else if (dir[a] < 0) {
+            step[a] = -1;
+            tdelta[a] = -r->d[a] / dir[a];
+            tnext[a] = (r->lo[a] + ijk[a] * r->d[a] - o[a]) / dir[a];
+        } else {
+            step[a] = 0;
+            tdelta[a] = tnext[a] = DBL_MAX;
+        }
+    }
+    const float *sigma_t = r->sigma_t;
+    const uint8_t *solid = r->solid;
+    double tau = 0.0;
+    for (;;) {
+        int axis = tnext[0] < tnext[1] ? (tnext[0] < tnext[2] ? 0 : 2) : (tnext[1] < tnext[2] ? 1 : 2);
+        double te = tnext[axis] < dist ? tnext[axis] : dist;
+        if (solid && solid[idx]) return 0.0;
+        if (te > t) tau += sigma_t[idx] * (te - t);
+        if (te >= dist || tau > 700.0) break;
+        t = te;
+        ijk[axis] += step[axis];
+        if (ijk[axis] < 0 || ijk[axis] >= r->n[axis]) break;
+        idx = (size_t)((long)idx + step[axis] * stride[axis]);
+        tnext[axis] += tdelta[axis];
+    }
+    return tau > 700.0 ? 0.0 : exp(-tau);
 }
 
 /* ---------------------------------------------------------------- light sources */
@@ -365,9 +412,35 @@ static void multiple_scatter(const FsRenderer *r, FsSampler *sp, size_t v, const
     for (int a = 0; a < 3; ++a) out[a] = acc[a] * norm;
 }
 
-/* Fixed-step marching along one ray (Algorithm 4). Secondary rays (depth > 0) carry only
- * scattered light: fire light reaches a scattering point through the point lights, so
- * their emission is not counted a second time along the secondary ray. */
+/* Brick containing voxel ijk is empty: return the ray parameter where the ray leaves it. */
+static inline int empty_brick_exit(const FsRenderer *r, const int ijk[3], const double o[3], const double dir[3],
+                                   double *t_exit) {
+    int b = ((ijk[0] >> FS_BRICK_LOG2) * r->nb[1] + (ijk[1] >> FS_BRICK_LOG2)) * r->nb[2] + (ijk[2] >> FS_BRICK_LOG2);
+    if (r->brick_active[b]) return 0;
+    double blo[3], bhi[3], e0, e1;
+    for (int a = 0; a < 3; ++a) {
+        int c = (ijk[a] / FS_BRICK) * FS_BRICK;
+        blo[a] = r->lo[a] + c * r->d[a];
+        bhi[a] = r->lo[a] + (c + FS_BRICK < r->n[a] ? c + FS_BRICK : r->n[a]) * r->d[a];
+    }
+    if (!box_hit(blo, bhi, o, dir, &e0, &e1)) return 0;
+    *t_exit = e1;
+    return 1;
+}
+
+/* Ray marching along one ray (Algorithm 4), voxel by voxel.
+ *
+ * Beyond the thesis's fixed steps: the ray walks the voxels it crosses (3D-DDA), so the
+ * transmittance and the emission integral are exact for the piecewise-constant grid,
+ * whatever the step. The step only sets where in-scattering is sampled: at the
+ * stratified points t0 + (k + u) step (one jitter u per ray), each weighted by the
+ * transmittance at that point times the step, which is an unbiased estimate of the
+ * in-scattering integral; a smaller step only lowers its noise. Empty 8^3 bricks are
+ * crossed in one jump.
+ *
+ * Secondary rays (depth > 0) carry only scattered light: fire light reaches a
+ * scattering point through the point lights, so emission along a secondary ray is not
+ * counted a second time. */
 static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
                          FsMarch *out) {
     memset(out, 0, sizeof(*out));
@@ -377,32 +450,22 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
     if (t0 < 0) t0 = 0;
     if (t1 <= t0) return;
     const FsSettings *s = &r->s;
-    double step = s->step_m;
-    double offset = fs_rng_float(&sp->rng); /* one jitter per ray: stratified steps */
-    long n_steps = (long)ceil((t1 - t0) / step);
+    const double step = s->step_m;
+    const double offset = fs_rng_float(&sp->rng); /* one jitter per ray: stratified samples */
+    const int want_ms = s->ms_directions > 0 && depth + 1 < s->ms_depth;
+    const int want_ss = s->single_scattering && (r->n_lights > 0 || r->n_lamps > 0);
+    long k_next = 0; /* next in-scattering sample: t0 + (k_next + offset) step */
     double T = 1.0;
-    int want_ms = s->ms_directions > 0 && depth + 1 < s->ms_depth;
-    for (long k = 0; k < n_steps; ++k) {
-        double ta = t0 + k * step;
-        double len = fmin(step, t1 - ta);
-        if (len <= 0) break;
-        double t = ta + offset * len;
-        double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
-        int ijk[3];
-        size_t v = voxel_at(r, p, ijk);
-        int b = ((ijk[0] / FS_BRICK) * r->nb[1] + ijk[1] / FS_BRICK) * r->nb[2] + ijk[2] / FS_BRICK;
-        if (!r->brick_active[b]) {
-            /* Empty-space skip: jump to the first step that starts past this brick. */
-            double blo[3], bhi[3], e0, e1;
-            for (int a = 0; a < 3; ++a) {
-                int c = (ijk[a] / FS_BRICK) * FS_BRICK;
-                blo[a] = r->lo[a] + c * r->d[a];
-                bhi[a] = r->lo[a] + (c + FS_BRICK < r->n[a] ? c + FS_BRICK : r->n[a]) * r->d[a];
-            }
-            if (box_hit(blo, bhi, o, dir, &e0, &e1)) {
-                long next = (long)floor((e1 - t0) / step);
-                if (next > k) k = next - 1; /* the loop's ++k lands on the step holding e1 */
-            }
+    FsDda w;
+    dda_begin(r, o, dir, t0, t1, &w);
+    size_t v;
+    double ta, tb;
+    int here[3];
+    while (dda_next(r, &w, &v, &ta, &tb, here)) {
+        double skip_to;
+        if (empty_brick_exit(r, here, o, dir, &skip_to) && skip_to > tb + 1e-12 * (t1 - t0)) {
+            if (skip_to >= t1) break;
+            dda_begin(r, o, dir, skip_to, t1, &w);
             continue;
         }
         if (r->solid && r->solid[v]) {
@@ -410,29 +473,48 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
             T = 0.0;
             break;
         }
-        double st = r->sigma_t[v];
-        double ss = r->sigma_s[v];
-        /* Integral of the transmittance over this step, from its start: exact for a
-         * homogeneous step, where the thesis's sum uses T * step. */
-        double seg = st > 0 ? -expm1(-st * len) / st : len;
+        const double st = r->sigma_t[v], ss = r->sigma_s[v], len = tb - ta;
+        const double tau = st * len;
+        const double t_seg = exp(-tau);
         if (depth == 0 && s->emission && r->emission) {
-            /* Eq. 3.5, L_e: the emission source j along the camera ray. */
-            for (int a = 0; a < 3; ++a) out->emission[a] += T * seg * r->emission[3 * v + a];
-        }
-        if (ss > 0) {
-            if (s->single_scattering) {
-                double ls[3];
-                inscatter(r, sp, v, p, dir, ls); /* Eq. 3.6, first term (Eq. 3.5 for one bounce) */
-                double* dst = depth == 0 ? out->single : out->multiple;
-                for (int a = 0; a < 3; ++a) dst[a] += T * seg * ss * ls[a];
-            }
-            if (want_ms) {
-                double lm[3];
-                multiple_scatter(r, sp, v, p, dir, depth, lm);
-                for (int a = 0; a < 3; ++a) out->multiple[a] += T * seg * ss * lm[a];
+            /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
+            const float *j = r->emission + 3 * v;
+            if (j[0] > 0 || j[1] > 0 || j[2] > 0) {
+                double seg = tau > 1e-4 ? (1.0 - t_seg) / st : len * (1.0 - 0.5 * tau);
+                for (int a = 0; a < 3; ++a) out->emission[a] += T * seg * j[a];
             }
         }
-        T *= exp(-st * len); /* Eq. 3.6, third term: attenuation of what lies behind */
+        if (ss > 0 && (want_ss || want_ms)) {
+            long k = (long)ceil((ta - t0) / step - offset);
+            if (k < k_next) k = k_next;
+            for (;; ++k) {
+                double t = t0 + (k + offset) * step;
+                if (t >= tb) break;
+                if (t < ta) continue;
+                k_next = k + 1;
+                double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
+                double t_here = T * exp(-st * (t - ta));
+                if (t_here < FS_RR_T) {
+                    /* Russian roulette on in-scattering behind thick smoke (unbiased): the
+                     * shadow rays are evaluated with probability t_here / FS_RR_T. */
+                    if (fs_rng_float(&sp->rng) * FS_RR_T >= t_here) continue;
+                    t_here = FS_RR_T;
+                }
+                double weight = t_here * ss * step;
+                if (want_ss) {
+                    double ls[3];
+                    inscatter(r, sp, v, p, dir, ls); /* Eq. 3.6, first term (Eq. 3.5 for one bounce) */
+                    double *dst = depth == 0 ? out->single : out->multiple;
+                    for (int a = 0; a < 3; ++a) dst[a] += weight * ls[a];
+                }
+                if (want_ms) {
+                    double lm[3];
+                    multiple_scatter(r, sp, v, p, dir, depth, lm);
+                    for (int a = 0; a < 3; ++a) out->multiple[a] += weight * lm[a];
+                }
+            }
+        }
+        T *= t_seg; /* Eq. 3.6, third term: attenuation of what lies behind */
         if (T < FS_T_MIN) { T = 0.0; break; }
     }
     out->transmittance = T;
@@ -466,7 +548,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
             size_t v;
             double ta, tb;
             double e[3] = {0, 0, 0};
-            while (dda_next(r, &w, &v, &ta, &tb)) {
+            while (dda_next(r, &w, &v, &ta, &tb, NULL)) {
                 if (r->solid && r->solid[v]) { blocked = !collided; break; }
                 double st = r->sigma_t[v], len = tb - ta;
                 if (s->emission && r->emission) {

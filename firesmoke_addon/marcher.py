@@ -1,0 +1,125 @@
+"""The public face of the native ray marcher: settings by name, progressive passes.
+
+    m = Marcher(scene, Camera(...), mode="thesis", ms_directions=5)
+    m.render(samples=15, progress=lambda done, total: ..., cancel=lambda: False)
+    rgba = m.image("combined")          # float32 (height, width, 4), linear
+
+Every setting (names and defaults in SETTINGS, meaning in docs/theory.md) is passed to
+the core by name; the core checks ranges and raises ValueError, never crashes. The
+native module is imported on first use, so the rest of firesmoke works without it.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import RenderScene
+
+LAYERS = ("combined", "transmittance", "emission", "single", "multiple")
+CHOICES = {
+    "mode": {"thesis": 0, "reference": 1},
+    "light_selection": {"monte_carlo": 0, "closest": 1, "strongest": 1, "all": 2},
+    "placement": {"point": 0, "sphere": 1, "voxel": 2},
+    "falloff": {"inverse_square": 0, "thesis": 1},
+    "combine": {"unbiased": 0, "thesis": 1},
+}
+SETTINGS = {
+    "mode": "thesis", "step_m": 0.05, "emission": True, "single_scattering": True,
+    "light_selection": "monte_carlo", "lights_per_step": 1, "light_scale": 1.0, "placement": "point",
+    "falloff": "inverse_square", "ms_directions": 0, "ms_depth": 2, "g": 0.0, "direction_g": 0.0,
+    "gradient_rotation": False, "gradient_adaptive": False, "adaptive_kw_m3": 100.0, "adaptive_max": 10,
+    "combine": "unbiased", "max_depth": 64, "background": (0.0, 0.0, 0.0), "seed": 1, "threads": 0,
+}
+
+
+def native():
+    try:
+        return importlib.import_module("firesmoke_native._core")
+    except ImportError as exc:
+        raise ImportError("the firesmoke native core is not installed: run `make test` or `make demo` once "
+                          "(they build native/ into the venv)") from exc
+
+
+@dataclass
+class Camera:
+    """A pinhole camera: position (m), the point it looks at, vertical field of view."""
+
+    position: tuple[float, float, float]
+    look_at: tuple[float, float, float]
+    fov_y_deg: float = 60.0
+    width: int = 200
+    height: int = 200
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+    def as_dict(self) -> dict:
+        forward = np.subtract(self.look_at, self.position)
+        return {"position": tuple(map(float, self.position)), "forward": tuple(map(float, forward)),
+                "up": tuple(map(float, self.up)), "fov_y": float(np.radians(self.fov_y_deg)),
+                "width": int(self.width), "height": int(self.height)}
+
+
+class Marcher:
+    def __init__(self, scene: RenderScene, camera: Camera, **settings):
+        unknown = set(settings) - set(SETTINGS)
+        if unknown:
+            raise KeyError(f"unknown setting(s) {', '.join(sorted(unknown))}; known: {', '.join(SETTINGS)}")
+        self.settings = {**SETTINGS, **settings}
+        native_settings = {}
+        for key, value in self.settings.items():
+            if key in CHOICES:
+                if value not in CHOICES[key]:
+                    raise ValueError(f"{key} = {value!r} is not one of {', '.join(CHOICES[key])}")
+                value = CHOICES[key][value]
+            elif isinstance(value, bool):
+                value = int(value)
+            native_settings[key] = value
+        selection = self.settings["light_selection"]
+        light_index = scene.light_index(selection) if selection in ("closest", "strongest") else None
+        needs_gradient = self.settings["gradient_rotation"] or self.settings["gradient_adaptive"]
+        self.camera = camera
+        self._core = native()
+        self._handle = self._core.create(
+            scene.sigma_t, sigma_s=scene.sigma_s, emission=scene.emission, solid=scene.solid,
+            gradient=scene.gradient() if needs_gradient else None, light_index=light_index,
+            lights=scene.lights if len(scene.lights) else None,
+            placement=_placement() if self.settings["placement"] == "voxel" else None,
+            lamps=scene.lamp_array(), min_corner=scene.grid.min_corner_m, spacing=scene.grid.spacing_m,
+            camera=camera.as_dict(), settings=native_settings)
+        self.samples = 0
+
+    def render(self, samples: int, samples_per_pass: int = 1, progress=None, cancel=None) -> int:
+        """Add `samples` camera samples per pixel in passes; between passes call
+        progress(done, total) and stop early if cancel() is true. Returns samples done."""
+        if samples < 1 or samples_per_pass < 1:
+            raise ValueError("samples and samples_per_pass must be >= 1")
+        target = self.samples + samples
+        while self.samples < target:
+            if cancel is not None and cancel():
+                break
+            self.samples = self._core.render_pass(self._handle, min(samples_per_pass, target - self.samples))
+            if progress is not None:
+                progress(self.samples - (target - samples), samples)
+        return self.samples
+
+    def image(self, layer: str = "combined") -> np.ndarray:
+        out = np.zeros((self.camera.height, self.camera.width, 4), np.float32)
+        self._core.read(self._handle, LAYERS.index(layer), out)
+        return out
+
+    def stats(self) -> dict:
+        return self._core.stats(self._handle)
+
+
+_PLACEMENT = None
+
+
+def _placement():
+    global _PLACEMENT
+    if _PLACEMENT is None:
+        from .optics.fire import voxel_placement
+
+        _PLACEMENT = voxel_placement()
+    return _PLACEMENT

@@ -1,0 +1,126 @@
+"""Fire lights and emission from FDS fields (Shin 2013, Sections 3.3 and 3.4), per voxel.
+
+Everything here is per voxel, not per ray, so it is numpy; the native core gets arrays.
+
+Emission source j (W/(m3 sr), RGB), one model under every render mode (docs/theory.md):
+- voxels are *lit* when T > 1000 K (Algorithm 2; the Planckian locus starts there);
+- power from HRRPUV: j = chi_r q''' / (4 pi), chi_r the radiative fraction (FDS's default
+  RADIATIVE_FRACTION 0.35), q''' in W/m3; or from Stefan-Boltzmann: j = kappa sigma T^4 / pi,
+  the emission of a grey medium of absorption coefficient kappa (1/m);
+- colour: the fire colour at T (colour.py), of unit luminance, so luminance carries j.
+
+The thesis's point lights are the same emission lumped per voxel: a lit voxel of
+volume V is a point light of intensity I = j V (W/sr) at its centre.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .colour import locus_rgb, planck_rgb
+
+LIT_TEMPERATURE_K = 1000.0
+STEFAN_BOLTZMANN_W_M2_K4 = 5.670374419e-8
+RADIATIVE_FRACTION = 0.35
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # linear sRGB -> Y
+
+
+def fire_colour(temperature_k: np.ndarray, method: str = "locus") -> np.ndarray:
+    if method == "locus":
+        return locus_rgb(temperature_k)
+    if method == "planck":
+        return planck_rgb(temperature_k)
+    raise ValueError(f"colour method {method!r} is not 'locus' or 'planck'")
+
+
+def emission_w_m3_sr(temperature_k: np.ndarray, hrrpuv_kw_m3: np.ndarray, absorption_per_m: np.ndarray | None,
+                     power: str = "hrrpuv", colour: str = "locus",
+                     radiative_fraction: float = RADIATIVE_FRACTION) -> np.ndarray:
+    """RGB emission source j (W/(m3 sr)) per voxel, float32 [..., 3]; 0 in unlit voxels."""
+    t = np.asarray(temperature_k, dtype=np.float64)
+    lit = t > LIT_TEMPERATURE_K
+    if power == "hrrpuv":
+        # FDS writes small negative HRRPUV values; they emit nothing.
+        j = radiative_fraction * np.maximum(hrrpuv_kw_m3, 0.0) * 1e3 / (4.0 * np.pi)
+    elif power == "stefan_boltzmann":
+        if absorption_per_m is None:
+            raise ValueError("Stefan-Boltzmann power needs the absorption coefficient")
+        j = np.maximum(absorption_per_m, 0.0) * STEFAN_BOLTZMANN_W_M2_K4 * t**4 / np.pi
+    else:
+        raise ValueError(f"power {power!r} is not 'hrrpuv' or 'stefan_boltzmann'")
+    out = np.zeros(t.shape + (3,), np.float32)
+    if lit.any():
+        out[lit] = (j[lit][:, None] * fire_colour(t[lit], colour)).astype(np.float32)
+    return out
+
+
+def point_lights(emission: np.ndarray, min_corner_m, spacing_m) -> np.ndarray:
+    """The lit voxels as point lights: float32 (n, 7) rows of x, y, z (m), r, g, b
+    intensity (W/sr) = j V, and the radius (m) of the sphere inscribed in the voxel."""
+    lit = np.nonzero(emission.max(axis=-1) > 0)
+    volume = float(np.prod(spacing_m))
+    lights = np.empty((len(lit[0]), 7), np.float32)
+    for a in range(3):
+        lights[:, a] = min_corner_m[a] + (lit[a] + 0.5) * spacing_m[a]
+    lights[:, 3:6] = emission[lit] * volume
+    lights[:, 6] = 0.5 * min(spacing_m)
+    return lights
+
+
+def voxel_placement(divisions: int = 10, seed: int = 7) -> np.ndarray:
+    """Section 3.3.3 voxel sampling: divisions^3 mini-voxel centres with half jitter
+    (at most a quarter of a mini-voxel either way), in voxel units [-0.5, 0.5]^3."""
+    rng = np.random.default_rng(seed)
+    c = (np.arange(divisions) + 0.5) / divisions - 0.5
+    grid = np.stack(np.meshgrid(c, c, c, indexing="ij"), axis=-1).reshape(-1, 3)
+    jitter = (rng.random(grid.shape) - 0.5) * 0.5 / divisions
+    return (grid + jitter).astype(np.float32)
+
+
+def hrrpuv_gradient(hrrpuv_kw_m3: np.ndarray) -> np.ndarray:
+    """Eqs. 3.11-3.13: v = (1/6) sum over the six neighbours of (unit direction) x
+    (HRRPUV_neighbour - HRRPUV_voxel), in kW/m3 per voxel; float32 [..., 3]. Missing
+    neighbours at the grid's edge count as equal to the voxel."""
+    h = np.asarray(hrrpuv_kw_m3, dtype=np.float64)
+    out = np.zeros(h.shape + (3,), np.float64)
+    for a in range(3):
+        padded = np.pad(h, [(1, 1) if b == a else (0, 0) for b in range(3)], mode="edge")
+        ahead = np.take(padded, range(2, h.shape[a] + 2), axis=a)
+        behind = np.take(padded, range(0, h.shape[a]), axis=a)
+        out[..., a] = ((ahead - h) - (behind - h)) / 6.0
+    return out.astype(np.float32)
+
+
+def _voxel_centres(shape, min_corner_m, spacing_m) -> np.ndarray:
+    axes = [min_corner_m[a] + (np.arange(shape[a]) + 0.5) * spacing_m[a] for a in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def light_index_grid(lights: np.ndarray, shape, min_corner_m, spacing_m, rule: str = "closest",
+                     chunk: int = 4096) -> np.ndarray:
+    """Per-voxel light for the index-grid light selection, int32 `shape` (-1 with no lights).
+
+    - "closest" (Section 3.3.2): the light in the nearest lit voxel;
+    - "strongest" (Algorithm 6): the light of largest luminance / d^2 at the voxel
+      centre, d^2 floored at R^2/3 as in the core.
+    Cost is voxels x lights distance evaluations, in chunks.
+    """
+    n_vox = int(np.prod(shape))
+    out = np.full(n_vox, -1, np.int32)
+    if len(lights) == 0:
+        return out.reshape(shape)
+    centres = _voxel_centres(shape, min_corner_m, spacing_m)
+    pos = lights[:, :3].astype(np.float64)
+    power = (lights[:, 3:6].astype(np.float64) * LUMINANCE).sum(axis=1)
+    d2_min = lights[:, 6].astype(np.float64) ** 2 / 3.0
+    step = max(1, chunk * 64 // max(1, len(lights)))
+    for start in range(0, n_vox, step):
+        c = centres[start:start + step]
+        d2 = ((c[:, None, :] - pos[None, :, :]) ** 2).sum(axis=-1)
+        if rule == "closest":
+            out[start:start + step] = np.argmin(d2, axis=1)
+        elif rule == "strongest":
+            out[start:start + step] = np.argmax(power[None, :] / np.maximum(d2, d2_min[None, :]), axis=1)
+        else:
+            raise ValueError(f"rule {rule!r} is not 'closest' or 'strongest'")
+    return out.reshape(shape)

@@ -1,0 +1,81 @@
+"""The render-ready scene: plain arrays for the native core, built from an FDS frame.
+
+No bpy and no native import here: the Blender shell, the command line and the
+benchmarks all build a `RenderScene` the same way and hand it to `marcher.Marcher`.
+Grids are float32 C-order [i, j, k] = [x, y, z] at cell centres on `GridSpec`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .fds.case import Frame
+from .fds.grid import GridSpec
+from .optics import fire, medium
+
+LAMP_POINT, LAMP_SPOT, LAMP_SUN = 0, 1, 2
+
+
+@dataclass
+class Lamp:
+    """An external light. Point and spot: `rgb` is intensity (W/sr); sun: irradiance (W/m2).
+    `direction` is the way the light travels (spot axis, sun rays)."""
+
+    kind: str
+    rgb: tuple[float, float, float]
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    direction: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    spot_angle_rad: float = np.pi / 4  # full cone angle, as Blender's spot_size
+    spot_blend: float = 0.15
+
+    def row(self) -> list[float]:
+        kind = {"point": LAMP_POINT, "spot": LAMP_SPOT, "sun": LAMP_SUN}[self.kind]
+        cos_outer = float(np.cos(self.spot_angle_rad / 2))
+        cos_inner = float(np.cos(self.spot_angle_rad / 2 * (1 - self.spot_blend)))
+        return [kind, *self.position, *self.direction, *self.rgb, cos_outer, cos_inner]
+
+
+@dataclass
+class RenderScene:
+    grid: GridSpec
+    sigma_t: np.ndarray                 # extinction, 1/m
+    sigma_s: np.ndarray                 # scattering, 1/m
+    emission: np.ndarray | None = None  # j, W/(m3 sr), RGB [..., 3]
+    solid: np.ndarray | None = None     # 1 in opaque cells
+    hrrpuv_kw_m3: np.ndarray | None = None
+    lights: np.ndarray = field(default_factory=lambda: np.zeros((0, 7), np.float32))
+    lamps: list[Lamp] = field(default_factory=list)
+    _index_grids: dict = field(default_factory=dict)
+    _gradient: np.ndarray | None = None
+
+    def light_index(self, rule: str) -> np.ndarray:
+        if rule not in self._index_grids:
+            self._index_grids[rule] = fire.light_index_grid(self.lights, self.grid.shape, self.grid.min_corner_m,
+                                                            self.grid.spacing_m, rule)
+        return self._index_grids[rule]
+
+    def gradient(self) -> np.ndarray | None:
+        if self._gradient is None and self.hrrpuv_kw_m3 is not None:
+            self._gradient = fire.hrrpuv_gradient(self.hrrpuv_kw_m3)
+        return self._gradient
+
+    def lamp_array(self) -> np.ndarray | None:
+        if not self.lamps:
+            return None
+        return np.array([lamp.row() for lamp in self.lamps], np.float32)
+
+
+def scene_from_frame(frame: Frame, medium_model: str = "soot", albedo: float = medium.SOOT_ALBEDO,
+                     power: str = "hrrpuv", colour: str = "locus",
+                     radiative_fraction: float = fire.RADIATIVE_FRACTION) -> RenderScene:
+    """Coefficients, emission and fire lights of one FDS frame (see optics/ for each rule)."""
+    f = frame.fields
+    sigma_t, sigma_s = medium.coefficients(f["extinction_per_m"], f.get("absorption_per_m"), f.get("soot_kg_m3"),
+                                           medium_model, albedo)
+    emission = fire.emission_w_m3_sr(f["temperature_k"], f["hrrpuv_kw_m3"], sigma_t - np.maximum(sigma_s, 0)
+                                     if power == "stefan_boltzmann" else None, power, colour, radiative_fraction)
+    lights = fire.point_lights(emission, frame.grid.min_corner_m, frame.grid.spacing_m)
+    return RenderScene(frame.grid, sigma_t, sigma_s, emission, frame.solid.astype(np.float32),
+                       f["hrrpuv_kw_m3"].astype(np.float32), lights)
