@@ -1,0 +1,349 @@
+"""The native core: analytic answers, a second implementation, samplers, hard cases.
+
+Seeds are fixed; images are tiny. Tolerances: float32 arithmetic gives about 1e-6
+relative on deterministic estimators (emission, transmittance); Monte-Carlo estimates are
+compared at several standard errors, computed in the test from independent seeds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate, stats
+
+core = pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
+
+from native_reference import render as reference_render  # noqa: E402
+
+LAYERS = {"combined": 0, "transmittance": 1, "emission": 2, "single": 3, "multiple": 4}
+
+
+def camera(width=1, height=1, position=(0.5, 0.5, -1.0), forward=(0.0, 0.0, 1.0), up=(0.0, 1.0, 0.0), fov=1e-3):
+    return {"position": position, "forward": forward, "up": up, "fov_y": fov, "width": width, "height": height}
+
+
+def render(sigma_t, samples=4, layer="combined", cam=None, **kw):
+    settings = kw.pop("settings", {})
+    handle = core.create(sigma_t, camera=cam or camera(), settings=settings, **kw)
+    core.render_pass(handle, samples)
+    c = cam or camera()
+    out = np.zeros((c["height"], c["width"], 4), np.float32)
+    core.read(handle, LAYERS[layer], out)
+    return out, handle
+
+
+SLAB = (10, 10, 10)
+SPACING = (0.1, 0.1, 0.1)  # a 1 m cube
+
+
+@pytest.mark.parametrize("mode", [0, 1])
+def test_beer_lambert_slab(mode):
+    sigma = 2.5
+    img, _ = render(np.full(SLAB, sigma, np.float32), spacing=SPACING,
+                    settings={"mode": mode, "background": (1.0, 0.5, 0.25)})
+    # fov 1e-3: the ray's path through the 1 m cube is 1 m to 1e-7.
+    np.testing.assert_allclose(img[0, 0, :3], np.exp(-sigma) * np.array([1.0, 0.5, 0.25]), rtol=2e-6)
+    assert img[0, 0, 3] == pytest.approx(1 - np.exp(-sigma), rel=1e-6)
+
+
+@pytest.mark.parametrize("mode", [0, 1])
+@pytest.mark.parametrize("sigma", [0.0, 0.7, 30.0])
+def test_emission_only_slab(mode, sigma):
+    """L = (e / sigma_t)(1 - exp(-sigma_t d)), or e d without absorption."""
+    e = np.array([3.0, 2.0, 1.0], np.float32)
+    emission = np.broadcast_to(e, SLAB + (3,)).copy()
+    img, _ = render(np.full(SLAB, sigma, np.float32), emission=emission, spacing=SPACING, settings={"mode": mode})
+    want = e * (1.0 if sigma == 0 else (1 - math.exp(-sigma)) / sigma)
+    np.testing.assert_allclose(img[0, 0, :3], want, rtol=2e-6)
+
+
+def _single_scatter_quadrature(sigma_t, sigma_s, g, light, intensity):
+    """In-scattered radiance along the ray x(t) = (0.5, 0.5, t), t in [0, 1] in the unit
+    cube, from a point light inside it (every path in the same homogeneous medium)."""
+    light = np.asarray(light, float)
+
+    def integrand(t):
+        p = np.array([0.5, 0.5, t])
+        wi = light - p
+        r = np.linalg.norm(wi)
+        cos_theta = wi[2] / r  # the camera ray travels +z; light comes from wi
+        phase = (1 - g * g) / (4 * np.pi * (1 + g * g - 2 * g * cos_theta) ** 1.5)
+        return math.exp(-sigma_t * t) * sigma_s * phase * math.exp(-sigma_t * r) / (r * r)
+
+    value, _ = integrate.quad(integrand, 0.0, 1.0, points=[light[2]], limit=200)
+    return value * intensity
+
+
+@pytest.mark.parametrize("g", [0.0, 0.6])
+@pytest.mark.parametrize("as_lamp", [False, True])
+def test_single_scattering_from_a_point_light(g, as_lamp):
+    """Thesis mode with one fire light (or one point lamp) against scipy quadrature. The
+    estimator is unbiased (stratified samples), so 64 seeds give a mean and a standard
+    error; the quadrature must lie within 4 standard errors and 2%."""
+    sigma_t, sigma_s, intensity = 0.8, 0.6, 5.0
+    light = (0.5, 0.9, 0.55)
+    st = np.full(SLAB, sigma_t, np.float32)
+    ss = np.full(SLAB, sigma_s, np.float32)
+    kw = {}
+    if as_lamp:
+        kw["lamps"] = np.array([[0, *light, 0, 0, -1, intensity, intensity, intensity, 0, 0]], np.float32)
+    else:
+        kw["lights"] = np.array([[*light, intensity, intensity, intensity, 0.0]], np.float32)
+    values = []
+    for seed in range(64):
+        img, _ = render(st, sigma_s=ss, spacing=SPACING, samples=4, layer="single",
+                        settings={"g": g, "step_m": 0.02, "seed": seed}, **kw)
+        values.append(img[0, 0, 0])
+    mean, sem = np.mean(values), np.std(values, ddof=1) / math.sqrt(len(values))
+    want = _single_scatter_quadrature(sigma_t, sigma_s, g, light, intensity)
+    assert abs(mean - want) < max(4 * sem, 1e-12) and abs(mean - want) < 0.02 * want
+
+
+def test_reference_single_scattering_from_a_lamp():
+    """The reference estimator's first bounce (next-event estimation to a lamp)."""
+    sigma_t, sigma_s, intensity, light = 0.8, 0.6, 5.0, (0.5, 0.9, 0.55)
+    lamps = np.array([[0, *light, 0, 0, -1, intensity, intensity, intensity, 0, 0]], np.float32)
+    img, _ = render(np.full(SLAB, sigma_t, np.float32), sigma_s=np.full(SLAB, sigma_s, np.float32), lamps=lamps,
+                    spacing=SPACING, samples=20000, layer="single", settings={"mode": 1, "max_depth": 2, "seed": 5})
+    want = _single_scatter_quadrature(sigma_t, sigma_s, 0.0, light, intensity)
+    assert img[0, 0, 0] == pytest.approx(want, rel=0.03)
+
+
+@pytest.mark.parametrize("mode", [0, 1])
+def test_zero_density_changes_nothing(mode):
+    lights = np.array([[0.5, 0.5, 0.5, 100.0, 100.0, 100.0, 0.05]], np.float32)
+    img, _ = render(np.zeros(SLAB, np.float32), lights=lights, spacing=SPACING,
+                    cam=camera(4, 3, fov=0.6), settings={"mode": mode, "background": (0.2, 0.3, 0.4)})
+    np.testing.assert_array_equal(img[..., :3], np.broadcast_to(np.float32([0.2, 0.3, 0.4]), (3, 4, 3)))
+    np.testing.assert_array_equal(img[..., 3], 0.0)
+
+
+def test_albedo_one_furnace_conserves_energy():
+    """A non-absorbing medium under a uniform sky of radiance 1 stays at radiance 1. Every
+    scattered path ends in the sky with weight 1 (no Russian roulette kills weight-1
+    paths); the camera segment adds its transmittance T analytically, so one sample is
+    T + [the free flight collided], whose mean is 1 with standard error sqrt(T (1 - T) / N)."""
+    st = np.full(SLAB, 5.0, np.float32)
+    n = 40000
+    kw = {"sigma_s": st, "spacing": SPACING, "cam": camera(1, 1, position=(0.5, 0.5, 0.5)), "samples": n,
+          "settings": {"mode": 1, "background": (1, 1, 1), "max_depth": 100000, "g": 0.5}}
+    img, _ = render(st, **kw)
+    T = math.exp(-2.5)
+    assert render(st, layer="transmittance", **kw)[0][0, 0, 0] == pytest.approx(T, rel=1e-5)
+    assert abs(img[0, 0, 0] - 1.0) < 4 * math.sqrt(T * (1 - T) / n)
+
+
+def test_reference_orders_of_scattering_in_an_infinite_medium():
+    """Uniform emission j in an effectively infinite medium of albedo a: the k-th order of
+    scattering is a^k j / sigma_t. Inside a cube of optical radius 10 the leak is e^-10."""
+    n, a = (20, 20, 20), 0.25
+    st = np.full(n, 20.0, np.float32)
+    em = np.ones(n + (3,), np.float32)
+    kw = {"sigma_s": st * a, "emission": em, "spacing": (0.05, 0.05, 0.05)}
+    cam = camera(2, 2, position=(0.5, 0.5, 0.5), fov=1.0)
+    orders = {}
+    for layer in ("emission", "single", "multiple"):
+        img, _ = render(st, samples=4000, layer=layer, cam=cam, settings={"mode": 1, "seed": 3}, **kw)
+        orders[layer] = img[..., 0].mean() * 20.0
+    assert orders["emission"] == pytest.approx(1.0, rel=1e-4)
+    assert orders["single"] == pytest.approx(a, rel=0.01)
+    assert orders["multiple"] == pytest.approx(a * a / (1 - a), rel=0.02)
+
+
+def test_against_python_reference_sample_for_sample():
+    """An 8x8 image of a heterogeneous medium with emission and three fire lights, thesis
+    mode with every light per step: the C core and tests/native_reference.py (an
+    independent implementation of the same estimator and random streams) agree to
+    float32 rounding, sample for sample."""
+    rng = np.random.default_rng(4)
+    n = (4, 5, 3)
+    st = (rng.random(n) * 1.2).astype(np.float32)
+    ss = (st * rng.random(n) * 0.8).astype(np.float32)
+    em = np.zeros(n + (3,), np.float32)
+    em[1, 2, 1] = (40.0, 20.0, 5.0)
+    lights = np.array([[0.375, 0.625, 0.375, 2.0, 1.0, 0.5, 0.125],
+                       [0.125, 0.125, 0.625, 0.5, 0.5, 0.5, 0.125],
+                       [0.875, 1.125, 0.125, 1.0, 2.0, 3.0, 0.125]], np.float32)
+    lo, d = (0.0, 0.0, 0.0), (0.25, 0.25, 0.25)
+    cam = {"position": (0.5, -1.0, 0.5), "forward": (0.0, 1.0, 0.0), "up": (0.0, 0.0, 1.0), "fov_y": 0.75,
+           "width": 8, "height": 8}
+    settings = {"light_selection": 2, "step_m": 0.125, "g": 0.5, "seed": 11}
+    img, _ = render(st, samples=3, cam=cam, sigma_s=ss, emission=em, lights=lights, min_corner=lo, spacing=d,
+                    settings=settings)
+    want = reference_render(st, ss, em, lights, lo, d, cam, 0.125, 0.5, 11, 3)
+    np.testing.assert_allclose(img[..., :3], want, rtol=2e-5, atol=1e-7)
+
+
+def test_deterministic_across_threads_and_passes():
+    rng = np.random.default_rng(0)
+    st = rng.random((6, 6, 6)).astype(np.float32) * 3
+    lights = np.array([[0.3, 0.3, 0.3, 5, 5, 5, 0.05], [0.7, 0.4, 0.6, 3, 2, 1, 0.05]], np.float32)
+    kw = {"sigma_s": st * 0.5, "lights": lights, "spacing": (1 / 6,) * 3}
+    cam = camera(9, 7, position=(0.5, 0.5, -1.0), fov=0.8)
+    results = []
+    for threads, passes in [(1, [8]), (2, [8]), (2, [1] * 8), (2, [3, 5])]:
+        handle = core.create(st, camera=cam, settings={"threads": threads, "seed": 9, "ms_directions": 2}, **kw)
+        for p in passes:
+            core.render_pass(handle, p)
+        out = np.zeros((7, 9, 4), np.float32)
+        core.read(handle, 0, out)
+        results.append(out)
+    for other in results[1:]:
+        np.testing.assert_array_equal(other, results[0])
+    handle = core.create(st, camera=cam, settings={"seed": 10, "ms_directions": 2}, **kw)
+    core.render_pass(handle, 8)
+    other_seed = np.zeros((7, 9, 4), np.float32)
+    core.read(handle, 0, other_seed)
+    assert not np.array_equal(other_seed, results[0])
+
+
+# ------------------------------------------------------------------ samplers
+@pytest.mark.parametrize("g", [-0.9, 0.0, 0.01, 0.64, 0.9])
+def test_hg_sampling_chi_squared(g):
+    """Directions from Eqs. 3.14-3.18 (with the square the thesis's Eq. 3.14 omits) follow
+    the HG pdf of Eq. 3.19: chi-squared over 40 bins of cos(theta) and 8 of azimuth."""
+    rng = np.random.default_rng(42)
+    uv = rng.random((40000, 2))
+    dirs = np.array([core.sample_hg(g, u, v) for u, v in uv])
+    np.testing.assert_allclose(np.linalg.norm(dirs, axis=1), 1.0, rtol=1e-5)
+    mu_edges = np.linspace(-1, 1, 41)
+
+    def cdf(mu):  # integral of Eq. 3.19 from -1 to mu
+        if abs(g) < 1e-9:
+            return (mu + 1) / 2
+        return (1 - g * g) / (2 * g) * (1 / np.sqrt(1 + g * g - 2 * g * mu) - 1 / (1 + g))
+
+    expected_mu = np.diff(cdf(mu_edges)) * len(dirs)
+    counts_mu, _ = np.histogram(dirs[:, 2], mu_edges)
+    keep = expected_mu > 5
+    chi = stats.chisquare(counts_mu[keep], expected_mu[keep] * counts_mu[keep].sum() / expected_mu[keep].sum())
+    assert chi.pvalue > 1e-3
+    phi = np.arctan2(dirs[:, 1], dirs[:, 0])
+    counts_phi, _ = np.histogram(phi, np.linspace(-np.pi, np.pi, 9))
+    assert stats.chisquare(counts_phi).pvalue > 1e-3
+    # The pdf the core uses for weights integrates to 1 over the sphere.
+    total, _ = integrate.quad(lambda mu: core.hg_pdf(g, mu) * 2 * np.pi, -1, 1, points=[1.0], limit=200)
+    assert total == pytest.approx(1.0, rel=1e-3)
+
+
+def test_sobol_and_van_der_corput_match_scipy():
+    """The core indexes Sobol points directly; scipy walks them in Gray-code order, so
+    scipy's point k is the core's point k ^ (k >> 1). scipy keeps 30 bits."""
+    sobol = stats.qmc.Sobol(d=2, scramble=False).random_base2(10)
+    ours = np.array([[core.sequence("van_der_corput", k ^ (k >> 1)), core.sequence("sobol2", k ^ (k >> 1))]
+                     for k in range(1024)])
+    np.testing.assert_array_equal(ours >> 2, np.round(sobol * 2**30).astype(np.int64))
+
+
+# ------------------------------------------------------------------ hard cases
+def test_optical_depth_over_a_thousand():
+    img, _ = render(np.full(SLAB, 5000.0, np.float32), spacing=SPACING,
+                    lights=np.array([[0.5, 0.5, 0.5, 1e9, 1e9, 1e9, 0.05]], np.float32),
+                    emission=np.full(SLAB + (3,), 1e5, np.float32), settings={"background": (1, 1, 1)})
+    assert np.all(np.isfinite(img))
+    np.testing.assert_allclose(img[0, 0, :3], 1e5 / 5000.0, rtol=1e-5)  # emission saturates at j / sigma_t
+
+
+def test_negative_scattering_is_clamped_and_counted():
+    st = np.full(SLAB, 1.0, np.float32)
+    ss = np.full(SLAB, -0.5, np.float32)
+    ss[0] = 0.5
+    img, handle = render(st, sigma_s=ss, spacing=SPACING,
+                         lights=np.array([[0.5, 0.5, 0.5, 10, 10, 10, 0.05]], np.float32))
+    assert core.stats(handle)["negative_sigma_s"] == 9 * 10 * 10
+    assert np.all(np.isfinite(img)) and np.all(img >= 0)
+
+
+def test_light_exactly_at_a_scattering_point_stays_finite():
+    """The camera ray passes through the light's position (distance 0)."""
+    img, _ = render(np.full(SLAB, 1.0, np.float32), sigma_s=np.full(SLAB, 1.0, np.float32), spacing=SPACING,
+                    lights=np.array([[0.5, 0.5, 0.5, 1.0, 1.0, 1.0, 0.0]], np.float32), samples=16,
+                    settings={"step_m": 0.05})
+    assert np.all(np.isfinite(img)) and img[0, 0, 0] > 0
+
+
+@pytest.mark.parametrize("forward", [(0.0, 0.0, 1.0), (-0.0, -0.0, 1.0), (1.0, 0.0, 0.0), (0.0, -1.0, -0.0)])
+def test_rays_along_axes(forward):
+    pos = tuple(0.5 - 1.5 * f for f in forward)
+    up = (0.0, 0.0, 1.0) if abs(forward[2]) < 0.5 else (0.0, 1.0, 0.0)
+    for mode in (0, 1):
+        img, _ = render(np.full(SLAB, 2.0, np.float32), spacing=SPACING, cam=camera(1, 1, pos, forward, up),
+                        settings={"mode": mode, "background": (1, 1, 1)})
+        assert img[0, 0, 0] == pytest.approx(math.exp(-2.0), rel=1e-5)
+
+
+@pytest.mark.parametrize("mode", [0, 1])
+def test_camera_inside_the_volume_and_tiny_inputs(mode):
+    one = np.full((1, 1, 1), 1.0, np.float32)
+    img, _ = render(one, emission=np.ones((1, 1, 1, 3), np.float32), cam=camera(1, 1, (0.5, 0.5, 0.5)),
+                    samples=1, settings={"mode": mode})
+    assert img[0, 0, 0] == pytest.approx(1 - math.exp(-0.5), rel=1e-5)  # half the cube ahead
+
+
+def test_many_lights_and_no_lights():
+    rng = np.random.default_rng(1)
+    many = np.zeros((1_000_000, 7), np.float32)
+    many[:, :3] = rng.random((1_000_000, 3))
+    many[:, 3:6] = 1e-6
+    img, _ = render(np.full(SLAB, 1.0, np.float32), sigma_s=np.full(SLAB, 0.5, np.float32), lights=many,
+                    spacing=SPACING, samples=2)
+    assert np.all(np.isfinite(img)) and img[0, 0, 0] > 0
+    img, _ = render(np.full(SLAB, 1.0, np.float32), sigma_s=np.full(SLAB, 0.5, np.float32), spacing=SPACING)
+    assert img[0, 0, 0] == 0.0
+
+
+def test_g_extremes_and_zero():
+    for g in (-0.999, 0.0, 0.999):
+        img, _ = render(np.full(SLAB, 1.0, np.float32), sigma_s=np.full(SLAB, 1.0, np.float32), spacing=SPACING,
+                        lights=np.array([[0.5, 0.9, 0.5, 1, 1, 1, 0.05]], np.float32),
+                        settings={"g": g, "ms_directions": 3, "direction_g": g})
+        assert np.all(np.isfinite(img))
+
+
+@pytest.mark.parametrize("bad,error", [
+    ({"sigma_t": np.full(SLAB, np.nan, np.float32)}, (ValueError, "non-finite")),
+    ({"sigma_t": np.full(SLAB, np.inf, np.float32)}, (ValueError, "non-finite")),
+    ({"sigma_t": np.ones(SLAB, np.float64)}, (TypeError, "float32")),
+    ({"sigma_t": np.ones((4, 4), np.float32)}, (ValueError, "3 dimensions")),
+    ({"sigma_t": np.ones((0, 4, 4), np.float32)}, (ValueError, "shape")),
+    ({"sigma_t": np.ones((4, 4, 8), np.float32)[:, :, ::2]}, (TypeError, "C-contiguous")),
+    ({"sigma_s": np.ones((3, 3, 3), np.float32)}, (ValueError, "sigma_s has size 3")),
+    ({"emission": np.ones(SLAB, np.float32)}, (ValueError, "emission must have 4 dimensions")),
+    ({"lights": np.ones((2, 6), np.float32)}, (ValueError, "lights has size 6")),
+    ({"lights": -np.ones((2, 7), np.float32)}, (ValueError, "negative")),
+    ({"light_index": np.full(SLAB, 5, np.int32)}, (ValueError, "light_index")),
+    ({"settings": {"g": 1.0}}, (ValueError, "g")),
+    ({"settings": {"step_m": 0.0}}, (ValueError, "step_m")),
+    ({"settings": {"typo": 1}}, (KeyError, "typo")),
+    ({"settings": {"seed": "x"}}, (TypeError, "seed")),
+    ({"camera": {"position": (0, 0, 0), "forward": (0, 0, 0), "up": (0, 1, 0), "fov_y": 1.0, "width": 2,
+                 "height": 2}}, (ValueError, "forward")),
+    ({"camera": {"position": (0, 0, 0), "forward": (0, 0, 1), "up": (0, 0, 1), "fov_y": 1.0, "width": 2,
+                 "height": 2}}, (ValueError, "parallel")),
+    ({"camera": {"position": (0, 0, 0), "forward": (0, 0, 1), "up": (0, 1, 0), "fov_y": 1.0, "width": 10**5,
+                 "height": 10**5}}, (ValueError, "width")),
+    ({"spacing": (0.1, 0.0, 0.1)}, (ValueError, "spacing")),
+    ({"lamps": np.array([[7, 0, 0, 0, 0, 0, 1, 1, 1, 1, 0, 0]], np.float32)}, (ValueError, "lamp 0 type")),
+])
+def test_bad_inputs_raise_precise_errors(bad, error):
+    kwargs = {"sigma_t": np.ones(SLAB, np.float32), "spacing": SPACING, "camera": camera()}
+    kwargs.update(bad)
+    exc, text = error
+    with pytest.raises(exc, match=text):
+        core.create(**kwargs)
+
+
+def test_handle_misuse():
+    _, handle = render(np.ones(SLAB, np.float32))
+    with pytest.raises(TypeError):
+        core.render_pass("not a handle", 1)
+    with pytest.raises(ValueError):
+        core.render_pass(handle, 0)
+    with pytest.raises(ValueError):
+        core.read(handle, 99, np.zeros((1, 1, 4), np.float32))
+    with pytest.raises(ValueError):
+        core.read(handle, 0, np.zeros((2, 2, 4), np.float32))
+    with pytest.raises(TypeError):
+        core.read(handle, 0, np.zeros((1, 1, 4), np.float32)[..., ::1].astype(np.float64))
