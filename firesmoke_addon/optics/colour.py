@@ -8,10 +8,13 @@ Two ways:
 - `planck_rgb`: Planck's law integrated against the CIE 1931 2-degree colour matching
   functions, 380-780 nm every 5 nm (cie1931.py).
 
-The thesis's Eq. 3.9 (x = -6uv / (4v(4v - 2 - uv))) is not the inverse of its Eq. 3.8;
+The thesis's Eq. 3.10 prints 0.2343580e6 where Kim et al. (and colour-science) have
+0.2343589e6; the published value is used. Its Eq. 3.9 (x = -6uv / (4v(4v - 2 - uv))) is
+not the inverse of its Eq. 3.8;
 the inverse is x = 3u / (2u - 8v + 4), y = 2v / (2u - 8v + 4) (docs/theory.md), and that
 is what is used. Chromaticity -> XYZ with Y = 1 -> linear sRGB (IEC 61966-2-1, D65);
-components outside the sRGB gamut (T below about 1100 K) are clipped at 0.
+components outside the sRGB gamut (T below about 1100 K) are clipped at 0 and the
+colour rescaled to Y = 1.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from .cie1931 import WAVELENGTHS_NM, XYZ_BAR
 XYZ_TO_LINEAR_SRGB = np.array([[3.2406, -1.5372, -0.4986],
                                [-0.9689, 1.8758, 0.0415],
                                [0.0557, -0.2040, 1.0570]])
+LUMINANCE_WEIGHTS = np.array([0.2126, 0.7152, 0.0722])  # Y of linear sRGB
 PLANCK_C1 = 3.741771852e-16   # 2 pi h c^2, W m2
 PLANCK_C2 = 1.438776877e-2    # h c / k, m K
 T_MIN_K, T_KRYSTEK_MAX_K, T_MAX_K = 1000.0, 1667.0, 25000.0
@@ -40,7 +44,7 @@ def kim_xy(temperature_k):
     """Eq. 3.10: CIE 1931 (x, y) of the Planckian locus (Kim et al. 2002), 1667-25000 K."""
     t = np.asarray(temperature_k, dtype=np.float64)
     x = np.where(t < 4000.0,
-                 -0.2661239e9 / t**3 - 0.2343580e6 / t**2 + 0.8776956e3 / t + 0.179910,
+                 -0.2661239e9 / t**3 - 0.2343589e6 / t**2 + 0.8776956e3 / t + 0.179910,
                  -3.0258469e9 / t**3 + 2.1070379e6 / t**2 + 0.2226347e3 / t + 0.240390)
     y = np.where(t < 2222.0, -1.1063814 * x**3 - 1.34811020 * x**2 + 2.18555832 * x - 0.20219683,
                  np.where(t < 4000.0, -0.9549476 * x**3 - 1.37418593 * x**2 + 2.09137015 * x - 0.16748867,
@@ -70,13 +74,15 @@ def locus_xy(temperature_k):
 
 
 def xy_to_rgb(x, y):
-    """Linear sRGB of chromaticity (x, y) at luminance Y = 1, negative parts clipped."""
+    """Linear sRGB of chromaticity (x, y), negative (out-of-gamut) parts clipped, scaled
+    to luminance Y = 1 so that luminance carries the emitted power exactly."""
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     xyz = np.stack([x / y, np.ones_like(x), (1.0 - x - y) / y], axis=-1)
-    # An explicit sum, not `@`: a BLAS call would wake OpenBLAS threads that then spin
+    # Explicit sums, not `@`: a BLAS call would wake OpenBLAS threads that then spin
     # beside the render threads.
-    return np.clip((xyz[..., None, :] * XYZ_TO_LINEAR_SRGB).sum(axis=-1), 0.0, None)
+    rgb = np.clip((xyz[..., None, :] * XYZ_TO_LINEAR_SRGB).sum(axis=-1), 0.0, None)
+    return rgb / (rgb * LUMINANCE_WEIGHTS).sum(axis=-1, keepdims=True)
 
 
 def locus_rgb(temperature_k) -> np.ndarray:

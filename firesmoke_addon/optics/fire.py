@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .colour import locus_rgb, planck_rgb
+from .colour import LUMINANCE_WEIGHTS, locus_rgb, planck_rgb
 
 LIT_TEMPERATURE_K = 1000.0
 STEFAN_BOLTZMANN_W_M2_K4 = 5.670374419e-8
 RADIATIVE_FRACTION = 0.35
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # linear sRGB -> Y
+LUMINANCE = LUMINANCE_WEIGHTS  # linear sRGB -> Y
 
 
 def fire_colour(temperature_k: np.ndarray, method: str = "locus") -> np.ndarray:
