@@ -10,7 +10,7 @@ NATIVE := $(VENV)/.native-built
 SAMPLE := tests/data/fds/room_fire_small/room_fire_small.smv
 OUT    := out
 
-.PHONY: demo test bench clean native
+.PHONY: demo test bench clean native sanitize
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,17 @@ demo: $(STAMP) $(NATIVE)
 
 test: $(STAMP) $(NATIVE)
 	$(PY) -m pytest
+
+# The native tests again on a build with AddressSanitizer and UndefinedBehaviorSanitizer
+# (Python itself is not instrumented, so the runtimes are preloaded).
+SAN := build/sanitize
+sanitize: $(STAMP)
+	rm -rf $(SAN) && mkdir -p $(SAN)/firesmoke_native
+	cd native && FIRESMOKE_SANITIZE=1 ../$(PY) setup.py -q build_ext --build-lib ../$(SAN) --build-temp ../$(SAN)/tmp
+	cp native/firesmoke_native/__init__.py $(SAN)/firesmoke_native/
+	ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+	LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libubsan.so)" \
+	PYTHONPATH=$(SAN) $(PY) -m pytest -q -p no:cacheprovider tests/test_native.py
 
 bench: $(STAMP) $(NATIVE)
 	$(PY) bench/bench_import.py
