@@ -347,3 +347,27 @@ def test_handle_misuse():
         core.read(handle, 0, np.zeros((2, 2, 4), np.float32))
     with pytest.raises(TypeError):
         core.read(handle, 0, np.zeros((1, 1, 4), np.float32)[..., ::1].astype(np.float64))
+
+
+def test_thesis_point_lights_approximate_the_reference_emission():
+    """One emitting voxel, small and far from where the light scatters: its point light
+    (intensity j V) in thesis mode and the reference's next-event estimation towards the
+    emitting volume give the same single scattering within a few percent (the point
+    light is exact in the far field; the difference is the voxel's size, 1/16 of the
+    distance)."""
+    n = (16, 16, 16)
+    d = (1 / 16,) * 3
+    st = np.full(n, 0.5, np.float32)
+    st[2, 8, 8] = 1e-3  # a nearly transparent emitter
+    ss = np.where(st > 0.1, 0.4, 0.0).astype(np.float32)
+    em = np.zeros(n + (3,), np.float32)
+    em[2, 8, 8] = (2000.0, 1000.0, 500.0)
+    lights = np.zeros((1, 7), np.float32)
+    lights[0, :3] = (2.5 / 16, 8.5 / 16, 8.5 / 16)
+    lights[0, 3:6] = em[2, 8, 8] * np.prod(d) * np.exp(-0.5 * 1e-3 / 16)
+    lights[0, 6] = 0.5 / 16
+    cam = camera(1, 1, position=(0.8, 0.5, -1.0), fov=1e-3)
+    common = {"sigma_s": ss, "emission": em, "spacing": d, "cam": cam, "layer": "single"}
+    thesis, _ = render(st, lights=lights, samples=4096, settings={"step_m": 0.01, "seed": 1}, **common)
+    reference, _ = render(st, samples=20000, settings={"mode": 1, "max_depth": 2, "seed": 2}, **common)
+    np.testing.assert_allclose(thesis[0, 0, :3], reference[0, 0, :3], rtol=0.05)

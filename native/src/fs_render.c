@@ -15,7 +15,7 @@
  *   are sampled exactly through the piecewise-constant grid (the optical depth is summed
  *   voxel by voxel, so no majorant and no null collisions are needed), emission is
  *   integrated analytically along every path segment, scattering continues to any depth
- *   (Russian roulette after a few bounces), lamps by next-event estimation.
+ *   (Russian roulette on weak paths), lamps by next-event estimation.
  *
  * Grids are C-order [i][j][k] (x slowest), values at cell centres, piecewise constant
  * within a cell. Empty-space skipping: 8^3-voxel bricks that hold nothing (no
@@ -35,6 +35,7 @@
 #define FS_BRICK (1 << FS_BRICK_LOG2)
 #define FS_T_MIN 1e-7 /* BIASED: rays stop once transmittance is below this */
 #define FS_RR_T 0.02  /* in-scattering behind a transmittance below this plays Russian roulette */
+#define FS_RR_BETA 1e-3 /* reference paths whose weight falls below this play Russian roulette */
 
 struct FsRenderer {
     FsSettings s;
@@ -53,6 +54,10 @@ struct FsRenderer {
     int n_lamps;
     int nb[3];
     uint8_t *brick_active;
+    float *emit_pdf;      /* per voxel: NEE pdf per volume, power / (total power x voxel volume) */
+    size_t *emit_voxel;   /* emitting voxels, and their cumulative power */
+    double *emit_cdf;
+    size_t n_emit;
     double right[3], up[3], fwd[3], tan_half;
     double *accum[FS_LAYER_COUNT];
     uint64_t samples;
@@ -527,12 +532,62 @@ static void sample_direction(const FsRenderer *r, FsSampler *sp, const double di
     to_world(local, dir, out);
 }
 
+/* Emission seen from o along dir without further scattering, and the solid-angle pdf
+ * with which next-event estimation picks dir: for emitting voxels crossed at distances
+ * [ta, tb], sum of pdf_volume(v) (tb^3 - ta^3) / 3 (a point uniform in a voxel chosen by
+ * power, seen from o). Emission stops at a solid; the pdf runs on to the grid's edge. */
+static void emission_line(const FsRenderer *r, const double o[3], const double dir[3], double e[3], double *pdf) {
+    e[0] = e[1] = e[2] = 0.0;
+    *pdf = 0.0;
+    double t0, t1;
+    if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return;
+    if (t0 < 0) t0 = 0;
+    if (t1 <= t0) return;
+    FsDda w;
+    dda_begin(r, o, dir, t0, t1, &w);
+    size_t v;
+    double ta, tb, T = 1.0;
+    int blocked = 0;
+    while (dda_next(r, &w, &v, &ta, &tb, NULL)) {
+        if (r->solid && r->solid[v]) blocked = 1;
+        float density = r->emit_pdf[v];
+        if (density > 0) {
+            *pdf += density * (tb * tb * tb - ta * ta * ta) / 3.0;
+            if (!blocked) {
+                double st = r->sigma_t[v], len = tb - ta;
+                double seg = st * len > 1e-4 ? -expm1(-st * len) / st : len * (1.0 - 0.5 * st * len);
+                for (int a = 0; a < 3; ++a) e[a] += T * seg * r->emission[3 * v + a];
+            }
+        }
+        if (!blocked) T *= exp(-r->sigma_t[v] * (tb - ta));
+    }
+}
+
+static inline double power_heuristic(double pa, double pb) {
+    double a = pa * pa, b = pb * pb;
+    return a + b > 0 ? a / (a + b) : 0.0;
+}
+
+/* Index of the emitting voxel whose cumulative power first exceeds u * total. */
+static size_t pick_emitter(const FsRenderer *r, double u) {
+    size_t lo = 0, hi = r->n_emit - 1;
+    double target = u * r->emit_cdf[r->n_emit - 1];
+    while (lo < hi) {
+        size_t mid = (lo + hi) / 2;
+        if (r->emit_cdf[mid] > target) hi = mid;
+        else lo = mid + 1;
+    }
+    return r->emit_voxel[lo];
+}
+
 static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
                             FsMarch *out) {
     memset(out, 0, sizeof(*out));
     double o[3] = {o_in[0], o_in[1], o_in[2]}, dir[3] = {d_in[0], d_in[1], d_in[2]};
     double beta = 1.0;
+    double phase_pdf = -1.0; /* pdf of the direction of this segment (< 0: the camera ray) */
     const FsSettings *s = &r->s;
+    const int nee = s->emission && r->n_emit > 0;
     for (int depth = 0;; ++depth) {
         double *layer = depth == 0 ? out->emission : depth == 1 ? out->single : out->multiple;
         double t0, t1;
@@ -540,36 +595,51 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
         double tc = 0.0;
         size_t vc = 0;
         double T = 1.0;
+        /* Emission along a scattered segment is one of two ways of reaching the emitters;
+         * next-event estimation is the other, so this one is weighted by MIS and needs the
+         * NEE pdf of its direction, summed over the whole ray. */
+        const int mis = nee && phase_pdf >= 0.0;
         if (box_hit(r->lo, r->hi, o, dir, &t0, &t1) && t1 > (t0 > 0 ? t0 : 0)) {
             if (t0 < 0) t0 = 0;
             double tau_target = -log(1.0 - (double)fs_rng_float(&sp->rng)); /* free flight */
             FsDda w;
             dda_begin(r, o, dir, t0, t1, &w);
             size_t v;
-            double ta, tb;
-            double e[3] = {0, 0, 0};
+            double ta, tb, e[3] = {0, 0, 0}, nee_pdf = 0.0;
             while (dda_next(r, &w, &v, &ta, &tb, NULL)) {
-                if (r->solid && r->solid[v]) { blocked = !collided; break; }
+                if (!blocked && r->solid && r->solid[v]) {
+                    blocked = !collided;
+                    if (!mis) break;
+                    T = 0.0;
+                }
                 double st = r->sigma_t[v], len = tb - ta;
-                if (s->emission && r->emission) {
-                    /* Emission: analytic integral of T j over the segment (expected value). */
-                    double seg = st > 0 ? -expm1(-st * len) / st : len;
-                    for (int a = 0; a < 3; ++a) e[a] += T * seg * r->emission[3 * v + a];
-                }
-                if (!collided && st > 0) {
-                    double tau = st * len;
-                    if (tau >= tau_target) {
-                        collided = 1;
-                        tc = ta + tau_target / st;
-                        vc = v;
-                    } else {
-                        tau_target -= tau;
+                if (mis && r->emit_pdf[v] > 0) nee_pdf += r->emit_pdf[v] * (tb * tb * tb - ta * ta * ta) / 3.0;
+                if (T > 0.0) {
+                    if (s->emission && r->emission) {
+                        /* Emission: analytic integral of T j over the segment (expected value). */
+                        const float *j = r->emission + 3 * v;
+                        if (j[0] > 0 || j[1] > 0 || j[2] > 0) {
+                            double seg = st * len > 1e-4 ? -expm1(-st * len) / st : len * (1.0 - 0.5 * st * len);
+                            for (int a = 0; a < 3; ++a) e[a] += T * seg * j[a];
+                        }
                     }
+                    if (!collided && st > 0) {
+                        double tau = st * len;
+                        if (tau >= tau_target) {
+                            collided = 1;
+                            tc = ta + tau_target / st;
+                            vc = v;
+                        } else {
+                            tau_target -= tau;
+                        }
+                    }
+                    T *= exp(-st * len);
+                    if (T < 1e-12) T = 0.0; /* BIASED: below 1e-12 of the emission is dropped */
                 }
-                T *= exp(-st * len);
-                if (collided && T < 1e-12) break; /* BIASED: below 1e-12 of the emission is dropped */
+                if (T == 0.0 && !mis && collided) break;
             }
-            for (int a = 0; a < 3; ++a) layer[a] += beta * e[a];
+            double weight = mis ? power_heuristic(phase_pdf, nee_pdf) : 1.0;
+            for (int a = 0; a < 3; ++a) layer[a] += beta * weight * e[a];
         }
         if (depth == 0) {
             out->transmittance = blocked ? 0.0 : T;
@@ -586,20 +656,46 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
         if (albedo > 1.0) albedo = 1.0;
         beta *= albedo;
         if (beta <= 0.0 || depth + 1 >= s->max_depth) break;
+        double *next = depth == 0 ? out->single : out->multiple;
         if (r->n_lamps > 0) {
             /* Next-event estimation towards the lamps (delta lights cannot be hit). */
             double ll[3] = {0, 0, 0};
             lamps_inscatter(r, p, dir, ll);
-            double *next = depth == 0 ? out->single : out->multiple;
             for (int a = 0; a < 3; ++a) next[a] += beta * ll[a];
         }
-        if (depth >= 3) {
-            double q = beta < 0.05 ? 0.05 : (beta > 1.0 ? 1.0 : beta); /* Russian roulette */
-            if (fs_rng_float(&sp->rng) >= q) break;
-            beta /= q;
+        if (nee) {
+            /* Next-event estimation towards the emitting voxels: a voxel by power, a point
+             * uniform in it, and the emission along that direction, weighted by MIS
+             * against the phase-function direction (power heuristic). */
+            size_t ev = pick_emitter(r, fs_rng_float(&sp->rng));
+            int ijk[3] = {(int)(ev / ((size_t)r->n[1] * r->n[2])), (int)((ev / r->n[2]) % r->n[1]),
+                          (int)(ev % r->n[2])};
+            double y[3], wi[3];
+            for (int a = 0; a < 3; ++a) {
+                y[a] = r->lo[a] + (ijk[a] + fs_rng_float(&sp->rng)) * r->d[a];
+                wi[a] = y[a] - p[a];
+            }
+            double dist = sqrt(dot3(wi, wi));
+            if (dist > 1e-9) {
+                for (int a = 0; a < 3; ++a) wi[a] /= dist;
+                double le[3], pdf;
+                emission_line(r, p, wi, le, &pdf);
+                double ph = hg_phase(s->g, dot3(wi, dir));
+                if (pdf > 0) {
+                    double wgt = beta * ph * power_heuristic(pdf, ph) / pdf;
+                    for (int a = 0; a < 3; ++a) next[a] += wgt * le[a];
+                }
+            }
+        }
+        if (beta < FS_RR_BETA) {
+            /* Russian roulette on the path weight (unbiased): survivors carry FS_RR_BETA.
+             * Kept low because a weak path can still pass through a bright flame. */
+            if (fs_rng_float(&sp->rng) * FS_RR_BETA >= beta) break;
+            beta = FS_RR_BETA;
         }
         double nd[3];
         sample_direction(r, sp, dir, nd);
+        phase_pdf = hg_phase(s->g, dot3(nd, dir));
         for (int a = 0; a < 3; ++a) { o[a] = p[a]; dir[a] = nd[a]; }
     }
 }
@@ -724,6 +820,9 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->placement);
     free(r->lamps);
     free(r->brick_active);
+    free(r->emit_pdf);
+    free(r->emit_voxel);
+    free(r->emit_cdf);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r);
 }
@@ -799,6 +898,31 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
                 if (active) r->brick_active[((i / FS_BRICK) * r->nb[1] + j / FS_BRICK) * r->nb[2] + k / FS_BRICK] = 1;
             }
     r->stats.total_bricks = nbricks;
+    /* Emitting voxels for next-event estimation, chosen by luminance (Y of linear sRGB). */
+    if (r->emission) {
+        size_t count = 0;
+        for (size_t v = 0; v < n; ++v)
+            count += r->emission[3 * v] > 0 || r->emission[3 * v + 1] > 0 || r->emission[3 * v + 2] > 0;
+        r->emit_pdf = (float *)calloc(n, sizeof(float));
+        r->emit_voxel = (size_t *)malloc((count ? count : 1) * sizeof(size_t));
+        r->emit_cdf = (double *)malloc((count ? count : 1) * sizeof(double));
+        if (!r->emit_pdf || !r->emit_voxel || !r->emit_cdf) FAIL("out of memory");
+        double total = 0.0;
+        for (size_t v = 0; v < n; ++v) {
+            double y = 0.2126 * r->emission[3 * v] + 0.7152 * r->emission[3 * v + 1] + 0.0722 * r->emission[3 * v + 2];
+            if (y <= 0) y = r->emission[3 * v] + r->emission[3 * v + 1] + r->emission[3 * v + 2];
+            if (y <= 0) continue;
+            total += y;
+            r->emit_voxel[r->n_emit] = v;
+            r->emit_cdf[r->n_emit++] = total;
+        }
+        double volume = r->d[0] * r->d[1] * r->d[2];
+        for (size_t e = 0; e < r->n_emit; ++e) {
+            size_t v = r->emit_voxel[e];
+            double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
+            r->emit_pdf[v] = (float)(y / (total * volume));
+        }
+    }
     for (size_t b = 0; b < nbricks; ++b) r->stats.empty_bricks += !r->brick_active[b];
     /* Camera basis: forward, right = forward x up, up = right x forward. */
     for (int a = 0; a < 3; ++a) { r->fwd[a] = cam->forward[a]; r->up[a] = cam->up[a]; }

@@ -1,0 +1,50 @@
+"""Image helpers with numpy only: exposure and sRGB encoding, error measures, PNG files."""
+
+from __future__ import annotations
+
+import struct
+import zlib
+
+import numpy as np
+
+
+def to_srgb8(linear_rgb: np.ndarray, exposure: float = 1.0) -> np.ndarray:
+    """Linear RGB (W/(m2 sr)) times `exposure`, clipped, sRGB-encoded to 0..255 floats."""
+    x = np.clip(np.asarray(linear_rgb, dtype=np.float64)[..., :3] * exposure, 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return srgb * 255.0
+
+
+def rms_255(image: np.ndarray, reference: np.ndarray, exposure: float) -> float:
+    """RMS difference in 0-255 sRGB per channel, averaged (the thesis's measure)."""
+    return float(np.sqrt(np.mean((to_srgb8(image, exposure) - to_srgb8(reference, exposure)) ** 2)))
+
+
+def relative_l2(image: np.ndarray, reference: np.ndarray) -> float:
+    """||image - reference|| / ||reference|| over linear RGB."""
+    a = np.asarray(image, dtype=np.float64)[..., :3]
+    b = np.asarray(reference, dtype=np.float64)[..., :3]
+    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
+
+
+def auto_exposure(reference: np.ndarray, percentile: float = 99.5) -> float:
+    """The exposure that maps the given percentile of the reference's luminance to 1."""
+    lum = np.asarray(reference, dtype=np.float64)[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
+    level = np.percentile(lum, percentile)
+    return 1.0 / level if level > 0 else 1.0
+
+
+def write_png(path: str, srgb_255: np.ndarray) -> str:
+    """An 8-bit RGB PNG from an (H, W, 3) array of 0..255 values."""
+    data = np.clip(np.rint(srgb_255), 0, 255).astype(np.uint8)
+    height, width = data.shape[:2]
+    raw = b"".join(b"\x00" + data[row].tobytes() for row in range(height))
+
+    def chunk(tag: bytes, payload: bytes) -> bytes:
+        return struct.pack(">I", len(payload)) + tag + payload + struct.pack(">I", zlib.crc32(tag + payload))
+
+    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+           + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+    with open(path, "wb") as fh:
+        fh.write(png)
+    return path
