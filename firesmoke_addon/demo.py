@@ -55,11 +55,15 @@ def main(argv=None) -> int:
     default.render(args.spp, samples_per_pass=args.spp)
     default_s = time.perf_counter() - t
     t = time.perf_counter()
-    reference = Marcher(scene, camera, mode="reference", seed=12345)
-    reference.render(args.reference_spp, samples_per_pass=32)
+    halves = []
+    for seed in (12345, 54321):  # two independent halves: their difference measures the reference's noise
+        half = Marcher(scene, camera, mode="reference", seed=seed)
+        half.render(max(1, args.reference_spp // 2), samples_per_pass=32)
+        halves.append(half.image())
     reference_s = time.perf_counter() - t
 
-    img, ref = default.image(), reference.image()
+    img, ref = default.image(), 0.5 * (halves[0] + halves[1])
+    reference_noise = 0.5 * images.relative_l2(halves[0], halves[1])
     exposure = images.auto_exposure(ref)
     tag = f"{case.chid}_t{args.time:g}"
     paths = {
@@ -72,13 +76,14 @@ def main(argv=None) -> int:
         "case": case.chid, "time_s": args.time, "image": [args.size, args.size], "lit_voxels": int(len(scene.lights)),
         "import_s": import_s, "render_s": default_s, "spp": args.spp, "reference_s": reference_s,
         "reference_spp": args.reference_spp, "rms_255": images.rms_255(img, ref, exposure),
-        "rel_l2": images.relative_l2(img, ref), "exposure": exposure, "vdb": vdb_path, "images": paths,
+        "rel_l2": images.relative_l2(img, ref), "reference_noise_rel_l2": reference_noise, "exposure": exposure, "vdb": vdb_path, "images": paths,
     }
     with open(os.path.join(args.out, f"{tag}_stats.json"), "w") as fh:
         json.dump(stats, fh, indent=1)
     print(f"{case.chid} at t = {args.time:g} s: {len(scene.lights)} lit voxels, imported in {import_s:.3f} s")
     print(f"firesmoke default (thesis single scattering, {args.spp} spp, {args.size}x{args.size}): {default_s:.2f} s")
-    print(f"reference estimator ({args.reference_spp} spp): {reference_s:.2f} s")
+    print(f"reference estimator ({args.reference_spp} spp): {reference_s:.2f} s, its own noise about "
+          f"{100 * reference_noise:.0f}% relative L2")
     print(f"error of the default against the reference: RMS {stats['rms_255']:.2f} / 255 (sRGB), "
           f"relative L2 {100 * stats['rel_l2']:.1f}%")
     print("wrote " + ", ".join(paths.values()))
