@@ -218,37 +218,39 @@ static double transmittance(const FsRenderer *r, const double o_in[3], const dou
     size_t idx = voxel_at(r, p, ijk);
     const long stride[3] = {(long)r->n[1] * r->n[2], r->n[2], 1};
     int step[3];
-    double tnext[3], tdelta[3];
+    /* Single precision is enough here: shadow rays span at most the grid. */
+    float tnext[3], tdelta[3];
     for (int a = 0; a < 3; ++a) {
         if (dir[a] > 0) {
             step[a] = 1;
-            tdelta[a] = r->d[a] / dir[a];
-            tnext[a] = (r->lo[a] + (ijk[a] + 1) * r->d[a] - o[a]) / dir[a];
+            tdelta[a] = (float)(r->d[a] / dir[a]);
+            tnext[a] = (float)((r->lo[a] + (ijk[a] + 1) * r->d[a] - o[a]) / dir[a]);
         } else if (dir[a] < 0) {
             step[a] = -1;
-            tdelta[a] = -r->d[a] / dir[a];
-            tnext[a] = (r->lo[a] + ijk[a] * r->d[a] - o[a]) / dir[a];
+            tdelta[a] = (float)(-r->d[a] / dir[a]);
+            tnext[a] = (float)((r->lo[a] + ijk[a] * r->d[a] - o[a]) / dir[a]);
         } else {
             step[a] = 0;
-            tdelta[a] = tnext[a] = DBL_MAX;
+            tdelta[a] = tnext[a] = FLT_MAX;
         }
     }
     const float *sigma_t = r->sigma_t;
     const uint8_t *solid = r->solid;
-    double tau = 0.0;
+    const float fdist = (float)dist;
+    float ft = (float)t, tau = 0.0f;
     for (;;) {
         int axis = tnext[0] < tnext[1] ? (tnext[0] < tnext[2] ? 0 : 2) : (tnext[1] < tnext[2] ? 1 : 2);
-        double te = tnext[axis] < dist ? tnext[axis] : dist;
+        float te = tnext[axis] < fdist ? tnext[axis] : fdist;
         if (solid && solid[idx]) return 0.0;
-        if (te > t) tau += sigma_t[idx] * (te - t);
-        if (te >= dist || tau > 700.0) break;
-        t = te;
+        if (te > ft) tau += sigma_t[idx] * (te - ft);
+        if (te >= fdist || tau > 80.0f) break;
+        ft = te;
         ijk[axis] += step[axis];
         if (ijk[axis] < 0 || ijk[axis] >= r->n[axis]) break;
         idx = (size_t)((long)idx + step[axis] * stride[axis]);
         tnext[axis] += tdelta[axis];
     }
-    return tau > 700.0 ? 0.0 : exp(-tau);
+    return tau > 80.0f ? 0.0 : (double)expf(-tau);
 }
 
 /* ---------------------------------------------------------------- light sources */
@@ -468,7 +470,7 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
     int here[3];
     while (dda_next(r, &w, &v, &ta, &tb, here)) {
         double skip_to;
-        if (empty_brick_exit(r, here, o, dir, &skip_to) && skip_to > tb + 1e-12 * (t1 - t0)) {
+        if (r->stats.empty_bricks && empty_brick_exit(r, here, o, dir, &skip_to) && skip_to > tb + 1e-12 * (t1 - t0)) {
             if (skip_to >= t1) break;
             dda_begin(r, o, dir, skip_to, t1, &w);
             continue;
@@ -480,7 +482,7 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
         }
         const double st = r->sigma_t[v], ss = r->sigma_s[v], len = tb - ta;
         const double tau = st * len;
-        const double t_seg = exp(-tau);
+        const double t_seg = (double)expf((float)-tau); /* float exp: the march's hot path */
         if (depth == 0 && s->emission && r->emission) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
             const float *j = r->emission + 3 * v;
