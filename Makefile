@@ -10,7 +10,7 @@ NATIVE := $(VENV)/.native-built
 SAMPLE := tests/data/fds/room_fire_small/room_fire_small.smv
 OUT    := out
 
-.PHONY: demo test bench clean native sanitize
+.PHONY: demo test bench clean native sanitize test-py313
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,15 @@ demo: $(STAMP) $(NATIVE)
 
 test: $(STAMP) $(NATIVE)
 	$(PY) -m pytest
+
+# The same abi3 wheel under Python 3.13 (Blender 5.1+): its native tests, with numpy 2.
+PYTHON313 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.13*/bin/python3.13) python3.13)
+VENV313 := .venv313
+test-py313: $(NATIVE)
+	test -x $(VENV313)/bin/python || $(PYTHON313) -m venv $(VENV313)
+	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q "numpy>=2" scipy pytest
+	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q --no-deps --force-reinstall dist/firesmoke_native-*.whl
+	$(VENV313)/bin/python -m pytest -q -p no:cacheprovider tests/test_native.py
 
 # The native tests again on a build with AddressSanitizer and UndefinedBehaviorSanitizer
 # (Python itself is not instrumented, so the runtimes are preloaded).
