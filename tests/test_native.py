@@ -371,3 +371,54 @@ def test_thesis_point_lights_approximate_the_reference_emission():
     thesis, _ = render(st, lights=lights, samples=4096, settings={"step_m": 0.01, "seed": 1}, **common)
     reference, _ = render(st, samples=20000, settings={"mode": 1, "max_depth": 2, "seed": 2}, **common)
     np.testing.assert_allclose(thesis[0, 0, :3], reference[0, 0, :3], rtol=0.05)
+
+
+def test_sphere_placement_is_uniform_in_the_ball():
+    """Spherical placement (Section 3.3.3): chi-squared of the radius (r^3 uniform) and of
+    the direction (octants), 20000 points."""
+    pts = np.array([core.sample_ball(7, 3, i) for i in range(20000)])
+    r = np.linalg.norm(pts, axis=1)
+    assert r.max() <= 1.0
+    counts, _ = np.histogram(r**3, np.linspace(0, 1, 21))
+    assert stats.chisquare(counts).pvalue > 1e-3
+    octant = (pts[:, 0] > 0) * 4 + (pts[:, 1] > 0) * 2 + (pts[:, 2] > 0)
+    assert stats.chisquare(np.bincount(octant, minlength=8)).pvalue > 1e-3
+
+
+@pytest.mark.parametrize("n_lights", [1, 7, 312, 100_000])
+def test_monte_carlo_light_selection_is_uniform(n_lights):
+    """Light numbers from the rotated van der Corput sequence: every light equally likely
+    (chi-squared over 64 groups of lights), and any 2^k consecutive picks stratified."""
+    rng = np.random.default_rng(n_lights)
+    picks = np.array([core.select_light(i, float(rng.random()), n_lights) for i in range(4096)])
+    assert picks.min() >= 0 and picks.max() < n_lights
+    groups = min(n_lights, 64)
+    counts = np.bincount(picks * groups // n_lights, minlength=groups)
+    if groups > 1:
+        assert stats.chisquare(counts).pvalue > 1e-3
+    rotation = 0.3
+    run = np.array([core.select_light(i, rotation, n_lights) for i in range(256)])
+    strata = np.bincount(run * 16 // n_lights, minlength=16) if n_lights >= 16 else None
+    if strata is not None:
+        assert strata.min() >= 16 - 1 and strata.max() <= 16 + 1  # 256 picks, 16 per 1/16 of the lights
+
+
+def test_voxel_cache_is_deterministic_counts_hits_and_approximates():
+    """Section 4.1.1: with the cache, in-scattering is computed once per voxel. The image
+    is the same for 1 and 2 threads; the hit rate is reported; with g = 0 and a smooth
+    light field the result stays within 10% of the uncached render."""
+    n = (12, 12, 12)
+    st = np.full(n, 1.0, np.float32)
+    lights = np.array([[0.5, 0.5, 1.5, 50, 50, 50, 0.05]], np.float32)  # above the cube
+    kw = {"sigma_s": st * 0.5, "lights": lights, "spacing": (1 / 12,) * 3}
+    cam = camera(6, 6, position=(0.5, 0.5, -1.0), fov=0.6)
+    images = []
+    for threads in (1, 2):
+        img, handle = render(st, samples=8, cam=cam, settings={"voxel_cache": 1, "threads": threads}, **kw)
+        images.append(img)
+        s = core.stats(handle)
+        assert s["cache_lookups"] > 0 and 0.5 < s["cache_hits"] / s["cache_lookups"] < 1.0
+    np.testing.assert_array_equal(images[0], images[1])
+    plain, handle = render(st, samples=64, cam=cam, **kw)
+    assert core.stats(handle)["cache_lookups"] == 0
+    np.testing.assert_allclose(images[0][..., 0].mean(), plain[..., 0].mean(), rtol=0.1)

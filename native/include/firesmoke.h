@@ -71,6 +71,7 @@ typedef struct FsSettings {
     int combine;              /* FS_COMBINE_* (Eq. 3.20 or unbiased phase/pdf weights) */
     int max_depth;            /* reference mode path depth */
     float background[3];      /* radiance of the environment (W/(m2 sr)) */
+    int voxel_cache;          /* Section 4.1.1: reuse single scattering per voxel */
     uint32_t seed;
     int threads;
 } FsSettings;
@@ -106,6 +107,8 @@ typedef struct FsStats {
     uint64_t negative_sigma_s;     /* voxels whose scattering coefficient was clamped */
     uint64_t empty_bricks;         /* majorant bricks with nothing in them */
     uint64_t total_bricks;
+    uint64_t cache_lookups;        /* voxel cache: in-scattering requests, and those served */
+    uint64_t cache_hits;
 } FsStats;
 
 /* Returns NULL and writes a message into err (err_len bytes) on failure. The scene's
@@ -125,6 +128,12 @@ void fs_sample_hg(float g, float u, float v, float out[3]);
 float fs_hg_pdf(float g, float cos_theta);
 uint32_t fs_sobol2(uint32_t index);          /* second Sobol dimension, unscrambled */
 uint32_t fs_van_der_corput(uint32_t index);  /* first Sobol dimension (bit reversal) */
+/* Spherical placement (Section 3.3.3): a uniform point in the unit ball, by rejection,
+ * from the stream (seed, stream, index). */
+void fs_sample_ball(uint32_t seed, uint32_t stream, uint32_t index, float out[3]);
+/* Monte-Carlo light selection: light number for the counter-th pick of a sequence
+ * rotated by `rotation` in [0, 1), among n lights. */
+int fs_select_light(uint32_t counter, float rotation, int n);
 
 #ifdef __cplusplus
 }

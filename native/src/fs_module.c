@@ -173,7 +173,7 @@ static const char *SETTING_KEYS[] = {
     "mode", "step_m", "emission", "single_scattering", "light_selection", "lights_per_step", "light_scale",
     "placement", "falloff", "ms_directions", "ms_depth", "g", "direction_g", "gradient_rotation",
     "gradient_adaptive", "adaptive_kw_m3", "adaptive_max", "combine", "max_depth", "background", "seed",
-    "threads", NULL};
+    "threads", "voxel_cache", NULL};
 
 static int parse_settings(PyObject *d, FsSettings *s) {
     fs_settings_default(s);
@@ -207,7 +207,8 @@ static int parse_settings(PyObject *d, FsSettings *s) {
         dict_float(d, "adaptive_kw_m3", &s->adaptive_kw_m3, 1e-6, 1e12) ||
         dict_int(d, "adaptive_max", &s->adaptive_max, 1, 4096) || dict_int(d, "combine", &s->combine, 0, 1) ||
         dict_int(d, "max_depth", &s->max_depth, 1, 100000) || dict_vec3(d, "background", s->background, 0) ||
-        dict_int(d, "seed", &seed, 0, 0x7fffffff) || dict_int(d, "threads", &s->threads, 0, 1024))
+        dict_int(d, "seed", &seed, 0, 0x7fffffff) || dict_int(d, "threads", &s->threads, 0, 1024) ||
+        dict_int(d, "voxel_cache", &s->voxel_cache, 0, 1))
         return -1;
     s->seed = (uint32_t)seed;
     for (int a = 0; a < 3; ++a)
@@ -469,9 +470,11 @@ static PyObject *py_stats(PyObject *self, PyObject *args) {
     Handle *h = get_handle(cap);
     if (!h) return NULL;
     FsStats s = fs_renderer_stats(h->renderer);
-    return Py_BuildValue("{s:K,s:K,s:K,s:K}", "samples", (unsigned long long)s.samples, "negative_sigma_s",
-                         (unsigned long long)s.negative_sigma_s, "empty_bricks", (unsigned long long)s.empty_bricks,
-                         "total_bricks", (unsigned long long)s.total_bricks);
+    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K}", "samples", (unsigned long long)s.samples,
+                         "negative_sigma_s", (unsigned long long)s.negative_sigma_s, "empty_bricks",
+                         (unsigned long long)s.empty_bricks, "total_bricks", (unsigned long long)s.total_bricks,
+                         "cache_lookups", (unsigned long long)s.cache_lookups, "cache_hits",
+                         (unsigned long long)s.cache_hits);
 }
 
 static PyObject *py_sample_hg(PyObject *self, PyObject *args) {
@@ -504,7 +507,31 @@ static PyObject *py_sequence(PyObject *self, PyObject *args) {
     return NULL;
 }
 
+static PyObject *py_sample_ball(PyObject *self, PyObject *args) {
+    (void)self;
+    unsigned int seed, stream, index;
+    if (!PyArg_ParseTuple(args, "III", &seed, &stream, &index)) return NULL;
+    float out[3];
+    fs_sample_ball(seed, stream, index, out);
+    return Py_BuildValue("(fff)", out[0], out[1], out[2]);
+}
+
+static PyObject *py_select_light(PyObject *self, PyObject *args) {
+    (void)self;
+    unsigned int counter;
+    float rotation;
+    int n;
+    if (!PyArg_ParseTuple(args, "Ifi", &counter, &rotation, &n)) return NULL;
+    if (n < 1 || !(rotation >= 0 && rotation < 1)) {
+        PyErr_SetString(PyExc_ValueError, "need n >= 1 and 0 <= rotation < 1");
+        return NULL;
+    }
+    return PyLong_FromLong(fs_select_light(counter, rotation, n));
+}
+
 static PyMethodDef METHODS[] = {
+    {"sample_ball", py_sample_ball, METH_VARARGS, "sample_ball(seed, stream, index) -> point in the unit ball"},
+    {"select_light", py_select_light, METH_VARARGS, "select_light(counter, rotation, n) -> light number"},
     {"create", (PyCFunction)(void (*)(void))py_create, METH_VARARGS | METH_KEYWORDS,
      "create(sigma_t, sigma_s=None, emission=None, solid=None, gradient=None, light_index=None, lights=None, "
      "placement=None, lamps=None, min_corner=(0,0,0), spacing=(1,1,1), camera={...}, settings={...}) -> handle"},

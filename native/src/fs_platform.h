@@ -11,4 +11,22 @@ typedef void (*FsWorkFn)(void *context, int item, int thread);
 int fs_parallel_for(int n_items, int n_threads, FsWorkFn fn, void *context);
 int fs_cpu_count(void);
 
+/* The few atomics the core needs (the voxel cache's per-voxel state, its counters). */
+#ifdef _WIN32
+#include <windows.h>
+static inline int fs_atomic_load(volatile long *p) { return (int)InterlockedCompareExchange(p, 0, 0); }
+static inline void fs_atomic_store(volatile long *p, long v) { InterlockedExchange(p, v); }
+static inline int fs_atomic_cas(volatile long *p, long expected, long desired) {
+    return InterlockedCompareExchange(p, desired, expected) == expected;
+}
+static inline void fs_atomic_add64(volatile long long *p, long long v) { InterlockedExchangeAdd64(p, v); }
+#else
+static inline int fs_atomic_load(volatile long *p) { return (int)__atomic_load_n(p, __ATOMIC_ACQUIRE); }
+static inline void fs_atomic_store(volatile long *p, long v) { __atomic_store_n(p, v, __ATOMIC_RELEASE); }
+static inline int fs_atomic_cas(volatile long *p, long expected, long desired) {
+    return __atomic_compare_exchange_n(p, &expected, desired, 0, __ATOMIC_ACQ_REL, __ATOMIC_ACQUIRE);
+}
+static inline void fs_atomic_add64(volatile long long *p, long long v) { __atomic_fetch_add(p, v, __ATOMIC_RELAXED); }
+#endif
+
 #endif

@@ -58,6 +58,9 @@ struct FsRenderer {
     size_t *emit_voxel;   /* emitting voxels, and their cumulative power */
     double *emit_cdf;
     size_t n_emit;
+    volatile long *cache_state;  /* voxel cache: 0 empty, 1 being written, 2 ready */
+    float *cache_value;
+    volatile long long cache_lookups, cache_hits;
     double right[3], up[3], fwd[3], tan_half;
     double *accum[FS_LAYER_COUNT];
     uint64_t samples;
@@ -69,6 +72,7 @@ typedef struct {
     uint32_t light_counter; /* van der Corput index for light selection (Section 3.3.3) */
     uint32_t place_counter; /* van der Corput index for voxel placement (Section 3.3.3) */
     float light_rotation;   /* Cranley-Patterson rotation of that sequence, per sample */
+    uint64_t cache_lookups, cache_hits;
 } FsSampler;
 
 /* ---------------------------------------------------------------- vector helpers */
@@ -255,7 +259,7 @@ static double transmittance(const FsRenderer *r, const double o_in[3], const dou
 
 /* ---------------------------------------------------------------- light sources */
 /* Light from lamps scattered at p towards -dir, without sigma_s. */
-static void lamps_inscatter(const FsRenderer *r, const double p[3], const double dir[3], double out[3]) {
+static void lamps_inscatter(const FsRenderer *r, const double p[3], const double dir[3], double out[3], double g) {
     for (int l = 0; l < r->n_lamps; ++l) {
         const FsLamp *lamp = &r->lamps[l];
         double wi[3], dist, scale;
@@ -284,24 +288,21 @@ static void lamps_inscatter(const FsRenderer *r, const double p[3], const double
         }
         double tr = transmittance(r, p, wi, dist);
         if (tr <= 0.0) continue;
-        double ph = hg_phase(r->s.g, dot3(wi, dir)); /* light travels -wi, scatters to -dir */
+        double ph = hg_phase(g, dot3(wi, dir)); /* light travels -wi, scatters to -dir */
         for (int a = 0; a < 3; ++a) out[a] += ph * tr * scale * lamp->rgb[a];
     }
 }
 
 /* One fire light's contribution at p (Algorithm 5), without sigma_s. */
 static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const double p[3], const double dir[3],
-                       double out[3], double weight) {
+                       double out[3], double weight, double g) {
     const float *L = r->lights + 7 * (size_t)index;
     double y[3] = {L[0], L[1], L[2]};
     double radius = L[6];
     if (r->s.placement == FS_PLACE_SPHERE && radius > 0) {
         /* Spherical sampling: a uniform point in the voxel's sphere, by rejection. */
         double q[3];
-        for (int tries = 0; tries < 64; ++tries) {
-            for (int a = 0; a < 3; ++a) q[a] = 2.0 * fs_rng_float(&sp->rng) - 1.0;
-            if (dot3(q, q) <= 1.0) break;
-        }
+        fs_ball_from(&sp->rng, q);
         for (int a = 0; a < 3; ++a) y[a] += radius * q[a];
     } else if (r->s.placement == FS_PLACE_VOXEL && r->n_placement > 0) {
         /* Voxel sampling: one of the stratified, half-jittered mini-voxel points, chosen
@@ -327,36 +328,68 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
         falloff = tr / sqrt(dcap2); /* Algorithm 5: tau = e^{-T} / distance */
     else
         falloff = tr / dcap2;       /* physical inverse square */
-    double ph = hg_phase(r->s.g, dot3(wi, dir));
+    double ph = hg_phase(g, dot3(wi, dir));
     for (int a = 0; a < 3; ++a) out[a] += weight * ph * falloff * L[3 + a];
 }
 
-/* In-scattered light at p from fire lights and lamps, without sigma_s (Eq. 3.5's inner integral). */
-static void inscatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
-                      double out[3]) {
+/* In-scattered light at p from fire lights and lamps, without sigma_s (Eq. 3.5's inner
+ * integral), with phase asymmetry g. */
+static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                             double g, double out[3]) {
     out[0] = out[1] = out[2] = 0.0;
     if (r->n_lights > 0) {
         double scale = r->s.light_scale;
         if (r->s.light_selection == FS_SELECT_ALL) {
-            for (int l = 0; l < r->n_lights; ++l) fire_light(r, sp, l, p, dir, out, scale);
+            for (int l = 0; l < r->n_lights; ++l) fire_light(r, sp, l, p, dir, out, scale, g);
         } else if (r->s.light_selection == FS_SELECT_INDEX_GRID) {
             /* BIASED: one light per voxel (closest, Section 3.3.2, or strongest, Algorithm 6). */
             int l = r->light_index ? r->light_index[v] : -1;
-            if (l >= 0 && l < r->n_lights) fire_light(r, sp, l, p, dir, out, scale);
+            if (l >= 0 && l < r->n_lights) fire_light(r, sp, l, p, dir, out, scale, g);
         } else {
             /* Monte-Carlo light selection: index from a van der Corput sequence, weighted
              * by n_lights / lights_per_step so the sum over all lights is unbiased. */
             int k = r->s.lights_per_step > 0 ? r->s.lights_per_step : 1;
             double w = scale * (double)r->n_lights / k;
             for (int c = 0; c < k; ++c) {
-                float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
-                int l = (int)(u * r->n_lights);
-                if (l >= r->n_lights) l = r->n_lights - 1;
-                fire_light(r, sp, l, p, dir, out, w);
+                int l = fs_select_light(sp->light_counter++, sp->light_rotation, r->n_lights);
+                fire_light(r, sp, l, p, dir, out, w, g);
             }
         }
     }
-    if (r->n_lamps > 0) lamps_inscatter(r, p, dir, out);
+    if (r->n_lamps > 0) lamps_inscatter(r, p, dir, out, g);
+}
+
+/* Section 4.1.1 voxelization: the in-scattered light of a voxel, computed once at its
+ * centre and reused. BIASED: constant over the voxel and, for g != 0, the phase
+ * function's dependence on the view direction is dropped (the cache holds the
+ * isotropic average). The value is computed from a sampler keyed by the voxel, so it is
+ * the same whichever thread computes it first: images stay deterministic. */
+static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, double out[3]) {
+    sp->cache_lookups++;
+    if (fs_atomic_load(&r->cache_state[v]) == 2) {
+        sp->cache_hits++;
+        for (int a = 0; a < 3; ++a) out[a] = r->cache_value[3 * v + a];
+        return;
+    }
+    FsSampler local;
+    fs_rng_seed(&local.rng, r->s.seed ^ 0x5bd1e995u, (uint32_t)v, 0u);
+    local.light_counter = local.place_counter = 0;
+    local.light_rotation = fs_rng_float(&local.rng);
+    local.cache_lookups = local.cache_hits = 0;
+    int ijk[3] = {(int)(v / ((size_t)r->n[1] * r->n[2])), (int)((v / r->n[2]) % r->n[1]), (int)(v % r->n[2])};
+    double centre[3], any_dir[3] = {0, 0, 1};
+    for (int a = 0; a < 3; ++a) centre[a] = r->lo[a] + (ijk[a] + 0.5) * r->d[a];
+    inscatter_direct(r, &local, v, centre, any_dir, 0.0, out);
+    if (fs_atomic_cas(&r->cache_state[v], 0, 1)) {
+        for (int a = 0; a < 3; ++a) r->cache_value[3 * v + a] = (float)out[a];
+        fs_atomic_store(&r->cache_state[v], 2);
+    }
+}
+
+static void inscatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                      double out[3]) {
+    if (r->s.voxel_cache) inscatter_cached(r, sp, v, out);
+    else inscatter_direct(r, sp, v, p, dir, r->s.g, out);
 }
 
 /* ---------------------------------------------------------------- thesis marcher */
@@ -662,7 +695,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
         if (r->n_lamps > 0) {
             /* Next-event estimation towards the lamps (delta lights cannot be hit). */
             double ll[3] = {0, 0, 0};
-            lamps_inscatter(r, p, dir, ll);
+            lamps_inscatter(r, p, dir, ll, s->g);
             for (int a = 0; a < 3; ++a) next[a] += beta * ll[a];
         }
         if (nee) {
@@ -714,6 +747,7 @@ static void render_row(void *context, int row, int thread) {
     FsRenderer *r = job->r;
     const FsCamera *c = &r->cam;
     double aspect = (double)c->width / c->height;
+    uint64_t lookups = 0, hits = 0;
     for (int x = 0; x < c->width; ++x) {
         uint32_t pixel = (uint32_t)(row * c->width + x);
         uint32_t scramble_x = fs_hash32(r->s.seed * 0x68bc21ebu ^ fs_hash32(pixel * 2u + 1u));
@@ -729,6 +763,7 @@ static void render_row(void *context, int row, int thread) {
             sp.light_counter = 0;
             sp.place_counter = 0;
             sp.light_rotation = fs_rng_float(&sp.rng);
+            sp.cache_lookups = sp.cache_hits = 0;
             /* Pixel position: the (0,2)-sequence (first two Sobol dimensions) with a
              * random digital shift per pixel: stratified in every elementary interval. */
             float jx = fs_u32_to_unit(fs_van_der_corput(sample) ^ scramble_x);
@@ -752,12 +787,18 @@ static void render_row(void *context, int row, int thread) {
                 sum[FS_LAYER_SINGLE][a] += m.single[a];
                 sum[FS_LAYER_MULTIPLE][a] += m.multiple[a];
             }
+            lookups += sp.cache_lookups;
+            hits += sp.cache_hits;
             sum[FS_LAYER_COMBINED][3] += 1.0 - m.transmittance;
             for (int l = 1; l < FS_LAYER_COUNT; ++l) sum[l][3] += 1.0;
         }
         size_t base = 4 * (size_t)pixel;
         for (int l = 0; l < FS_LAYER_COUNT; ++l)
             for (int a = 0; a < 4; ++a) r->accum[l][base + a] += sum[l][a];
+    }
+    if (lookups) {
+        fs_atomic_add64(&r->cache_lookups, (long long)lookups);
+        fs_atomic_add64(&r->cache_hits, (long long)hits);
     }
 }
 
@@ -768,6 +809,8 @@ int fs_renderer_pass(FsRenderer *r, int samples) {
     fs_parallel_for(r->cam.height, threads, render_row, &job);
     r->samples += (uint64_t)samples;
     r->stats.samples = r->samples;
+    r->stats.cache_lookups = (uint64_t)r->cache_lookups;
+    r->stats.cache_hits = (uint64_t)r->cache_hits;
     return 0;
 }
 
@@ -825,6 +868,8 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->emit_pdf);
     free(r->emit_voxel);
     free(r->emit_cdf);
+    free((void *)r->cache_state);
+    free(r->cache_value);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r);
 }
@@ -900,6 +945,11 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
                 if (active) r->brick_active[((i / FS_BRICK) * r->nb[1] + j / FS_BRICK) * r->nb[2] + k / FS_BRICK] = 1;
             }
     r->stats.total_bricks = nbricks;
+    if (set->voxel_cache) {
+        r->cache_state = (volatile long *)calloc(n, sizeof(long));
+        r->cache_value = (float *)calloc(3 * n, sizeof(float));
+        if (!r->cache_state || !r->cache_value) FAIL("out of memory for the voxel cache");
+    }
     /* Emitting voxels for next-event estimation, chosen by luminance (Y of linear sRGB). */
     if (r->emission) {
         size_t count = 0;

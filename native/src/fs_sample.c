@@ -13,6 +13,30 @@
 #include "firesmoke.h"
 #include "fs_sample.h"
 
+void fs_ball_from(FsRng *rng, double out[3]) {
+    double q[3];
+    for (int tries = 0; tries < 64; ++tries) {
+        for (int a = 0; a < 3; ++a) q[a] = 2.0 * fs_rng_float(rng) - 1.0;
+        if (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] <= 1.0) break;
+    }
+    for (int a = 0; a < 3; ++a) out[a] = q[a];
+}
+
+void fs_sample_ball(uint32_t seed, uint32_t stream, uint32_t index, float out[3]) {
+    FsRng rng;
+    fs_rng_seed(&rng, seed, stream, index);
+    double q[3];
+    fs_ball_from(&rng, q);
+    for (int a = 0; a < 3; ++a) out[a] = (float)q[a];
+}
+
+int fs_select_light(uint32_t counter, float rotation, int n) {
+    float u = fs_u32_to_unit(fs_van_der_corput(counter)) + rotation;
+    u -= floorf(u);
+    int l = (int)(u * n);
+    return l >= n ? n - 1 : l;
+}
+
 uint32_t fs_van_der_corput(uint32_t i) {
     i = (i << 16) | (i >> 16);
     i = ((i & 0x00ff00ffu) << 8) | ((i & 0xff00ff00u) >> 8);

@@ -45,4 +45,7 @@ static inline float fs_rng_float(FsRng *r) { return (float)(fs_rng_u32(r) >> 8) 
 
 static inline float fs_u32_to_unit(uint32_t v) { return (float)(v >> 8) * (1.0f / 16777216.0f); }
 
+/* Uniform in the unit ball by rejection (64 tries; 1 - (pi/6) of tries fail). */
+void fs_ball_from(FsRng *rng, double out[3]);
+
 #endif
