@@ -21,7 +21,7 @@ from .scene import RenderScene
 LAYERS = ("combined", "transmittance", "emission", "single", "multiple")
 CHOICES = {
     "mode": {"thesis": 0, "reference": 1},
-    "light_selection": {"monte_carlo": 0, "closest": 1, "strongest": 1, "all": 2},
+    "light_selection": {"monte_carlo": 0, "closest": 1, "strongest": 1, "all": 2, "power": 3},
     "placement": {"point": 0, "sphere": 1, "voxel": 2},
     "falloff": {"inverse_square": 0, "thesis": 1},
     "combine": {"unbiased": 0, "thesis": 1},

@@ -48,6 +48,7 @@ struct FsRenderer {
     int32_t *light_index;
     float *lights;
     int n_lights;
+    double *light_cdf; /* cumulative luminance of the lights, for FS_SELECT_POWER */
     float *placement;
     int n_placement;
     FsLamp *lamps;
@@ -335,16 +336,34 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
 /* In-scattered light at p from fire lights and lamps, without sigma_s (Eq. 3.5's inner
  * integral), with phase asymmetry g. */
 static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
-                             double g, double out[3]) {
+                             double g, int selection, double out[3]) {
     out[0] = out[1] = out[2] = 0.0;
     if (r->n_lights > 0) {
         double scale = r->s.light_scale;
-        if (r->s.light_selection == FS_SELECT_ALL) {
+        if (selection == FS_SELECT_ALL) {
             for (int l = 0; l < r->n_lights; ++l) fire_light(r, sp, l, p, dir, out, scale, g);
-        } else if (r->s.light_selection == FS_SELECT_INDEX_GRID) {
+        } else if (selection == FS_SELECT_INDEX_GRID) {
             /* BIASED: one light per voxel (closest, Section 3.3.2, or strongest, Algorithm 6). */
             int l = r->light_index ? r->light_index[v] : -1;
             if (l >= 0 && l < r->n_lights) fire_light(r, sp, l, p, dir, out, scale, g);
+        } else if (selection == FS_SELECT_POWER) {
+            /* Beyond the thesis: lights picked in proportion to their power (luminance)
+             * by the same rotated van der Corput numbers, weighted by 1 / pmf. Unbiased,
+             * and far less noisy than uniform picks when a few lights dominate. */
+            int k = r->s.lights_per_step > 0 ? r->s.lights_per_step : 1;
+            double total = r->light_cdf[r->n_lights - 1];
+            for (int c = 0; c < k; ++c) {
+                float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
+                double target = u * total;
+                int lo = 0, hi = r->n_lights - 1;
+                while (lo < hi) {
+                    int mid = (lo + hi) / 2;
+                    if (r->light_cdf[mid] > target) hi = mid;
+                    else lo = mid + 1;
+                }
+                double pmf = (r->light_cdf[lo] - (lo ? r->light_cdf[lo - 1] : 0.0)) / total;
+                if (pmf > 0) fire_light(r, sp, lo, p, dir, out, scale / (k * pmf), g);
+            }
         } else {
             /* Monte-Carlo light selection: index from a van der Corput sequence, weighted
              * by n_lights / lights_per_step so the sum over all lights is unbiased. */
@@ -360,9 +379,10 @@ static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const
 }
 
 /* Section 4.1.1 voxelization: the in-scattered light of a voxel, computed once at its
- * centre and reused. BIASED: constant over the voxel and, for g != 0, the phase
- * function's dependence on the view direction is dropped (the cache holds the
- * isotropic average). The value is computed from a sampler keyed by the voxel, so it is
+ * centre and reused. Computed from every fire light (with Monte-Carlo selection) or the
+ * voxel's light (index grid), so the cost is paid once per voxel and the stored value
+ * has no noise. BIASED: constant over the voxel and, for g != 0, the phase function's
+ * dependence on the view direction is dropped (the cache holds the isotropic average). The value is computed from a sampler keyed by the voxel, so it is
  * the same whichever thread computes it first: images stay deterministic. */
 static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, double out[3]) {
     sp->cache_lookups++;
@@ -379,7 +399,8 @@ static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, doubl
     int ijk[3] = {(int)(v / ((size_t)r->n[1] * r->n[2])), (int)((v / r->n[2]) % r->n[1]), (int)(v % r->n[2])};
     double centre[3], any_dir[3] = {0, 0, 1};
     for (int a = 0; a < 3; ++a) centre[a] = r->lo[a] + (ijk[a] + 0.5) * r->d[a];
-    inscatter_direct(r, &local, v, centre, any_dir, 0.0, out);
+    int selection = r->s.light_selection == FS_SELECT_INDEX_GRID ? FS_SELECT_INDEX_GRID : FS_SELECT_ALL;
+    inscatter_direct(r, &local, v, centre, any_dir, 0.0, selection, out);
     if (fs_atomic_cas(&r->cache_state[v], 0, 1)) {
         for (int a = 0; a < 3; ++a) r->cache_value[3 * v + a] = (float)out[a];
         fs_atomic_store(&r->cache_state[v], 2);
@@ -389,7 +410,7 @@ static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, doubl
 static void inscatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
                       double out[3]) {
     if (r->s.voxel_cache) inscatter_cached(r, sp, v, out);
-    else inscatter_direct(r, sp, v, p, dir, r->s.g, out);
+    else inscatter_direct(r, sp, v, p, dir, r->s.g, r->s.light_selection, out);
 }
 
 /* ---------------------------------------------------------------- thesis marcher */
@@ -862,6 +883,7 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->solid);
     free(r->light_index);
     free(r->lights);
+    free(r->light_cdf);
     free(r->placement);
     free(r->lamps);
     free(r->brick_active);
@@ -924,6 +946,18 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     r->n_lights = sc->n_lights;
     if (sc->n_lights > 0 && !(r->lights = (float *)copy_array(sc->lights, 7 * (size_t)sc->n_lights * sizeof(float))))
         FAIL("out of memory for %d lights", sc->n_lights);
+    if (r->n_lights > 0) {
+        r->light_cdf = (double *)malloc((size_t)r->n_lights * sizeof(double));
+        if (!r->light_cdf) FAIL("out of memory for %d lights", r->n_lights);
+        double total = 0.0;
+        for (int l = 0; l < r->n_lights; ++l) {
+            const float *L = r->lights + 7 * (size_t)l;
+            total += 0.2126 * L[3] + 0.7152 * L[4] + 0.0722 * L[5];
+            r->light_cdf[l] = total;
+        }
+        if (set->light_selection == FS_SELECT_POWER && !(total > 0))
+            FAIL("power-weighted light selection needs lights with power > 0");
+    }
     r->n_placement = sc->n_placement;
     if (sc->n_placement > 0 &&
         !(r->placement = (float *)copy_array(sc->placement, 3 * (size_t)sc->n_placement * sizeof(float))))
