@@ -33,7 +33,7 @@
 
 #define FS_BRICK_LOG2 3
 #define FS_BRICK (1 << FS_BRICK_LOG2)
-#define FS_T_MIN 1e-7 /* BIASED: rays stop once transmittance is below this */
+#define FS_TAU_MAX 16.118 /* BIASED: rays stop once transmittance is below e^-16.118 = 1e-7 */
 #define FS_RR_T 0.02  /* in-scattering behind a transmittance below this plays Russian roulette */
 #define FS_RR_BETA 1e-3 /* reference paths whose weight falls below this play Russian roulette */
 
@@ -516,7 +516,10 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
     const int want_ms = s->ms_directions > 0 && depth + 1 < s->ms_depth;
     const int want_ss = s->single_scattering && (r->n_lights > 0 || r->n_lamps > 0);
     long k_next = 0; /* next in-scattering sample: t0 + (k_next + offset) step */
-    double T = 1.0;
+    /* The optical depth so far; the transmittance exp(-tau_acc) is only formed where it
+     * is used (emitting voxels, in-scattering samples), which keeps exp off the path
+     * through plain smoke. */
+    double tau_acc = 0.0;
     FsDda w;
     dda_begin(r, o, dir, t0, t1, &w);
     size_t v;
@@ -531,17 +534,17 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
         }
         if (r->solid && r->solid[v]) {
             out->blocked = 1;
-            T = 0.0;
+            tau_acc = INFINITY;
             break;
         }
         const double st = r->sigma_t[v], ss = r->sigma_s[v], len = tb - ta;
         const double tau = st * len;
-        const double t_seg = (double)expf((float)-tau); /* float exp: the march's hot path */
         if (depth == 0 && s->emission && r->emission) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
             const float *j = r->emission + 3 * v;
             if (j[0] > 0 || j[1] > 0 || j[2] > 0) {
-                double seg = tau > 1e-4 ? (1.0 - t_seg) / st : len * (1.0 - 0.5 * tau);
+                double T = (double)expf((float)-tau_acc);
+                double seg = tau > 1e-4 ? -(double)expm1f((float)-tau) / st : len * (1.0 - 0.5 * tau);
                 for (int a = 0; a < 3; ++a) out->emission[a] += T * seg * j[a];
             }
         }
@@ -554,7 +557,7 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
                 if (t < ta) continue;
                 k_next = k + 1;
                 double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
-                double t_here = T * exp(-st * (t - ta));
+                double t_here = (double)expf((float)-(tau_acc + st * (t - ta)));
                 if (t_here < FS_RR_T) {
                     /* Russian roulette on in-scattering behind thick smoke (unbiased): the
                      * shadow rays are evaluated with probability t_here / FS_RR_T. */
@@ -575,10 +578,10 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
                 }
             }
         }
-        T *= t_seg; /* Eq. 3.6, third term: attenuation of what lies behind */
-        if (T < FS_T_MIN) { T = 0.0; break; }
+        tau_acc += tau; /* Eq. 3.6, third term: attenuation of what lies behind */
+        if (tau_acc > FS_TAU_MAX) break;
     }
-    out->transmittance = T;
+    out->transmittance = tau_acc > FS_TAU_MAX ? 0.0 : exp(-tau_acc);
 }
 
 /* ---------------------------------------------------------------- reference estimator */
