@@ -73,7 +73,7 @@ def main(argv=None) -> int:
                                        np.abs(images.to_srgb8(img, exposure) - images.to_srgb8(ref, exposure)) * 4),
     }
     stats = {
-        "case": case.chid, "time_s": args.time, "image": [args.size, args.size], "lit_voxels": int(len(scene.lights)),
+        "case": case.chid, "time_s": args.time, "image": [args.size, args.size], "lit_voxels": len(scene.lights),
         "import_s": import_s, "render_s": default_s, "spp": args.spp, "reference_s": reference_s,
         "reference_spp": args.reference_spp, "rms_255": images.rms_255(img, ref, exposure),
         "rel_l2": images.relative_l2(img, ref), "reference_noise_rel_l2": reference_noise, "exposure": exposure, "vdb": vdb_path, "images": paths,

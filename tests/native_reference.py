@@ -11,6 +11,7 @@ sorting the ray's crossings of every grid plane), not ported from the C code.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -83,7 +84,7 @@ def segments(lo, d, n, o, w, t0, t1):
             ts.extend(t[(t > t0) & (t < t1)])
     ts = np.unique(ts)
     out = []
-    for ta, tb in zip(ts[:-1], ts[1:]):
+    for ta, tb in itertools.pairwise(ts):
         mid = o + 0.5 * (ta + tb) * w
         ijk = tuple(int(min(max(math.floor((mid[a] - lo[a]) / d[a]), 0), n[a] - 1)) for a in range(3))
         out.append((ijk, ta, tb))

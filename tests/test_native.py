@@ -15,7 +15,7 @@ from scipy import integrate, stats
 
 core = pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
 
-from native_reference import render as reference_render  # noqa: E402
+from native_reference import render as reference_render
 
 LAYERS = {"combined": 0, "transmittance": 1, "emission": 2, "single": 3, "multiple": 4}
 
@@ -422,3 +422,72 @@ def test_voxel_cache_is_deterministic_counts_hits_and_approximates():
     plain, handle = render(st, samples=64, cam=cam, **kw)
     assert core.stats(handle)["cache_lookups"] == 0
     np.testing.assert_allclose(images[0][..., 0].mean(), plain[..., 0].mean(), rtol=0.1)
+
+
+def test_sun_lamp_single_scattering_is_analytic():
+    """A sun shining straight down (-z) on a homogeneous cube; the camera ray runs along +x
+    at height z. Single scattering (g = 0):
+    sigma_s E/(4 pi) e^{-sigma_t (1 - z)} (1 - e^{-sigma_t}) / sigma_t."""
+    sigma_t, sigma_s, e, z = 1.5, 0.9, 3.0, 0.40625
+    lamps = np.array([[2, 0, 0, 0, 0, 0, -1, e, e, e, 0, 0]], np.float32)
+    cam = camera(1, 1, position=(-1.0, 0.5, z), forward=(1.0, 0.0, 0.0), up=(0.0, 0.0, 1.0))
+    st, ss = np.full(SLAB, sigma_t, np.float32), np.full(SLAB, sigma_s, np.float32)
+    want = sigma_s * e / (4 * np.pi) * math.exp(-sigma_t * (1 - z)) * (1 - math.exp(-sigma_t)) / sigma_t
+    for settings, samples in (({"step_m": 0.01}, 256), ({"mode": 1, "max_depth": 2}, 20000)):
+        img, _ = render(st, sigma_s=ss, lamps=lamps, spacing=SPACING, cam=cam, samples=samples, layer="single",
+                        settings=settings)
+        assert img[0, 0, 0] == pytest.approx(want, rel=0.02)
+
+
+def test_spot_lamp_cone():
+    """Inside its cone a spot lights like a point lamp; outside it adds nothing. The
+    camera ray runs 0.1 m beside the spot's axis, so near the lamp it leaves a narrow
+    cone (half-angle 0.15 rad) and far below it is inside."""
+    st, ss = np.full(SLAB, 1.0, np.float32), np.full(SLAB, 0.5, np.float32)
+    point = [0, 0.5, 0.5, 1.5, 0, 0, -1, 4, 4, 4, 0, 0]
+    narrow = [1, 0.5, 0.5, 1.5, 0, 0, -1, 4, 4, 4, math.cos(0.15), math.cos(0.12)]
+    wide = [1, 0.5, 0.5, 1.5, 0, 0, -1, 4, 4, 4, math.cos(1.2), math.cos(1.1)]
+    away = [1, 0.5, 0.5, 1.5, 1, 0, 0, 4, 4, 4, math.cos(0.3), math.cos(0.2)]  # points along +x
+    values = []
+    for lamp in (point, narrow, wide, away):
+        img, _ = render(st, sigma_s=ss, lamps=np.array([lamp], np.float32), spacing=SPACING, samples=64,
+                        layer="single", cam=camera(1, 1, position=(0.6, 0.5, -1.0)),
+                        settings={"step_m": 0.01, "seed": 4})
+        values.append(img[0, 0, 0])
+    assert values[0] > values[1] > 0
+    assert values[2] == pytest.approx(values[0], rel=1e-6)  # the whole ray inside a wide cone
+    assert values[3] == 0.0
+
+
+def test_thesis_falloff_is_exp_over_distance():
+    """falloff = thesis: e^{-T} / distance (Algorithm 5) instead of e^{-T} / distance^2."""
+    sigma_t, sigma_s, intensity, light = 0.8, 0.6, 5.0, (0.5, 0.9, 0.55)
+    lights = np.array([[*light, intensity, intensity, intensity, 0.0]], np.float32)
+    kw = {"sigma_s": np.full(SLAB, sigma_s, np.float32), "lights": lights, "spacing": SPACING, "layer": "single"}
+    img, _ = render(np.full(SLAB, sigma_t, np.float32), samples=1024, settings={"falloff": 1, "step_m": 0.01}, **kw)
+
+    def integrand(t):
+        r = math.dist((0.5, 0.5, t), light)
+        return math.exp(-sigma_t * t) * sigma_s / (4 * math.pi) * math.exp(-sigma_t * r) / r
+
+    want, _ = integrate.quad(integrand, 0, 1, points=[light[2]])
+    assert img[0, 0, 0] == pytest.approx(want * intensity, rel=0.02)
+
+
+@pytest.mark.parametrize("mode", [0, 1])
+def test_empty_space_skipping_keeps_the_answer(mode):
+    """A 64^3 grid, empty but for a dense 4^3 block at the far end: most 8^3 bricks are
+    empty and skipped, and the ray through the block still gets its exact Beer-Lambert
+    attenuation and emission."""
+    n = (64, 64, 64)
+    st = np.zeros(n, np.float32)
+    st[32:36, 32:36, 56:60] = 10.0  # inside one 8^3 brick
+    em = np.zeros(n + (3,), np.float32)
+    em[32:36, 32:36, 56:60] = 7.0
+    cam = camera(1, 1, position=(0.53125, 0.53125, -1.0))
+    img, handle = render(st, emission=em, spacing=(1 / 64,) * 3, cam=cam,
+                         settings={"mode": mode, "background": (1, 1, 1)})
+    s = core.stats(handle)
+    assert s["empty_bricks"] == s["total_bricks"] - 1
+    tau = 10.0 * 4 / 64
+    np.testing.assert_allclose(img[0, 0, :3], math.exp(-tau) + 7.0 / 10.0 * (1 - math.exp(-tau)), rtol=2e-6)

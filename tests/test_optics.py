@@ -152,11 +152,10 @@ def test_medium_models():
     ext = np.array([10.0, 10.0, 0.0], np.float32)
     absorption = np.array([3.0, 12.0, 0.0], np.float32)
     soot = np.array([1e-3, 1e-3, 0.0], np.float32)
-    st, ss = medium.coefficients(ext, absorption, soot, "soot")
-    np.testing.assert_allclose(ss, 0.25 * ext)
-    st, ss = medium.coefficients(ext, absorption, soot, "thesis")
-    np.testing.assert_allclose(ss, [7.0, -2.0, 0.0])  # the core clamps and counts the negative
-    st, ss = medium.coefficients(ext, absorption, soot, "thesis_constant")
-    np.testing.assert_allclose(ss, [7.8, 7.8, 0.0], rtol=1e-6)
+    for model, want in (("soot", 0.25 * ext), ("thesis", [7.0, -2.0, 0.0]),  # the core clamps the negative
+                        ("thesis_constant", [7.8, 7.8, 0.0])):
+        st, ss = medium.coefficients(ext, absorption, soot, model)
+        np.testing.assert_array_equal(st, ext)  # extinction is sigma_t in every model
+        np.testing.assert_allclose(ss, want, rtol=1e-6)
     with pytest.raises(ValueError):
         medium.coefficients(ext, model="nonsense")

@@ -12,7 +12,6 @@ candidates, as pbrt's BestCandidateSampler builds it.
 from __future__ import annotations
 
 import numpy as np
-
 from native_reference import hash32, sobol2, unit, van_der_corput
 
 N = 15

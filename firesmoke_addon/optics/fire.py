@@ -86,7 +86,7 @@ def hrrpuv_gradient(hrrpuv_kw_m3: np.ndarray) -> np.ndarray:
     for a in range(3):
         padded = np.pad(h, [(1, 1) if b == a else (0, 0) for b in range(3)], mode="edge")
         ahead = np.take(padded, range(2, h.shape[a] + 2), axis=a)
-        behind = np.take(padded, range(0, h.shape[a]), axis=a)
+        behind = np.take(padded, range(h.shape[a]), axis=a)
         out[..., a] = ((ahead - h) - (behind - h)) / 6.0
     return out.astype(np.float32)
 
