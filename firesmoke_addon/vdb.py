@@ -31,32 +31,34 @@ GRID_NAMES = {field: (grid, units) for field, grid, units in FIELDS.values()}
 _openvdb = None
 
 
+def _first_importable():
+    for name in ("openvdb", "pyopenvdb"):  # named pyopenvdb before Blender 4.4
+        try:
+            return importlib.import_module(name)
+        except ImportError:
+            pass
+    return None
+
+
 def import_openvdb():
     """The OpenVDB Python module of Blender or of the `bpy` wheel."""
     global _openvdb
-    if _openvdb is not None:
-        return _openvdb
-    for name in ("openvdb", "pyopenvdb"):
-        try:
-            _openvdb = importlib.import_module(name)
-            return _openvdb
-        except ImportError:
-            pass
-    spec = importlib.util.find_spec("bpy")
+    if _openvdb is None:
+        _openvdb = _first_importable()
+    spec = importlib.util.find_spec("bpy") if _openvdb is None else None
     if spec is not None and spec.origin:
         python = f"python{sys.version_info[0]}.{sys.version_info[1]}"
         pattern = os.path.join(os.path.dirname(spec.origin), "*", "python", "lib", python, "site-packages")
         for folder in sorted(glob.glob(pattern)):
             if folder not in sys.path:
                 sys.path.append(folder)
-            for name in ("openvdb", "pyopenvdb"):
-                try:
-                    _openvdb = importlib.import_module(name)
-                    return _openvdb
-                except ImportError:
-                    pass
-    raise ImportError("no OpenVDB Python module: run inside Blender, or install the bpy wheel "
-                      "(the README's `make test` does) so its bundled openvdb can be used")
+            _openvdb = _first_importable()
+            if _openvdb is not None:
+                break
+    if _openvdb is None:
+        raise ImportError("no OpenVDB Python module: run inside Blender, or install the bpy wheel "
+                          "(the README's `make test` does) so its bundled openvdb can be used")
+    return _openvdb
 
 
 def _transform(vdb, frame: Frame):

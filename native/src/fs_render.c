@@ -695,7 +695,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                     T *= exp(-st * len);
                     if (T < 1e-12) T = 0.0; /* BIASED: below 1e-12 of the emission is dropped */
                 }
-                if (T == 0.0 && !mis && collided) break;
+                if (T == 0.0 && !mis) break; /* no collision or emission can follow */
             }
             double weight = mis ? power_heuristic(phase_pdf, nee_pdf) : 1.0;
             for (int a = 0; a < 3; ++a) layer[a] += beta * weight * e[a];
