@@ -56,6 +56,7 @@ sanitize: $(STAMP)
 
 bench: $(STAMP) $(NATIVE)
 	$(PY) bench/bench_import.py
+	$(PY) bench/bench_speed.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache native/build dist $(NATIVE)

@@ -42,7 +42,7 @@ struct FsRenderer {
     FsCamera cam;
     int n[3];
     size_t n_voxels;
-    double lo[3], d[3], hi[3];
+    double lo[3], d[3], hi[3], inv_d[3];
     float *sigma_t, *sigma_s, *emission, *gradient;
     uint8_t *solid;
     int32_t *light_index;
@@ -115,7 +115,7 @@ static inline size_t vindex(const FsRenderer *r, int i, int j, int k) {
 /* Voxel containing p, clamped to the grid (callers stay inside the box). */
 static inline size_t voxel_at(const FsRenderer *r, const double p[3], int ijk[3]) {
     for (int a = 0; a < 3; ++a) {
-        int c = (int)floor((p[a] - r->lo[a]) / r->d[a]);
+        int c = (int)floor((p[a] - r->lo[a]) * r->inv_d[a]);
         if (c < 0) c = 0;
         if (c >= r->n[a]) c = r->n[a] - 1;
         ijk[a] = c;
@@ -163,14 +163,11 @@ static void dda_begin(const FsRenderer *r, const double o[3], const double dir[3
     w->stride[1] = r->n[2];
     w->stride[2] = 1;
     for (int a = 0; a < 3; ++a) {
-        if (dir[a] > 0) {
-            w->step[a] = 1;
-            w->tdelta[a] = r->d[a] / dir[a];
-            w->tnext[a] = (r->lo[a] + (w->ijk[a] + 1) * r->d[a] - o[a]) / dir[a];
-        } else if (dir[a] < 0) {
-            w->step[a] = -1;
-            w->tdelta[a] = -r->d[a] / dir[a];
-            w->tnext[a] = (r->lo[a] + w->ijk[a] * r->d[a] - o[a]) / dir[a];
+        if (dir[a] != 0.0) {
+            double inv = 1.0 / dir[a];
+            w->step[a] = dir[a] > 0 ? 1 : -1;
+            w->tdelta[a] = r->d[a] * fabs(inv);
+            w->tnext[a] = (r->lo[a] + (w->ijk[a] + (dir[a] > 0)) * r->d[a] - o[a]) * inv;
         } else {
             w->step[a] = 0;
             w->tdelta[a] = DBL_MAX;
@@ -226,14 +223,11 @@ static double transmittance(const FsRenderer *r, const double o_in[3], const dou
     /* Single precision is enough here: shadow rays span at most the grid. */
     float tnext[3], tdelta[3];
     for (int a = 0; a < 3; ++a) {
-        if (dir[a] > 0) {
-            step[a] = 1;
-            tdelta[a] = (float)(r->d[a] / dir[a]);
-            tnext[a] = (float)((r->lo[a] + (ijk[a] + 1) * r->d[a] - o[a]) / dir[a]);
-        } else if (dir[a] < 0) {
-            step[a] = -1;
-            tdelta[a] = (float)(-r->d[a] / dir[a]);
-            tnext[a] = (float)((r->lo[a] + ijk[a] * r->d[a] - o[a]) / dir[a]);
+        if (dir[a] != 0.0) {
+            double inv = 1.0 / dir[a];
+            step[a] = dir[a] > 0 ? 1 : -1;
+            tdelta[a] = (float)(r->d[a] * fabs(inv));
+            tnext[a] = (float)((r->lo[a] + (ijk[a] + (dir[a] > 0)) * r->d[a] - o[a]) * inv);
         } else {
             step[a] = 0;
             tdelta[a] = tnext[a] = FLT_MAX;
@@ -916,6 +910,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         r->lo[a] = sc->min_corner[a];
         r->d[a] = sc->spacing[a];
         r->hi[a] = r->lo[a] + r->d[a] * r->n[a];
+        r->inv_d[a] = 1.0 / r->d[a];
     }
     if (!(set->step_m > 0) || !isfinite(set->step_m)) FAIL("step_m must be > 0");
     if (cam->width < 1 || cam->height < 1) FAIL("image size must be at least 1x1");
