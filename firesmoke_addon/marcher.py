@@ -35,6 +35,39 @@ SETTINGS = {
     "voxel_cache": False,
 }
 
+# Each setting's user documentation: Blender shows it as the property's tooltip.
+DESCRIPTIONS = {
+    "mode": "Thesis: ray marching with fire voxels as point lights (fast). Reference: unbiased solution of "
+            "the same transfer equation (slow, converges to the truth)",
+    "step_m": "Distance between in-scattering samples along a ray (m); smaller is less noisy and slower",
+    "emission": "Show the fire's own light along camera rays (the thesis leaves it out for most images)",
+    "single_scattering": "Light from the fire and lamps scattered once by the smoke towards the camera",
+    "light_selection": "Which fire lights each sample uses: a Monte-Carlo pick, the closest lit voxel, the "
+                       "strongest light per voxel, all of them, or a pick in proportion to power",
+    "lights_per_step": "Fire lights sampled at each in-scattering sample (Monte-Carlo and power selection)",
+    "light_scale": "Multiplier on the light of the fire lights (the thesis normalises closest-light images)",
+    "placement": "Where a fire light sits in its voxel: the centre, a random point in the inscribed sphere, or "
+                 "one of 1000 stratified points",
+    "falloff": "Light falloff: physical inverse square, or the thesis's exp(-T)/distance",
+    "ms_directions": "Multiple scattering: directions traced per in-scattering sample (0 = single scattering "
+                     "only; the thesis uses 5, 10 and 15)",
+    "ms_depth": "Scattering depth limit of the thesis's multiple scattering (it uses 2)",
+    "g": "Henyey-Greenstein asymmetry of the smoke's phase function (0 isotropic, > 0 forward)",
+    "direction_g": "Henyey-Greenstein parameter of the sampled multiple-scattering directions",
+    "gradient_rotation": "Turn the multiple-scattering directions towards rising heat release (thesis 3.4)",
+    "gradient_adaptive": "More multiple-scattering directions where the heat release changes fast (thesis 3.4)",
+    "adaptive_kw_m3": "One more direction per this much heat-release gradient (kW/m3)",
+    "adaptive_max": "Most multiple-scattering directions per sample with adaptive directions",
+    "combine": "How multiple-scattering directions are combined: unbiased importance weights, or the "
+               "thesis's Eq. 3.20",
+    "max_depth": "Reference mode: longest light path (scattering events)",
+    "background": "Radiance of the world behind the smoke (W/(m2 sr))",
+    "seed": "Random seed; the same seed gives the same image",
+    "threads": "Render threads (0 = one per CPU)",
+    "voxel_cache": "Compute in-scattering once per voxel and reuse it (thesis 4.1.1): much faster with multiple "
+                   "scattering, but blocky",
+}
+
 
 def native():
     try:

@@ -67,15 +67,26 @@ class RenderScene:
         return np.array([lamp.row() for lamp in self.lamps], np.float32)
 
 
-def scene_from_frame(frame: Frame, medium_model: str = "soot", albedo: float = medium.SOOT_ALBEDO,
-                     power: str = "hrrpuv", colour: str = "locus",
-                     radiative_fraction: float = fire.RADIATIVE_FRACTION) -> RenderScene:
-    """Coefficients, emission and fire lights of one FDS frame (see optics/ for each rule)."""
-    f = frame.fields
-    sigma_t, sigma_s = medium.coefficients(f["extinction_per_m"], f.get("absorption_per_m"), f.get("soot_kg_m3"),
-                                           medium_model, albedo)
-    emission = fire.emission_w_m3_sr(f["temperature_k"], f["hrrpuv_kw_m3"], sigma_t - np.maximum(sigma_s, 0)
-                                     if power == "stefan_boltzmann" else None, power, colour, radiative_fraction)
-    lights = fire.point_lights(emission, frame.grid.min_corner_m, frame.grid.spacing_m)
-    return RenderScene(frame.grid, sigma_t, sigma_s, emission, frame.solid.astype(np.float32),
-                       f["hrrpuv_kw_m3"].astype(np.float32), lights)
+def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = None, medium_model: str = "soot",
+                      albedo: float = medium.SOOT_ALBEDO, power: str = "hrrpuv", colour: str = "locus",
+                      radiative_fraction: float = fire.RADIATIVE_FRACTION) -> RenderScene:
+    """Coefficients, emission and fire lights from named fields (see optics/ for each rule).
+
+    Needs extinction_per_m, temperature_k and hrrpuv_kw_m3; absorption_per_m and soot_kg_m3
+    where the medium model asks for them."""
+    missing = {"extinction_per_m", "temperature_k", "hrrpuv_kw_m3"} - set(fields)
+    if missing:
+        raise ValueError(f"the scene needs the fields {', '.join(sorted(missing))}")
+    sigma_t, sigma_s = medium.coefficients(fields["extinction_per_m"], fields.get("absorption_per_m"),
+                                           fields.get("soot_kg_m3"), medium_model, albedo)
+    kappa = sigma_t - np.maximum(sigma_s, 0) if power == "stefan_boltzmann" else None
+    emission = fire.emission_w_m3_sr(fields["temperature_k"], fields["hrrpuv_kw_m3"], kappa, power, colour,
+                                     radiative_fraction)
+    lights = fire.point_lights(emission, grid.min_corner_m, grid.spacing_m)
+    return RenderScene(grid, sigma_t, sigma_s, emission, None if solid is None else solid.astype(np.float32),
+                       np.asarray(fields["hrrpuv_kw_m3"], np.float32), lights)
+
+
+def scene_from_frame(frame: Frame, **options) -> RenderScene:
+    """The render scene of one FDS frame (options as for scene_from_fields)."""
+    return scene_from_fields(frame.fields, frame.grid, frame.solid, **options)

@@ -92,6 +92,7 @@ def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: s
         "source_times_s": json.dumps(frame.source_times_s),
         "derived": json.dumps(frame.derived),
         "index_order": "i,j,k = x,y,z; values at cell centres",
+        "grid_shape": json.dumps(list(frame.grid.shape)),
         "creator": "firesmoke",
     }
     tmp = path + ".part"
@@ -104,10 +105,13 @@ def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None)
     """Read a firesmoke `.vdb` back: ({grid name: (array, world_from_index 4x4)}, file metadata).
 
     `shape` is the dense array shape to copy into (from the voxel (0,0,0) corner); by
-    default the active bounding box's upper corner + 1.
+    default the shape firesmoke recorded in the file, else the active bounding box's upper
+    corner + 1 (per grid).
     """
     vdb = import_openvdb()
     grids, metadata = vdb.readAll(os.fspath(path))
+    if shape is None and "grid_shape" in metadata:
+        shape = tuple(json.loads(metadata["grid_shape"]))  # firesmoke files record their dense shape
     out = {}
     for grid in grids:
         if shape is None:

@@ -1,20 +1,25 @@
 """The Blender shell: the only package that imports bpy.
 
-It registers the operators, render engine, properties and panels. The import operator,
-the FIRESMOKE engine and the Cycles cross-check arrive with the Blender-extension work;
-until then registering adds nothing, and errors are raised, never swallowed.
+Registers Scene.firesmoke (every render setting), the FIRESMOKE render engine and its
+panel, and File > Import > FDS Simulation (.smv). Errors are raised, never swallowed.
 """
 
 import bpy
 
-CLASSES: tuple = ()
+from . import engine, operators, properties
+
+CLASSES = operators.CLASSES + engine.CLASSES
 
 
 def register():
+    properties.register()
     for cls in CLASSES:
         bpy.utils.register_class(cls)
+    bpy.types.TOPBAR_MT_file_import.append(operators.menu_import)
 
 
 def unregister():
+    bpy.types.TOPBAR_MT_file_import.remove(operators.menu_import)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
+    properties.unregister()

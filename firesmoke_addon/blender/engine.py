@@ -1,0 +1,49 @@
+"""The FIRESMOKE render engine: a thin shell whose callbacks call render.py."""
+
+import bpy
+
+from . import render
+
+
+class FiresmokeRenderEngine(bpy.types.RenderEngine):
+    bl_idname = "FIRESMOKE"
+    bl_label = "FIRESMOKE"
+    bl_use_preview = False
+
+    def render(self, depsgraph):
+        render.render_final(self, depsgraph)
+
+
+class FIRESMOKE_PT_render(bpy.types.Panel):
+    bl_label = "FIRESMOKE"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+    COMPAT_ENGINES = {"FIRESMOKE"}  # noqa: RUF012 - the set Blender panels use
+
+    @classmethod
+    def poll(cls, context):
+        return context.engine in cls.COMPAT_ENGINES
+
+    def draw(self, context):
+        props = context.scene.firesmoke
+        layout = self.layout
+        layout.use_property_split = True
+        groups = {
+            "Sampling": ("mode", "samples", "samples_per_pass", "step_m", "seed", "threads"),
+            "Light Paths": ("emission", "single_scattering", "ms_directions", "ms_depth", "max_depth", "combine"),
+            "Fire Lights": ("light_selection", "lights_per_step", "light_scale", "placement", "falloff",
+                            "power", "colour", "radiative_fraction"),
+            "Scattering Directions": ("direction_g", "gradient_rotation", "gradient_adaptive", "adaptive_kw_m3",
+                                      "adaptive_max"),
+            "Smoke": ("medium_model", "albedo", "g", "density_to_extinction", "background"),
+            "Performance": ("voxel_cache",),
+        }
+        for title, names in groups.items():
+            box = layout.box()
+            box.label(text=title)
+            for name in names:
+                box.prop(props, name)
+
+
+CLASSES = (FiresmokeRenderEngine, FIRESMOKE_PT_render)

@@ -1,0 +1,41 @@
+"""Final renders of the FIRESMOKE engine: progressive passes, progress, Esc, results kept."""
+
+import time
+
+import numpy as np
+
+from ..marcher import Marcher
+from . import sync
+
+
+def render_final(engine, depsgraph) -> None:
+    scene = depsgraph.scene
+    props = scene.firesmoke
+    scale = scene.render.resolution_percentage / 100.0
+    width = max(1, int(scene.render.resolution_x * scale))
+    height = max(1, int(scene.render.resolution_y * scale))
+    try:
+        render_scene, matrix = sync.render_scene(depsgraph, props)
+        to_local = matrix.inverted()
+        camera = sync.camera(depsgraph, to_local, width, height)
+        render_scene.lamps = sync.lamps(depsgraph, to_local)
+    except (sync.SyncError, ValueError, OSError) as exc:
+        engine.report({"ERROR"}, f"FIRESMOKE: {exc}")
+        return
+    marcher = Marcher(render_scene, camera, **props.marcher_settings())
+    result = engine.begin_result(0, 0, width, height)
+    combined = result.layers[0].passes["Combined"]
+    started = time.perf_counter()
+
+    def show(done, total):
+        # Blender's rows run bottom to top; the core's top to bottom.
+        combined.rect.foreach_set(np.ascontiguousarray(marcher.image()[::-1]).ravel())
+        engine.update_result(result)
+        engine.update_progress(done / total)
+        engine.update_stats("", f"FIRESMOKE | sample {done}/{total} | {time.perf_counter() - started:.1f} s | "
+                                f"{len(render_scene.lights)} fire lights")
+
+    done = marcher.render(props.samples, props.samples_per_pass, progress=show, cancel=engine.test_break)
+    if done == 0:
+        combined.rect.foreach_set(np.zeros(width * height * 4, np.float32))
+    engine.end_result(result)

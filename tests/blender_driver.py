@@ -1,0 +1,75 @@
+"""Scenarios run on the bpy wheel in a child process (python tests/blender_driver.py NAME
+ARGS...), so a Blender problem cannot take pytest down with it. Each prints one JSON line
+starting with RESULT and leaves with os._exit (the bpy module's teardown is slow and
+noisy)."""
+
+from __future__ import annotations
+
+import faulthandler
+import json
+import os
+import sys
+
+faulthandler.dump_traceback_later(240, exit=True)
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import bpy
+import numpy as np
+
+import firesmoke_addon
+
+
+def clear_scene():
+    for obj in list(bpy.data.objects):
+        bpy.data.objects.remove(obj)
+
+
+def register_twice():
+    for _ in range(2):
+        firesmoke_addon.register()
+        firesmoke_addon.unregister()
+    firesmoke_addon.register()
+    bpy.context.scene.render.engine = "FIRESMOKE"  # a TypeError if the engine is not registered
+    return {"engine": bpy.context.scene.render.engine == "FIRESMOKE",
+            "operator": hasattr(bpy.ops.firesmoke, "import_fds"),
+            "settings": hasattr(bpy.context.scene, "firesmoke")}
+
+
+def import_case(smv, t_start, t_end):
+    firesmoke_addon.register()
+    clear_scene()
+    result = bpy.ops.firesmoke.import_fds(filepath=smv, time_start=float(t_start), time_end=float(t_end))
+    volumes = [o for o in bpy.data.objects if o.type == "VOLUME"]
+    volume = volumes[0].data
+    volume.grids.load()
+    return {"result": sorted(result), "objects": sorted(o.type for o in bpy.data.objects),
+            "grids": sorted(g.name for g in volume.grids), "frames": bpy.context.scene.frame_end,
+            "file": bpy.path.abspath(volume.filepath)}
+
+
+def render_case(smv, t_start, t_end, out, frame):
+    firesmoke_addon.register()
+    clear_scene()
+    bpy.ops.firesmoke.import_fds(filepath=smv, time_start=float(t_start), time_end=float(t_end))
+    scene = bpy.context.scene
+    scene.render.engine = "FIRESMOKE"
+    scene.render.resolution_x = scene.render.resolution_y = 32
+    scene.render.resolution_percentage = 100
+    scene.firesmoke.samples = 4
+    scene.frame_set(int(frame))
+    scene.render.filepath = out
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    bpy.ops.render.render(write_still=True)
+    image = bpy.data.images.load(out)
+    pixels = np.array(image.pixels[:], np.float32).reshape(32, 32, 4)
+    np.save(out + ".npy", pixels)
+    return {"written": os.path.exists(out)}
+
+
+if __name__ == "__main__":
+    name, args = sys.argv[1], sys.argv[2:]
+    result = globals()[name](*args)
+    print("RESULT " + json.dumps(result), flush=True)
+    sys.stdout.flush()
+    os._exit(0)

@@ -1,0 +1,73 @@
+"""The add-on on the bpy wheel (Blender 4.5 LTS as a Python module): registration, the
+FDS import operator on every case, a FIRESMOKE render read back from its file, and the
+extension package built by Blender's own tool. Each scenario runs in a child process
+(tests/blender_driver.py) with a time limit."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+from conftest import ALL_CASES, ROOT, smv_path
+
+pytest.importorskip("bpy", reason="the bpy wheel is installed by `make test`")
+DRIVER = os.path.join(ROOT, "tests", "blender_driver.py")
+
+
+def run(*args, timeout=300):
+    proc = subprocess.run([sys.executable, DRIVER, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, check=False)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    assert lines, f"no result from {args}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    return json.loads(lines[-1][len("RESULT "):])
+
+
+def test_register_twice():
+    assert run("register_twice") == {"engine": True, "operator": True, "settings": True}
+
+
+@pytest.mark.parametrize("name", ALL_CASES)
+def test_import_operator_on_every_case(name):
+    """One second of each case: a Volume object with the firesmoke grids, a camera, and
+    obstruction boxes where the case has obstructions."""
+    times = __import__("firesmoke_addon.fds", fromlist=["open_case"]).open_case(smv_path(name)).times("soot_density")
+    t0 = float(times[len(times) // 2])
+    info = run("import_case", smv_path(name), t0, t0 + 1.0)
+    assert info["result"] == ["FINISHED"]
+    assert {"density", "temperature", "hrrpuv", "absorption", "extinction", "solid"} <= set(info["grids"])
+    assert "VOLUME" in info["objects"] and "CAMERA" in info["objects"]
+    assert ("MESH" in info["objects"]) == (name in ("multimesh", "room_fire", "room_fire_small"))
+    assert info["frames"] >= 24 and os.path.exists(info["file"])
+
+
+def test_firesmoke_render_to_file_and_back(tmp_path):
+    """A 32x32 FIRESMOKE render of tiny_burner, written by Blender and read back (Render
+    Result pixels cannot be read from Python): finite, and the fire in the middle of the
+    frame is brighter than the edges. Rendering twice gives the same pixels."""
+    out = [str(tmp_path / f"render{n}.exr") for n in range(2)]
+    for path in out:
+        assert run("render_case", smv_path("tiny_burner"), 2.0, 3.0, path, 12)["written"]
+    a, b = (np.load(path + ".npy") for path in out)
+    assert np.all(np.isfinite(a)) and a[..., :3].max() > 0
+    np.testing.assert_array_equal(a, b)
+    lum = a[..., :3].mean(axis=-1)
+    assert lum[8:24, 8:24].mean() > 2 * np.concatenate([lum[:, :4].ravel(), lum[:, -4:].ravel()]).mean()
+
+
+def test_extension_builds_and_validates(tmp_path):
+    """`.ci/build_extension.py` stages the add-on with the manifest and the native wheel and
+    runs Blender's blender_ext.py validate and build."""
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, ".ci", "build_extension.py"), "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT, check=False)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    zips = list(tmp_path.glob("firesmoke-*.zip"))
+    assert len(zips) == 1
+    names = zipfile.ZipFile(zips[0]).namelist()
+    assert "blender_manifest.toml" in names and "__init__.py" in names and "blender/engine.py" in names
+    assert any(n.startswith("wheels/firesmoke_native-") and n.endswith("abi3-linux_x86_64.whl") for n in names)
+    assert not any(n.startswith("tests/") or "__pycache__" in n for n in names)
