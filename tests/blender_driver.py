@@ -68,8 +68,15 @@ def render_case(smv, t_start, t_end, out, frame):
 
 
 if __name__ == "__main__":
+    import traceback
+
     name, args = sys.argv[1], sys.argv[2:]
-    result = globals()[name](*args)
-    print("RESULT " + json.dumps(result), flush=True)
+    try:
+        print("RESULT " + json.dumps(globals()[name](*args)), flush=True)
+        code = 0
+    except BaseException:  # noqa: BLE001 - report it, then leave by os._exit: bpy's teardown can hang
+        traceback.print_exc()
+        code = 1
     sys.stdout.flush()
-    os._exit(0)
+    sys.stderr.flush()
+    os._exit(code)

@@ -92,7 +92,10 @@ def test_smoke3d_bytes_and_physical_values(pair):
                 physical = sub.to_physical()
             for n in range(0, len(sm.times), max(1, len(sm.times) // 6)):
                 b = src._reader.frame_bytes(n)
-                np.testing.assert_array_equal(b, sub.data[n])
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # fdsreader warns that raw bytes are display codes
+                    raw = sub.data[n]
+                np.testing.assert_array_equal(b, raw)
                 if key == "soot_density":
                     mine = s3d.decode_soot_kg_m3(b, src._extra["mass_extinction_m2_kg"], src.mesh.min_cell_size_m)
                 elif key == "hrrpuv":

@@ -71,3 +71,24 @@ def test_extension_builds_and_validates(tmp_path):
     assert "blender_manifest.toml" in names and "__init__.py" in names and "blender/engine.py" in names
     assert any(n.startswith("wheels/firesmoke_native-") and n.endswith("abi3-linux_x86_64.whl") for n in names)
     assert not any(n.startswith("tests/") or "__pycache__" in n for n in names)
+
+
+def test_headless_render_command(tmp_path):
+    """python -m firesmoke_addon.render: import and render in one go with the bpy module,
+    any setting by --set, the stats by --json."""
+    out, stats = tmp_path / "tiny.npy", tmp_path / "stats.json"
+    proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
+                           "--out", str(out), "--width", "24", "--height", "16", "--spp", "2",
+                           "--set", "light_selection=power", "--set", "step_m=0.02", "--json", str(stats)],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT, check=False)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    image = np.load(out)
+    assert image.shape == (16, 24, 4) and np.all(np.isfinite(image)) and image[..., :3].max() > 0
+    info = json.loads(stats.read_text())
+    assert info["settings"]["light_selection"] == "power"
+    assert info["settings"]["step_m"] == pytest.approx(0.02)
+    assert info["fire_light_voxels"] > 0 and info["render_s"] > 0
+    bad = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
+                          "--out", str(out), "--set", "no_such_setting=1"], capture_output=True, text=True,
+                         timeout=300, cwd=ROOT, check=False)
+    assert bad.returncode != 0 and "no_such_setting" in bad.stderr
