@@ -27,9 +27,9 @@ $(NATIVE): $(STAMP) $(NATIVE_SRC)
 
 native: $(NATIVE)
 
+# The main job: import the sample case, render it, print the times and the error.
 demo: $(STAMP) $(NATIVE)
-	$(PY) -m firesmoke_addon.fds info $(SAMPLE)
-	$(PY) -m firesmoke_addon.fds export $(SAMPLE) --frames 0: --out $(OUT)/room_fire_small
+	$(PY) -m firesmoke_addon.demo $(SAMPLE) --out $(OUT)
 
 test: $(STAMP) $(NATIVE)
 	$(PY) -m pytest
