@@ -11,11 +11,13 @@ if sys.platform == "win32":
     compile_args = ["/O2", "/std:c11"]
     link_args = []
 else:
-    compile_args = ["-O2", "-std=c11", "-Wall", "-Wextra", "-Wno-unused-parameter", "-fno-strict-aliasing"]
+    # -fno-math-errno: sqrt and friends inline without errno bookkeeping (the core never reads errno).
+    compile_args = ["-O3", "-fno-math-errno", "-std=c11", "-Wall", "-Wextra", "-Wno-unused-parameter",
+                    "-fno-strict-aliasing"]
     link_args = ["-lm"]
     if SANITIZE:
         flags = ["-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-g", "-O1"]
-        compile_args = [a for a in compile_args if a != "-O2"] + flags
+        compile_args = [a for a in compile_args if a != "-O3"] + flags
         link_args += flags
 
 core = Extension(

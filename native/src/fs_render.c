@@ -35,6 +35,7 @@
 #define FS_BRICK (1 << FS_BRICK_LOG2)
 #define FS_TAU_MAX 16.118 /* BIASED: rays stop once transmittance is below e^-16.118 = 1e-7 */
 #define FS_RR_T 0.02  /* in-scattering behind a transmittance below this plays Russian roulette */
+#define FS_SIGMA_SOLID 1e30f /* extinction stored in solid voxels */
 #define FS_RR_BETA 1e-3 /* reference paths whose weight falls below this play Russian roulette */
 
 struct FsRenderer {
@@ -233,15 +234,17 @@ static double transmittance(const FsRenderer *r, const double o_in[3], const dou
             tdelta[a] = tnext[a] = FLT_MAX;
         }
     }
+    /* Solid voxels carry FS_SIGMA_SOLID in sigma_t (set at creation), so one load per
+     * voxel serves both the optical depth and the occlusion test. */
     const float *sigma_t = r->sigma_t;
-    const uint8_t *solid = r->solid;
     const float fdist = (float)dist;
     float ft = (float)t, tau = 0.0f;
     for (;;) {
         int axis = tnext[0] < tnext[1] ? (tnext[0] < tnext[2] ? 0 : 2) : (tnext[1] < tnext[2] ? 1 : 2);
         float te = tnext[axis] < fdist ? tnext[axis] : fdist;
-        if (solid && solid[idx]) return 0.0;
-        if (te > ft) tau += sigma_t[idx] * (te - ft);
+        float st = sigma_t[idx];
+        if (st >= FS_SIGMA_SOLID) return 0.0;
+        if (te > ft) tau += st * (te - ft);
         if (te >= fdist || tau > 80.0f) break;
         ft = te;
         ijk[axis] += step[axis];
@@ -937,7 +940,13 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     if (sc->solid) {
         r->solid = (uint8_t *)malloc(n);
         if (!r->solid) FAIL("out of memory");
-        for (size_t v = 0; v < n; ++v) r->solid[v] = sc->solid[v] >= 0.5f;
+        for (size_t v = 0; v < n; ++v) {
+            r->solid[v] = sc->solid[v] >= 0.5f;
+            if (r->solid[v]) {
+                r->sigma_t[v] = FS_SIGMA_SOLID; /* opaque for shadow rays; every other walk tests solid first */
+                r->sigma_s[v] = 0.0f;
+            }
+        }
     }
     if (sc->light_index && !(r->light_index = (int32_t *)copy_array(sc->light_index, n * sizeof(int32_t))))
         FAIL("out of memory");
