@@ -131,9 +131,10 @@ def main() -> int:
         records.append({"config": name, "spp": spp, "seconds": seconds, "thesis_seconds": thesis,
                         "baseline_seconds": base, "target_seconds": target, "threads": threads,
                         "machine": machine()})
-    one = timed(scene, cam, 15, threads=1)
-    two = timed(scene, cam, 15, threads=2)
-    quarter = timed(scene, small, 15)
+    # Best of three: this 2-core VM's timings move by tens of percent from run to run.
+    one = min(timed(scene, cam, 15, threads=1) for _ in range(3))
+    two = min(timed(scene, cam, 15, threads=2) for _ in range(3))
+    quarter = min(timed(scene, small, 15) for _ in range(3))
     print(f"\nthread scaling, single scattering: 1 thread {one:.2f} s, 2 threads {two:.2f} s: {one / two:.2f}x "
           f"(target 1.8x)")
     print(f"pixels: 100x100 {quarter:.2f} s, 200x200 {two:.2f} s: {two / quarter:.2f}x for 4x the pixels")

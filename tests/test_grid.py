@@ -100,3 +100,5 @@ def test_per_mesh_grids_keep_their_own_transform():
     assert frame.grid.min_corner_m == pytest.approx((0.8, 0.0, 0.0)) and frame.grid.shape == (16, 16, 24)
     np.testing.assert_allclose(frame.grid.world_from_index()[:3, 3], [0.825, 0.025, 0.025])
     assert frame.solid.sum() == case.meshes[1].solid.sum() > 0
+    with pytest.raises(ValueError, match="mesh 0 is not one of the case's meshes 1..2"):
+        case.read(3.0, mesh=0)

@@ -384,7 +384,7 @@ class FdsCase:
         """Read the quantities at `time_s` onto the global grid (or one mesh's own grid).
 
         Derived quantities follow `derivation`. Quantities that can be neither read nor
-        derived are left out (and named in `FdsCase.summary()` warnings).
+        derived are left out (and named in the warnings of `summary.summarise`).
         """
         if source not in ("auto",) + SOURCE_PREFERENCE:
             raise ValueError(f"source {source!r} is not one of auto, slice, plot3d, smoke3d")
@@ -392,6 +392,8 @@ class FdsCase:
         for key in keys:
             if key not in FIELDS:
                 raise ValueError(f"unknown quantity {key!r}; expected one of {', '.join(FIELDS)}")
+        if mesh is not None and not 1 <= mesh <= len(self.meshes):
+            raise ValueError(f"mesh {mesh} is not one of the case's meshes 1..{len(self.meshes)}")
         meshes = self.meshes if mesh is None else [self.meshes[mesh - 1]]
         grid = self.global_grid() if mesh is None else meshes[0].own_grid
         fields: dict[str, np.ndarray] = {}
