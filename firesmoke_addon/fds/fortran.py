@@ -66,3 +66,12 @@ class RecordFile:
 def fixed_string(payload: np.ndarray) -> str:
     """A Fortran CHARACTER record as a stripped Python string (FDS pads with blanks)."""
     return payload.tobytes().decode("latin-1").strip()
+
+
+def checked_extent(path: str, values, record: str) -> tuple[int, int, int, int, int, int]:
+    """Six index extents i1 i2 j1 j2 k1 k2 from a file header, or FdsFormatError."""
+    extent = tuple(int(v) for v in values)
+    i1, i2, j1, j2, k1, k2 = extent
+    if min(extent) < 0 or i2 < i1 or j2 < j1 or k2 < k1:
+        raise FdsFormatError(path, f"index extents {extent} are not i1<=i2, j1<=j2, k1<=k2, all >= 0", record=record)
+    return extent

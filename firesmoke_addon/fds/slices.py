@@ -25,7 +25,7 @@ import os
 import numpy as np
 
 from .errors import FdsFormatError
-from .fortran import RecordFile, fixed_string
+from .fortran import RecordFile, checked_extent, fixed_string
 
 LABEL_RECORD_BYTES = 30
 
@@ -44,11 +44,8 @@ class SliceFile:
             labels.append(fixed_string(payload))
         self.long_label, self.short_label, self.units = labels
         payload, offset = self.file.record(offset, "header index extents", 24)
-        self.extent = tuple(int(v) for v in payload.view("<i4"))
+        self.extent = checked_extent(self.path, payload.view("<i4"), "header index extents")
         i1, i2, j1, j2, k1, k2 = self.extent
-        if min(self.extent) < 0 or i2 < i1 or j2 < j1 or k2 < k1:
-            raise FdsFormatError(self.path, f"index extents {self.extent} are not i1<=i2, j1<=j2, k1<=k2, all >= 0",
-                                 record="header index extents")
         self.shape = (i2 - i1 + 1, j2 - j1 + 1, k2 - k1 + 1)
         n_values = int(np.prod(self.shape, dtype=np.int64))
         self._header_bytes = offset

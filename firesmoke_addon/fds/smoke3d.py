@@ -44,7 +44,7 @@ import struct
 import numpy as np
 
 from .errors import FdsFormatError
-from .fortran import RecordFile
+from .fortran import RecordFile, checked_extent
 
 HRRPUV_MAX_SMV_KW_M3 = 1200.0
 TEMP_MIN_SMV_C = 20.0
@@ -89,11 +89,8 @@ class Smoke3DFile:
         if int(header[1]) != 0:
             raise FdsFormatError(self.path, f"Smoke3D format version {int(header[1])} (FDS 6.11 or later) is not "
                                  "supported yet; version 0 (FDS 5 to 6.10) is", record="header")
-        self.extent = tuple(int(v) for v in header[2:8])
+        self.extent = checked_extent(self.path, header[2:8], "header")
         i1, i2, j1, j2, k1, k2 = self.extent
-        if min(self.extent) < 0 or i2 < i1 or j2 < j1 or k2 < k1:
-            raise FdsFormatError(self.path, f"index extents {self.extent} are not i1<=i2, j1<=j2, k1<=k2, all >= 0",
-                                 record="header")
         self.shape = (i2 - i1 + 1, j2 - j1 + 1, k2 - k1 + 1)
         self.n_nodes = int(np.prod(self.shape, dtype=np.int64))
         self._scan(offset)

@@ -108,6 +108,18 @@ static void to_world(const float local[3], const double pivot[3], double out[3])
 
 static inline double hg_phase(double g, double cos_theta) { return fs_hg_pdf((float)g, (float)cos_theta); }
 
+/* First index whose cumulative weight exceeds u times the total (n >= 1). */
+static size_t cdf_search(const double *cdf, size_t n, double u) {
+    size_t lo = 0, hi = n - 1;
+    double target = u * cdf[n - 1];
+    while (lo < hi) {
+        size_t mid = (lo + hi) / 2;
+        if (cdf[mid] > target) hi = mid;
+        else lo = mid + 1;
+    }
+    return lo;
+}
+
 /* ---------------------------------------------------------------- grid access */
 static inline size_t vindex(const FsRenderer *r, int i, int j, int k) {
     return ((size_t)i * (size_t)r->n[1] + (size_t)j) * (size_t)r->n[2] + (size_t)k;
@@ -351,15 +363,9 @@ static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const
             double total = r->light_cdf[r->n_lights - 1];
             for (int c = 0; c < k; ++c) {
                 float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
-                double target = u * total;
-                int lo = 0, hi = r->n_lights - 1;
-                while (lo < hi) {
-                    int mid = (lo + hi) / 2;
-                    if (r->light_cdf[mid] > target) hi = mid;
-                    else lo = mid + 1;
-                }
-                double pmf = (r->light_cdf[lo] - (lo ? r->light_cdf[lo - 1] : 0.0)) / total;
-                if (pmf > 0) fire_light(r, sp, lo, p, dir, out, scale / (k * pmf), g);
+                size_t l = cdf_search(r->light_cdf, (size_t)r->n_lights, u);
+                double pmf = (r->light_cdf[l] - (l ? r->light_cdf[l - 1] : 0.0)) / total;
+                if (pmf > 0) fire_light(r, sp, (int)l, p, dir, out, scale / (k * pmf), g);
             }
         } else {
             /* Monte-Carlo light selection: index from a van der Corput sequence, weighted
@@ -625,16 +631,7 @@ static inline double power_heuristic(double pa, double pb) {
 }
 
 /* Index of the emitting voxel whose cumulative power first exceeds u * total. */
-static size_t pick_emitter(const FsRenderer *r, double u) {
-    size_t lo = 0, hi = r->n_emit - 1;
-    double target = u * r->emit_cdf[r->n_emit - 1];
-    while (lo < hi) {
-        size_t mid = (lo + hi) / 2;
-        if (r->emit_cdf[mid] > target) hi = mid;
-        else lo = mid + 1;
-    }
-    return r->emit_voxel[lo];
-}
+static size_t pick_emitter(const FsRenderer *r, double u) { return r->emit_voxel[cdf_search(r->emit_cdf, r->n_emit, u)]; }
 
 static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
                             FsMarch *out) {
