@@ -67,6 +67,20 @@ def render_case(smv, t_start, t_end, out, frame):
     return {"written": os.path.exists(out)}
 
 
+def render_blend(path, out):
+    firesmoke_addon.register()
+    bpy.ops.wm.open_mainfile(filepath=path)
+    scene = bpy.context.scene
+    scene.render.resolution_x = scene.render.resolution_y = 16
+    scene.firesmoke.samples = 2
+    scene.render.filepath = out
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    bpy.ops.render.render(write_still=True)
+    pixels = np.array(bpy.data.images.load(out).pixels[:], np.float32)
+    return {"engine": scene.render.engine, "finite": bool(np.isfinite(pixels).all()), "max": float(pixels.max())}
+
+
 if __name__ == "__main__":
     import traceback
 

@@ -92,3 +92,11 @@ def test_headless_render_command(tmp_path):
                           "--out", str(out), "--set", "no_such_setting=1"], capture_output=True, text=True,
                          timeout=300, cwd=ROOT, check=False)
     assert bad.returncode != 0 and "no_such_setting" in bad.stderr
+
+
+@pytest.mark.parametrize("name", ["tiny_burner", "room_fire_small"])
+def test_sample_blends_open_and_render(tmp_path, name):
+    """sample_blends/*.blend (made by sample_blends/make_sample_blends.py) open with their
+    VDB cache found by relative path and render with FIRESMOKE."""
+    info = run("render_blend", os.path.join(ROOT, "sample_blends", f"{name}.blend"), str(tmp_path / "s.exr"))
+    assert info["engine"] == "FIRESMOKE" and info["finite"] and info["max"] > 0
