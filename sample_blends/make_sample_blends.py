@@ -15,11 +15,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-import bpy  # noqa: E402
+import bpy
 
-import firesmoke_addon  # noqa: E402
+import firesmoke_addon
 
-CASES = {  # case: (FDS seconds shown, start, end)
+CASES = {  # case: (first and last FDS second imported)
     "tiny_burner": (2.0, 3.0),
     "room_fire_small": (12.0, 12.0),
 }
