@@ -91,9 +91,9 @@ def main(argv=None) -> int:
             from ..images import auto_exposure, to_srgb8, write_png
 
             write_png(out, to_srgb8(pixels, auto_exposure(pixels)))
-    from .sync import render_scene
+    from .render import last_render
 
-    lights = len(render_scene(bpy.context.evaluated_depsgraph_get(), scene.firesmoke)[0].lights)
+    lights = last_render.get("fire_light_voxels", 0)
     stats = {"smv": os.path.abspath(args.smv), "time_s": args.time, "image": out, "engine": args.engine,
              "width": args.width, "height": args.height, "spp": args.spp, "import_s": imported - started,
              "render_s": rendered - imported, "fire_light_voxels": lights,

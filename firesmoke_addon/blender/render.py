@@ -7,6 +7,9 @@ import numpy as np
 from ..marcher import Marcher
 from . import sync
 
+# What the last final render used, for the headless command's --json stats.
+last_render: dict = {}
+
 
 def render_final(engine, depsgraph) -> None:
     scene = depsgraph.scene
@@ -23,6 +26,8 @@ def render_final(engine, depsgraph) -> None:
         engine.report({"ERROR"}, f"FIRESMOKE: {exc}")
         return
     marcher = Marcher(render_scene, camera, **props.marcher_settings())
+    last_render.clear()
+    last_render["fire_light_voxels"] = len(render_scene.lights)
     result = engine.begin_result(0, 0, width, height)
     combined = result.layers[0].passes["Combined"]
     started = time.perf_counter()

@@ -338,7 +338,7 @@ class FdsCase:
                 mesh = self.meshes[number - 1]
                 remap = self._remap(mesh, grid)
                 sl = remap.target_slices
-                ins = remap.inside()
+                ins = remap.inside
                 inside[sl] |= ins
                 remapped = (remap.apply(mesh.solid.astype(np.float32)) >= 0.5).astype(np.float32)
                 solid[sl] = np.where(ins, remapped, solid[sl])
@@ -418,7 +418,7 @@ class FdsCase:
                 remap = self._remap(m, grid)
                 sl = remap.target_slices
                 values = remap.apply(self._mesh_cells(key, m, time_s, interpolation, source, used[key]))
-                out[sl] = np.where(remap.inside(), values, out[sl])
+                out[sl] = np.where(remap.inside, values, out[sl])
             fields[key] = out
         k_ext = self.mass_extinction_m2_kg
         if "extinction" in derived:

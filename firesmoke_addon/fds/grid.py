@@ -72,16 +72,14 @@ class AxisRemap:
             self.ranges.append((lo, hi))
             self.weights.append(w[lo:hi])
         self.coverage = [w.sum(axis=1) for w in self.weights]
+        cx, cy, cz = self.coverage
+        # Target cells (within target_slices) whose centre the source covers: at least half of them.
+        self.inside = cx[:, None, None] * cy[None, :, None] * cz[None, None, :] >= 0.5
         self.identity = [w.shape[0] == w.shape[1] and np.array_equal(w, np.eye(w.shape[0])) for w in self.weights]
 
     @property
     def target_slices(self) -> tuple[slice, slice, slice]:
         return tuple(slice(lo, hi) for lo, hi in self.ranges)
-
-    def inside(self, threshold: float = 0.5) -> np.ndarray:
-        """Target cells (within target_slices) at least `threshold` covered by the source."""
-        cx, cy, cz = self.coverage
-        return cx[:, None, None] * cy[None, :, None] * cz[None, None, :] >= threshold
 
     def apply(self, cells: np.ndarray, normalise: bool = True) -> np.ndarray:
         """Remap a source cell array [i, j, k] onto the target cells in target_slices."""

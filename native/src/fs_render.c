@@ -120,6 +120,13 @@ static size_t cdf_search(const double *cdf, size_t n, double u) {
     return lo;
 }
 
+/* Integral of exp(-sigma_t s) for s in [0, len]: the emission weight of a homogeneous
+ * segment (its series for tiny optical depths, where 1 - e^-x loses digits). */
+static inline double transmittance_integral(double st, double len) {
+    double tau = st * len;
+    return tau > 1e-4 ? -expm1(-tau) / st : len * (1.0 - 0.5 * tau);
+}
+
 /* ---------------------------------------------------------------- grid access */
 static inline size_t vindex(const FsRenderer *r, int i, int j, int k) {
     return ((size_t)i * (size_t)r->n[1] + (size_t)j) * (size_t)r->n[2] + (size_t)k;
@@ -617,7 +624,7 @@ static void emission_line(const FsRenderer *r, const double o[3], const double d
             *pdf += density * (tb * tb * tb - ta * ta * ta) / 3.0;
             if (!blocked) {
                 double st = r->sigma_t[v], len = tb - ta;
-                double seg = st * len > 1e-4 ? -expm1(-st * len) / st : len * (1.0 - 0.5 * st * len);
+                double seg = transmittance_integral(st, len);
                 for (int a = 0; a < 3; ++a) e[a] += T * seg * r->emission[3 * v + a];
             }
         }
@@ -672,7 +679,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                         /* Emission: analytic integral of T j over the segment (expected value). */
                         const float *j = r->emission + 3 * v;
                         if (j[0] > 0 || j[1] > 0 || j[2] > 0) {
-                            double seg = st * len > 1e-4 ? -expm1(-st * len) / st : len * (1.0 - 0.5 * st * len);
+                            double seg = transmittance_integral(st, len);
                             for (int a = 0; a < 3; ++a) e[a] += T * seg * j[a];
                         }
                     }
