@@ -117,7 +117,7 @@ def main() -> int:
     print(f"{'configuration':46s} {'spp':>4s} {'seconds':>9s} {'thesis s':>10s} {'thesis/ours':>11s} "
           f"{'baseline s':>10s} {'ours/base':>9s} {'target':>8s}")
     for name, spp, settings in runs:
-        seconds = min(timed(scene, cam, spp, **settings) for _ in range(2 if spp <= 15 and "multiple" not in name
+        seconds = min(timed(scene, cam, spp, **settings) for _ in range(5 if spp <= 15 and "multiple" not in name
                                                                            else 1))
         base = None
         if name in ("emission and absorption", "single scattering"):

@@ -162,7 +162,7 @@ def render(sigma_t, sigma_s, emission, lights, lo, d, camera, step, g, seed, sam
                             continue
                         p = o + t * w
                         t_here = T * math.exp(-st * (t - ta))
-                        assert t_here >= 0.02, "keep the test scene thin: no Russian roulette"
+                        assert t_here >= 0.1, "keep the test scene thin: no Russian roulette (FS_RR_T)"
                         for light in lights:
                             wi = light[:3] - p
                             dist = np.linalg.norm(wi)

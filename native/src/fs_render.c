@@ -34,7 +34,10 @@
 #define FS_BRICK_LOG2 3
 #define FS_BRICK (1 << FS_BRICK_LOG2)
 #define FS_TAU_MAX 16.118 /* BIASED: rays stop once transmittance is below e^-16.118 = 1e-7 */
-#define FS_RR_T 0.02  /* in-scattering behind a transmittance below this plays Russian roulette */
+/* In-scattering behind a transmittance below this plays Russian roulette (unbiased). At
+ * 0.1 it removes a third of the shadow rays on room_fire for a few percent more noise:
+ * samples behind that much smoke carry at most a tenth of the weight of the first ones. */
+#define FS_RR_T 0.1
 #define FS_SIGMA_SOLID 1e30f /* extinction stored in solid voxels */
 #define FS_RR_BETA 1e-3 /* reference paths whose weight falls below this play Russian roulette */
 
@@ -203,8 +206,19 @@ static void dda_begin(const FsRenderer *r, const double o[3], const double dir[3
  * [t0, t1] or the grid. */
 static inline int dda_next(const FsRenderer *r, FsDda *w, size_t *v, double *ta, double *tb, int cur[3]) {
     if (w->done) return 0;
-    int axis = w->tnext[0] < w->tnext[1] ? (w->tnext[0] < w->tnext[2] ? 0 : 2) : (w->tnext[1] < w->tnext[2] ? 1 : 2);
-    double exit = w->tnext[axis] < w->tend ? w->tnext[axis] : w->tend;
+    /* Constant indices in each branch (not tnext[axis]) let the compiler keep the walker
+     * in registers. */
+    double tn;
+    int axis;
+    if (w->tnext[0] < w->tnext[1]) {
+        if (w->tnext[0] < w->tnext[2]) { tn = w->tnext[0]; axis = 0; }
+        else { tn = w->tnext[2]; axis = 2; }
+    } else if (w->tnext[1] < w->tnext[2]) {
+        tn = w->tnext[1]; axis = 1;
+    } else {
+        tn = w->tnext[2]; axis = 2;
+    }
+    double exit = tn < w->tend ? tn : w->tend;
     if (exit < w->t) exit = w->t; /* round-off at cell boundaries never steps backwards */
     *v = w->idx;
     *ta = w->t;
@@ -213,12 +227,19 @@ static inline int dda_next(const FsRenderer *r, FsDda *w, size_t *v, double *ta,
     w->t = exit;
     if (exit >= w->tend) {
         w->done = 1;
-    } else {
-        w->ijk[axis] += w->step[axis];
-        if (w->ijk[axis] < 0 || w->ijk[axis] >= r->n[axis]) w->done = 1;
-        else w->idx = (size_t)((long)w->idx + w->step[axis] * w->stride[axis]);
-        w->tnext[axis] += w->tdelta[axis];
+        return 1;
     }
+#define FS_DDA_STEP(A)                                                                  \
+    do {                                                                                \
+        w->ijk[A] += w->step[A];                                                        \
+        if (w->ijk[A] < 0 || w->ijk[A] >= r->n[A]) w->done = 1;                         \
+        else w->idx = (size_t)((long)w->idx + w->step[A] * w->stride[A]);               \
+        w->tnext[A] += w->tdelta[A];                                                    \
+    } while (0)
+    if (axis == 0) FS_DDA_STEP(0);
+    else if (axis == 1) FS_DDA_STEP(1);
+    else FS_DDA_STEP(2);
+#undef FS_DDA_STEP
     return 1;
 }
 
@@ -238,38 +259,77 @@ static double transmittance(const FsRenderer *r, const double o_in[3], const dou
     int ijk[3];
     double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
     size_t idx = voxel_at(r, p, ijk);
-    const long stride[3] = {(long)r->n[1] * r->n[2], r->n[2], 1};
-    int step[3];
-    /* Single precision is enough here: shadow rays span at most the grid. */
-    float tnext[3], tdelta[3];
-    for (int a = 0; a < 3; ++a) {
-        if (dir[a] != 0.0) {
-            double inv = 1.0 / dir[a];
-            step[a] = dir[a] > 0 ? 1 : -1;
-            tdelta[a] = (float)(r->d[a] * fabs(inv));
-            tnext[a] = (float)((r->lo[a] + (ijk[a] + (dir[a] > 0)) * r->d[a] - o[a]) * inv);
-        } else {
-            step[a] = 0;
-            tdelta[a] = tnext[a] = FLT_MAX;
-        }
+    /* Per-axis state in scalars, not arrays indexed by the axis, so it stays in registers
+     * (an array indexed by the chosen axis costs a store-to-load round trip per voxel).
+     * Single precision is enough here: shadow rays span at most the grid. */
+    float tx = FLT_MAX, ty = FLT_MAX, tz = FLT_MAX, dx = FLT_MAX, dy = FLT_MAX, dz = FLT_MAX;
+    long sx = 0, sy = 0, sz = 0; /* signed index strides, 0 along axes the ray does not move on */
+    int stx = 0, sty = 0, stz = 0;
+    if (dir[0] != 0.0) {
+        double inv = 1.0 / dir[0];
+        stx = dir[0] > 0 ? 1 : -1;
+        sx = stx * (long)r->n[1] * r->n[2];
+        dx = (float)(r->d[0] * fabs(inv));
+        tx = (float)((r->lo[0] + (ijk[0] + (dir[0] > 0)) * r->d[0] - o[0]) * inv);
     }
+    if (dir[1] != 0.0) {
+        double inv = 1.0 / dir[1];
+        sty = dir[1] > 0 ? 1 : -1;
+        sy = sty * (long)r->n[2];
+        dy = (float)(r->d[1] * fabs(inv));
+        ty = (float)((r->lo[1] + (ijk[1] + (dir[1] > 0)) * r->d[1] - o[1]) * inv);
+    }
+    if (dir[2] != 0.0) {
+        double inv = 1.0 / dir[2];
+        stz = dir[2] > 0 ? 1 : -1;
+        sz = stz;
+        dz = (float)(r->d[2] * fabs(inv));
+        tz = (float)((r->lo[2] + (ijk[2] + (dir[2] > 0)) * r->d[2] - o[2]) * inv);
+    }
+    const unsigned nx = (unsigned)r->n[0], ny = (unsigned)r->n[1], nz = (unsigned)r->n[2];
+    int ix = ijk[0], iy = ijk[1], iz = ijk[2];
     /* Solid voxels carry FS_SIGMA_SOLID in sigma_t (set at creation), so one load per
      * voxel serves both the optical depth and the occlusion test. */
     const float *sigma_t = r->sigma_t;
     const float fdist = (float)dist;
     float ft = (float)t, tau = 0.0f;
     for (;;) {
-        int axis = tnext[0] < tnext[1] ? (tnext[0] < tnext[2] ? 0 : 2) : (tnext[1] < tnext[2] ? 1 : 2);
-        float te = tnext[axis] < fdist ? tnext[axis] : fdist;
-        float st = sigma_t[idx];
+        const float st = sigma_t[idx];
         if (st >= FS_SIGMA_SOLID) return 0.0;
+        /* The axis whose boundary comes first; ties go as in dda_next (y before x when
+         * tx == ty, z before y when ty == tz), so both walkers visit the same voxels. */
+        float te;
+        int axis;
+        if (tx < ty) {
+            if (tx < tz) { te = tx; axis = 0; }
+            else { te = tz; axis = 2; }
+        } else {
+            if (ty < tz) { te = ty; axis = 1; }
+            else { te = tz; axis = 2; }
+        }
+        if (te >= fdist) {
+            if (fdist > ft) tau += st * (fdist - ft);
+            break;
+        }
         if (te > ft) tau += st * (te - ft);
-        if (te >= fdist || tau > 80.0f) break;
+        if (tau > 80.0f) break;
         ft = te;
-        ijk[axis] += step[axis];
-        if (ijk[axis] < 0 || ijk[axis] >= r->n[axis]) break;
-        idx = (size_t)((long)idx + step[axis] * stride[axis]);
-        tnext[axis] += tdelta[axis];
+        if (axis == 0) {
+            ix += stx;
+            if ((unsigned)ix >= nx) break;
+            idx = (size_t)((long)idx + sx);
+            tx += dx;
+        } else if (axis == 1) {
+            iy += sty;
+            if ((unsigned)iy >= ny) break;
+            idx = (size_t)((long)idx + sy);
+            ty += dy;
+        } else {
+            iz += stz;
+            if ((unsigned)iz >= nz) break;
+            idx = (size_t)((long)idx + sz);
+            tz += dz;
+        }
     }
     return tau > 80.0f ? 0.0 : (double)expf(-tau);
 }
@@ -1031,7 +1091,11 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     cross3(r->right, r->fwd, r->up);
     r->tan_half = tan(0.5 * cam->fov_y);
     size_t npix = 4 * (size_t)cam->width * cam->height;
-    for (int l = 0; l < FS_LAYER_COUNT; ++l)
-        if (!(r->accum[l] = (double *)calloc(npix, sizeof(double)))) FAIL("out of memory for the image");
+    for (int l = 0; l < FS_LAYER_COUNT; ++l) {
+        if (!(r->accum[l] = (double *)malloc(npix * sizeof(double)))) FAIL("out of memory for the image");
+        /* Written here rather than left to calloc's lazy zero pages: the first pass would
+         * otherwise pay a page fault (and, with threads, a TLB shootdown) per 4 KiB. */
+        memset(r->accum[l], 0, npix * sizeof(double));
+    }
     return r;
 }
