@@ -69,8 +69,10 @@ class RenderScene:
 
 def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = None, medium_model: str = "soot",
                       albedo: float = medium.SOOT_ALBEDO, power: str = "hrrpuv", colour: str = "locus",
-                      radiative_fraction: float = fire.RADIATIVE_FRACTION) -> RenderScene:
+                      radiative_fraction: float = fire.RADIATIVE_FRACTION,
+                      fire_intensity: float = 1.0) -> RenderScene:
     """Coefficients, emission and fire lights from named fields (see optics/ for each rule).
+    `fire_intensity` multiplies the fire's source term (an artist's control; 1 is physical).
 
     Needs extinction_per_m, temperature_k and hrrpuv_kw_m3; absorption_per_m and soot_kg_m3
     where the medium model asks for them."""
@@ -80,8 +82,12 @@ def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = N
     sigma_t, sigma_s = medium.coefficients(fields["extinction_per_m"], fields.get("absorption_per_m"),
                                            fields.get("soot_kg_m3"), medium_model, albedo)
     kappa = sigma_t - np.maximum(sigma_s, 0) if power == "stefan_boltzmann" else None
+    if not (np.isfinite(fire_intensity) and fire_intensity >= 0):
+        raise ValueError(f"fire intensity {fire_intensity} must be a finite number >= 0")
     emission = fire.emission_w_m3_sr(fields["temperature_k"], fields["hrrpuv_kw_m3"], kappa, power, colour,
                                      radiative_fraction)
+    if fire_intensity != 1.0:
+        emission = (emission * np.float32(fire_intensity)).astype(np.float32)
     lights = fire.point_lights(emission, grid.min_corner_m, grid.spacing_m)
     return RenderScene(grid, sigma_t, sigma_s, emission, None if solid is None else solid.astype(np.float32),
                        np.asarray(fields["hrrpuv_kw_m3"], np.float32), lights)

@@ -61,30 +61,42 @@ def import_openvdb():
     return _openvdb
 
 
-def _transform(vdb, frame: Frame):
-    m = frame.grid.world_from_index()
+def _transform(vdb, world_from_index: np.ndarray):
+    m = np.asarray(world_from_index, dtype=float)
     # OpenVDB takes row vectors: the translation is the last row.
     return vdb.createLinearTransform([[float(m[r, c]) for r in range(4)] for c in range(4)])
 
 
-def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: str) -> str:
-    """Write one frame as a `.vdb`; the file is written beside and renamed, so a failed
-    write never leaves half a file where a good one was."""
+def write_grids(path: str | os.PathLike, arrays: dict, world_from_index: np.ndarray, metadata: dict,
+                backgrounds: dict | None = None, units: dict | None = None) -> str:
+    """Write float grids (name -> float32 [x, y, z] array, one transform) as one `.vdb`.
+    The file is written beside and renamed, so a failed write never leaves half a file
+    where a good one was."""
     vdb = import_openvdb()
     path = os.fspath(path)
-    transform = _transform(vdb, frame)
+    transform = _transform(vdb, world_from_index)
     grids = []
-    arrays = dict(frame.fields)
-    arrays["solid"] = frame.solid
-    for field, values in arrays.items():
-        name, units = GRID_NAMES.get(field, ("solid", "fraction"))
-        background = AMBIENT_TEMPERATURE_K if name == "temperature" else 0.0
-        grid = vdb.FloatGrid(background)
+    for name, values in arrays.items():
+        grid = vdb.FloatGrid(float((backgrounds or {}).get(name, 0.0)))
         grid.copyFromArray(np.ascontiguousarray(values, dtype=np.float32))
         grid.name = name
         grid.transform = transform
-        grid["units"] = units
+        if units and name in units:
+            grid["units"] = units[name]
         grids.append(grid)
+    tmp = path + ".part"
+    vdb.write(tmp, grids=grids, metadata=metadata)
+    os.replace(tmp, path)
+    return path
+
+
+def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: str) -> str:
+    """Write one FDS frame as a `.vdb` (grids as in the module docstring)."""
+    arrays, units = {}, {}
+    for field, values in {**frame.fields, "solid": frame.solid}.items():
+        name, unit = GRID_NAMES.get(field, ("solid", "fraction"))
+        arrays[name] = values
+        units[name] = unit
     metadata = {
         "chid": chid,
         "fds_version": fds_version,
@@ -95,10 +107,8 @@ def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: s
         "grid_shape": json.dumps(list(frame.grid.shape)),
         "creator": "firesmoke",
     }
-    tmp = path + ".part"
-    vdb.write(tmp, grids=grids, metadata=metadata)
-    os.replace(tmp, path)
-    return path
+    return write_grids(path, arrays, frame.grid.world_from_index(), metadata,
+                       {"temperature": AMBIENT_TEMPERATURE_K}, units)
 
 
 def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None) -> tuple[dict, dict]:

@@ -81,6 +81,37 @@ def render_blend(path, out):
     return {"engine": scene.render.engine, "finite": bool(np.isfinite(pixels).all()), "max": float(pixels.max())}
 
 
+def cycles_crosscheck(smv, time_s, out_dir, size, fs_spp, cycles_spp):
+    """FIRESMOKE's reference estimator, then Cycles from the same grids with two seeds, then
+    Cycles with the fire 10x stronger; images (times K) saved as .npy in out_dir."""
+    from firesmoke_addon.blender.cycles import cycles_scene, render_exr
+
+    firesmoke_addon.register()
+    clear_scene()
+    bpy.ops.firesmoke.import_fds(filepath=smv, time_start=float(time_s), time_end=float(time_s))
+    scene = bpy.context.scene
+    size = int(size)
+    scene.render.resolution_x = scene.render.resolution_y = size
+    scene.render.resolution_percentage = 100
+    scene.frame_set(1)
+    scene.render.engine = "FIRESMOKE"
+    scene.firesmoke.mode = "reference"
+    scene.firesmoke.samples = int(fs_spp)
+    scene.firesmoke.samples_per_pass = 64
+    np.save(os.path.join(out_dir, "firesmoke.npy"), render_exr(scene, os.path.join(out_dir, "fs.exr")))
+    scales = {}
+    for name, seed, intensity in (("cycles1", 1, 1.0), ("cycles2", 2, 1.0), ("cycles10", 1, 10.0)):
+        scene.firesmoke.seed = seed
+        scene.firesmoke.fire_intensity = intensity
+        with cycles_scene(scene, samples=int(cycles_spp)) as setup:
+            pixels = render_exr(scene, os.path.join(out_dir, name + ".exr"))
+        pixels[..., :3] *= setup.emission_scale
+        np.save(os.path.join(out_dir, name + ".npy"), pixels)
+        scales[name] = setup.emission_scale
+    return {"scales": scales, "engine_after": scene.render.engine,
+            "objects_after": sorted(o.name for o in bpy.data.objects)}
+
+
 if __name__ == "__main__":
     import traceback
 

@@ -100,3 +100,30 @@ def test_sample_blends_open_and_render(tmp_path, name):
     VDB cache found by relative path and render with FIRESMOKE."""
     info = run("render_blend", os.path.join(ROOT, "sample_blends", f"{name}.blend"), str(tmp_path / "s.exr"))
     assert info["engine"] == "FIRESMOKE" and info["finite"] and info["max"] > 0
+
+
+def test_cycles_crosscheck_on_the_tiny_case(tmp_path):
+    """Cycles from the cross-check's grids against FIRESMOKE's reference estimator (both
+    solve the same transfer equation) on tiny_burner at t = 4 s, 32x32.
+
+    Tolerances, from the measured parts of the difference: Cycles' own noise at 128 spp
+    is about 3.5% relative L2 between two seeds (so about 1.8% for their mean), the
+    reference's at 256 spp about 1%, and Cycles' trilinear interpolation of the (4x
+    nearest-upsampled) grids about 3% at the flame's edges; 8% and RMS 10/255 leave room
+    for the noise of one run while a wrong unit (pi, the absorption colour), a half-voxel
+    shift or a lost emission scale (all seen while building this) fail by 10-180%.
+    The fire made 10x stronger must give 10x the image: K follows the fire."""
+    info = run("cycles_crosscheck", smv_path("tiny_burner"), 4.0, tmp_path, 32, 256, 128, timeout=600)
+    assert info["engine_after"] == "FIRESMOKE" and not any("Cycles" in n for n in info["objects_after"])
+    scales = info["scales"]
+    assert scales["cycles1"] > 1e3 and scales["cycles10"] == pytest.approx(10 * scales["cycles1"], rel=1e-6)
+    from firesmoke_addon.crosscheck import compare
+
+    fs, c1, c2, c10 = (np.load(tmp_path / f"{n}.npy") for n in ("firesmoke", "cycles1", "cycles2", "cycles10"))
+    mean = 0.5 * (c1 + c2)
+    assert compare(c1, c2).rel_l2 > 1e-3  # two seeds really are two renders
+    result = compare(mean, fs)
+    assert result.rel_l2 < 0.08 and result.rms_255 < 10.0, (result.rel_l2, result.rms_255)
+    assert mean[..., :3].sum() / fs[..., :3].sum() == pytest.approx(1.0, abs=0.03)
+    stronger = compare(c10 / 10.0, fs, result.exposure)
+    assert stronger.rel_l2 < 0.1, stronger.rel_l2

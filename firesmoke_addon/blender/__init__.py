@@ -1,14 +1,14 @@
 """The Blender shell: the only package that imports bpy.
 
 Registers Scene.firesmoke (every render setting), the FIRESMOKE render engine and its
-panel, and File > Import > FDS Simulation (.smv). Errors are raised, never swallowed.
+panel, the Cycles cross-check, and File > Import > FDS Simulation (.smv). Errors are raised, never swallowed.
 """
 
 import bpy
 
-from . import engine, operators, properties
+from . import cycles, engine, operators, properties
 
-CLASSES = operators.CLASSES + engine.CLASSES
+CLASSES = operators.CLASSES + cycles.CLASSES + engine.CLASSES
 
 
 def register():

@@ -1,8 +1,9 @@
 """python -m firesmoke_addon.render CASE.smv --time T --out IMAGE [options]
 
 Imports an FDS case into an empty scene with the bpy module, renders the frame nearest
-time T with the FIRESMOKE engine, writes PNG, EXR or .npy (by the extension of IMAGE)
-and prints the time spent. `--set NAME=VALUE` sets any render setting by its property
+time T with the FIRESMOKE engine (or, with `--engine cycles`, with Cycles from the same
+grids: blender/cycles.py), writes PNG, EXR or .npy (by the extension of IMAGE), linear
+radiance in W/(m2 sr) for EXR and .npy, and prints the time spent. `--set NAME=VALUE` sets any render setting by its property
 name (as in Render Properties > FIRESMOKE); `--json STATS` writes the timings, the
 settings used and the number of fire-light voxels.
 """
@@ -41,17 +42,53 @@ def _value(name: str, text: str):
     return tuple(float(v) for v in text.split(","))
 
 
+def _write_exr(path: str, pixels: np.ndarray) -> None:
+    """A float32 RGBA EXR through Blender's image writer (rows bottom to top)."""
+    h, w = pixels.shape[:2]
+    image = bpy.data.images.new("firesmoke_out", w, h, alpha=True, float_buffer=True)
+    image.pixels.foreach_set(np.ascontiguousarray(pixels[::-1], np.float32).ravel())
+    image.filepath_raw = path
+    image.file_format = "OPEN_EXR"
+    image.save()
+    bpy.data.images.remove(image)
+
+
+def _compare(args, scene, started: float, imported: float) -> int:
+    from .cycles import compare_engines
+
+    out = os.path.abspath(args.out)
+    stem = os.path.splitext(os.path.basename(out))[0]
+    info = compare_engines(scene, os.path.dirname(out), args.compare_cycles, stem)
+    if out.endswith(".png"):  # the FIRESMOKE image goes where --out says; the others beside it
+        os.replace(info["images"]["firesmoke"], out)
+        info["images"]["firesmoke"] = out
+    info.update({"smv": os.path.abspath(args.smv), "time_s": args.time, "width": args.width, "height": args.height,
+                 "spp": args.spp, "import_s": imported - started})
+    print(f"imported in {info['import_s']:.2f} s; {args.width}x{args.height}: FIRESMOKE {args.spp} spp "
+          f"{info['firesmoke_s']:.2f} s, Cycles {args.compare_cycles} spp {info['cycles_s']:.2f} s")
+    print(f"FIRESMOKE against Cycles: RMS {info['rms_255']:.2f} / 255 (sRGB), relative L2 "
+          f"{100 * info['rel_l2']:.1f}% (includes Cycles' own noise at {args.compare_cycles} spp)")
+    print("wrote " + ", ".join(info["images"].values()))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(info, fh, indent=1)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m firesmoke_addon.render", description=__doc__.split("\n")[0])
     parser.add_argument("smv")
     parser.add_argument("--time", type=float, required=True, help="FDS time to render (s)")
     parser.add_argument("--out", required=True, help="image file: .png, .exr or .npy")
-    parser.add_argument("--engine", default="firesmoke", choices=("firesmoke",))
+    parser.add_argument("--engine", default="firesmoke", choices=("firesmoke", "cycles"))
     parser.add_argument("--width", type=int, default=200)
     parser.add_argument("--height", type=int, default=200)
     parser.add_argument("--spp", type=int, default=15)
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     parser.add_argument("--json", metavar="STATS")
+    parser.add_argument("--compare-cycles", type=int, metavar="SPP", default=0,
+                        help="also render with Cycles at SPP samples from the same grids and write "
+                             "IMAGE_cycles.png and IMAGE_difference.png; prints the RMS difference")
     args = parser.parse_args(argv)
 
     started = time.perf_counter()
@@ -72,20 +109,33 @@ def main(argv=None) -> int:
         name, _, text = item.partition("=")
         setattr(scene.firesmoke, name, _value(name, text))
     scene.frame_set(1)
+    if args.compare_cycles > 0:
+        return _compare(args, scene, started, imported)
     with tempfile.NamedTemporaryFile(suffix=".exr", delete=False) as handle:
         exr = handle.name
     scene.render.filepath = exr
     scene.render.image_settings.file_format = "OPEN_EXR"
     scene.render.image_settings.color_depth = "32"
-    bpy.ops.render.render(write_still=True)
+    scale = 1.0
+    if args.engine == "cycles":
+        from .cycles import cycles_scene
+
+        with cycles_scene(scene, samples=args.spp) as setup:
+            bpy.ops.render.render(write_still=True)
+        scale = setup.emission_scale
+    else:
+        bpy.ops.render.render(write_still=True)
     rendered = time.perf_counter()
     pixels = np.array(bpy.data.images.load(exr).pixels[:], np.float32).reshape(args.height, args.width, 4)[::-1]
+    pixels[..., :3] *= np.float32(scale)  # Cycles rendered the sources divided by K
     out = os.path.abspath(args.out)
-    if out.endswith(".exr"):
+    if out.endswith(".exr") and scale == 1.0:
         os.replace(exr, out)
     else:
         os.remove(exr)
-        if out.endswith(".npy"):
+        if out.endswith(".exr"):
+            _write_exr(out, pixels)
+        elif out.endswith(".npy"):
             np.save(out, pixels)
         else:
             from ..images import auto_exposure, to_srgb8, write_png
@@ -96,7 +146,7 @@ def main(argv=None) -> int:
     lights = last_render.get("fire_light_voxels", 0)
     stats = {"smv": os.path.abspath(args.smv), "time_s": args.time, "image": out, "engine": args.engine,
              "width": args.width, "height": args.height, "spp": args.spp, "import_s": imported - started,
-             "render_s": rendered - imported, "fire_light_voxels": lights,
+             "render_s": rendered - imported, "fire_light_voxels": lights, "emission_scale": scale,
              "settings": {name: (list(v) if isinstance(v, tuple) else v)
                           for name, v in scene.firesmoke.marcher_settings().items() if name in SETTINGS}}
     print(f"imported in {stats['import_s']:.2f} s, rendered {args.width}x{args.height} at {args.spp} spp in "

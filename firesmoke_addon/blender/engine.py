@@ -33,7 +33,7 @@ class FIRESMOKE_PT_render(bpy.types.Panel):
             "Sampling": ("mode", "samples", "samples_per_pass", "step_m", "seed", "threads"),
             "Light Paths": ("emission", "single_scattering", "ms_directions", "ms_depth", "max_depth", "combine"),
             "Fire Lights": ("light_selection", "lights_per_step", "light_scale", "placement", "falloff",
-                            "power", "colour", "radiative_fraction"),
+                            "power", "colour", "radiative_fraction", "fire_intensity"),
             "Scattering Directions": ("direction_g", "gradient_rotation", "gradient_adaptive", "adaptive_kw_m3",
                                       "adaptive_max"),
             "Smoke": ("medium_model", "albedo", "g", "density_to_extinction", "background"),

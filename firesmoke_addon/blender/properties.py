@@ -63,6 +63,9 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
         "radiative_fraction": bpy.props.FloatProperty(
             name="Radiative Fraction", default=RADIATIVE_FRACTION, min=0.0, max=1.0,
             description="Share of the heat release rate given off as light (FDS default 0.35)"),
+        "fire_intensity": bpy.props.FloatProperty(
+            name="Fire Intensity", default=1.0, min=0.0, soft_max=10.0,
+            description="Multiplier on the fire's light (emission and fire lights; 1 is the physical value)"),
         "density_to_extinction": bpy.props.FloatProperty(
             name="Extinction per Density", default=8700.0, min=0.0,
             description="For volumes without an extinction grid: extinction (1/m) per unit of density "

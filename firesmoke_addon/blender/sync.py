@@ -43,9 +43,11 @@ def grid_spec(world_from_index: np.ndarray, shape) -> GridSpec:
     return GridSpec(corner, spacing, tuple(int(n) for n in shape))
 
 
-def render_scene(depsgraph, props) -> tuple[RenderScene, Matrix]:
-    """The scene of the first volume object, and that object's world matrix."""
-    volumes = [o for o in depsgraph.objects if o.type == "VOLUME"]  # the render depsgraph holds only what renders
+def render_scene(depsgraph, props, with_object: bool = False):
+    """The scene of the first volume object and that object's world matrix (and, with
+    `with_object`, the object). Volumes the Cycles cross-check made are not FDS volumes."""
+    # The render depsgraph holds only what renders.
+    volumes = [o for o in depsgraph.objects if o.type == "VOLUME" and o.get("firesmoke_role") != "cycles"]
     if not volumes:
         raise SyncError("no visible Volume object to render (File > Import > FDS Simulation makes one)")
     obj = volumes[0]
@@ -62,7 +64,9 @@ def render_scene(depsgraph, props) -> tuple[RenderScene, Matrix]:
     fields.setdefault("hrrpuv_kw_m3", np.zeros(shape, np.float32))
     solid = grids["solid"][0] if "solid" in grids else None
     scene = scene_from_fields(fields, grid_spec(transform, shape), solid, props.medium_model, props.albedo,
-                              props.power, props.colour, props.radiative_fraction)
+                              props.power, props.colour, props.radiative_fraction, props.fire_intensity)
+    if with_object:
+        return scene, obj.matrix_world.copy(), obj.original
     return scene, obj.matrix_world.copy()
 
 
