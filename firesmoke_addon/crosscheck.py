@@ -84,9 +84,9 @@ def cycles_grids(scene: RenderScene, upsample: int = 2) -> CyclesGrids:
 
 def write_cycles_vdb(path: str, grids: CyclesGrids) -> str:
     """The grids as one `.vdb` (Blender makes Volume objects only from files)."""
-    from .vdb import write_grids
-
     import json
+
+    from .vdb import write_grids
 
     return write_grids(path, grids.arrays, grids.world_from_index(),
                        {"creator": "firesmoke cycles cross-check", "emission_scale": repr(grids.emission_scale),

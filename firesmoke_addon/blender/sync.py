@@ -15,7 +15,7 @@ from mathutils import Matrix, Vector
 
 from ..fds.grid import GridSpec
 from ..marcher import Camera
-from ..scene import Lamp, RenderScene, scene_from_fields
+from ..scene import Lamp, scene_from_fields
 from ..vdb import read_vdb
 
 FIELD_OF_GRID = {"density": "soot_kg_m3", "temperature": "temperature_k", "hrrpuv": "hrrpuv_kw_m3",
