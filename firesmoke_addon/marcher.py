@@ -21,7 +21,7 @@ from .scene import RenderScene
 LAYERS = ("combined", "transmittance", "emission", "single", "multiple")
 CHOICES = {
     "mode": {"thesis": 0, "reference": 1},
-    "light_selection": {"monte_carlo": 0, "closest": 1, "strongest": 1, "all": 2, "power": 3},
+    "light_selection": {"monte_carlo": 0, "closest": 1, "strongest": 1, "all": 2, "power": 3, "importance": 4},
     "placement": {"point": 0, "sphere": 1, "voxel": 2},
     "falloff": {"inverse_square": 0, "thesis": 1},
     "combine": {"unbiased": 0, "thesis": 1},
@@ -43,7 +43,8 @@ DESCRIPTIONS = {
     "emission": "Show the fire's own light along camera rays (the thesis leaves it out for most images)",
     "single_scattering": "Light from the fire and lamps scattered once by the smoke towards the camera",
     "light_selection": "Which fire lights each sample uses: a Monte-Carlo pick, the closest lit voxel, the "
-                       "strongest light per voxel, all of them, or a pick in proportion to power",
+                       "strongest light per voxel, all of them, a pick in proportion to power, or a pick in "
+                       "proportion to what each light gives at the sample (importance: least noise)",
     "lights_per_step": "Fire lights sampled at each in-scattering sample (Monte-Carlo and power selection)",
     "light_scale": "Multiplier on the light of the fire lights (the thesis normalises closest-light images)",
     "placement": "Where a fire light sits in its voxel: the centre, a random point in the inscribed sphere, or "

@@ -491,3 +491,36 @@ def test_empty_space_skipping_keeps_the_answer(mode):
     assert s["empty_bricks"] == s["total_bricks"] - 1
     tau = 10.0 * 4 / 64
     np.testing.assert_allclose(img[0, 0, :3], math.exp(-tau) + 7.0 / 10.0 * (1 - math.exp(-tau)), rtol=2e-6)
+
+
+def test_importance_light_selection_is_unbiased_and_less_noisy():
+    """Importance selection (a mixture of near, per-cell and power parts, weighted by the
+    mixture's exact pmf) against summing every light: the same expected image, compared
+    at 4 standard errors estimated from 12 independent seeds. Lights sit inside the smoke
+    (some behind an opaque wall, so the cell table's transmittance matters) with a 40x
+    spread of power; the importance estimate must also have less variance than the
+    uniform Monte-Carlo pick."""
+    rng = np.random.default_rng(3)
+    n = (12, 12, 12)
+    st = np.full(n, 2.0, np.float32)
+    solid = np.zeros(n, np.float32)
+    solid[6, :, :8] = 1.0  # a wall with a gap
+    lights = np.zeros((24, 7), np.float32)
+    lights[:, :3] = (rng.integers(0, 12, (24, 3)) + 0.5) / 12
+    lights[:, 3:6] = rng.uniform(0.5, 20.0, (24, 1))
+    lights[:, 6] = 0.5 / 12
+    cam = camera(4, 4, position=(0.5, 0.5, -1.0), fov=0.6)
+    common = {"sigma_s": np.full(n, 1.5, np.float32), "solid": solid, "lights": lights, "spacing": (1 / 12,) * 3,
+              "cam": cam, "layer": "single", "samples": 8}
+
+    def seeds(selection):
+        imgs = [render(st, settings={"light_selection": selection, "seed": s, "step_m": 0.02}, **common)[0][..., 0]
+                for s in range(1, 13)]
+        return np.mean(imgs, axis=0), np.std(imgs, axis=0, ddof=1) / np.sqrt(len(imgs)), np.var(imgs, axis=0, ddof=1)
+
+    truth, truth_se, _ = seeds(2)  # all lights at every sample: no selection noise
+    mean, se, var = seeds(4)
+    _, _, var_mc = seeds(0)
+    assert truth.min() > 0
+    assert np.all(np.abs(mean - truth) < 4 * np.sqrt(se ** 2 + truth_se ** 2) + 1e-7 * truth)
+    assert var.sum() < 0.5 * var_mc.sum()

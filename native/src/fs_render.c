@@ -35,9 +35,13 @@
 #define FS_BRICK (1 << FS_BRICK_LOG2)
 #define FS_TAU_MAX 16.118 /* BIASED: rays stop once transmittance is below e^-16.118 = 1e-7 */
 /* In-scattering behind a transmittance below this plays Russian roulette (unbiased). At
- * 0.1 it removes a third of the shadow rays on room_fire for a few percent more noise:
- * samples behind that much smoke carry at most a tenth of the weight of the first ones. */
+ * 0.1 it removes a third of the shadow rays on room_fire: samples behind that much smoke
+ * carry at most a tenth of the weight of the first ones. Not within FS_NEAR_FIRE voxels
+ * of a fire light: the light there is so strong that the roulette's survivors, weighted
+ * up by 1 / survival, were nearly all of the image's fireflies (16x the noise on
+ * room_fire_small for half the time). */
 #define FS_RR_T 0.1
+#define FS_NEAR_FIRE 2
 #define FS_SIGMA_SOLID 1e30f /* extinction stored in solid voxels */
 #define FS_RR_BETA 1e-3 /* reference paths whose weight falls below this play Russian roulette */
 
@@ -53,6 +57,10 @@ struct FsRenderer {
     float *lights;
     int n_lights;
     double *light_cdf; /* cumulative luminance of the lights, for FS_SELECT_POWER */
+    int32_t *light_of_voxel; /* FS_SELECT_IMPORTANCE: the light in each voxel, -1 none */
+    float *imp_cdf;          /* FS_SELECT_IMPORTANCE: per cell of FS_IMP^3 voxels, cumulative importance */
+    int ni[3];               /* importance cells per axis (0: no table, too big) */
+    uint8_t *near_fire;      /* 1 within FS_NEAR_FIRE voxels of a fire light: no Russian roulette there */
     float *placement;
     int n_placement;
     FsLamp *lamps;
@@ -409,6 +417,169 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
     for (int a = 0; a < 3; ++a) out[a] += weight * ph * falloff * L[3 + a];
 }
 
+/* ---------------------------------------------------------------- importance light selection
+ * Beyond the thesis: which fire light a sample at p uses, picked in proportion to an
+ * estimate of what each light gives there, from a mixture of three unbiased parts:
+ * - near (FS_IMP_NEAR of the picks, when p has lit voxels among its 27 neighbours): the
+ *   neighbours' lights by power / distance^2 at p itself (capped as in fire_light), which
+ *   tames the spike of a light beside the sample, the largest source of fireflies;
+ * - cell (the rest): a table per cell of FS_IMP^3 voxels, by power x transmittance from
+ *   the cell's centre / (distance^2 + cell half-diagonal^2), so lights hidden behind
+ *   thick smoke or walls are rarely picked;
+ * - power (FS_IMP_POWER): by power alone, so every light keeps a nonzero chance and the
+ *   estimate stays unbiased where the table's one point of view is wrong.
+ * The returned pmf is the mixture's, so the 1 / pmf weight is exact. */
+#define FS_IMP_LOG2 2
+#define FS_IMP (1 << FS_IMP_LOG2)
+#define FS_IMP_NEAR 0.5
+#define FS_IMP_POWER 0.05
+#define FS_IMP_MAX_ENTRIES ((size_t)1 << 25) /* cells x lights in the table: at most 128 MiB */
+
+static inline double luminance(const float *L) { return 0.2126 * L[3] + 0.7152 * L[4] + 0.0722 * L[5]; }
+
+static int select_importance(const FsRenderer *r, const double p[3], float u, double *pmf_out) {
+    int ijk[3];
+    voxel_at(r, p, ijk);
+    /* near part: lights in the 3^3 voxels around p, by power / capped distance^2 */
+    int near_id[27];
+    double near_w[27], near_total = 0.0;
+    int n_near = 0;
+    for (int di = -1; di <= 1; ++di)
+        for (int dj = -1; dj <= 1; ++dj)
+            for (int dk = -1; dk <= 1; ++dk) {
+                int i = ijk[0] + di, j = ijk[1] + dj, k = ijk[2] + dk;
+                if (i < 0 || j < 0 || k < 0 || i >= r->n[0] || j >= r->n[1] || k >= r->n[2]) continue;
+                int l = r->light_of_voxel[vindex(r, i, j, k)];
+                if (l < 0) continue;
+                const float *L = r->lights + 7 * (size_t)l;
+                double w[3] = {L[0] - p[0], L[1] - p[1], L[2] - p[2]};
+                double d2 = dot3(w, w), d2_min = L[6] > 0 ? (double)L[6] * L[6] / 3.0 : 1e-12;
+                double wt = luminance(L) / (d2 > d2_min ? d2 : d2_min);
+                if (!(wt > 0)) continue;
+                near_id[n_near] = l;
+                near_w[n_near++] = wt;
+                near_total += wt;
+            }
+    const float *cdf = NULL;
+    double cell_total = 0.0;
+    if (r->imp_cdf) {
+        int ci = ijk[0] >> FS_IMP_LOG2, cj = ijk[1] >> FS_IMP_LOG2, ck = ijk[2] >> FS_IMP_LOG2;
+        cdf = r->imp_cdf + ((size_t)(ci * r->ni[1] + cj) * r->ni[2] + ck) * (size_t)r->n_lights;
+        cell_total = cdf[r->n_lights - 1];
+    }
+    double share_near = near_total > 0 ? FS_IMP_NEAR : 0.0;
+    double share_cell = cell_total > 0 ? 1.0 - FS_IMP_POWER - share_near : 0.0;
+    double share_power = 1.0 - share_near - share_cell;
+    double power_total = r->light_cdf[r->n_lights - 1];
+    int l;
+    double x = u;
+    if (x < share_near) {
+        double target = x / share_near * near_total, acc = 0.0;
+        l = near_id[n_near - 1];
+        for (int m = 0; m < n_near; ++m) {
+            acc += near_w[m];
+            if (acc > target) { l = near_id[m]; break; }
+        }
+    } else if (x < share_near + share_cell) {
+        double v = (x - share_near) / share_cell * cell_total;
+        size_t lo = 0, hi = (size_t)r->n_lights - 1;
+        while (lo < hi) {
+            size_t mid = (lo + hi) / 2;
+            if (cdf[mid] > v) hi = mid;
+            else lo = mid + 1;
+        }
+        l = (int)lo;
+    } else {
+        double v = (x - share_near - share_cell) / share_power;
+        l = (int)cdf_search(r->light_cdf, (size_t)r->n_lights, v > 1.0 ? 1.0 : v);
+    }
+    /* the mixture's probability of l */
+    double pmf = share_power * (r->light_cdf[l] - (l ? r->light_cdf[l - 1] : 0.0)) / power_total;
+    if (share_cell > 0) pmf += share_cell * ((double)cdf[l] - (l ? (double)cdf[l - 1] : 0.0)) / cell_total;
+    for (int m = 0; m < n_near; ++m)
+        if (near_id[m] == l) pmf += share_near * near_w[m] / near_total;
+    *pmf_out = pmf;
+    return l;
+}
+
+typedef struct { FsRenderer *r; } FsImpJob;
+
+/* One cell's row of the importance table (the cell part above). */
+static void importance_cell(void *context, int cell, int thread) {
+    (void)thread;
+    FsRenderer *r = ((FsImpJob *)context)->r;
+    int ci = cell / (r->ni[1] * r->ni[2]), cj = (cell / r->ni[2]) % r->ni[1], ck = cell % r->ni[2];
+    int c0[3] = {ci * FS_IMP, cj * FS_IMP, ck * FS_IMP};
+    double centre[3], h2 = 0.0;
+    for (int a = 0; a < 3; ++a) {
+        int c1 = c0[a] + FS_IMP < r->n[a] ? c0[a] + FS_IMP : r->n[a];
+        centre[a] = r->lo[a] + 0.5 * (c0[a] + c1) * r->d[a];
+        double half = 0.5 * (c1 - c0[a]) * r->d[a];
+        h2 += half * half;
+    }
+    float *cdf = r->imp_cdf + (size_t)cell * (size_t)r->n_lights;
+    double total = 0.0;
+    for (int l = 0; l < r->n_lights; ++l) {
+        const float *L = r->lights + 7 * (size_t)l;
+        double w[3] = {L[0] - centre[0], L[1] - centre[1], L[2] - centre[2]};
+        double d2 = dot3(w, w), dist = sqrt(d2);
+        double tr = 1.0;
+        if (dist > 0) {
+            for (int a = 0; a < 3; ++a) w[a] /= dist;
+            tr = transmittance(r, centre, w, dist);
+        }
+        total += luminance(L) * tr / (d2 + h2);
+        cdf[l] = (float)total;
+    }
+}
+
+/* near_fire: the voxels within FS_NEAR_FIRE (per axis) of a fire light's voxel. */
+static int build_near_fire(FsRenderer *r) {
+    if (!(r->near_fire = (uint8_t *)calloc(r->n_voxels, 1))) return -1;
+    for (int l = 0; l < r->n_lights; ++l) {
+        const float *L = r->lights + 7 * (size_t)l;
+        double p[3] = {L[0], L[1], L[2]};
+        int ijk[3], inside = 1;
+        for (int a = 0; a < 3; ++a) inside &= p[a] >= r->lo[a] && p[a] <= r->hi[a];
+        if (!inside) continue;
+        voxel_at(r, p, ijk);
+        for (int i = ijk[0] - FS_NEAR_FIRE; i <= ijk[0] + FS_NEAR_FIRE; ++i)
+            for (int j = ijk[1] - FS_NEAR_FIRE; j <= ijk[1] + FS_NEAR_FIRE; ++j)
+                for (int k = ijk[2] - FS_NEAR_FIRE; k <= ijk[2] + FS_NEAR_FIRE; ++k)
+                    if (i >= 0 && j >= 0 && k >= 0 && i < r->n[0] && j < r->n[1] && k < r->n[2])
+                        r->near_fire[vindex(r, i, j, k)] = 1;
+    }
+    return 0;
+}
+
+static int build_importance(FsRenderer *r, char *err, size_t err_len) {
+    size_t n = r->n_voxels;
+    if (!(r->light_of_voxel = (int32_t *)malloc(n * sizeof(int32_t)))) {
+        snprintf(err, err_len, "out of memory for the light importance map");
+        return -1;
+    }
+    for (size_t v = 0; v < n; ++v) r->light_of_voxel[v] = -1;
+    for (int l = 0; l < r->n_lights; ++l) {
+        const float *L = r->lights + 7 * (size_t)l;
+        double p[3] = {L[0], L[1], L[2]};
+        int inside = 1, ijk[3];
+        for (int a = 0; a < 3; ++a) inside &= p[a] >= r->lo[a] && p[a] <= r->hi[a];
+        if (inside) r->light_of_voxel[voxel_at(r, p, ijk)] = l;
+    }
+    size_t cells = 1;
+    for (int a = 0; a < 3; ++a) {
+        r->ni[a] = (r->n[a] + FS_IMP - 1) / FS_IMP;
+        cells *= (size_t)r->ni[a];
+    }
+    /* BIASED: none; a table too big to keep is left out (the near and power parts remain). */
+    if (cells * (size_t)r->n_lights > FS_IMP_MAX_ENTRIES) return 0;
+    if (!(r->imp_cdf = (float *)malloc(cells * (size_t)r->n_lights * sizeof(float)))) return 0;
+    FsImpJob job = {r};
+    int threads = r->s.threads > 0 ? r->s.threads : fs_cpu_count();
+    fs_parallel_for((int)cells, threads, importance_cell, &job);
+    return 0;
+}
+
 /* In-scattered light at p from fire lights and lamps, without sigma_s (Eq. 3.5's inner
  * integral), with phase asymmetry g. */
 static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
@@ -422,6 +593,14 @@ static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const
             /* BIASED: one light per voxel (closest, Section 3.3.2, or strongest, Algorithm 6). */
             int l = r->light_index ? r->light_index[v] : -1;
             if (l >= 0 && l < r->n_lights) fire_light(r, sp, l, p, dir, out, scale, g);
+        } else if (selection == FS_SELECT_IMPORTANCE) {
+            int k = r->s.lights_per_step > 0 ? r->s.lights_per_step : 1;
+            for (int c = 0; c < k; ++c) {
+                float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
+                double pmf;
+                int l = select_importance(r, p, u, &pmf);
+                if (l >= 0 && pmf > 0) fire_light(r, sp, l, p, dir, out, scale / (k * pmf), g);
+            }
         } else if (selection == FS_SELECT_POWER) {
             /* Beyond the thesis: lights picked in proportion to their power (luminance)
              * by the same rotated van der Corput numbers, weighted by 1 / pmf. Unbiased,
@@ -628,7 +807,7 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
                 k_next = k + 1;
                 double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
                 double t_here = (double)expf((float)-(tau_acc + st * (t - ta)));
-                if (t_here < FS_RR_T) {
+                if (t_here < FS_RR_T && !(r->near_fire && r->near_fire[v])) {
                     /* Russian roulette on in-scattering behind thick smoke (unbiased): the
                      * shadow rays are evaluated with probability t_here / FS_RR_T. */
                     if (fs_rng_float(&sp->rng) * FS_RR_T >= t_here) continue;
@@ -948,6 +1127,9 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->light_index);
     free(r->lights);
     free(r->light_cdf);
+    free(r->light_of_voxel);
+    free(r->imp_cdf);
+    free(r->near_fire);
     free(r->placement);
     free(r->lamps);
     free(r->brick_active);
@@ -1026,8 +1208,9 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
             total += 0.2126 * L[3] + 0.7152 * L[4] + 0.0722 * L[5];
             r->light_cdf[l] = total;
         }
-        if (set->light_selection == FS_SELECT_POWER && !(total > 0))
-            FAIL("power-weighted light selection needs lights with power > 0");
+        if ((set->light_selection == FS_SELECT_POWER || set->light_selection == FS_SELECT_IMPORTANCE) &&
+            !(total > 0))
+            FAIL("power-weighted and importance light selection need lights with power > 0");
     }
     r->n_placement = sc->n_placement;
     if (sc->n_placement > 0 &&
@@ -1096,6 +1279,11 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         /* Written here rather than left to calloc's lazy zero pages: the first pass would
          * otherwise pay a page fault (and, with threads, a TLB shootdown) per 4 KiB. */
         memset(r->accum[l], 0, npix * sizeof(double));
+    }
+    if (r->n_lights > 0 && build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
+    if (r->s.light_selection == FS_SELECT_IMPORTANCE && r->n_lights > 0 && build_importance(r, err, err_len)) {
+        fs_renderer_destroy(r);
+        return NULL;
     }
     return r;
 }
