@@ -99,17 +99,20 @@ def main() -> int:
     small = Camera(width=100, height=100, **DEFAULT_CAMERA)
     lib = build_baseline()
     threads = os.cpu_count() or 1
+    mc = {"light_selection": "monte_carlo"}  # the thesis's configurations pick one light uniformly
     runs = [
         ("emission and absorption", 15, {"single_scattering": False}),
-        ("single scattering", 15, {}),
+        ("single scattering", 15, {**mc}),
         ("closest light, 1 spp", 1, {"light_selection": "closest"}),
-        ("Monte-Carlo light, 1 spp", 1, {}),
+        ("Monte-Carlo light, 1 spp", 1, {**mc}),
         ("single scattering, power light selection", 15, {"light_selection": "power"}),
-        ("single scattering, voxel cache", 15, {"voxel_cache": True}),
-        ("multiple scattering, 5 directions", args.ms_spp, {"ms_directions": 5}),
-        ("multiple scattering, 5 directions, voxel cache", args.ms_spp, {"ms_directions": 5, "voxel_cache": True}),
-        ("multiple scattering, 10 directions", args.ms_spp, {"ms_directions": 10}),
-        ("multiple scattering, 15 directions", args.ms_spp, {"ms_directions": 15}),
+        ("single scattering, importance light selection (default)", 15, {"light_selection": "importance"}),
+        ("single scattering, voxel cache", 15, {**mc, "voxel_cache": True}),
+        ("multiple scattering, 5 directions", args.ms_spp, {**mc, "ms_directions": 5}),
+        ("multiple scattering, 5 directions, voxel cache", args.ms_spp, {**mc, "ms_directions": 5,
+                                                                         "voxel_cache": True}),
+        ("multiple scattering, 10 directions", args.ms_spp, {**mc, "ms_directions": 10}),
+        ("multiple scattering, 15 directions", args.ms_spp, {**mc, "ms_directions": 15}),
         ("reference estimator, 16 spp", 16, {"mode": "reference"}),
     ]
     records = []
@@ -132,9 +135,9 @@ def main() -> int:
                         "baseline_seconds": base, "target_seconds": target, "threads": threads,
                         "machine": machine()})
     # Best of three: this 2-core VM's timings move by tens of percent from run to run.
-    one = min(timed(scene, cam, 15, threads=1) for _ in range(3))
-    two = min(timed(scene, cam, 15, threads=2) for _ in range(3))
-    quarter = min(timed(scene, small, 15) for _ in range(3))
+    one = min(timed(scene, cam, 15, threads=1, **mc) for _ in range(3))
+    two = min(timed(scene, cam, 15, threads=2, **mc) for _ in range(3))
+    quarter = min(timed(scene, small, 15, **mc) for _ in range(3))
     print(f"\nthread scaling, single scattering: 1 thread {one:.2f} s, 2 threads {two:.2f} s: {one / two:.2f}x "
           f"(target 1.8x)")
     print(f"pixels: 100x100 {quarter:.2f} s, 200x200 {two:.2f} s: {two / quarter:.2f}x for 4x the pixels")

@@ -28,7 +28,7 @@ CHOICES = {
 }
 SETTINGS = {
     "mode": "thesis", "step_m": 0.05, "emission": True, "single_scattering": True,
-    "light_selection": "monte_carlo", "lights_per_step": 1, "light_scale": 1.0, "placement": "point",
+    "light_selection": "importance", "lights_per_step": 1, "light_scale": 1.0, "placement": "point",
     "falloff": "inverse_square", "ms_directions": 0, "ms_depth": 2, "g": 0.0, "direction_g": 0.0,
     "gradient_rotation": False, "gradient_adaptive": False, "adaptive_kw_m3": 100.0, "adaptive_max": 10,
     "combine": "unbiased", "max_depth": 64, "background": (0.0, 0.0, 0.0), "seed": 1, "threads": 0,
