@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import tempfile
 import time
@@ -53,6 +54,33 @@ def _write_exr(path: str, pixels: np.ndarray) -> None:
     bpy.data.images.remove(image)
 
 
+def _triple(text: str, option: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise SystemExit(f"{option} {text}: expected three numbers X,Y,Z")
+    return values
+
+
+def _place_camera(camera, position: str, look_at: str | None, fov_deg: float) -> None:
+    """The scene camera at `position` looking at `look_at`, +z up, `fov_deg` vertical."""
+    from mathutils import Vector
+
+    if look_at is None:
+        raise SystemExit("--camera needs --look-at")
+    if not 0.1 <= fov_deg <= 170.0:
+        raise SystemExit(f"--fov {fov_deg}: expected 0.1..170 degrees")
+    eye, target = Vector(_triple(position, "--camera")), Vector(_triple(look_at, "--look-at"))
+    if (target - eye).length < 1e-9:
+        raise SystemExit("--camera and --look-at are the same point")
+    camera.location = eye
+    camera.rotation_euler = (target - eye).to_track_quat("-Z", "Y").to_euler()
+    camera.data.sensor_fit = "VERTICAL"
+    camera.data.angle = math.radians(fov_deg)  # across the fitted side, here the vertical one
+
+
 def _compare(args, scene, started: float, imported: float) -> int:
     from .cycles import compare_engines
 
@@ -85,6 +113,10 @@ def main(argv=None) -> int:
     parser.add_argument("--height", type=int, default=200)
     parser.add_argument("--spp", type=int, default=15)
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    parser.add_argument("--camera", metavar="X,Y,Z", help="camera position (m, FDS coordinates); default: the "
+                                                          "importer's camera framing the fire")
+    parser.add_argument("--look-at", metavar="X,Y,Z", help="point the camera looks at (with --camera)")
+    parser.add_argument("--fov", type=float, default=60.0, help="vertical field of view with --camera (degrees)")
     parser.add_argument("--json", metavar="STATS")
     parser.add_argument("--compare-cycles", type=int, metavar="SPP", default=0,
                         help="also render with Cycles at SPP samples from the same grids and write "
@@ -101,6 +133,8 @@ def main(argv=None) -> int:
     if "FINISHED" not in result:
         return 2
     imported = time.perf_counter()
+    if args.camera:
+        _place_camera(scene.camera, args.camera, args.look_at, args.fov)
     scene.render.engine = "FIRESMOKE"
     scene.render.resolution_x, scene.render.resolution_y = args.width, args.height
     scene.render.resolution_percentage = 100

@@ -593,7 +593,7 @@ static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const
             /* BIASED: one light per voxel (closest, Section 3.3.2, or strongest, Algorithm 6). */
             int l = r->light_index ? r->light_index[v] : -1;
             if (l >= 0 && l < r->n_lights) fire_light(r, sp, l, p, dir, out, scale, g);
-        } else if (selection == FS_SELECT_IMPORTANCE) {
+        } else if (selection == FS_SELECT_IMPORTANCE && r->light_of_voxel) {
             int k = r->s.lights_per_step > 0 ? r->s.lights_per_step : 1;
             for (int c = 0; c < k; ++c) {
                 float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
@@ -1280,8 +1280,10 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
          * otherwise pay a page fault (and, with threads, a TLB shootdown) per 4 KiB. */
         memset(r->accum[l], 0, npix * sizeof(double));
     }
-    if (r->n_lights > 0 && build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
-    if (r->s.light_selection == FS_SELECT_IMPORTANCE && r->n_lights > 0 && build_importance(r, err, err_len)) {
+    /* Tables the in-scattering samples use: none when nothing scatters light. */
+    const int scatters = r->n_lights > 0 && (r->s.single_scattering || r->s.ms_directions > 0);
+    if (scatters && build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
+    if (scatters && r->s.light_selection == FS_SELECT_IMPORTANCE && build_importance(r, err, err_len)) {
         fs_renderer_destroy(r);
         return NULL;
     }
