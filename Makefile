@@ -27,21 +27,27 @@ $(NATIVE): $(STAMP) $(NATIVE_SRC)
 
 native: $(NATIVE)
 
-# The main job: import the sample case, render it, print the times and the error.
+# The main job: import the sample case, render it, print the times and the error; then
+# the same frame in Blender (bpy) with FIRESMOKE's reference estimator and with Cycles
+# from the same grids, both images and their difference written, times and RMS printed.
 demo: $(STAMP) $(NATIVE)
 	$(PY) -m firesmoke_addon.demo $(SAMPLE) --out $(OUT)
+	$(PY) -m firesmoke_addon.render $(SAMPLE) --time 12 --out $(OUT)/room_fire_small_t12_blender.png \
+	    --camera 1.5,3.0,1.0 --look-at 1.5,0.45,0.8 --width 100 --height 100 --set mode=reference --spp 64 \
+	    --compare-cycles 64 --json $(OUT)/room_fire_small_t12_compare.json
 
 test: $(STAMP) $(NATIVE)
 	$(PY) -m pytest
 
-# The same abi3 wheel under Python 3.13 (Blender 5.1+): its native tests, with numpy 2.
+# The same abi3 wheel under Python 3.13 with the bpy 5.3 wheel (Blender 5.1+, numpy 2): the
+# native tests and the add-on tests.
 PYTHON313 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.13*/bin/python3.13) python3.13)
 VENV313 := .venv313
 test-py313: $(NATIVE)
 	test -x $(VENV313)/bin/python || $(PYTHON313) -m venv $(VENV313)
-	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q "numpy>=2" scipy pytest
+	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q "bpy==5.3.0" "numpy>=2" scipy pytest
 	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q --no-deps --force-reinstall dist/firesmoke_native-*.whl
-	$(VENV313)/bin/python -m pytest -q -p no:cacheprovider tests/test_native.py
+	$(VENV313)/bin/python -m pytest -q -p no:cacheprovider tests/test_native.py tests/test_blender.py
 
 # The native tests again on a build with AddressSanitizer and UndefinedBehaviorSanitizer
 # (Python itself is not instrumented, so the runtimes are preloaded).

@@ -66,6 +66,10 @@ def cycles_grids(scene: RenderScene, upsample: int = 2) -> CyclesGrids:
     sigma_a = np.maximum(scene.sigma_t - sigma_s, 0.0)
     if scene.solid is not None:
         sigma_a = np.where(scene.solid > 0.5, np.float32(SOLID_SIGMA_A_PER_M), sigma_a)
+    # Every voxel active (OpenVDB leaves voxels equal to the background out): Cycles bounds
+    # a volume by its active voxels, and a camera in an inactive pocket inside the domain
+    # then sees nothing along its first ray. 1e-12/m changes no transmittance.
+    sigma_a = np.maximum(sigma_a, np.float32(1e-12))
     arrays = {"sigma_a": sigma_a, "sigma_s": sigma_s}
     emission = scene.emission if scene.emission is not None else np.zeros((*scene.sigma_t.shape, 3), np.float32)
     for c, name in enumerate(EMISSION_CHANNELS):

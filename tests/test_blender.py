@@ -1,4 +1,4 @@
-"""The add-on on the bpy wheel (Blender 4.5 LTS as a Python module): registration, the
+"""The add-on on the bpy wheel (Blender 4.5 LTS, and 5.3 under `make test-py313`): registration, the
 FDS import operator on every case, a FIRESMOKE render read back from its file, and the
 extension package built by Blender's own tool. Each scenario runs in a child process
 (tests/blender_driver.py) with a time limit."""
