@@ -1,5 +1,6 @@
 """What the Blender import operator does, without Blender: VDB sequences on disk, the
-obstruction boxes, and a camera that frames the fire. The operator in blender/ turns
+fire lights of each frame (the light-emitting voxels, T > 1000 K, with the default fire
+model), the obstruction boxes, and a camera that frames the fire. The operator in blender/ turns
 these plain results into Blender objects."""
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import numpy as np
 
 from .fds.case import FdsCase
 from .fds.summary import timeline
+from .scene import scene_from_frame
 from .vdb import write_frame
 
 
@@ -23,6 +25,8 @@ class Sequence:
     files: list[str]
     frame_times_s: list[float]       # FDS time shown at each Blender frame
     source_frames: list[int] = field(default_factory=list)
+    # FDS frame index -> its fire lights, (n, 6) float32: x y z (m), r g b intensity (W/sr)
+    fire_lights: dict[int, np.ndarray] = field(default_factory=dict)
 
     @property
     def first_file(self) -> str:
@@ -44,6 +48,7 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
     count = int(np.floor((t1 - t0) * fps + 1e-9)) + 1
     os.makedirs(folder, exist_ok=True)
     written: dict[int, str] = {}
+    lights: dict[int, np.ndarray] = {}
     files, shown, used = [], [], []
     for f in range(count):
         t = t0 + f / fps
@@ -52,6 +57,7 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
             frame = case.read(float(times[n]), source=source)
             written[n] = write_frame(os.path.join(folder, f"{case.chid}_fds_{n:04d}.vdb"), frame, case.chid,
                                      case.fds_version)
+            lights[n] = np.ascontiguousarray(scene_from_frame(frame).lights[:, :6])
         path = os.path.join(folder, f"{case.chid}_{f + 1:04d}.vdb")
         if os.path.lexists(path):
             os.remove(path)
@@ -66,7 +72,7 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
         used.append(n)
         if progress is not None:
             progress(f + 1, count)
-    return Sequence(folder, files, shown, used)
+    return Sequence(folder, files, shown, used, lights)
 
 
 def obstruction_boxes(case: FdsCase) -> list[tuple[float, float, float, float, float, float]]:

@@ -42,8 +42,18 @@ def import_case(smv, t_start, t_end):
     volumes = [o for o in bpy.data.objects if o.type == "VOLUME"]
     volume = volumes[0].data
     volume.grids.load()
+    scene = bpy.context.scene
+    grids = sorted(g.name for g in volume.grids)
+    fire = [o for o in bpy.data.objects if o.get("firesmoke_role") == "fire_lights"]
+    shown_per_frame = []
+    for frame in range(1, scene.frame_end + 1):
+        scene.frame_set(frame)
+        shown_per_frame.append(sum(not o.hide_render and not o.hide_viewport for o in fire))
+    attributes = sorted(fire[0].data.attributes.keys()) if fire else []
     return {"result": sorted(result), "objects": sorted(o.type for o in bpy.data.objects),
-            "grids": sorted(g.name for g in volume.grids), "frames": bpy.context.scene.frame_end,
+            "obstructions": any(o.name.endswith(" obstructions") for o in bpy.data.objects),
+            "fire_light_objects": len(fire), "fire_shown_per_frame": shown_per_frame, "attributes": attributes,
+            "grids": grids, "frames": scene.frame_end,
             "file": bpy.path.abspath(volume.filepath)}
 
 
@@ -110,6 +120,68 @@ def cycles_crosscheck(smv, time_s, out_dir, size, fs_spp, cycles_spp):
         scales[name] = setup.emission_scale
     return {"scales": scales, "engine_after": scene.render.engine,
             "objects_after": sorted(o.name for o in bpy.data.objects)}
+
+
+def cancel_mid_render(smv, out_dir):
+    """Esc after the third pass of eight: the engine's cancel check (engine.test_break,
+    which Blender answers from the keyboard and a background process cannot press) is
+    made to answer yes from the fourth check on, by wrapping it where the engine hands it
+    to the marcher; then the same scene rendered with three samples."""
+    import firesmoke_addon.blender.render as engine_render
+    from firesmoke_addon.blender.cycles import render_exr
+
+    firesmoke_addon.register()
+    clear_scene()
+    bpy.ops.firesmoke.import_fds(filepath=smv, time_start=3.0, time_end=3.0)
+    scene = bpy.context.scene
+    scene.render.resolution_x = scene.render.resolution_y = 24
+    scene.render.resolution_percentage = 100
+    scene.render.engine = "FIRESMOKE"
+    scene.firesmoke.samples_per_pass = 1
+    checks = []
+    plain = engine_render.Marcher
+
+    class EscAfterThreePasses(plain):
+        def render(self, samples, samples_per_pass=1, progress=None, cancel=None):
+            def esc():
+                checks.append(1)
+                return len(checks) > 3 or bool(cancel and cancel())
+
+            return super().render(samples, samples_per_pass, progress, esc)
+
+    engine_render.Marcher = EscAfterThreePasses
+    scene.firesmoke.samples = 8
+    cancelled = render_exr(scene, os.path.join(out_dir, "cancelled.exr"))
+    done = engine_render.last_render["samples_done"]
+    engine_render.Marcher = plain
+    scene.firesmoke.samples = 3
+    three = render_exr(scene, os.path.join(out_dir, "three.exr"))
+    np.save(os.path.join(out_dir, "cancelled.npy"), cancelled)
+    np.save(os.path.join(out_dir, "three.npy"), three)
+    return {"samples_done": done, "checks": len(checks)}
+
+
+def fire_lights_control(smv, out_dir):
+    """An emission-only FIRESMOKE render with the fire-lights object as imported, with its
+    intensity at 2, and hidden from renders: the images' sums."""
+    from firesmoke_addon.blender.cycles import render_exr
+
+    firesmoke_addon.register()
+    clear_scene()
+    bpy.ops.firesmoke.import_fds(filepath=smv, time_start=3.0, time_end=3.0)
+    scene = bpy.context.scene
+    scene.render.resolution_x = scene.render.resolution_y = 16
+    scene.render.resolution_percentage = 100
+    scene.render.engine = "FIRESMOKE"
+    scene.firesmoke.single_scattering = False
+    scene.firesmoke.samples = 2
+    (fire,) = [o for o in bpy.data.objects if o.get("firesmoke_role") == "fire_lights"]
+    sums = {}
+    for label, intensity, hidden in (("as_imported", 1.0, False), ("doubled", 2.0, False), ("hidden", 1.0, True)):
+        fire["intensity"] = intensity
+        fire.hide_render = hidden
+        sums[label] = float(render_exr(scene, os.path.join(out_dir, label + ".exr"))[..., :3].sum())
+    return sums
 
 
 if __name__ == "__main__":

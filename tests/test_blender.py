@@ -41,8 +41,11 @@ def test_import_operator_on_every_case(name):
     assert info["result"] == ["FINISHED"]
     assert {"density", "temperature", "hrrpuv", "absorption", "extinction", "solid"} <= set(info["grids"])
     assert "VOLUME" in info["objects"] and "CAMERA" in info["objects"]
-    assert ("MESH" in info["objects"]) == (name in ("multimesh", "room_fire", "room_fire_small"))
+    assert info["obstructions"] == (name in ("multimesh", "room_fire", "room_fire_small"))
     assert info["frames"] >= 24 and os.path.exists(info["file"])
+    # The light-emitting voxels: one object per FDS frame, exactly one shown at each frame.
+    assert info["fire_light_objects"] >= 1 and info["fire_shown_per_frame"] == [1] * info["frames"]
+    assert {"colour", "intensity_w_sr"} <= set(info["attributes"])
 
 
 def test_firesmoke_render_to_file_and_back(tmp_path):
@@ -127,3 +130,24 @@ def test_cycles_crosscheck_on_the_tiny_case(tmp_path):
     assert mean[..., :3].sum() / fs[..., :3].sum() == pytest.approx(1.0, abs=0.03)
     stronger = compare(c10 / 10.0, fs, result.exposure)
     assert stronger.rel_l2 < 0.1, stronger.rel_l2
+
+
+def test_cancel_mid_render_keeps_what_was_rendered(tmp_path):
+    """Esc during a FIRESMOKE render (test_break turning true after the third pass): the
+    render stops within one pass and the image written is what the passes so far gave,
+    pixel for pixel the image of a three-sample render (renders are deterministic)."""
+    info = run("cancel_mid_render", smv_path("tiny_burner"), tmp_path)
+    assert info["samples_done"] == 3
+    cancelled, three = np.load(tmp_path / "cancelled.npy"), np.load(tmp_path / "three.npy")
+    assert cancelled[..., :3].max() > 0
+    np.testing.assert_array_equal(cancelled, three)
+
+
+def test_fire_lights_object_controls_the_fire(tmp_path):
+    """The light-emitting voxels' object drives the FIRESMOKE engine's fire: its
+    `intensity` scales the emission (doubled exactly: the render is linear in it and
+    deterministic), and hiding it from renders leaves smoke without fire."""
+    sums = run("fire_lights_control", smv_path("tiny_burner"), tmp_path)
+    assert sums["as_imported"] > 0
+    assert sums["doubled"] == pytest.approx(2 * sums["as_imported"], rel=1e-5)
+    assert sums["hidden"] < 1e-6 * sums["as_imported"]

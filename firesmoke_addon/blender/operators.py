@@ -2,7 +2,9 @@
 
 Creates, in a collection named after the CHID: a Volume object whose .vdb sequence follows
 the frames (next to the .blend in firesmoke_cache/, or in the temporary folder for an
-unsaved file), the obstructions as one box mesh, and a camera framing the fire. What it
+unsaved file), the light-emitting voxels of each frame (a small octahedron each, with
+colour and intensity attributes, shown on their frames), the obstructions as one box
+mesh, and a camera framing the fire. What it
 writes and reads is done by the library (importer.py); this only makes objects.
 """
 
@@ -10,6 +12,7 @@ import os
 import tempfile
 
 import bpy
+import numpy as np
 from bpy_extras.io_utils import ImportHelper
 from mathutils import Vector
 
@@ -33,6 +36,62 @@ def box_mesh(name: str, boxes) -> bpy.types.Mesh:
     mesh.from_pydata(verts, [], faces)
     mesh.update()
     return mesh
+
+
+# Each light-emitting voxel is drawn as a small octahedron, so the artist sees them in the
+# viewport (loose vertices are not drawn outside Edit Mode).
+_OCTAHEDRON = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], np.float32)
+_OCTAHEDRON_FACES = np.array([(0, 2, 4), (2, 1, 4), (1, 3, 4), (3, 0, 4), (2, 0, 5), (1, 2, 5), (3, 1, 5),
+                              (0, 3, 5)], np.int32)
+
+
+def fire_lights_mesh(name: str, lights: np.ndarray, size_m: float) -> bpy.types.Mesh:
+    """The fire lights (n, 6: x y z, r g b W/sr) as octahedra of half-width size_m, with
+    per-vertex attributes `colour` (the light's colour, brightest channel 1) and
+    `intensity_w_sr` (its luminous-weighted intensity)."""
+    n = len(lights)
+    verts = (lights[:, None, :3] + size_m * _OCTAHEDRON[None]).reshape(-1, 3)
+    faces = (_OCTAHEDRON_FACES[None] + 6 * np.arange(n)[:, None, None]).reshape(-1, 3)
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(verts.tolist(), [], faces.tolist())
+    rgb = lights[:, 3:6]
+    peak = np.maximum(rgb.max(axis=1, keepdims=True), 1e-30)
+    colour = np.repeat(np.concatenate([rgb / peak, np.ones((n, 1), np.float32)], axis=1), 6, axis=0)
+    mesh.color_attributes.new("colour", "FLOAT_COLOR", "POINT").data.foreach_set("color", colour.ravel())
+    intensity = np.repeat(rgb @ np.array([0.2126, 0.7152, 0.0722], np.float32), 6)
+    mesh.attributes.new("intensity_w_sr", "FLOAT", "POINT").data.foreach_set("value", intensity)
+    mesh.update()
+    return mesh
+
+
+def link_fire_lights(collection, chid: str, sequence, size_m: float) -> list:
+    """One object per FDS frame, shown (viewport and render) only on the Blender frames
+    that show that FDS frame, by keyframed visibility. The FIRESMOKE engine takes the fire
+    from the visible one: hiding it renders the smoke without fire, and its `intensity`
+    property scales the fire's light."""
+    group = bpy.data.collections.new(f"{chid} fire lights")
+    collection.children.link(group)
+    objects = []
+    for n, lights in sequence.fire_lights.items():
+        obj = bpy.data.objects.new(f"{chid} fire lights {n:04d}", fire_lights_mesh(f"{chid} fire {n:04d}", lights,
+                                                                                    size_m))
+        obj["firesmoke_role"] = "fire_lights"
+        obj["intensity"] = 1.0
+        obj.id_properties_ui("intensity").update(min=0.0, soft_max=10.0,
+                                                 description="Multiplier on this frame's fire light (FIRESMOKE)")
+        group.objects.link(obj)
+        shown = [f + 1 for f, m in enumerate(sequence.source_frames) if m == n]
+        if len(sequence.fire_lights) > 1:
+            for frame in range(1, len(sequence.source_frames) + 1):
+                hidden = frame not in shown
+                obj.hide_viewport = obj.hide_render = hidden
+                obj.keyframe_insert("hide_viewport", frame=frame)
+                obj.keyframe_insert("hide_render", frame=frame)
+            for curve in obj.animation_data.action.fcurves if obj.animation_data.action else []:
+                for key in curve.keyframe_points:
+                    key.interpolation = "CONSTANT"
+        objects.append(obj)
+    return objects
 
 
 class FIRESMOKE_OT_import_fds(bpy.types.Operator, ImportHelper):
@@ -83,6 +142,8 @@ class FIRESMOKE_OT_import_fds(bpy.types.Operator, ImportHelper):
         volume.sequence_mode = "CLIP"
         volume_object = bpy.data.objects.new(f"{case.chid} smoke", volume)
         collection.objects.link(volume_object)
+        spacing = min(case.global_grid().spacing_m)
+        link_fire_lights(collection, case.chid, sequence, 0.25 * spacing)
         boxes = obstruction_boxes(case)
         if boxes:
             collection.objects.link(bpy.data.objects.new(f"{case.chid} obstructions",

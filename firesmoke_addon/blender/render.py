@@ -41,6 +41,7 @@ def render_final(engine, depsgraph) -> None:
                                 f"{len(render_scene.lights)} fire lights")
 
     done = marcher.render(props.samples, props.samples_per_pass, progress=show, cancel=engine.test_break)
+    last_render["samples_done"] = done
     if done == 0:
         combined.rect.foreach_set(np.zeros(width * height * 4, np.float32))
     engine.end_result(result)

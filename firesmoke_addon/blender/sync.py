@@ -64,10 +64,22 @@ def render_scene(depsgraph, props, with_object: bool = False):
     fields.setdefault("hrrpuv_kw_m3", np.zeros(shape, np.float32))
     solid = grids["solid"][0] if "solid" in grids else None
     scene = scene_from_fields(fields, grid_spec(transform, shape), solid, props.medium_model, props.albedo,
-                              props.power, props.colour, props.radiative_fraction, props.fire_intensity)
+                              props.power, props.colour, props.radiative_fraction,
+                              props.fire_intensity * fire_lights_multiplier(depsgraph))
     if with_object:
         return scene, obj.matrix_world.copy(), obj.original
     return scene, obj.matrix_world.copy()
+
+
+def fire_lights_multiplier(depsgraph) -> float:
+    """The fire-lights objects the importer made: the `intensity` of the one visible at
+    this frame, or 0 when the artist hid them all (smoke without fire); 1 in scenes
+    without them (a volume from elsewhere)."""
+    visible = [o for o in depsgraph.objects if o.get("firesmoke_role") == "fire_lights"]
+    if visible:
+        return float(max(0.0, visible[0].get("intensity", 1.0)))
+    exists = any(o.get("firesmoke_role") == "fire_lights" for o in depsgraph.scene.objects)
+    return 0.0 if exists else 1.0
 
 
 def camera(depsgraph, to_local: Matrix, width: int, height: int) -> Camera:
