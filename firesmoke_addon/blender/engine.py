@@ -1,8 +1,9 @@
-"""The FIRESMOKE render engine: a thin shell whose callbacks call render.py."""
+"""The FIRESMOKE render engine: a thin shell whose callbacks call render.py (final renders)
+and viewport.py (the viewport preview)."""
 
 import bpy
 
-from . import render
+from . import render, viewport
 
 
 class FiresmokeRenderEngine(bpy.types.RenderEngine):
@@ -10,8 +11,21 @@ class FiresmokeRenderEngine(bpy.types.RenderEngine):
     bl_label = "FIRESMOKE"
     bl_use_preview = False
 
+    def __init__(self):
+        self.preview = None  # the viewport's progressive image (viewport.py)
+
     def render(self, depsgraph):
         render.render_final(self, depsgraph)
+
+    def view_update(self, context, depsgraph):
+        if self.preview is None:
+            self.preview = viewport.Preview()
+        self.preview.update(depsgraph)
+
+    def view_draw(self, context, depsgraph):
+        if self.preview is None:
+            self.view_update(context, depsgraph)
+        viewport.draw(self, context, depsgraph, self.preview)
 
 
 class FIRESMOKE_PT_render(bpy.types.Panel):
