@@ -226,6 +226,28 @@ def viewport_preview(smv):
             "ortho_refused": refused}
 
 
+def render_frame_range(path, out_dir):
+    """What `blender -b FILE -E FIRESMOKE -s 1 -e 13 -j 6 -a` does, through the bpy module: open
+    the file, set the engine and the range, render the animation to numbered files."""
+    firesmoke_addon.register()
+    bpy.ops.wm.open_mainfile(filepath=path)
+    scene = bpy.context.scene
+    scene.render.engine = "FIRESMOKE"
+    scene.render.resolution_x = scene.render.resolution_y = 16
+    scene.render.resolution_percentage = 100
+    scene.firesmoke.samples = 2
+    scene.frame_start, scene.frame_end, scene.frame_step = 1, 13, 6
+    scene.render.filepath = os.path.join(out_dir, "frame_")
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    bpy.ops.render.render(animation=True)
+    sums = {}
+    for name in sorted(os.listdir(out_dir)):
+        image = bpy.data.images.load(os.path.join(out_dir, name))
+        sums[name] = float(np.array(image.pixels[:], np.float32).reshape(-1, 4)[:, :3].sum())
+    return sums
+
+
 if __name__ == "__main__":
     import traceback
 

@@ -166,3 +166,14 @@ def test_viewport_preview_camera_and_progression():
     assert info["image_shape"] == [120, 160, 4] and info["image_max"] > 0
     assert info["counts"] == [1, 2, 3, 3, 1]
     assert info["ortho_refused"]
+
+
+def test_frame_range_of_a_sample_blend(tmp_path):
+    """A frame range rendered with FIRESMOKE from a saved .blend (the bpy module's
+    equivalent of `blender -b FILE -E FIRESMOKE -s 1 -e 13 -j 6 -a`): one file per frame,
+    and the frames differ, because each shows its own FDS frame (0.25 s apart, 6 frames at
+    24 fps) of the growing fire."""
+    sums = run("render_frame_range", os.path.join(ROOT, "sample_blends", "tiny_burner.blend"), tmp_path)
+    assert sorted(sums) == ["frame_0001.exr", "frame_0007.exr", "frame_0013.exr"]
+    values = list(sums.values())
+    assert all(v > 0 for v in values) and len(set(values)) == 3

@@ -11,7 +11,8 @@ class FiresmokeRenderEngine(bpy.types.RenderEngine):
     bl_label = "FIRESMOKE"
     bl_use_preview = False
 
-    def __init__(self):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
         self.preview = None  # the viewport's progressive image (viewport.py)
 
     def render(self, depsgraph):
