@@ -524,3 +524,33 @@ def test_importance_light_selection_is_unbiased_and_less_noisy():
     assert truth.min() > 0
     assert np.all(np.abs(mean - truth) < 4 * np.sqrt(se ** 2 + truth_se ** 2) + 1e-7 * truth)
     assert var.sum() < 0.5 * var_mc.sum()
+
+
+def test_reference_guided_collisions_keep_the_answer():
+    """The reference estimator samples collisions half by free flight and half guided by
+    the importance table (built from the fire lights it is given); both halves carry the
+    mixture's density, so the expected image is the free-flight-only one (no lights
+    given, no table). An emitting voxel in scattering smoke, scattered light only,
+    compared at 4 standard errors over 12 seeds each; guiding must also lower the
+    variance, which is what it is for."""
+    n = (12, 12, 12)
+    st = np.full(n, 3.0, np.float32)
+    em = np.zeros(n + (3,), np.float32)
+    em[3, 6, 6] = (5000.0, 2000.0, 500.0)
+    lights = np.zeros((1, 7), np.float32)
+    lights[0, :3] = (3.5 / 12, 6.5 / 12, 6.5 / 12)
+    lights[0, 3:6] = em[3, 6, 6] / 12 ** 3
+    lights[0, 6] = 0.5 / 12
+    cam = camera(3, 3, position=(0.75, 0.5, -1.0), fov=0.4)
+    common = {"sigma_s": np.full(n, 1.5, np.float32), "emission": em, "spacing": (1 / 12,) * 3, "cam": cam,
+              "layer": "single", "samples": 64}
+
+    def seeds(**kw):
+        imgs = [render(st, settings={"mode": 1, "seed": s}, **common, **kw)[0][..., 0] for s in range(1, 13)]
+        return np.mean(imgs, axis=0), np.std(imgs, axis=0, ddof=1) / np.sqrt(len(imgs))
+
+    plain, plain_se = seeds()
+    guided, guided_se = seeds(lights=lights)
+    assert plain.min() > 0
+    assert np.all(np.abs(guided - plain) < 4 * np.sqrt(plain_se ** 2 + guided_se ** 2))
+    assert guided_se.sum() < plain_se.sum()

@@ -86,7 +86,14 @@ typedef struct {
     uint32_t place_counter; /* van der Corput index for voxel placement (Section 3.3.3) */
     float light_rotation;   /* Cranley-Patterson rotation of that sequence, per sample */
     uint64_t cache_lookups, cache_hits;
+    struct FsSegment *segments; /* reference mode: scratch for one ray's voxel segments */
+    size_t max_segments;
 } FsSampler;
+
+/* One voxel crossed by a reference-mode ray, for guided collision sampling. */
+typedef struct FsSegment {
+    double ta, len, st, ss, T_in, light; /* light: the cell's estimate of in-scattered light */
+} FsSegment;
 
 /* ---------------------------------------------------------------- vector helpers */
 static inline double dot3(const double a[3], const double b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
@@ -641,6 +648,8 @@ static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, doubl
         return;
     }
     FsSampler local;
+    local.segments = NULL;
+    local.max_segments = 0;
     fs_rng_seed(&local.rng, r->s.seed ^ 0x5bd1e995u, (uint32_t)v, 0u);
     local.light_counter = local.place_counter = 0;
     local.light_rotation = fs_rng_float(&local.rng);
@@ -892,22 +901,24 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
         double t0, t1;
         int collided = 0, blocked = 0;
         double tc = 0.0;
-        size_t vc = 0;
         double T = 1.0;
         /* Emission along a scattered segment is one of two ways of reaching the emitters;
          * next-event estimation is the other, so this one is weighted by MIS and needs the
          * NEE pdf of its direction, summed over the whole ray. */
         const int mis = nee && phase_pdf >= 0.0;
+        double collision_weight = 0.0; /* T sigma_s / pdf at the collision */
+        double escape_share = 0.0;     /* share of the guided sampling, which never escapes */
         if (box_hit(r->lo, r->hi, o, dir, &t0, &t1) && t1 > (t0 > 0 ? t0 : 0)) {
             if (t0 < 0) t0 = 0;
-            double tau_target = -log(1.0 - (double)fs_rng_float(&sp->rng)); /* free flight */
             FsDda w;
             dda_begin(r, o, dir, t0, t1, &w);
             size_t v;
-            double ta, tb, e[3] = {0, 0, 0}, nee_pdf = 0.0;
+            double ta, tb, e[3] = {0, 0, 0}, nee_pdf = 0.0, guided_total = 0.0;
+            size_t n_seg = 0;
+            int overflow = 0;
             while (dda_next(r, &w, &v, &ta, &tb, NULL)) {
                 if (!blocked && r->solid && r->solid[v]) {
-                    blocked = !collided;
+                    blocked = 1;
                     if (!mis) break;
                     T = 0.0;
                 }
@@ -922,14 +933,25 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                             for (int a = 0; a < 3; ++a) e[a] += T * seg * j[a];
                         }
                     }
-                    if (!collided && st > 0) {
-                        double tau = st * len;
-                        if (tau >= tau_target) {
-                            collided = 1;
-                            tc = ta + tau_target / st;
-                            vc = v;
+                    if (st > 0) {
+                        if (n_seg < sp->max_segments) {
+                            FsSegment *g = &sp->segments[n_seg++];
+                            g->ta = ta;
+                            g->len = len;
+                            g->st = st;
+                            g->ss = r->sigma_s[v] > 0 ? r->sigma_s[v] : 0.0;
+                            g->T_in = T;
+                            g->light = 0.0;
+                            if (r->imp_cdf && g->ss > 0) {
+                                int ijk[3] = {(int)(v / ((size_t)r->n[1] * r->n[2])), (int)((v / r->n[2]) % r->n[1]),
+                                              (int)(v % r->n[2])};
+                                size_t cell = ((size_t)((ijk[0] >> FS_IMP_LOG2) * r->ni[1] + (ijk[1] >> FS_IMP_LOG2)) *
+                                                   r->ni[2] + (ijk[2] >> FS_IMP_LOG2));
+                                g->light = r->imp_cdf[(cell + 1) * (size_t)r->n_lights - 1];
+                            }
+                            guided_total += g->light * g->ss * T * transmittance_integral(st, len);
                         } else {
-                            tau_target -= tau;
+                            overflow = 1;
                         }
                     }
                     T *= exp(-st * len);
@@ -939,21 +961,68 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
             }
             double weight = mis ? power_heuristic(phase_pdf, nee_pdf) : 1.0;
             for (int a = 0; a < 3; ++a) layer[a] += beta * weight * e[a];
+            /* Where the path scatters next. Beyond plain free flight (density sigma_t T), a
+             * guided part samples sigma_s T L~, with L~ the importance table's estimate of
+             * the light arriving in each cell, so collisions go where light is scattered
+             * towards the camera: behind thick smoke next to a flame free flight almost
+             * never lands, and the rare path that did carried the whole flame's light.
+             * Half the paths each way; the mixture's density sets the weight. */
+            if (overflow) guided_total = 0.0;
+            const double share_guided = guided_total > 0 ? 0.5 : 0.0;
+            escape_share = share_guided;
+            double u = fs_rng_float(&sp->rng);
+            const int guided = u < share_guided;
+            size_t k = 0;
+            double t_local = 0.0;
+            if (guided) {
+                /* a segment by its share of the guided integral, then t by T within it */
+                double target = fs_rng_float(&sp->rng) * guided_total, acc = 0.0;
+                for (k = 0; k + 1 < n_seg; ++k) {
+                    const FsSegment *g = &sp->segments[k];
+                    acc += g->light * g->ss * g->T_in * transmittance_integral(g->st, g->len);
+                    if (acc > target) break;
+                }
+                const FsSegment *g = &sp->segments[k];
+                double x = fs_rng_float(&sp->rng), tau = g->st * g->len;
+                t_local = -log1p(-x * -expm1(-tau)) / g->st;
+                if (t_local > g->len) t_local = g->len;
+                collided = g->light * g->ss > 0;
+            } else {
+                /* free flight: the optical depth -log(1 - u) along the recorded segments */
+                double tau_target = -log(1.0 - (double)fs_rng_float(&sp->rng));
+                for (k = 0; k < n_seg; ++k) {
+                    double tau = sp->segments[k].st * sp->segments[k].len;
+                    if (tau >= tau_target) {
+                        t_local = tau_target / sp->segments[k].st;
+                        collided = 1;
+                        break;
+                    }
+                    tau_target -= tau;
+                }
+            }
+            if (collided) {
+                const FsSegment *g = &sp->segments[k];
+                double Tc = g->T_in * exp(-g->st * t_local);
+                double pdf = (1.0 - share_guided) * g->st * Tc;
+                if (share_guided > 0) pdf += share_guided * g->light * g->ss * Tc / guided_total;
+                collision_weight = pdf > 0 ? Tc * g->ss / pdf : 0.0;
+                tc = g->ta + t_local;
+            }
         }
         if (depth == 0) {
             out->transmittance = blocked ? 0.0 : T;
             out->blocked = blocked;
         }
         if (!collided) {
+            /* Escaped: only free flight escapes, with probability (1 - share) T, so the
+             * background is weighted by 1 / (1 - share). The camera ray's background is
+             * added by the caller, with its transmittance. */
             if (!blocked && depth > 0)
-                for (int a = 0; a < 3; ++a) layer[a] += beta * s->background[a];
-            break; /* the camera ray's background is added by the caller with T */
+                for (int a = 0; a < 3; ++a) layer[a] += beta * s->background[a] / (1.0 - escape_share);
+            break;
         }
         double p[3] = {o[0] + tc * dir[0], o[1] + tc * dir[1], o[2] + tc * dir[2]};
-        double st = r->sigma_t[vc], ss = r->sigma_s[vc];
-        double albedo = st > 0 ? ss / st : 0.0;
-        if (albedo > 1.0) albedo = 1.0;
-        beta *= albedo;
+        beta *= collision_weight;
         if (beta <= 0.0 || depth + 1 >= s->max_depth) break;
         double *next = depth == 0 ? out->single : out->multiple;
         if (r->n_lamps > 0) {
@@ -1012,6 +1081,10 @@ static void render_row(void *context, int row, int thread) {
     const FsCamera *c = &r->cam;
     double aspect = (double)c->width / c->height;
     uint64_t lookups = 0, hits = 0;
+    /* A ray crosses at most nx + ny + nz voxels (plus round-off at the ends). */
+    size_t max_segments = (size_t)r->n[0] + r->n[1] + r->n[2] + 4;
+    FsSegment *segments = r->s.mode == FS_MODE_REFERENCE ? (FsSegment *)malloc(max_segments * sizeof(FsSegment))
+                                                        : NULL;
     for (int x = 0; x < c->width; ++x) {
         uint32_t pixel = (uint32_t)(row * c->width + x);
         uint32_t scramble_x = fs_hash32(r->s.seed * 0x68bc21ebu ^ fs_hash32(pixel * 2u + 1u));
@@ -1021,6 +1094,8 @@ static void render_row(void *context, int row, int thread) {
         for (int si = 0; si < job->samples; ++si) {
             uint32_t sample = (uint32_t)(job->first_sample + si);
             FsSampler sp;
+            sp.segments = segments;
+            sp.max_segments = segments ? max_segments : 0;
             fs_rng_seed(&sp.rng, r->s.seed, pixel, sample);
             /* Each camera sample walks the sequences from index 0, decorrelated by a
              * random rotation, so the lights picked along one ray stay stratified. */
@@ -1060,6 +1135,7 @@ static void render_row(void *context, int row, int thread) {
         for (int l = 0; l < FS_LAYER_COUNT; ++l)
             for (int a = 0; a < 4; ++a) r->accum[l][base + a] += sum[l][a];
     }
+    free(segments);
     if (lookups) {
         fs_atomic_add64(&r->cache_lookups, (long long)lookups);
         fs_atomic_add64(&r->cache_hits, (long long)hits);
@@ -1283,7 +1359,10 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     /* Tables the in-scattering samples use: none when nothing scatters light. */
     const int scatters = r->n_lights > 0 && (r->s.single_scattering || r->s.ms_directions > 0);
     if (scatters && build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
-    if (scatters && r->s.light_selection == FS_SELECT_IMPORTANCE && build_importance(r, err, err_len)) {
+    /* The reference mode uses the importance table's per-cell light for its collisions. */
+    const int wants_table = (scatters && r->s.light_selection == FS_SELECT_IMPORTANCE) ||
+                            (r->s.mode == FS_MODE_REFERENCE && r->n_lights > 0);
+    if (wants_table && build_importance(r, err, err_len)) {
         fs_renderer_destroy(r);
         return NULL;
     }
