@@ -849,11 +849,106 @@ static void sample_direction(const FsRenderer *r, FsSampler *sp, const double di
     to_world(local, dir, out);
 }
 
+/* Next-event estimation towards the emitting voxels picks a voxel from the same mixture
+ * as the importance light selection (thesis mode): near lights by power / d^2 at the
+ * shading point, the cell table, and a share by power over all emitting voxels, which
+ * keeps every emitter reachable (also those without a fire light). Without fire lights
+ * (no table) it is the power part alone. A point uniform in the voxel follows. */
+typedef struct {
+    int ijk[3];
+    int n_near, near_id[27];
+    double near_w[27], near_total;
+    const float *cdf;
+    double cell_total, share_near, share_cell, share_power;
+} FsNee;
+
+static void nee_begin(const FsRenderer *r, const double p[3], FsNee *c) {
+    voxel_at(r, p, c->ijk);
+    c->n_near = 0;
+    c->near_total = 0.0;
+    c->cdf = NULL;
+    c->cell_total = 0.0;
+    if (r->light_of_voxel) {
+        for (int di = -1; di <= 1; ++di)
+            for (int dj = -1; dj <= 1; ++dj)
+                for (int dk = -1; dk <= 1; ++dk) {
+                    int i = c->ijk[0] + di, j = c->ijk[1] + dj, k = c->ijk[2] + dk;
+                    if (i < 0 || j < 0 || k < 0 || i >= r->n[0] || j >= r->n[1] || k >= r->n[2]) continue;
+                    int l = r->light_of_voxel[vindex(r, i, j, k)];
+                    if (l < 0) continue;
+                    const float *L = r->lights + 7 * (size_t)l;
+                    double w[3] = {L[0] - p[0], L[1] - p[1], L[2] - p[2]};
+                    double d2 = dot3(w, w), d2_min = L[6] > 0 ? (double)L[6] * L[6] / 3.0 : 1e-12;
+                    double wt = luminance(L) / (d2 > d2_min ? d2 : d2_min);
+                    if (!(wt > 0)) continue;
+                    c->near_id[c->n_near] = l;
+                    c->near_w[c->n_near++] = wt;
+                    c->near_total += wt;
+                }
+    }
+    if (r->imp_cdf) {
+        size_t cell = ((size_t)((c->ijk[0] >> FS_IMP_LOG2) * r->ni[1] + (c->ijk[1] >> FS_IMP_LOG2)) * r->ni[2] +
+                       (c->ijk[2] >> FS_IMP_LOG2));
+        c->cdf = r->imp_cdf + cell * (size_t)r->n_lights;
+        c->cell_total = c->cdf[r->n_lights - 1];
+    }
+    c->share_near = c->near_total > 0 ? FS_IMP_NEAR : 0.0;
+    c->share_cell = c->cell_total > 0 ? 1.0 - FS_IMP_POWER - c->share_near : 0.0;
+    c->share_power = 1.0 - c->share_near - c->share_cell;
+}
+
+/* The mixture's probability of emitting voxel v (whose power share is emit_pdf[v] x V). */
+static double nee_pmf(const FsRenderer *r, const FsNee *c, size_t v) {
+    const double volume = r->d[0] * r->d[1] * r->d[2];
+    double pmf = c->share_power * (double)r->emit_pdf[v] * volume;
+    if (c->share_near > 0 || c->share_cell > 0) {
+        int l = r->light_of_voxel[v];
+        if (l >= 0) {
+            if (c->share_cell > 0)
+                pmf += c->share_cell * ((double)c->cdf[l] - (l ? (double)c->cdf[l - 1] : 0.0)) / c->cell_total;
+            for (int m = 0; m < c->n_near; ++m)
+                if (c->near_id[m] == l) pmf += c->share_near * c->near_w[m] / c->near_total;
+        }
+    }
+    return pmf;
+}
+
+/* Pick an emitting voxel from the mixture; returns (size_t)-1 if the pick has no voxel. */
+static size_t nee_pick(const FsRenderer *r, const FsNee *c, double u) {
+    int l = -1;
+    if (u < c->share_near) {
+        double target = u / c->share_near * c->near_total, acc = 0.0;
+        l = c->near_id[c->n_near - 1];
+        for (int m = 0; m < c->n_near; ++m) {
+            acc += c->near_w[m];
+            if (acc > target) { l = c->near_id[m]; break; }
+        }
+    } else if (u < c->share_near + c->share_cell) {
+        double x = (u - c->share_near) / c->share_cell * c->cell_total;
+        size_t lo = 0, hi = (size_t)r->n_lights - 1;
+        while (lo < hi) {
+            size_t mid = (lo + hi) / 2;
+            if (c->cdf[mid] > x) hi = mid;
+            else lo = mid + 1;
+        }
+        l = (int)lo;
+    } else {
+        double x = (u - c->share_near - c->share_cell) / c->share_power;
+        return r->emit_voxel[cdf_search(r->emit_cdf, r->n_emit, x > 1.0 ? 1.0 : x)];
+    }
+    const float *L = r->lights + 7 * (size_t)l;
+    double q[3] = {L[0], L[1], L[2]};
+    int ijk[3], inside = 1;
+    for (int a = 0; a < 3; ++a) inside &= q[a] >= r->lo[a] && q[a] <= r->hi[a];
+    return inside ? voxel_at(r, q, ijk) : (size_t)-1;
+}
+
 /* Emission seen from o along dir without further scattering, and the solid-angle pdf
  * with which next-event estimation picks dir: for emitting voxels crossed at distances
  * [ta, tb], sum of pdf_volume(v) (tb^3 - ta^3) / 3 (a point uniform in a voxel chosen by
  * power, seen from o). Emission stops at a solid; the pdf runs on to the grid's edge. */
-static void emission_line(const FsRenderer *r, const double o[3], const double dir[3], double e[3], double *pdf) {
+static void emission_line(const FsRenderer *r, const FsNee *c, const double o[3], const double dir[3], double e[3],
+                          double *pdf) {
     e[0] = e[1] = e[2] = 0.0;
     *pdf = 0.0;
     double t0, t1;
@@ -867,8 +962,8 @@ static void emission_line(const FsRenderer *r, const double o[3], const double d
     int blocked = 0;
     while (dda_next(r, &w, &v, &ta, &tb, NULL)) {
         if (r->solid && r->solid[v]) blocked = 1;
-        float density = r->emit_pdf[v];
-        if (density > 0) {
+        if (r->emit_pdf[v] > 0) {
+            double density = nee_pmf(r, c, v) / (r->d[0] * r->d[1] * r->d[2]);
             *pdf += density * (tb * tb * tb - ta * ta * ta) / 3.0;
             if (!blocked) {
                 double st = r->sigma_t[v], len = tb - ta;
@@ -896,6 +991,8 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
     double phase_pdf = -1.0; /* pdf of the direction of this segment (< 0: the camera ray) */
     const FsSettings *s = &r->s;
     const int nee = s->emission && r->n_emit > 0;
+    FsNee origin_nee; /* the NEE mixture at this segment's origin (the last scattering point) */
+    memset(&origin_nee, 0, sizeof(origin_nee));
     for (int depth = 0;; ++depth) {
         double *layer = depth == 0 ? out->emission : depth == 1 ? out->single : out->multiple;
         double t0, t1;
@@ -923,7 +1020,9 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                     T = 0.0;
                 }
                 double st = r->sigma_t[v], len = tb - ta;
-                if (mis && r->emit_pdf[v] > 0) nee_pdf += r->emit_pdf[v] * (tb * tb * tb - ta * ta * ta) / 3.0;
+                if (mis && r->emit_pdf[v] > 0)
+                    nee_pdf += nee_pmf(r, &origin_nee, v) / (r->d[0] * r->d[1] * r->d[2]) *
+                               (tb * tb * tb - ta * ta * ta) / 3.0;
                 if (T > 0.0) {
                     if (s->emission && r->emission) {
                         /* Emission: analytic integral of T j over the segment (expected value). */
@@ -1035,23 +1134,28 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
             /* Next-event estimation towards the emitting voxels: a voxel by power, a point
              * uniform in it, and the emission along that direction, weighted by MIS
              * against the phase-function direction (power heuristic). */
-            size_t ev = pick_emitter(r, fs_rng_float(&sp->rng));
-            int ijk[3] = {(int)(ev / ((size_t)r->n[1] * r->n[2])), (int)((ev / r->n[2]) % r->n[1]),
-                          (int)(ev % r->n[2])};
-            double y[3], wi[3];
-            for (int a = 0; a < 3; ++a) {
-                y[a] = r->lo[a] + (ijk[a] + fs_rng_float(&sp->rng)) * r->d[a];
-                wi[a] = y[a] - p[a];
-            }
-            double dist = sqrt(dot3(wi, wi));
-            if (dist > 1e-9) {
-                for (int a = 0; a < 3; ++a) wi[a] /= dist;
-                double le[3], pdf;
-                emission_line(r, p, wi, le, &pdf);
-                double ph = hg_phase(s->g, dot3(wi, dir));
-                if (pdf > 0) {
-                    double wgt = beta * ph * power_heuristic(pdf, ph) / pdf;
-                    for (int a = 0; a < 3; ++a) next[a] += wgt * le[a];
+            nee_begin(r, p, &origin_nee);
+            size_t ev = nee_pick(r, &origin_nee, fs_rng_float(&sp->rng));
+            /* A pick of a light outside the grid or of a voxel that does not emit adds
+             * nothing; the directions' pdf counts emitting voxels only, so it stays exact. */
+            if (ev != (size_t)-1 && r->emit_pdf[ev] > 0) {
+                int ijk[3] = {(int)(ev / ((size_t)r->n[1] * r->n[2])), (int)((ev / r->n[2]) % r->n[1]),
+                              (int)(ev % r->n[2])};
+                double y[3], wi[3];
+                for (int a = 0; a < 3; ++a) {
+                    y[a] = r->lo[a] + (ijk[a] + fs_rng_float(&sp->rng)) * r->d[a];
+                    wi[a] = y[a] - p[a];
+                }
+                double dist = sqrt(dot3(wi, wi));
+                if (dist > 1e-9) {
+                    for (int a = 0; a < 3; ++a) wi[a] /= dist;
+                    double le[3], pdf;
+                    emission_line(r, &origin_nee, p, wi, le, &pdf);
+                    double ph = hg_phase(s->g, dot3(wi, dir));
+                    if (pdf > 0) {
+                        double wgt = beta * ph * power_heuristic(pdf, ph) / pdf;
+                        for (int a = 0; a < 3; ++a) next[a] += wgt * le[a];
+                    }
                 }
             }
         }

@@ -1,0 +1,441 @@
+"""What accuracy costs in time: the thesis's chapter 5 sweeps, measured, on real FDS data.
+
+Run: `make bench` (or `.venv/bin/python bench/bench_accuracy.py [--quick]`). Writes
+bench/results/accuracy.json (one record per run: scene, method settings, seconds, rms_255,
+rel_l2), docs/accuracy.md (tables with the thesis's own numbers beside ours, what to use
+when) and the pictures in docs/images/ (a Pareto plot of time against error, image grids).
+
+Two references per scene, each rendered as two independent halves whose difference is
+its noise estimate:
+- the RTE reference: the reference estimator (unbiased solution of the transfer
+  equation, multiple scattering to any depth); every method's error is measured against
+  it, as the issue asks;
+- the thesis-model reference: the default thesis-mode settings (single scattering, point
+  lights) at many samples and a fine step; against it the errors are noise plus what
+  each setting changes within the thesis's model, which is how the thesis measured.
+Errors below a reference's own noise are not resolved; the report says which.
+
+Timings are wall time on this machine (2 cores), each run once, from creating the
+renderer to the last pass (the per-frame tables such as the importance table count).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)
+
+from machine import machine
+
+from firesmoke_addon import images
+from firesmoke_addon.demo import DEFAULT_CAMERA
+from firesmoke_addon.fds import open_case
+from firesmoke_addon.marcher import Camera, Marcher
+from firesmoke_addon.scene import scene_from_frame
+
+DATA = os.path.join(ROOT, "tests", "data", "fds")
+DOCS = os.path.join(ROOT, "docs")
+PICTURES = os.path.join(DOCS, "images")
+
+# The thesis's own figures (Shin 2013, chapter 5): RMS (0-255, RGB averaged) against its
+# reference, and seconds on its 4-core machine, where it gives them.
+THESIS = {
+    "light selection": {"monte_carlo, 531 lights/ray": 3.1605, "monte_carlo, 319 lights/ray": 3.1884,
+                        "monte_carlo, 16 lights/ray": 3.5112, "closest": 5.2350},
+    "placement": "RMS 2.5290, 1.8379, 2.4212, 2.5163 for Figs. 5.6(b)-(e) against 5.6(a)",
+    "directions": {"isotropic": (3.1090, 919.0), "gradient rotation": (2.7658, None),
+                   "gradient adaptive": (1.8648, 184.2)},
+    "colour": "Planck's law against the locus: RMS 2.1829; the locus 33x faster",
+}
+
+
+class Bench:
+    def __init__(self, scene, camera, exposure_from, references):
+        self.scene = scene
+        self.camera = camera
+        self.records = []
+        self.references = references  # name -> (image, noise rel_l2, noise rms)
+        self.exposure = images.auto_exposure(references[exposure_from][0])
+        self.pictures = {}
+
+    def run(self, sweep: str, label: str, samples: int, keep: bool = False, scene=None, **settings) -> dict:
+        t = time.perf_counter()
+        m = Marcher(scene or self.scene, self.camera, **settings)
+        m.render(samples, samples_per_pass=samples)
+        seconds = time.perf_counter() - t
+        img = m.image()
+        record = {"sweep": sweep, "label": label, "method": {"samples": samples, **settings}, "seconds": seconds}
+        for name, (ref, _, _) in self.references.items():
+            record[f"rms_255_vs_{name}"] = images.rms_255(img, ref, self.exposure)
+            record[f"rel_l2_vs_{name}"] = images.relative_l2(img, ref)
+        record["rms_255"], record["rel_l2"] = record["rms_255_vs_rte"], record["rel_l2_vs_rte"]
+        self.records.append(record)
+        if keep:
+            self.pictures[label] = img
+        print(f"  {sweep:16s} {label:44s} {seconds:8.2f} s  RMS {record['rms_255']:6.2f}  rel L2 "
+              f"{100 * record['rel_l2']:6.1f}%  (thesis model: RMS {record['rms_255_vs_thesis_model']:6.2f}, "
+              f"{100 * record['rel_l2_vs_thesis_model']:6.1f}%)", flush=True)
+        return record
+
+
+def reference(scene, camera, spp: int, **settings) -> tuple[np.ndarray, float, float, float]:
+    """Two independent halves: their mean, the noise of the mean (rel L2 and RMS 0-255,
+    each half's difference over 2), and the seconds."""
+    t = time.perf_counter()
+    halves = []
+    for seed in (1001, 2002):
+        m = Marcher(scene, camera, seed=seed, **settings)
+        m.render(max(1, spp // 2), samples_per_pass=16)
+        halves.append(m.image())
+    mean = 0.5 * (halves[0] + halves[1])
+    exposure = images.auto_exposure(mean)
+    return (mean, 0.5 * images.relative_l2(halves[0], halves[1]),
+            0.5 * images.rms_255(halves[0], halves[1], exposure), time.perf_counter() - t)
+
+
+def sweeps(bench: Bench, quick: bool) -> None:
+    ms_spp = 2 if quick else 4
+    for spp in (1, 2, 4, 8, 16, 32, 64):
+        bench.run("samples", f"{spp} spp", spp, keep=spp in (1, 16))
+    for step in (0.2, 0.1, 0.05, 0.025):
+        bench.run("step", f"step {step} m", 15, step_m=step)
+    bench.run("scattering", "single scattering", ms_spp, keep=True)
+    for n in (5, 10, 15):
+        bench.run("scattering", f"multiple scattering, {n} directions", ms_spp, ms_directions=n, keep=n == 5)
+    for k in (1, 4, 16):
+        bench.run("light selection", f"monte_carlo, {k} light(s) per step", 15, light_selection="monte_carlo",
+                  lights_per_step=k, keep=k == 1)
+    bench.run("light selection", "closest", 15, light_selection="closest", keep=True)
+    bench.run("light selection", "closest, thesis normalisation 0.0315", 15, light_selection="closest",
+              light_scale=0.0315)
+    bench.run("light selection", "strongest", 15, light_selection="strongest")
+    bench.run("light selection", "power", 15, light_selection="power")
+    bench.run("light selection", "importance (default)", 15, light_selection="importance")
+    bench.run("light selection", "all lights", 1, light_selection="all")
+    for placement in ("point", "sphere", "voxel"):
+        bench.run("placement", placement, 15, placement=placement, keep=placement != "point")
+    for label, extra in (("isotropic", {}), ("gradient rotation", {"gradient_rotation": True, "direction_g": 0.64}),
+                         ("gradient adaptive", {"gradient_adaptive": True, "ms_directions": 1})):
+        settings = {"ms_directions": 5, **extra}
+        bench.run("directions", label, ms_spp, **settings)
+    bench.run("falloff", "inverse square (default)", 15)
+    bench.run("falloff", "thesis exp(-T)/d", 15, falloff="thesis")
+    bench.run("emission", "emission on (default)", 15)
+    bench.run("emission", "emission off (thesis)", 15, emission=False)
+    bench.run("reference estimator", "reference, 16 spp", 16, mode="reference")
+    bench.run("reference estimator", "reference, 64 spp", 64, mode="reference")
+
+
+def model_variants(frame, camera, base_image, exposure) -> list[dict]:
+    """Choices that change the model (colour, power, coefficients): each variant against
+    the default, as the thesis compares them, and the time of the per-voxel preparation."""
+    out = []
+    for label, options in (("colour: Planck's law (vs locus)", {"colour": "planck"}),
+                           ("power: Stefan-Boltzmann (vs HRRPUV)", {"power": "stefan_boltzmann"}),
+                           ("coefficients: thesis rule (vs soot albedo)", {"medium_model": "thesis"}),
+                           ("coefficients: constant 7.8 m2/g (vs soot albedo)", {"medium_model": "thesis_constant"})):
+        t = time.perf_counter()
+        scene = scene_from_frame(frame, **options)
+        prep = time.perf_counter() - t
+        m = Marcher(scene, camera)
+        m.render(64, samples_per_pass=64)
+        img = m.image()
+        out.append({"sweep": "model", "label": label, "method": options, "prepare_seconds": prep,
+                    "rms_255_vs_default": images.rms_255(img, base_image, exposure),
+                    "rel_l2_vs_default": images.relative_l2(img, base_image)})
+        print(f"  model            {label:44s} prepare {prep:.3f} s  RMS vs default "
+              f"{out[-1]['rms_255_vs_default']:.2f}", flush=True)
+    return out
+
+
+def colour_timing(frame) -> dict:
+    """Seconds per lit voxel for the fire colour: locus (Eqs. 3.7-3.10) and Planck's law."""
+    from firesmoke_addon.optics import colour
+
+    temps = np.linspace(1000.0, 2500.0, 20000)
+    out = {}
+    for name, fn in (("locus", colour.locus_rgb), ("planck", colour.planck_rgb)):
+        t = time.perf_counter()
+        for _ in range(5):
+            fn(temps)
+        out[name] = (time.perf_counter() - t) / (5 * temps.size)
+    return out
+
+
+def cycles_curve(smv: str, samples: list[int], size: int) -> list[dict]:
+    """Cycles on the same scene at increasing samples (headless command, its own process)."""
+    import subprocess
+
+    out = []
+    for spp in samples:
+        npy = os.path.join(ROOT, "build", "bench", f"cycles_{spp}.npy")
+        os.makedirs(os.path.dirname(npy), exist_ok=True)
+        cam = DEFAULT_CAMERA
+        t = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv, "--time", "12", "--out", npy,
+                               "--engine", "cycles", "--width", str(size), "--height", str(size), "--spp", str(spp),
+                               "--camera", ",".join(map(str, cam["position"])), "--look-at",
+                               ",".join(map(str, cam["look_at"])), "--fov", str(cam["fov_y_deg"])],
+                              capture_output=True, text=True, cwd=ROOT, check=False)
+        wall = time.perf_counter() - t
+        if proc.returncode != 0:
+            print(proc.stdout[-1500:], proc.stderr[-1500:])
+            continue
+        stats = [line for line in proc.stdout.splitlines() if line.startswith("imported in")]
+        render_s = float(stats[-1].split("at ")[1].split(" spp in ")[1].split(" s")[0]) if stats else wall
+        out.append({"samples": spp, "seconds": render_s, "image": np.load(npy)})
+    return out
+
+
+def downsample(img: np.ndarray, factor: int) -> np.ndarray:
+    h, w = img.shape[0] // factor, img.shape[1] // factor
+    return img[:h * factor, :w * factor].reshape(h, factor, w, factor, -1).mean(axis=(1, 3))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="smaller references and fewer Cycles samples")
+    parser.add_argument("--size", type=int, default=200)
+    parser.add_argument("--reference-spp", type=int, default=512)
+    args = parser.parse_args()
+    started = time.perf_counter()
+    ref_spp = 128 if args.quick else args.reference_spp
+    os.makedirs(PICTURES, exist_ok=True)
+    smv = os.path.join(DATA, "room_fire_small", "room_fire_small.smv")
+    frame = open_case(smv).read(12.0)
+    scene = scene_from_frame(frame)
+    camera = Camera(width=args.size, height=args.size, **DEFAULT_CAMERA)
+    print(f"machine: {machine()}; room_fire_small t = 12 s, {args.size}x{args.size}, {len(scene.lights)} lit voxels")
+    rte = reference(scene, camera, ref_spp, mode="reference")
+    thesis = reference(scene, camera, 4 * ref_spp, step_m=0.025)
+    print(f"RTE reference: {ref_spp} spp in {rte[3]:.0f} s, noise {100 * rte[1]:.1f}% rel L2, RMS {rte[2]:.2f}")
+    print(f"thesis-model reference: {4 * ref_spp} spp, step 0.025 m, in {thesis[3]:.0f} s, noise "
+          f"{100 * thesis[1]:.2f}% rel L2, RMS {thesis[2]:.2f}")
+    bench = Bench(scene, camera, "rte", {"rte": rte[:3], "thesis_model": thesis[:3]})
+    sweeps(bench, args.quick)
+    base = Marcher(scene, camera)
+    base.render(64, samples_per_pass=64)
+    models = model_variants(frame, camera, base.image(), bench.exposure)
+    colour_s = colour_timing(frame)
+    print(f"  colour per voxel: locus {1e9 * colour_s['locus']:.0f} ns, Planck {1e9 * colour_s['planck']:.0f} ns")
+
+    # Cycles on the same axes, at half the resolution (its samples are the cost).
+    cycles_size = args.size // 2
+    ref_small = downsample(rte[0], 2)
+    cycles = []
+    for c in cycles_curve(smv, [4, 16] if args.quick else [16, 64, 256], cycles_size):
+        rec = {"sweep": "cycles", "label": f"Cycles {c['samples']} spp ({cycles_size}x{cycles_size})",
+               "method": {"engine": "cycles", "samples": c["samples"], "size": cycles_size},
+               "seconds": c["seconds"], "rms_255": images.rms_255(c["image"], ref_small, bench.exposure),
+               "rel_l2": images.relative_l2(c["image"], ref_small)}
+        cycles.append(rec)
+        print(f"  cycles           {rec['label']:44s} {rec['seconds']:8.2f} s  RMS {rec['rms_255']:6.2f}  "
+              f"rel L2 {100 * rec['rel_l2']:6.1f}%", flush=True)
+    small_ref_note = "Cycles is compared at half the resolution against the 2x2-averaged RTE reference."
+
+    records = [{"scene": "room_fire_small t=12 s", **r} for r in bench.records + models + cycles]
+    for r in records:
+        r.pop("image", None)
+    result = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "size": args.size,
+              "references": {"rte": {"samples": ref_spp, "seconds": rte[3], "noise_rel_l2": rte[1],
+                                     "noise_rms_255": rte[2]},
+                             "thesis_model": {"samples": 4 * ref_spp, "step_m": 0.025, "seconds": thesis[3],
+                                              "noise_rel_l2": thesis[1], "noise_rms_255": thesis[2]}},
+              "colour_seconds_per_voxel": colour_s, "runs": records}
+    os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
+    with open(os.path.join(HERE, "results", "accuracy.json"), "w") as fh:
+        json.dump(result, fh, indent=1)
+    pictures(bench, rte[0], thesis[0])
+    pareto(bench.records, cycles)
+    write_report(result, small_ref_note)
+    print(f"wrote bench/results/accuracy.json, docs/accuracy.md, docs/images/accuracy_*.png in "
+          f"{time.perf_counter() - started:.0f} s")
+    return 0
+
+
+def pictures(bench: Bench, rte: np.ndarray, thesis: np.ndarray) -> None:
+    """Image grids like the thesis's figures: the references, methods, differences."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    e = bench.exposure
+    panels = [("RTE reference", rte), ("thesis-model reference", thesis)] + list(bench.pictures.items())
+    cols = 4
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3 * cols, 3.2 * rows))
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, (label, img) in zip(axes.ravel(), panels):
+        ax.imshow(images.to_srgb8(img, e).astype(np.uint8))
+        ax.set_title(label, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(PICTURES, "accuracy_images.png"), dpi=80)
+    plt.close(fig)
+    fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
+    for ax, label in zip(axes, ["16 spp", "monte_carlo, 1 light(s) per step", "closest", "multiple scattering, "
+                                                                                         "5 directions"]):
+        ax.axis("off")
+        if label in bench.pictures:
+            diff = np.abs(images.to_srgb8(bench.pictures[label], e) - images.to_srgb8(rte, e))
+            ax.imshow(np.clip(diff * 4, 0, 255).astype(np.uint8))
+            ax.set_title(f"|{label} - RTE ref| x 4", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(PICTURES, "accuracy_differences.png"), dpi=80)
+    plt.close(fig)
+
+
+def pareto(records: list[dict], cycles: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    sweeps_seen = sorted({r["sweep"] for r in records})
+    for sweep in sweeps_seen:
+        pts = [(r["seconds"], 100 * r["rel_l2"]) for r in records if r["sweep"] == sweep]
+        ax.scatter(*zip(*pts), label=sweep, s=22)
+    if cycles:
+        ax.plot([c["seconds"] for c in cycles], [100 * c["rel_l2"] for c in cycles], "k--o", label="Cycles")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("seconds (2 cores)")
+    ax.set_ylabel("relative L2 error against the RTE reference (%)")
+    ax.set_title("room_fire_small, t = 12 s: time against error")
+    ax.axhline(1.0, color="grey", lw=0.8)
+    ax.axvline(0.5, color="grey", lw=0.8)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(os.path.join(PICTURES, "accuracy_pareto.png"), dpi=90)
+    plt.close(fig)
+
+
+def write_report(result: dict, cycles_note: str) -> None:
+    refs = result["references"]
+    runs = [r for r in result["runs"] if r["sweep"] not in ("model",)]
+    lines = [
+        "# What accuracy costs in time", "",
+        f"Written by `bench/bench_accuracy.py` (`make bench`) on {result['date']}, on {result['machine']}. "
+        f"Scene: room_fire_small at t = 12 s, {result['size']}x{result['size']} pixels, the demo's camera "
+        "(inside the room, 3.5 m from the burning couch). Each run is timed once, from creating the renderer "
+        "to its last sample; this 2-core VM's timings move by 10-30% between runs.", "",
+        "## The references", "",
+        f"- **RTE reference**: the reference estimator (the transfer equation solved without approximation, "
+        f"multiple scattering to any depth), {refs['rte']['samples']} samples per pixel in "
+        f"{refs['rte']['seconds']:.0f} s. Its own noise, from two independent halves: "
+        f"{100 * refs['rte']['noise_rel_l2']:.1f}% relative L2, RMS {refs['rte']['noise_rms_255']:.2f}/255. "
+        "The issue's target of 0.25/255 is out of reach here: the light that smoke scatters from this "
+        "fire is found by paths that must pass near a small, hidden flame. Errors against it below this "
+        "noise are not resolved.",
+        f"- **thesis-model reference**: the default thesis-mode settings at {refs['thesis_model']['samples']} "
+        f"samples and a 2.5 cm step, in {refs['thesis_model']['seconds']:.0f} s, noise "
+        f"{100 * refs['thesis_model']['noise_rel_l2']:.2f}% ({refs['thesis_model']['noise_rms_255']:.2f}/255). "
+        "Against it a thesis-mode error is its noise plus what the setting changes within the thesis's "
+        "model (single scattering from point lights); that is how the thesis measured its figures.", "",
+        "Images are encoded for RMS with one exposure, the RTE reference's auto exposure. ", "",
+        "![time against error](images/accuracy_pareto.png)", "",
+        "![references and methods](images/accuracy_images.png)", "",
+        "![differences](images/accuracy_differences.png)", "",
+    ]
+    for sweep in dict.fromkeys(r["sweep"] for r in runs):
+        lines += [f"## {sweep.capitalize()}", ""]
+        thesis = THESIS.get(sweep)
+        has_model = sweep != "cycles"
+        head = "| setting | seconds | RMS vs RTE ref | rel L2 vs RTE ref |"
+        rule = "|---|---|---|---|"
+        if has_model:
+            head += " RMS vs thesis-model ref | rel L2 vs thesis-model ref |"
+            rule += "---|---|"
+        if isinstance(thesis, dict):
+            head += " thesis |"
+            rule += "---|"
+        lines += [head, rule]
+        for r in runs:
+            if r["sweep"] != sweep:
+                continue
+            row = f"| {r['label']} | {r['seconds']:.2f} | {r['rms_255']:.2f} | {100 * r['rel_l2']:.1f}% |"
+            if has_model:
+                row += f" {r['rms_255_vs_thesis_model']:.2f} | {100 * r['rel_l2_vs_thesis_model']:.1f}% |"
+            if isinstance(thesis, dict):
+                t = next((v for k, v in thesis.items() if r["label"].startswith(k)), None)
+                if isinstance(t, tuple):
+                    t = f"RMS {t[0]}" + (f", {t[1]} s" if t[1] else "")
+                row += f" {t if t is not None else ''} |"
+            lines.append(row)
+        if isinstance(thesis, str):
+            lines += ["", f"Thesis: {thesis}."]
+        if sweep == "cycles":
+            lines += ["", cycles_note]
+        lines.append("")
+    models = [r for r in result["runs"] if r["sweep"] == "model"]
+    c = result["colour_seconds_per_voxel"]
+    lines += ["## Model choices", "",
+              "These change the model rather than how it is solved, so each is compared with the default "
+              "model's image (64 spp each), as the thesis compares Planck's law with the locus.", "",
+              "| variant | preparation s (all voxels) | RMS vs default | rel L2 vs default |", "|---|---|---|---|"]
+    for r in models:
+        lines.append(f"| {r['label']} | {r['prepare_seconds']:.3f} | {r['rms_255_vs_default']:.2f} | "
+                     f"{100 * r['rel_l2_vs_default']:.1f}% |")
+    lines += ["", f"Fire colour per voxel (numpy, 20,000 temperatures): locus {1e9 * c['locus']:.0f} ns, "
+              f"Planck's law {1e9 * c['planck']:.0f} ns ({c['planck'] / c['locus']:.1f}x). {THESIS['colour']}.",
+              ""]
+    lines += what_to_use_when(result)
+    with open(os.path.join(DOCS, "accuracy.md"), "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
+def what_to_use_when(result: dict) -> list[str]:
+    runs = [r for r in result["runs"] if "seconds" in r and r["sweep"] != "model"]
+
+    def find(sweep, label):
+        return next((r for r in runs if r["sweep"] == sweep and r["label"] == label), None)
+
+    default = find("light selection", "importance (default)")
+    mc = find("light selection", "monte_carlo, 1 light(s) per step")
+    ms = find("scattering", "multiple scattering, 5 directions")
+    ref64 = find("reference estimator", "reference, 64 spp")
+    best = min((r for r in runs if r["sweep"] != "cycles"), key=lambda r: r["rel_l2"])
+    fast = [r for r in runs if r["seconds"] < 0.5 and r["sweep"] != "cycles"]
+    fast_best = min(fast, key=lambda r: r["rel_l2"]) if fast else None
+    lines = ["## What to use when", ""]
+    if default and mc:
+        lines.append(f"- **Final frames (the defaults)**: importance light selection, single scattering, 15 spp: "
+                     f"{default['seconds']:.2f} s, {100 * default['rel_l2_vs_thesis_model']:.1f}% from the "
+                     f"thesis-model reference ({100 * default['rel_l2']:.0f}% from the RTE reference). The "
+                     f"thesis's uniform pick costs {mc['seconds']:.2f} s for "
+                     f"{100 * mc['rel_l2_vs_thesis_model']:.0f}%.")
+    if fast_best:
+        lines.append(f"- **Previews under 0.5 s**: {fast_best['label']} ({fast_best['sweep']}) gives "
+                     f"{100 * fast_best['rel_l2']:.0f}% against the RTE reference in {fast_best['seconds']:.2f} s.")
+    if ms:
+        lines.append(f"- **Multiple scattering** (5 directions, {ms['method']['samples']} spp) takes "
+                     f"{ms['seconds']:.1f} s and moves the image {100 * ms['rel_l2']:.0f}% from the RTE "
+                     "reference: in this smoke the light scattered more than once is a large part of what the "
+                     "camera sees, which single scattering leaves out.")
+    if ref64:
+        lines.append(f"- **When it must be right**: the reference estimator, 64 spp in {ref64['seconds']:.1f} s "
+                     f"({100 * ref64['rel_l2']:.0f}% from the {result['references']['rte']['samples']}-spp "
+                     "RTE reference, mostly its own noise).")
+    lines += ["", f"The goal the issue sets, 1% relative L2 against the RTE reference in under 0.5 s, is not met: "
+              f"the best run here is {best['label']} ({best['sweep']}) at {100 * best['rel_l2']:.1f}% in "
+              f"{best['seconds']:.1f} s. What limits it: the thesis mode leaves out multiple scattering (a "
+              "bias, not noise), and the reference's own noise is larger than 1% at the samples that fit in "
+              "this benchmark's time.", ""]
+    return lines
+
+
+if __name__ == "__main__":
+    code = main()
+    sys.stdout.flush()
+    os._exit(code)  # skip teardown: Blender's openvdb binding reports spurious nanobind leaks
