@@ -60,12 +60,13 @@ sanitize: $(STAMP)
 	LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libubsan.so)" \
 	PYTHONPATH=$(SAN) $(PY) -m pytest -q -p no:cacheprovider tests/test_native.py
 
-# All benchmarks (about 20 minutes on the 2-core machine): import, speed, accuracy against
-# time (docs/speed.md, docs/accuracy.md, bench/results/*.json).
+# All benchmarks (about 25 minutes on the 2-core machine): import, speed, accuracy against
+# time, the effect planner (docs/speed.md, docs/accuracy.md, docs/planner.md, bench/results/).
 bench: $(STAMP) $(NATIVE)
 	$(PY) bench/bench_import.py
 	$(PY) bench/bench_speed.py
 	$(PY) bench/bench_accuracy.py
+	$(PY) bench/bench_planner.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache native/build dist $(NATIVE)

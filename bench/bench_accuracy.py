@@ -206,7 +206,16 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="smaller references and fewer Cycles samples")
     parser.add_argument("--size", type=int, default=200)
     parser.add_argument("--reference-spp", type=int, default=512)
+    parser.add_argument("--report-only", action="store_true",
+                        help="rewrite docs/accuracy.md and the plot from bench/results/accuracy.json")
     args = parser.parse_args()
+    if args.report_only:
+        with open(os.path.join(HERE, "results", "accuracy.json")) as fh:
+            result = json.load(fh)
+        runs = result["runs"]
+        pareto([r for r in runs if r["sweep"] not in ("model", "cycles")], [r for r in runs if r["sweep"] == "cycles"])
+        write_report(result, "Cycles is compared at half the resolution against the 2x2-averaged RTE reference.")
+        return 0
     started = time.perf_counter()
     ref_spp = 128 if args.quick else args.reference_spp
     os.makedirs(PICTURES, exist_ok=True)
@@ -296,28 +305,33 @@ def pictures(bench: Bench, rte: np.ndarray, thesis: np.ndarray) -> None:
 
 
 def pareto(records: list[dict], cycles: list[dict]) -> None:
+    """Time against error for every method: against the RTE reference (left; its noise is
+    the floor) and against the thesis-model reference (right)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 5.5))
-    sweeps_seen = sorted({r["sweep"] for r in records})
-    for sweep in sweeps_seen:
-        pts = [(r["seconds"], 100 * r["rel_l2"]) for r in records if r["sweep"] == sweep]
-        ax.scatter(*zip(*pts), label=sweep, s=22)
-    if cycles:
-        ax.plot([c["seconds"] for c in cycles], [100 * c["rel_l2"] for c in cycles], "k--o", label="Cycles")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("seconds (2 cores)")
-    ax.set_ylabel("relative L2 error against the RTE reference (%)")
-    ax.set_title("room_fire_small, t = 12 s: time against error")
-    ax.axhline(1.0, color="grey", lw=0.8)
-    ax.axvline(0.5, color="grey", lw=0.8)
-    ax.legend(fontsize=7, ncol=2)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.5))
+    sweeps_seen = list(dict.fromkeys(r["sweep"] for r in records))
+    for ax, key, title in ((axes[0], "rel_l2", "against the RTE reference"),
+                           (axes[1], "rel_l2_vs_thesis_model", "against the thesis-model reference")):
+        for sweep in sweeps_seen:
+            pts = [(r["seconds"], 100 * r[key]) for r in records if r["sweep"] == sweep and key in r]
+            if pts:
+                ax.scatter(*zip(*pts), label=sweep, s=22)
+        if cycles and key == "rel_l2":
+            ax.plot([c["seconds"] for c in cycles], [100 * c["rel_l2"] for c in cycles], "k--o", label="Cycles")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("seconds (2 cores)")
+        ax.set_ylabel("relative L2 error (%)")
+        ax.set_title(f"room_fire_small, t = 12 s: {title}", fontsize=10)
+        ax.axhline(1.0, color="grey", lw=0.8)
+        ax.axvline(0.5, color="grey", lw=0.8)
+    axes[0].legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    fig.savefig(os.path.join(PICTURES, "accuracy_pareto.png"), dpi=90)
+    fig.savefig(os.path.join(PICTURES, "accuracy_pareto.png"), dpi=80)
     plt.close(fig)
 
 
@@ -418,11 +432,14 @@ def what_to_use_when(result: dict) -> list[str]:
     if fast_best:
         lines.append(f"- **Previews under 0.5 s**: {fast_best['label']} ({fast_best['sweep']}) gives "
                      f"{100 * fast_best['rel_l2']:.0f}% against the RTE reference in {fast_best['seconds']:.2f} s.")
-    if ms:
+    ss = find("scattering", "single scattering")
+    if ms and ss:
         lines.append(f"- **Multiple scattering** (5 directions, {ms['method']['samples']} spp) takes "
-                     f"{ms['seconds']:.1f} s and moves the image {100 * ms['rel_l2']:.0f}% from the RTE "
-                     "reference: in this smoke the light scattered more than once is a large part of what the "
-                     "camera sees, which single scattering leaves out.")
+                     f"{ms['seconds']:.1f} s against {ss['seconds']:.2f} s for single scattering at the same "
+                     f"samples, and is {100 * ms['rel_l2']:.0f}% from the RTE reference against "
+                     f"{100 * ss['rel_l2']:.0f}% (RMS {ms['rms_255']:.1f} against {ss['rms_255']:.1f}): it brings "
+                     "the image towards the transfer equation's answer, by less than the reference's own noise "
+                     "can resolve in relative L2; the RMS, which weighs the dark smoke more, shows it better.")
     if ref64:
         lines.append(f"- **When it must be right**: the reference estimator, 64 spp in {ref64['seconds']:.1f} s "
                      f"({100 * ref64['rel_l2']:.0f}% from the {result['references']['rte']['samples']}-spp "

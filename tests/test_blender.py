@@ -177,3 +177,24 @@ def test_frame_range_of_a_sample_blend(tmp_path):
     assert sorted(sums) == ["frame_0001.exr", "frame_0007.exr", "frame_0013.exr"]
     values = list(sums.values())
     assert all(v > 0 for v in values) and len(set(values)) == 3
+
+
+def test_headless_command_with_an_error_budget(tmp_path):
+    """--budget lets the planner choose: the JSON lists its decisions as {effect,
+    decision, reason, estimated_error} and the samples it rendered; a bad budget is a
+    clear error."""
+    out, stats = tmp_path / "tiny.npy", tmp_path / "stats.json"
+    proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
+                           "--out", str(out), "--width", "24", "--height", "24", "--budget", "preview",
+                           "--json", str(stats)], capture_output=True, text=True, timeout=300, cwd=ROOT, check=False)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    info = json.loads(stats.read_text())
+    effects = {d["effect"]: d for d in info["plan"]}
+    assert {"fire lights", "emission", "samples", "sub-volume"} <= set(effects)
+    assert all(set(d) == {"effect", "decision", "reason", "estimated_error"} for d in info["plan"])
+    assert effects["fire lights"]["decision"] == "on" and info["samples_rendered"] >= 1
+    assert np.isfinite(np.load(out)).all()
+    bad = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
+                          "--out", str(out), "--budget", "loose"], capture_output=True, text=True, timeout=300,
+                         cwd=ROOT, check=False)
+    assert bad.returncode != 0 and "--budget" in bad.stderr

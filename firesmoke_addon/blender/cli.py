@@ -116,6 +116,9 @@ def main(argv=None) -> int:
     parser.add_argument("--camera", metavar="X,Y,Z", help="camera position (m, FDS coordinates); default: the "
                                                           "importer's camera framing the fire")
     parser.add_argument("--look-at", metavar="X,Y,Z", help="point the camera looks at (with --camera)")
+    parser.add_argument("--budget", metavar="PRESET|RMS", help="let the effect planner choose the effects and "
+                                                                   "samples within this error: preview, final, "
+                                                                   "reference or an RMS in 0-255 (overrides --spp)")
     parser.add_argument("--fov", type=float, default=60.0, help="vertical field of view with --camera (degrees)")
     parser.add_argument("--json", metavar="STATS")
     parser.add_argument("--compare-cycles", type=int, metavar="SPP", default=0,
@@ -139,6 +142,17 @@ def main(argv=None) -> int:
     scene.render.resolution_x, scene.render.resolution_y = args.width, args.height
     scene.render.resolution_percentage = 100
     scene.firesmoke.samples = args.spp
+    if args.budget is not None:
+        from ..planner import PRESETS, budget_rms
+
+        try:
+            rms = budget_rms(args.budget)
+        except ValueError as exc:
+            raise SystemExit(f"--budget: {exc}") from None
+        if args.budget in PRESETS:
+            scene.firesmoke.error_budget = args.budget
+        else:
+            scene.firesmoke.error_budget, scene.firesmoke.error_budget_rms = "custom", rms
     for item in args.set:
         name, _, text = item.partition("=")
         setattr(scene.firesmoke, name, _value(name, text))
@@ -181,6 +195,7 @@ def main(argv=None) -> int:
     stats = {"smv": os.path.abspath(args.smv), "time_s": args.time, "image": out, "engine": args.engine,
              "width": args.width, "height": args.height, "spp": args.spp, "import_s": imported - started,
              "render_s": rendered - imported, "fire_light_voxels": lights, "emission_scale": scale,
+             "plan": last_render.get("plan", []), "samples_rendered": last_render.get("samples", args.spp),
              "settings": {name: (list(v) if isinstance(v, tuple) else v)
                           for name, v in scene.firesmoke.marcher_settings().items() if name in SETTINGS}}
     print(f"imported in {stats['import_s']:.2f} s, rendered {args.width}x{args.height} at {args.spp} spp in "

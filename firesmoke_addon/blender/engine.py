@@ -52,7 +52,7 @@ class FIRESMOKE_PT_render(bpy.types.Panel):
             "Scattering Directions": ("direction_g", "gradient_rotation", "gradient_adaptive", "adaptive_kw_m3",
                                       "adaptive_max"),
             "Smoke": ("medium_model", "albedo", "g", "density_to_extinction", "background"),
-            "Performance": ("voxel_cache",),
+            "Performance": ("voxel_cache", "error_budget", "error_budget_rms"),
         }
         for title, names in groups.items():
             box = layout.box()
@@ -61,4 +61,30 @@ class FIRESMOKE_PT_render(bpy.types.Panel):
                 box.prop(props, name)
 
 
-CLASSES = (FiresmokeRenderEngine, FIRESMOKE_PT_render)
+class FIRESMOKE_PT_planner(bpy.types.Panel):
+    """What the effect planner decided for the last final render, and why."""
+
+    bl_label = "FIRESMOKE Planner Report"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+    bl_options = {"DEFAULT_CLOSED"}  # noqa: RUF012 - the set Blender panels use
+    COMPAT_ENGINES = {"FIRESMOKE"}  # noqa: RUF012
+
+    @classmethod
+    def poll(cls, context):
+        return context.engine in cls.COMPAT_ENGINES
+
+    def draw(self, context):
+        plan = render.last_render.get("plan")
+        if not plan:
+            self.layout.label(text="Set an Error Budget and render to see the planner's choices")
+            return
+        for d in plan:
+            row = self.layout.row()
+            row.label(text=f"{d['effect']}: {d['decision']}")
+            row.label(text=f"RMS {d['estimated_error']:.2f}")
+            self.layout.label(text=f"    {d['reason']}")
+
+
+CLASSES = (FiresmokeRenderEngine, FIRESMOKE_PT_render, FIRESMOKE_PT_planner)

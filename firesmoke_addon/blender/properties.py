@@ -66,11 +66,29 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
         "fire_intensity": bpy.props.FloatProperty(
             name="Fire Intensity", default=1.0, min=0.0, soft_max=10.0,
             description="Multiplier on the fire's light (emission and fire lights; 1 is the physical value)"),
+        "error_budget": bpy.props.EnumProperty(
+            name="Error Budget", default="off",
+            items=[("off", "Off", "Render every effect the settings ask for"),
+                   ("preview", "Preview", "Skip effects worth less than RMS 8/255 and sample for that noise"),
+                   ("final", "Final", "Skip effects worth less than RMS 2/255 and sample for that noise"),
+                   ("reference", "Reference", "Skip only effects worth less than RMS 0.5/255"),
+                   ("custom", "Custom", "The RMS below")],
+            description="Let the effect planner choose which effects to render and how many samples, within "
+                        "this error (RMS in 0-255 sRGB against the image with every effect)"),
+        "error_budget_rms": bpy.props.FloatProperty(
+            name="Budget RMS", default=2.0, min=0.0, max=255.0,
+            description="Custom error budget: RMS difference in 0-255 sRGB"),
         "density_to_extinction": bpy.props.FloatProperty(
             name="Extinction per Density", default=8700.0, min=0.0,
             description="For volumes without an extinction grid: extinction (1/m) per unit of density "
                         "(8700 m2/kg turns FDS soot density into its visible extinction)"),
     })
+
+    def budget(self):
+        """None (planner off), a preset name or an RMS."""
+        if self.error_budget == "off":
+            return None
+        return self.error_budget_rms if self.error_budget == "custom" else self.error_budget
 
     def marcher_settings(self) -> dict:
         return {name: (tuple(getattr(self, name)) if name == "background" else getattr(self, name))

@@ -1,0 +1,135 @@
+"""The effect planner: time saved against the all-effects render, and the error it costs.
+
+Run: `.venv/bin/python bench/bench_planner.py` (part of `make bench`). For every case in
+../shared/fds_cases (the shipped ones without it) and several frames of room_fire, at
+64x64: the all-effects render (thesis mode with multiple scattering, 5 directions, at
+the samples of the `final` plan, at most 64, so the comparison is of effects, not of
+samples), then
+the planner's render for each preset; the time of each (the planner's own pilot renders
+included) and its RMS (0-255) against the all-effects image and against a converged
+all-effects image (256 spp, another seed). The ratio of the two times is measured in the same run. Writes
+bench/results/planner.json and docs/planner.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)
+
+from machine import machine
+
+from firesmoke_addon import images
+from firesmoke_addon.fds import open_case
+from firesmoke_addon.importer import framing_camera
+from firesmoke_addon.marcher import Camera, Marcher
+from firesmoke_addon.planner import PRESETS, Planner
+from firesmoke_addon.scene import scene_from_frame
+
+SHARED = os.path.join(ROOT, "..", "shared", "fds_cases")
+SHIPPED = os.path.join(ROOT, "tests", "data", "fds")
+SIZE = 64
+MAX_SAMPLES = 64  # the all-effects render's samples: the final plan's, at most this
+
+
+def cases():
+    found = []
+    for folder in (SHARED, SHIPPED):
+        if not os.path.isdir(folder):
+            continue
+        for name in sorted(os.listdir(folder)):
+            smv = os.path.join(folder, name, f"{name}.smv")
+            if os.path.exists(smv) and name not in {c[0] for c in found}:
+                found.append((name, smv))
+    return found
+
+
+def timed(scene, camera, samples, **settings):
+    t = time.perf_counter()
+    m = Marcher(scene, camera, **settings)
+    m.render(samples, samples_per_pass=samples)
+    return m.image(), time.perf_counter() - t
+
+
+def main() -> int:
+    records = []
+    print(f"machine: {machine()}; {SIZE}x{SIZE}")
+    for name, smv in cases():
+        case = open_case(smv)
+        times = case.times("temperature") if case.available("temperature") else case.times("soot_density")
+        picks = [float(times[len(times) // 2])]
+        if name == "room_fire":
+            picks = [float(times[i]) for i in np.linspace(len(times) // 4, len(times) - 1, 3).astype(int)]
+        for t_s in picks:
+            frame = case.read(t_s)
+            scene = scene_from_frame(frame)
+            position, target = framing_camera(case, t_s)
+            camera = Camera(position, target, 60.0, SIZE, SIZE)
+            final = Planner().plan(scene, camera, budget="final")
+            samples = min(final.samples, MAX_SAMPLES)
+            everything, all_s = timed(scene, camera, samples, ms_directions=5)
+            converged, _ = timed(scene, camera, 4 * MAX_SAMPLES, ms_directions=5, seed=99)
+            exposure = images.auto_exposure(converged)
+            for preset in PRESETS:
+                t = time.perf_counter()
+                plan = Planner().plan(scene, camera, budget=preset)
+                img, _ = timed(plan.scene, camera, plan.samples, **plan.settings)
+                seconds = time.perf_counter() - t
+                rec = {"case": name, "time_s": t_s, "preset": preset, "budget_rms": PRESETS[preset],
+                       "samples": plan.samples, "seconds": seconds, "pilot_seconds": plan.pilot_seconds,
+                       "all_effects_seconds": all_s, "all_effects_samples": samples,
+                       "speedup": all_s / seconds,
+                       "rms_vs_all_effects": images.rms_255(img, everything, exposure),
+                       "rms_vs_converged": images.rms_255(img, converged, exposure),
+                       "all_effects_rms_vs_converged": images.rms_255(everything, converged, exposure),
+                       "estimated_rms": plan.estimated_error, "decisions": [d.as_dict() for d in plan.decisions]}
+                records.append(rec)
+                print(f"{name:16s} t={t_s:5.1f} {preset:9s} {plan.samples:4d} spp {seconds:6.2f} s "
+                      f"(all effects {all_s:6.2f} s at {samples} spp: {rec['speedup']:5.1f}x)  RMS vs converged "
+                      f"{rec['rms_vs_converged']:5.2f} (all effects {rec['all_effects_rms_vs_converged']:5.2f}), "
+                      f"estimated {plan.estimated_error:5.2f}, budget {PRESETS[preset]}", flush=True)
+    os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
+    with open(os.path.join(HERE, "results", "planner.json"), "w") as fh:
+        json.dump({"machine": machine(), "date": time.strftime("%Y-%m-%d"), "size": SIZE, "runs": records}, fh,
+                  indent=1)
+    write_report(records)
+    return 0
+
+
+def write_report(records) -> None:
+    lines = ["# The effect planner: time saved, error spent", "",
+             f"Written by `bench/bench_planner.py` (`make bench`) on {time.strftime('%Y-%m-%d')}, on {machine()}. "
+             f"{SIZE}x{SIZE} pixels, the importer's camera. For each case and frame: the all-effects render "
+             "(thesis mode, single and multiple scattering with 5 directions, at the sample count of the "
+             "`final` plan) and the planner's render for each preset, timed in the same run, the planner's "
+             "own pilot renders included. Errors are RMS in 0-255 sRGB against a converged all-effects image "
+             "(256 spp, another seed); the all-effects render's own error is beside it. The budget is "
+             "what the planner is allowed to add; what it estimated is the sum of its decisions' estimates.", "",
+             "| case | t (s) | preset (budget) | spp | seconds | all effects s | speed-up | RMS vs converged | "
+             "all effects RMS | estimated | skipped |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        skipped = ", ".join(d["effect"] for d in r["decisions"]
+                            if d["decision"].startswith(("off", "none", "cropped"))) or "-"
+        lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}) | {r['samples']} | "
+                     f"{r['seconds']:.2f} | {r['all_effects_seconds']:.2f} | {r['speedup']:.1f}x | "
+                     f"{r['rms_vs_converged']:.2f} | {r['all_effects_rms_vs_converged']:.2f} | "
+                     f"{r['estimated_rms']:.2f} | {skipped} |")
+    within = sum(r["rms_vs_converged"] <= r["budget_rms"] + r["all_effects_rms_vs_converged"] for r in records)
+    lines += ["", f"Within budget (RMS against the converged image at most the budget plus the all-effects "
+              f"render's own error): {within} of {len(records)} runs.", ""]
+    with open(os.path.join(ROOT, "docs", "planner.md"), "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    code = main()
+    sys.stdout.flush()
+    os._exit(code)

@@ -1,0 +1,270 @@
+"""The effect planner: render only the effects a frame calls for, within an error budget.
+
+    plan = Planner().plan(scene, camera, settings, budget="final")
+    m = Marcher(plan.scene, camera, **plan.settings)     # the planned render
+    plan.decisions                                       # [{effect, decision, reason, estimated_error}]
+
+The budget is an RMS difference in 0-255 sRGB (the thesis's measure) against the image
+with every effect on, encoded at the exposure of that image (`auto_exposure`): presets
+`preview` (8), `final` (2) and `reference` (0.5), or a number (0: nothing is dropped). Each
+choice states the error it may add: exact choices (nothing to add: no fire, no
+scattering medium, an effect whose light is zero) say 0; estimated ones are measured on a
+cheap pilot render (a small image, few samples) that renders the frame with and without
+the effect; the sample count comes from the pilot's noise. The estimates of the dropped
+effects add up to at most half the budget; the sample count gets the other half.
+
+What the planner decides, in order:
+- fire lights: none when no voxel is above 1000 K (no emission, no lit voxels);
+- the emission term along camera rays: off when no voxel emits;
+- scattering: off when nothing scatters (albedo 0) or nothing lights the smoke (no fire
+  lights and no lamps); else single scattering, and multiple scattering (5 directions)
+  only when the pilot says that leaving it out costs more than the budget allows;
+- lamps: their shadow rays only when a lamp exists and something scatters;
+- light selection: importance (least noise per time, docs/accuracy.md);
+- the sub-volume: the box around every voxel the camera can see and every fire light,
+  clipped to the grid (shadow rays from what is seen to the lights stay inside it, so it
+  is exact for emission and single scattering from fire lights; kept whole with lamps,
+  which may shine from outside, or with multiple scattering);
+- samples per pixel: from the pilot's noise, for the rest of the budget.
+
+For animations, `Planner` keeps what does not change between frames while the camera,
+the settings and the budget stay the same: the visible box of the grid and the
+noise calibration (samples per pixel), which it measures again every `refresh` frames.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import images
+from .fds.grid import GridSpec
+from .marcher import Camera, Marcher
+from .scene import RenderScene
+
+PRESETS = {"preview": 8.0, "final": 2.0, "reference": 0.5}
+PILOT_PIXELS = 48 * 48
+PILOT_SAMPLES = 4
+MAX_SAMPLES = 1024
+
+
+@dataclass
+class Decision:
+    effect: str
+    decision: str
+    reason: str
+    estimated_error: float  # RMS 0-255 this choice may add (0: exact)
+
+    def as_dict(self) -> dict:
+        return {"effect": self.effect, "decision": self.decision, "reason": self.reason,
+                "estimated_error": round(float(self.estimated_error), 4)}
+
+
+@dataclass
+class Plan:
+    scene: RenderScene
+    settings: dict
+    samples: int
+    budget_rms: float
+    decisions: list[Decision] = field(default_factory=list)
+    pilot_seconds: float = 0.0
+
+    @property
+    def estimated_error(self) -> float:
+        return float(sum(d.estimated_error for d in self.decisions))
+
+    def summary(self) -> str:
+        off = [d.effect for d in self.decisions if d.decision.startswith(("off", "none", "cropped"))]
+        return (f"planner: {self.samples} spp, " + (f"skipped {', '.join(off)}" if off else "all effects") +
+                f", estimated RMS {self.estimated_error:.2f} of {self.budget_rms:g}")
+
+
+def budget_rms(budget) -> float:
+    """A preset name or a number (RMS 0-255) -> the number."""
+    if isinstance(budget, str):
+        if budget in PRESETS:
+            return PRESETS[budget]
+        try:
+            budget = float(budget)
+        except ValueError:
+            raise ValueError(f"error budget {budget!r}: a preset ({', '.join(PRESETS)}) or an RMS in 0-255") from None
+    value = float(budget)
+    if not (math.isfinite(value) and 0.0 <= value <= 255.0):
+        raise ValueError(f"error budget {budget!r}: an RMS between 0 and 255")
+    return value
+
+
+def _pilot_camera(camera: Camera) -> Camera:
+    scale = min(1.0, math.sqrt(PILOT_PIXELS / (camera.width * camera.height)))
+    return replace(camera, width=max(2, round(camera.width * scale)), height=max(2, round(camera.height * scale)))
+
+
+def _render(scene, camera, samples, **settings) -> np.ndarray:
+    m = Marcher(scene, camera, **settings)
+    m.render(samples, samples_per_pass=samples)
+    return m.image()
+
+
+def visible_box(scene: RenderScene, camera: Camera, margin_voxels: int = 1) -> tuple[slice, slice, slice] | None:
+    """Index ranges of the box around the voxels inside the camera's view (a voxel counts
+    if any part of it may be seen: its centre within the frustum widened by its
+    half-diagonal) and every fire light; None when that is the whole grid."""
+    g = scene.grid
+    c = camera.as_dict()
+    fwd = np.asarray(c["forward"], float)
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, c["up"])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    tan_y = math.tan(c["fov_y"] / 2)
+    tan_x = tan_y * c["width"] / c["height"]
+    axes = [g.min_corner_m[a] + (np.arange(g.shape[a]) + 0.5) * g.spacing_m[a] for a in range(3)]
+    x, y, z = np.meshgrid(*axes, indexing="ij")
+    rel = np.stack([x, y, z], axis=-1) - np.asarray(c["position"])
+    depth = rel @ fwd
+    half = 0.5 * float(np.linalg.norm(g.spacing_m))
+    # A point is in the frustum if |lateral| <= tan * depth; widen by the voxel's size.
+    seen = (depth > -half) & (np.abs(rel @ right) <= tan_x * np.maximum(depth, 0) + half * math.hypot(1, tan_x)) & (
+        np.abs(rel @ up) <= tan_y * np.maximum(depth, 0) + half * math.hypot(1, tan_y))
+    seen &= (scene.sigma_t > 0) | (scene.emission.max(axis=-1) > 0 if scene.emission is not None else False)
+    idx = [np.nonzero(seen.any(axis=tuple(b for b in range(3) if b != a)))[0] for a in range(3)]
+    if len(scene.lights):
+        lit = np.floor((scene.lights[:, :3] - np.asarray(g.min_corner_m)) / np.asarray(g.spacing_m)).astype(int)
+        idx = [np.concatenate([idx[a], np.clip(lit[:, a], 0, g.shape[a] - 1)]) for a in range(3)]
+    if any(len(i) == 0 for i in idx):
+        return (slice(0, 1),) * 3  # nothing visible: any one voxel will do
+    box = tuple(slice(max(0, int(i.min()) - margin_voxels), min(g.shape[a], int(i.max()) + 1 + margin_voxels))
+                for a, i in enumerate(idx))
+    if all(b.start == 0 and b.stop == n for b, n in zip(box, g.shape)):
+        return None
+    return box
+
+
+def crop(scene: RenderScene, box: tuple[slice, slice, slice]) -> RenderScene:
+    """The scene restricted to an index box (the fire lights are kept; they lie inside)."""
+    g = scene.grid
+    corner = tuple(g.min_corner_m[a] + box[a].start * g.spacing_m[a] for a in range(3))
+    shape = tuple(box[a].stop - box[a].start for a in range(3))
+    return RenderScene(
+        GridSpec(corner, g.spacing_m, shape), np.ascontiguousarray(scene.sigma_t[box]),
+        np.ascontiguousarray(scene.sigma_s[box]),
+        None if scene.emission is None else np.ascontiguousarray(scene.emission[box]),
+        None if scene.solid is None else np.ascontiguousarray(scene.solid[box]),
+        None if scene.hrrpuv_kw_m3 is None else np.ascontiguousarray(scene.hrrpuv_kw_m3[box]),
+        scene.lights, list(scene.lamps))
+
+
+class Planner:
+    def __init__(self, refresh: int = 10):
+        self.refresh = refresh
+        self._key = None
+        self._frames = 0
+        self._box = None
+        self._noise_at_pilot = None  # RMS of one pilot image at PILOT_SAMPLES spp, for the sample count
+
+    def plan(self, scene: RenderScene, camera: Camera, settings: dict | None = None, budget="final") -> Plan:
+        import time
+
+        started = time.perf_counter()
+        budget = budget_rms(budget)
+        settings = dict(settings or {})
+        settings.setdefault("light_selection", "importance")
+        key = (camera, tuple(sorted((k, str(v)) for k, v in settings.items())), budget, scene.grid)
+        reuse = key == self._key and self._frames % self.refresh != 0
+        if key != self._key:
+            self._key, self._frames, self._box, self._noise_at_pilot = key, 0, None, None
+        self._frames += 1
+        decisions: list[Decision] = []
+        emits = scene.emission is not None and float(np.max(scene.emission, initial=0.0)) > 0
+        scatters = float(np.max(scene.sigma_s, initial=0.0)) > 0
+        has_fire = len(scene.lights) > 0
+        has_lamps = len(scene.lamps) > 0
+
+        if budget == 0.0:
+            decisions.append(Decision("all", "on", "reference budget: nothing is dropped", 0.0))
+            samples = int(settings.pop("samples", 64))
+            return Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)
+
+        # Exact decisions first: effects whose light is zero.
+        decisions.append(Decision("fire lights", "on" if has_fire else "none",
+                                  f"{len(scene.lights)} voxels above 1000 K" if has_fire else
+                                  "no voxel is above 1000 K", 0.0))
+        if not emits:
+            settings["emission"] = False
+            decisions.append(Decision("emission", "off", "no voxel emits", 0.0))
+        else:
+            decisions.append(Decision("emission", "on", "the fire is seen along camera rays (cheap, exact)", 0.0))
+        lit = has_fire or has_lamps
+        if not scatters or not lit:
+            settings["single_scattering"] = False
+            settings["ms_directions"] = 0
+            why = "the medium does not scatter (albedo 0)" if not scatters else "nothing lights the smoke"
+            decisions.append(Decision("scattering", "off", why, 0.0))
+        decisions.append(Decision("lamps", "on" if has_lamps and scatters else "none",
+                                  (f"{len(scene.lamps)} lamp(s), shadow rays through the smoke" if has_lamps and
+                                   scatters else "no lamps" if not has_lamps else "nothing scatters their light"),
+                                  0.0))
+
+        pilot = _pilot_camera(camera)
+        half = 0.5 * budget
+        spent = 0.0
+        if settings.get("single_scattering", True) and scatters and lit:
+            full = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "ms_directions": 5})
+            exposure = images.auto_exposure(full)
+            base = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "ms_directions": 0})
+            none = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "ms_directions": 0,
+                                                            "single_scattering": False})
+            ms_err = images.rms_255(base, full, exposure)
+            ss_err = images.rms_255(none, base, exposure)
+            if ms_err + spent <= half:
+                settings["ms_directions"] = 0
+                spent += ms_err
+                decisions.append(Decision("multiple scattering", "off", f"the pilot measures its share at RMS "
+                                          f"{ms_err:.2f}, within the budget", ms_err))
+            else:
+                settings["ms_directions"] = 5
+                decisions.append(Decision("multiple scattering", "on (5 directions)",
+                                          f"leaving it out would cost RMS {ms_err:.2f}", 0.0))
+            if settings["ms_directions"] == 0 and ss_err + spent <= half:
+                settings["single_scattering"] = False
+                spent += ss_err
+                decisions.append(Decision("single scattering", "off", f"the pilot measures its share at RMS "
+                                          f"{ss_err:.2f}, within the budget", ss_err))
+            else:
+                decisions.append(Decision("single scattering", "on", f"its share is RMS {ss_err:.2f}", 0.0))
+        decisions.append(Decision("light selection", settings["light_selection"],
+                                  "least noise per second on the benchmarks (docs/accuracy.md)", 0.0))
+
+        # The sub-volume the camera can see, with every fire light.
+        if has_lamps or settings.get("ms_directions", 0) > 0:
+            decisions.append(Decision("sub-volume", "whole grid", "lamps or multiple scattering may bring light "
+                                      "from anywhere", 0.0))
+        else:
+            box = self._box if reuse and self._box is not None else visible_box(scene, camera)
+            self._box = box
+            if box is None:
+                decisions.append(Decision("sub-volume", "whole grid", "the camera sees all of it", 0.0))
+            else:
+                kept = np.prod([b.stop - b.start for b in box]) / np.prod(scene.grid.shape)
+                scene = crop(scene, box)
+                decisions.append(Decision("sub-volume", f"cropped to {100 * kept:.0f}% of the voxels",
+                                          "outside the view and away from every fire light (exact for emission "
+                                          "and single scattering)", 0.0))
+
+        # Samples: the noise of the pilot, extrapolated as 1/sqrt(spp), for what is left.
+        if reuse and self._noise_at_pilot is not None:
+            noise = self._noise_at_pilot
+        else:
+            a = _render(scene, pilot, PILOT_SAMPLES, seed=11, **settings)
+            b = _render(scene, pilot, PILOT_SAMPLES, seed=12, **settings)
+            noise = images.rms_255(a, b, images.auto_exposure(0.5 * (a + b))) / math.sqrt(2.0)
+            self._noise_at_pilot = noise
+        left = max(budget - spent, 1e-3)
+        samples = int(min(MAX_SAMPLES, max(1, math.ceil(PILOT_SAMPLES * (noise / left) ** 2))))
+        decisions.append(Decision("samples", f"{samples} spp", f"pilot noise RMS {noise:.2f} at {PILOT_SAMPLES} spp"
+                                  + (" (calibration of an earlier frame)" if reuse else ""),
+                                  noise * math.sqrt(PILOT_SAMPLES / samples)))
+        settings.pop("samples", None)
+        return Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)

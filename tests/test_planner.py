@@ -1,0 +1,141 @@
+"""The effect planner on crafted volumes where the right decision is known, and on a
+real case against the image with every effect, for each preset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
+
+from conftest import smv_path
+
+from firesmoke_addon import images
+from firesmoke_addon.fds.grid import GridSpec
+from firesmoke_addon.marcher import Camera, Marcher
+from firesmoke_addon.planner import PRESETS, Planner, budget_rms, crop, visible_box
+from firesmoke_addon.scene import Lamp, RenderScene
+
+N = (16, 16, 16)
+GRID = GridSpec((0.0, 0.0, 0.0), (1 / 16,) * 3, N)
+CAMERA = Camera((0.5, -1.5, 0.5), (0.5, 0.5, 0.5), 40.0, 24, 24)
+
+
+def scene(sigma_t=2.0, albedo=0.3, fire=True, lamps=()):
+    st = np.full(N, sigma_t, np.float32)
+    emission = np.zeros(N + (3,), np.float32)
+    lights = np.zeros((0, 7), np.float32)
+    if fire:
+        emission[7:9, 7:9, 2:5] = (4000.0, 1500.0, 300.0)
+        lit = np.argwhere(emission.max(axis=-1) > 0)
+        lights = np.zeros((len(lit), 7), np.float32)
+        lights[:, :3] = (lit + 0.5) / 16
+        lights[:, 3:6] = emission[tuple(lit.T)] / 16 ** 3
+        lights[:, 6] = 0.5 / 16
+    return RenderScene(GRID, st, (albedo * st).astype(np.float32), emission, None, None, lights, list(lamps))
+
+
+def decided(plan, effect):
+    return next(d for d in plan.decisions if d.effect == effect)
+
+
+def render(sc, samples, **settings):
+    m = Marcher(sc, CAMERA, **settings)
+    m.render(samples, samples_per_pass=samples)
+    return m.image()
+
+
+def test_budget_presets_and_bad_values():
+    assert budget_rms("final") == PRESETS["final"] and budget_rms(3) == 3.0 and budget_rms("1.5") == 1.5
+    for bad in ("nonsense", -1, float("nan"), 300):
+        with pytest.raises(ValueError):
+            budget_rms(bad)
+
+
+def test_no_hot_voxels_means_no_fire_no_emission_and_nothing_scattered():
+    plan = Planner().plan(scene(fire=False), CAMERA, budget="final")
+    assert decided(plan, "fire lights").decision == "none"
+    assert decided(plan, "emission").decision == "off"
+    assert decided(plan, "scattering").decision == "off"
+    assert plan.settings["single_scattering"] is False and plan.settings["emission"] is False
+    assert all(d.estimated_error == 0.0 for d in plan.decisions if d.effect != "samples")
+
+
+def test_albedo_zero_turns_scattering_off_exactly():
+    sc = scene(albedo=0.0)
+    plan = Planner().plan(sc, CAMERA, budget="final")
+    assert decided(plan, "scattering").decision == "off"
+    # The emission-absorption image is the same with or without the scattering code.
+    np.testing.assert_allclose(render(plan.scene, 4, **plan.settings)[..., :3], render(sc, 4)[..., :3], rtol=1e-5,
+                               atol=1e-9)
+
+
+def test_optically_thin_smoke_needs_no_multiple_scattering():
+    plan = Planner().plan(scene(sigma_t=0.05), CAMERA, budget="final")
+    assert decided(plan, "multiple scattering").decision == "off"
+    assert decided(plan, "multiple scattering").estimated_error < 0.5
+
+
+def test_thick_bright_scattering_smoke_keeps_multiple_scattering():
+    """Optical depth 40 across the box, albedo 0.95, fire inside: most light reaching the
+    camera has scattered more than once."""
+    plan = Planner().plan(scene(sigma_t=40.0, albedo=0.95), CAMERA, budget="final")
+    assert decided(plan, "multiple scattering").decision.startswith("on")
+    assert plan.settings["ms_directions"] == 5
+
+
+def test_lamps_without_fire_keep_shadow_rays():
+    lamp = Lamp("point", (50.0, 50.0, 50.0), (0.5, -0.5, 0.9))
+    plan = Planner().plan(scene(fire=False, lamps=[lamp]), CAMERA, budget="final")
+    assert decided(plan, "fire lights").decision == "none"
+    assert decided(plan, "lamps").decision == "on"
+    assert plan.settings.get("single_scattering", True) is not False
+    assert decided(plan, "sub-volume").decision == "whole grid"  # a lamp may shine from outside
+
+
+def test_smoke_in_a_corner_outside_the_view_is_cropped_away():
+    """Smoke in the corner behind the camera's view is cut off; what the camera sees
+    (emission and absorption here, deterministic) does not change."""
+    sc = scene(sigma_t=0.0, albedo=0.0)
+    sc.sigma_t[:3, :3, 12:] = 5.0  # the far top-left corner...
+    narrow = Camera((0.5, -1.5, 0.3), (0.5, 0.5, 0.3), 10.0, 24, 24)  # ...is outside this narrow view
+    box = visible_box(sc, narrow)
+    assert box is not None and box[2].stop <= 12
+    plan = Planner().plan(sc, narrow, budget="final")
+    assert decided(plan, "sub-volume").decision.startswith("cropped")
+    full = Marcher(sc, narrow, single_scattering=False)
+    full.render(2)
+    cut = Marcher(crop(sc, box), narrow, single_scattering=False)
+    cut.render(2)
+    np.testing.assert_allclose(cut.image()[..., :3], full.image()[..., :3], rtol=1e-4, atol=1e-6)
+
+
+def test_animation_frames_reuse_the_calibration():
+    planner = Planner(refresh=3)
+    sc = scene()
+    first = planner.plan(sc, CAMERA, budget="preview")
+    second = planner.plan(sc, CAMERA, budget="preview")
+    assert "earlier frame" not in decided(first, "samples").reason
+    assert "earlier frame" in decided(second, "samples").reason and second.samples == first.samples
+    moved = planner.plan(sc, Camera((0.4, -1.5, 0.5), (0.5, 0.5, 0.5), 40.0, 24, 24), budget="preview")
+    assert "earlier frame" not in decided(moved, "samples").reason
+
+
+@pytest.mark.parametrize("preset", ["preview", "final"])
+def test_planned_image_stays_within_the_budget_on_a_real_case(preset):
+    """tiny_burner at t = 3 s, 40x40: the planned render against the image with every
+    effect (multiple scattering with 5 directions, 256 spp). The budget is an estimate
+    from a pilot render, so the check allows 1.5x it."""
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.scene import scene_from_frame
+
+    sc = scene_from_frame(open_case(smv_path("tiny_burner")).read(3.0))
+    cam = Camera((0.5, -1.2, 0.6), (0.5, 0.5, 0.5), 50.0, 40, 40)
+    everything = Marcher(sc, cam, ms_directions=5)
+    everything.render(256, samples_per_pass=64)
+    ref = everything.image()
+    plan = Planner().plan(sc, cam, budget=preset)
+    m = Marcher(plan.scene, cam, **plan.settings)
+    m.render(plan.samples, samples_per_pass=plan.samples)
+    err = images.rms_255(m.image(), ref, images.auto_exposure(ref))
+    assert err <= 1.5 * PRESETS[preset], (err, [d.as_dict() for d in plan.decisions])
