@@ -292,8 +292,8 @@ def pictures(bench: Bench, rte: np.ndarray, thesis: np.ndarray) -> None:
     fig.savefig(os.path.join(PICTURES, "accuracy_images.png"), dpi=80)
     plt.close(fig)
     fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
-    for ax, label in zip(axes, ["16 spp", "monte_carlo, 1 light(s) per step", "closest", "multiple scattering, "
-                                                                                         "5 directions"]):
+    for ax, label in zip(axes, ["16 spp", "monte_carlo, 1 light(s) per step", "closest", ("multiple scattering, "
+                                                                                         "5 directions")]):
         ax.axis("off")
         if label in bench.pictures:
             diff = np.abs(images.to_srgb8(bench.pictures[label], e) - images.to_srgb8(rte, e))
@@ -340,23 +340,23 @@ def write_report(result: dict, cycles_note: str) -> None:
     runs = [r for r in result["runs"] if r["sweep"] not in ("model",)]
     lines = [
         "# What accuracy costs in time", "",
-        f"Written by `bench/bench_accuracy.py` (`make bench`) on {result['date']}, on {result['machine']}. "
+        (f"Written by `bench/bench_accuracy.py` (`make bench`) on {result['date']}, on {result['machine']}. "
         f"Scene: room_fire_small at t = 12 s, {result['size']}x{result['size']} pixels, the demo's camera "
         "(inside the room, 3.5 m from the burning couch). Each run is timed once, from creating the renderer "
-        "to its last sample; this 2-core VM's timings move by 10-30% between runs.", "",
+        "to its last sample; this 2-core VM's timings move by 10-30% between runs."), "",
         "## The references", "",
-        f"- **RTE reference**: the reference estimator (the transfer equation solved without approximation, "
+        (f"- **RTE reference**: the reference estimator (the transfer equation solved without approximation, "
         f"multiple scattering to any depth), {refs['rte']['samples']} samples per pixel in "
         f"{refs['rte']['seconds']:.0f} s. Its own noise, from two independent halves: "
         f"{100 * refs['rte']['noise_rel_l2']:.1f}% relative L2, RMS {refs['rte']['noise_rms_255']:.2f}/255. "
         "The issue's target of 0.25/255 is out of reach here: the light that smoke scatters from this "
         "fire is found by paths that must pass near a small, hidden flame. Errors against it below this "
-        "noise are not resolved.",
-        f"- **thesis-model reference**: the default thesis-mode settings at {refs['thesis_model']['samples']} "
+        "noise are not resolved."),
+        (f"- **thesis-model reference**: the default thesis-mode settings at {refs['thesis_model']['samples']} "
         f"samples and a 2.5 cm step, in {refs['thesis_model']['seconds']:.0f} s, noise "
         f"{100 * refs['thesis_model']['noise_rel_l2']:.2f}% ({refs['thesis_model']['noise_rms_255']:.2f}/255). "
         "Against it a thesis-mode error is its noise plus what the setting changes within the thesis's "
-        "model (single scattering from point lights); that is how the thesis measured its figures.", "",
+        "model (single scattering from point lights); that is how the thesis measured its figures."), "",
         "Images are encoded for RMS with one exposure, the RTE reference's auto exposure. ", "",
         "![time against error](images/accuracy_pareto.png)", "",
         "![references and methods](images/accuracy_images.png)", "",
@@ -395,14 +395,14 @@ def write_report(result: dict, cycles_note: str) -> None:
     models = [r for r in result["runs"] if r["sweep"] == "model"]
     c = result["colour_seconds_per_voxel"]
     lines += ["## Model choices", "",
-              "These change the model rather than how it is solved, so each is compared with the default "
-              "model's image (64 spp each), as the thesis compares Planck's law with the locus.", "",
+              ("These change the model rather than how it is solved, so each is compared with the default "
+              "model's image (64 spp each), as the thesis compares Planck's law with the locus."), "",
               "| variant | preparation s (all voxels) | RMS vs default | rel L2 vs default |", "|---|---|---|---|"]
     for r in models:
         lines.append(f"| {r['label']} | {r['prepare_seconds']:.3f} | {r['rms_255_vs_default']:.2f} | "
                      f"{100 * r['rel_l2_vs_default']:.1f}% |")
-    lines += ["", f"Fire colour per voxel (numpy, 20,000 temperatures): locus {1e9 * c['locus']:.0f} ns, "
-              f"Planck's law {1e9 * c['planck']:.0f} ns ({c['planck'] / c['locus']:.1f}x). {THESIS['colour']}.",
+    lines += ["", (f"Fire colour per voxel (numpy, 20,000 temperatures): locus {1e9 * c['locus']:.0f} ns, "
+              f"Planck's law {1e9 * c['planck']:.0f} ns ({c['planck'] / c['locus']:.1f}x). {THESIS['colour']}."),
               ""]
     lines += what_to_use_when(result)
     with open(os.path.join(DOCS, "accuracy.md"), "w") as fh:
@@ -444,11 +444,11 @@ def what_to_use_when(result: dict) -> list[str]:
         lines.append(f"- **When it must be right**: the reference estimator, 64 spp in {ref64['seconds']:.1f} s "
                      f"({100 * ref64['rel_l2']:.0f}% from the {result['references']['rte']['samples']}-spp "
                      "RTE reference, mostly its own noise).")
-    lines += ["", f"The goal the issue sets, 1% relative L2 against the RTE reference in under 0.5 s, is not met: "
+    lines += ["", (f"The goal the issue sets, 1% relative L2 against the RTE reference in under 0.5 s, is not met: "
               f"the best run here is {best['label']} ({best['sweep']}) at {100 * best['rel_l2']:.1f}% in "
               f"{best['seconds']:.1f} s. What limits it: the thesis mode leaves out multiple scattering (a "
               "bias, not noise), and the reference's own noise is larger than 1% at the samples that fit in "
-              "this benchmark's time.", ""]
+              "this benchmark's time."), ""]
     return lines
 
 

@@ -106,15 +106,15 @@ def main() -> int:
 
 def write_report(records) -> None:
     lines = ["# The effect planner: time saved, error spent", "",
-             f"Written by `bench/bench_planner.py` (`make bench`) on {time.strftime('%Y-%m-%d')}, on {machine()}. "
+             (f"Written by `bench/bench_planner.py` (`make bench`) on {time.strftime('%Y-%m-%d')}, on {machine()}. "
              f"{SIZE}x{SIZE} pixels, the importer's camera. For each case and frame: the all-effects render "
              "(thesis mode, single and multiple scattering with 5 directions, at the sample count of the "
              "`final` plan) and the planner's render for each preset, timed in the same run, the planner's "
              "own pilot renders included. Errors are RMS in 0-255 sRGB against a converged all-effects image "
              "(256 spp, another seed); the all-effects render's own error is beside it. The budget is "
-             "what the planner is allowed to add; what it estimated is the sum of its decisions' estimates.", "",
-             "| case | t (s) | preset (budget) | spp | seconds | all effects s | speed-up | RMS vs converged | "
-             "all effects RMS | estimated | skipped |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "what the planner is allowed to add; what it estimated is the sum of its decisions' estimates."), "",
+             ("| case | t (s) | preset (budget) | spp | seconds | all effects s | speed-up | RMS vs converged | "
+             "all effects RMS | estimated | skipped |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         skipped = ", ".join(d["effect"] for d in r["decisions"]
                             if d["decision"].startswith(("off", "none", "cropped"))) or "-"
@@ -123,8 +123,8 @@ def write_report(records) -> None:
                      f"{r['rms_vs_converged']:.2f} | {r['all_effects_rms_vs_converged']:.2f} | "
                      f"{r['estimated_rms']:.2f} | {skipped} |")
     within = sum(r["rms_vs_converged"] <= r["budget_rms"] + r["all_effects_rms_vs_converged"] for r in records)
-    lines += ["", f"Within budget (RMS against the converged image at most the budget plus the all-effects "
-              f"render's own error): {within} of {len(records)} runs.", ""]
+    lines += ["", (f"Within budget (RMS against the converged image at most the budget plus the all-effects "
+              f"render's own error): {within} of {len(records)} runs."), ""]
     with open(os.path.join(ROOT, "docs", "planner.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
 
