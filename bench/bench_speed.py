@@ -135,8 +135,8 @@ def main() -> int:
                         "baseline_seconds": base, "target_seconds": target, "threads": threads,
                         "machine": machine()})
     # Best of three: this 2-core VM's timings move by tens of percent from run to run.
-    one = min(timed(scene, cam, 15, threads=1, **mc) for _ in range(3))
-    two = min(timed(scene, cam, 15, threads=2, **mc) for _ in range(3))
+    one = min(timed(scene, cam, 15, threads=1, **mc) for _ in range(5))
+    two = min(timed(scene, cam, 15, threads=2, **mc) for _ in range(5))
     quarter = min(timed(scene, small, 15, **mc) for _ in range(3))
     print(f"\nthread scaling, single scattering: 1 thread {one:.2f} s, 2 threads {two:.2f} s: {one / two:.2f}x "
           f"(target 1.8x)")

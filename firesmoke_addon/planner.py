@@ -97,7 +97,10 @@ def budget_rms(budget) -> float:
 
 
 def _pilot_camera(camera: Camera) -> Camera:
-    scale = min(1.0, math.sqrt(PILOT_PIXELS / (camera.width * camera.height)))
+    """The pilot's image: at most PILOT_PIXELS and an eighth of the frame's pixels, so the
+    planning costs a fraction of the render it plans."""
+    pixels = min(PILOT_PIXELS, camera.width * camera.height / 8)
+    scale = min(1.0, math.sqrt(pixels / (camera.width * camera.height)))
     return replace(camera, width=max(2, round(camera.width * scale)), height=max(2, round(camera.height * scale)))
 
 

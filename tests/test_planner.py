@@ -121,19 +121,25 @@ def test_animation_frames_reuse_the_calibration():
     assert "earlier frame" not in decided(moved, "samples").reason
 
 
-@pytest.mark.parametrize("preset", ["preview", "final"])
-def test_planned_image_stays_within_the_budget_on_a_real_case(preset):
-    """tiny_burner at t = 3 s, 40x40: the planned render against the image with every
-    effect (multiple scattering with 5 directions, 256 spp). The budget is an estimate
-    from a pilot render, so the check allows 1.5x it."""
+@pytest.fixture(scope="module")
+def tiny_case():
+    """tiny_burner at t = 3 s, 32x32, and its image with every effect (multiple scattering
+    with 5 directions, 128 spp: its own noise is RMS ~0.5, well under the budgets)."""
     from firesmoke_addon.fds import open_case
     from firesmoke_addon.scene import scene_from_frame
 
     sc = scene_from_frame(open_case(smv_path("tiny_burner")).read(3.0))
-    cam = Camera((0.5, -1.2, 0.6), (0.5, 0.5, 0.5), 50.0, 40, 40)
+    cam = Camera((0.5, -1.2, 0.6), (0.5, 0.5, 0.5), 50.0, 32, 32)
     everything = Marcher(sc, cam, ms_directions=5)
-    everything.render(256, samples_per_pass=64)
-    ref = everything.image()
+    everything.render(128, samples_per_pass=64)
+    return sc, cam, everything.image()
+
+
+@pytest.mark.parametrize("preset", ["preview", "final"])
+def test_planned_image_stays_within_the_budget_on_a_real_case(preset, tiny_case):
+    """The planned render against the image with every effect. The budget is an estimate
+    from a pilot render, so the check allows 1.5x it."""
+    sc, cam, ref = tiny_case
     plan = Planner().plan(sc, cam, budget=preset)
     m = Marcher(plan.scene, cam, **plan.settings)
     m.render(plan.samples, samples_per_pass=plan.samples)

@@ -760,6 +760,103 @@ static inline int empty_brick_exit(const FsRenderer *r, const int ijk[3], const 
  * Secondary rays (depth > 0) carry only scattered light: fire light reaches a
  * scattering point through the point lights, so emission along a secondary ray is not
  * counted a second time. */
+/* Emission and absorption alone along a camera ray (nothing scatters): the same exact
+ * integral as march_thesis, in the tight single-precision walker of transmittance(),
+ * which is what such a ray spends its time on. Used where few bricks are empty (it does
+ * not skip them). */
+static void march_emission_absorption(const FsRenderer *r, const double o[3], const double dir[3], double t0,
+                                      double t1, FsMarch *out) {
+    double tmid = t0 + 1e-9 * (t1 - t0); /* guard: start just inside, off the cell boundary */
+    double p[3] = {o[0] + tmid * dir[0], o[1] + tmid * dir[1], o[2] + tmid * dir[2]};
+    int ijk[3];
+    size_t idx = voxel_at(r, p, ijk);
+    float tx = FLT_MAX, ty = FLT_MAX, tz = FLT_MAX, dx = FLT_MAX, dy = FLT_MAX, dz = FLT_MAX;
+    long sx = 0, sy = 0, sz = 0;
+    int stx = 0, sty = 0, stz = 0;
+    if (dir[0] != 0.0) {
+        double inv = 1.0 / dir[0];
+        stx = dir[0] > 0 ? 1 : -1;
+        sx = stx * (long)r->n[1] * r->n[2];
+        dx = (float)(r->d[0] * fabs(inv));
+        tx = (float)((r->lo[0] + (ijk[0] + (dir[0] > 0)) * r->d[0] - o[0]) * inv);
+    }
+    if (dir[1] != 0.0) {
+        double inv = 1.0 / dir[1];
+        sty = dir[1] > 0 ? 1 : -1;
+        sy = sty * (long)r->n[2];
+        dy = (float)(r->d[1] * fabs(inv));
+        ty = (float)((r->lo[1] + (ijk[1] + (dir[1] > 0)) * r->d[1] - o[1]) * inv);
+    }
+    if (dir[2] != 0.0) {
+        double inv = 1.0 / dir[2];
+        stz = dir[2] > 0 ? 1 : -1;
+        sz = stz;
+        dz = (float)(r->d[2] * fabs(inv));
+        tz = (float)((r->lo[2] + (ijk[2] + (dir[2] > 0)) * r->d[2] - o[2]) * inv);
+    }
+    const unsigned nx = (unsigned)r->n[0], ny = (unsigned)r->n[1], nz = (unsigned)r->n[2];
+    int ix = ijk[0], iy = ijk[1], iz = ijk[2];
+    const float *sigma_t = r->sigma_t, *emission = r->s.emission ? r->emission : NULL;
+    const float fend = (float)t1;
+    float ft = (float)t0, tau = 0.0f;
+    float e0 = 0.0f, e1 = 0.0f, e2 = 0.0f;
+    for (;;) {
+        const float st = sigma_t[idx];
+        if (st >= FS_SIGMA_SOLID) {
+            out->blocked = 1;
+            tau = INFINITY;
+            break;
+        }
+        float te;
+        int axis;
+        if (tx < ty) {
+            if (tx < tz) { te = tx; axis = 0; }
+            else { te = tz; axis = 2; }
+        } else {
+            if (ty < tz) { te = ty; axis = 1; }
+            else { te = tz; axis = 2; }
+        }
+        const int last = te >= fend;
+        if (last) te = fend;
+        const float len = te > ft ? te - ft : 0.0f;
+        if (emission) {
+            /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
+            const float *j = emission + 3 * idx;
+            if (j[0] > 0 || j[1] > 0 || j[2] > 0) {
+                const float seg_tau = st * len;
+                const float T = expf(-tau);
+                const float seg = seg_tau > 1e-4f ? -expm1f(-seg_tau) / st : len * (1.0f - 0.5f * seg_tau);
+                e0 += T * seg * j[0];
+                e1 += T * seg * j[1];
+                e2 += T * seg * j[2];
+            }
+        }
+        tau += st * len;
+        if (last || tau > FS_TAU_MAX) break;
+        ft = te;
+        if (axis == 0) {
+            ix += stx;
+            if ((unsigned)ix >= nx) break;
+            idx = (size_t)((long)idx + sx);
+            tx += dx;
+        } else if (axis == 1) {
+            iy += sty;
+            if ((unsigned)iy >= ny) break;
+            idx = (size_t)((long)idx + sy);
+            ty += dy;
+        } else {
+            iz += stz;
+            if ((unsigned)iz >= nz) break;
+            idx = (size_t)((long)idx + sz);
+            tz += dz;
+        }
+    }
+    out->emission[0] = e0;
+    out->emission[1] = e1;
+    out->emission[2] = e2;
+    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-(double)tau);
+}
+
 static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
                          FsMarch *out) {
     memset(out, 0, sizeof(*out));
@@ -773,6 +870,10 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
     const double offset = fs_rng_float(&sp->rng); /* one jitter per ray: stratified samples */
     const int want_ms = s->ms_directions > 0 && depth + 1 < s->ms_depth;
     const int want_ss = s->single_scattering && (r->n_lights > 0 || r->n_lamps > 0);
+    if (depth == 0 && !want_ms && !want_ss && 4 * r->stats.empty_bricks < (uint64_t)r->nb[0] * r->nb[1] * r->nb[2]) {
+        march_emission_absorption(r, o, dir, t0, t1, out);
+        return;
+    }
     long k_next = 0; /* next in-scattering sample: t0 + (k_next + offset) step */
     /* The optical depth so far; the transmittance exp(-tau_acc) is only formed where it
      * is used (emitting voxels, in-scattering samples), which keeps exp off the path
