@@ -258,6 +258,85 @@ static inline int dda_next(const FsRenderer *r, FsDda *w, size_t *v, double *ta,
     return 1;
 }
 
+/* The single-precision 3D-DDA of the hot loops (shadow rays, emission-absorption camera
+ * rays): per-axis state in scalars, not arrays indexed by the axis, so it stays in
+ * registers (an array indexed by the chosen axis costs a store-to-load round trip per
+ * voxel). Single precision is enough: these rays span at most the grid. */
+typedef struct {
+    float tx, ty, tz, dx, dy, dz; /* next boundary and spacing along each axis (ray parameter) */
+    long sx, sy, sz;              /* signed index strides, 0 along axes the ray does not move on */
+    int stx, sty, stz, ix, iy, iz;
+    unsigned nx, ny, nz;
+    size_t idx;
+} FsWalk;
+
+/* Start in the voxel of p = o + t dir (t the parameter where the walk begins). */
+static inline void walk_begin(const FsRenderer *r, const double o[3], const double dir[3], const double p[3],
+                              FsWalk *w) {
+    int ijk[3];
+    w->idx = voxel_at(r, p, ijk);
+    /* Each axis spelled out (no arrays of pointers into w), so w stays in registers. */
+#define FS_WALK_AXIS(A, TN, DT, ST, STEP, STRIDE)                                        \
+    do {                                                                              \
+        if (dir[A] != 0.0) {                                                          \
+            double inv = 1.0 / dir[A];                                                \
+            w->STEP = dir[A] > 0 ? 1 : -1;                                            \
+            w->ST = w->STEP * (long)(STRIDE);                                         \
+            w->DT = (float)(r->d[A] * fabs(inv));                                     \
+            w->TN = (float)((r->lo[A] + (ijk[A] + (dir[A] > 0)) * r->d[A] - o[A]) * inv); \
+        } else {                                                                      \
+            w->STEP = 0;                                                              \
+            w->ST = 0;                                                                \
+            w->DT = w->TN = FLT_MAX;                                                  \
+        }                                                                             \
+    } while (0)
+    FS_WALK_AXIS(0, tx, dx, sx, stx, (long)r->n[1] * r->n[2]);
+    FS_WALK_AXIS(1, ty, dy, sy, sty, r->n[2]);
+    FS_WALK_AXIS(2, tz, dz, sz, stz, 1);
+#undef FS_WALK_AXIS
+    w->ix = ijk[0];
+    w->iy = ijk[1];
+    w->iz = ijk[2];
+    w->nx = (unsigned)r->n[0];
+    w->ny = (unsigned)r->n[1];
+    w->nz = (unsigned)r->n[2];
+}
+
+/* Where the walk leaves the current voxel, and across which axis. Ties go as in
+ * dda_next (y before x when tx == ty, z before y when ty == tz), so the walkers visit
+ * the same voxels. */
+static inline float walk_exit(const FsWalk *w, int *axis) {
+    if (w->tx < w->ty) {
+        if (w->tx < w->tz) { *axis = 0; return w->tx; }
+        *axis = 2;
+        return w->tz;
+    }
+    if (w->ty < w->tz) { *axis = 1; return w->ty; }
+    *axis = 2;
+    return w->tz;
+}
+
+/* Into the next voxel across axis; 0 when that leaves the grid. */
+static inline int walk_step(FsWalk *w, int axis) {
+    if (axis == 0) {
+        w->ix += w->stx;
+        if ((unsigned)w->ix >= w->nx) return 0;
+        w->idx = (size_t)((long)w->idx + w->sx);
+        w->tx += w->dx;
+    } else if (axis == 1) {
+        w->iy += w->sty;
+        if ((unsigned)w->iy >= w->ny) return 0;
+        w->idx = (size_t)((long)w->idx + w->sy);
+        w->ty += w->dy;
+    } else {
+        w->iz += w->stz;
+        if ((unsigned)w->iz >= w->nz) return 0;
+        w->idx = (size_t)((long)w->idx + w->sz);
+        w->tz += w->dz;
+    }
+    return 1;
+}
+
 /* Transmittance from o along dir over distance dist (Algorithm 5 line 3, exact for the
  * piecewise-constant grid); 0 if a solid voxel is in the way. The hot loop of every
  * shadow ray, so it is a tight 3D-DDA of its own rather than dda_next. */
@@ -271,57 +350,19 @@ static double transmittance(const FsRenderer *r, const double o_in[3], const dou
         if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1) || t0 >= dist) return 1.0;
         t = t0;
     }
-    int ijk[3];
     double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
-    size_t idx = voxel_at(r, p, ijk);
-    /* Per-axis state in scalars, not arrays indexed by the axis, so it stays in registers
-     * (an array indexed by the chosen axis costs a store-to-load round trip per voxel).
-     * Single precision is enough here: shadow rays span at most the grid. */
-    float tx = FLT_MAX, ty = FLT_MAX, tz = FLT_MAX, dx = FLT_MAX, dy = FLT_MAX, dz = FLT_MAX;
-    long sx = 0, sy = 0, sz = 0; /* signed index strides, 0 along axes the ray does not move on */
-    int stx = 0, sty = 0, stz = 0;
-    if (dir[0] != 0.0) {
-        double inv = 1.0 / dir[0];
-        stx = dir[0] > 0 ? 1 : -1;
-        sx = stx * (long)r->n[1] * r->n[2];
-        dx = (float)(r->d[0] * fabs(inv));
-        tx = (float)((r->lo[0] + (ijk[0] + (dir[0] > 0)) * r->d[0] - o[0]) * inv);
-    }
-    if (dir[1] != 0.0) {
-        double inv = 1.0 / dir[1];
-        sty = dir[1] > 0 ? 1 : -1;
-        sy = sty * (long)r->n[2];
-        dy = (float)(r->d[1] * fabs(inv));
-        ty = (float)((r->lo[1] + (ijk[1] + (dir[1] > 0)) * r->d[1] - o[1]) * inv);
-    }
-    if (dir[2] != 0.0) {
-        double inv = 1.0 / dir[2];
-        stz = dir[2] > 0 ? 1 : -1;
-        sz = stz;
-        dz = (float)(r->d[2] * fabs(inv));
-        tz = (float)((r->lo[2] + (ijk[2] + (dir[2] > 0)) * r->d[2] - o[2]) * inv);
-    }
-    const unsigned nx = (unsigned)r->n[0], ny = (unsigned)r->n[1], nz = (unsigned)r->n[2];
-    int ix = ijk[0], iy = ijk[1], iz = ijk[2];
+    FsWalk w;
+    walk_begin(r, o, dir, p, &w);
     /* Solid voxels carry FS_SIGMA_SOLID in sigma_t (set at creation), so one load per
      * voxel serves both the optical depth and the occlusion test. */
     const float *sigma_t = r->sigma_t;
     const float fdist = (float)dist;
     float ft = (float)t, tau = 0.0f;
     for (;;) {
-        const float st = sigma_t[idx];
+        const float st = sigma_t[w.idx];
         if (st >= FS_SIGMA_SOLID) return 0.0;
-        /* The axis whose boundary comes first; ties go as in dda_next (y before x when
-         * tx == ty, z before y when ty == tz), so both walkers visit the same voxels. */
-        float te;
         int axis;
-        if (tx < ty) {
-            if (tx < tz) { te = tx; axis = 0; }
-            else { te = tz; axis = 2; }
-        } else {
-            if (ty < tz) { te = ty; axis = 1; }
-            else { te = tz; axis = 2; }
-        }
+        float te = walk_exit(&w, &axis);
         if (te >= fdist) {
             if (fdist > ft) tau += st * (fdist - ft);
             break;
@@ -329,22 +370,7 @@ static double transmittance(const FsRenderer *r, const double o_in[3], const dou
         if (te > ft) tau += st * (te - ft);
         if (tau > 80.0f) break;
         ft = te;
-        if (axis == 0) {
-            ix += stx;
-            if ((unsigned)ix >= nx) break;
-            idx = (size_t)((long)idx + sx);
-            tx += dx;
-        } else if (axis == 1) {
-            iy += sty;
-            if ((unsigned)iy >= ny) break;
-            idx = (size_t)((long)idx + sy);
-            ty += dy;
-        } else {
-            iz += stz;
-            if ((unsigned)iz >= nz) break;
-            idx = (size_t)((long)idx + sz);
-            tz += dz;
-        }
+        if (!walk_step(&w, axis)) break;
     }
     return tau > 80.0f ? 0.0 : (double)expf(-tau);
 }
@@ -761,67 +787,34 @@ static inline int empty_brick_exit(const FsRenderer *r, const int ijk[3], const 
  * scattering point through the point lights, so emission along a secondary ray is not
  * counted a second time. */
 /* Emission and absorption alone along a camera ray (nothing scatters): the same exact
- * integral as march_thesis, in the tight single-precision walker of transmittance(),
- * which is what such a ray spends its time on. Used where few bricks are empty (it does
+ * integral as march_thesis, in the single-precision walker (FsWalk), which is what such a
+ * ray spends its time on. Used where few bricks are empty (it does
  * not skip them). */
 static void march_emission_absorption(const FsRenderer *r, const double o[3], const double dir[3], double t0,
                                       double t1, FsMarch *out) {
     double tmid = t0 + 1e-9 * (t1 - t0); /* guard: start just inside, off the cell boundary */
     double p[3] = {o[0] + tmid * dir[0], o[1] + tmid * dir[1], o[2] + tmid * dir[2]};
-    int ijk[3];
-    size_t idx = voxel_at(r, p, ijk);
-    float tx = FLT_MAX, ty = FLT_MAX, tz = FLT_MAX, dx = FLT_MAX, dy = FLT_MAX, dz = FLT_MAX;
-    long sx = 0, sy = 0, sz = 0;
-    int stx = 0, sty = 0, stz = 0;
-    if (dir[0] != 0.0) {
-        double inv = 1.0 / dir[0];
-        stx = dir[0] > 0 ? 1 : -1;
-        sx = stx * (long)r->n[1] * r->n[2];
-        dx = (float)(r->d[0] * fabs(inv));
-        tx = (float)((r->lo[0] + (ijk[0] + (dir[0] > 0)) * r->d[0] - o[0]) * inv);
-    }
-    if (dir[1] != 0.0) {
-        double inv = 1.0 / dir[1];
-        sty = dir[1] > 0 ? 1 : -1;
-        sy = sty * (long)r->n[2];
-        dy = (float)(r->d[1] * fabs(inv));
-        ty = (float)((r->lo[1] + (ijk[1] + (dir[1] > 0)) * r->d[1] - o[1]) * inv);
-    }
-    if (dir[2] != 0.0) {
-        double inv = 1.0 / dir[2];
-        stz = dir[2] > 0 ? 1 : -1;
-        sz = stz;
-        dz = (float)(r->d[2] * fabs(inv));
-        tz = (float)((r->lo[2] + (ijk[2] + (dir[2] > 0)) * r->d[2] - o[2]) * inv);
-    }
-    const unsigned nx = (unsigned)r->n[0], ny = (unsigned)r->n[1], nz = (unsigned)r->n[2];
-    int ix = ijk[0], iy = ijk[1], iz = ijk[2];
+    FsWalk w;
+    walk_begin(r, o, dir, p, &w);
     const float *sigma_t = r->sigma_t, *emission = r->s.emission ? r->emission : NULL;
     const float fend = (float)t1;
     float ft = (float)t0, tau = 0.0f;
     float e0 = 0.0f, e1 = 0.0f, e2 = 0.0f;
     for (;;) {
-        const float st = sigma_t[idx];
+        const float st = sigma_t[w.idx];
         if (st >= FS_SIGMA_SOLID) {
             out->blocked = 1;
             tau = INFINITY;
             break;
         }
-        float te;
         int axis;
-        if (tx < ty) {
-            if (tx < tz) { te = tx; axis = 0; }
-            else { te = tz; axis = 2; }
-        } else {
-            if (ty < tz) { te = ty; axis = 1; }
-            else { te = tz; axis = 2; }
-        }
+        float te = walk_exit(&w, &axis);
         const int last = te >= fend;
         if (last) te = fend;
         const float len = te > ft ? te - ft : 0.0f;
         if (emission) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
-            const float *j = emission + 3 * idx;
+            const float *j = emission + 3 * w.idx;
             if (j[0] > 0 || j[1] > 0 || j[2] > 0) {
                 const float seg_tau = st * len;
                 const float T = expf(-tau);
@@ -834,22 +827,7 @@ static void march_emission_absorption(const FsRenderer *r, const double o[3], co
         tau += st * len;
         if (last || tau > FS_TAU_MAX) break;
         ft = te;
-        if (axis == 0) {
-            ix += stx;
-            if ((unsigned)ix >= nx) break;
-            idx = (size_t)((long)idx + sx);
-            tx += dx;
-        } else if (axis == 1) {
-            iy += sty;
-            if ((unsigned)iy >= ny) break;
-            idx = (size_t)((long)idx + sy);
-            ty += dy;
-        } else {
-            iz += stz;
-            if ((unsigned)iz >= nz) break;
-            idx = (size_t)((long)idx + sz);
-            tz += dz;
-        }
+        if (!walk_step(&w, axis)) break;
     }
     out->emission[0] = e0;
     out->emission[1] = e1;
