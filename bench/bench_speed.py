@@ -61,11 +61,7 @@ def build_baseline() -> ctypes.CDLL:
 
 def run_baseline(lib, scene, camera: Camera, spp: int, emission_only: bool, threads: int = 2) -> float:
     c = camera.as_dict()
-    fwd = np.asarray(c["forward"], float)
-    fwd /= np.linalg.norm(fwd)
-    right = np.cross(fwd, c["up"])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
+    fwd, right, up = camera.basis()
     out = np.zeros((camera.height, camera.width, 3), np.float32)
     keep = [np.ascontiguousarray(a, np.float32) for a in (scene.sigma_t, scene.sigma_s, scene.emission,
                                                            scene.lights)]

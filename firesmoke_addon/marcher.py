@@ -89,6 +89,14 @@ class Camera:
     height: int = 200
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unit forward, right = forward x up, and the true up = right x forward (as the core)."""
+        fwd = np.subtract(self.look_at, self.position).astype(float)
+        fwd /= np.linalg.norm(fwd)
+        right = np.cross(fwd, self.up)
+        right /= np.linalg.norm(right)
+        return fwd, right, np.cross(right, fwd)
+
     def as_dict(self) -> dict:
         forward = np.subtract(self.look_at, self.position)
         return {"position": tuple(map(float, self.position)), "forward": tuple(map(float, forward)),

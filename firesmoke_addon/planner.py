@@ -116,11 +116,7 @@ def visible_box(scene: RenderScene, camera: Camera, margin_voxels: int = 1) -> t
     half-diagonal) and every fire light; None when that is the whole grid."""
     g = scene.grid
     c = camera.as_dict()
-    fwd = np.asarray(c["forward"], float)
-    fwd /= np.linalg.norm(fwd)
-    right = np.cross(fwd, c["up"])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
+    fwd, right, up = camera.basis()
     tan_y = math.tan(c["fov_y"] / 2)
     tan_x = tan_y * c["width"] / c["height"]
     axes = [g.min_corner_m[a] + (np.arange(g.shape[a]) + 0.5) * g.spacing_m[a] for a in range(3)]

@@ -24,6 +24,19 @@ def clear_scene():
         bpy.data.objects.remove(obj)
 
 
+def imported_scene(smv, time_s, size):
+    """A fresh scene with one frame of the case imported, square renders of `size`
+    pixels with FIRESMOKE."""
+    firesmoke_addon.register()
+    clear_scene()
+    bpy.ops.firesmoke.import_fds(filepath=smv, time_start=float(time_s), time_end=float(time_s))
+    scene = bpy.context.scene
+    scene.render.resolution_x = scene.render.resolution_y = int(size)
+    scene.render.resolution_percentage = 100
+    scene.render.engine = "FIRESMOKE"
+    return scene
+
+
 def register_twice():
     for _ in range(2):
         firesmoke_addon.register()
@@ -130,13 +143,7 @@ def cancel_mid_render(smv, out_dir):
     import firesmoke_addon.blender.render as engine_render
     from firesmoke_addon.blender.cycles import render_exr
 
-    firesmoke_addon.register()
-    clear_scene()
-    bpy.ops.firesmoke.import_fds(filepath=smv, time_start=3.0, time_end=3.0)
-    scene = bpy.context.scene
-    scene.render.resolution_x = scene.render.resolution_y = 24
-    scene.render.resolution_percentage = 100
-    scene.render.engine = "FIRESMOKE"
+    scene = imported_scene(smv, 3.0, 24)
     scene.firesmoke.samples_per_pass = 1
     checks = []
     plain = engine_render.Marcher
@@ -166,13 +173,7 @@ def fire_lights_control(smv, out_dir):
     intensity at 2, and hidden from renders: the images' sums."""
     from firesmoke_addon.blender.cycles import render_exr
 
-    firesmoke_addon.register()
-    clear_scene()
-    bpy.ops.firesmoke.import_fds(filepath=smv, time_start=3.0, time_end=3.0)
-    scene = bpy.context.scene
-    scene.render.resolution_x = scene.render.resolution_y = 16
-    scene.render.resolution_percentage = 100
-    scene.render.engine = "FIRESMOKE"
+    scene = imported_scene(smv, 3.0, 16)
     scene.firesmoke.single_scattering = False
     scene.firesmoke.samples = 2
     (fire,) = [o for o in bpy.data.objects if o.get("firesmoke_role") == "fire_lights"]
