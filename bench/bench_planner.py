@@ -2,12 +2,12 @@
 
 Run: `.venv/bin/python bench/bench_planner.py` (part of `make bench`). For every case in
 ../shared/fds_cases (the shipped ones without it) and several frames of room_fire, at
-64x64: the all-effects render (thesis mode with multiple scattering, 5 directions, at
-the samples of the `final` plan, at most 64, so the comparison is of effects, not of
+48x48: the all-effects render (thesis mode with multiple scattering, 5 directions, at
+the samples of the `final` plan, at most 32, so the comparison is of effects, not of
 samples), then
-the planner's render for each preset; the time of each (the planner's own pilot renders
+the planner's render for the preview and final presets; the time of each (the planner's own pilot renders
 included) and its RMS (0-255) against the all-effects image and against a converged
-all-effects image (256 spp, another seed). The ratio of the two times is measured in the same run. Writes
+all-effects image (96 spp, another seed). The ratio of the two times is measured in the same run. Writes
 bench/results/planner.json and docs/planner.md.
 """
 
@@ -36,8 +36,12 @@ from firesmoke_addon.scene import scene_from_frame
 
 SHARED = os.path.join(ROOT, "..", "shared", "fds_cases")
 SHIPPED = os.path.join(ROOT, "tests", "data", "fds")
-SIZE = 64
-MAX_SAMPLES = 64  # the all-effects render's samples: the final plan's, at most this
+SIZE = 48
+MAX_SAMPLES = 32  # the all-effects render's samples: the final plan's, at most this
+CONVERGED_SAMPLES = 96
+# The reference preset (RMS 0.5) asks for hundreds of samples of multiple scattering per
+# frame (273 s on one room_fire frame here): too long for `make bench`, so it is left out.
+BENCH_PRESETS = ("preview", "final")
 
 
 def cases():
@@ -67,7 +71,7 @@ def main() -> int:
         times = case.times("temperature") if case.available("temperature") else case.times("soot_density")
         picks = [float(times[len(times) // 2])]
         if name == "room_fire":
-            picks = [float(times[i]) for i in np.linspace(len(times) // 4, len(times) - 1, 3).astype(int)]
+            picks = [float(times[i]) for i in (len(times) // 3, len(times) // 2, 2 * len(times) // 3)]
         for t_s in picks:
             frame = case.read(t_s)
             scene = scene_from_frame(frame)
@@ -76,9 +80,9 @@ def main() -> int:
             final = Planner().plan(scene, camera, budget="final")
             samples = min(final.samples, MAX_SAMPLES)
             everything, all_s = timed(scene, camera, samples, ms_directions=5)
-            converged, _ = timed(scene, camera, 4 * MAX_SAMPLES, ms_directions=5, seed=99)
+            converged, _ = timed(scene, camera, CONVERGED_SAMPLES, ms_directions=5, seed=99)
             exposure = images.auto_exposure(converged)
-            for preset in PRESETS:
+            for preset in BENCH_PRESETS:
                 t = time.perf_counter()
                 plan = Planner().plan(scene, camera, budget=preset)
                 img, _ = timed(plan.scene, camera, plan.samples, **plan.settings)
@@ -111,7 +115,7 @@ def write_report(records) -> None:
              "(thesis mode, single and multiple scattering with 5 directions, at the sample count of the "
              "`final` plan) and the planner's render for each preset, timed in the same run, the planner's "
              "own pilot renders included. Errors are RMS in 0-255 sRGB against a converged all-effects image "
-             "(256 spp, another seed); the all-effects render's own error is beside it. The budget is "
+             "(96 spp, another seed); the all-effects render's own error is beside it. The budget is "
              "what the planner is allowed to add; what it estimated is the sum of its decisions' estimates."), "",
              ("| case | t (s) | preset (budget) | spp | seconds | all effects s | speed-up | RMS vs converged | "
              "all effects RMS | estimated | skipped |"), "|---|---|---|---|---|---|---|---|---|---|---|"]

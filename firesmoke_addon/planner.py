@@ -47,7 +47,7 @@ from .scene import RenderScene
 PRESETS = {"preview": 8.0, "final": 2.0, "reference": 0.5}
 PILOT_PIXELS = 48 * 48
 PILOT_SAMPLES = 4
-MAX_SAMPLES = 1024
+MAX_SAMPLES = 256  # beyond this the planner says the budget is out of reach instead
 
 
 @dataclass
@@ -261,9 +261,13 @@ class Planner:
             noise = images.rms_255(a, b, images.auto_exposure(0.5 * (a + b))) / math.sqrt(2.0)
             self._noise_at_pilot = noise
         left = max(budget - spent, 1e-3)
-        samples = int(min(MAX_SAMPLES, max(1, math.ceil(PILOT_SAMPLES * (noise / left) ** 2))))
-        decisions.append(Decision("samples", f"{samples} spp", f"pilot noise RMS {noise:.2f} at {PILOT_SAMPLES} spp"
-                                  + (" (calibration of an earlier frame)" if reuse else ""),
-                                  noise * math.sqrt(PILOT_SAMPLES / samples)))
+        wanted = max(1, math.ceil(PILOT_SAMPLES * (noise / left) ** 2))
+        samples = int(min(MAX_SAMPLES, wanted))
+        reason = f"pilot noise RMS {noise:.2f} at {PILOT_SAMPLES} spp"
+        if reuse:
+            reason += " (calibration of an earlier frame)"
+        if wanted > MAX_SAMPLES:
+            reason += f"; the budget would need {wanted} spp, more than the {MAX_SAMPLES} allowed: out of reach"
+        decisions.append(Decision("samples", f"{samples} spp", reason, noise * math.sqrt(PILOT_SAMPLES / samples)))
         settings.pop("samples", None)
         return Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)
