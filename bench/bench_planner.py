@@ -18,8 +18,6 @@ import os
 import sys
 import time
 
-import numpy as np
-
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
@@ -42,6 +40,7 @@ CONVERGED_SAMPLES = 96
 # The reference preset (RMS 0.5) asks for hundreds of samples of multiple scattering per
 # frame (273 s on one room_fire frame here): too long for `make bench`, so it is left out.
 BENCH_PRESETS = ("preview", "final")
+MAX_SECONDS = 40.0  # plans the planner itself estimates to take longer are listed, not run
 
 
 def cases():
@@ -85,6 +84,14 @@ def main() -> int:
             for preset in BENCH_PRESETS:
                 t = time.perf_counter()
                 plan = Planner().plan(scene, camera, budget=preset)
+                if plan.estimated_seconds > MAX_SECONDS:
+                    print(f"{name:16s} t={t_s:5.1f} {preset:9s} {plan.samples:4d} spp: skipped, the plan would take "
+                          f"about {plan.estimated_seconds:.0f} s", flush=True)
+                    records.append({"case": name, "time_s": t_s, "preset": preset, "budget_rms": PRESETS[preset],
+                                    "samples": plan.samples, "skipped": True,
+                                    "estimated_seconds": plan.estimated_seconds,
+                                    "decisions": [d.as_dict() for d in plan.decisions]})
+                    continue
                 img, _ = timed(plan.scene, camera, plan.samples, **plan.settings)
                 seconds = time.perf_counter() - t
                 rec = {"case": name, "time_s": t_s, "preset": preset, "budget_rms": PRESETS[preset],
@@ -120,15 +127,22 @@ def write_report(records) -> None:
              ("| case | t (s) | preset (budget) | spp | seconds | all effects s | speed-up | RMS vs converged | "
              "all effects RMS | estimated | skipped |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
+        if r.get("skipped"):
+            lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}) | {r['samples']} | "
+                         f"not run: the planner estimates {r['estimated_seconds']:.0f} s | | | | | | |")
+            continue
         skipped = ", ".join(d["effect"] for d in r["decisions"]
                             if d["decision"].startswith(("off", "none", "cropped"))) or "-"
         lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}) | {r['samples']} | "
                      f"{r['seconds']:.2f} | {r['all_effects_seconds']:.2f} | {r['speedup']:.1f}x | "
                      f"{r['rms_vs_converged']:.2f} | {r['all_effects_rms_vs_converged']:.2f} | "
                      f"{r['estimated_rms']:.2f} | {skipped} |")
-    within = sum(r["rms_vs_converged"] <= r["budget_rms"] + r["all_effects_rms_vs_converged"] for r in records)
+    ran = [r for r in records if not r.get("skipped")]
+    within = sum(r["rms_vs_converged"] <= r["budget_rms"] + r["all_effects_rms_vs_converged"] for r in ran)
     lines += ["", (f"Within budget (RMS against the converged image at most the budget plus the all-effects "
-              f"render's own error): {within} of {len(records)} runs."), ""]
+                   f"render's own error): {within} of {len(ran)} runs; {len(records) - len(ran)} plans not run "
+                   f"because the planner estimated them above {MAX_SECONDS:.0f} s (multiple scattering at hundreds "
+                   "of samples: the planner has an error budget but no time budget yet)."), ""]
     with open(os.path.join(ROOT, "docs", "planner.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
 

@@ -70,6 +70,7 @@ class Plan:
     budget_rms: float
     decisions: list[Decision] = field(default_factory=list)
     pilot_seconds: float = 0.0
+    estimated_seconds: float = 0.0  # the render's time, from the pilot's time per sample and pixel
 
     @property
     def estimated_error(self) -> float:
@@ -78,7 +79,8 @@ class Plan:
     def summary(self) -> str:
         off = [d.effect for d in self.decisions if d.decision.startswith(("off", "none", "cropped"))]
         return (f"planner: {self.samples} spp, " + (f"skipped {', '.join(off)}" if off else "all effects") +
-                f", estimated RMS {self.estimated_error:.2f} of {self.budget_rms:g}")
+                f", estimated RMS {self.estimated_error:.2f} of {self.budget_rms:g}, about "
+                f"{self.estimated_seconds:.0f} s")
 
 
 def budget_rms(budget) -> float:
@@ -254,12 +256,14 @@ class Planner:
 
         # Samples: the noise of the pilot, extrapolated as 1/sqrt(spp), for what is left.
         if reuse and self._noise_at_pilot is not None:
-            noise = self._noise_at_pilot
+            noise, per_sample_pixel = self._noise_at_pilot
         else:
+            t = time.perf_counter()
             a = _render(scene, pilot, PILOT_SAMPLES, seed=11, **settings)
+            per_sample_pixel = (time.perf_counter() - t) / (PILOT_SAMPLES * pilot.width * pilot.height)
             b = _render(scene, pilot, PILOT_SAMPLES, seed=12, **settings)
             noise = images.rms_255(a, b, images.auto_exposure(0.5 * (a + b))) / math.sqrt(2.0)
-            self._noise_at_pilot = noise
+            self._noise_at_pilot = (noise, per_sample_pixel)
         left = max(budget - spent, 1e-3)
         wanted = max(1, math.ceil(PILOT_SAMPLES * (noise / left) ** 2))
         samples = int(min(MAX_SAMPLES, wanted))
@@ -270,4 +274,6 @@ class Planner:
             reason += f"; the budget would need {wanted} spp, more than the {MAX_SAMPLES} allowed: out of reach"
         decisions.append(Decision("samples", f"{samples} spp", reason, noise * math.sqrt(PILOT_SAMPLES / samples)))
         settings.pop("samples", None)
-        return Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)
+        plan = Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)
+        plan.estimated_seconds = per_sample_pixel * samples * camera.width * camera.height
+        return plan
