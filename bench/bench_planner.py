@@ -7,7 +7,7 @@ the samples of the `final` plan, at most 32, so the comparison is of effects, no
 samples), then
 the planner's render for the preview and final presets; the time of each (the planner's own pilot renders
 included) and its RMS (0-255) against the all-effects image and against a converged
-all-effects image (96 spp, another seed). The ratio of the two times is measured in the same run. Writes
+all-effects image (64 spp, another seed). The ratio of the two times is measured in the same run. Writes
 bench/results/planner.json and docs/planner.md.
 """
 
@@ -36,7 +36,7 @@ SHARED = os.path.join(ROOT, "..", "shared", "fds_cases")
 SHIPPED = os.path.join(ROOT, "tests", "data", "fds")
 SIZE = 48
 MAX_SAMPLES = 32  # the all-effects render's samples: the final plan's, at most this
-CONVERGED_SAMPLES = 96
+CONVERGED_SAMPLES = 64
 # The reference preset (RMS 0.5) asks for hundreds of samples of multiple scattering per
 # frame (273 s on one room_fire frame here): too long for `make bench`, so it is left out.
 BENCH_PRESETS = ("preview", "final")
@@ -70,7 +70,9 @@ def main() -> int:
         times = case.times("temperature") if case.available("temperature") else case.times("soot_density")
         picks = [float(times[len(times) // 2])]
         if name == "room_fire":
-            picks = [float(times[i]) for i in (len(times) // 3, len(times) // 2, 2 * len(times) // 3)]
+            # Two frames once the fire has grown (at a third of the run the multiple
+            # scattering of the all-effects reference alone takes minutes at 48x48).
+            picks = [float(times[i]) for i in (len(times) // 2, 2 * len(times) // 3)]
         for t_s in picks:
             frame = case.read(t_s)
             scene = scene_from_frame(frame)
@@ -122,7 +124,7 @@ def write_report(records) -> None:
              "(thesis mode, single and multiple scattering with 5 directions, at the sample count of the "
              "`final` plan) and the planner's render for each preset, timed in the same run, the planner's "
              "own pilot renders included. Errors are RMS in 0-255 sRGB against a converged all-effects image "
-             "(96 spp, another seed); the all-effects render's own error is beside it. The budget is "
+             "(64 spp, another seed); the all-effects render's own error is beside it. The budget is "
              "what the planner is allowed to add; what it estimated is the sum of its decisions' estimates."), "",
              ("| case | t (s) | preset (budget) | spp | seconds | all effects s | speed-up | RMS vs converged | "
              "all effects RMS | estimated | skipped |"), "|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -171,6 +171,7 @@ class Planner:
         started = time.perf_counter()
         budget = budget_rms(budget)
         settings = dict(settings or {})
+        given_samples = int(settings.pop("samples", 64))  # the planner chooses; this is for budget 0
         settings.setdefault("light_selection", "importance")
         key = (camera, tuple(sorted((k, str(v)) for k, v in settings.items())), budget, scene.grid)
         reuse = key == self._key and self._frames % self.refresh != 0
@@ -185,8 +186,7 @@ class Planner:
 
         if budget == 0.0:
             decisions.append(Decision("all", "on", "reference budget: nothing is dropped", 0.0))
-            samples = int(settings.pop("samples", 64))
-            return Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)
+            return Plan(scene, settings, given_samples, budget, decisions, time.perf_counter() - started)
 
         # Exact decisions first: effects whose light is zero.
         decisions.append(Decision("fire lights", "on" if has_fire else "none",
@@ -259,9 +259,9 @@ class Planner:
             noise, per_sample_pixel = self._noise_at_pilot
         else:
             t = time.perf_counter()
-            a = _render(scene, pilot, PILOT_SAMPLES, seed=11, **settings)
+            a = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "seed": 11})
             per_sample_pixel = (time.perf_counter() - t) / (PILOT_SAMPLES * pilot.width * pilot.height)
-            b = _render(scene, pilot, PILOT_SAMPLES, seed=12, **settings)
+            b = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "seed": 12})
             noise = images.rms_255(a, b, images.auto_exposure(0.5 * (a + b))) / math.sqrt(2.0)
             self._noise_at_pilot = (noise, per_sample_pixel)
         left = max(budget - spent, 1e-3)
@@ -273,7 +273,6 @@ class Planner:
         if wanted > MAX_SAMPLES:
             reason += f"; the budget would need {wanted} spp, more than the {MAX_SAMPLES} allowed: out of reach"
         decisions.append(Decision("samples", f"{samples} spp", reason, noise * math.sqrt(PILOT_SAMPLES / samples)))
-        settings.pop("samples", None)
         plan = Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)
         plan.estimated_seconds = per_sample_pixel * samples * camera.width * camera.height
         return plan

@@ -110,6 +110,12 @@ def test_smoke_in_a_corner_outside_the_view_is_cropped_away():
     np.testing.assert_allclose(cut.image()[..., :3], full.image()[..., :3], rtol=1e-4, atol=1e-6)
 
 
+def test_settings_with_a_seed_and_samples_are_taken_as_given():
+    """The engine passes every setting, seed included: the planner's pilots set their own."""
+    plan = Planner().plan(scene(), CAMERA, {"seed": 5, "samples": 7, "threads": 1}, budget="preview")
+    assert plan.settings["seed"] == 5 and "samples" not in plan.settings and plan.samples >= 1
+
+
 def test_animation_frames_reuse_the_calibration():
     planner = Planner(refresh=3)
     sc = scene()

@@ -31,7 +31,11 @@ def render_final(engine, depsgraph) -> None:
         return
     settings, samples, plan = props.marcher_settings(), props.samples, None
     if props.budget() is not None:
-        plan = planner.plan(render_scene, camera, settings, props.budget())
+        try:
+            plan = planner.plan(render_scene, camera, settings, props.budget())
+        except ValueError as exc:
+            engine.report({"ERROR"}, f"FIRESMOKE planner: {exc}")
+            return
         render_scene, settings, samples = plan.scene, plan.settings, plan.samples
     marcher = Marcher(render_scene, camera, **settings)
     last_render.clear()
