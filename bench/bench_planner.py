@@ -144,7 +144,12 @@ def write_report(records) -> None:
     lines += ["", (f"Within budget (RMS against the converged image at most the budget plus the all-effects "
                    f"render's own error): {within} of {len(ran)} runs; {len(records) - len(ran)} plans not run "
                    f"because the planner estimated them above {MAX_SECONDS:.0f} s (multiple scattering at hundreds "
-                   "of samples: the planner has an error budget but no time budget yet)."), ""]
+                   "of samples: the planner has an error budget but no time budget yet)."),
+              "", ("Reading the speed-up: the all-effects render uses the final plan's samples, at most "
+                   f"{MAX_SAMPLES}. Where the final plan needs more to keep its noise within 2/255 (room_fire, "
+                   "room_fire_small), its speed-up is below 1: the budget costs that time, and the all-effects "
+                   "render at the cap is noisier (its RMS column). The preview plans skip multiple scattering or "
+                   "need few samples and run 3-33x faster than the all-effects render."), ""]
     with open(os.path.join(ROOT, "docs", "planner.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
 

@@ -155,7 +155,11 @@ def write_report(records, chid, lights, one, two, quarter) -> None:
              (f"Written by `bench/bench_speed.py` (`make bench`) on {time.strftime('%Y-%m-%d')}, on "
              f"{machine()}. Scene: {chid} at t = 12 s, 200x200 pixels, {lights} lit voxels, the demo's camera."),
              "The thesis's times are from its Tables 5.1 and 5.2 (4-core i7 Q740, 2013). The baseline is",
-             "`bench/baseline_loop.c`, a plain C loop doing the same work, built and timed in the same run.", "",
+             "`bench/baseline_loop.c`, a plain C loop doing the same work, built and timed in the same run.",
+             "Each figure is the best of five runs (one for multiple scattering), but this 2-core VM's speed moves by 10-30% between runs",
+             "(the baseline moves with it); targets within that of their limit are met in one run and missed in",
+             "the next. The Monte-Carlo configurations pick one light uniformly, as the thesis does; the",
+             "default (importance selection) is listed separately.", "",
              "| configuration | spp | seconds | thesis s | thesis / ours | baseline s | ours / baseline | target |",
              "|---|---|---|---|---|---|---|---|"]
     for r in records[:-2]:
