@@ -470,68 +470,96 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
 
 static inline double luminance(const float *L) { return 0.2126 * L[3] + 0.7152 * L[4] + 0.0722 * L[5]; }
 
-static int select_importance(const FsRenderer *r, const double p[3], float u, double *pmf_out) {
+/* The mixture at one point: its near lights, its cell's table row, and the shares. */
+typedef struct {
     int ijk[3];
-    voxel_at(r, p, ijk);
-    /* near part: lights in the 3^3 voxels around p, by power / capped distance^2 */
-    int near_id[27];
-    double near_w[27], near_total = 0.0;
-    int n_near = 0;
-    for (int di = -1; di <= 1; ++di)
-        for (int dj = -1; dj <= 1; ++dj)
-            for (int dk = -1; dk <= 1; ++dk) {
-                int i = ijk[0] + di, j = ijk[1] + dj, k = ijk[2] + dk;
-                if (i < 0 || j < 0 || k < 0 || i >= r->n[0] || j >= r->n[1] || k >= r->n[2]) continue;
-                int l = r->light_of_voxel[vindex(r, i, j, k)];
-                if (l < 0) continue;
-                const float *L = r->lights + 7 * (size_t)l;
-                double w[3] = {L[0] - p[0], L[1] - p[1], L[2] - p[2]};
-                double d2 = dot3(w, w), d2_min = L[6] > 0 ? (double)L[6] * L[6] / 3.0 : 1e-12;
-                double wt = luminance(L) / (d2 > d2_min ? d2 : d2_min);
-                if (!(wt > 0)) continue;
-                near_id[n_near] = l;
-                near_w[n_near++] = wt;
-                near_total += wt;
-            }
-    const float *cdf = NULL;
-    double cell_total = 0.0;
-    if (r->imp_cdf) {
-        int ci = ijk[0] >> FS_IMP_LOG2, cj = ijk[1] >> FS_IMP_LOG2, ck = ijk[2] >> FS_IMP_LOG2;
-        cdf = r->imp_cdf + ((size_t)(ci * r->ni[1] + cj) * r->ni[2] + ck) * (size_t)r->n_lights;
-        cell_total = cdf[r->n_lights - 1];
+    int n_near, near_id[27];
+    double near_w[27], near_total;
+    const float *cdf;
+    double cell_total, share_near, share_cell, share_power;
+} FsMixture;
+
+static void mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c) {
+    voxel_at(r, p, c->ijk);
+    c->n_near = 0;
+    c->near_total = 0.0;
+    c->cdf = NULL;
+    c->cell_total = 0.0;
+    if (r->light_of_voxel) {
+        /* near part: lights in the 3^3 voxels around p, by power / capped distance^2 */
+        for (int di = -1; di <= 1; ++di)
+            for (int dj = -1; dj <= 1; ++dj)
+                for (int dk = -1; dk <= 1; ++dk) {
+                    int i = c->ijk[0] + di, j = c->ijk[1] + dj, k = c->ijk[2] + dk;
+                    if (i < 0 || j < 0 || k < 0 || i >= r->n[0] || j >= r->n[1] || k >= r->n[2]) continue;
+                    int l = r->light_of_voxel[vindex(r, i, j, k)];
+                    if (l < 0) continue;
+                    const float *L = r->lights + 7 * (size_t)l;
+                    double w[3] = {L[0] - p[0], L[1] - p[1], L[2] - p[2]};
+                    double d2 = dot3(w, w), d2_min = L[6] > 0 ? (double)L[6] * L[6] / 3.0 : 1e-12;
+                    double wt = luminance(L) / (d2 > d2_min ? d2 : d2_min);
+                    if (!(wt > 0)) continue;
+                    c->near_id[c->n_near] = l;
+                    c->near_w[c->n_near++] = wt;
+                    c->near_total += wt;
+                }
     }
-    double share_near = near_total > 0 ? FS_IMP_NEAR : 0.0;
-    double share_cell = cell_total > 0 ? 1.0 - FS_IMP_POWER - share_near : 0.0;
-    double share_power = 1.0 - share_near - share_cell;
-    double power_total = r->light_cdf[r->n_lights - 1];
+    if (r->imp_cdf) {
+        size_t cell = ((size_t)((c->ijk[0] >> FS_IMP_LOG2) * r->ni[1] + (c->ijk[1] >> FS_IMP_LOG2)) * r->ni[2] +
+                       (c->ijk[2] >> FS_IMP_LOG2));
+        c->cdf = r->imp_cdf + cell * (size_t)r->n_lights;
+        c->cell_total = c->cdf[r->n_lights - 1];
+    }
+    c->share_near = c->near_total > 0 ? FS_IMP_NEAR : 0.0;
+    c->share_cell = c->cell_total > 0 ? 1.0 - FS_IMP_POWER - c->share_near : 0.0;
+    c->share_power = 1.0 - c->share_near - c->share_cell;
+}
+
+/* A light from the near or the cell part (u in [0, share_near + share_cell)). */
+static int mixture_pick_light(const FsRenderer *r, const FsMixture *c, double u) {
+    if (u < c->share_near) {
+        double target = u / c->share_near * c->near_total, acc = 0.0;
+        for (int m = 0; m < c->n_near; ++m) {
+            acc += c->near_w[m];
+            if (acc > target) return c->near_id[m];
+        }
+        return c->near_id[c->n_near - 1];
+    }
+    double x = (u - c->share_near) / c->share_cell * c->cell_total;
+    size_t lo = 0, hi = (size_t)r->n_lights - 1;
+    while (lo < hi) {
+        size_t mid = (lo + hi) / 2;
+        if (c->cdf[mid] > x) hi = mid;
+        else lo = mid + 1;
+    }
+    return (int)lo;
+}
+
+/* The near and cell parts' probability of light l (the power part is the caller's). */
+static double mixture_light_pmf(const FsMixture *c, int l) {
+    double pmf = 0.0;
+    if (c->share_cell > 0)
+        pmf += c->share_cell * ((double)c->cdf[l] - (l ? (double)c->cdf[l - 1] : 0.0)) / c->cell_total;
+    for (int m = 0; m < c->n_near; ++m)
+        if (c->near_id[m] == l) pmf += c->share_near * c->near_w[m] / c->near_total;
+    return pmf;
+}
+
+/* Thesis mode: a fire light for the sample at p, with its probability; the power part
+ * picks among all lights by power. */
+static int select_importance(const FsRenderer *r, const double p[3], float u, double *pmf_out) {
+    FsMixture c;
+    mixture_begin(r, p, &c);
     int l;
-    double x = u;
-    if (x < share_near) {
-        double target = x / share_near * near_total, acc = 0.0;
-        l = near_id[n_near - 1];
-        for (int m = 0; m < n_near; ++m) {
-            acc += near_w[m];
-            if (acc > target) { l = near_id[m]; break; }
-        }
-    } else if (x < share_near + share_cell) {
-        double v = (x - share_near) / share_cell * cell_total;
-        size_t lo = 0, hi = (size_t)r->n_lights - 1;
-        while (lo < hi) {
-            size_t mid = (lo + hi) / 2;
-            if (cdf[mid] > v) hi = mid;
-            else lo = mid + 1;
-        }
-        l = (int)lo;
+    if (u < c.share_near + c.share_cell) {
+        l = mixture_pick_light(r, &c, u);
     } else {
-        double v = (x - share_near - share_cell) / share_power;
+        double v = (u - c.share_near - c.share_cell) / c.share_power;
         l = (int)cdf_search(r->light_cdf, (size_t)r->n_lights, v > 1.0 ? 1.0 : v);
     }
-    /* the mixture's probability of l */
-    double pmf = share_power * (r->light_cdf[l] - (l ? r->light_cdf[l - 1] : 0.0)) / power_total;
-    if (share_cell > 0) pmf += share_cell * ((double)cdf[l] - (l ? (double)cdf[l - 1] : 0.0)) / cell_total;
-    for (int m = 0; m < n_near; ++m)
-        if (near_id[m] == l) pmf += share_near * near_w[m] / near_total;
-    *pmf_out = pmf;
+    double power_total = r->light_cdf[r->n_lights - 1];
+    *pmf_out = c.share_power * (r->light_cdf[l] - (l ? r->light_cdf[l - 1] : 0.0)) / power_total +
+               mixture_light_pmf(&c, l);
     return l;
 }
 
@@ -933,89 +961,23 @@ static void sample_direction(const FsRenderer *r, FsSampler *sp, const double di
  * shading point, the cell table, and a share by power over all emitting voxels, which
  * keeps every emitter reachable (also those without a fire light). Without fire lights
  * (no table) it is the power part alone. A point uniform in the voxel follows. */
-typedef struct {
-    int ijk[3];
-    int n_near, near_id[27];
-    double near_w[27], near_total;
-    const float *cdf;
-    double cell_total, share_near, share_cell, share_power;
-} FsNee;
-
-static void nee_begin(const FsRenderer *r, const double p[3], FsNee *c) {
-    voxel_at(r, p, c->ijk);
-    c->n_near = 0;
-    c->near_total = 0.0;
-    c->cdf = NULL;
-    c->cell_total = 0.0;
-    if (r->light_of_voxel) {
-        for (int di = -1; di <= 1; ++di)
-            for (int dj = -1; dj <= 1; ++dj)
-                for (int dk = -1; dk <= 1; ++dk) {
-                    int i = c->ijk[0] + di, j = c->ijk[1] + dj, k = c->ijk[2] + dk;
-                    if (i < 0 || j < 0 || k < 0 || i >= r->n[0] || j >= r->n[1] || k >= r->n[2]) continue;
-                    int l = r->light_of_voxel[vindex(r, i, j, k)];
-                    if (l < 0) continue;
-                    const float *L = r->lights + 7 * (size_t)l;
-                    double w[3] = {L[0] - p[0], L[1] - p[1], L[2] - p[2]};
-                    double d2 = dot3(w, w), d2_min = L[6] > 0 ? (double)L[6] * L[6] / 3.0 : 1e-12;
-                    double wt = luminance(L) / (d2 > d2_min ? d2 : d2_min);
-                    if (!(wt > 0)) continue;
-                    c->near_id[c->n_near] = l;
-                    c->near_w[c->n_near++] = wt;
-                    c->near_total += wt;
-                }
-    }
-    if (r->imp_cdf) {
-        size_t cell = ((size_t)((c->ijk[0] >> FS_IMP_LOG2) * r->ni[1] + (c->ijk[1] >> FS_IMP_LOG2)) * r->ni[2] +
-                       (c->ijk[2] >> FS_IMP_LOG2));
-        c->cdf = r->imp_cdf + cell * (size_t)r->n_lights;
-        c->cell_total = c->cdf[r->n_lights - 1];
-    }
-    c->share_near = c->near_total > 0 ? FS_IMP_NEAR : 0.0;
-    c->share_cell = c->cell_total > 0 ? 1.0 - FS_IMP_POWER - c->share_near : 0.0;
-    c->share_power = 1.0 - c->share_near - c->share_cell;
-}
 
 /* The mixture's probability of emitting voxel v (whose power share is emit_pdf[v] x V). */
-static double nee_pmf(const FsRenderer *r, const FsNee *c, size_t v) {
+static double nee_pmf(const FsRenderer *r, const FsMixture *c, size_t v) {
     const double volume = r->d[0] * r->d[1] * r->d[2];
     double pmf = c->share_power * (double)r->emit_pdf[v] * volume;
-    if (c->share_near > 0 || c->share_cell > 0) {
-        int l = r->light_of_voxel[v];
-        if (l >= 0) {
-            if (c->share_cell > 0)
-                pmf += c->share_cell * ((double)c->cdf[l] - (l ? (double)c->cdf[l - 1] : 0.0)) / c->cell_total;
-            for (int m = 0; m < c->n_near; ++m)
-                if (c->near_id[m] == l) pmf += c->share_near * c->near_w[m] / c->near_total;
-        }
-    }
+    if ((c->share_near > 0 || c->share_cell > 0) && r->light_of_voxel[v] >= 0)
+        pmf += mixture_light_pmf(c, r->light_of_voxel[v]);
     return pmf;
 }
 
 /* Pick an emitting voxel from the mixture; returns (size_t)-1 if the pick has no voxel. */
-static size_t nee_pick(const FsRenderer *r, const FsNee *c, double u) {
-    int l = -1;
-    if (u < c->share_near) {
-        double target = u / c->share_near * c->near_total, acc = 0.0;
-        l = c->near_id[c->n_near - 1];
-        for (int m = 0; m < c->n_near; ++m) {
-            acc += c->near_w[m];
-            if (acc > target) { l = c->near_id[m]; break; }
-        }
-    } else if (u < c->share_near + c->share_cell) {
-        double x = (u - c->share_near) / c->share_cell * c->cell_total;
-        size_t lo = 0, hi = (size_t)r->n_lights - 1;
-        while (lo < hi) {
-            size_t mid = (lo + hi) / 2;
-            if (c->cdf[mid] > x) hi = mid;
-            else lo = mid + 1;
-        }
-        l = (int)lo;
-    } else {
+static size_t nee_pick(const FsRenderer *r, const FsMixture *c, double u) {
+    if (u >= c->share_near + c->share_cell) {
         double x = (u - c->share_near - c->share_cell) / c->share_power;
         return r->emit_voxel[cdf_search(r->emit_cdf, r->n_emit, x > 1.0 ? 1.0 : x)];
     }
-    const float *L = r->lights + 7 * (size_t)l;
+    const float *L = r->lights + 7 * (size_t)mixture_pick_light(r, c, u);
     double q[3] = {L[0], L[1], L[2]};
     int ijk[3], inside = 1;
     for (int a = 0; a < 3; ++a) inside &= q[a] >= r->lo[a] && q[a] <= r->hi[a];
@@ -1026,7 +988,7 @@ static size_t nee_pick(const FsRenderer *r, const FsNee *c, double u) {
  * with which next-event estimation picks dir: for emitting voxels crossed at distances
  * [ta, tb], sum of pdf_volume(v) (tb^3 - ta^3) / 3 (a point uniform in a voxel chosen by
  * power, seen from o). Emission stops at a solid; the pdf runs on to the grid's edge. */
-static void emission_line(const FsRenderer *r, const FsNee *c, const double o[3], const double dir[3], double e[3],
+static void emission_line(const FsRenderer *r, const FsMixture *c, const double o[3], const double dir[3], double e[3],
                           double *pdf) {
     e[0] = e[1] = e[2] = 0.0;
     *pdf = 0.0;
@@ -1070,7 +1032,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
     double phase_pdf = -1.0; /* pdf of the direction of this segment (< 0: the camera ray) */
     const FsSettings *s = &r->s;
     const int nee = s->emission && r->n_emit > 0;
-    FsNee origin_nee; /* the NEE mixture at this segment's origin (the last scattering point) */
+    FsMixture origin_nee; /* the NEE mixture at this segment's origin (the last scattering point) */
     memset(&origin_nee, 0, sizeof(origin_nee));
     for (int depth = 0;; ++depth) {
         double *layer = depth == 0 ? out->emission : depth == 1 ? out->single : out->multiple;
@@ -1213,7 +1175,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
             /* Next-event estimation towards the emitting voxels: a voxel by power, a point
              * uniform in it, and the emission along that direction, weighted by MIS
              * against the phase-function direction (power heuristic). */
-            nee_begin(r, p, &origin_nee);
+            mixture_begin(r, p, &origin_nee);
             size_t ev = nee_pick(r, &origin_nee, fs_rng_float(&sp->rng));
             /* A pick of a light outside the grid or of a voxel that does not emit adds
              * nothing; the directions' pdf counts emitting voxels only, so it stays exact. */
