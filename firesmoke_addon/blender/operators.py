@@ -66,7 +66,7 @@ def fire_lights_mesh(name: str, lights: np.ndarray, size_m: float) -> bpy.types.
 
 def link_fire_lights(collection, chid: str, sequence, size_m: float) -> list:
     """One object per FDS frame, shown (viewport and render) only on the Blender frames
-    that show that FDS frame, by keyframed visibility. The FIRESMOKE engine takes the fire
+    that show that FDS frame, by keyframed visibility (booleans keyframe as steps). The FIRESMOKE engine takes the fire
     from the visible one: hiding it renders the smoke without fire, and its `intensity`
     property scales the fire's light."""
     group = bpy.data.collections.new(f"{chid} fire lights")
@@ -87,9 +87,6 @@ def link_fire_lights(collection, chid: str, sequence, size_m: float) -> list:
                 obj.hide_viewport = obj.hide_render = hidden
                 obj.keyframe_insert("hide_viewport", frame=frame)
                 obj.keyframe_insert("hide_render", frame=frame)
-            for curve in obj.animation_data.action.fcurves if obj.animation_data.action else []:
-                for key in curve.keyframe_points:
-                    key.interpolation = "CONSTANT"
         objects.append(obj)
     return objects
 
