@@ -52,6 +52,7 @@ struct FsRenderer {
     size_t n_voxels;
     double lo[3], d[3], hi[3], inv_d[3];
     float *sigma_t, *sigma_s, *emission, *gradient;
+    uint8_t *emits; /* 1 where the emission is nonzero: one byte to test, not three floats */
     uint8_t *solid;
     int32_t *light_index;
     float *lights;
@@ -840,10 +841,10 @@ static void march_emission_absorption(const FsRenderer *r, const double o[3], co
         const int last = te >= fend;
         if (last) te = fend;
         const float len = te > ft ? te - ft : 0.0f;
-        if (emission) {
+        if (emission && r->emits[w.idx]) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
             const float *j = emission + 3 * w.idx;
-            if (j[0] > 0 || j[1] > 0 || j[2] > 0) {
+            {
                 const float seg_tau = st * len;
                 const float T = expf(-tau);
                 const float seg = seg_tau > 1e-4f ? -expm1f(-seg_tau) / st : len * (1.0f - 0.5f * seg_tau);
@@ -1343,6 +1344,7 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->sigma_t);
     free(r->sigma_s);
     free(r->emission);
+    free(r->emits);
     free(r->gradient);
     free(r->solid);
     free(r->light_index);
@@ -1402,6 +1404,9 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         r->emission = (float *)copy_array(sc->emission, 3 * n * sizeof(float));
         if (!r->emission) FAIL("out of memory");
         for (size_t v = 0; v < 3 * n; ++v) if (r->emission[v] < 0) r->emission[v] = 0; /* FDS small negatives */
+        if (!(r->emits = (uint8_t *)malloc(n))) FAIL("out of memory");
+        for (size_t v = 0; v < n; ++v)
+            r->emits[v] = r->emission[3 * v] > 0 || r->emission[3 * v + 1] > 0 || r->emission[3 * v + 2] > 0;
     }
     if (sc->gradient && !(r->gradient = (float *)copy_array(sc->gradient, 3 * n * sizeof(float)))) FAIL("out of memory");
     if (sc->solid) {
