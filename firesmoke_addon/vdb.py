@@ -8,7 +8,10 @@ is found from the installed package's location without importing Blender.
 One file per frame. Float grids, in metres, at cell centres (the transform maps voxel
 (0, 0, 0) to the centre of the first cell, so the FDS origin is kept):
 `density` (soot, kg/m3), `temperature` (K), `hrrpuv` (kW/m3), `absorption` (1/m),
-`extinction` (1/m), `solid` (1 in obstruction cells). Voxels equal to a grid's
+`extinction` (1/m), `solid` (1 in obstruction cells), and `emission`, a vector grid: the
+fire's source term j in W/(m3 sr), linear sRGB, with the default fire model (power from
+HRRPUV, colour from the Planckian locus; the FIRESMOKE engine derives its own from its
+settings, other renderers can use this one). Voxels equal to a grid's
 background (0; ambient 293.15 K for temperature) are left inactive, so the files stay
 sparse. Each grid carries `units`; the file carries `chid`, `fds_version`, `time_s` and
 the frame times each quantity came from.
@@ -77,8 +80,12 @@ def write_grids(path: str | os.PathLike, arrays: dict, world_from_index: np.ndar
     transform = _transform(vdb, world_from_index)
     grids = []
     for name, values in arrays.items():
-        grid = vdb.FloatGrid(float((backgrounds or {}).get(name, 0.0)))
-        grid.copyFromArray(np.ascontiguousarray(values, dtype=np.float32))
+        values = np.ascontiguousarray(values, dtype=np.float32)
+        if values.ndim == 4:  # (x, y, z, 3): a vector grid, which Blender reads as a colour
+            grid = vdb.Vec3SGrid()
+        else:
+            grid = vdb.FloatGrid(float((backgrounds or {}).get(name, 0.0)))
+        grid.copyFromArray(values)
         grid.name = name
         grid.transform = transform
         if units and name in units:
@@ -92,11 +99,17 @@ def write_grids(path: str | os.PathLike, arrays: dict, world_from_index: np.ndar
 
 def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: str) -> str:
     """Write one FDS frame as a `.vdb` (grids as in the module docstring)."""
+    from .scene import scene_from_frame
+
     arrays, units = {}, {}
     for field, values in {**frame.fields, "solid": frame.solid}.items():
         name, unit = GRID_NAMES.get(field, ("solid", "fraction"))
         arrays[name] = values
         units[name] = unit
+    if {"temperature_k", "hrrpuv_kw_m3", "extinction_per_m"} <= set(frame.fields):
+        # The fire's source term with the default fire model, for Cycles and other renderers.
+        arrays["emission"] = scene_from_frame(frame).emission
+        units["emission"] = "W/(m3 sr), linear sRGB; power from HRRPUV, colour from the Planckian locus"
     metadata = {
         "chid": chid,
         "fds_version": fds_version,
@@ -129,7 +142,10 @@ def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None)
             dims = tuple(int(h) + 1 for h in hi)
         else:
             dims = tuple(shape)
-        values = np.full(dims, grid.background, dtype=np.float32)
+        if isinstance(grid.background, (tuple, list)):  # a vector grid
+            values = np.zeros((*dims, 3), dtype=np.float32)
+        else:
+            values = np.full(dims, grid.background, dtype=np.float32)
         grid.copyToArray(values)
         m = np.eye(4)
         origin = np.array(grid.transform.indexToWorld((0, 0, 0)))

@@ -29,12 +29,16 @@ def test_round_trip(tmp_path, name, time_s):
     frame = case.read(time_s)
     path = vdb_module.write_frame(tmp_path / "frame.vdb", frame, case.chid, case.fds_version)
     grids, metadata = vdb_module.read_vdb(path, frame.grid.shape)
-    assert set(grids) == set(GRIDS) | {"solid"}
+    assert set(grids) == set(GRIDS) | {"solid", "emission"}
     for grid, field in GRIDS.items():
         values, world_from_index = grids[grid]
         np.testing.assert_array_equal(values, frame.fields[field])
         np.testing.assert_allclose(world_from_index, frame.grid.world_from_index(), atol=1e-12)
     np.testing.assert_array_equal(grids["solid"][0], frame.solid)
+    # The derived emission: the renderer's own source term for this frame, bit for bit.
+    from firesmoke_addon.scene import scene_from_frame
+
+    np.testing.assert_array_equal(grids["emission"][0], scene_from_frame(frame).emission)
     assert metadata["chid"] == case.chid and metadata["fds_version"] == case.fds_version
     assert metadata["time_s"] == pytest.approx(time_s)
     assert json.loads(metadata["source_times_s"]) == frame.source_times_s
@@ -49,6 +53,7 @@ def test_grids_carry_units(tmp_path):
     vdb = vdb_module.import_openvdb()
     grids, _ = vdb.readAll(path)
     units = {g.name: g["units"] for g in grids}
+    assert units.pop("emission").startswith("W/(m3 sr)")
     assert units == {"density": "kg/m3", "temperature": "K", "hrrpuv": "kW/m3", "absorption": "1/m",
                      "extinction": "1/m", "solid": "fraction"}
 
