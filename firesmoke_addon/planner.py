@@ -35,6 +35,7 @@ noise calibration (samples per pixel), which it measures again every `refresh` f
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -163,11 +164,10 @@ class Planner:
         self._key = None
         self._frames = 0
         self._box = None
-        self._noise_at_pilot = None  # RMS of one pilot image at PILOT_SAMPLES spp, for the sample count
+        # (RMS noise of one pilot image at PILOT_SAMPLES spp, seconds per sample and pixel)
+        self._noise_at_pilot = None
 
     def plan(self, scene: RenderScene, camera: Camera, settings: dict | None = None, budget="final") -> Plan:
-        import time
-
         started = time.perf_counter()
         budget = budget_rms(budget)
         settings = dict(settings or {})
