@@ -1022,8 +1022,6 @@ static inline double power_heuristic(double pa, double pb) {
     return a + b > 0 ? a / (a + b) : 0.0;
 }
 
-/* Index of the emitting voxel whose cumulative power first exceeds u * total. */
-static size_t pick_emitter(const FsRenderer *r, double u) { return r->emit_voxel[cdf_search(r->emit_cdf, r->n_emit, u)]; }
 
 static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
                             FsMarch *out) {
