@@ -60,7 +60,7 @@ sanitize: $(STAMP)
 	LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libubsan.so)" \
 	PYTHONPATH=$(SAN) $(PY) -m pytest -q -p no:cacheprovider tests/test_native.py
 
-# All benchmarks (about 25 minutes on the 2-core machine): import, speed, accuracy against
+# All benchmarks (25-30 minutes on the 2-core machine): import, speed, accuracy against
 # time, the effect planner (docs/speed.md, docs/accuracy.md, docs/planner.md, bench/results/).
 bench: $(STAMP) $(NATIVE)
 	$(PY) bench/bench_import.py
