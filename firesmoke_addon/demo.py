@@ -45,9 +45,9 @@ def main(argv=None) -> int:
     case = open_case(args.smv)
     frame = case.read(args.time)
     import_s = time.perf_counter() - started
-    vdb_path = write_frame(os.path.join(args.out, f"{case.chid}_t{args.time:g}.vdb"), frame, case.chid,
-                           case.fds_version)
     scene = scene_from_frame(frame)
+    vdb_path = write_frame(os.path.join(args.out, f"{case.chid}_t{args.time:g}.vdb"), frame, case.chid,
+                           case.fds_version, scene.emission)
     camera = Camera(width=args.size, height=args.size, **DEFAULT_CAMERA)
 
     t = time.perf_counter()

@@ -55,9 +55,10 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
         n = int(np.argmin(np.abs(times - t)))
         if n not in written:
             frame = case.read(float(times[n]), source=source)
+            scene = scene_from_frame(frame)  # the default fire model: the VDB's emission and the fire lights
             written[n] = write_frame(os.path.join(folder, f"{case.chid}_fds_{n:04d}.vdb"), frame, case.chid,
-                                     case.fds_version)
-            lights[n] = np.ascontiguousarray(scene_from_frame(frame).lights[:, :6])
+                                     case.fds_version, scene.emission)
+            lights[n] = np.ascontiguousarray(scene.lights[:, :6])
         path = os.path.join(folder, f"{case.chid}_{f + 1:04d}.vdb")
         if os.path.lexists(path):
             os.remove(path)

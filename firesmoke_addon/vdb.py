@@ -97,8 +97,10 @@ def write_grids(path: str | os.PathLike, arrays: dict, world_from_index: np.ndar
     return path
 
 
-def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: str) -> str:
-    """Write one FDS frame as a `.vdb` (grids as in the module docstring)."""
+def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: str,
+                emission: np.ndarray | None = None) -> str:
+    """Write one FDS frame as a `.vdb` (grids as in the module docstring). `emission` is
+    the frame's default-model source term if the caller has it (else it is derived here)."""
     from .scene import scene_from_frame
 
     arrays, units = {}, {}
@@ -106,9 +108,11 @@ def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: s
         name, unit = GRID_NAMES.get(field, ("solid", "fraction"))
         arrays[name] = values
         units[name] = unit
-    if {"temperature_k", "hrrpuv_kw_m3", "extinction_per_m"} <= set(frame.fields):
+    if emission is None and {"temperature_k", "hrrpuv_kw_m3", "extinction_per_m"} <= set(frame.fields):
+        emission = scene_from_frame(frame).emission
+    if emission is not None:
         # The fire's source term with the default fire model, for Cycles and other renderers.
-        arrays["emission"] = scene_from_frame(frame).emission
+        arrays["emission"] = emission
         units["emission"] = "W/(m3 sr), linear sRGB; power from HRRPUV, colour from the Planckian locus"
     metadata = {
         "chid": chid,

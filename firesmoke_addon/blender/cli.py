@@ -22,6 +22,7 @@ import numpy as np
 
 from .. import register
 from ..marcher import SETTINGS
+from .cycles import compare_engines, cycles_scene, render_exr
 
 
 def _value(name: str, text: str):
@@ -82,8 +83,6 @@ def _place_camera(camera, position: str, look_at: str | None, fov_deg: float) ->
 
 
 def _compare(args, scene, started: float, imported: float) -> int:
-    from .cycles import compare_engines
-
     out = os.path.abspath(args.out)
     stem = os.path.splitext(os.path.basename(out))[0]
     info = compare_engines(scene, os.path.dirname(out), args.compare_cycles, stem)
@@ -161,20 +160,14 @@ def main(argv=None) -> int:
         return _compare(args, scene, started, imported)
     with tempfile.NamedTemporaryFile(suffix=".exr", delete=False) as handle:
         exr = handle.name
-    scene.render.filepath = exr
-    scene.render.image_settings.file_format = "OPEN_EXR"
-    scene.render.image_settings.color_depth = "32"
     scale = 1.0
     if args.engine == "cycles":
-        from .cycles import cycles_scene
-
         with cycles_scene(scene, samples=args.spp) as setup:
-            bpy.ops.render.render(write_still=True)
+            pixels = render_exr(scene, exr)
         scale = setup.emission_scale
     else:
-        bpy.ops.render.render(write_still=True)
+        pixels = render_exr(scene, exr)
     rendered = time.perf_counter()
-    pixels = np.array(bpy.data.images.load(exr).pixels[:], np.float32).reshape(args.height, args.width, 4)[::-1]
     pixels[..., :3] *= np.float32(scale)  # Cycles rendered the sources divided by K
     out = os.path.abspath(args.out)
     if out.endswith(".exr") and scale == 1.0:

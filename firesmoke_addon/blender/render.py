@@ -22,10 +22,8 @@ def render_final(engine, depsgraph) -> None:
     width = max(1, int(scene.render.resolution_x * scale))
     height = max(1, int(scene.render.resolution_y * scale))
     try:
-        render_scene, matrix = sync.render_scene(depsgraph, props)
-        to_local = matrix.inverted()
+        render_scene, to_local = sync.lit_scene(depsgraph, props)
         camera = sync.camera(depsgraph, to_local, width, height)
-        render_scene.lamps = sync.lamps(depsgraph, to_local)
     except (sync.SyncError, ValueError, OSError) as exc:
         engine.report({"ERROR"}, f"FIRESMOKE: {exc}")
         return

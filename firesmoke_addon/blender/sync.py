@@ -15,7 +15,7 @@ from mathutils import Matrix, Vector
 
 from ..fds.grid import GridSpec
 from ..marcher import Camera
-from ..scene import Lamp, scene_from_fields
+from ..scene import Lamp, RenderScene, scene_from_fields
 from ..vdb import read_vdb
 
 FIELD_OF_GRID = {"density": "soot_kg_m3", "temperature": "temperature_k", "hrrpuv": "hrrpuv_kw_m3",
@@ -82,15 +82,28 @@ def fire_lights_multiplier(depsgraph) -> float:
     return 0.0 if exists else 1.0
 
 
+def pinhole(m: Matrix, fov_y: float, width: int, height: int) -> Camera:
+    """A camera whose frame (Blender's: looking along -z, +y up) is m, vertical fov_y (rad)."""
+    position = m.translation
+    forward = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
+    up = (m.to_3x3() @ Vector((0.0, 1.0, 0.0))).normalized()
+    return Camera(tuple(position), tuple(position + forward), math.degrees(fov_y), width, height, tuple(up))
+
+
+def lit_scene(depsgraph, props) -> tuple[RenderScene, Matrix]:
+    """The first volume's scene with the scene's lamps, and the matrix taking world space
+    to the volume's local frame (where the core renders)."""
+    scene, matrix = render_scene(depsgraph, props)
+    to_local = matrix.inverted()
+    scene.lamps = lamps(depsgraph, to_local)
+    return scene, to_local
+
+
 def camera(depsgraph, to_local: Matrix, width: int, height: int) -> Camera:
     scene = depsgraph.scene
     cam = scene.camera
     if cam is None:
         raise SyncError("the scene has no camera")
-    m = to_local @ cam.matrix_world
-    position = m.translation
-    forward = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
-    up = (m.to_3x3() @ Vector((0.0, 1.0, 0.0))).normalized()
     data = cam.data
     aspect = width / height
     # Blender's angle is across the sensor's fitted side; the core wants the vertical one.
@@ -98,7 +111,7 @@ def camera(depsgraph, to_local: Matrix, width: int, height: int) -> Camera:
         fov_y = data.angle
     else:
         fov_y = 2.0 * math.atan(math.tan(data.angle / 2.0) / aspect)
-    return Camera(tuple(position), tuple(position + forward), math.degrees(fov_y), width, height, tuple(up))
+    return pinhole(to_local @ cam.matrix_world, fov_y, width, height)
 
 
 def lamps(depsgraph, to_local: Matrix) -> list[Lamp]:

@@ -11,7 +11,7 @@ and the scene's settings.
 import math
 
 import numpy as np
-from mathutils import Matrix, Vector
+from mathutils import Matrix
 
 from ..marcher import Camera, Marcher
 from . import sync
@@ -29,13 +29,9 @@ def camera_from_view(view_matrix: Matrix, window_matrix: Matrix, to_local: Matri
     volume's local frame, at width x height pixels."""
     if abs(window_matrix[3][3]) > 1e-9:
         raise SyncFailed("the FIRESMOKE preview needs a perspective view (orthographic is not supported)")
-    m = to_local @ view_matrix.inverted()
-    position = m.translation
-    forward = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
-    up = (m.to_3x3() @ Vector((0.0, 1.0, 0.0))).normalized()
     # window_matrix[1][1] = 1 / tan(fov_y / 2) for a symmetric perspective projection.
     fov_y = 2.0 * math.atan(1.0 / window_matrix[1][1])
-    return Camera(tuple(position), tuple(position + forward), math.degrees(fov_y), width, height, tuple(up))
+    return sync.pinhole(to_local @ view_matrix.inverted(), fov_y, width, height)
 
 
 class Preview:
@@ -50,9 +46,7 @@ class Preview:
 
     def update(self, depsgraph) -> None:
         try:
-            self.scene, matrix = sync.render_scene(depsgraph, depsgraph.scene.firesmoke)
-            self.to_local = matrix.inverted()
-            self.scene.lamps = sync.lamps(depsgraph, self.to_local)
+            self.scene, self.to_local = sync.lit_scene(depsgraph, depsgraph.scene.firesmoke)
             self.error = None
         except (sync.SyncError, ValueError, OSError) as exc:
             self.scene, self.error = None, str(exc)
