@@ -93,7 +93,9 @@ typedef struct {
 
 /* One voxel crossed by a reference-mode ray, for guided collision sampling. */
 typedef struct FsSegment {
-    double ta, len, st, ss, T_in, light; /* light: the cell's estimate of in-scattered light */
+    double ta, len, st, ss, T_in;
+    double light;  /* the cell's estimate of the light arriving there */
+    double weight; /* the segment's share of the guided density: light sigma_s \int T */
 } FsSegment;
 
 /* ---------------------------------------------------------------- vector helpers */
@@ -471,6 +473,23 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
 
 static inline double luminance(const float *L) { return 0.2126 * L[3] + 0.7152 * L[4] + 0.0722 * L[5]; }
 
+/* The voxel of fire light l: 1 and *v (and ijk) when the light lies in the grid. */
+static int light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]) {
+    const float *L = r->lights + 7 * (size_t)l;
+    double p[3] = {L[0], L[1], L[2]};
+    for (int a = 0; a < 3; ++a)
+        if (!(p[a] >= r->lo[a] && p[a] <= r->hi[a])) return 0;
+    *v = voxel_at(r, p, ijk);
+    return 1;
+}
+
+/* The importance table's row (cumulative over the lights) of the cell holding voxel ijk. */
+static inline const float *importance_row(const FsRenderer *r, const int ijk[3]) {
+    size_t cell = ((size_t)((ijk[0] >> FS_IMP_LOG2) * r->ni[1] + (ijk[1] >> FS_IMP_LOG2)) * r->ni[2] +
+                   (ijk[2] >> FS_IMP_LOG2));
+    return r->imp_cdf + cell * (size_t)r->n_lights;
+}
+
 /* The mixture at one point: its near lights, its cell's table row, and the shares. */
 typedef struct {
     int ijk[3];
@@ -506,9 +525,7 @@ static void mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c) 
                 }
     }
     if (r->imp_cdf) {
-        size_t cell = ((size_t)((c->ijk[0] >> FS_IMP_LOG2) * r->ni[1] + (c->ijk[1] >> FS_IMP_LOG2)) * r->ni[2] +
-                       (c->ijk[2] >> FS_IMP_LOG2));
-        c->cdf = r->imp_cdf + cell * (size_t)r->n_lights;
+        c->cdf = importance_row(r, c->ijk);
         c->cell_total = c->cdf[r->n_lights - 1];
     }
     c->share_near = c->near_total > 0 ? FS_IMP_NEAR : 0.0;
@@ -599,12 +616,9 @@ static void importance_cell(void *context, int cell, int thread) {
 static int build_near_fire(FsRenderer *r) {
     if (!(r->near_fire = (uint8_t *)calloc(r->n_voxels, 1))) return -1;
     for (int l = 0; l < r->n_lights; ++l) {
-        const float *L = r->lights + 7 * (size_t)l;
-        double p[3] = {L[0], L[1], L[2]};
-        int ijk[3], inside = 1;
-        for (int a = 0; a < 3; ++a) inside &= p[a] >= r->lo[a] && p[a] <= r->hi[a];
-        if (!inside) continue;
-        voxel_at(r, p, ijk);
+        size_t v;
+        int ijk[3];
+        if (!light_voxel(r, l, &v, ijk)) continue;
         for (int i = ijk[0] - FS_NEAR_FIRE; i <= ijk[0] + FS_NEAR_FIRE; ++i)
             for (int j = ijk[1] - FS_NEAR_FIRE; j <= ijk[1] + FS_NEAR_FIRE; ++j)
                 for (int k = ijk[2] - FS_NEAR_FIRE; k <= ijk[2] + FS_NEAR_FIRE; ++k)
@@ -622,11 +636,9 @@ static int build_importance(FsRenderer *r, char *err, size_t err_len) {
     }
     for (size_t v = 0; v < n; ++v) r->light_of_voxel[v] = -1;
     for (int l = 0; l < r->n_lights; ++l) {
-        const float *L = r->lights + 7 * (size_t)l;
-        double p[3] = {L[0], L[1], L[2]};
-        int inside = 1, ijk[3];
-        for (int a = 0; a < 3; ++a) inside &= p[a] >= r->lo[a] && p[a] <= r->hi[a];
-        if (inside) r->light_of_voxel[voxel_at(r, p, ijk)] = l;
+        size_t v;
+        int ijk[3];
+        if (light_voxel(r, l, &v, ijk)) r->light_of_voxel[v] = l;
     }
     size_t cells = 1;
     for (int a = 0; a < 3; ++a) {
@@ -978,11 +990,9 @@ static size_t nee_pick(const FsRenderer *r, const FsMixture *c, double u) {
         double x = (u - c->share_near - c->share_cell) / c->share_power;
         return r->emit_voxel[cdf_search(r->emit_cdf, r->n_emit, x > 1.0 ? 1.0 : x)];
     }
-    const float *L = r->lights + 7 * (size_t)mixture_pick_light(r, c, u);
-    double q[3] = {L[0], L[1], L[2]};
-    int ijk[3], inside = 1;
-    for (int a = 0; a < 3; ++a) inside &= q[a] >= r->lo[a] && q[a] <= r->hi[a];
-    return inside ? voxel_at(r, q, ijk) : (size_t)-1;
+    size_t v;
+    int ijk[3];
+    return light_voxel(r, mixture_pick_light(r, c, u), &v, ijk) ? v : (size_t)-1;
 }
 
 /* Emission seen from o along dir without further scattering, and the solid-angle pdf
@@ -1084,11 +1094,10 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                             if (r->imp_cdf && g->ss > 0) {
                                 int ijk[3] = {(int)(v / ((size_t)r->n[1] * r->n[2])), (int)((v / r->n[2]) % r->n[1]),
                                               (int)(v % r->n[2])};
-                                size_t cell = ((size_t)((ijk[0] >> FS_IMP_LOG2) * r->ni[1] + (ijk[1] >> FS_IMP_LOG2)) *
-                                                   r->ni[2] + (ijk[2] >> FS_IMP_LOG2));
-                                g->light = r->imp_cdf[(cell + 1) * (size_t)r->n_lights - 1];
+                                g->light = importance_row(r, ijk)[r->n_lights - 1];
                             }
-                            guided_total += g->light * g->ss * T * transmittance_integral(st, len);
+                            g->weight = g->light * g->ss * T * transmittance_integral(st, len);
+                            guided_total += g->weight;
                         } else {
                             overflow = 1;
                         }
@@ -1117,8 +1126,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                 /* a segment by its share of the guided integral, then t by T within it */
                 double target = fs_rng_float(&sp->rng) * guided_total, acc = 0.0;
                 for (k = 0; k + 1 < n_seg; ++k) {
-                    const FsSegment *g = &sp->segments[k];
-                    acc += g->light * g->ss * g->T_in * transmittance_integral(g->st, g->len);
+                    acc += sp->segments[k].weight;
                     if (acc > target) break;
                 }
                 const FsSegment *g = &sp->segments[k];
