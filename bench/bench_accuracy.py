@@ -39,7 +39,7 @@ from machine import machine
 from firesmoke_addon import images
 from firesmoke_addon.demo import DEFAULT_CAMERA
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import Camera, Marcher
+from firesmoke_addon.marcher import Camera, Marcher, render_halves
 from firesmoke_addon.scene import scene_from_frame
 
 DATA = os.path.join(ROOT, "tests", "data", "fds")
@@ -91,11 +91,7 @@ def reference(scene, camera, spp: int, **settings) -> tuple[np.ndarray, float, f
     """Two independent halves: their mean, the noise of the mean (rel L2 and RMS 0-255,
     each half's difference over 2), and the seconds."""
     t = time.perf_counter()
-    halves = []
-    for seed in (1001, 2002):
-        m = Marcher(scene, camera, seed=seed, **settings)
-        m.render(max(1, spp // 2), samples_per_pass=16)
-        halves.append(m.image())
+    halves = render_halves(scene, camera, spp, **settings)
     mean = 0.5 * (halves[0] + halves[1])
     exposure = images.auto_exposure(mean)
     return (mean, 0.5 * images.relative_l2(halves[0], halves[1]),

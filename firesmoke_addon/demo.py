@@ -20,7 +20,7 @@ import numpy as np
 
 from . import images
 from .fds import open_case
-from .marcher import Camera, Marcher
+from .marcher import Camera, Marcher, render_halves
 from .scene import scene_from_frame
 from .vdb import write_frame
 
@@ -55,11 +55,9 @@ def main(argv=None) -> int:
     default.render(args.spp, samples_per_pass=args.spp)
     default_s = time.perf_counter() - t
     t = time.perf_counter()
-    halves = []
-    for seed in (12345, 54321):  # two independent halves: their difference measures the reference's noise
-        half = Marcher(scene, camera, mode="reference", seed=seed)
-        half.render(max(1, args.reference_spp // 2), samples_per_pass=32)
-        halves.append(half.image())
+    # Two independent halves: their difference measures the reference's noise.
+    halves = render_halves(scene, camera, args.reference_spp, seeds=(12345, 54321), samples_per_pass=32,
+                           mode="reference")
     reference_s = time.perf_counter() - t
 
     img, ref = default.image(), 0.5 * (halves[0] + halves[1])

@@ -156,6 +156,18 @@ class Marcher:
         return self._core.stats(self._handle)
 
 
+def render_halves(scene: RenderScene, camera: Camera, samples: int, seeds=(1001, 2002), samples_per_pass: int = 16,
+                  **settings) -> tuple[np.ndarray, np.ndarray]:
+    """Two independent renders of samples / 2 each (different seeds): their mean is the
+    image, and half the relative difference of the two measures the mean's noise."""
+    halves = []
+    for seed in seeds:
+        m = Marcher(scene, camera, seed=seed, **settings)
+        m.render(max(1, samples // 2), samples_per_pass=samples_per_pass)
+        halves.append(m.image())
+    return halves[0], halves[1]
+
+
 _PLACEMENT = None
 
 
