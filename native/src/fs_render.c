@@ -920,7 +920,7 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
         if (depth == 0 && s->emission && r->emission) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
             const float *j = r->emission + 3 * v;
-            if (j[0] > 0 || j[1] > 0 || j[2] > 0) {
+            if (r->emits[v]) {
                 double T = (double)expf((float)-tau_acc);
                 double seg = tau > 1e-4 ? -(double)expm1f((float)-tau) / st : len * (1.0 - 0.5 * tau);
                 for (int a = 0; a < 3; ++a) out->emission[a] += T * seg * j[a];
@@ -1077,7 +1077,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                     if (s->emission && r->emission) {
                         /* Emission: analytic integral of T j over the segment (expected value). */
                         const float *j = r->emission + 3 * v;
-                        if (j[0] > 0 || j[1] > 0 || j[2] > 0) {
+                        if (r->emits[v]) {
                             double seg = transmittance_integral(st, len);
                             for (int a = 0; a < 3; ++a) e[a] += T * seg * j[a];
                         }
@@ -1461,7 +1461,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
             for (int k = 0; k < r->n[2]; ++k) {
                 size_t v = vindex(r, i, j, k);
                 int active = r->sigma_t[v] > 0 || (r->solid && r->solid[v]);
-                if (r->emission) active |= r->emission[3 * v] > 0 || r->emission[3 * v + 1] > 0 || r->emission[3 * v + 2] > 0;
+                if (r->emits) active |= r->emits[v];
                 if (active) r->brick_active[((i / FS_BRICK) * r->nb[1] + j / FS_BRICK) * r->nb[2] + k / FS_BRICK] = 1;
             }
     r->stats.total_bricks = nbricks;
@@ -1474,7 +1474,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     if (r->emission) {
         size_t count = 0;
         for (size_t v = 0; v < n; ++v)
-            count += r->emission[3 * v] > 0 || r->emission[3 * v + 1] > 0 || r->emission[3 * v + 2] > 0;
+            count += r->emits[v];
         r->emit_pdf = (float *)calloc(n, sizeof(float));
         r->emit_voxel = (size_t *)malloc((count ? count : 1) * sizeof(size_t));
         r->emit_cdf = (double *)malloc((count ? count : 1) * sizeof(double));
