@@ -42,6 +42,7 @@ from firesmoke_addon.fds import open_case
 from firesmoke_addon.marcher import Camera, Marcher, render_halves
 from firesmoke_addon.scene import scene_from_frame
 
+sys.path.insert(0, os.path.join(ROOT, "tests"))
 DATA = os.path.join(ROOT, "tests", "data", "fds")
 DOCS = os.path.join(ROOT, "docs")
 PICTURES = os.path.join(DOCS, "images")
@@ -192,6 +193,67 @@ def cycles_curve(smv: str, samples: list[int], size: int) -> list[dict]:
     return out
 
 
+def mitsuba_curve(scene, camera, rte: np.ndarray, exposure: float, samples: list[int]) -> list[dict]:
+    """Mitsuba 3 (tests/mitsuba_reference.py) on the same scene and camera at increasing
+    samples: time, error against the RTE reference, and its own noise from two halves."""
+    import mitsuba_reference
+
+    mitsuba_reference.render(scene, Camera(**{**camera.__dict__, "width": 8, "height": 8}), 4)  # JIT warm-up
+    out = []
+    for spp in samples:
+        t = time.perf_counter()
+        halves = [mitsuba_reference.render(scene, camera, spp // 2, seed=seed) for seed in (1, 2)]
+        seconds = time.perf_counter() - t
+        img = 0.5 * (halves[0] + halves[1])
+        rec = {"sweep": "mitsuba", "label": f"Mitsuba 3, {spp} spp", "method": {"engine": "mitsuba", "samples": spp},
+               "seconds": seconds, "rms_255": images.rms_255(img, rte, exposure), "rel_l2": images.relative_l2(img, rte),
+               "noise_rel_l2": 0.5 * images.relative_l2(halves[0], halves[1])}
+        out.append(rec)
+        print(f"  mitsuba          {rec['label']:44s} {seconds:8.2f} s  RMS {rec['rms_255']:6.2f}  rel L2 "
+              f"{100 * rec['rel_l2']:6.1f}%  own noise {100 * rec['noise_rel_l2']:.1f}%", flush=True)
+    return out
+
+
+def mitsuba_checks(frame, quick: bool) -> list[dict]:
+    """The reference estimator against Mitsuba 3 where both can be resolved: each side
+    as two halves (noise of the mean = half their relative difference)."""
+    import mitsuba_reference
+
+    from firesmoke_addon.importer import framing_camera
+
+    tiny_case = open_case(os.path.join(DATA, "tiny_burner", "tiny_burner.smv"))
+    position, target = framing_camera(tiny_case, 4.0)
+    tiny = (scene_from_frame(tiny_case.read(4.0)), Camera(tuple(position), tuple(target), fov_y_deg=40.0, width=64,
+                                                          height=64))
+    room = scene_from_frame(frame)
+    scale = 4 if quick else 1
+    cases = [("tiny_burner t = 4 s, 64x64, all scattering orders", *tiny, 64, 2048 // scale, 32768 // scale),
+             ("room_fire_small t = 12 s, 100x100, emission only", room,
+              Camera(width=100, height=100, **DEFAULT_CAMERA), 1, 1024 // scale, 32768 // scale),
+             ("room_fire_small t = 12 s, 50x50, all scattering orders", room,
+              Camera(width=50, height=50, **DEFAULT_CAMERA), 64, 2048 // scale, 65536 // scale)]
+    out = []
+    for label, scene, camera, depth, ours_spp, mitsuba_spp in cases:
+        t = time.perf_counter()
+        o = [h[..., :3] for h in render_halves(scene, camera, ours_spp, mode="reference", max_depth=depth,
+                                               samples_per_pass=256)]
+        ours_s = time.perf_counter() - t
+        t = time.perf_counter()
+        m = [mitsuba_reference.render(scene, camera, mitsuba_spp // 2, seed=seed, max_depth=depth) for seed in (1, 2)]
+        mitsuba_s = time.perf_counter() - t
+        ours, mitsuba = 0.5 * (o[0] + o[1]), 0.5 * (m[0] + m[1])
+        rec = {"label": label, "ours_samples": ours_spp, "ours_seconds": ours_s, "mitsuba_samples": mitsuba_spp,
+               "mitsuba_seconds": mitsuba_s, "ours_noise": 0.5 * images.relative_l2(o[0], o[1]),
+               "mitsuba_noise": 0.5 * images.relative_l2(m[0], m[1]), "rel_l2": images.relative_l2(ours, mitsuba),
+               "brightness_ratio": [float(ours[..., a].sum() / mitsuba[..., a].sum()) if mitsuba[..., a].sum() > 0
+                                    else None for a in range(3)]}
+        out.append(rec)
+        print(f"  mitsuba check    {label:56s} rel L2 {100 * rec['rel_l2']:.1f}% (noise: ours "
+              f"{100 * rec['ours_noise']:.1f}%, Mitsuba {100 * rec['mitsuba_noise']:.1f}%), ours/Mitsuba "
+              f"{rec['brightness_ratio']}", flush=True)
+    return out
+
+
 def downsample(img: np.ndarray, factor: int) -> np.ndarray:
     h, w = img.shape[0] // factor, img.shape[1] // factor
     return img[:h * factor, :w * factor].reshape(h, factor, w, factor, -1).mean(axis=(1, 3))
@@ -209,7 +271,8 @@ def main() -> int:
         with open(os.path.join(HERE, "results", "accuracy.json")) as fh:
             result = json.load(fh)
         runs = result["runs"]
-        pareto([r for r in runs if r["sweep"] not in ("model", "cycles")], [r for r in runs if r["sweep"] == "cycles"])
+        pareto([r for r in runs if r["sweep"] not in ("model", "cycles", "mitsuba")],
+               [r for r in runs if r["sweep"] == "cycles"], [r for r in runs if r["sweep"] == "mitsuba"])
         write_report(result, "Cycles is compared at half the resolution against the 2x2-averaged RTE reference.")
         return 0
     started = time.perf_counter()
@@ -246,8 +309,16 @@ def main() -> int:
         print(f"  cycles           {rec['label']:44s} {rec['seconds']:8.2f} s  RMS {rec['rms_255']:6.2f}  "
               f"rel L2 {100 * rec['rel_l2']:6.1f}%", flush=True)
     small_ref_note = "Cycles is compared at half the resolution against the 2x2-averaged RTE reference."
+    import mitsuba_reference
 
-    records = [{"scene": "room_fire_small t=12 s", **r} for r in bench.records + models + cycles]
+    mitsuba, checks = [], []
+    if mitsuba_reference.available() is None:
+        mitsuba = mitsuba_curve(scene, camera, rte[0], bench.exposure, [64, 256] if args.quick else [256, 1024, 4096])
+        checks = mitsuba_checks(frame, args.quick)
+    else:
+        print(f"  Mitsuba 3 skipped: {mitsuba_reference.available()}")
+
+    records = [{"scene": "room_fire_small t=12 s", **r} for r in bench.records + models + cycles + mitsuba]
     for r in records:
         r.pop("image", None)
     result = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "size": args.size,
@@ -255,12 +326,12 @@ def main() -> int:
                                      "noise_rms_255": rte[2]},
                              "thesis_model": {"samples": 4 * ref_spp, "step_m": 0.025, "seconds": thesis[3],
                                               "noise_rel_l2": thesis[1], "noise_rms_255": thesis[2]}},
-              "colour_seconds_per_voxel": colour_s, "runs": records}
+              "colour_seconds_per_voxel": colour_s, "mitsuba_check": checks, "runs": records}
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     with open(os.path.join(HERE, "results", "accuracy.json"), "w") as fh:
         json.dump(result, fh, indent=1)
     pictures(bench, rte[0], thesis[0])
-    pareto(bench.records, cycles)
+    pareto(bench.records, cycles, mitsuba)
     write_report(result, small_ref_note)
     print(f"wrote bench/results/accuracy.json, docs/accuracy.md, docs/images/accuracy_*.png in "
           f"{time.perf_counter() - started:.0f} s")
@@ -300,7 +371,7 @@ def pictures(bench: Bench, rte: np.ndarray, thesis: np.ndarray) -> None:
     plt.close(fig)
 
 
-def pareto(records: list[dict], cycles: list[dict]) -> None:
+def pareto(records: list[dict], cycles: list[dict], mitsuba: list[dict]) -> None:
     """Time against error for every method: against the RTE reference (left; its noise is
     the floor) and against the thesis-model reference (right)."""
     import matplotlib
@@ -318,6 +389,8 @@ def pareto(records: list[dict], cycles: list[dict]) -> None:
                 ax.scatter(*zip(*pts), label=sweep, s=22)
         if cycles and key == "rel_l2":
             ax.plot([c["seconds"] for c in cycles], [100 * c["rel_l2"] for c in cycles], "k--o", label="Cycles")
+        if mitsuba and key == "rel_l2":
+            ax.plot([c["seconds"] for c in mitsuba], [100 * c["rel_l2"] for c in mitsuba], "m--s", label="Mitsuba 3")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("seconds (2 cores)")
@@ -361,7 +434,7 @@ def write_report(result: dict, cycles_note: str) -> None:
     for sweep in dict.fromkeys(r["sweep"] for r in runs):
         lines += [f"## {sweep.capitalize()}", ""]
         thesis = THESIS.get(sweep)
-        has_model = sweep != "cycles"
+        has_model = sweep not in ("cycles", "mitsuba")
         head = "| setting | seconds | RMS vs RTE ref | rel L2 vs RTE ref |"
         rule = "|---|---|---|---|"
         if has_model:
@@ -387,7 +460,13 @@ def write_report(result: dict, cycles_note: str) -> None:
             lines += ["", f"Thesis: {thesis}."]
         if sweep == "cycles":
             lines += ["", cycles_note]
+        if sweep == "mitsuba":
+            lines += ["", "Mitsuba's own noise (two halves): " + ", ".join(
+                f"{100 * r['noise_rel_l2']:.0f}% at {r['method']['samples']} spp" for r in runs
+                if r["sweep"] == "mitsuba") + ". Its integrator (tests/mitsuba_reference.py) tracks the emission "
+                "along every segment but finds the flame's scattered light only by phase sampling."]
         lines.append("")
+    lines += mitsuba_section(result.get("mitsuba_check", []))
     models = [r for r in result["runs"] if r["sweep"] == "model"]
     c = result["colour_seconds_per_voxel"]
     lines += ["## Model choices", "",
@@ -405,6 +484,29 @@ def write_report(result: dict, cycles_note: str) -> None:
         fh.write("\n".join(lines) + "\n")
 
 
+def mitsuba_section(checks: list[dict]) -> list[str]:
+    if not checks:
+        return []
+    lines = ["## Independent check: Mitsuba 3", "",
+             ("The reference estimator against Mitsuba 3.9 (llvm_ad_rgb) with an integrator of its own "
+              "(`tests/mitsuba_reference.py`: delta tracking for collisions, ratio tracking for the emission, "
+              "phase sampling, obstructions as black triangles; no code or strategy shared with firesmoke). "
+              "Each side is two independent halves; where the difference is within the two noises combined, "
+              "the two solve the same equation."), "",
+             ("| scene | ours: spp, s, noise | Mitsuba: spp, s, noise | rel L2 between | combined noise | "
+              "ours / Mitsuba (R, G, B) |"), "|---|---|---|---|---|---|"]
+    for c in checks:
+        ratio = ", ".join("-" if v is None else f"{v:.3f}" for v in c["brightness_ratio"])
+        lines.append(f"| {c['label']} | {c['ours_samples']}, {c['ours_seconds']:.1f} s, {100 * c['ours_noise']:.1f}% | "
+                     f"{c['mitsuba_samples']}, {c['mitsuba_seconds']:.1f} s, {100 * c['mitsuba_noise']:.1f}% | "
+                     f"{100 * c['rel_l2']:.1f}% | {100 * np.hypot(c['ours_noise'], c['mitsuba_noise']):.1f}% | "
+                     f"{ratio} |")
+    lines += ["", ("`tests/test_mitsuba.py` asserts the first two at smaller sizes (within three times the "
+                   "combined noise); it caught Mitsuba's default 1 cm near clip, which skips the smoke at the lens "
+                   "of the demo's camera and made Mitsuba's image 17% brighter."), ""]
+    return lines
+
+
 def what_to_use_when(result: dict) -> list[str]:
     runs = [r for r in result["runs"] if "seconds" in r and r["sweep"] != "model"]
 
@@ -415,8 +517,9 @@ def what_to_use_when(result: dict) -> list[str]:
     mc = find("light selection", "monte_carlo, 1 light(s) per step")
     ms = find("scattering", "multiple scattering, 5 directions")
     ref64 = find("reference estimator", "reference, 64 spp")
-    best = min((r for r in runs if r["sweep"] != "cycles"), key=lambda r: r["rel_l2"])
-    fast = [r for r in runs if r["seconds"] < 0.5 and r["sweep"] != "cycles"]
+    ours = [r for r in runs if r["sweep"] not in ("cycles", "mitsuba")]
+    best = min(ours, key=lambda r: r["rel_l2"])
+    fast = [r for r in ours if r["seconds"] < 0.5]
     fast_best = min(fast, key=lambda r: r["rel_l2"]) if fast else None
     lines = ["## What to use when", ""]
     if default and mc:

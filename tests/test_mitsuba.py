@@ -12,22 +12,21 @@ made its image of the sample case 17% brighter, and these tests caught it).
 
 from __future__ import annotations
 
+import mitsuba_reference
 import numpy as np
 import pytest
-
-import mitsuba_reference
 from conftest import smv_path
 
 reason = mitsuba_reference.available()
 pytestmark = pytest.mark.skipif(reason is not None, reason=reason or "")
 pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
 
-from firesmoke_addon import images  # noqa: E402
-from firesmoke_addon.demo import DEFAULT_CAMERA  # noqa: E402
-from firesmoke_addon.fds import open_case  # noqa: E402
-from firesmoke_addon.importer import framing_camera  # noqa: E402
-from firesmoke_addon.marcher import Camera, render_halves  # noqa: E402
-from firesmoke_addon.scene import scene_from_frame  # noqa: E402
+from firesmoke_addon import images
+from firesmoke_addon.demo import DEFAULT_CAMERA
+from firesmoke_addon.fds import open_case
+from firesmoke_addon.importer import framing_camera
+from firesmoke_addon.marcher import Camera, render_halves
+from firesmoke_addon.scene import scene_from_frame
 
 
 def both(scene, camera, ours_spp, mitsuba_spp, max_depth=64):
