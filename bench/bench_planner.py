@@ -28,7 +28,7 @@ from machine import machine
 from firesmoke_addon import images
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.importer import framing_camera
-from firesmoke_addon.marcher import Camera, Marcher
+from firesmoke_addon.marcher import Camera, Marcher, render_halves
 from firesmoke_addon.planner import PRESETS, Planner
 from firesmoke_addon.scene import scene_from_frame
 
@@ -37,6 +37,7 @@ SHIPPED = os.path.join(ROOT, "tests", "data", "fds")
 SIZE = 48
 MAX_SAMPLES = 32  # the all-effects render's samples: the final plan's, at most this
 CONVERGED_SAMPLES = 64
+REFERENCE_SAMPLES = 1024
 # The reference preset (RMS 0.5) asks for hundreds of samples of multiple scattering per
 # frame (273 s on one room_fire frame here): too long for `make bench`, so it is left out.
 BENCH_PRESETS = ("preview", "final")
@@ -70,9 +71,10 @@ def main() -> int:
         times = case.times("temperature") if case.available("temperature") else case.times("soot_density")
         picks = [float(times[len(times) // 2])]
         if name == "room_fire":
-            # Two frames once the fire has grown (at a third of the run the multiple
+            # Four frames once the fire has grown (at a third of the run the multiple
             # scattering of the all-effects reference alone takes minutes at 48x48).
-            picks = [float(times[i]) for i in (len(times) // 2, 2 * len(times) // 3)]
+            picks = [float(times[i]) for i in (len(times) // 2, 3 * len(times) // 5, 2 * len(times) // 3,
+                                                4 * len(times) // 5)]
         for t_s in picks:
             frame = case.read(t_s)
             scene = scene_from_frame(frame)
@@ -83,6 +85,10 @@ def main() -> int:
             everything, all_s = timed(scene, camera, samples, ms_directions=5)
             converged, _ = timed(scene, camera, CONVERGED_SAMPLES, ms_directions=5, seed=99)
             exposure = images.auto_exposure(converged)
+            halves = render_halves(scene, camera, REFERENCE_SAMPLES, mode="reference", samples_per_pass=256)
+            rte = 0.5 * (halves[0] + halves[1])
+            rte_noise = 0.5 * images.rms_255(halves[0], halves[1], exposure)
+            model_rms = images.rms_255(converged, rte, exposure)  # the thesis model's own distance from the RTE
             for preset in BENCH_PRESETS:
                 t = time.perf_counter()
                 plan = Planner().plan(scene, camera, budget=preset)
@@ -103,11 +109,15 @@ def main() -> int:
                        "rms_vs_all_effects": images.rms_255(img, everything, exposure),
                        "rms_vs_converged": images.rms_255(img, converged, exposure),
                        "all_effects_rms_vs_converged": images.rms_255(everything, converged, exposure),
+                       "rms_vs_rte": images.rms_255(img, rte, exposure), "rte_noise_rms": rte_noise,
+                       "converged_rms_vs_rte": model_rms,
                        "estimated_rms": plan.estimated_error, "decisions": [d.as_dict() for d in plan.decisions]}
                 records.append(rec)
                 print(f"{name:16s} t={t_s:5.1f} {preset:9s} {plan.samples:4d} spp {seconds:6.2f} s "
                       f"(all effects {all_s:6.2f} s at {samples} spp: {rec['speedup']:5.1f}x)  RMS vs converged "
                       f"{rec['rms_vs_converged']:5.2f} (all effects {rec['all_effects_rms_vs_converged']:5.2f}), "
+                      f"vs RTE {rec['rms_vs_rte']:5.2f} (converged all effects {model_rms:5.2f}, RTE noise "
+                      f"{rte_noise:4.2f}), "
                       f"estimated {plan.estimated_error:5.2f}, budget {PRESETS[preset]}", flush=True)
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     with open(os.path.join(HERE, "results", "planner.json"), "w") as fh:
@@ -124,25 +134,33 @@ def write_report(records) -> None:
              "(thesis mode, single and multiple scattering with 5 directions, at the sample count of the "
              "`final` plan) and the planner's render for each preset, timed in the same run, the planner's "
              "own pilot renders included. Errors are RMS in 0-255 sRGB against a converged all-effects image "
-             "(64 spp, another seed); the all-effects render's own error is beside it. The budget is "
-             "what the planner is allowed to add; what it estimated is the sum of its decisions' estimates."), "",
+             "(64 spp, another seed), with the all-effects render's own error beside it, and against the "
+             f"RTE reference (the reference estimator, {REFERENCE_SAMPLES} spp), with the converged all-effects "
+             "image's distance from it (what the thesis model itself leaves out: the planner cannot buy it "
+             "back) and the reference's own noise. The budget is what the planner is allowed to add; what it "
+             "estimated is the sum of its decisions' estimates."), "",
              ("| case | t (s) | preset (budget) | spp | seconds | all effects s | speed-up | RMS vs converged | "
-             "all effects RMS | estimated | skipped |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "all effects RMS | RMS vs RTE ref | converged vs RTE ref | RTE ref noise | estimated | skipped |"),
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         if r.get("skipped"):
             lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}) | {r['samples']} | "
-                         f"not run: the planner estimates {r['estimated_seconds']:.0f} s | | | | | | |")
+                         f"not run: the planner estimates {r['estimated_seconds']:.0f} s | | | | | | | | | |")
             continue
         skipped = ", ".join(d["effect"] for d in r["decisions"]
                             if d["decision"].startswith(("off", "none", "cropped"))) or "-"
         lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}) | {r['samples']} | "
                      f"{r['seconds']:.2f} | {r['all_effects_seconds']:.2f} | {r['speedup']:.1f}x | "
                      f"{r['rms_vs_converged']:.2f} | {r['all_effects_rms_vs_converged']:.2f} | "
+                     f"{r['rms_vs_rte']:.2f} | {r['converged_rms_vs_rte']:.2f} | {r['rte_noise_rms']:.2f} | "
                      f"{r['estimated_rms']:.2f} | {skipped} |")
     ran = [r for r in records if not r.get("skipped")]
     within = sum(r["rms_vs_converged"] <= r["budget_rms"] + r["all_effects_rms_vs_converged"] for r in ran)
-    lines += ["", (f"Within budget (RMS against the converged image at most the budget plus the all-effects "
-                   f"render's own error): {within} of {len(ran)} runs; {len(records) - len(ran)} plans not run "
+    within_rte = sum(r["rms_vs_rte"] <= r["budget_rms"] + r["converged_rms_vs_rte"] + r["rte_noise_rms"] for r in ran)
+    lines += ["", (f"Within budget against the all-effects image (RMS against the converged image at most the "
+                   f"budget plus the all-effects render's own error): {within} of {len(ran)} runs. Against the RTE "
+                   f"reference (at most the budget plus the thesis model's own distance from it plus the "
+                   f"reference's noise): {within_rte} of {len(ran)}. {len(records) - len(ran)} plans not run "
                    f"because the planner estimated them above {MAX_SECONDS:.0f} s (multiple scattering at hundreds "
                    "of samples: the planner has an error budget but no time budget yet)."),
               "", ("Reading the speed-up: the all-effects render uses the final plan's samples, at most "

@@ -25,7 +25,9 @@ What the planner decides, in order:
   clipped to the grid (shadow rays from what is seen to the lights stay inside it, so it
   is exact for emission and single scattering from fire lights; kept whole with lamps,
   which may shine from outside, or with multiple scattering);
-- samples per pixel: from the pilot's noise, for the rest of the budget.
+- samples per pixel: from the pilot's noise, for the rest of the budget; with a time
+  budget (`max_seconds`), at most what the pilot's speed says fits in it, and the
+  samples decision then states the larger noise that leaves.
 
 For animations, `Planner` keeps what does not change between frames while the camera,
 the settings and the budget stay the same: the visible box of the grid and the
@@ -167,9 +169,14 @@ class Planner:
         # (RMS noise of one pilot image at PILOT_SAMPLES spp, seconds per sample and pixel)
         self._noise_at_pilot = None
 
-    def plan(self, scene: RenderScene, camera: Camera, settings: dict | None = None, budget="final") -> Plan:
+    def plan(self, scene: RenderScene, camera: Camera, settings: dict | None = None, budget="final",
+             max_seconds: float | None = None) -> Plan:
+        """`budget`: a preset or an RMS (0-255); `max_seconds`: the render's time budget
+        (None or 0: none), which caps the samples."""
         started = time.perf_counter()
         budget = budget_rms(budget)
+        if max_seconds is not None and not (math.isfinite(max_seconds) and max_seconds >= 0):
+            raise ValueError(f"time budget {max_seconds!r} must be a number of seconds >= 0")
         settings = dict(settings or {})
         given_samples = int(settings.pop("samples", 64))  # the planner chooses; this is for budget 0
         settings.setdefault("light_selection", "importance")
@@ -272,7 +279,13 @@ class Planner:
             reason += " (calibration of an earlier frame)"
         if wanted > MAX_SAMPLES:
             reason += f"; the budget would need {wanted} spp, more than the {MAX_SAMPLES} allowed: out of reach"
+        seconds_per_sample = per_sample_pixel * camera.width * camera.height
+        if max_seconds and samples * seconds_per_sample > max_seconds:
+            fit = max(1, int(max_seconds / seconds_per_sample))
+            reason += (f"; {samples} spp would take about {samples * seconds_per_sample:.1f} s, the time budget "
+                       f"{max_seconds:g} s fits {fit}")
+            samples = min(samples, fit)
         decisions.append(Decision("samples", f"{samples} spp", reason, noise * math.sqrt(PILOT_SAMPLES / samples)))
         plan = Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)
-        plan.estimated_seconds = per_sample_pixel * samples * camera.width * camera.height
+        plan.estimated_seconds = seconds_per_sample * samples
         return plan

@@ -181,8 +181,8 @@ def test_frame_range_of_a_sample_blend(tmp_path):
 
 def test_headless_command_with_an_error_budget(tmp_path):
     """--budget lets the planner choose: the JSON lists its decisions as {effect,
-    decision, reason, estimated_error} and the samples it rendered; a bad budget is a
-    clear error."""
+    decision, reason, estimated_error} and the samples it rendered; --max-seconds caps the
+    samples; a bad budget is a clear error."""
     out, stats = tmp_path / "tiny.npy", tmp_path / "stats.json"
     proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
                            "--out", str(out), "--width", "24", "--height", "24", "--budget", "preview",
@@ -198,3 +198,16 @@ def test_headless_command_with_an_error_budget(tmp_path):
                           "--out", str(out), "--budget", "loose"], capture_output=True, text=True, timeout=300,
                          cwd=ROOT, check=False)
     assert bad.returncode != 0 and "--budget" in bad.stderr
+    # A time budget far below what the reference budget needs: the planner takes one sample.
+    capped = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
+                             "--out", str(out), "--width", "24", "--height", "24", "--budget", "reference",
+                             "--max-seconds", "1e-6", "--json", str(stats)], capture_output=True, text=True,
+                            timeout=300, cwd=ROOT, check=False)
+    assert capped.returncode == 0, capped.stdout[-2000:] + capped.stderr[-2000:]
+    info = json.loads(stats.read_text())
+    assert info["samples_rendered"] == 1
+    assert "time budget" in {d["effect"]: d for d in info["plan"]}["samples"]["reason"]
+    lone = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
+                           "--out", str(out), "--max-seconds", "5"], capture_output=True, text=True, timeout=300,
+                          cwd=ROOT, check=False)
+    assert lone.returncode != 0 and "--max-seconds" in lone.stderr

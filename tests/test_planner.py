@@ -151,3 +151,21 @@ def test_planned_image_stays_within_the_budget_on_a_real_case(preset, tiny_case)
     m.render(plan.samples, samples_per_pass=plan.samples)
     err = images.rms_255(m.image(), ref, images.auto_exposure(ref))
     assert err <= 1.5 * PRESETS[preset], (err, [d.as_dict() for d in plan.decisions])
+
+
+def test_a_time_budget_caps_the_samples_and_states_the_noise_left():
+    """The reference budget asks for many samples of the thick, bright volume; a time
+    budget of a tenth of the planner's own estimate caps them near a tenth, and the
+    samples decision says so with a larger estimated noise (1/sqrt(spp))."""
+    sc = scene(sigma_t=40.0, albedo=0.95)
+    free = Planner().plan(sc, CAMERA, budget="reference")
+    assert free.samples > 20
+    capped = Planner().plan(sc, CAMERA, budget="reference", max_seconds=free.estimated_seconds / 10)
+    assert capped.samples < free.samples / 5
+    assert capped.estimated_seconds <= free.estimated_seconds / 5
+    samples = decided(capped, "samples")
+    assert "time budget" in samples.reason
+    assert samples.estimated_error > decided(free, "samples").estimated_error * 2
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError):
+            Planner().plan(sc, CAMERA, budget="final", max_seconds=bad)

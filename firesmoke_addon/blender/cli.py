@@ -118,6 +118,8 @@ def main(argv=None) -> int:
     parser.add_argument("--budget", metavar="PRESET|RMS", help="let the effect planner choose the effects and "
                                                                    "samples within this error: preview, final, "
                                                                    "reference or an RMS in 0-255 (overrides --spp)")
+    parser.add_argument("--max-seconds", type=float, metavar="S", help="with --budget: the render's time budget; "
+                                                                         "the planner takes the samples that fit")
     parser.add_argument("--fov", type=float, default=60.0, help="vertical field of view with --camera (degrees)")
     parser.add_argument("--json", metavar="STATS")
     parser.add_argument("--compare-cycles", type=int, metavar="SPP", default=0,
@@ -152,6 +154,10 @@ def main(argv=None) -> int:
             scene.firesmoke.error_budget = args.budget
         else:
             scene.firesmoke.error_budget, scene.firesmoke.error_budget_rms = "custom", rms
+    if args.max_seconds is not None:
+        if args.budget is None or not args.max_seconds > 0:
+            raise SystemExit("--max-seconds needs --budget and a number of seconds > 0")
+        scene.firesmoke.time_budget_s = args.max_seconds
     for item in args.set:
         name, _, text = item.partition("=")
         setattr(scene.firesmoke, name, _value(name, text))

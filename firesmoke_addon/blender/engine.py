@@ -52,7 +52,7 @@ class FIRESMOKE_PT_render(bpy.types.Panel):
             "Scattering Directions": ("direction_g", "gradient_rotation", "gradient_adaptive", "adaptive_kw_m3",
                                       "adaptive_max"),
             "Smoke": ("medium_model", "albedo", "g", "density_to_extinction", "background"),
-            "Performance": ("voxel_cache", "error_budget", "error_budget_rms"),
+            "Performance": ("voxel_cache", "error_budget", "error_budget_rms", "time_budget_s"),
         }
         for title, names in groups.items():
             box = layout.box()

@@ -78,6 +78,10 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
         "error_budget_rms": bpy.props.FloatProperty(
             name="Budget RMS", default=2.0, min=0.0, max=255.0,
             description="Custom error budget: RMS difference in 0-255 sRGB"),
+        "time_budget_s": bpy.props.FloatProperty(
+            name="Time Budget", default=0.0, min=0.0, soft_max=600.0, unit="TIME_ABSOLUTE",
+            description="With an error budget: the longest the render may take (seconds; 0 = no limit). The "
+                        "planner then takes the samples that fit and reports the noise they leave"),
         "density_to_extinction": bpy.props.FloatProperty(
             name="Extinction per Density", default=8700.0, min=0.0,
             description="For volumes without an extinction grid: extinction (1/m) per unit of density "

@@ -30,7 +30,7 @@ def render_final(engine, depsgraph) -> None:
     settings, samples, plan = props.marcher_settings(), props.samples, None
     if props.budget() is not None:
         try:
-            plan = planner.plan(render_scene, camera, settings, props.budget())
+            plan = planner.plan(render_scene, camera, settings, props.budget(), props.time_budget_s or None)
         except ValueError as exc:
             engine.report({"ERROR"}, f"FIRESMOKE planner: {exc}")
             return
