@@ -33,7 +33,7 @@ native: $(NATIVE)
 demo: $(STAMP) $(NATIVE)
 	$(PY) -m firesmoke_addon.demo $(SAMPLE) --out $(OUT)
 	$(PY) -m firesmoke_addon.render $(SAMPLE) --time 12 --out $(OUT)/room_fire_small_t12_blender.png \
-	    --camera 1.5,3.0,1.0 --look-at 1.5,0.45,0.8 --width 100 --height 100 --set mode=reference --spp 64 \
+	    --camera 1.5,3.0,0.35 --look-at 1.5,0.45,0.6 --width 100 --height 100 --set mode=reference --spp 64 \
 	    --compare-cycles 64 --json $(OUT)/room_fire_small_t12_compare.json
 
 test: $(STAMP) $(NATIVE)

@@ -39,8 +39,10 @@ MAX_SAMPLES = 32  # the all-effects render's samples: the final plan's, at most 
 CONVERGED_SAMPLES = 64
 REFERENCE_SAMPLES = 1024
 # The reference preset (RMS 0.5) asks for hundreds of samples of multiple scattering per
-# frame (273 s on one room_fire frame here): too long for `make bench`, so it is left out.
-BENCH_PRESETS = ("preview", "final")
+# frame (273 s on one room_fire frame here): it runs with a time budget, and its plans
+# state the larger noise that leaves.
+BENCH_PRESETS = ("preview", "final", "reference")
+TIME_BUDGET_S = {"reference": 15.0}
 MAX_SECONDS = 40.0  # plans the planner itself estimates to take longer are listed, not run
 
 
@@ -91,7 +93,7 @@ def main() -> int:
             model_rms = images.rms_255(converged, rte, exposure)  # the thesis model's own distance from the RTE
             for preset in BENCH_PRESETS:
                 t = time.perf_counter()
-                plan = Planner().plan(scene, camera, budget=preset)
+                plan = Planner().plan(scene, camera, budget=preset, max_seconds=TIME_BUDGET_S.get(preset))
                 if plan.estimated_seconds > MAX_SECONDS:
                     print(f"{name:16s} t={t_s:5.1f} {preset:9s} {plan.samples:4d} spp: skipped, the plan would take "
                           f"about {plan.estimated_seconds:.0f} s", flush=True)
@@ -103,6 +105,7 @@ def main() -> int:
                 img, _ = timed(plan.scene, camera, plan.samples, **plan.settings)
                 seconds = time.perf_counter() - t
                 rec = {"case": name, "time_s": t_s, "preset": preset, "budget_rms": PRESETS[preset],
+                       "time_budget_s": TIME_BUDGET_S.get(preset),
                        "samples": plan.samples, "seconds": seconds, "pilot_seconds": plan.pilot_seconds,
                        "all_effects_seconds": all_s, "all_effects_samples": samples,
                        "speedup": all_s / seconds,
@@ -149,20 +152,27 @@ def write_report(records) -> None:
             continue
         skipped = ", ".join(d["effect"] for d in r["decisions"]
                             if d["decision"].startswith(("off", "none", "cropped"))) or "-"
-        lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}) | {r['samples']} | "
-                     f"{r['seconds']:.2f} | {r['all_effects_seconds']:.2f} | {r['speedup']:.1f}x | "
+        lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}"
+                     f"{', ' + format(r['time_budget_s'], 'g') + ' s' if r.get('time_budget_s') else ''}) | "
+                     f"{r['samples']} | {r['seconds']:.2f} | {r['all_effects_seconds']:.2f} | {r['speedup']:.1f}x | "
                      f"{r['rms_vs_converged']:.2f} | {r['all_effects_rms_vs_converged']:.2f} | "
                      f"{r['rms_vs_rte']:.2f} | {r['converged_rms_vs_rte']:.2f} | {r['rte_noise_rms']:.2f} | "
                      f"{r['estimated_rms']:.2f} | {skipped} |")
     ran = [r for r in records if not r.get("skipped")]
-    within = sum(r["rms_vs_converged"] <= r["budget_rms"] + r["all_effects_rms_vs_converged"] for r in ran)
-    within_rte = sum(r["rms_vs_rte"] <= r["budget_rms"] + r["converged_rms_vs_rte"] + r["rte_noise_rms"] for r in ran)
+    def allowed(r):  # the budget, or what the planner said it reaches when a time budget caps it
+        return max(r["budget_rms"], r["estimated_rms"])
+
+    within = sum(r["rms_vs_converged"] <= allowed(r) + r["all_effects_rms_vs_converged"] for r in ran)
+    within_rte = sum(r["rms_vs_rte"] <= allowed(r) + r["converged_rms_vs_rte"] + r["rte_noise_rms"] for r in ran)
+    capped = [r for r in ran if r["estimated_rms"] > r["budget_rms"]]
     lines += ["", (f"Within budget against the all-effects image (RMS against the converged image at most the "
                    f"budget plus the all-effects render's own error): {within} of {len(ran)} runs. Against the RTE "
                    f"reference (at most the budget plus the thesis model's own distance from it plus the "
-                   f"reference's noise): {within_rte} of {len(ran)}. {len(records) - len(ran)} plans not run "
-                   f"because the planner estimated them above {MAX_SECONDS:.0f} s (multiple scattering at hundreds "
-                   "of samples: the planner has an error budget but no time budget yet)."),
+                   f"reference's noise): {within_rte} of {len(ran)}. The reference preset runs with a time budget "
+                   f"of {TIME_BUDGET_S['reference']:g} s; {len(capped)} of its plans could not reach RMS 0.5 in "
+                   "it, said so, and are held to the error they stated instead. "
+                   f"{len(records) - len(ran)} plans not run because the planner estimated them above "
+                   f"{MAX_SECONDS:.0f} s."),
               "", ("Reading the speed-up: the all-effects render uses the final plan's samples, at most "
                    f"{MAX_SAMPLES}. Where the final plan needs more to keep its noise within 2/255 (room_fire, "
                    "room_fire_small), its speed-up is below 1: the budget costs that time, and the all-effects "

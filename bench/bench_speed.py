@@ -30,7 +30,7 @@ sys.path.insert(0, HERE)
 
 from machine import machine
 
-from firesmoke_addon.demo import DEFAULT_CAMERA
+from firesmoke_addon.demo import IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.marcher import Camera, Marcher
 from firesmoke_addon.scene import scene_from_frame
@@ -91,8 +91,8 @@ def main() -> int:
         smv = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
     case = open_case(smv)
     scene = scene_from_frame(case.read(12.0))
-    cam = Camera(width=200, height=200, **DEFAULT_CAMERA)
-    small = Camera(width=100, height=100, **DEFAULT_CAMERA)
+    cam = Camera(width=200, height=200, **IN_SMOKE_CAMERA)
+    small = Camera(width=100, height=100, **IN_SMOKE_CAMERA)
     lib = build_baseline()
     threads = os.cpu_count() or 1
     mc = {"light_selection": "monte_carlo"}  # the thesis's configurations pick one light uniformly

@@ -26,8 +26,12 @@ from .vdb import write_frame
 
 SAMPLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests", "data", "fds",
                       "room_fire_small", "room_fire_small.smv")
-# Inside room 1, by the far wall, looking at the burning couch (about 3.5 m away).
-DEFAULT_CAMERA = {"position": (1.5, 3.9, 1.0), "look_at": (1.5, 0.45, 0.8), "fov_y_deg": 60.0}
+# Across the room from the burning couch, 3.5 m away, at 0.35 m: under the hot layer,
+# which at t = 12 s comes down to about 0.45 m, so the camera sees the flame.
+DEFAULT_CAMERA = {"position": (1.5, 3.9, 0.35), "look_at": (1.5, 0.45, 0.6), "fov_y_deg": 60.0}
+# The same place at 1 m, inside the hot layer (extinction 15/m at the lens): the flame is
+# seen through thick smoke, the hardest view for every estimator (bench_speed's camera).
+IN_SMOKE_CAMERA = {"position": (1.5, 3.9, 1.0), "look_at": (1.5, 0.45, 0.8), "fov_y_deg": 60.0}
 
 
 def main(argv=None) -> int:

@@ -22,13 +22,13 @@ LAYERS = ("combined", "transmittance", "emission", "single", "multiple")
 CHOICES = {
     "mode": {"thesis": 0, "reference": 1},
     "light_selection": {"monte_carlo": 0, "closest": 1, "strongest": 1, "all": 2, "power": 3, "importance": 4},
-    "placement": {"point": 0, "sphere": 1, "voxel": 2},
+    "placement": {"point": 0, "sphere": 1, "voxel": 2, "volume": 3},
     "falloff": {"inverse_square": 0, "thesis": 1},
     "combine": {"unbiased": 0, "thesis": 1},
 }
 SETTINGS = {
     "mode": "thesis", "step_m": 0.05, "emission": True, "single_scattering": True,
-    "light_selection": "importance", "lights_per_step": 1, "light_scale": 1.0, "placement": "point",
+    "light_selection": "importance", "lights_per_step": 1, "light_scale": 1.0, "placement": "volume",
     "falloff": "inverse_square", "ms_directions": 0, "ms_depth": 2, "g": 0.0, "direction_g": 0.0,
     "gradient_rotation": False, "gradient_adaptive": False, "adaptive_kw_m3": 100.0, "adaptive_max": 10,
     "combine": "unbiased", "max_depth": 64, "background": (0.0, 0.0, 0.0), "seed": 1, "threads": 0,
@@ -47,8 +47,10 @@ DESCRIPTIONS = {
                        "proportion to what each light gives at the sample (importance: least noise)",
     "lights_per_step": "Fire lights sampled at each in-scattering sample (Monte-Carlo and power selection)",
     "light_scale": "Multiplier on the light of the fire lights (the thesis normalises closest-light images)",
-    "placement": "Where a fire light sits in its voxel: the centre, a random point in the inscribed sphere, or "
-                 "one of 1000 stratified points",
+    "placement": "Where a fire light sits in its voxel: the centre, a random point in the inscribed sphere, "
+                 "one of 1000 stratified points (the thesis's three), or spread through the voxel as the "
+                 "transfer equation has it (volume: the default; the centre underestimates the light of thick "
+                 "flames)",
     "falloff": "Light falloff: physical inverse square, or the thesis's exp(-T)/distance",
     "ms_directions": "Multiple scattering: directions traced per in-scattering sample (0 = single scattering "
                      "only; the thesis uses 5, 10 and 15)",

@@ -45,3 +45,39 @@ def test_every_setting_by_name(scene):
     with pytest.raises(ValueError, match="light_selection"):
         Marcher(scene, CAMERA, light_selection="nearest")
     assert set(SETTINGS) == set(__import__("firesmoke_addon.marcher", fromlist=["DESCRIPTIONS"]).DESCRIPTIONS)
+
+
+@pytest.mark.parametrize("flame_albedo", [0.0, 0.5])
+def test_volume_placement_matches_the_transfer_equation_for_a_thick_flame(flame_albedo):
+    """A 2x2x2-voxel flame with extinction 40/m (optical depth 2.5 per voxel) in thin
+    smoke: thesis-mode single scattering with the default volume placement against the
+    reference estimator's single-scattering layer (max_depth 2), which integrates the
+    emission through the voxels as the transfer equation has it. A point light at each
+    voxel centre sees only the centre's transmittance and gives about half the light
+    (Jensen's inequality), which this test also shows. 5% covers both renders' noise
+    (about 1% each here) and the near-field cap left for neighbouring voxels."""
+    from firesmoke_addon.fds.grid import GridSpec
+    from firesmoke_addon.optics.fire import point_lights
+    from firesmoke_addon.scene import RenderScene
+
+    n, d = (16, 16, 16), 1 / 16
+    flame = (slice(7, 9),) * 3
+    sigma_t = np.full(n, 2.0, np.float32)
+    sigma_t[flame] = 40.0
+    sigma_s = (0.5 * sigma_t).astype(np.float32)
+    sigma_s[flame] = flame_albedo * 40.0
+    emission = np.zeros(n + (3,), np.float32)
+    emission[flame] = (1000.0, 400.0, 100.0)
+    sc = RenderScene(GridSpec((0, 0, 0), (d,) * 3, n), sigma_t, sigma_s, emission, None, None,
+                     point_lights(emission, (0, 0, 0), (d,) * 3))
+    camera = Camera((0.5, -1.5, 0.5), (0.5, 0.5, 0.5), 40.0, 24, 24)
+
+    def single(samples, **settings):
+        m = Marcher(sc, camera, **settings)
+        m.render(samples, samples_per_pass=256)
+        return m.image("single")[..., :3].sum()
+
+    reference = single(2048, mode="reference", max_depth=2)
+    assert SETTINGS["placement"] == "volume"
+    assert abs(single(256) / reference - 1) < 0.05
+    assert single(64, placement="point") / reference < 0.7

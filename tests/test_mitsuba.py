@@ -22,7 +22,7 @@ pytestmark = pytest.mark.skipif(reason is not None, reason=reason or "")
 pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
 
 from firesmoke_addon import images
-from firesmoke_addon.demo import DEFAULT_CAMERA
+from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.importer import framing_camera
 from firesmoke_addon.marcher import Camera, render_halves
@@ -52,15 +52,28 @@ def test_full_transport_on_the_tiny_case():
 
 
 def test_emission_through_thick_smoke_and_obstructions_on_the_sample_case():
-    """room_fire_small at t = 12 s from the demo's camera (in the smoke, flame behind
-    thick smoke, walls and the couch in view): the emission term alone (max_depth 1),
-    which the native core integrates exactly and Mitsuba by ratio tracking."""
+    """room_fire_small at t = 12 s from inside the hot layer (extinction 15/m at the lens,
+    the flame behind thick smoke, walls and the couch in view): the emission term alone
+    (max_depth 1), which the native core integrates exactly and Mitsuba by ratio tracking."""
     scene = scene_from_frame(open_case(smv_path("room_fire_small")).read(12.0))
-    camera = Camera(width=40, height=40, **DEFAULT_CAMERA)
+    camera = Camera(width=40, height=40, **IN_SMOKE_CAMERA)
     ours, ours_noise, mitsuba, mitsuba_noise = both(scene, camera, 1024, 16384, max_depth=1)
     combined = np.hypot(ours_noise, mitsuba_noise)
     assert ours_noise < 0.02  # the emission integral is exact; only the pixel position is random
     assert mitsuba_noise < 0.1
+    assert images.relative_l2(ours, mitsuba) < 3 * combined
+    red = ours[..., 0].sum() / mitsuba[..., 0].sum()
+    assert abs(red - 1) < 3 * combined
+
+
+def test_full_transport_on_the_sample_case():
+    """room_fire_small at t = 12 s from the demo's camera (under the hot layer, the flame
+    in view): every scattering order."""
+    scene = scene_from_frame(open_case(smv_path("room_fire_small")).read(12.0))
+    camera = Camera(width=32, height=32, **DEFAULT_CAMERA)
+    ours, ours_noise, mitsuba, mitsuba_noise = both(scene, camera, 512, 8192)
+    combined = np.hypot(ours_noise, mitsuba_noise)
+    assert combined < 0.05
     assert images.relative_l2(ours, mitsuba) < 3 * combined
     red = ours[..., 0].sum() / mitsuba[..., 0].sum()
     assert abs(red - 1) < 3 * combined

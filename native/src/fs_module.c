@@ -198,7 +198,7 @@ static int parse_settings(PyObject *d, FsSettings *s) {
         dict_int(d, "emission", &s->emission, 0, 1) || dict_int(d, "single_scattering", &s->single_scattering, 0, 1) ||
         dict_int(d, "light_selection", &s->light_selection, 0, 4) ||
         dict_int(d, "lights_per_step", &s->lights_per_step, 1, 1 << 20) ||
-        dict_float(d, "light_scale", &s->light_scale, 0.0, 1e30) || dict_int(d, "placement", &s->placement, 0, 2) ||
+        dict_float(d, "light_scale", &s->light_scale, 0.0, 1e30) || dict_int(d, "placement", &s->placement, 0, 3) ||
         dict_int(d, "falloff", &s->falloff, 0, 1) || dict_int(d, "ms_directions", &s->ms_directions, 0, 4096) ||
         dict_int(d, "ms_depth", &s->ms_depth, 1, 16) || dict_float(d, "g", &s->g, -0.999, 0.999) ||
         dict_float(d, "direction_g", &s->direction_g, -0.999, 0.999) ||

@@ -415,12 +415,56 @@ static void lamps_inscatter(const FsRenderer *r, const double p[3], const double
 }
 
 /* One fire light's contribution at p (Algorithm 5), without sigma_s. */
+/* The voxel of fire light l: 1 and *v (and ijk) when the light lies in the grid. */
+static int light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]) {
+    const float *L = r->lights + 7 * (size_t)l;
+    double p[3] = {L[0], L[1], L[2]};
+    for (int a = 0; a < 3; ++a)
+        if (!(p[a] >= r->lo[a] && p[a] <= r->hi[a])) return 0;
+    *v = voxel_at(r, p, ijk);
+    return 1;
+}
+
 static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const double p[3], const double dir[3],
                        double out[3], double weight, double g) {
     const float *L = r->lights + 7 * (size_t)index;
     double y[3] = {L[0], L[1], L[2]};
     double radius = L[6];
-    if (r->s.placement == FS_PLACE_SPHERE && radius > 0) {
+    if (r->s.placement == FS_PLACE_VOLUME) {
+        /* Beyond the thesis: the light stands for its voxel's emission j = I / V spread
+         * through the voxel, as in the transfer equation. A point uniform in the voxel
+         * (so the shadow ray's transmittance is averaged over the voxel: the centre alone
+         * underestimates what leaves an optically thick flame voxel, by Jensen's
+         * inequality, by half on the sample case's flame). In the shading point's own
+         * voxel, the exact integral over directions instead: with w uniform on the
+         * sphere and s the distance to the voxel's boundary along w, the voxel's light at
+         * p is 4 pi p(w) j (1 - e^{-sigma_t s}) / sigma_t, bounded, where a point sample
+         * would have the 1/d^2 spike. */
+        size_t lv;
+        int lijk[3], here[3];
+        if (light_voxel(r, index, &lv, lijk)) {
+            voxel_at(r, p, here);
+            if (here[0] == lijk[0] && here[1] == lijk[1] && here[2] == lijk[2]) {
+                double w[3], z = 1.0 - 2.0 * fs_rng_float(&sp->rng), phi = 2.0 * FS_PI * fs_rng_float(&sp->rng);
+                double sxy = sqrt(fmax(0.0, 1.0 - z * z));
+                w[0] = sxy * cos(phi), w[1] = sxy * sin(phi), w[2] = z;
+                double s = INFINITY;
+                for (int a = 0; a < 3; ++a) {
+                    double lo = r->lo[a] + lijk[a] * r->d[a], hi = lo + r->d[a];
+                    if (w[a] > 0) s = fmin(s, (hi - p[a]) / w[a]);
+                    else if (w[a] < 0) s = fmin(s, (lo - p[a]) / w[a]);
+                }
+                if (!(s > 0 && s < INFINITY)) return;
+                double st = r->sigma_t[lv];
+                double line = st * s > 1e-6 ? -expm1(-st * s) / st : s;
+                double scale = weight * 4.0 * FS_PI * hg_phase(g, dot3(w, dir)) * line /
+                               (r->d[0] * r->d[1] * r->d[2]);
+                for (int a = 0; a < 3; ++a) out[a] += scale * L[3 + a];
+                return;
+            }
+            for (int a = 0; a < 3; ++a) y[a] = r->lo[a] + (lijk[a] + fs_rng_float(&sp->rng)) * r->d[a];
+        }
+    } else if (r->s.placement == FS_PLACE_SPHERE && radius > 0) {
         /* Spherical sampling: a uniform point in the voxel's sphere, by rejection. */
         double q[3];
         fs_ball_from(&sp->rng, q);
@@ -472,16 +516,6 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
 #define FS_IMP_MAX_ENTRIES ((size_t)1 << 25) /* cells x lights in the table: at most 128 MiB */
 
 static inline double luminance(const float *L) { return 0.2126 * L[3] + 0.7152 * L[4] + 0.0722 * L[5]; }
-
-/* The voxel of fire light l: 1 and *v (and ijk) when the light lies in the grid. */
-static int light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]) {
-    const float *L = r->lights + 7 * (size_t)l;
-    double p[3] = {L[0], L[1], L[2]};
-    for (int a = 0; a < 3; ++a)
-        if (!(p[a] >= r->lo[a] && p[a] <= r->hi[a])) return 0;
-    *v = voxel_at(r, p, ijk);
-    return 1;
-}
 
 /* The importance table's row (cumulative over the lights) of the cell holding voxel ijk. */
 static inline const float *importance_row(const FsRenderer *r, const int ijk[3]) {
