@@ -37,7 +37,7 @@ sys.path.insert(0, HERE)
 from machine import machine
 
 from firesmoke_addon import images
-from firesmoke_addon.demo import DEFAULT_CAMERA
+from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.marcher import Camera, Marcher, render_halves
 from firesmoke_addon.scene import scene_from_frame
@@ -68,14 +68,31 @@ class Bench:
         self.exposure = images.auto_exposure(references[exposure_from][0])
         self.pictures = {}
 
-    def run(self, sweep: str, label: str, samples: int, keep: bool = False, scene=None, **settings) -> dict:
+    def run(self, sweep: str, label: str, samples: int, keep: bool = False, scene=None, half: bool = False,
+            emission_spp: int = 0, **settings) -> dict:
+        """One timed render; `half`: at half the width and height (the slow multiple
+        scattering of the thesis), compared with the 2x2-averaged references;
+        `emission_spp`: the emission term from its own pass at these samples (timed with
+        the rest), the scattered light from the main pass at `samples`."""
+        camera = self.camera
+        if half:
+            camera = Camera(**{**camera.__dict__, "width": camera.width // 2, "height": camera.height // 2})
+            label += f" ({camera.width}x{camera.height})"
         t = time.perf_counter()
-        m = Marcher(scene or self.scene, self.camera, **settings)
+        m = Marcher(scene or self.scene, camera, **settings)
         m.render(samples, samples_per_pass=samples)
-        seconds = time.perf_counter() - t
         img = m.image()
-        record = {"sweep": sweep, "label": label, "method": {"samples": samples, **settings}, "seconds": seconds}
+        if emission_spp:
+            e = Marcher(scene or self.scene, camera, **{**settings, "single_scattering": False, "ms_directions": 0})
+            e.render(emission_spp, samples_per_pass=emission_spp)
+            img = img - m.image("emission") + e.image("emission")
+            img[..., 3] = e.image()[..., 3]
+        seconds = time.perf_counter() - t
+        record = {"sweep": sweep, "label": label, "method": {"samples": samples, **settings}, "seconds": seconds,
+                  "size": camera.width, "emission_samples": emission_spp or samples}
         for name, (ref, _, _) in self.references.items():
+            if half:
+                ref = downsample(ref, 2)
             record[f"rms_255_vs_{name}"] = images.rms_255(img, ref, self.exposure)
             record[f"rel_l2_vs_{name}"] = images.relative_l2(img, ref)
         record["rms_255"], record["rel_l2"] = record["rms_255_vs_rte"], record["rel_l2_vs_rte"]
@@ -88,26 +105,32 @@ class Bench:
         return record
 
 
-def reference(scene, camera, spp: int, **settings) -> tuple[np.ndarray, float, float, float]:
+def reference(scene, camera, spp: int, **settings) -> tuple:
     """Two independent halves: their mean, the noise of the mean (rel L2 and RMS 0-255,
-    each half's difference over 2), and the seconds."""
+    each half's difference over 2), the seconds, and the halves."""
     t = time.perf_counter()
     halves = render_halves(scene, camera, spp, **settings)
     mean = 0.5 * (halves[0] + halves[1])
     exposure = images.auto_exposure(mean)
     return (mean, 0.5 * images.relative_l2(halves[0], halves[1]),
-            0.5 * images.rms_255(halves[0], halves[1], exposure), time.perf_counter() - t)
+            0.5 * images.rms_255(halves[0], halves[1], exposure), time.perf_counter() - t, halves)
 
 
 def sweeps(bench: Bench, quick: bool) -> None:
-    ms_spp = 2 if quick else 4
+    # The thesis's multiple scattering traces directions x steps shadow rays per step: at
+    # 200x200 on this view minutes per run, so those sweeps run at 100x100.
+    ms_spp = 1 if quick else 2
+    # At so few samples the flame's sharp edges alias (their pixel coverage is sampled
+    # too), so these runs take the emission from an emission-only pass at 64 spp (cheap).
+    split = {"half": True, "emission_spp": 64}
     for spp in (1, 2, 4, 8, 16, 32, 64):
         bench.run("samples", f"{spp} spp", spp, keep=spp in (1, 16))
     for step in (0.2, 0.1, 0.05, 0.025):
         bench.run("step", f"step {step} m", 15, step_m=step)
-    bench.run("scattering", "single scattering", ms_spp, keep=True)
+    bench.run("scattering", "single scattering", ms_spp, **split)
     for n in (5, 10, 15):
-        bench.run("scattering", f"multiple scattering, {n} directions", ms_spp, ms_directions=n, keep=n == 5)
+        bench.run("scattering", f"multiple scattering, {n} directions", ms_spp, ms_directions=n, keep=n == 5,
+                  **split)
     for k in (1, 4, 16):
         bench.run("light selection", f"monte_carlo, {k} light(s) per step", 15, light_selection="monte_carlo",
                   lights_per_step=k, keep=k == 1)
@@ -117,13 +140,14 @@ def sweeps(bench: Bench, quick: bool) -> None:
     bench.run("light selection", "strongest", 15, light_selection="strongest")
     bench.run("light selection", "power", 15, light_selection="power")
     bench.run("light selection", "importance (default)", 15, light_selection="importance")
-    bench.run("light selection", "all lights", 1, light_selection="all")
-    for placement in ("point", "sphere", "voxel"):
-        bench.run("placement", placement, 15, placement=placement, keep=placement != "point")
+    bench.run("light selection", "all lights", 1, light_selection="all", **split)
+    for placement in ("point", "sphere", "voxel", "volume"):
+        bench.run("placement", placement + (" (default)" if placement == "volume" else ""), 15, placement=placement,
+                  keep=placement in ("point", "volume"))
     for label, extra in (("isotropic", {}), ("gradient rotation", {"gradient_rotation": True, "direction_g": 0.64}),
                          ("gradient adaptive", {"gradient_adaptive": True, "ms_directions": 1})):
         settings = {"ms_directions": 5, **extra}
-        bench.run("directions", label, ms_spp, **settings)
+        bench.run("directions", label, ms_spp, **split, **settings)
     bench.run("falloff", "inverse square (default)", 15)
     bench.run("falloff", "thesis exp(-T)/d", 15, falloff="thesis")
     bench.run("emission", "emission on (default)", 15)
@@ -174,6 +198,9 @@ def cycles_curve(smv: str, samples: list[int], size: int) -> list[dict]:
 
     out = []
     for spp in samples:
+        if out and out[-1]["seconds"] * spp / out[-1]["samples"] > 300:
+            print(f"  cycles           {spp} spp skipped: about {out[-1]['seconds'] * spp / out[-1]['samples']:.0f} s")
+            break
         npy = os.path.join(ROOT, "build", "bench", f"cycles_{spp}.npy")
         os.makedirs(os.path.dirname(npy), exist_ok=True)
         cam = DEFAULT_CAMERA
@@ -228,10 +255,12 @@ def mitsuba_checks(frame, quick: bool) -> list[dict]:
     room = scene_from_frame(frame)
     scale = 4 if quick else 1
     cases = [("tiny_burner t = 4 s, 64x64, all scattering orders", *tiny, 64, 2048 // scale, 32768 // scale),
-             ("room_fire_small t = 12 s, 100x100, emission only", room,
-              Camera(width=100, height=100, **DEFAULT_CAMERA), 1, 1024 // scale, 32768 // scale),
              ("room_fire_small t = 12 s, 50x50, all scattering orders", room,
-              Camera(width=50, height=50, **DEFAULT_CAMERA), 64, 2048 // scale, 65536 // scale)]
+              Camera(width=50, height=50, **DEFAULT_CAMERA), 64, 2048 // scale, 65536 // scale),
+             ("room_fire_small t = 12 s, in the hot layer, 100x100, emission only", room,
+              Camera(width=100, height=100, **IN_SMOKE_CAMERA), 1, 1024 // scale, 32768 // scale),
+             ("room_fire_small t = 12 s, in the hot layer, 50x50, all scattering orders", room,
+              Camera(width=50, height=50, **IN_SMOKE_CAMERA), 64, 2048 // scale, 65536 // scale)]
     out = []
     for label, scene, camera, depth, ours_spp, mitsuba_spp in cases:
         t = time.perf_counter()
@@ -263,7 +292,8 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="smaller references and fewer Cycles samples")
     parser.add_argument("--size", type=int, default=200)
-    parser.add_argument("--reference-spp", type=int, default=512)
+    parser.add_argument("--reference-spp", type=int, default=4096)
+    parser.add_argument("--thesis-reference-spp", type=int, default=128)
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite docs/accuracy.md and the plot from bench/results/accuracy.json")
     args = parser.parse_args()
@@ -277,6 +307,7 @@ def main() -> int:
         return 0
     started = time.perf_counter()
     ref_spp = 128 if args.quick else args.reference_spp
+    thesis_spp = 32 if args.quick else args.thesis_reference_spp
     os.makedirs(PICTURES, exist_ok=True)
     smv = os.path.join(DATA, "room_fire_small", "room_fire_small.smv")
     frame = open_case(smv).read(12.0)
@@ -284,11 +315,17 @@ def main() -> int:
     camera = Camera(width=args.size, height=args.size, **DEFAULT_CAMERA)
     print(f"machine: {machine()}; room_fire_small t = 12 s, {args.size}x{args.size}, {len(scene.lights)} lit voxels")
     rte = reference(scene, camera, ref_spp, mode="reference")
-    thesis = reference(scene, camera, 4 * ref_spp, step_m=0.025)
+    thesis = reference(scene, camera, thesis_spp, step_m=0.025)
     print(f"RTE reference: {ref_spp} spp in {rte[3]:.0f} s, noise {100 * rte[1]:.1f}% rel L2, RMS {rte[2]:.2f}")
-    print(f"thesis-model reference: {4 * ref_spp} spp, step 0.025 m, in {thesis[3]:.0f} s, noise "
+    print(f"thesis-model reference: {thesis_spp} spp, step 0.025 m, in {thesis[3]:.0f} s, noise "
           f"{100 * thesis[1]:.2f}% rel L2, RMS {thesis[2]:.2f}")
     bench = Bench(scene, camera, "rte", {"rte": rte[:3], "thesis_model": thesis[:3]})
+    # What each order of scattering carries, from the reference's own layers (100x100).
+    layered = Marcher(scene, Camera(**{**camera.__dict__, "width": 100, "height": 100}), mode="reference", seed=77)
+    layered.render(256, samples_per_pass=64)
+    total = float(layered.image()[..., :3].sum())
+    shares = {name: float(layered.image(name)[..., :3].sum()) / total for name in ("emission", "single", "multiple")}
+    print("  RTE layers: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in shares.items()))
     sweeps(bench, args.quick)
     base = Marcher(scene, camera)
     base.render(64, samples_per_pass=64)
@@ -300,7 +337,7 @@ def main() -> int:
     cycles_size = args.size // 2
     ref_small = downsample(rte[0], 2)
     cycles = []
-    for c in cycles_curve(smv, [4, 16] if args.quick else [16, 64, 256], cycles_size):
+    for c in cycles_curve(smv, [4, 16] if args.quick else [16, 64, 256, 1024], cycles_size):
         rec = {"sweep": "cycles", "label": f"Cycles {c['samples']} spp ({cycles_size}x{cycles_size})",
                "method": {"engine": "cycles", "samples": c["samples"], "size": cycles_size},
                "seconds": c["seconds"], "rms_255": images.rms_255(c["image"], ref_small, bench.exposure),
@@ -324,12 +361,16 @@ def main() -> int:
     result = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "size": args.size,
               "references": {"rte": {"samples": ref_spp, "seconds": rte[3], "noise_rel_l2": rte[1],
                                      "noise_rms_255": rte[2]},
-                             "thesis_model": {"samples": 4 * ref_spp, "step_m": 0.025, "seconds": thesis[3],
+                             "thesis_model": {"samples": thesis_spp, "step_m": 0.025, "seconds": thesis[3],
                                               "noise_rel_l2": thesis[1], "noise_rms_255": thesis[2]}},
-              "colour_seconds_per_voxel": colour_s, "mitsuba_check": checks, "runs": records}
+              "colour_seconds_per_voxel": colour_s, "mitsuba_check": checks, "rte_layer_shares": shares,
+              "runs": records}
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     with open(os.path.join(HERE, "results", "accuracy.json"), "w") as fh:
         json.dump(result, fh, indent=1)
+    halves = rte[4]
+    np.savez_compressed(os.path.join(HERE, "results", "rte_reference.npz"), image=rte[0].astype(np.float32),
+                        variance=(0.25 * (halves[0] - halves[1]) ** 2).astype(np.float32), samples=ref_spp)
     pictures(bench, rte[0], thesis[0])
     pareto(bench.records, cycles, mitsuba)
     write_report(result, small_ref_note)
@@ -353,17 +394,21 @@ def pictures(bench: Bench, rte: np.ndarray, thesis: np.ndarray) -> None:
     for ax in axes.ravel():
         ax.axis("off")
     for ax, (label, img) in zip(axes.ravel(), panels):
+        if img.shape != rte.shape:
+            img = np.repeat(np.repeat(img, 2, axis=0), 2, axis=1)
         ax.imshow(images.to_srgb8(img, e).astype(np.uint8))
         ax.set_title(label, fontsize=8)
     fig.tight_layout()
     fig.savefig(os.path.join(PICTURES, "accuracy_images.png"), dpi=80)
     plt.close(fig)
     fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
-    for ax, label in zip(axes, ["16 spp", "monte_carlo, 1 light(s) per step", "closest", ("multiple scattering, "
-                                                                                         "5 directions")]):
+    for ax, label in zip(axes, ["16 spp", "point", "volume (default)", "multiple scattering, 5 directions (100x100)"]):
         ax.axis("off")
         if label in bench.pictures:
-            diff = np.abs(images.to_srgb8(bench.pictures[label], e) - images.to_srgb8(rte, e))
+            img = bench.pictures[label]
+            if img.shape != rte.shape:  # a half-size run, shown at full size
+                img = np.repeat(np.repeat(img, 2, axis=0), 2, axis=1)
+            diff = np.abs(images.to_srgb8(img, e) - images.to_srgb8(rte, e))
             ax.imshow(np.clip(diff * 4, 0, 255).astype(np.uint8))
             ax.set_title(f"|{label} - RTE ref| x 4", fontsize=8)
     fig.tight_layout()
@@ -411,21 +456,25 @@ def write_report(result: dict, cycles_note: str) -> None:
         "# What accuracy costs in time", "",
         (f"Written by `bench/bench_accuracy.py` (`make bench`) on {result['date']}, on {result['machine']}. "
         f"Scene: room_fire_small at t = 12 s, {result['size']}x{result['size']} pixels, the demo's camera "
-        "(inside the room, 3.5 m from the burning couch). Each run is timed once, from creating the renderer "
-        "to its last sample; this 2-core VM's timings move by 10-30% between runs."), "",
+        "(across the room from the burning couch, 3.5 m away, at 0.35 m: under the hot layer). Each run is "
+        "timed once, from creating the renderer to its last sample; this 2-core VM's timings move by 10-30% "
+        "between runs."), "",
         "## The references", "",
         (f"- **RTE reference**: the reference estimator (the transfer equation solved without approximation, "
         f"multiple scattering to any depth), {refs['rte']['samples']} samples per pixel in "
         f"{refs['rte']['seconds']:.0f} s. Its own noise, from two independent halves: "
-        f"{100 * refs['rte']['noise_rel_l2']:.1f}% relative L2, RMS {refs['rte']['noise_rms_255']:.2f}/255. "
-        "The issue's target of 0.25/255 is out of reach here: the light that smoke scatters from this "
-        "fire is found by paths that must pass near a small, hidden flame. Errors against it below this "
-        "noise are not resolved."),
+        f"{100 * refs['rte']['noise_rel_l2']:.2f}% relative L2, RMS {refs['rte']['noise_rms_255']:.2f}/255 "
+        + ("(the issue's target is 0.25/255: met). " if refs['rte']['noise_rms_255'] <= 0.25 else
+           "(the issue's target is 0.25/255: not met at these samples). ")
+        + "Saved with its per-pixel variance in `bench/results/rte_reference.npz`. Errors against it below "
+        "this noise are not resolved. From the first camera, inside the hot layer (`IN_SMOKE_CAMERA`), the "
+        "same estimator had 28% noise at 512 spp, and so had Mitsuba (the Mitsuba section): the flame is "
+        "seen there only through smoke of optical depth 5 and more."),
         (f"- **thesis-model reference**: the default thesis-mode settings at {refs['thesis_model']['samples']} "
         f"samples and a 2.5 cm step, in {refs['thesis_model']['seconds']:.0f} s, noise "
         f"{100 * refs['thesis_model']['noise_rel_l2']:.2f}% ({refs['thesis_model']['noise_rms_255']:.2f}/255). "
         "Against it a thesis-mode error is its noise plus what the setting changes within the thesis's "
-        "model (single scattering from point lights); that is how the thesis measured its figures."), "",
+        "model (single scattering from fire lights); that is how the thesis measured its figures."), "",
         "Images are encoded for RMS with one exposure, the RTE reference's auto exposure. ", "",
         "![time against error](images/accuracy_pareto.png)", "",
         "![references and methods](images/accuracy_images.png)", "",
@@ -501,7 +550,7 @@ def mitsuba_section(checks: list[dict]) -> list[str]:
                      f"{c['mitsuba_samples']}, {c['mitsuba_seconds']:.1f} s, {100 * c['mitsuba_noise']:.1f}% | "
                      f"{100 * c['rel_l2']:.1f}% | {100 * np.hypot(c['ours_noise'], c['mitsuba_noise']):.1f}% | "
                      f"{ratio} |")
-    lines += ["", ("`tests/test_mitsuba.py` asserts the first two at smaller sizes (within three times the "
+    lines += ["", ("`tests/test_mitsuba.py` asserts the first three at smaller sizes (within three times the "
                    "combined noise); it caught Mitsuba's default 1 cm near clip, which skips the smoke at the lens "
                    "of the demo's camera and made Mitsuba's image 17% brighter."), ""]
     return lines
@@ -515,7 +564,7 @@ def what_to_use_when(result: dict) -> list[str]:
 
     default = find("light selection", "importance (default)")
     mc = find("light selection", "monte_carlo, 1 light(s) per step")
-    ms = find("scattering", "multiple scattering, 5 directions")
+    ms = find("scattering", "multiple scattering, 5 directions (100x100)")
     ref64 = find("reference estimator", "reference, 64 spp")
     ours = [r for r in runs if r["sweep"] not in ("cycles", "mitsuba")]
     best = min(ours, key=lambda r: r["rel_l2"])
@@ -531,7 +580,7 @@ def what_to_use_when(result: dict) -> list[str]:
     if fast_best:
         lines.append(f"- **Previews under 0.5 s**: {fast_best['label']} ({fast_best['sweep']}) gives "
                      f"{100 * fast_best['rel_l2']:.0f}% against the RTE reference in {fast_best['seconds']:.2f} s.")
-    ss = find("scattering", "single scattering")
+    ss = find("scattering", "single scattering (100x100)")
     if ms and ss:
         lines.append(f"- **Multiple scattering** (5 directions, {ms['method']['samples']} spp) takes "
                      f"{ms['seconds']:.1f} s against {ss['seconds']:.2f} s for single scattering at the same "
@@ -543,11 +592,20 @@ def what_to_use_when(result: dict) -> list[str]:
         lines.append(f"- **When it must be right**: the reference estimator, 64 spp in {ref64['seconds']:.1f} s "
                      f"({100 * ref64['rel_l2']:.0f}% from the {result['references']['rte']['samples']}-spp "
                      "RTE reference, mostly its own noise).")
-    lines += ["", (f"The goal the issue sets, 1% relative L2 against the RTE reference in under 0.5 s, is not met: "
-              f"the best run here is {best['label']} ({best['sweep']}) at {100 * best['rel_l2']:.1f}% in "
-              f"{best['seconds']:.1f} s. What limits it: the thesis mode leaves out multiple scattering (a "
-              "bias, not noise), and the reference's own noise is larger than 1% at the samples that fit in "
-              "this benchmark's time."), ""]
+    shares = result.get("rte_layer_shares", {})
+    met = [r for r in ours if r["rel_l2"] <= 0.01 and r["seconds"] <= 0.5]
+    lines += ["", (f"The goal the issue sets, 1% relative L2 against the RTE reference in under 0.5 s, is "
+              f"{'met' if met else 'not met'}: the best run here is {best['label']} ({best['sweep']}) at "
+              f"{100 * best['rel_l2']:.1f}% in {best['seconds']:.1f} s"
+              + (f", and the best under 0.5 s {fast_best['label']} at {100 * fast_best['rel_l2']:.1f}%. " if fast_best
+                 else ". "))]
+    if shares:
+        lines[-1] += (f"What limits it: of the light that reaches this camera, {100 * shares['emission']:.0f}% is the "
+                      f"flame's own emission (exact and cheap in every mode), {100 * shares['single']:.0f}% is "
+                      f"scattered once and {100 * shares['multiple']:.0f}% more than once. Thesis mode leaves the "
+                      "last out unless its multiple scattering is on, which costs tens of seconds (the scattering "
+                      "table), and single scattering's noise at the samples that fit in 0.5 s is the rest.")
+    lines.append("")
     return lines
 
 
