@@ -509,6 +509,19 @@ def write_report(result: dict, cycles_note: str) -> None:
             lines += ["", f"Thesis: {thesis}."]
         if sweep == "cycles":
             lines += ["", cycles_note]
+            cyc = [r for r in runs if r["sweep"] == "cycles"]
+            if len(cyc) >= 2:
+                a, b = cyc[-2], cyc[-1]
+                lines += ["", (f"From {a['method']['samples']} to {b['method']['samples']} spp Cycles' error went "
+                               f"from {100 * a['rel_l2']:.1f}% to {100 * b['rel_l2']:.1f}%; pure noise would have "
+                               f"gone to {100 * a['rel_l2'] * (a['method']['samples'] / b['method']['samples']) ** 0.5:.1f}%. "
+                               "So what remains is not only noise that averages away: Cycles finds the light of "
+                               "an emitting volume only by its own path tracing (no light sampling of volume "
+                               "emission), which leaves heavy-tailed fireflies in the smoke lit by the flame, and "
+                               "it gets the obstructions as opaque volume (absorption 1000/m) rather than "
+                               "surfaces. Converging it is beyond this benchmark's time (the next step, 1024 spp, "
+                               "would take about 15 minutes); on the tiny case, where it converges, Cycles and the "
+                               "reference estimator agree within 4% (`tests/test_blender.py`).")]
         if sweep == "mitsuba":
             lines += ["", "Mitsuba's own noise (two halves): " + ", ".join(
                 f"{100 * r['noise_rel_l2']:.0f}% at {r['method']['samples']} spp" for r in runs
@@ -568,30 +581,34 @@ def what_to_use_when(result: dict) -> list[str]:
     ref64 = find("reference estimator", "reference, 64 spp")
     ours = [r for r in runs if r["sweep"] not in ("cycles", "mitsuba")]
     best = min(ours, key=lambda r: r["rel_l2"])
-    fast = [r for r in ours if r["seconds"] < 0.5]
+    # the goal is at the full size: runs at half the size do not count for it
+    fast = [r for r in ours if r["seconds"] < 0.5 and r.get("size", result["size"]) == result["size"]]
     fast_best = min(fast, key=lambda r: r["rel_l2"]) if fast else None
+    thesis64 = find("samples", "64 spp")
     lines = ["## What to use when", ""]
     if default and mc:
-        lines.append(f"- **Final frames (the defaults)**: importance light selection, single scattering, 15 spp: "
-                     f"{default['seconds']:.2f} s, {100 * default['rel_l2_vs_thesis_model']:.1f}% from the "
-                     f"thesis-model reference ({100 * default['rel_l2']:.0f}% from the RTE reference). The "
-                     f"thesis's uniform pick costs {mc['seconds']:.2f} s for "
-                     f"{100 * mc['rel_l2_vs_thesis_model']:.0f}%.")
+        lines.append(f"- **Final frames (the defaults)**: importance light selection, volume placement, single "
+                     f"scattering, 15 spp: {default['seconds']:.2f} s, {100 * default['rel_l2']:.1f}% from the RTE "
+                     f"reference ({100 * default['rel_l2_vs_thesis_model']:.1f}% from the thesis-model reference). "
+                     f"The thesis's uniform pick costs {mc['seconds']:.2f} s for {100 * mc['rel_l2']:.0f}%.")
     if fast_best:
         lines.append(f"- **Previews under 0.5 s**: {fast_best['label']} ({fast_best['sweep']}) gives "
                      f"{100 * fast_best['rel_l2']:.0f}% against the RTE reference in {fast_best['seconds']:.2f} s.")
     ss = find("scattering", "single scattering (100x100)")
     if ms and ss:
-        lines.append(f"- **Multiple scattering** (5 directions, {ms['method']['samples']} spp) takes "
-                     f"{ms['seconds']:.1f} s against {ss['seconds']:.2f} s for single scattering at the same "
-                     f"samples, and is {100 * ms['rel_l2']:.0f}% from the RTE reference against "
-                     f"{100 * ss['rel_l2']:.0f}% (RMS {ms['rms_255']:.1f} against {ss['rms_255']:.1f}): it brings "
-                     "the image towards the transfer equation's answer, by less than the reference's own noise "
-                     "can resolve in relative L2; the RMS, which weighs the dark smoke more, shows it better.")
+        lines.append(f"- **The thesis's multiple scattering** (5 directions, {ms['method']['samples']} spp, 100x100) "
+                     f"takes {ms['seconds']:.1f} s against {ss['seconds']:.2f} s for single scattering at the same "
+                     f"samples, for {100 * ms['rel_l2']:.0f}% against {100 * ss['rel_l2']:.0f}% from the RTE "
+                     f"reference (RMS {ms['rms_255']:.1f} against {ss['rms_255']:.1f}): at the samples it can afford, "
+                     "its own noise hides most of the light it adds.")
     if ref64:
-        lines.append(f"- **When it must be right**: the reference estimator, 64 spp in {ref64['seconds']:.1f} s "
-                     f"({100 * ref64['rel_l2']:.0f}% from the {result['references']['rte']['samples']}-spp "
-                     "RTE reference, mostly its own noise).")
+        line = (f"- **When it must be right**: the reference estimator, 64 spp in {ref64['seconds']:.1f} s, "
+                f"{100 * ref64['rel_l2']:.1f}% from the {result['references']['rte']['samples']}-spp RTE reference")
+        if thesis64:
+            line += (f"; thesis mode at 64 spp takes {thesis64['seconds']:.1f} s for {100 * thesis64['rel_l2']:.1f}%. "
+                     "From a few seconds up, on this view, the reference estimator is the faster way to a given "
+                     "error, as well as the unbiased one")
+        lines.append(line + ".")
     shares = result.get("rte_layer_shares", {})
     met = [r for r in ours if r["rel_l2"] <= 0.01 and r["seconds"] <= 0.5]
     lines += ["", (f"The goal the issue sets, 1% relative L2 against the RTE reference in under 0.5 s, is "
