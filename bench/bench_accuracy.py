@@ -565,7 +565,7 @@ def mitsuba_section(checks: list[dict]) -> list[str]:
                      f"{ratio} |")
     lines += ["", ("`tests/test_mitsuba.py` asserts the first three at smaller sizes (within three times the "
                    "combined noise); it caught Mitsuba's default 1 cm near clip, which skips the smoke at the lens "
-                   "of the demo's camera and made Mitsuba's image 17% brighter."), ""]
+                   "of the camera inside the hot layer and made Mitsuba's image 17% brighter."), ""]
     return lines
 
 

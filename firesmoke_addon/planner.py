@@ -21,6 +21,8 @@ What the planner decides, in order:
   only when the pilot says that leaving it out costs more than the budget allows;
 - lamps: their shadow rays only when a lamp exists and something scatters;
 - light selection: importance (least noise per time, docs/accuracy.md);
+- the in-scattering step: half the smallest voxel spacing, so every voxel a ray crosses
+  gets a sample on average (any step is unbiased; the samples per pixel set the noise);
 - the sub-volume: the box around every voxel the camera can see and every fire light,
   clipped to the grid (shadow rays from what is seen to the lights stay inside it, so it
   is exact for emission and single scattering from fire lights; kept whole with lamps,
@@ -215,6 +217,12 @@ class Planner:
                                    scatters else "no lamps" if not has_lamps else "nothing scatters their light"),
                                   0.0))
 
+        if settings.get("single_scattering", True) and scatters and lit:
+            step = 0.5 * float(min(scene.grid.spacing_m))
+            settings["step_m"] = step
+            decisions.append(Decision("step", f"{100 * step:.3g} cm", "half the smallest voxel spacing: every voxel "
+                                      "a ray crosses gets an in-scattering sample on average (unbiased for any step; "
+                                      "the samples set the noise)", 0.0))
         pilot = _pilot_camera(camera)
         half = 0.5 * budget
         spent = 0.0

@@ -169,3 +169,11 @@ def test_a_time_budget_caps_the_samples_and_states_the_noise_left():
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError):
             Planner().plan(sc, CAMERA, budget="final", max_seconds=bad)
+
+
+def test_the_step_is_half_the_voxel_and_absent_without_scattering():
+    plan = Planner().plan(scene(), CAMERA, {"step_m": 0.3}, budget="final")
+    assert plan.settings["step_m"] == pytest.approx(0.5 / 16)
+    assert decided(plan, "step").estimated_error == 0.0
+    cold = Planner().plan(scene(fire=False), CAMERA, budget="final")
+    assert all(d.effect != "step" for d in cold.decisions)
