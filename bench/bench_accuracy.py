@@ -475,7 +475,11 @@ def write_report(result: dict, cycles_note: str) -> None:
         f"{100 * refs['thesis_model']['noise_rel_l2']:.2f}% ({refs['thesis_model']['noise_rms_255']:.2f}/255). "
         "Against it a thesis-mode error is its noise plus what the setting changes within the thesis's "
         "model (single scattering from fire lights); that is how the thesis measured its figures."), "",
-        "Images are encoded for RMS with one exposure, the RTE reference's auto exposure. ", "",
+        ("Images are encoded for RMS with one exposure, the RTE reference's auto exposure. Runs marked "
+         "(100x100) are at half the size, against the 2x2-averaged references: the thesis's multiple "
+         "scattering (and summing all lights) costs minutes at full size. At their 1-2 spp the flame's sharp "
+         "edges would alias, so those runs take the emission from an emission-only pass at 64 spp, timed "
+         "with them."), "",
         "![time against error](images/accuracy_pareto.png)", "",
         "![references and methods](images/accuracy_images.png)", "",
         "![differences](images/accuracy_differences.png)", "",

@@ -81,7 +81,7 @@ def _register(mitsuba) -> None:
     mi, dr = mitsuba, drjit
 
     class DeltaTrackingEmission(mi.SamplingIntegrator):
-        """Analog delta tracking with volume emission (see the module docstring)."""
+        """Ratio-tracked emission, delta-tracked collisions (see the module docstring)."""
 
         def __init__(self, props):
             super().__init__(props)
@@ -129,7 +129,7 @@ def _register(mitsuba) -> None:
             while active:
                 # Emission along the segment by ratio tracking: at every tentative collision
                 # j / sigma_bar times the running product of (1 - sigma_t / sigma_bar), an
-                # unbiased estimate of T there; Russian roulette below 1e-3 keeps it so.
+                # unbiased estimate of T there.
                 tr = mi.Float(1.0)
                 s = mi.Float(t)
                 tracking = mi.Bool(active)

@@ -414,7 +414,6 @@ static void lamps_inscatter(const FsRenderer *r, const double p[3], const double
     }
 }
 
-/* One fire light's contribution at p (Algorithm 5), without sigma_s. */
 /* The voxel of fire light l: 1 and *v (and ijk) when the light lies in the grid. */
 static int light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]) {
     const float *L = r->lights + 7 * (size_t)l;
@@ -425,6 +424,7 @@ static int light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]) {
     return 1;
 }
 
+/* One fire light's contribution at p (Algorithm 5), without sigma_s. */
 static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const double p[3], const double dir[3],
                        double out[3], double weight, double g) {
     const float *L = r->lights + 7 * (size_t)index;
@@ -432,10 +432,10 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
     double radius = L[6];
     if (r->s.placement == FS_PLACE_VOLUME) {
         /* Beyond the thesis: the light stands for its voxel's emission j = I / V spread
-         * through the voxel, as in the transfer equation. A point uniform in the voxel
-         * (so the shadow ray's transmittance is averaged over the voxel: the centre alone
-         * underestimates what leaves an optically thick flame voxel, by Jensen's
-         * inequality, by half on the sample case's flame). In the shading point's own
+         * through the voxel, as in the transfer equation. A point uniform in the voxel,
+         * so the shadow ray's transmittance is averaged over the voxel: the centre alone
+         * underestimates what leaves an optically thick flame voxel (Jensen's inequality;
+         * single scattering came to 74% on the sample case). In the shading point's own
          * voxel, the exact integral over directions instead: with w uniform on the
          * sphere and s the distance to the voxel's boundary along w, the voxel's light at
          * p is 4 pi p(w) j (1 - e^{-sigma_t s}) / sigma_t, bounded, where a point sample
