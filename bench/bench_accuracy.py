@@ -26,6 +26,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -76,7 +77,7 @@ class Bench:
         the rest), the scattered light from the main pass at `samples`."""
         camera = self.camera
         if half:
-            camera = Camera(**{**camera.__dict__, "width": camera.width // 2, "height": camera.height // 2})
+            camera = replace(camera, width=camera.width // 2, height=camera.height // 2)
             label += f" ({camera.width}x{camera.height})"
         t = time.perf_counter()
         m = Marcher(scene or self.scene, camera, **settings)
@@ -225,7 +226,7 @@ def mitsuba_curve(scene, camera, rte: np.ndarray, exposure: float, samples: list
     samples: time, error against the RTE reference, and its own noise from two halves."""
     import mitsuba_reference
 
-    mitsuba_reference.render(scene, Camera(**{**camera.__dict__, "width": 8, "height": 8}), 4)  # JIT warm-up
+    mitsuba_reference.render(scene, replace(camera, width=8, height=8), 4)  # JIT warm-up
     out = []
     for spp in samples:
         t = time.perf_counter()
@@ -263,17 +264,11 @@ def mitsuba_checks(frame, quick: bool) -> list[dict]:
               Camera(width=50, height=50, **IN_SMOKE_CAMERA), 64, 2048 // scale, 65536 // scale)]
     out = []
     for label, scene, camera, depth, ours_spp, mitsuba_spp in cases:
-        t = time.perf_counter()
-        o = [h[..., :3] for h in render_halves(scene, camera, ours_spp, mode="reference", max_depth=depth,
-                                               samples_per_pass=256)]
-        ours_s = time.perf_counter() - t
-        t = time.perf_counter()
-        m = [mitsuba_reference.render(scene, camera, mitsuba_spp // 2, seed=seed, max_depth=depth) for seed in (1, 2)]
-        mitsuba_s = time.perf_counter() - t
-        ours, mitsuba = 0.5 * (o[0] + o[1]), 0.5 * (m[0] + m[1])
-        rec = {"label": label, "ours_samples": ours_spp, "ours_seconds": ours_s, "mitsuba_samples": mitsuba_spp,
-               "mitsuba_seconds": mitsuba_s, "ours_noise": 0.5 * images.relative_l2(o[0], o[1]),
-               "mitsuba_noise": 0.5 * images.relative_l2(m[0], m[1]), "rel_l2": images.relative_l2(ours, mitsuba),
+        c = mitsuba_reference.compare(scene, camera, ours_spp, mitsuba_spp, depth)
+        ours, mitsuba = c["ours"], c["mitsuba"]
+        rec = {"label": label, "ours_samples": ours_spp, "ours_seconds": c["ours_seconds"],
+               "mitsuba_samples": mitsuba_spp, "mitsuba_seconds": c["mitsuba_seconds"], "ours_noise": c["ours_noise"],
+               "mitsuba_noise": c["mitsuba_noise"], "rel_l2": images.relative_l2(ours, mitsuba),
                "brightness_ratio": [float(ours[..., a].sum() / mitsuba[..., a].sum()) if mitsuba[..., a].sum() > 0
                                     else None for a in range(3)]}
         out.append(rec)
@@ -321,7 +316,7 @@ def main() -> int:
           f"{100 * thesis[1]:.2f}% rel L2, RMS {thesis[2]:.2f}")
     bench = Bench(scene, camera, "rte", {"rte": rte[:3], "thesis_model": thesis[:3]})
     # What each order of scattering carries, from the reference's own layers (100x100).
-    layered = Marcher(scene, Camera(**{**camera.__dict__, "width": 100, "height": 100}), mode="reference", seed=77)
+    layered = Marcher(scene, replace(camera, width=100, height=100), mode="reference", seed=77)
     layered.render(256, samples_per_pass=64)
     total = float(layered.image()[..., :3].sum())
     shares = {name: float(layered.image(name)[..., :3].sum()) / total for name in ("emission", "single", "multiple")}

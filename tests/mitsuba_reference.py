@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import glob
 import os
+import time
 
 import numpy as np
 
@@ -251,3 +252,22 @@ def render(scene, camera, spp: int, seed: int = 0, g: float = 0.0, max_depth: in
                           np.float32), "emission": emission.astype(np.float32), "g": g})
     img = mi.render(mscene, spp=spp, seed=seed)
     return np.asarray(img, np.float32)[..., :3]
+
+
+def compare(scene, camera, ours_spp: int, mitsuba_spp: int, max_depth: int = 64) -> dict:
+    """firesmoke's reference estimator and Mitsuba on the same scene, each as two
+    independent halves: their means (linear RGB), the noise of each mean (half the
+    halves' relative L2 difference) and the seconds each took."""
+    from firesmoke_addon import images
+    from firesmoke_addon.marcher import render_halves
+
+    t = time.perf_counter()
+    o = [h[..., :3] for h in render_halves(scene, camera, ours_spp, mode="reference", max_depth=max_depth,
+                                           samples_per_pass=256)]
+    ours_s = time.perf_counter() - t
+    t = time.perf_counter()
+    m = [render(scene, camera, mitsuba_spp // 2, seed=seed, max_depth=max_depth) for seed in (1, 2)]
+    mitsuba_s = time.perf_counter() - t
+    return {"ours": 0.5 * (o[0] + o[1]), "ours_noise": 0.5 * images.relative_l2(o[0], o[1]), "ours_seconds": ours_s,
+            "mitsuba": 0.5 * (m[0] + m[1]), "mitsuba_noise": 0.5 * images.relative_l2(m[0], m[1]),
+            "mitsuba_seconds": mitsuba_s}

@@ -25,16 +25,14 @@ from firesmoke_addon import images
 from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.importer import framing_camera
-from firesmoke_addon.marcher import Camera, render_halves
+from firesmoke_addon.marcher import Camera
 from firesmoke_addon.scene import scene_from_frame
 
 
 def both(scene, camera, ours_spp, mitsuba_spp, max_depth=64):
     """Each renderer's mean of two halves and its noise (rel L2)."""
-    o1, o2 = render_halves(scene, camera, ours_spp, mode="reference", max_depth=max_depth, samples_per_pass=256)
-    m1, m2 = (mitsuba_reference.render(scene, camera, mitsuba_spp // 2, seed=s, max_depth=max_depth) for s in (1, 2))
-    ours, mitsuba = 0.5 * (o1[..., :3] + o2[..., :3]), 0.5 * (m1 + m2)
-    return ours, 0.5 * images.relative_l2(o1[..., :3], o2[..., :3]), mitsuba, 0.5 * images.relative_l2(m1, m2)
+    c = mitsuba_reference.compare(scene, camera, ours_spp, mitsuba_spp, max_depth)
+    return c["ours"], c["ours_noise"], c["mitsuba"], c["mitsuba_noise"]
 
 
 def test_full_transport_on_the_tiny_case():

@@ -29,8 +29,9 @@ class FiresmokeRenderEngine(bpy.types.RenderEngine):
         viewport.draw(self, context, depsgraph, self.preview)
 
 
-class FIRESMOKE_PT_render(bpy.types.Panel):
-    bl_label = "FIRESMOKE"
+class _RenderPropertiesPanel:
+    """Where FIRESMOKE's panels live: Render Properties, shown while FIRESMOKE renders."""
+
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
     bl_context = "render"
@@ -39,6 +40,10 @@ class FIRESMOKE_PT_render(bpy.types.Panel):
     @classmethod
     def poll(cls, context):
         return context.engine in cls.COMPAT_ENGINES
+
+
+class FIRESMOKE_PT_render(_RenderPropertiesPanel, bpy.types.Panel):
+    bl_label = "FIRESMOKE"
 
     def draw(self, context):
         props = context.scene.firesmoke
@@ -61,19 +66,11 @@ class FIRESMOKE_PT_render(bpy.types.Panel):
                 box.prop(props, name)
 
 
-class FIRESMOKE_PT_planner(bpy.types.Panel):
+class FIRESMOKE_PT_planner(_RenderPropertiesPanel, bpy.types.Panel):
     """What the effect planner decided for the last final render, and why."""
 
     bl_label = "FIRESMOKE Planner Report"
-    bl_space_type = "PROPERTIES"
-    bl_region_type = "WINDOW"
-    bl_context = "render"
     bl_options = {"DEFAULT_CLOSED"}  # noqa: RUF012 - the set Blender panels use
-    COMPAT_ENGINES = {"FIRESMOKE"}  # noqa: RUF012
-
-    @classmethod
-    def poll(cls, context):
-        return context.engine in cls.COMPAT_ENGINES
 
     def draw(self, context):
         plan = render.last_render.get("plan")
