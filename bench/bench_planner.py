@@ -2,13 +2,12 @@
 
 Run: `.venv/bin/python bench/bench_planner.py` (part of `make bench`). For every case in
 ../shared/fds_cases (the shipped ones without it) and several frames of room_fire, at
-48x48: the all-effects render (thesis mode with multiple scattering, 5 directions, at
-the samples of the `final` plan, at most 32, so the comparison is of effects, not of
-samples), then
-the planner's render for the preview and final presets; the time of each (the planner's own pilot renders
-included) and its RMS (0-255) against the all-effects image and against a converged
-all-effects image (64 spp, another seed). The ratio of the two times is measured in the same run. Writes
-bench/results/planner.json and docs/planner.md.
+48x48: the all-effects render (the reference estimator: emission, every scattering
+order, lamps, the whole grid) at the samples of the `final` plan, then the planner's
+render for each preset; the time of each (the planner's own pilot renders included) and
+its RMS (0-255) against the all-effects image and against the RTE reference (the same
+estimator at 1024 spp, two halves, so its noise is known). The ratio of the two times is
+measured in the same run. Writes bench/results/planner.json and docs/planner.md.
 """
 
 from __future__ import annotations
@@ -26,6 +25,7 @@ sys.path.insert(0, HERE)
 from machine import machine
 
 from firesmoke_addon import images
+from firesmoke_addon.demo import DEFAULT_CAMERA
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.importer import framing_camera
 from firesmoke_addon.marcher import Camera, Marcher, render_halves
@@ -35,15 +35,18 @@ from firesmoke_addon.scene import scene_from_frame
 SHARED = os.path.join(ROOT, "..", "shared", "fds_cases")
 SHIPPED = os.path.join(ROOT, "tests", "data", "fds")
 SIZE = 48
-MAX_SAMPLES = 32  # the all-effects render's samples: the final plan's, at most this
-CONVERGED_SAMPLES = 64
+MAX_SAMPLES = 256  # the all-effects render's samples: the final plan's, at most this
 REFERENCE_SAMPLES = 1024
+# The room cases from the demo's camera (under the hot layer, the flame in view): from the
+# importer's framing camera, outside the room, every view of the fire passes through the
+# hot layer and even 1024 spp leave RMS 3-15 of noise.
+CAMERAS = {"room_fire": DEFAULT_CAMERA, "room_fire_small": DEFAULT_CAMERA}
 # The reference preset (RMS 0.5) asks for hundreds of samples of multiple scattering per
 # frame (273 s on one room_fire frame here): it runs with a time budget, and its plans
 # state the larger noise that leaves.
 BENCH_PRESETS = ("preview", "final", "reference")
 TIME_BUDGET_S = {"reference": 15.0}
-MAX_SECONDS = 40.0  # plans the planner itself estimates to take longer are listed, not run
+MAX_SECONDS = 60.0  # plans the planner itself estimates to take longer are listed, not run
 
 
 def cases():
@@ -80,17 +83,19 @@ def main() -> int:
         for t_s in picks:
             frame = case.read(t_s)
             scene = scene_from_frame(frame)
-            position, target = framing_camera(case, t_s)
+            if name in CAMERAS:
+                position, target = CAMERAS[name]["position"], CAMERAS[name]["look_at"]
+            else:
+                position, target = framing_camera(case, t_s)
             camera = Camera(position, target, 60.0, SIZE, SIZE)
             final = Planner().plan(scene, camera, budget="final")
             samples = min(final.samples, MAX_SAMPLES)
-            everything, all_s = timed(scene, camera, samples, ms_directions=5)
-            converged, _ = timed(scene, camera, CONVERGED_SAMPLES, ms_directions=5, seed=99)
-            exposure = images.auto_exposure(converged)
+            everything, all_s = timed(scene, camera, samples, mode="reference", seed=99)
             halves = render_halves(scene, camera, REFERENCE_SAMPLES, mode="reference", samples_per_pass=256)
             rte = 0.5 * (halves[0] + halves[1])
+            exposure = images.auto_exposure(rte)
             rte_noise = 0.5 * images.rms_255(halves[0], halves[1], exposure)
-            model_rms = images.rms_255(converged, rte, exposure)  # the thesis model's own distance from the RTE
+            all_rms = images.rms_255(everything, rte, exposure)  # the all-effects render's own noise
             for preset in BENCH_PRESETS:
                 t = time.perf_counter()
                 plan = Planner().plan(scene, camera, budget=preset, max_seconds=TIME_BUDGET_S.get(preset))
@@ -109,18 +114,16 @@ def main() -> int:
                        "samples": plan.samples, "seconds": seconds, "pilot_seconds": plan.pilot_seconds,
                        "all_effects_seconds": all_s, "all_effects_samples": samples,
                        "speedup": all_s / seconds,
+                       "mode": plan.settings.get("mode", "thesis"),
                        "rms_vs_all_effects": images.rms_255(img, everything, exposure),
-                       "rms_vs_converged": images.rms_255(img, converged, exposure),
-                       "all_effects_rms_vs_converged": images.rms_255(everything, converged, exposure),
+                       "all_effects_rms_vs_rte": all_rms,
                        "rms_vs_rte": images.rms_255(img, rte, exposure), "rte_noise_rms": rte_noise,
-                       "converged_rms_vs_rte": model_rms,
                        "estimated_rms": plan.estimated_error, "decisions": [d.as_dict() for d in plan.decisions]}
                 records.append(rec)
                 print(f"{name:16s} t={t_s:5.1f} {preset:9s} {plan.samples:4d} spp {seconds:6.2f} s "
-                      f"(all effects {all_s:6.2f} s at {samples} spp: {rec['speedup']:5.1f}x)  RMS vs converged "
-                      f"{rec['rms_vs_converged']:5.2f} (all effects {rec['all_effects_rms_vs_converged']:5.2f}), "
-                      f"vs RTE {rec['rms_vs_rte']:5.2f} (converged all effects {model_rms:5.2f}, RTE noise "
-                      f"{rte_noise:4.2f}), "
+                      f"{rec['mode']:9s} (all effects {all_s:6.2f} s at {samples} spp: {rec['speedup']:5.1f}x)  "
+                      f"RMS vs all effects {rec['rms_vs_all_effects']:5.2f} (its noise {all_rms:5.2f}), "
+                      f"vs RTE {rec['rms_vs_rte']:5.2f} (RTE noise {rte_noise:4.2f}), "
                       f"estimated {plan.estimated_error:5.2f}, budget {PRESETS[preset]}", flush=True)
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     with open(os.path.join(HERE, "results", "planner.json"), "w") as fh:
@@ -133,51 +136,56 @@ def main() -> int:
 def write_report(records) -> None:
     lines = ["# The effect planner: time saved, error spent", "",
              (f"Written by `bench/bench_planner.py` (`make bench`) on {time.strftime('%Y-%m-%d')}, on {machine()}. "
-             f"{SIZE}x{SIZE} pixels, the importer's camera. For each case and frame: the all-effects render "
-             "(thesis mode, single and multiple scattering with 5 directions, at the sample count of the "
-             "`final` plan) and the planner's render for each preset, timed in the same run, the planner's "
-             "own pilot renders included. Errors are RMS in 0-255 sRGB against a converged all-effects image "
-             "(64 spp, another seed), with the all-effects render's own error beside it, and against the "
-             f"RTE reference (the reference estimator, {REFERENCE_SAMPLES} spp), with the converged all-effects "
-             "image's distance from it (what the thesis model itself leaves out: the planner cannot buy it "
-             "back) and the reference's own noise. The budget is what the planner is allowed to add; what it "
-             "estimated is the sum of its decisions' estimates."), "",
-             ("| case | t (s) | preset (budget) | spp | seconds | all effects s | speed-up | RMS vs converged | "
-              "all effects RMS | RMS vs RTE ref | converged vs RTE ref | RTE ref noise | estimated | skipped |"),
+              f"{SIZE}x{SIZE} pixels; room_fire and room_fire_small from the demo's camera (under the hot layer, "
+              "the flame in view), the others from the importer's camera. For each case and frame: the "
+              "all-effects render (the reference estimator: emission, every scattering order, lamps, the whole "
+              "grid, at the sample count of the `final` plan) and the planner's render for each preset, timed in "
+              "the same run, the planner's own pilot renders included. Errors are RMS in 0-255 sRGB against the "
+              "all-effects render, with that render's own noise beside it, and against the RTE reference (the "
+              f"same estimator at {REFERENCE_SAMPLES} spp) with its noise. The budget is what the planner is "
+              "allowed to add; what it estimated is the sum of its decisions' estimates. A plan in thesis mode "
+              "(single scattering from fire lights) also carries the thesis model's own distance from the "
+              "transfer equation, which its estimate does not count; the check below does."), "",
+             ("| case | t (s) | preset (budget) | mode | spp | seconds | all effects s | speed-up | "
+              "RMS vs all effects | all effects noise | RMS vs RTE ref | RTE ref noise | estimated | skipped |"),
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         if r.get("skipped"):
-            lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}) | {r['samples']} | "
-                         f"not run: the planner estimates {r['estimated_seconds']:.0f} s | | | | | | | | | |")
+            lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}) | | {r['samples']} | "
+                         f"not run: the planner estimates {r['estimated_seconds']:.0f} s | | | | | | | | |")
             continue
         skipped = ", ".join(d["effect"] for d in r["decisions"]
                             if d["decision"].startswith(("off", "none", "cropped"))) or "-"
         lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}"
                      f"{', ' + format(r['time_budget_s'], 'g') + ' s' if r.get('time_budget_s') else ''}) | "
-                     f"{r['samples']} | {r['seconds']:.2f} | {r['all_effects_seconds']:.2f} | {r['speedup']:.1f}x | "
-                     f"{r['rms_vs_converged']:.2f} | {r['all_effects_rms_vs_converged']:.2f} | "
-                     f"{r['rms_vs_rte']:.2f} | {r['converged_rms_vs_rte']:.2f} | {r['rte_noise_rms']:.2f} | "
-                     f"{r['estimated_rms']:.2f} | {skipped} |")
+                     f"{r['mode']} | {r['samples']} | {r['seconds']:.2f} | {r['all_effects_seconds']:.2f} | "
+                     f"{r['speedup']:.1f}x | {r['rms_vs_all_effects']:.2f} | {r['all_effects_rms_vs_rte']:.2f} | "
+                     f"{r['rms_vs_rte']:.2f} | {r['rte_noise_rms']:.2f} | {r['estimated_rms']:.2f} | {skipped} |")
     ran = [r for r in records if not r.get("skipped")]
+
     def allowed(r):  # the budget, or what the planner said it reaches when a time budget caps it
         return max(r["budget_rms"], r["estimated_rms"])
 
-    within = sum(r["rms_vs_converged"] <= allowed(r) + r["all_effects_rms_vs_converged"] for r in ran)
-    within_rte = sum(r["rms_vs_rte"] <= allowed(r) + r["converged_rms_vs_rte"] + r["rte_noise_rms"] for r in ran)
+    within = sum(r["rms_vs_all_effects"] <= allowed(r) + r["all_effects_rms_vs_rte"] for r in ran)
+    within_rte = sum(r["rms_vs_rte"] <= allowed(r) + r["rte_noise_rms"] for r in ran)
     capped = [r for r in ran if r["estimated_rms"] > r["budget_rms"]]
-    lines += ["", (f"Within budget against the all-effects image (RMS against the converged image at most the "
-                   f"budget plus the all-effects render's own error): {within} of {len(ran)} runs. Against the RTE "
-                   f"reference (at most the budget plus the thesis model's own distance from it plus the "
+    modes = {m: sum(r["mode"] == m for r in ran) for m in ("thesis", "reference")}
+    faster = [r for r in ran if r["speedup"] > 1]
+    lines += ["", (f"Within budget against the all-effects render (RMS at most the budget plus that render's own "
+                   f"noise): {within} of {len(ran)} runs. Against the RTE reference (at most the budget plus the "
                    f"reference's noise): {within_rte} of {len(ran)}. The reference preset runs with a time budget "
-                   f"of {TIME_BUDGET_S['reference']:g} s; {len(capped)} of its plans could not reach RMS 0.5 in "
-                   "it, said so, and are held to the error they stated instead. "
+                   f"of {TIME_BUDGET_S['reference']:g} s; {len(capped)} plans could not reach their RMS in their "
+                   "time, said so, and are held to the error they stated instead. "
                    f"{len(records) - len(ran)} plans not run because the planner estimated them above "
                    f"{MAX_SECONDS:.0f} s."),
-              "", ("Reading the speed-up: the all-effects render uses the final plan's samples, at most "
-                   f"{MAX_SAMPLES}. Where the final plan needs more to keep its noise within 2/255 (room_fire, "
-                   "room_fire_small), its speed-up is below 1: the budget costs that time, and the all-effects "
-                   "render at the cap is noisier (its RMS column). The preview plans skip multiple scattering or "
-                   "need few samples and run 3-33x faster than the all-effects render."), ""]
+              "", (f"Modes chosen: thesis mode (single scattering) in {modes['thesis']} runs, the reference "
+                   f"estimator (multiple scattering kept) in {modes['reference']}. The planner was faster than the "
+                   f"all-effects render in {len(faster)} of {len(ran)} runs: where it drops scattering, crops the "
+                   "grid or needs fewer samples. Where it keeps every effect its image is the all-effects render "
+                   "plus the pilots' time, so its speed-up is below 1 by what planning costs. Before this change "
+                   "the planner kept multiple scattering as the thesis's 5-direction gather, which costs about 300 "
+                   "times the reference estimator per sample (2.5 s against 0.008 s at 48x48 on room_fire_small); "
+                   "its final plans on the room cases were estimated at 44-93 s and not run."), ""]
     with open(os.path.join(ROOT, "docs", "planner.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
 

@@ -17,16 +17,22 @@ What the planner decides, in order:
 - fire lights: none when no voxel is above 1000 K (no emission, no lit voxels);
 - the emission term along camera rays: off when no voxel emits;
 - scattering: off when nothing scatters (albedo 0) or nothing lights the smoke (no fire
-  lights and no lamps); else single scattering, and multiple scattering (5 directions)
-  only when the pilot says that leaving it out costs more than the budget allows;
+  lights and no lamps); else single scattering, and multiple scattering only when the
+  pilot says that leaving it out costs more than the budget allows. The pilot is one
+  small render with the reference estimator, whose layers hold each scattering order
+  apart. Multiple scattering, when kept, is the reference estimator's (every order,
+  unbiased): per sample it costs about what thesis-mode single scattering does, where
+  the thesis's 5-direction gather costs hundreds of times more;
 - lamps: their shadow rays only when a lamp exists and something scatters;
-- light selection: importance (least noise per time, docs/accuracy.md);
-- the in-scattering step: half the smallest voxel spacing, so every voxel a ray crosses
-  gets a sample on average (any step is unbiased; the samples per pixel set the noise);
+- light selection (thesis mode): importance (least noise per time, docs/accuracy.md);
+- the in-scattering step (thesis mode): the smallest voxel spacing, so every voxel a ray
+  crosses gets a sample on average (any step is unbiased; the samples per pixel set the
+  noise, and half a voxel costs twice the time for no less noise per second);
 - the sub-volume: the box around every voxel the camera can see and every fire light,
   clipped to the grid (shadow rays from what is seen to the lights stay inside it, so it
   is exact for emission and single scattering from fire lights; kept whole with lamps,
-  which may shine from outside, or with multiple scattering);
+  which may shine from outside, or with multiple scattering, which may bring light
+  from anywhere);
 - samples per pixel: from the pilot's noise, for the rest of the budget; with a time
   budget (`max_seconds`), at most what the pilot's speed says fits in it, and the
   samples decision then states the larger noise that leaves.
@@ -217,44 +223,61 @@ class Planner:
                                    scatters else "no lamps" if not has_lamps else "nothing scatters their light"),
                                   0.0))
 
-        if settings.get("single_scattering", True) and scatters and lit:
-            step = 0.5 * float(min(scene.grid.spacing_m))
-            settings["step_m"] = step
-            decisions.append(Decision("step", f"{100 * step:.3g} cm", "half the smallest voxel spacing: every voxel "
-                                      "a ray crosses gets an in-scattering sample on average (unbiased for any step; "
-                                      "the samples set the noise)", 0.0))
         pilot = _pilot_camera(camera)
         half = 0.5 * budget
         spent = 0.0
         if settings.get("single_scattering", True) and scatters and lit:
-            full = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "ms_directions": 5})
+            # One pilot with the reference estimator gives every scattering order as its own
+            # layer: the share of each order is the image with and without it.
+            m = Marcher(scene, pilot, **{**settings, "mode": "reference"})
+            m.render(PILOT_SAMPLES, samples_per_pass=PILOT_SAMPLES)
+            full = m.image()
+            no_ms = full - m.image("multiple")
+            no_ss = no_ms - m.image("single")
             exposure = images.auto_exposure(full)
-            base = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "ms_directions": 0})
-            none = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "ms_directions": 0,
-                                                            "single_scattering": False})
-            ms_err = images.rms_255(base, full, exposure)
-            ss_err = images.rms_255(none, base, exposure)
-            if ms_err + spent <= half:
+            ms_err = images.rms_255(no_ms, full, exposure)
+            ss_err = images.rms_255(no_ss, no_ms, exposure)
+            if settings.get("mode") == "reference":
+                decisions.append(Decision("multiple scattering", "on (reference estimator, every order)",
+                                          f"the reference estimator was asked for; its share is RMS {ms_err:.2f}",
+                                          0.0))
+            elif ms_err + spent <= half:
                 settings["ms_directions"] = 0
                 spent += ms_err
                 decisions.append(Decision("multiple scattering", "off", f"the pilot measures its share at RMS "
                                           f"{ms_err:.2f}, within the budget", ms_err))
             else:
-                settings["ms_directions"] = 5
-                decisions.append(Decision("multiple scattering", "on (5 directions)",
-                                          f"leaving it out would cost RMS {ms_err:.2f}", 0.0))
-            if settings["ms_directions"] == 0 and ss_err + spent <= half:
+                # The reference estimator gathers every order for about the time of thesis-mode
+                # single scattering; the thesis's 5-direction gather costs hundreds of times
+                # more per sample (48x48 on room_fire_small: 2.5 s against 0.01 s).
+                settings["mode"] = "reference"
+                decisions.append(Decision("multiple scattering", "on (reference estimator, every order)",
+                                          f"leaving it out would cost RMS {ms_err:.2f}; the reference estimator "
+                                          "gathers every order unbiased, far faster than the thesis's directions",
+                                          0.0))
+            if settings.get("mode") != "reference" and ss_err + spent <= half:
                 settings["single_scattering"] = False
                 spent += ss_err
                 decisions.append(Decision("single scattering", "off", f"the pilot measures its share at RMS "
                                           f"{ss_err:.2f}, within the budget", ss_err))
             else:
                 decisions.append(Decision("single scattering", "on", f"its share is RMS {ss_err:.2f}", 0.0))
-        decisions.append(Decision("light selection", settings["light_selection"],
-                                  "least noise per second on the benchmarks (docs/accuracy.md)", 0.0))
+        reference = settings.get("mode") == "reference"
+        if reference:
+            settings["ms_directions"] = 0
+        elif settings.get("single_scattering", True) and scatters and lit:
+            step = float(min(scene.grid.spacing_m))
+            settings["step_m"] = step
+            decisions.append(Decision("step", f"{100 * step:.3g} cm", "the smallest voxel spacing: each voxel a ray "
+                                      "crosses gets an in-scattering sample on average (unbiased for any step; the "
+                                      "samples set the noise, and per second of rendering half a voxel is no "
+                                      "better)", 0.0))
+        if not reference:
+            decisions.append(Decision("light selection", settings["light_selection"],
+                                      "least noise per second on the benchmarks (docs/accuracy.md)", 0.0))
 
         # The sub-volume the camera can see, with every fire light.
-        if has_lamps or settings.get("ms_directions", 0) > 0:
+        if has_lamps or reference or settings.get("ms_directions", 0) > 0:
             decisions.append(Decision("sub-volume", "whole grid", "lamps or multiple scattering may bring light "
                                       "from anywhere", 0.0))
         else:

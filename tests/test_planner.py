@@ -81,7 +81,9 @@ def test_thick_bright_scattering_smoke_keeps_multiple_scattering():
     camera has scattered more than once."""
     plan = Planner().plan(scene(sigma_t=40.0, albedo=0.95), CAMERA, budget="final")
     assert decided(plan, "multiple scattering").decision.startswith("on")
-    assert plan.settings["ms_directions"] == 5
+    assert plan.settings["mode"] == "reference"  # every order, unbiased
+    assert decided(plan, "sub-volume").decision == "whole grid"
+    assert all(d.effect not in ("step", "light selection") for d in plan.decisions)  # thesis-mode choices
 
 
 def test_lamps_without_fire_keep_shadow_rays():
@@ -129,15 +131,16 @@ def test_animation_frames_reuse_the_calibration():
 
 @pytest.fixture(scope="module")
 def tiny_case():
-    """tiny_burner at t = 3 s, 32x32, and its image with every effect (multiple scattering
-    with 5 directions, 128 spp: its own noise is RMS ~0.5, well under the budgets)."""
+    """tiny_burner at t = 3 s, 32x32, and its image with every effect (the reference
+    estimator, every scattering order, 2048 spp: its own noise is RMS 0.1, well under
+    the budgets)."""
     from firesmoke_addon.fds import open_case
     from firesmoke_addon.scene import scene_from_frame
 
     sc = scene_from_frame(open_case(smv_path("tiny_burner")).read(3.0))
     cam = Camera((0.5, -1.2, 0.6), (0.5, 0.5, 0.5), 50.0, 32, 32)
-    everything = Marcher(sc, cam, ms_directions=5)
-    everything.render(128, samples_per_pass=64)
+    everything = Marcher(sc, cam, mode="reference")
+    everything.render(2048, samples_per_pass=512)
     return sc, cam, everything.image()
 
 
@@ -171,9 +174,10 @@ def test_a_time_budget_caps_the_samples_and_states_the_noise_left():
             Planner().plan(sc, CAMERA, budget="final", max_seconds=bad)
 
 
-def test_the_step_is_half_the_voxel_and_absent_without_scattering():
-    plan = Planner().plan(scene(), CAMERA, {"step_m": 0.3}, budget="final")
-    assert plan.settings["step_m"] == pytest.approx(0.5 / 16)
+def test_the_step_is_one_voxel_and_absent_without_scattering():
+    plan = Planner().plan(scene(sigma_t=0.05), CAMERA, {"step_m": 0.3}, budget="final")
+    assert plan.settings.get("mode", "thesis") == "thesis"
+    assert plan.settings["step_m"] == pytest.approx(1 / 16)
     assert decided(plan, "step").estimated_error == 0.0
     cold = Planner().plan(scene(fire=False), CAMERA, budget="final")
     assert all(d.effect != "step" for d in cold.decisions)
