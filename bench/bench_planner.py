@@ -37,6 +37,7 @@ SHIPPED = os.path.join(ROOT, "tests", "data", "fds")
 SIZE = 48
 MAX_SAMPLES = 256  # the all-effects render's samples: the final plan's, at most this
 REFERENCE_SAMPLES = 1024
+THESIS_SAMPLES = 2
 # The room cases from the demo's camera (under the hot layer, the flame in view): from the
 # importer's framing camera, outside the room, every view of the fire passes through the
 # hot layer and even 1024 spp leave RMS 3-15 of noise.
@@ -96,6 +97,10 @@ def main() -> int:
             exposure = images.auto_exposure(rte)
             rte_noise = 0.5 * images.rms_255(halves[0], halves[1], exposure)
             all_rms = images.rms_255(everything, rte, exposure)  # the all-effects render's own noise
+            # The thesis's own way to every effect (its multiple scattering, 5 directions), timed
+            # at a few samples: its time is linear in them.
+            _, thesis_s = timed(scene, camera, THESIS_SAMPLES, ms_directions=5)
+            thesis_per_sample = thesis_s / THESIS_SAMPLES
             for preset in BENCH_PRESETS:
                 t = time.perf_counter()
                 plan = Planner().plan(scene, camera, budget=preset, max_seconds=TIME_BUDGET_S.get(preset))
@@ -115,6 +120,7 @@ def main() -> int:
                        "all_effects_seconds": all_s, "all_effects_samples": samples,
                        "speedup": all_s / seconds,
                        "mode": plan.settings.get("mode", "thesis"),
+                       "thesis_all_effects_seconds": thesis_per_sample * plan.samples,
                        "rms_vs_all_effects": images.rms_255(img, everything, exposure),
                        "all_effects_rms_vs_rte": all_rms,
                        "rms_vs_rte": images.rms_255(img, rte, exposure), "rte_noise_rms": rte_noise,
@@ -147,19 +153,21 @@ def write_report(records) -> None:
               "(single scattering from fire lights) also carries the thesis model's own distance from the "
               "transfer equation, which its estimate does not count; the check below does."), "",
              ("| case | t (s) | preset (budget) | mode | spp | seconds | all effects s | speed-up | "
-              "RMS vs all effects | all effects noise | RMS vs RTE ref | RTE ref noise | estimated | skipped |"),
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "thesis all effects s | RMS vs all effects | all effects noise | RMS vs RTE ref | RTE ref noise | "
+              "estimated | skipped |"),
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         if r.get("skipped"):
             lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}) | | {r['samples']} | "
-                         f"not run: the planner estimates {r['estimated_seconds']:.0f} s | | | | | | | | |")
+                         f"not run: the planner estimates {r['estimated_seconds']:.0f} s | | | | | | | | | |")
             continue
         skipped = ", ".join(d["effect"] for d in r["decisions"]
                             if d["decision"].startswith(("off", "none", "cropped"))) or "-"
         lines.append(f"| {r['case']} | {r['time_s']:g} | {r['preset']} ({r['budget_rms']:g}"
                      f"{', ' + format(r['time_budget_s'], 'g') + ' s' if r.get('time_budget_s') else ''}) | "
                      f"{r['mode']} | {r['samples']} | {r['seconds']:.2f} | {r['all_effects_seconds']:.2f} | "
-                     f"{r['speedup']:.1f}x | {r['rms_vs_all_effects']:.2f} | {r['all_effects_rms_vs_rte']:.2f} | "
+                     f"{r['speedup']:.1f}x | {r['thesis_all_effects_seconds']:.1f} | "
+                     f"{r['rms_vs_all_effects']:.2f} | {r['all_effects_rms_vs_rte']:.2f} | "
                      f"{r['rms_vs_rte']:.2f} | {r['rte_noise_rms']:.2f} | {r['estimated_rms']:.2f} | {skipped} |")
     ran = [r for r in records if not r.get("skipped")]
 
@@ -171,6 +179,7 @@ def write_report(records) -> None:
     capped = [r for r in ran if r["estimated_rms"] > r["budget_rms"]]
     modes = {m: sum(r["mode"] == m for r in ran) for m in ("thesis", "reference")}
     faster = [r for r in ran if r["speedup"] > 1]
+    ratio = sum(r["thesis_all_effects_seconds"] for r in ran) / sum(r["seconds"] for r in ran)
     lines += ["", (f"Within budget against the all-effects render (RMS at most the budget plus that render's own "
                    f"noise): {within} of {len(ran)} runs. Against the RTE reference (at most the budget plus the "
                    f"reference's noise): {within_rte} of {len(ran)}. The reference preset runs with a time budget "
@@ -182,10 +191,11 @@ def write_report(records) -> None:
                    f"estimator (multiple scattering kept) in {modes['reference']}. The planner was faster than the "
                    f"all-effects render in {len(faster)} of {len(ran)} runs: where it drops scattering, crops the "
                    "grid or needs fewer samples. Where it keeps every effect its image is the all-effects render "
-                   "plus the pilots' time, so its speed-up is below 1 by what planning costs. Before this change "
-                   "the planner kept multiple scattering as the thesis's 5-direction gather, which costs about 300 "
-                   "times the reference estimator per sample (2.5 s against 0.008 s at 48x48 on room_fire_small); "
-                   "its final plans on the room cases were estimated at 44-93 s and not run."), ""]
+                   "plus the pilots' time, so its speed-up is below 1 by what planning costs. The thesis's own "
+                   "way to every effect, its multiple scattering with 5 directions, would take the 'thesis all "
+                   f"effects' column at the plan's samples (timed in the same run at {THESIS_SAMPLES} spp; time is "
+                   f"linear in samples): {ratio:.0f} times the planner's time over all runs. That is the time "
+                   "the planner's choice of the reference estimator for multiple scattering saves."), ""]
     with open(os.path.join(ROOT, "docs", "planner.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
 

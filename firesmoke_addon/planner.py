@@ -33,7 +33,8 @@ What the planner decides, in order:
   is exact for emission and single scattering from fire lights; kept whole with lamps,
   which may shine from outside, or with multiple scattering, which may bring light
   from anywhere);
-- samples per pixel: from the pilot's noise, for the rest of the budget; with a time
+- samples per pixel: from the pilot's noise at 4 and 16 spp and the fall-off between
+  them (heavy-tailed noise falls slower than 1/sqrt(spp)), for the rest of the budget; with a time
   budget (`max_seconds`), at most what the pilot's speed says fits in it, and the
   samples decision then states the larger noise that leaves.
 
@@ -58,7 +59,8 @@ from .scene import RenderScene
 PRESETS = {"preview": 8.0, "final": 2.0, "reference": 0.5}
 PILOT_PIXELS = 48 * 48
 PILOT_SAMPLES = 4
-MAX_SAMPLES = 256  # beyond this the planner says the budget is out of reach instead
+NOISE_SAMPLES = (4, 16)  # the noise is measured at both: its fall-off with samples is fitted, not assumed
+MAX_SAMPLES = 4096  # beyond this the planner says the budget is out of reach instead
 
 
 @dataclass
@@ -117,10 +119,51 @@ def _pilot_camera(camera: Camera) -> Camera:
     return replace(camera, width=max(2, round(camera.width * scale)), height=max(2, round(camera.height * scale)))
 
 
-def _render(scene, camera, samples, **settings) -> np.ndarray:
+def _render(scene, camera, samples, **settings) -> tuple[np.ndarray, float, float]:
+    """The image, the seconds to set the renderer up and the seconds to render it."""
+    t = time.perf_counter()
     m = Marcher(scene, camera, **settings)
+    setup = time.perf_counter() - t
     m.render(samples, samples_per_pass=samples)
-    return m.image()
+    return m.image(), setup, time.perf_counter() - t - setup
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Pilot noise (RMS 0-255 of one image) as noise_at_16 x (16 / spp)^falloff, and the time.
+
+    The fall-off is measured, not taken as 1/2: in 0-255 sRGB the heavy-tailed noise of
+    light that is rarely found (a flame seen through smoke) falls as slowly as spp^-0.25
+    (room_fire at t = 10 s: RMS 10 at 4 spp, 3.9 at 256), because a firefly saturates its
+    pixel until enough samples dilute it."""
+    noise: float  # at NOISE_SAMPLES[1] spp
+    falloff: float
+    setup_s: float
+    seconds_per_sample_pixel: float
+
+    def samples_for(self, rms: float) -> float:
+        """Never fewer than the pilot's least (below it the fit is not measured: at 1 spp
+        the flame's edges alias), unless the image has no noise at all."""
+        if self.noise <= 0:
+            return 1.0
+        return max(NOISE_SAMPLES[0], NOISE_SAMPLES[1] * (self.noise / rms) ** (1.0 / self.falloff))
+
+    def noise_at(self, samples: int) -> float:
+        return self.noise * (NOISE_SAMPLES[1] / samples) ** self.falloff
+
+
+def _noise_model(scene, pilot: Camera, settings: dict) -> NoiseModel:
+    noise, seconds, setup = [], 0.0, 0.0
+    for k, spp in enumerate(NOISE_SAMPLES):
+        a, setup, ta = _render(scene, pilot, spp, **{**settings, "seed": 11 + 2 * k})
+        b, _, tb = _render(scene, pilot, spp, **{**settings, "seed": 12 + 2 * k})
+        noise.append(images.rms_255(a, b, images.auto_exposure(0.5 * (a + b))) / math.sqrt(2.0))
+        seconds = 0.5 * (ta + tb)
+    ratio = noise[0] / noise[1] if noise[1] > 0 else 2.0
+    # Between 0.2 (slower would ask for more samples than any budget allows) and 0.5 (noise
+    # without fireflies; faster is pilot noise).
+    falloff = min(0.5, max(0.2, math.log(max(ratio, 1.0)) / math.log(NOISE_SAMPLES[1] / NOISE_SAMPLES[0])))
+    return NoiseModel(noise[1], falloff, setup, seconds / (NOISE_SAMPLES[1] * pilot.width * pilot.height))
 
 
 def visible_box(scene: RenderScene, camera: Camera, margin_voxels: int = 1) -> tuple[slice, slice, slice] | None:
@@ -174,8 +217,7 @@ class Planner:
         self._key = None
         self._frames = 0
         self._box = None
-        # (RMS noise of one pilot image at PILOT_SAMPLES spp, seconds per sample and pixel)
-        self._noise_at_pilot = None
+        self._noise_model: NoiseModel | None = None
 
     def plan(self, scene: RenderScene, camera: Camera, settings: dict | None = None, budget="final",
              max_seconds: float | None = None) -> Plan:
@@ -191,7 +233,7 @@ class Planner:
         key = (camera, tuple(sorted((k, str(v)) for k, v in settings.items())), budget, scene.grid)
         reuse = key == self._key and self._frames % self.refresh != 0
         if key != self._key:
-            self._key, self._frames, self._box, self._noise_at_pilot = key, 0, None, None
+            self._key, self._frames, self._box, self._noise_model = key, 0, None, None
         self._frames += 1
         decisions: list[Decision] = []
         emits = scene.emission is not None and float(np.max(scene.emission, initial=0.0)) > 0
@@ -292,31 +334,27 @@ class Planner:
                                           "outside the view and away from every fire light (exact for emission "
                                           "and single scattering)", 0.0))
 
-        # Samples: the noise of the pilot, extrapolated as 1/sqrt(spp), for what is left.
-        if reuse and self._noise_at_pilot is not None:
-            noise, per_sample_pixel = self._noise_at_pilot
-        else:
-            t = time.perf_counter()
-            a = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "seed": 11})
-            per_sample_pixel = (time.perf_counter() - t) / (PILOT_SAMPLES * pilot.width * pilot.height)
-            b = _render(scene, pilot, PILOT_SAMPLES, **{**settings, "seed": 12})
-            noise = images.rms_255(a, b, images.auto_exposure(0.5 * (a + b))) / math.sqrt(2.0)
-            self._noise_at_pilot = (noise, per_sample_pixel)
+        # Samples: the pilot's noise at two sample counts, extrapolated along its fitted
+        # fall-off, for what is left of the budget.
+        if not (reuse and self._noise_model is not None):
+            self._noise_model = _noise_model(scene, pilot, settings)
+        model = self._noise_model
         left = max(budget - spent, 1e-3)
-        wanted = max(1, math.ceil(PILOT_SAMPLES * (noise / left) ** 2))
+        wanted = max(1, math.ceil(model.samples_for(left)))
         samples = int(min(MAX_SAMPLES, wanted))
-        reason = f"pilot noise RMS {noise:.2f} at {PILOT_SAMPLES} spp"
+        reason = (f"pilot noise RMS {model.noise:.2f} at {NOISE_SAMPLES[1]} spp, falling as spp^-{model.falloff:.2f} "
+                  "(measured)")
         if reuse:
             reason += " (calibration of an earlier frame)"
         if wanted > MAX_SAMPLES:
             reason += f"; the budget would need {wanted} spp, more than the {MAX_SAMPLES} allowed: out of reach"
-        seconds_per_sample = per_sample_pixel * camera.width * camera.height
-        if max_seconds and samples * seconds_per_sample > max_seconds:
-            fit = max(1, int(max_seconds / seconds_per_sample))
-            reason += (f"; {samples} spp would take about {samples * seconds_per_sample:.1f} s, the time budget "
-                       f"{max_seconds:g} s fits {fit}")
+        seconds_per_sample = model.seconds_per_sample_pixel * camera.width * camera.height
+        if max_seconds and model.setup_s + samples * seconds_per_sample > max_seconds:
+            fit = max(1, int((max_seconds - model.setup_s) / seconds_per_sample))
+            reason += (f"; {samples} spp would take about {model.setup_s + samples * seconds_per_sample:.1f} s, the "
+                       f"time budget {max_seconds:g} s fits {fit}")
             samples = min(samples, fit)
-        decisions.append(Decision("samples", f"{samples} spp", reason, noise * math.sqrt(PILOT_SAMPLES / samples)))
+        decisions.append(Decision("samples", f"{samples} spp", reason, model.noise_at(samples)))
         plan = Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)
-        plan.estimated_seconds = seconds_per_sample * samples
+        plan.estimated_seconds = model.setup_s + seconds_per_sample * samples
         return plan

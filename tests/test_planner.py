@@ -159,7 +159,7 @@ def test_planned_image_stays_within_the_budget_on_a_real_case(preset, tiny_case)
 def test_a_time_budget_caps_the_samples_and_states_the_noise_left():
     """The reference budget asks for many samples of the thick, bright volume; a time
     budget of a tenth of the planner's own estimate caps them near a tenth, and the
-    samples decision says so with a larger estimated noise (1/sqrt(spp))."""
+    samples decision says so with a larger estimated noise."""
     sc = scene(sigma_t=40.0, albedo=0.95)
     free = Planner().plan(sc, CAMERA, budget="reference")
     assert free.samples > 20
@@ -168,7 +168,8 @@ def test_a_time_budget_caps_the_samples_and_states_the_noise_left():
     assert capped.estimated_seconds <= free.estimated_seconds / 5
     samples = decided(capped, "samples")
     assert "time budget" in samples.reason
-    assert samples.estimated_error > decided(free, "samples").estimated_error * 2
+    # The noise grows as (free / capped samples)^falloff, and the fitted fall-off is at least 0.2.
+    assert samples.estimated_error > decided(free, "samples").estimated_error * (free.samples / capped.samples) ** 0.19
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError):
             Planner().plan(sc, CAMERA, budget="final", max_seconds=bad)
@@ -181,3 +182,16 @@ def test_the_step_is_one_voxel_and_absent_without_scattering():
     assert decided(plan, "step").estimated_error == 0.0
     cold = Planner().plan(scene(fire=False), CAMERA, budget="final")
     assert all(d.effect != "step" for d in cold.decisions)
+
+
+def test_the_noise_model_inverts_and_never_goes_below_the_pilot():
+    """samples_for and noise_at are inverses along the fitted fall-off; below the pilot's
+    least samples the fit is not measured, so it asks for no fewer."""
+    from firesmoke_addon.planner import NOISE_SAMPLES, NoiseModel
+
+    heavy = NoiseModel(noise=8.0, falloff=0.25, setup_s=0.0, seconds_per_sample_pixel=1e-6)
+    assert heavy.samples_for(heavy.noise_at(3000)) == pytest.approx(3000)
+    # Halving the noise costs 2^(1/falloff) times the samples: 16 at 0.25, 4 at 0.5.
+    assert heavy.samples_for(2.0) / heavy.samples_for(4.0) == pytest.approx(16.0)
+    assert heavy.samples_for(100.0) == NOISE_SAMPLES[0]
+    assert NoiseModel(0.0, 0.5, 0.0, 1e-6).samples_for(1.0) == 1.0
