@@ -28,7 +28,8 @@ What the planner decides, in order:
 - the in-scattering step (thesis mode): the smallest voxel spacing, so every voxel a ray
   crosses gets a sample on average (any step is unbiased; the samples per pixel set the
   noise, and half a voxel costs twice the time for no less noise per second);
-- the sub-volume: the box around every voxel the camera can see and every fire light,
+- the sub-volume: the box around every voxel the camera can see (inside the view frustum
+  and not hidden behind obstructions) and every fire light,
   clipped to the grid (shadow rays from what is seen to the lights stay inside it, so it
   is exact for emission and single scattering from fire lights; kept whole with lamps,
   which may shine from outside, or with multiple scattering, which may bring light
@@ -166,10 +167,71 @@ def _noise_model(scene, pilot: Camera, settings: dict) -> NoiseModel:
     return NoiseModel(noise[1], falloff, setup, seconds / (NOISE_SAMPLES[1] * pilot.width * pilot.height))
 
 
+def _blocked(scene: RenderScene, origin, points: np.ndarray) -> np.ndarray:
+    """For each point (n, 3), whether the segment from `origin` to it passes through a
+    solid voxel (other than the point's own), sampled every half of the smallest voxel
+    spacing: a solid seen edge-on between samples counts as open, which keeps more."""
+    g = scene.grid
+    lo, d = np.asarray(g.min_corner_m), np.asarray(g.spacing_m)
+    origin = np.asarray(origin, float)
+    # Solid flags with a border of open cells, so points outside the grid need no test.
+    padded = np.pad(scene.solid > 0, 1).ravel()
+    strides = np.array([(g.shape[1] + 2) * (g.shape[2] + 2), g.shape[2] + 2, 1])
+    upper = np.asarray(g.shape) + 1
+
+    def flat(p):
+        return np.clip(np.floor((p - lo) / d).astype(np.int64) + 1, 0, upper) @ strides
+
+    own = flat(points)
+    length = np.linalg.norm(points - origin, axis=1)
+    steps = np.maximum(np.ceil(length / (0.5 * d.min())).astype(int), 1)
+    blocked = np.zeros(len(points), bool)
+    active = np.arange(len(points))
+    k = 1
+    while active.size:
+        active = active[k < steps[active]]  # segments with samples left
+        if not active.size:
+            break
+        cells = flat(origin + (points[active] - origin) * (k / steps[active])[:, None])
+        hit = padded[cells] & (cells != own[active])
+        blocked[active[hit]] = True
+        active = active[~hit]
+        k += 1
+    return blocked
+
+
+def hidden_by_solids(scene: RenderScene, camera: Camera, candidates: np.ndarray) -> np.ndarray:
+    """Which voxels of a boolean mask the camera cannot see past the obstructions: the
+    segments to the voxel's centre and to its eight corners (pulled in by 1%) all pass a
+    solid. Obstructions are whole voxels, so a gap the camera could see the voxel through
+    is at least a voxel wide and, nearer the camera than the voxel, catches one of those
+    nine rays."""
+    hidden = np.zeros(candidates.shape, bool)
+    if scene.solid is None or not np.any(scene.solid > 0):
+        return hidden
+    g = scene.grid
+    lo, d = np.asarray(g.min_corner_m), np.asarray(g.spacing_m)
+    origin = np.asarray(camera.position, float)
+    cam_ijk = np.floor((origin - lo) / d).astype(int)
+    if np.all((cam_ijk >= 0) & (cam_ijk < g.shape)) and scene.solid[tuple(cam_ijk)] > 0:
+        return hidden  # a camera inside an obstruction: nothing is judged hidden
+    idx = np.argwhere(candidates)
+    centres = lo + (idx + 0.5) * d
+    maybe = _blocked(scene, origin, centres)
+    for corner in np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T:
+        if not maybe.any():
+            break
+        sub = np.nonzero(maybe)[0]
+        maybe[sub] &= _blocked(scene, origin, centres[sub] + 0.495 * corner * d)
+    hidden[tuple(idx[maybe].T)] = True
+    return hidden
+
+
 def visible_box(scene: RenderScene, camera: Camera, margin_voxels: int = 1) -> tuple[slice, slice, slice] | None:
-    """Index ranges of the box around the voxels inside the camera's view (a voxel counts
-    if any part of it may be seen: its centre within the frustum widened by its
-    half-diagonal) and every fire light; None when that is the whole grid."""
+    """Index ranges of the box around the voxels the camera can see (a voxel counts if
+    any part of it may be seen: its centre within the frustum widened by its
+    half-diagonal, and not hidden behind obstructions) and every fire light; None when
+    that is the whole grid."""
     g = scene.grid
     c = camera.as_dict()
     fwd, right, up = camera.basis()
@@ -184,6 +246,7 @@ def visible_box(scene: RenderScene, camera: Camera, margin_voxels: int = 1) -> t
     seen = (depth > -half) & (np.abs(rel @ right) <= tan_x * np.maximum(depth, 0) + half * math.hypot(1, tan_x)) & (
         np.abs(rel @ up) <= tan_y * np.maximum(depth, 0) + half * math.hypot(1, tan_y))
     seen &= (scene.sigma_t > 0) | (scene.emission.max(axis=-1) > 0 if scene.emission is not None else False)
+    seen &= ~hidden_by_solids(scene, camera, seen)
     idx = [np.nonzero(seen.any(axis=tuple(b for b in range(3) if b != a)))[0] for a in range(3)]
     if len(scene.lights):
         lit = np.floor((scene.lights[:, :3] - np.asarray(g.min_corner_m)) / np.asarray(g.spacing_m)).astype(int)

@@ -195,3 +195,25 @@ def test_the_noise_model_inverts_and_never_goes_below_the_pilot():
     assert heavy.samples_for(2.0) / heavy.samples_for(4.0) == pytest.approx(16.0)
     assert heavy.samples_for(100.0) == NOISE_SAMPLES[0]
     assert NoiseModel(0.0, 0.5, 0.0, 1e-6).samples_for(1.0) == 1.0
+
+
+def test_smoke_behind_an_opaque_wall_is_cropped_away_and_a_door_lets_it_back():
+    """A wall across the box at y = 8/16 hides the smoke behind it: the box stops at the
+    wall and the image (emission and absorption: deterministic) does not change. A
+    one-voxel door in the wall makes the smoke behind it visible again."""
+    sc = scene(sigma_t=0.5, albedo=0.0, fire=False)
+    sc.emission[4:12, 3:6, 4:12] = (50.0, 20.0, 5.0)
+    solid = np.zeros(N, np.float32)
+    solid[:, 8, :] = 1.0
+    sc.solid = solid
+    box = visible_box(sc, CAMERA)
+    assert box is not None and box[1].stop <= 10  # the wall (index 8) and a voxel of margin
+    full = Marcher(sc, CAMERA, single_scattering=False)
+    full.render(2)
+    cut = Marcher(crop(sc, box), CAMERA, single_scattering=False)
+    cut.render(2)
+    np.testing.assert_allclose(cut.image()[..., :3], full.image()[..., :3], rtol=1e-4, atol=1e-6)
+    door = solid.copy()
+    door[8, 8, 8] = 0.0
+    sc.solid = door
+    assert visible_box(sc, CAMERA) is None or visible_box(sc, CAMERA)[1].stop > 12
