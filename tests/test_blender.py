@@ -95,6 +95,13 @@ def test_headless_render_command(tmp_path):
                           "--out", str(out), "--set", "no_such_setting=1"], capture_output=True, text=True,
                          timeout=300, cwd=ROOT, check=False)
     assert bad.returncode != 0 and "no_such_setting" in bad.stderr
+    # Blender would clamp max_depth=0 to 1 without a word (a Cycles run then scatters once).
+    for setting, says in (("max_depth=0", "outside [1,"), ("spp_is_not=1", "no such setting"),
+                          ("step_m=fast", "expected a float")):
+        bad = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
+                              "--out", str(out), "--set", setting], capture_output=True, text=True,
+                             timeout=300, cwd=ROOT, check=False)
+        assert bad.returncode != 0 and says in bad.stderr, (setting, bad.stderr[-500:])
 
 
 @pytest.mark.parametrize("name", ["tiny_burner", "room_fire_small"])

@@ -35,10 +35,16 @@ def _value(name: str, text: str):
         if text.lower() not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
             raise SystemExit(f"--set {name}={text}: expected true or false")
         return text.lower() in ("1", "true", "yes", "on")
-    if isinstance(current, int):
-        return int(text)
-    if isinstance(current, float):
-        return float(text)
+    if isinstance(current, (int, float)):
+        try:
+            value = type(current)(text)
+        except ValueError:
+            raise SystemExit(f"--set {name}={text}: expected a {type(current).__name__}") from None
+        # Blender clamps an out-of-range number silently; a headless run says so instead.
+        rna = props.bl_rna.properties[name]
+        if not rna.hard_min <= value <= rna.hard_max:
+            raise SystemExit(f"--set {name}={text}: outside [{rna.hard_min:g}, {rna.hard_max:g}]")
+        return value
     if isinstance(current, str):
         return text
     return tuple(float(v) for v in text.split(","))
