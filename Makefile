@@ -10,7 +10,7 @@ NATIVE := $(VENV)/.native-built
 SAMPLE := tests/data/fds/room_fire_small/room_fire_small.smv
 OUT    := out
 
-.PHONY: demo test bench clean native sanitize test-py313
+.PHONY: demo test bench clean native sanitize test-py313 venv313
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -43,10 +43,12 @@ test: $(STAMP) $(NATIVE)
 # native tests and the add-on tests.
 PYTHON313 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.13*/bin/python3.13) python3.13)
 VENV313 := .venv313
-test-py313: $(NATIVE)
+venv313: $(NATIVE)
 	test -x $(VENV313)/bin/python || $(PYTHON313) -m venv $(VENV313)
 	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q "bpy==5.3.0" "numpy>=2" scipy pytest
 	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q --no-deps --force-reinstall dist/firesmoke_native-*.whl
+
+test-py313: venv313
 	$(VENV313)/bin/python -m pytest -q -p no:cacheprovider tests/test_native.py tests/test_blender.py
 
 # The native tests again on a build with AddressSanitizer and UndefinedBehaviorSanitizer
@@ -60,9 +62,12 @@ sanitize: $(STAMP)
 	LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libubsan.so)" \
 	PYTHONPATH=$(SAN) $(PY) -m pytest -q -p no:cacheprovider tests/test_native.py
 
-# All benchmarks (25-30 minutes on the 2-core machine): import, speed, accuracy against
+# All benchmarks (about 40 minutes on the 2-core machine): import, speed, accuracy against
 # time, the effect planner (docs/speed.md, docs/accuracy.md, docs/planner.md, bench/results/).
+# Cycles runs in the bpy 5.3 wheel when Python 3.13 is there (unbiased volumes, 6x faster),
+# else in this venv's bpy 4.5.
 bench: $(STAMP) $(NATIVE)
+	-$(MAKE) venv313
 	$(PY) bench/bench_import.py
 	$(PY) bench/bench_speed.py
 	$(PY) bench/bench_accuracy.py

@@ -117,6 +117,26 @@ def reference(scene, camera, spp: int, **settings) -> tuple:
             0.5 * images.rms_255(halves[0], halves[1], exposure), time.perf_counter() - t, halves)
 
 
+def converged_reference(scene, camera, spp: int, target_rms: float, max_spp: int, **settings) -> tuple:
+    """reference() with samples added (1024 at a time) until the noise of the mean is at
+    most `target_rms` (0-255) or `max_spp` is reached; the same tuple, plus the samples."""
+    t = time.perf_counter()
+    marchers = [Marcher(scene, camera, seed=seed, **settings) for seed in (1001, 2002)]
+    done = 0
+    while True:
+        step = spp // 2 if done == 0 else 512
+        for m in marchers:
+            m.render(step, samples_per_pass=16)
+        done += 2 * step
+        halves = [m.image() for m in marchers]
+        mean = 0.5 * (halves[0] + halves[1])
+        noise_rms = 0.5 * images.rms_255(halves[0], halves[1], images.auto_exposure(mean))
+        print(f"  RTE reference: {done} spp, noise RMS {noise_rms:.3f}", flush=True)
+        if noise_rms <= target_rms or done + 1024 > max_spp:
+            break
+    return (mean, 0.5 * images.relative_l2(halves[0], halves[1]), noise_rms, time.perf_counter() - t, halves, done)
+
+
 def sweeps(bench: Bench, quick: bool) -> None:
     # The thesis's multiple scattering traces directions x steps shadow rays per step: at
     # 200x200 on this view minutes per run, so those sweeps run at 100x100.
@@ -193,31 +213,60 @@ def colour_timing(frame) -> dict:
     return out
 
 
-def cycles_curve(smv: str, samples: list[int], size: int) -> list[dict]:
-    """Cycles on the same scene at increasing samples (headless command, its own process)."""
+def cycles_python() -> tuple[str, str]:
+    """The Python that runs Cycles, and its Blender: the bpy 5.3 wheel (`make bench`
+    makes .venv313) if it is there, else this one. Blender 5's Cycles tracks volumes by
+    null scattering (unbiased) and is about 6x faster on this scene than Blender 4.5's
+    ray marching."""
+    py313 = os.path.join(ROOT, ".venv313", "bin", "python")
+    for python in (py313, sys.executable):
+        if os.path.exists(python):
+            import subprocess
+
+            probe = "import bpy, os, sys; print(bpy.app.version_string); sys.stdout.flush(); os._exit(0)"
+            version = subprocess.run([python, "-c", probe], capture_output=True, text=True,
+                                     check=False).stdout.strip().splitlines()
+            if version:
+                return python, version[-1]
+    return sys.executable, "?"
+
+
+def cycles_run(smv: str, spp: int, size: int, seed: int, python: str) -> dict | None:
+    """One Cycles render of the benchmark view by the headless command, in its own process."""
     import subprocess
 
+    npy = os.path.join(ROOT, "build", "bench", f"cycles_{spp}_{seed}.npy")
+    os.makedirs(os.path.dirname(npy), exist_ok=True)
+    cam = DEFAULT_CAMERA
+    t = time.perf_counter()
+    proc = subprocess.run([python, "-m", "firesmoke_addon.render", smv, "--time", "12", "--out", npy,
+                           "--engine", "cycles", "--width", str(size), "--height", str(size), "--spp", str(spp),
+                           "--set", f"seed={seed}", "--camera", ",".join(map(str, cam["position"])), "--look-at",
+                           ",".join(map(str, cam["look_at"])), "--fov", str(cam["fov_y_deg"])],
+                          capture_output=True, text=True, cwd=ROOT, check=False)
+    wall = time.perf_counter() - t
+    if proc.returncode != 0:
+        print(proc.stdout[-1500:], proc.stderr[-1500:])
+        return None
+    stats = [line for line in proc.stdout.splitlines() if line.startswith("imported in")]
+    render_s = float(stats[-1].split("at ")[1].split(" spp in ")[1].split(" s")[0]) if stats else wall
+    return {"samples": spp, "seconds": render_s, "image": np.load(npy)}
+
+
+def cycles_curve(smv: str, samples: list[int], size: int, python: str) -> list[dict]:
+    """Cycles on the same scene at increasing samples; each count as two renders of half
+    the samples with different seeds, so each point carries Cycles' own noise."""
     out = []
     for spp in samples:
-        if out and out[-1]["seconds"] * spp / out[-1]["samples"] > 300:
+        if out and out[-1]["seconds"] * spp / out[-1]["samples"] > 400:
             print(f"  cycles           {spp} spp skipped: about {out[-1]['seconds'] * spp / out[-1]['samples']:.0f} s")
             break
-        npy = os.path.join(ROOT, "build", "bench", f"cycles_{spp}.npy")
-        os.makedirs(os.path.dirname(npy), exist_ok=True)
-        cam = DEFAULT_CAMERA
-        t = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv, "--time", "12", "--out", npy,
-                               "--engine", "cycles", "--width", str(size), "--height", str(size), "--spp", str(spp),
-                               "--camera", ",".join(map(str, cam["position"])), "--look-at",
-                               ",".join(map(str, cam["look_at"])), "--fov", str(cam["fov_y_deg"])],
-                              capture_output=True, text=True, cwd=ROOT, check=False)
-        wall = time.perf_counter() - t
-        if proc.returncode != 0:
-            print(proc.stdout[-1500:], proc.stderr[-1500:])
+        halves = [cycles_run(smv, spp // 2, size, seed, python) for seed in (1, 2)]
+        if None in halves:
             continue
-        stats = [line for line in proc.stdout.splitlines() if line.startswith("imported in")]
-        render_s = float(stats[-1].split("at ")[1].split(" spp in ")[1].split(" s")[0]) if stats else wall
-        out.append({"samples": spp, "seconds": render_s, "image": np.load(npy)})
+        a, b = (h["image"] for h in halves)
+        out.append({"samples": spp, "seconds": halves[0]["seconds"] + halves[1]["seconds"],
+                    "image": 0.5 * (a + b), "noise_rel_l2": 0.5 * images.relative_l2(a, b)})
     return out
 
 
@@ -259,9 +308,7 @@ def mitsuba_checks(frame, quick: bool) -> list[dict]:
              ("room_fire_small t = 12 s, 50x50, all scattering orders", room,
               Camera(width=50, height=50, **DEFAULT_CAMERA), 64, 2048 // scale, 65536 // scale),
              ("room_fire_small t = 12 s, in the hot layer, 100x100, emission only", room,
-              Camera(width=100, height=100, **IN_SMOKE_CAMERA), 1, 1024 // scale, 32768 // scale),
-             ("room_fire_small t = 12 s, in the hot layer, 50x50, all scattering orders", room,
-              Camera(width=50, height=50, **IN_SMOKE_CAMERA), 64, 2048 // scale, 65536 // scale)]
+              Camera(width=100, height=100, **IN_SMOKE_CAMERA), 1, 1024 // scale, 32768 // scale)]
     out = []
     for label, scene, camera, depth, ours_spp, mitsuba_spp in cases:
         c = mitsuba_reference.compare(scene, camera, ours_spp, mitsuba_spp, depth)
@@ -287,7 +334,10 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="smaller references and fewer Cycles samples")
     parser.add_argument("--size", type=int, default=200)
-    parser.add_argument("--reference-spp", type=int, default=4096)
+    parser.add_argument("--reference-spp", type=int, default=4096, help="the RTE reference's first samples")
+    parser.add_argument("--reference-rms", type=float, default=0.25,
+                        help="add samples to the RTE reference until its noise is at most this (0-255)")
+    parser.add_argument("--reference-max-spp", type=int, default=8192)
     parser.add_argument("--thesis-reference-spp", type=int, default=128)
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite docs/accuracy.md and the plot from bench/results/accuracy.json")
@@ -309,7 +359,9 @@ def main() -> int:
     scene = scene_from_frame(frame)
     camera = Camera(width=args.size, height=args.size, **DEFAULT_CAMERA)
     print(f"machine: {machine()}; room_fire_small t = 12 s, {args.size}x{args.size}, {len(scene.lights)} lit voxels")
-    rte = reference(scene, camera, ref_spp, mode="reference")
+    rte = converged_reference(scene, camera, ref_spp, args.reference_rms, max(ref_spp, args.reference_max_spp),
+                              mode="reference")
+    ref_spp = rte[5]
     thesis = reference(scene, camera, thesis_spp, step_m=0.025)
     print(f"RTE reference: {ref_spp} spp in {rte[3]:.0f} s, noise {100 * rte[1]:.1f}% rel L2, RMS {rte[2]:.2f}")
     print(f"thesis-model reference: {thesis_spp} spp, step 0.025 m, in {thesis[3]:.0f} s, noise "
@@ -332,13 +384,20 @@ def main() -> int:
     cycles_size = args.size // 2
     ref_small = downsample(rte[0], 2)
     cycles = []
-    for c in cycles_curve(smv, [4, 16] if args.quick else [16, 64, 256, 1024], cycles_size):
+    cycles_py, blender = cycles_python()
+    for c in cycles_curve(smv, [4, 16] if args.quick else [64, 256, 1024, 4096], cycles_size, cycles_py):
+        sq = ((c["image"][..., :3] - ref_small[..., :3]) ** 2).sum(axis=(1, 2))
         rec = {"sweep": "cycles", "label": f"Cycles {c['samples']} spp ({cycles_size}x{cycles_size})",
-               "method": {"engine": "cycles", "samples": c["samples"], "size": cycles_size},
+               "method": {"engine": "cycles", "blender": blender, "samples": c["samples"], "size": cycles_size},
+               "noise_rel_l2": c["noise_rel_l2"],
+               # where the difference lies: the share of the three pixel rows that hold most of it
+               "worst_three_rows_share": float(np.sort(sq)[-3:].sum() / max(sq.sum(), 1e-300)),
+               "brightness_ratio": float(c["image"][..., :3].sum() / max(ref_small[..., :3].sum(), 1e-300)),
                "seconds": c["seconds"], "rms_255": images.rms_255(c["image"], ref_small, bench.exposure),
                "rel_l2": images.relative_l2(c["image"], ref_small)}
         cycles.append(rec)
-        print(f"  cycles           {rec['label']:44s} {rec['seconds']:8.2f} s  RMS {rec['rms_255']:6.2f}  "
+        print(f"  cycles {blender:9s} {rec['label']:44s} {rec['seconds']:8.2f} s  RMS {rec['rms_255']:6.2f}  "
+              f"noise {100 * rec['noise_rel_l2']:5.1f}%  "
               f"rel L2 {100 * rec['rel_l2']:6.1f}%", flush=True)
     small_ref_note = "Cycles is compared at half the resolution against the 2x2-averaged RTE reference."
     import mitsuba_reference
@@ -463,8 +522,8 @@ def write_report(result: dict, cycles_note: str) -> None:
            "(the issue's target is 0.25/255: not met at these samples). ")
         + "Saved with its per-pixel variance in `bench/results/rte_reference.npz`. Errors against it below "
         "this noise are not resolved. From the first camera, inside the hot layer (`IN_SMOKE_CAMERA`), the "
-        "same estimator had 28% noise at 512 spp, and so had Mitsuba (the Mitsuba section): the flame is "
-        "seen there only through smoke of optical depth 5 and more."),
+        "same estimator had 28% noise at 512 spp: the flame is seen there only through smoke of optical depth 5 "
+        "and more."),
         (f"- **thesis-model reference**: the default thesis-mode settings at {refs['thesis_model']['samples']} "
         f"samples and a 2.5 cm step, in {refs['thesis_model']['seconds']:.0f} s, noise "
         f"{100 * refs['thesis_model']['noise_rel_l2']:.2f}% ({refs['thesis_model']['noise_rms_255']:.2f}/255). "
@@ -509,18 +568,30 @@ def write_report(result: dict, cycles_note: str) -> None:
         if sweep == "cycles":
             lines += ["", cycles_note]
             cyc = [r for r in runs if r["sweep"] == "cycles"]
-            if len(cyc) >= 2:
-                a, b = cyc[-2], cyc[-1]
-                lines += ["", (f"From {a['method']['samples']} to {b['method']['samples']} spp Cycles' error went "
-                               f"from {100 * a['rel_l2']:.1f}% to {100 * b['rel_l2']:.1f}%; pure noise would have "
-                               f"gone to {100 * a['rel_l2'] * (a['method']['samples'] / b['method']['samples']) ** 0.5:.1f}%. "
-                               "So what remains is not only noise that averages away: Cycles finds the light of "
-                               "an emitting volume only by its own path tracing (no light sampling of volume "
-                               "emission), which leaves heavy-tailed fireflies in the smoke lit by the flame, and "
-                               "it gets the obstructions as opaque volume (absorption 1000/m) rather than "
-                               "surfaces. Converging it is beyond this benchmark's time (the next step, 1024 spp, "
-                               "would take about 15 minutes); on the tiny case, where it converges, Cycles and the "
-                               "reference estimator agree within 4% (`tests/test_blender.py`).")]
+            if cyc and "noise_rel_l2" in cyc[-1]:
+                last = cyc[-1]
+                rest = max(last["rel_l2"] ** 2 - last["noise_rel_l2"] ** 2, 0.0) ** 0.5
+                lines += ["", ("Cycles: Blender " + last["method"].get("blender", "?") + ", unbiased null-scattering "
+                               "volume tracking, each sample count as two renders of half the samples with different "
+                               "seeds, so its own noise is measured: " + ", ".join(
+                                   f"{100 * r['noise_rel_l2']:.1f}% at {r['method']['samples']} spp" for r in cyc)
+                               + f". At {last['method']['samples']} spp Cycles is {100 * last['rel_l2']:.1f}% (RMS "
+                               f"{last['rms_255']:.2f}) from the RTE reference with {100 * last['noise_rel_l2']:.1f}% "
+                               f"noise: about {100 * rest:.1f}% is not noise, and its image is "
+                               f"{last['brightness_ratio']:.3f} times as bright. "
+                               f"{100 * last['worst_three_rows_share']:.0f}% of the squared difference lies in three "
+                               "pixel rows: the bottom of the flame, where it sits on the couch's seat and is seen "
+                               "over the seat's front edge. That is a difference of model, not of solution, and the "
+                               "one we know of: Cycles interpolates the grids trilinearly where FIRESMOKE's voxels "
+                               "are constant (the cross-check repeats each voxel 4x4x4, so the blur is an eighth of "
+                               "a voxel at each edge), and an optically thick flame voxel (optical depth 3 across "
+                               "10 cm) against an obstruction is where a blurred edge shows most; we have not "
+                               "separated it further. The obstructions are the importer's boxes as black surfaces "
+                               "in Cycles: as opaque voxels (absorption 1000/m, the first version of the "
+                               "cross-check) the interpolation spread their absorption into the flame's bottom "
+                               "voxels and that strip came out darker, by far the largest part of the difference. "
+                               "On the tiny case (no obstructions) Cycles and the reference estimator agree within "
+                               "4% (`tests/test_blender.py`).")]
         if sweep == "mitsuba":
             lines += ["", "Mitsuba's own noise (two halves): " + ", ".join(
                 f"{100 * r['noise_rel_l2']:.0f}% at {r['method']['samples']} spp" for r in runs

@@ -75,6 +75,18 @@ def _material(name: str, g: float) -> bpy.types.Material:
     return mat
 
 
+def _black_material() -> bpy.types.Material:
+    """A surface that reflects and emits nothing: FIRESMOKE's obstructions only block."""
+    mat = bpy.data.materials.new("firesmoke black obstruction")
+    mat.use_nodes = True
+    nodes = mat.node_tree.nodes
+    nodes.clear()
+    diffuse = nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    mat.node_tree.links.new(diffuse.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    return mat
+
+
 def _settings(scene, samples: int, max_bounces: int) -> None:
     """Cycles settings for an unbiased, converging volume render comparable pixel for pixel."""
     c = scene.cycles
@@ -104,7 +116,10 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, keep: bool = False
     depsgraph = bpy.context.evaluated_depsgraph_get()
     props = scene.firesmoke
     render_scene, matrix, source = sync.render_scene(depsgraph, props, with_object=True)
-    grids = cycles_grids(render_scene, upsample)
+    # The importer's obstruction boxes as black surfaces where the scene has them: sharp
+    # edges where the flame meets the couch, as FIRESMOKE's solid voxels have.
+    obstructions = [o for o in scene.objects if o.get(ROLE) == "obstructions" and not o.hide_render]
+    grids = cycles_grids(render_scene, upsample, solids_as_volume=not obstructions)
     if bpy.app.version < (5, 0, 0):
         # Blender 4 samples a VDB voxel half a voxel above its OpenVDB position (fixed in
         # Blender 5, PR 138449): shift this file so Cycles sees the voxels where they are.
@@ -127,7 +142,10 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, keep: bool = False
     scene.collection.objects.link(obj)
 
     saved_engine = scene.render.engine
-    hidden = [o for o in scene.objects if o is not obj and o.type in ("VOLUME", "MESH") and not o.hide_render]
+    hidden = [o for o in scene.objects if o is not obj and o.type in ("VOLUME", "MESH") and not o.hide_render
+              and o not in obstructions]
+    black = _black_material() if obstructions else None
+    saved_materials = [(o.data, list(o.data.materials)) for o in obstructions]
     lamps = [(o.data, o.data.energy) for o in scene.objects if o.type == "LIGHT"]
     world = scene.world or bpy.data.worlds.new("firesmoke world")
     scene.world = world
@@ -146,6 +164,9 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, keep: bool = False
         # are in those grids as opaque voxels (FIRESMOKE uses the same solid grid).
         for o in hidden:
             o.hide_render = True
+        for mesh, _ in saved_materials:
+            mesh.materials.clear()
+            mesh.materials.append(black)
         for light, energy in lamps:
             light.energy = energy / k
         background.inputs["Color"].default_value = (*(c / k for c in props.background), 1.0)
@@ -158,6 +179,12 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, keep: bool = False
             scene.render.engine = saved_engine
             for o in hidden:
                 o.hide_render = False
+            for mesh, materials in saved_materials:
+                mesh.materials.clear()
+                for m in materials:
+                    mesh.materials.append(m)
+            if black is not None:
+                bpy.data.materials.remove(black)
             for light, energy in lamps:
                 light.energy = energy
             background.inputs["Color"].default_value = saved_world[0]

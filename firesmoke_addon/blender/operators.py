@@ -143,8 +143,10 @@ class FIRESMOKE_OT_import_fds(bpy.types.Operator, ImportHelper):
         link_fire_lights(collection, case.chid, sequence, 0.25 * spacing)
         boxes = obstruction_boxes(case)
         if boxes:
-            collection.objects.link(bpy.data.objects.new(f"{case.chid} obstructions",
-                                                         box_mesh(f"{case.chid} obstructions", boxes)))
+            obstructions = bpy.data.objects.new(f"{case.chid} obstructions", box_mesh(f"{case.chid} obstructions",
+                                                                                     boxes))
+            obstructions["firesmoke_role"] = "obstructions"  # the Cycles cross-check renders these surfaces
+            collection.objects.link(obstructions)
         position, target = framing_camera(case, sequence.frame_times_s[len(sequence.frame_times_s) // 2])
         camera = bpy.data.objects.new(f"{case.chid} camera", bpy.data.cameras.new(f"{case.chid} camera"))
         camera.location = position
