@@ -159,7 +159,7 @@ def _noise_model(scene, pilot: Camera, settings: dict) -> NoiseModel:
         a, setup, ta = _render(scene, pilot, spp, **{**settings, "seed": 11 + 2 * k})
         b, _, tb = _render(scene, pilot, spp, **{**settings, "seed": 12 + 2 * k})
         noise.append(images.rms_255(a, b, images.auto_exposure(0.5 * (a + b))) / math.sqrt(2.0))
-        seconds = 0.5 * (ta + tb)
+        seconds = 0.5 * (ta + tb)  # the time per sample comes from the larger pilot
     ratio = noise[0] / noise[1] if noise[1] > 0 else 2.0
     # Between 0.2 (slower would ask for more samples than any budget allows) and 0.5 (noise
     # without fireflies; faster is pilot noise).

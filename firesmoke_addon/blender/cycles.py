@@ -160,8 +160,8 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, keep: bool = False
     try:
         scene.render.engine = "CYCLES"
         _settings(scene, samples, props.max_depth)
-        # The FDS volume renders from the cross-check's grids instead; obstruction meshes
-        # are in those grids as opaque voxels (FIRESMOKE uses the same solid grid).
+        # The FDS volume renders from the cross-check's grids instead; the obstructions are
+        # the importer's mesh in black, or (without it) opaque voxels in those grids.
         for o in hidden:
             o.hide_render = True
         for mesh, _ in saved_materials:
