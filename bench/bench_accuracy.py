@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -40,7 +41,7 @@ from machine import machine
 from firesmoke_addon import images
 from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import Camera, Marcher, render_halves
+from firesmoke_addon.marcher import Camera, Marcher
 from firesmoke_addon.scene import scene_from_frame
 
 sys.path.insert(0, os.path.join(ROOT, "tests"))
@@ -106,32 +107,24 @@ class Bench:
         return record
 
 
-def reference(scene, camera, spp: int, **settings) -> tuple:
-    """Two independent halves: their mean, the noise of the mean (rel L2 and RMS 0-255,
-    each half's difference over 2), the seconds, and the halves."""
-    t = time.perf_counter()
-    halves = render_halves(scene, camera, spp, **settings)
-    mean = 0.5 * (halves[0] + halves[1])
-    exposure = images.auto_exposure(mean)
-    return (mean, 0.5 * images.relative_l2(halves[0], halves[1]),
-            0.5 * images.rms_255(halves[0], halves[1], exposure), time.perf_counter() - t, halves)
-
-
-def converged_reference(scene, camera, spp: int, target_rms: float, max_spp: int, **settings) -> tuple:
-    """reference() with samples added (1024 at a time) until the noise of the mean is at
-    most `target_rms` (0-255) or `max_spp` is reached; the same tuple, plus the samples."""
+def reference(scene, camera, spp: int, target_rms: float = 0.0, max_spp: int = 0, **settings) -> tuple:
+    """Two independent halves (seeds 1001 and 2002): their mean, the noise of the mean (rel
+    L2 and RMS 0-255, each half's difference over 2), the seconds, the halves and the
+    samples. With `target_rms`, samples are added (1024 at a time) until that noise is at
+    most it or `max_spp` is reached."""
     t = time.perf_counter()
     marchers = [Marcher(scene, camera, seed=seed, **settings) for seed in (1001, 2002)]
     done = 0
     while True:
-        step = spp // 2 if done == 0 else 512
+        step = max(1, spp // 2) if done == 0 else 512
         for m in marchers:
             m.render(step, samples_per_pass=16)
         done += 2 * step
         halves = [m.image() for m in marchers]
         mean = 0.5 * (halves[0] + halves[1])
         noise_rms = 0.5 * images.rms_255(halves[0], halves[1], images.auto_exposure(mean))
-        print(f"  RTE reference: {done} spp, noise RMS {noise_rms:.3f}", flush=True)
+        if target_rms > 0:
+            print(f"  RTE reference: {done} spp, noise RMS {noise_rms:.3f}", flush=True)
         if noise_rms <= target_rms or done + 1024 > max_spp:
             break
     return (mean, 0.5 * images.relative_l2(halves[0], halves[1]), noise_rms, time.perf_counter() - t, halves, done)
@@ -221,8 +214,6 @@ def cycles_python() -> tuple[str, str]:
     py313 = os.path.join(ROOT, ".venv313", "bin", "python")
     for python in (py313, sys.executable):
         if os.path.exists(python):
-            import subprocess
-
             probe = "import bpy, os, sys; print(bpy.app.version_string); sys.stdout.flush(); os._exit(0)"
             version = subprocess.run([python, "-c", probe], capture_output=True, text=True,
                                      check=False).stdout.strip().splitlines()
@@ -233,8 +224,6 @@ def cycles_python() -> tuple[str, str]:
 
 def cycles_run(smv: str, spp: int, size: int, seed: int, python: str) -> dict | None:
     """One Cycles render of the benchmark view by the headless command, in its own process."""
-    import subprocess
-
     npy = os.path.join(ROOT, "build", "bench", f"cycles_{spp}_{seed}.npy")
     os.makedirs(os.path.dirname(npy), exist_ok=True)
     cam = DEFAULT_CAMERA
@@ -359,8 +348,8 @@ def main() -> int:
     scene = scene_from_frame(frame)
     camera = Camera(width=args.size, height=args.size, **DEFAULT_CAMERA)
     print(f"machine: {machine()}; room_fire_small t = 12 s, {args.size}x{args.size}, {len(scene.lights)} lit voxels")
-    rte = converged_reference(scene, camera, ref_spp, args.reference_rms, max(ref_spp, args.reference_max_spp),
-                              mode="reference")
+    rte = reference(scene, camera, ref_spp, args.reference_rms, max(ref_spp, args.reference_max_spp),
+                    mode="reference")
     ref_spp = rte[5]
     thesis = reference(scene, camera, thesis_spp, step_m=0.025)
     print(f"RTE reference: {ref_spp} spp in {rte[3]:.0f} s, noise {100 * rte[1]:.1f}% rel L2, RMS {rte[2]:.2f}")

@@ -890,14 +890,12 @@ static void march_emission_absorption(const FsRenderer *r, const double o[3], co
         if (emission && r->emits[w.idx]) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
             const float *j = emission + 3 * w.idx;
-            {
-                const float seg_tau = st * len;
-                const float T = expf(-tau);
-                const float seg = seg_tau > 1e-4f ? -expm1f(-seg_tau) / st : len * (1.0f - 0.5f * seg_tau);
-                e0 += T * seg * j[0];
-                e1 += T * seg * j[1];
-                e2 += T * seg * j[2];
-            }
+            const float seg_tau = st * len;
+            const float T = expf(-tau);
+            const float seg = seg_tau > 1e-4f ? -expm1f(-seg_tau) / st : len * (1.0f - 0.5f * seg_tau);
+            e0 += T * seg * j[0];
+            e1 += T * seg * j[1];
+            e2 += T * seg * j[2];
         }
         tau += st * len;
         if (last || tau > FS_TAU_MAX) break;
