@@ -149,6 +149,33 @@ class Marcher:
                 progress(self.samples - (target - samples), samples)
         return self.samples
 
+    def render_pixels(self, samples_per_pixel: np.ndarray, samples_per_pass: int = 16, progress=None,
+                      cancel=None) -> int:
+        """Adaptive sampling: add samples_per_pixel[row, column] (>= 0, rows top to bottom)
+        camera samples to each pixel, in passes of at most `samples_per_pass` per pixel, with
+        progress(done, total) and cancel() as in render(). Each pixel's mean is over its own
+        samples. Returns the fewest samples any pixel has."""
+        remaining = np.asarray(samples_per_pixel)
+        if remaining.shape != (self.camera.height, self.camera.width):
+            raise ValueError(f"samples_per_pixel has shape {remaining.shape}, expected "
+                             f"({self.camera.height}, {self.camera.width})")
+        if not np.issubdtype(remaining.dtype, np.integer) or (remaining < 0).any():
+            raise ValueError("samples_per_pixel must be non-negative integers")
+        if samples_per_pass < 1:
+            raise ValueError("samples_per_pass must be >= 1")
+        remaining = remaining.astype(np.int64)
+        total, done = int(remaining.max(initial=0)), 0
+        while done < total:
+            if cancel is not None and cancel():
+                break
+            step = np.minimum(remaining, samples_per_pass).astype(np.int32)
+            self.samples = self._core.render_pixels(self._handle, np.ascontiguousarray(step))
+            remaining -= step
+            done += samples_per_pass
+            if progress is not None:
+                progress(min(done, total), total)
+        return self.samples
+
     def image(self, layer: str = "combined") -> np.ndarray:
         out = np.zeros((self.camera.height, self.camera.width, 4), np.float32)
         self._core.read(self._handle, LAYERS.index(layer), out)

@@ -34,6 +34,48 @@ def test_progress_and_cancel_keep_what_was_rendered(scene):
     np.testing.assert_array_equal(partial, full.image())  # the same 4 samples, however split
 
 
+@pytest.mark.parametrize("mode", ["thesis", "reference"])
+def test_adaptive_samples_continue_each_pixels_sequence(scene, mode):
+    """Pixels given k more samples read exactly what a uniform render of that many does
+    (the same sample indices), the others keep what they had; a zero-sample pixel reads 0."""
+    uniform = {}
+    for spp in (2, 7):
+        m = Marcher(scene, CAMERA, mode=mode)
+        m.render(spp, samples_per_pass=spp)
+        uniform[spp] = m.image()
+    extra = np.zeros((CAMERA.height, CAMERA.width), np.int32)
+    extra[::2, 1::3] = 5
+    m = Marcher(scene, CAMERA, mode=mode)
+    m.render(2)
+    assert m.render_pixels(extra, samples_per_pass=2) == 2  # the fewest any pixel has
+    more = extra > 0
+    np.testing.assert_array_equal(m.image()[more], uniform[7][more])
+    np.testing.assert_array_equal(m.image()[~more], uniform[2][~more])
+    assert not np.array_equal(uniform[7][more], uniform[2][more])  # the comparison can tell them apart
+    fresh = Marcher(scene, CAMERA, mode=mode)
+    fresh.render_pixels(extra)
+    assert np.all(fresh.image()[~more] == 0) and np.all(fresh.image()[more][:, 3] > 0)
+
+
+def test_adaptive_samples_reject_bad_maps(scene):
+    m = Marcher(scene, CAMERA)
+    ok = np.ones((CAMERA.height, CAMERA.width), np.int32)
+    with pytest.raises(ValueError, match="shape"):
+        m.render_pixels(ok.T)
+    with pytest.raises(ValueError, match="non-negative integers"):
+        m.render_pixels(-ok)
+    with pytest.raises(ValueError, match="non-negative integers"):
+        m.render_pixels(ok.astype(np.float32))
+    core, handle = m._core, m._handle  # the native layer checks on its own, naming the pixel
+    with pytest.raises(ValueError, match=r"samples_per_pixel\[0, 0\] = -1"):
+        core.render_pixels(handle, -ok)
+    with pytest.raises(TypeError, match="int32"):
+        core.render_pixels(handle, ok.astype(np.float64))
+    with pytest.raises(ValueError, match="size 10 on axis 1"):
+        core.render_pixels(handle, np.ones((CAMERA.height, 10), np.int32))
+    assert m.stats()["samples"] == 0
+
+
 def test_every_setting_by_name(scene):
     for name in ("light_selection", "placement", "falloff", "combine", "mode"):
         for value in __import__("firesmoke_addon.marcher", fromlist=["CHOICES"]).CHOICES[name]:

@@ -104,7 +104,7 @@ typedef struct FsSceneDesc {
 typedef struct FsRenderer FsRenderer;
 
 typedef struct FsStats {
-    uint64_t samples;              /* camera samples per pixel so far */
+    uint64_t samples;              /* camera samples per pixel so far (the fewest any pixel has) */
     uint64_t negative_sigma_s;     /* voxels whose scattering coefficient was clamped */
     uint64_t empty_bricks;         /* majorant bricks with nothing in them */
     uint64_t total_bricks;
@@ -119,6 +119,9 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *scene, const FsCamera *camera,
 void fs_renderer_destroy(FsRenderer *r);
 /* Adds `samples` camera samples to every pixel. Thread-safe to call from any one thread. */
 int fs_renderer_pass(FsRenderer *r, int samples);
+/* Adds samples_per_pixel[p] (>= 0) camera samples to pixel p (rows top to bottom): adaptive
+ * sampling, with each pixel's sequence continuing where it stopped. */
+int fs_renderer_pass_pixels(FsRenderer *r, const int32_t *samples_per_pixel);
 /* Copies the mean of a layer so far into out (width*height*4 floats, rows top to bottom). */
 void fs_renderer_read(const FsRenderer *r, int layer, float *out);
 FsStats fs_renderer_stats(const FsRenderer *r);

@@ -439,6 +439,38 @@ static PyObject *py_render_pass(PyObject *self, PyObject *args) {
     return PyLong_FromUnsignedLongLong(fs_renderer_stats(h->renderer).samples);
 }
 
+static PyObject *py_render_pixels(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *cap, *counts;
+    if (!PyArg_ParseTuple(args, "OO", &cap, &counts)) return NULL;
+    Handle *h = get_handle(cap);
+    if (!h) return NULL;
+    Py_ssize_t shape[2] = {h->height, h->width};
+    Buf b;
+    if (get_array(counts, "samples_per_pixel", 'i', 2, shape, &b, 0)) return NULL;
+    const int32_t *c = (const int32_t *)b.view.buf;
+    for (Py_ssize_t i = 0; i < (Py_ssize_t)h->width * h->height; ++i) {
+        if (c[i] < 0 || c[i] > 1 << 20) {
+            PyErr_Format(PyExc_ValueError, "samples_per_pixel[%zd, %zd] = %d must be in 0..%d", i / h->width,
+                         i % h->width, c[i], 1 << 20);
+            buf_release(&b);
+            return NULL;
+        }
+    }
+    if (h->busy) {
+        buf_release(&b);
+        PyErr_SetString(PyExc_RuntimeError, "this renderer is already rendering a pass in another thread");
+        return NULL;
+    }
+    h->busy = 1;
+    Py_BEGIN_ALLOW_THREADS
+    fs_renderer_pass_pixels(h->renderer, c);
+    Py_END_ALLOW_THREADS
+    h->busy = 0;
+    buf_release(&b);
+    return PyLong_FromUnsignedLongLong(fs_renderer_stats(h->renderer).samples);
+}
+
 static PyObject *py_read(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap, *out;
@@ -536,6 +568,8 @@ static PyMethodDef METHODS[] = {
      "create(sigma_t, sigma_s=None, emission=None, solid=None, gradient=None, light_index=None, lights=None, "
      "placement=None, lamps=None, min_corner=(0,0,0), spacing=(1,1,1), camera={...}, settings={...}) -> handle"},
     {"render_pass", py_render_pass, METH_VARARGS, "render_pass(handle, samples) -> samples per pixel so far"},
+    {"render_pixels", py_render_pixels, METH_VARARGS,
+     "render_pixels(handle, samples_per_pixel (H, W) int32) -> the fewest samples any pixel has"},
     {"read", py_read, METH_VARARGS, "read(handle, layer, out) copies a layer's mean into out (H, W, 4) float32"},
     {"stats", py_stats, METH_VARARGS, "stats(handle) -> dict"},
     {"sample_hg", py_sample_hg, METH_VARARGS, "sample_hg(g, u, v) -> direction about +z (Eqs. 3.14-3.18)"},

@@ -77,7 +77,8 @@ struct FsRenderer {
     volatile long long cache_lookups, cache_hits;
     double right[3], up[3], fwd[3], tan_half;
     double *accum[FS_LAYER_COUNT];
-    uint64_t samples;
+    uint32_t *pixel_samples; /* camera samples so far, per pixel (adaptive passes differ) */
+    uint64_t samples;        /* the fewest of them */
     FsStats stats;
 };
 
@@ -1255,7 +1256,8 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
 /* ---------------------------------------------------------------- camera and passes */
 typedef struct {
     FsRenderer *r;
-    int first_sample, samples;
+    int samples;              /* per pixel, unless per_pixel is given */
+    const int32_t *per_pixel; /* or NULL */
 } FsPassJob;
 
 static void render_row(void *context, int row, int thread) {
@@ -1271,12 +1273,14 @@ static void render_row(void *context, int row, int thread) {
                                                         : NULL;
     for (int x = 0; x < c->width; ++x) {
         uint32_t pixel = (uint32_t)(row * c->width + x);
+        const int count = job->per_pixel ? job->per_pixel[pixel] : job->samples;
+        const uint32_t first = r->pixel_samples[pixel];
         uint32_t scramble_x = fs_hash32(r->s.seed * 0x68bc21ebu ^ fs_hash32(pixel * 2u + 1u));
         uint32_t scramble_y = fs_hash32(r->s.seed * 0x02e5be93u ^ fs_hash32(pixel * 2u + 2u));
         double sum[FS_LAYER_COUNT][4];
         memset(sum, 0, sizeof(sum));
-        for (int si = 0; si < job->samples; ++si) {
-            uint32_t sample = (uint32_t)(job->first_sample + si);
+        for (int si = 0; si < count; ++si) {
+            uint32_t sample = first + (uint32_t)si;
             FsSampler sp;
             sp.segments = segments;
             sp.max_segments = segments ? max_segments : 0;
@@ -1318,6 +1322,7 @@ static void render_row(void *context, int row, int thread) {
         size_t base = 4 * (size_t)pixel;
         for (int l = 0; l < FS_LAYER_COUNT; ++l)
             for (int a = 0; a < 4; ++a) r->accum[l][base + a] += sum[l][a];
+        r->pixel_samples[pixel] = first + (uint32_t)count;
     }
     free(segments);
     if (lookups) {
@@ -1326,22 +1331,34 @@ static void render_row(void *context, int row, int thread) {
     }
 }
 
-int fs_renderer_pass(FsRenderer *r, int samples) {
-    if (samples <= 0) return 0;
-    FsPassJob job = {r, (int)r->samples, samples};
+static int renderer_pass(FsRenderer *r, int samples, const int32_t *per_pixel) {
+    FsPassJob job = {r, samples, per_pixel};
     int threads = r->s.threads > 0 ? r->s.threads : fs_cpu_count();
     fs_parallel_for(r->cam.height, threads, render_row, &job);
-    r->samples += (uint64_t)samples;
+    size_t n = (size_t)r->cam.width * r->cam.height;
+    uint32_t fewest = r->pixel_samples[0];
+    for (size_t i = 1; i < n; ++i)
+        if (r->pixel_samples[i] < fewest) fewest = r->pixel_samples[i];
+    r->samples = fewest;
     r->stats.samples = r->samples;
     r->stats.cache_lookups = (uint64_t)r->cache_lookups;
     r->stats.cache_hits = (uint64_t)r->cache_hits;
     return 0;
 }
 
+int fs_renderer_pass(FsRenderer *r, int samples) { return samples > 0 ? renderer_pass(r, samples, NULL) : 0; }
+
+int fs_renderer_pass_pixels(FsRenderer *r, const int32_t *samples_per_pixel) {
+    return renderer_pass(r, 0, samples_per_pixel);
+}
+
+/* Each pixel's mean over its own samples (a pixel without samples reads 0). */
 void fs_renderer_read(const FsRenderer *r, int layer, float *out) {
-    size_t n = 4 * (size_t)r->cam.width * r->cam.height;
-    double inv = r->samples ? 1.0 / (double)r->samples : 0.0;
-    for (size_t i = 0; i < n; ++i) out[i] = (float)(r->accum[layer][i] * inv);
+    size_t n = (size_t)r->cam.width * r->cam.height;
+    for (size_t p = 0; p < n; ++p) {
+        double inv = r->pixel_samples[p] ? 1.0 / (double)r->pixel_samples[p] : 0.0;
+        for (int a = 0; a < 4; ++a) out[4 * p + a] = (float)(r->accum[layer][4 * p + a] * inv);
+    }
 }
 
 FsStats fs_renderer_stats(const FsRenderer *r) { return r->stats; }
@@ -1400,6 +1417,7 @@ void fs_renderer_destroy(FsRenderer *r) {
     free((void *)r->cache_state);
     free(r->cache_value);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
+    free(r->pixel_samples);
     free(r);
 }
 
@@ -1544,6 +1562,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
          * otherwise pay a page fault (and, with threads, a TLB shootdown) per 4 KiB. */
         memset(r->accum[l], 0, npix * sizeof(double));
     }
+    if (!(r->pixel_samples = (uint32_t *)calloc(npix / 4, sizeof(uint32_t)))) FAIL("out of memory for the image");
     /* Tables the in-scattering samples use: none when nothing scatters light. */
     const int scatters = r->n_lights > 0 && (r->s.single_scattering || r->s.ms_directions > 0);
     if (scatters && build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
