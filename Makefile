@@ -10,7 +10,7 @@ NATIVE := $(VENV)/.native-built
 SAMPLE := tests/data/fds/room_fire_small/room_fire_small.smv
 OUT    := out
 
-.PHONY: demo test bench clean native sanitize test-py313 venv313
+.PHONY: demo test bench bench-accuracy clean native sanitize test-py313 venv313
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -72,6 +72,11 @@ bench: $(STAMP) $(NATIVE)
 	$(PY) bench/bench_speed.py
 	$(PY) bench/bench_accuracy.py
 	$(PY) bench/bench_planner.py
+
+# The accuracy report alone (docs/accuracy.md, bench/results/accuracy.json).
+bench-accuracy: $(STAMP) $(NATIVE)
+	-$(MAKE) venv313
+	$(PY) bench/bench_accuracy.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache native/build dist $(NATIVE)

@@ -41,7 +41,7 @@ from machine import machine
 from firesmoke_addon import images
 from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import Camera, Marcher
+from firesmoke_addon.marcher import SETTINGS, Camera, Marcher
 from firesmoke_addon.scene import scene_from_frame
 
 sys.path.insert(0, os.path.join(ROOT, "tests"))
@@ -61,6 +61,11 @@ THESIS = {
 }
 
 
+# The model variants against the default, both at these samples with the same seed, so
+# most of their noise is common to both and cancels in the difference.
+MODEL_SPP = 16
+
+
 class Bench:
     def __init__(self, scene, camera, exposure_from, references):
         self.scene = scene
@@ -69,6 +74,8 @@ class Bench:
         self.references = references  # name -> (image, noise rel_l2, noise rms)
         self.exposure = images.auto_exposure(references[exposure_from][0])
         self.pictures = {}
+        self.done = {}  # what was run (all settings resolved) -> its record and image
+
 
     def run(self, sweep: str, label: str, samples: int, keep: bool = False, scene=None, half: bool = False,
             emission_spp: int = 0, **settings) -> dict:
@@ -80,6 +87,17 @@ class Bench:
         if half:
             camera = replace(camera, width=camera.width // 2, height=camera.height // 2)
             label += f" ({camera.width}x{camera.height})"
+        # The same render under another sweep's name (the defaults appear in several
+        # sweeps) is not run again: its record is copied, with what it is the same as.
+        key = (id(scene or self.scene), samples, half, emission_spp, tuple(sorted({**SETTINGS, **settings}.items())))
+        if key in self.done:
+            first, img = self.done[key]
+            record = {**first, "sweep": sweep, "label": label, "same_run_as": f"{first['sweep']}: {first['label']}"}
+            self.records.append(record)
+            if keep:
+                self.pictures[label] = img
+            print(f"  {sweep:16s} {label:44s} the same run as {record['same_run_as']}", flush=True)
+            return record
         t = time.perf_counter()
         m = Marcher(scene or self.scene, camera, **settings)
         m.render(samples, samples_per_pass=samples)
@@ -99,6 +117,7 @@ class Bench:
             record[f"rel_l2_vs_{name}"] = images.relative_l2(img, ref)
         record["rms_255"], record["rel_l2"] = record["rms_255_vs_rte"], record["rel_l2_vs_rte"]
         self.records.append(record)
+        self.done[key] = (record, img)
         if keep:
             self.pictures[label] = img
         print(f"  {sweep:16s} {label:44s} {seconds:8.2f} s  RMS {record['rms_255']:6.2f}  rel L2 "
@@ -107,27 +126,70 @@ class Bench:
         return record
 
 
-def reference(scene, camera, spp: int, target_rms: float = 0.0, max_spp: int = 0, **settings) -> tuple:
-    """Two independent halves (seeds 1001 and 2002): their mean, the noise of the mean (rel
-    L2 and RMS 0-255, each half's difference over 2), the seconds, the halves and the
-    samples. With `target_rms`, samples are added (1024 at a time) until that noise is at
-    most it or `max_spp` is reached."""
+def box_blur(x: np.ndarray, radius: int) -> np.ndarray:
+    """Mean over the (2 radius + 1)^2 neighbourhood, edges clamped."""
+    padded = np.pad(x, radius, mode="edge")
+    out = np.zeros_like(x, dtype=np.float64)
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            out += padded[dy:dy + x.shape[0], dx:dx + x.shape[1]]
+    return out / (2 * radius + 1) ** 2
+
+
+def noise_weights(scene, camera, pilot_spp: int, floor: float = 0.1, **settings) -> np.ndarray:
+    """Where the samples should go: per pixel, the noise of a pilot (two independent halves
+    of pilot_spp / 2, seeds 3003 and 4004, not used afterwards, so the reference's samples
+    stay unbiased) as a standard deviation in 0-255 sRGB over the square root of the pilot's
+    time per sample there, both smoothed over 5x5 pixels, floored at `floor` x its mean so
+    that no pixel is left to the pilot's luck; mean 1. Samples in proportion to
+    sigma / sqrt(cost) minimise the image's summed noise variance for a given time."""
+    halves, seconds = [], 0.0
+    for seed in (3003, 4004):
+        m = Marcher(scene, camera, seed=seed, **settings)
+        m.render(max(1, pilot_spp // 2), samples_per_pass=16)
+        halves.append(m.image())
+        seconds = seconds + m.pixel_seconds()
+    exposure = images.auto_exposure(0.5 * (halves[0] + halves[1]))
+    diff = images.to_srgb8(halves[0], exposure) - images.to_srgb8(halves[1], exposure)
+    sigma = np.sqrt(box_blur((diff ** 2).sum(axis=-1), 2))
+    cost = np.maximum(box_blur(seconds, 2), 1e-12)
+    weight = sigma / np.sqrt(cost)
+    weight = np.maximum(weight, floor * max(float(weight.mean()), 1e-300))
+    return weight / weight.mean()
+
+
+def reference(scene, camera, spp: int, target_rms: float = 0.0, max_spp: int = 0, pilot_spp: int = 0,
+              **settings) -> dict:
+    """A converged image as two independent halves (seeds 1001 and 2002): their mean, the
+    noise of the mean (rel L2 and RMS 0-255: each half's difference over 2), the seconds,
+    the halves and the mean samples per pixel. With `pilot_spp`, samples are spread over
+    the pixels by a pilot's noise (adaptive sampling; the pilot's time counts). With
+    `target_rms`, samples are added until that noise is at most it or `max_spp` (a mean)
+    is reached, each round sized from the noise so far (noise^2 falls as 1/samples)."""
     t = time.perf_counter()
+    weights = (noise_weights(scene, camera, pilot_spp, **settings) if pilot_spp
+               else np.ones((camera.height, camera.width)))
     marchers = [Marcher(scene, camera, seed=seed, **settings) for seed in (1001, 2002)]
-    done = 0
+    given = np.zeros(weights.shape, np.int64)  # samples per pixel in each half
+    mean_spp = max(1, spp // 2)               # target mean per half
     while True:
-        step = max(1, spp // 2) if done == 0 else 512
+        extra = np.maximum(np.rint(mean_spp * weights).astype(np.int64) - given, 0)
         for m in marchers:
-            m.render(step, samples_per_pass=16)
-        done += 2 * step
+            m.render_pixels(extra.astype(np.int32), samples_per_pass=16)
+        given += extra
         halves = [m.image() for m in marchers]
         mean = 0.5 * (halves[0] + halves[1])
         noise_rms = 0.5 * images.rms_255(halves[0], halves[1], images.auto_exposure(mean))
+        done = 2 * float(given.mean())
         if target_rms > 0:
-            print(f"  RTE reference: {done} spp, noise RMS {noise_rms:.3f}", flush=True)
-        if noise_rms <= target_rms or done + 1024 > max_spp:
+            print(f"  reference: {done:.0f} spp (mean), noise RMS {noise_rms:.3f}", flush=True)
+        if noise_rms <= target_rms or 2 * mean_spp >= max_spp:
             break
-    return (mean, 0.5 * images.relative_l2(halves[0], halves[1]), noise_rms, time.perf_counter() - t, halves, done)
+        # 10% beyond what the noise so far predicts, at least a quarter more, within max_spp
+        mean_spp = min(max_spp // 2, int(np.ceil(mean_spp * max(1.1 * (noise_rms / target_rms) ** 2, 1.25))))
+    return {"image": mean, "noise_rel_l2": 0.5 * images.relative_l2(halves[0], halves[1]), "noise_rms_255": noise_rms,
+            "seconds": time.perf_counter() - t, "halves": halves, "samples": done,
+            "samples_range": (2 * int(given.min()), 2 * int(given.max())), "pilot_samples": pilot_spp}
 
 
 def sweeps(bench: Bench, quick: bool) -> None:
@@ -182,7 +244,7 @@ def model_variants(frame, camera, base_image, exposure) -> list[dict]:
         scene = scene_from_frame(frame, **options)
         prep = time.perf_counter() - t
         m = Marcher(scene, camera)
-        m.render(64, samples_per_pass=64)
+        m.render(MODEL_SPP, samples_per_pass=MODEL_SPP)
         img = m.image()
         out.append({"sweep": "model", "label": label, "method": options, "prepare_seconds": prep,
                     "rms_255_vs_default": images.rms_255(img, base_image, exposure),
@@ -295,9 +357,9 @@ def mitsuba_checks(frame, quick: bool) -> list[dict]:
     scale = 4 if quick else 1
     cases = [("tiny_burner t = 4 s, 64x64, all scattering orders", *tiny, 64, 2048 // scale, 32768 // scale),
              ("room_fire_small t = 12 s, 50x50, all scattering orders", room,
-              Camera(width=50, height=50, **DEFAULT_CAMERA), 64, 2048 // scale, 65536 // scale),
+              Camera(width=50, height=50, **DEFAULT_CAMERA), 64, 2048 // scale, 32768 // scale),
              ("room_fire_small t = 12 s, in the hot layer, 100x100, emission only", room,
-              Camera(width=100, height=100, **IN_SMOKE_CAMERA), 1, 1024 // scale, 32768 // scale)]
+              Camera(width=100, height=100, **IN_SMOKE_CAMERA), 1, 1024 // scale, 16384 // scale)]
     out = []
     for label, scene, camera, depth, ours_spp, mitsuba_spp in cases:
         c = mitsuba_reference.compare(scene, camera, ours_spp, mitsuba_spp, depth)
@@ -314,6 +376,30 @@ def mitsuba_checks(frame, quick: bool) -> list[dict]:
     return out
 
 
+def layer_shares(scene, camera, spp: int = 256) -> dict:
+    """What each order of scattering carries in the reference estimator, and its share of
+    the image's noise variance in 0-255 sRGB (two halves; a layer's noise is the combined
+    image perturbed by that layer's half-difference alone)."""
+    ms = []
+    for seed in (77, 78):
+        m = Marcher(scene, camera, mode="reference", seed=seed)
+        m.render(spp // 2, samples_per_pass=64)
+        ms.append(m)
+    combined = 0.5 * (ms[0].image() + ms[1].image())
+    exposure = images.auto_exposure(combined)
+    total = float(combined[..., :3].sum())
+    out, variance = {}, {}
+    for name in ("emission", "single", "multiple"):
+        a, b = ms[0].image(name), ms[1].image(name)
+        d = images.to_srgb8(combined + 0.5 * (a - b), exposure) - images.to_srgb8(combined - 0.5 * (a - b), exposure)
+        variance[name] = float((d ** 2).mean())
+        out[name] = {"light": float(0.5 * (a + b)[..., :3].sum()) / total}
+    total_variance = max(sum(variance.values()), 1e-300)
+    for name, entry in out.items():
+        entry["noise"] = variance[name] / total_variance
+    return out
+
+
 def downsample(img: np.ndarray, factor: int) -> np.ndarray:
     h, w = img.shape[0] // factor, img.shape[1] // factor
     return img[:h * factor, :w * factor].reshape(h, factor, w, factor, -1).mean(axis=(1, 3))
@@ -323,11 +409,15 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="smaller references and fewer Cycles samples")
     parser.add_argument("--size", type=int, default=200)
-    parser.add_argument("--reference-spp", type=int, default=4096, help="the RTE reference's first samples")
+    parser.add_argument("--reference-spp", type=int, default=1024,
+                        help="the RTE reference's first samples (a mean per pixel)")
+    parser.add_argument("--pilot-spp", type=int, default=128,
+                        help="the pilot that spreads the references' samples over the pixels (0: uniform)")
     parser.add_argument("--reference-rms", type=float, default=0.25,
                         help="add samples to the RTE reference until its noise is at most this (0-255)")
     parser.add_argument("--reference-max-spp", type=int, default=8192)
-    parser.add_argument("--thesis-reference-spp", type=int, default=128)
+    parser.add_argument("--thesis-reference-spp", type=int, default=64)
+    parser.add_argument("--thesis-pilot-spp", type=int, default=16)
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite docs/accuracy.md and the plot from bench/results/accuracy.json")
     args = parser.parse_args()
@@ -335,11 +425,18 @@ def main() -> int:
         with open(os.path.join(HERE, "results", "accuracy.json")) as fh:
             result = json.load(fh)
         runs = result["runs"]
-        pareto([r for r in runs if r["sweep"] not in ("model", "cycles", "mitsuba")],
+        pareto([r for r in runs if r["sweep"] not in ("model", "cycles", "mitsuba") and "same_run_as" not in r],
                [r for r in runs if r["sweep"] == "cycles"], [r for r in runs if r["sweep"] == "mitsuba"])
         write_report(result, "Cycles is compared at half the resolution against the 2x2-averaged RTE reference.")
         return 0
     started = time.perf_counter()
+    stages, lap_start = {}, [started]
+
+    def lap(name: str) -> None:  # wall time per stage, for the report
+        now = time.perf_counter()
+        stages[name] = now - lap_start[0]
+        lap_start[0] = now
+
     ref_spp = 128 if args.quick else args.reference_spp
     thesis_spp = 32 if args.quick else args.thesis_reference_spp
     os.makedirs(PICTURES, exist_ok=True)
@@ -348,30 +445,31 @@ def main() -> int:
     scene = scene_from_frame(frame)
     camera = Camera(width=args.size, height=args.size, **DEFAULT_CAMERA)
     print(f"machine: {machine()}; room_fire_small t = 12 s, {args.size}x{args.size}, {len(scene.lights)} lit voxels")
-    rte = reference(scene, camera, ref_spp, args.reference_rms, max(ref_spp, args.reference_max_spp),
-                    mode="reference")
-    ref_spp = rte[5]
-    thesis = reference(scene, camera, thesis_spp, step_m=0.025)
-    print(f"RTE reference: {ref_spp} spp in {rte[3]:.0f} s, noise {100 * rte[1]:.1f}% rel L2, RMS {rte[2]:.2f}")
-    print(f"thesis-model reference: {thesis_spp} spp, step 0.025 m, in {thesis[3]:.0f} s, noise "
-          f"{100 * thesis[1]:.2f}% rel L2, RMS {thesis[2]:.2f}")
-    bench = Bench(scene, camera, "rte", {"rte": rte[:3], "thesis_model": thesis[:3]})
-    # What each order of scattering carries, from the reference's own layers (100x100).
-    layered = Marcher(scene, replace(camera, width=100, height=100), mode="reference", seed=77)
-    layered.render(256, samples_per_pass=64)
-    total = float(layered.image()[..., :3].sum())
-    shares = {name: float(layered.image(name)[..., :3].sum()) / total for name in ("emission", "single", "multiple")}
-    print("  RTE layers: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in shares.items()))
+    rte = reference(scene, camera, ref_spp, args.reference_rms,
+                    ref_spp if args.quick else max(ref_spp, args.reference_max_spp),
+                    pilot_spp=args.pilot_spp, mode="reference")
+    thesis = reference(scene, camera, thesis_spp, pilot_spp=args.thesis_pilot_spp, step_m=0.025)
+    for name, ref in (("RTE reference", rte), ("thesis-model reference", thesis)):
+        print(f"{name}: {ref['samples']:.0f} spp (mean; {ref['samples_range'][0]}-{ref['samples_range'][1]}) "
+              f"in {ref['seconds']:.0f} s, noise {100 * ref['noise_rel_l2']:.2f}% rel L2, RMS {ref['noise_rms_255']:.2f}")
+    bench = Bench(scene, camera, "rte", {name: (ref["image"], ref["noise_rel_l2"], ref["noise_rms_255"])
+                                         for name, ref in (("rte", rte), ("thesis_model", thesis))})
+    lap("references")
+    shares = layer_shares(scene, replace(camera, width=100, height=100))
+    print("  RTE layers (share of the light, share of the noise variance): " +
+          ", ".join(f"{k} {100 * v['light']:.1f}%, {100 * v['noise']:.0f}%" for k, v in shares.items()))
     sweeps(bench, args.quick)
+    lap("sweeps")
     base = Marcher(scene, camera)
-    base.render(64, samples_per_pass=64)
+    base.render(MODEL_SPP, samples_per_pass=MODEL_SPP)
     models = model_variants(frame, camera, base.image(), bench.exposure)
     colour_s = colour_timing(frame)
     print(f"  colour per voxel: locus {1e9 * colour_s['locus']:.0f} ns, Planck {1e9 * colour_s['planck']:.0f} ns")
+    lap("model variants")
 
     # Cycles on the same axes, at half the resolution (its samples are the cost).
     cycles_size = args.size // 2
-    ref_small = downsample(rte[0], 2)
+    ref_small = downsample(rte["image"], 2)
     cycles = []
     cycles_py, blender = cycles_python()
     for c in cycles_curve(smv, [4, 16] if args.quick else [64, 256, 1024, 4096], cycles_size, cycles_py):
@@ -388,35 +486,38 @@ def main() -> int:
         print(f"  cycles {blender:9s} {rec['label']:44s} {rec['seconds']:8.2f} s  RMS {rec['rms_255']:6.2f}  "
               f"noise {100 * rec['noise_rel_l2']:5.1f}%  "
               f"rel L2 {100 * rec['rel_l2']:6.1f}%", flush=True)
+    lap("Cycles")
     small_ref_note = "Cycles is compared at half the resolution against the 2x2-averaged RTE reference."
     import mitsuba_reference
 
     mitsuba, checks = [], []
     if mitsuba_reference.available() is None:
-        mitsuba = mitsuba_curve(scene, camera, rte[0], bench.exposure, [64, 256] if args.quick else [256, 1024, 4096])
+        mitsuba = mitsuba_curve(scene, camera, rte["image"], bench.exposure, [64, 256] if args.quick else [256, 1024, 4096])
         checks = mitsuba_checks(frame, args.quick)
     else:
         print(f"  Mitsuba 3 skipped: {mitsuba_reference.available()}")
+    lap("Mitsuba 3")
 
     records = [{"scene": "room_fire_small t=12 s", **r} for r in bench.records + models + cycles + mitsuba]
     for r in records:
         r.pop("image", None)
     result = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "size": args.size,
-              "references": {"rte": {"samples": ref_spp, "seconds": rte[3], "noise_rel_l2": rte[1],
-                                     "noise_rms_255": rte[2]},
-                             "thesis_model": {"samples": thesis_spp, "step_m": 0.025, "seconds": thesis[3],
-                                              "noise_rel_l2": thesis[1], "noise_rms_255": thesis[2]}},
+              "references": {name: {k: v for k, v in ref.items() if k not in ("image", "halves")}
+                             for name, ref in (("rte", rte), ("thesis_model", {**thesis, "step_m": 0.025}))},
               "colour_seconds_per_voxel": colour_s, "mitsuba_check": checks, "rte_layer_shares": shares,
-              "runs": records}
+              "stage_seconds": stages, "runs": records}
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     with open(os.path.join(HERE, "results", "accuracy.json"), "w") as fh:
         json.dump(result, fh, indent=1)
-    halves = rte[4]
-    np.savez_compressed(os.path.join(HERE, "results", "rte_reference.npz"), image=rte[0].astype(np.float32),
-                        variance=(0.25 * (halves[0] - halves[1]) ** 2).astype(np.float32), samples=ref_spp)
-    pictures(bench, rte[0], thesis[0])
-    pareto(bench.records, cycles, mitsuba)
+    halves = rte["halves"]
+    np.savez_compressed(os.path.join(HERE, "results", "rte_reference.npz"), image=rte["image"].astype(np.float32),
+                        variance=(0.25 * (halves[0] - halves[1]) ** 2).astype(np.float32), samples=rte["samples"])
+    pictures(bench, rte["image"], thesis["image"])
+    pareto([r for r in bench.records if "same_run_as" not in r], cycles, mitsuba)
+    lap("pictures")
+    stages["total"] = time.perf_counter() - started
     write_report(result, small_ref_note)
+    print("stages: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items()))
     print(f"wrote bench/results/accuracy.json, docs/accuracy.md, docs/images/accuracy_*.png in "
           f"{time.perf_counter() - started:.0f} s")
     return 0
@@ -492,6 +593,36 @@ def pareto(records: list[dict], cycles: list[dict], mitsuba: list[dict]) -> None
     plt.close(fig)
 
 
+def spread(ref: dict) -> str:
+    """How a reference's samples were spread over the pixels, in words."""
+    if not ref.get("pilot_samples"):
+        return f"{ref['samples']:.0f} samples per pixel"
+    low, high = ref["samples_range"]
+    return (f"{ref['samples']:.0f} samples per pixel on average ({low} to {high}, spread by the noise of a "
+            f"{ref['pilot_samples']}-sample pilot, whose time counts)")
+
+
+def noise_sources(shares: dict) -> str:
+    """Which scattering order the reference estimator's noise comes from, in words."""
+    if not shares or "noise" not in shares.get("multiple", {}):
+        return ""
+    return (f"Where its noise comes from (100x100, the estimator's layers): light scattered more than once is "
+            f"{100 * shares['multiple']['light']:.0f}% of the image and {100 * shares['multiple']['noise']:.0f}% of "
+            f"its noise variance, single scattering {100 * shares['single']['light']:.0f}% and "
+            f"{100 * shares['single']['noise']:.0f}%, the emission {100 * shares['emission']['light']:.0f}% and "
+            f"{100 * shares['emission']['noise']:.0f}% (along the camera ray it is integrated exactly). ")
+
+
+def stage_times(result: dict) -> str:
+    """How long this run took, and on what, in words."""
+    stages = dict(result.get("stage_seconds", {}))
+    if "total" not in stages:
+        return ""
+    total = stages.pop("total")
+    return (f" The whole run took {total / 60:.1f} min: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items())
+            + ".")
+
+
 def write_report(result: dict, cycles_note: str) -> None:
     refs = result["references"]
     runs = [r for r in result["runs"] if r["sweep"] not in ("model",)]
@@ -501,20 +632,21 @@ def write_report(result: dict, cycles_note: str) -> None:
         f"Scene: room_fire_small at t = 12 s, {result['size']}x{result['size']} pixels, the demo's camera "
         "(across the room from the burning couch, 3.5 m away, at 0.35 m: under the hot layer). Each run is "
         "timed once, from creating the renderer to its last sample; this 2-core VM's timings move by 10-30% "
-        "between runs."), "",
+        "between runs." + stage_times(result)), "",
         "## The references", "",
         (f"- **RTE reference**: the reference estimator (the transfer equation solved without approximation, "
-        f"multiple scattering to any depth), {refs['rte']['samples']} samples per pixel in "
+        f"multiple scattering to any depth), {spread(refs['rte'])} in "
         f"{refs['rte']['seconds']:.0f} s. Its own noise, from two independent halves: "
         f"{100 * refs['rte']['noise_rel_l2']:.2f}% relative L2, RMS {refs['rte']['noise_rms_255']:.2f}/255 "
         + ("(the issue's target is 0.25/255: met). " if refs['rte']['noise_rms_255'] <= 0.25 else
            "(the issue's target is 0.25/255: not met at these samples). ")
+        + noise_sources(result.get("rte_layer_shares", {}))
         + "Saved with its per-pixel variance in `bench/results/rte_reference.npz`. Errors against it below "
         "this noise are not resolved. From the first camera, inside the hot layer (`IN_SMOKE_CAMERA`), the "
         "same estimator had 28% noise at 512 spp: the flame is seen there only through smoke of optical depth 5 "
         "and more."),
-        (f"- **thesis-model reference**: the default thesis-mode settings at {refs['thesis_model']['samples']} "
-        f"samples and a 2.5 cm step, in {refs['thesis_model']['seconds']:.0f} s, noise "
+        (f"- **thesis-model reference**: the default thesis-mode settings at {spread(refs['thesis_model'])} "
+        f"and a 2.5 cm step, in {refs['thesis_model']['seconds']:.0f} s, noise "
         f"{100 * refs['thesis_model']['noise_rel_l2']:.2f}% ({refs['thesis_model']['noise_rms_255']:.2f}/255). "
         "Against it a thesis-mode error is its noise plus what the setting changes within the thesis's "
         "model (single scattering from fire lights); that is how the thesis measured its figures."), "",
@@ -543,7 +675,8 @@ def write_report(result: dict, cycles_note: str) -> None:
         for r in runs:
             if r["sweep"] != sweep:
                 continue
-            row = f"| {r['label']} | {r['seconds']:.2f} | {r['rms_255']:.2f} | {100 * r['rel_l2']:.1f}% |"
+            same = f" (the run of {r['same_run_as']})" if "same_run_as" in r else ""
+            row = f"| {r['label']}{same} | {r['seconds']:.2f} | {r['rms_255']:.2f} | {100 * r['rel_l2']:.1f}% |"
             if has_model:
                 row += f" {r['rms_255_vs_thesis_model']:.2f} | {100 * r['rel_l2_vs_thesis_model']:.1f}% |"
             if isinstance(thesis, dict):
@@ -676,9 +809,10 @@ def what_to_use_when(result: dict) -> list[str]:
               + (f", and the best under 0.5 s {fast_best['label']} at {100 * fast_best['rel_l2']:.1f}%. " if fast_best
                  else ". "))]
     if shares:
-        lines[-1] += (f"What limits it: of the light that reaches this camera, {100 * shares['emission']:.0f}% is the "
-                      f"flame's own emission (exact and cheap in every mode), {100 * shares['single']:.0f}% is "
-                      f"scattered once and {100 * shares['multiple']:.0f}% more than once. Thesis mode leaves the "
+        lines[-1] += (f"What limits it: of the light that reaches this camera, {100 * shares['emission']['light']:.0f}% "
+                      f"is the flame's own emission (exact and cheap in every mode), "
+                      f"{100 * shares['single']['light']:.0f}% is scattered once and "
+                      f"{100 * shares['multiple']['light']:.0f}% more than once. Thesis mode leaves the "
                       "last out unless its multiple scattering is on, which costs tens of seconds (the scattering "
                       "table), and single scattering's noise at the samples that fit in 0.5 s is the rest.")
     lines.append("")

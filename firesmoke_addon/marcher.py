@@ -181,6 +181,12 @@ class Marcher:
         self._core.read(self._handle, LAYERS.index(layer), out)
         return out
 
+    def pixel_seconds(self) -> np.ndarray:
+        """Wall seconds spent on each pixel's samples so far, (H, W): where the time goes."""
+        out = np.zeros((self.camera.height, self.camera.width), np.float32)
+        self._core.read_seconds(self._handle, out)
+        return out
+
     def stats(self) -> dict:
         return self._core.stats(self._handle)
 

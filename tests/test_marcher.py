@@ -53,8 +53,14 @@ def test_adaptive_samples_continue_each_pixels_sequence(scene, mode):
     np.testing.assert_array_equal(m.image()[~more], uniform[2][~more])
     assert not np.array_equal(uniform[7][more], uniform[2][more])  # the comparison can tell them apart
     fresh = Marcher(scene, CAMERA, mode=mode)
+    assert not fresh.pixel_seconds().any()
     fresh.render_pixels(extra)
     assert np.all(fresh.image()[~more] == 0) and np.all(fresh.image()[more][:, 3] > 0)
+    # the cost map: time only where samples were taken, and it only grows
+    seconds = fresh.pixel_seconds()
+    assert np.all(seconds[~more] == 0) and np.all(seconds[more] > 0)
+    fresh.render(1)
+    assert np.all(fresh.pixel_seconds() > 0) and np.all(fresh.pixel_seconds() >= seconds)
 
 
 def test_adaptive_samples_reject_bad_maps(scene):

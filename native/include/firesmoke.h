@@ -124,6 +124,8 @@ int fs_renderer_pass(FsRenderer *r, int samples);
 int fs_renderer_pass_pixels(FsRenderer *r, const int32_t *samples_per_pixel);
 /* Copies the mean of a layer so far into out (width*height*4 floats, rows top to bottom). */
 void fs_renderer_read(const FsRenderer *r, int layer, float *out);
+/* Wall seconds spent on each pixel so far (width*height floats): where the time goes. */
+void fs_renderer_read_seconds(const FsRenderer *r, float *out);
 FsStats fs_renderer_stats(const FsRenderer *r);
 void fs_settings_default(FsSettings *s);
 

@@ -495,6 +495,25 @@ static PyObject *py_read(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+static PyObject *py_read_seconds(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *cap, *out;
+    if (!PyArg_ParseTuple(args, "OO", &cap, &out)) return NULL;
+    Handle *h = get_handle(cap);
+    if (!h) return NULL;
+    Py_ssize_t shape[2] = {h->height, h->width};
+    Buf b;
+    if (get_array(out, "out", 'f', 2, shape, &b, 1)) return NULL;
+    if (h->busy) {
+        buf_release(&b);
+        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
+        return NULL;
+    }
+    fs_renderer_read_seconds(h->renderer, (float *)b.view.buf);
+    buf_release(&b);
+    Py_RETURN_NONE;
+}
+
 static PyObject *py_stats(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap;
@@ -571,6 +590,8 @@ static PyMethodDef METHODS[] = {
     {"render_pixels", py_render_pixels, METH_VARARGS,
      "render_pixels(handle, samples_per_pixel (H, W) int32) -> the fewest samples any pixel has"},
     {"read", py_read, METH_VARARGS, "read(handle, layer, out) copies a layer's mean into out (H, W, 4) float32"},
+    {"read_seconds", py_read_seconds, METH_VARARGS,
+     "read_seconds(handle, out) copies the wall seconds spent on each pixel into out (H, W) float32"},
     {"stats", py_stats, METH_VARARGS, "stats(handle) -> dict"},
     {"sample_hg", py_sample_hg, METH_VARARGS, "sample_hg(g, u, v) -> direction about +z (Eqs. 3.14-3.18)"},
     {"hg_pdf", py_hg_pdf, METH_VARARGS, "hg_pdf(g, cos_theta) -> pdf per steradian (Eq. 3.19 / 2 pi)"},

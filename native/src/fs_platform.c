@@ -1,4 +1,7 @@
-/* Threads behind fs_parallel_for: pthreads on POSIX, Win32 threads on Windows. */
+/* Threads behind fs_parallel_for (pthreads on POSIX, Win32 threads on Windows) and a clock. */
+#ifndef _WIN32
+#define _POSIX_C_SOURCE 200809L /* clock_gettime under -std=c11 */
+#endif
 #include "fs_platform.h"
 
 #include <stdlib.h>
@@ -8,6 +11,7 @@
 typedef HANDLE FsThread;
 #else
 #include <pthread.h>
+#include <time.h>
 #include <unistd.h>
 typedef pthread_t FsThread;
 #endif
@@ -54,6 +58,19 @@ int fs_cpu_count(void) {
 #else
     long n = sysconf(_SC_NPROCESSORS_ONLN);
     return n > 0 ? (int)n : 1;
+#endif
+}
+
+double fs_seconds(void) {
+#ifdef _WIN32
+    LARGE_INTEGER count, frequency;
+    QueryPerformanceCounter(&count);
+    QueryPerformanceFrequency(&frequency);
+    return (double)count.QuadPart / (double)frequency.QuadPart;
+#else
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 #endif
 }
 

@@ -1,4 +1,4 @@
-/* Portable threads for the core: a parallel-for over work items, POSIX or Windows.
+/* Portable threads and a clock for the core: a parallel-for over work items, POSIX or Windows.
  * Nothing else in the core calls an operating-system API. */
 #ifndef FS_PLATFORM_H
 #define FS_PLATFORM_H
@@ -10,6 +10,8 @@ typedef void (*FsWorkFn)(void *context, int item, int thread);
  * could be started (the work is then done on the calling thread). */
 int fs_parallel_for(int n_items, int n_threads, FsWorkFn fn, void *context);
 int fs_cpu_count(void);
+/* A monotonic clock in seconds (for the per-pixel cost map). */
+double fs_seconds(void);
 
 /* The few atomics the core needs (the voxel cache's per-voxel state, its counters). */
 #ifdef _WIN32

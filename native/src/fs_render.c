@@ -43,7 +43,11 @@
 #define FS_RR_T 0.1
 #define FS_NEAR_FIRE 2
 #define FS_SIGMA_SOLID 1e30f /* extinction stored in solid voxels */
-#define FS_RR_BETA 1e-3 /* reference paths whose weight falls below this play Russian roulette */
+/* Reference paths whose weight falls below this play Russian roulette. With soot's albedo
+ * (0.25) a path is below it after two or three collisions, whose light is a few per cent
+ * of the image: measured on room_fire_small at 100x100, noise^2 x time was 1.5x lower
+ * than at 1e-3 (plateau 2e-2 to 5e-2; at 1e-1 the survivors' fireflies win). */
+#define FS_RR_BETA 3e-2
 
 struct FsRenderer {
     FsSettings s;
@@ -78,6 +82,7 @@ struct FsRenderer {
     double right[3], up[3], fwd[3], tan_half;
     double *accum[FS_LAYER_COUNT];
     uint32_t *pixel_samples; /* camera samples so far, per pixel (adaptive passes differ) */
+    double *pixel_seconds;   /* wall time spent on each pixel's samples */
     uint64_t samples;        /* the fewest of them */
     FsStats stats;
 };
@@ -1241,8 +1246,9 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
             }
         }
         if (beta < FS_RR_BETA) {
-            /* Russian roulette on the path weight (unbiased): survivors carry FS_RR_BETA.
-             * Kept low because a weak path can still pass through a bright flame. */
+            /* Russian roulette on the path weight (unbiased): survivors carry FS_RR_BETA,
+             * which is not lower because deep paths cost more time than their light is worth,
+             * and not higher because a weak path can still pass through a bright flame. */
             if (fs_rng_float(&sp->rng) * FS_RR_BETA >= beta) break;
             beta = FS_RR_BETA;
         }
@@ -1275,6 +1281,7 @@ static void render_row(void *context, int row, int thread) {
         uint32_t pixel = (uint32_t)(row * c->width + x);
         const int count = job->per_pixel ? job->per_pixel[pixel] : job->samples;
         const uint32_t first = r->pixel_samples[pixel];
+        const double started = count > 0 ? fs_seconds() : 0.0;
         uint32_t scramble_x = fs_hash32(r->s.seed * 0x68bc21ebu ^ fs_hash32(pixel * 2u + 1u));
         uint32_t scramble_y = fs_hash32(r->s.seed * 0x02e5be93u ^ fs_hash32(pixel * 2u + 2u));
         double sum[FS_LAYER_COUNT][4];
@@ -1323,6 +1330,7 @@ static void render_row(void *context, int row, int thread) {
         for (int l = 0; l < FS_LAYER_COUNT; ++l)
             for (int a = 0; a < 4; ++a) r->accum[l][base + a] += sum[l][a];
         r->pixel_samples[pixel] = first + (uint32_t)count;
+        if (count > 0) r->pixel_seconds[pixel] += fs_seconds() - started;
     }
     free(segments);
     if (lookups) {
@@ -1359,6 +1367,11 @@ void fs_renderer_read(const FsRenderer *r, int layer, float *out) {
         double inv = r->pixel_samples[p] ? 1.0 / (double)r->pixel_samples[p] : 0.0;
         for (int a = 0; a < 4; ++a) out[4 * p + a] = (float)(r->accum[layer][4 * p + a] * inv);
     }
+}
+
+void fs_renderer_read_seconds(const FsRenderer *r, float *out) {
+    size_t n = (size_t)r->cam.width * r->cam.height;
+    for (size_t p = 0; p < n; ++p) out[p] = (float)r->pixel_seconds[p];
 }
 
 FsStats fs_renderer_stats(const FsRenderer *r) { return r->stats; }
@@ -1418,6 +1431,7 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->cache_value);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r->pixel_samples);
+    free(r->pixel_seconds);
     free(r);
 }
 
@@ -1562,7 +1576,9 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
          * otherwise pay a page fault (and, with threads, a TLB shootdown) per 4 KiB. */
         memset(r->accum[l], 0, npix * sizeof(double));
     }
-    if (!(r->pixel_samples = (uint32_t *)calloc(npix / 4, sizeof(uint32_t)))) FAIL("out of memory for the image");
+    r->pixel_samples = (uint32_t *)calloc(npix / 4, sizeof(uint32_t));
+    r->pixel_seconds = (double *)calloc(npix / 4, sizeof(double));
+    if (!r->pixel_samples || !r->pixel_seconds) FAIL("out of memory for the image");
     /* Tables the in-scattering samples use: none when nothing scatters light. */
     const int scatters = r->n_lights > 0 && (r->s.single_scattering || r->s.ms_directions > 0);
     if (scatters && build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
