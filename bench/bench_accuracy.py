@@ -628,7 +628,8 @@ def write_report(result: dict, cycles_note: str) -> None:
     runs = [r for r in result["runs"] if r["sweep"] not in ("model",)]
     lines = [
         "# What accuracy costs in time", "",
-        (f"Written by `bench/bench_accuracy.py` (`make bench`) on {result['date']}, on {result['machine']}. "
+        (f"Written by `bench/bench_accuracy.py` (`make bench-accuracy`, or all benchmarks with `make bench`) on "
+         f"{result['date']}, on {result['machine']}. "
         f"Scene: room_fire_small at t = 12 s, {result['size']}x{result['size']} pixels, the demo's camera "
         "(across the room from the burning couch, 3.5 m away, at 0.35 m: under the hot layer). Each run is "
         "timed once, from creating the renderer to its last sample; this 2-core VM's timings move by 10-30% "
