@@ -62,7 +62,7 @@ sanitize: $(STAMP)
 	LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libubsan.so)" \
 	PYTHONPATH=$(SAN) $(PY) -m pytest -q -p no:cacheprovider tests/test_native.py
 
-# All benchmarks (about 40 minutes on the 2-core machine): import, speed, accuracy against
+# All benchmarks (about 30 minutes on the 2-core machine; the accuracy report 23 of them): import, speed, accuracy against
 # time, the effect planner (docs/speed.md, docs/accuracy.md, docs/planner.md, bench/results/).
 # Cycles runs in the bpy 5.3 wheel when Python 3.13 is there (unbiased volumes, 6x faster),
 # else in this venv's bpy 4.5.
