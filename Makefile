@@ -60,10 +60,11 @@ sanitize: $(STAMP)
 	cp native/firesmoke_native/__init__.py $(SAN)/firesmoke_native/
 	ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
 	LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libubsan.so)" \
-	PYTHONPATH=$(SAN) $(PY) -m pytest -q -p no:cacheprovider tests/test_native.py
+	PYTHONPATH=$(SAN) $(PY) -m pytest -q -p no:cacheprovider tests/test_native.py tests/test_marcher.py
 
-# All benchmarks (about 30 minutes on the 2-core machine; the accuracy report 23 of them): import, speed, accuracy against
-# time, the effect planner (docs/speed.md, docs/accuracy.md, docs/planner.md, bench/results/).
+# All benchmarks (about 30 minutes on the 2-core machine, 23 of them the accuracy report):
+# import, speed, accuracy against time, the effect planner (docs/speed.md, docs/accuracy.md,
+# docs/planner.md, bench/results/).
 # Cycles runs in the bpy 5.3 wheel when Python 3.13 is there (unbiased volumes, 6x faster),
 # else in this venv's bpy 4.5.
 bench: $(STAMP) $(NATIVE)
