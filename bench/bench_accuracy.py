@@ -76,7 +76,6 @@ class Bench:
         self.pictures = {}
         self.done = {}  # what was run (all settings resolved) -> its record and image
 
-
     def run(self, sweep: str, label: str, samples: int, keep: bool = False, scene=None, half: bool = False,
             emission_spp: int = 0, **settings) -> dict:
         """One timed render; `half`: at half the width and height (the slow multiple
