@@ -416,6 +416,25 @@ done:
     return result;
 }
 
+/* One pass, uniform (per_pixel NULL: `samples` each) or adaptive, with the GIL released;
+ * refused while another thread renders on this handle. Returns the fewest samples any
+ * pixel has. */
+static PyObject *run_pass(Handle *h, int samples, const int32_t *per_pixel) {
+    if (h->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "this renderer is already rendering a pass in another thread");
+        return NULL;
+    }
+    h->busy = 1;
+    Py_BEGIN_ALLOW_THREADS
+    if (per_pixel)
+        fs_renderer_pass_pixels(h->renderer, per_pixel);
+    else
+        fs_renderer_pass(h->renderer, samples);
+    Py_END_ALLOW_THREADS
+    h->busy = 0;
+    return PyLong_FromUnsignedLongLong(fs_renderer_stats(h->renderer).samples);
+}
+
 static PyObject *py_render_pass(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap;
@@ -427,16 +446,7 @@ static PyObject *py_render_pass(PyObject *self, PyObject *args) {
         PyErr_Format(PyExc_ValueError, "samples per pass %d must be in 1..%d", samples, 1 << 20);
         return NULL;
     }
-    if (h->busy) {
-        PyErr_SetString(PyExc_RuntimeError, "this renderer is already rendering a pass in another thread");
-        return NULL;
-    }
-    h->busy = 1;
-    Py_BEGIN_ALLOW_THREADS
-    fs_renderer_pass(h->renderer, samples);
-    Py_END_ALLOW_THREADS
-    h->busy = 0;
-    return PyLong_FromUnsignedLongLong(fs_renderer_stats(h->renderer).samples);
+    return run_pass(h, samples, NULL);
 }
 
 static PyObject *py_render_pixels(PyObject *self, PyObject *args) {
@@ -457,18 +467,24 @@ static PyObject *py_render_pixels(PyObject *self, PyObject *args) {
             return NULL;
         }
     }
+    PyObject *result = run_pass(h, 0, c);
+    buf_release(&b);
+    return result;
+}
+
+/* The handle and a writable float32 `out` of the given shape, ready to be filled: NULL
+ * (with the error set, nothing held) if either is wrong or a pass is rendering. */
+static Handle *begin_read(PyObject *cap, PyObject *out, int ndim, const Py_ssize_t *tail, Buf *b) {
+    Handle *h = get_handle(cap);
+    if (!h) return NULL;
+    Py_ssize_t shape[3] = {h->height, h->width, ndim > 2 ? tail[0] : 0};
+    if (get_array(out, "out", 'f', ndim, shape, b, 1)) return NULL;
     if (h->busy) {
-        buf_release(&b);
-        PyErr_SetString(PyExc_RuntimeError, "this renderer is already rendering a pass in another thread");
+        buf_release(b);
+        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
         return NULL;
     }
-    h->busy = 1;
-    Py_BEGIN_ALLOW_THREADS
-    fs_renderer_pass_pixels(h->renderer, c);
-    Py_END_ALLOW_THREADS
-    h->busy = 0;
-    buf_release(&b);
-    return PyLong_FromUnsignedLongLong(fs_renderer_stats(h->renderer).samples);
+    return h;
 }
 
 static PyObject *py_read(PyObject *self, PyObject *args) {
@@ -476,20 +492,15 @@ static PyObject *py_read(PyObject *self, PyObject *args) {
     PyObject *cap, *out;
     int layer;
     if (!PyArg_ParseTuple(args, "OiO", &cap, &layer, &out)) return NULL;
-    Handle *h = get_handle(cap);
-    if (!h) return NULL;
+    if (!get_handle(cap)) return NULL;
     if (layer < 0 || layer >= FS_LAYER_COUNT) {
         PyErr_Format(PyExc_ValueError, "layer %d outside 0..%d", layer, FS_LAYER_COUNT - 1);
         return NULL;
     }
-    Py_ssize_t shape[3] = {h->height, h->width, 4};
+    const Py_ssize_t channels = 4;
     Buf b;
-    if (get_array(out, "out", 'f', 3, shape, &b, 1)) return NULL;
-    if (h->busy) {
-        buf_release(&b);
-        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
-        return NULL;
-    }
+    Handle *h = begin_read(cap, out, 3, &channels, &b);
+    if (!h) return NULL;
     fs_renderer_read(h->renderer, layer, (float *)b.view.buf);
     buf_release(&b);
     Py_RETURN_NONE;
@@ -499,16 +510,9 @@ static PyObject *py_read_seconds(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap, *out;
     if (!PyArg_ParseTuple(args, "OO", &cap, &out)) return NULL;
-    Handle *h = get_handle(cap);
-    if (!h) return NULL;
-    Py_ssize_t shape[2] = {h->height, h->width};
     Buf b;
-    if (get_array(out, "out", 'f', 2, shape, &b, 1)) return NULL;
-    if (h->busy) {
-        buf_release(&b);
-        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
-        return NULL;
-    }
+    Handle *h = begin_read(cap, out, 2, NULL, &b);
+    if (!h) return NULL;
     fs_renderer_read_seconds(h->renderer, (float *)b.view.buf);
     buf_release(&b);
     Py_RETURN_NONE;
