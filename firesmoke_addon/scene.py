@@ -70,9 +70,12 @@ class RenderScene:
 def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = None, medium_model: str = "soot",
                       albedo: float = medium.SOOT_ALBEDO, power: str = "hrrpuv", colour: str = "locus",
                       radiative_fraction: float = fire.RADIATIVE_FRACTION,
-                      fire_intensity: float = 1.0) -> RenderScene:
+                      fire_intensity: float = 1.0, min_hrrpuv_kw_m3: float = fire.MIN_HRRPUV_KW_M3,
+                      lit_temperature_k: float = fire.LIT_TEMPERATURE_K) -> RenderScene:
     """Coefficients, emission and fire lights from named fields (see optics/ for each rule).
-    `fire_intensity` multiplies the fire's source term (an artist's control; 1 is physical).
+    `fire_intensity` multiplies the fire's source term (an artist's control; 1 is physical);
+    `min_hrrpuv_kw_m3` and `lit_temperature_k` are where the HRRPUV and the Stefan-Boltzmann
+    power rules fade in (optics/fire.py).
 
     Needs extinction_per_m, temperature_k and hrrpuv_kw_m3; absorption_per_m and soot_kg_m3
     where the medium model asks for them."""
@@ -85,7 +88,7 @@ def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = N
     if not (np.isfinite(fire_intensity) and fire_intensity >= 0):
         raise ValueError(f"fire intensity {fire_intensity} must be a finite number >= 0")
     emission = fire.emission_w_m3_sr(fields["temperature_k"], fields["hrrpuv_kw_m3"], kappa, power, colour,
-                                     radiative_fraction)
+                                     radiative_fraction, min_hrrpuv_kw_m3, lit_temperature_k)
     if fire_intensity != 1.0:
         emission = (emission * np.float32(fire_intensity)).astype(np.float32)
     lights = fire.point_lights(emission, grid.min_corner_m, grid.spacing_m)

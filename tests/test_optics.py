@@ -90,15 +90,47 @@ def test_colour_at_the_lit_threshold_and_unit_luminance():
 
 
 def test_emission_power_rules():
-    t = np.array([900.0, 1200.0, 1500.0])
-    q = np.array([500.0, 500.0, -3.0])  # FDS writes small negative HRRPUV
+    t = np.array([900.0, 1200.0, 1500.0, 700.0])
+    q = np.array([500.0, 500.0, -3.0, 15.0])  # FDS writes small negative HRRPUV
     j = fire.emission_w_m3_sr(t, q, None, "hrrpuv")
     lum = j @ fire.LUMINANCE
-    assert lum[0] == 0 and lum[2] == 0  # unlit below 1000 K; negative HRRPUV emits nothing
-    assert lum[1] == pytest.approx(0.35 * 500e3 / (4 * np.pi), rel=1e-6)
-    kappa = np.array([2.0, 2.0, 2.0])
+    # HRRPUV power does not look at the temperature: 900 K burns as 1200 K does (in 1000 K's colour).
+    np.testing.assert_allclose(lum[:2], 0.35 * 500e3 / (4 * np.pi), rtol=1e-6)
+    assert lum[2] == 0  # negative HRRPUV emits nothing
+    assert lum[3] == pytest.approx(0.35 * 15e3 * 0.5 / (4 * np.pi), rel=1e-6)  # halfway up the 10-20 kW/m3 ramp
+    np.testing.assert_allclose(j[0] / lum[0], fire.fire_colour(np.array([1000.0]))[0], rtol=1e-6)
+    kappa = np.array([2.0, 2.0, 2.0, 2.0])
     j = fire.emission_w_m3_sr(t, q, kappa, "stefan_boltzmann")
-    assert (j @ fire.LUMINANCE)[2] == pytest.approx(2.0 * 5.670374419e-8 * 1500.0**4 / np.pi, rel=1e-6)
+    sb = 2.0 * 5.670374419e-8 * t**4 / np.pi
+    lum = j @ fire.LUMINANCE
+    assert lum[2] == pytest.approx(sb[2], rel=1e-6) and lum[1] == pytest.approx(sb[1], rel=1e-6)
+    assert lum[0] == pytest.approx(0.5 * sb[0], rel=1e-6)  # halfway up the 800-1000 K fade
+    assert lum[3] == 0  # warm smoke (its T^4 is infrared) stays dark
+
+
+@pytest.mark.parametrize("power", ["hrrpuv", "stefan_boltzmann"])
+def test_emission_is_continuous_in_the_data(power):
+    """No voxel switches from dark to full emission: across each rule's threshold a 1%
+    change of the data changes j by little (the thesis's hard 1000 K rule changes it from 0
+    to everything)."""
+    t = np.linspace(600.0, 1400.0, 4001)
+    q = np.linspace(0.0, 60.0, 4001)
+    kappa = np.full_like(t, 2.0)
+    if power == "hrrpuv":
+        j = fire.emission_w_m3_sr(np.full_like(q, 1200.0), q, None, power) @ fire.LUMINANCE
+        scale = 0.35 * 60e3 / (4 * np.pi)
+    else:
+        j = fire.emission_w_m3_sr(t, np.zeros_like(t), kappa, power) @ fire.LUMINANCE
+        scale = 2.0 * 5.670374419e-8 * 1400.0**4 / np.pi
+    assert np.abs(np.diff(j)).max() < 2e-3 * scale  # steps of 1/4000 of the range: no jump
+    assert j[0] == 0 and j[-1] == pytest.approx(scale, rel=1e-6)
+
+
+def test_radiant_power_is_the_radiative_fraction_of_the_hrr():
+    q = np.zeros((4, 4, 4))
+    q[1:3, 1:3, 1:3] = 800.0  # kW/m3, eight voxels of 0.001 m3: 6.4 kW
+    j = fire.emission_w_m3_sr(np.full(q.shape, 1300.0), q, None)
+    assert fire.radiant_power_w(j, (0.1, 0.1, 0.1)) == pytest.approx(0.35 * 6.4e3, rel=1e-6)
 
 
 def test_point_lights_carry_the_voxel_emission():

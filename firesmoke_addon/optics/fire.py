@@ -3,11 +3,19 @@
 Everything here is per voxel, not per ray, so it is numpy; the native core gets arrays.
 
 Emission source j (W/(m3 sr), RGB), one model under every render mode (docs/theory.md):
-- voxels are *lit* when T > 1000 K (Algorithm 2; the Planckian locus starts there);
-- power from HRRPUV: j = chi_r q''' / (4 pi), chi_r the radiative fraction (FDS's default
-  RADIATIVE_FRACTION 0.35), q''' in W/m3; or from Stefan-Boltzmann: j = kappa sigma T^4 / pi,
-  the emission of a grey medium of absorption coefficient kappa (1/m);
-- colour: the fire colour at T (colour.py), of unit luminance, so luminance carries j.
+- power from HRRPUV (default): j = chi_r q''' w(q''') / (4 pi), chi_r the radiative fraction
+  (FDS's default RADIATIVE_FRACTION 0.35), q''' in W/m3, in *every* voxel that releases heat:
+  a frame's radiant power is chi_r times its heat release rate, as in FDS's own radiation
+  model, so the fire's brightness follows the HRR curve and no voxel switches on or off.
+  w ramps linearly from 0 at MIN_HRRPUV_KW_M3 to 1 at twice that (a continuous floor that
+  keeps the count of fire lights sane and loses about 1% of the power on the shipped cases);
+- power from Stefan-Boltzmann: j = kappa sigma T^4 / pi, the emission of a grey medium of
+  absorption coefficient kappa (1/m), faded in linearly over the LIT_FADE_K below
+  LIT_TEMPERATURE_K (the thesis's Algorithm 2 switches voxels on at 1000 K; the fade keeps
+  that rule without the switch, and keeps warm smoke, whose T^4 is infrared, dark);
+- colour: the fire colour at max(T, 1000 K) (colour.py; the locus starts at 1000 K, and the
+  cell-mean temperature of a voxel that burns is below its flame's, which FDS does not
+  resolve), of unit luminance, so luminance carries j.
 
 The thesis's point lights are the same emission lumped per voxel: a lit voxel of
 volume V is a point light of intensity I = j V (W/sr) at its centre.
@@ -19,7 +27,9 @@ import numpy as np
 
 from .colour import LUMINANCE_WEIGHTS, locus_rgb, planck_rgb
 
-LIT_TEMPERATURE_K = 1000.0
+LIT_TEMPERATURE_K = 1000.0  # Algorithm 2's threshold; also the coolest colour of the locus
+LIT_FADE_K = 200.0          # Stefan-Boltzmann power fades in over this many kelvin below it
+MIN_HRRPUV_KW_M3 = 10.0     # HRRPUV power fades in from here to twice this
 STEFAN_BOLTZMANN_W_M2_K4 = 5.670374419e-8
 RADIATIVE_FRACTION = 0.35
 LUMINANCE = LUMINANCE_WEIGHTS  # linear sRGB -> Y
@@ -35,23 +45,46 @@ def fire_colour(temperature_k: np.ndarray, method: str = "locus") -> np.ndarray:
 
 def emission_w_m3_sr(temperature_k: np.ndarray, hrrpuv_kw_m3: np.ndarray, absorption_per_m: np.ndarray | None,
                      power: str = "hrrpuv", colour: str = "locus",
-                     radiative_fraction: float = RADIATIVE_FRACTION) -> np.ndarray:
-    """RGB emission source j (W/(m3 sr)) per voxel, float32 [..., 3]; 0 in unlit voxels."""
+                     radiative_fraction: float = RADIATIVE_FRACTION,
+                     min_hrrpuv_kw_m3: float = MIN_HRRPUV_KW_M3,
+                     lit_temperature_k: float = LIT_TEMPERATURE_K) -> np.ndarray:
+    """RGB emission source j (W/(m3 sr)) per voxel, float32 [..., 3]; 0 where nothing burns.
+
+    Both power rules are continuous in the data (no voxel jumps from dark to full emission):
+    HRRPUV power ramps in from `min_hrrpuv_kw_m3` to twice it; Stefan-Boltzmann power from
+    `lit_temperature_k - LIT_FADE_K` to `lit_temperature_k`."""
     t = np.asarray(temperature_k, dtype=np.float64)
-    lit = t > LIT_TEMPERATURE_K
+    if not (np.isfinite(min_hrrpuv_kw_m3) and min_hrrpuv_kw_m3 >= 0):
+        raise ValueError(f"minimum HRRPUV {min_hrrpuv_kw_m3} kW/m3 must be a finite number >= 0")
+    if not (np.isfinite(lit_temperature_k) and lit_temperature_k > LIT_FADE_K):
+        raise ValueError(f"lit temperature {lit_temperature_k} K must be a finite number > {LIT_FADE_K:g} K")
     if power == "hrrpuv":
         # FDS writes small negative HRRPUV values; they emit nothing.
-        j = radiative_fraction * np.maximum(hrrpuv_kw_m3, 0.0) * 1e3 / (4.0 * np.pi)
+        q = np.maximum(np.asarray(hrrpuv_kw_m3, dtype=np.float64), 0.0)
+        if min_hrrpuv_kw_m3 > 0:
+            weight = np.clip(q / min_hrrpuv_kw_m3 - 1.0, 0.0, 1.0)
+        else:
+            weight = (q > 0).astype(np.float64)
+        j = radiative_fraction * q * weight * 1e3 / (4.0 * np.pi)
     elif power == "stefan_boltzmann":
         if absorption_per_m is None:
             raise ValueError("Stefan-Boltzmann power needs the absorption coefficient")
-        j = np.maximum(absorption_per_m, 0.0) * STEFAN_BOLTZMANN_W_M2_K4 * t**4 / np.pi
+        weight = np.clip((t - (lit_temperature_k - LIT_FADE_K)) / LIT_FADE_K, 0.0, 1.0)
+        j = np.maximum(absorption_per_m, 0.0) * STEFAN_BOLTZMANN_W_M2_K4 * t**4 / np.pi * weight
     else:
         raise ValueError(f"power {power!r} is not 'hrrpuv' or 'stefan_boltzmann'")
     out = np.zeros(t.shape + (3,), np.float32)
+    lit = j > 0
     if lit.any():
-        out[lit] = (j[lit][:, None] * fire_colour(t[lit], colour)).astype(np.float32)
+        out[lit] = (j[lit][:, None] * fire_colour(np.maximum(t[lit], LIT_TEMPERATURE_K), colour)).astype(np.float32)
     return out
+
+
+def radiant_power_w(emission: np.ndarray, spacing_m) -> float:
+    """A frame's radiant power (W): 4 pi times the luminance of j summed over the voxels'
+    volume (j is isotropic, and its luminance carries its power)."""
+    lum = np.asarray(emission, dtype=np.float64) @ LUMINANCE
+    return float(4.0 * np.pi * lum.sum() * np.prod(spacing_m))
 
 
 def point_lights(emission: np.ndarray, min_corner_m, spacing_m) -> np.ndarray:
