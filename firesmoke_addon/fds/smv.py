@@ -28,7 +28,7 @@ from .errors import FdsFormatError
 
 # Keywords whose blocks carry nothing the importer needs: skipped without a warning.
 IGNORED_KEYWORDS = {
-    "TITLE", "INPF", "CSVF", "TIMES", "VIEWTIMES", "IBLANK", "GVEC", "SURFDEF", "SURFACE",
+    "TITLE", "INPF", "CSVF", "TIMES", "VIEWTIMES", "IBLANK", "GVEC", "SURFDEF",
     "OUTLINE", "TOFFSET", "HoC", "FUEL", "PROP", "DEVICE", "DEVICE_ACT", "VENTORIG", "CVENT",
     "RAMP", "ENDF", "MATL", "CLASS_OF_PARTICLES", "PRT5", "PART", "ISOF", "TISOF", "ISOG",
     "BNDF", "BNDC", "BNDE", "BNDS", "XYZ", "CADGEOM", "GEOM", "SMOKEDIFF", "ENDIAN",
@@ -59,6 +59,21 @@ class Obstruction:
 class Vent:
     bounds_m: tuple[float, float, float, float, float, float]
     node_box: tuple[int, int, int, int, int, int] | None
+    surface: int | None = None  # index into SmvIndex.surfaces, as the VENT line gives it
+
+
+@dataclass
+class Surface:
+    """A `SURFACE` block: the SURF's name, Smokeview's type flag (2 marks OPEN, -2 MIRROR) and
+    its colour (linear 0-1 RGB as FDS writes it)."""
+
+    name: str
+    kind: int
+    rgb: tuple[float, float, float]
+
+    @property
+    def is_open(self) -> bool:
+        return self.name.upper() == "OPEN" or self.kind == 2
 
 
 @dataclass
@@ -105,6 +120,7 @@ class SmvIndex:
     files: list[FileEntry] = field(default_factory=list)
     hrrpuv_cut_kw_m3: list[float] = field(default_factory=list)
     albedo: float | None = None
+    surfaces: list[Surface] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
 
@@ -257,10 +273,21 @@ def parse_smv(path: str | os.PathLike) -> SmvIndex:
             count, _ = lines.numbers(keyword, "vent counts", 2, int)
             if not 0 <= count <= 10_000_000:
                 raise lines.error(f"vent count {count} out of range", keyword)
+            rows = [lines.take(keyword, f"vent {n + 1} bounds").split() for n in range(count)]
+            lines.pos -= count
             bounds = [tuple(lines.numbers(keyword, f"vent {n + 1} bounds", 6)) for n in range(count)]
             for n in range(count):
                 node_box = tuple(lines.numbers(keyword, f"vent {n + 1} index box", 6, int))
-                mesh.vents.append(Vent(bounds[n], node_box))
+                # Bounds, the vent's number, then its SURF's index (FDS 5 and 6 alike).
+                surface = int(rows[n][7]) if len(rows[n]) > 7 and rows[n][7].lstrip("-").isdigit() else None
+                mesh.vents.append(Vent(bounds[n], node_box, surface))
+        elif keyword == "SURFACE":
+            name = lines.take(keyword, "the surface name").strip()
+            lines.take(keyword, "the surface temperature and emissivity")
+            values = lines.numbers(keyword, "the surface type, texture size and colour", 7)
+            index.surfaces.append(Surface(name, int(values[0]), tuple(float(np.clip(v, 0.0, 1.0))
+                                                                      for v in values[3:6])))
+            lines.skip_block()
         elif keyword in SLICE_KEYWORDS or keyword in SMOKE3D_KEYWORDS or keyword == "PL3D":
             index.files.append(_file_entry(keyword, tokens, line, lines, folder))
         elif keyword in IGNORED_KEYWORDS:
