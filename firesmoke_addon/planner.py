@@ -14,7 +14,7 @@ the effect; the sample count comes from the pilot's noise. The estimates of the 
 effects add up to at most half the budget; the sample count gets the other half.
 
 What the planner decides, in order:
-- fire lights: none when no voxel is above 1000 K (no emission, no lit voxels);
+- fire lights: none when no voxel emits (nothing burns: optics/fire.py);
 - the emission term along camera rays: off when no voxel emits;
 - scattering: off when nothing scatters (albedo 0) or nothing lights the smoke (no fire
   lights and no lamps); else single scattering, and multiple scattering only when the
@@ -310,8 +310,8 @@ class Planner:
 
         # Exact decisions first: effects whose light is zero.
         decisions.append(Decision("fire lights", "on" if has_fire else "none",
-                                  f"{len(scene.lights)} voxels above 1000 K" if has_fire else
-                                  "no voxel is above 1000 K", 0.0))
+                                  f"{len(scene.lights)} emitting voxels" if has_fire else
+                                  "no voxel emits (nothing burns)", 0.0))
         if not emits:
             settings["emission"] = False
             decisions.append(Decision("emission", "off", "no voxel emits", 0.0))

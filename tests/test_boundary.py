@@ -39,3 +39,34 @@ def test_open_sides_and_the_face_between_meshes_are_not_walls():
     burner: the same with one mesh (the burner's vent is a floor that burns, still a wall)."""
     assert wall_areas("multimesh") == pytest.approx({(2, 0.0): 1.6 * 0.8})
     assert wall_areas("tiny_burner") == pytest.approx({(2, 0.0): 1.0})
+
+
+@pytest.mark.parametrize("name, time_s", [("room_fire_small", 12.0), ("tiny_burner", 3.0), ("multimesh", 3.0),
+                                          ("tiny_burner_fds5", 3.0), ("room_fire", 6.0)])
+def test_the_import_camera_sees_the_fire(name, time_s):
+    """The importer's camera (importer.import_camera) shows the flame: rendered emission only
+    from it, the brightest tenth of the image is in its middle half, and in a closed room it
+    stands inside the room, under the hot layer, with no obstruction between it and the fire."""
+    import numpy as np
+
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.importer import IMPORT_CAMERA_FOV_DEG, _segment_blocked, import_camera, obstruction_boxes
+    from firesmoke_addon.marcher import Camera, Marcher
+    from firesmoke_addon.scene import scene_from_frame
+
+    case = open_case(smv_path(name))
+    position, target = import_camera(case, time_s)
+    grid = case.global_grid()
+    if name.startswith("room"):
+        assert all(grid.min_corner_m[a] < position[a] < grid.max_corner_m[a] for a in range(3))
+        assert position[2] < 0.25 * (grid.max_corner_m[2] - grid.min_corner_m[2])
+        boxes = np.array(obstruction_boxes(case))
+        eye, fire = np.array(position), np.array(target)
+        assert not _segment_blocked(eye, eye + 0.8 * (fire - eye), boxes)
+    scene = scene_from_frame(case.read(time_s))
+    scene.sigma_t = np.zeros_like(scene.sigma_t)  # where the fire is, not what the smoke hides
+    m = Marcher(scene, Camera(position, target, IMPORT_CAMERA_FOV_DEG * 0.75, 64, 48), single_scattering=False)
+    m.render(1)
+    lum = m.image()[..., :3].sum(axis=-1)
+    rows, cols = np.nonzero(lum >= np.percentile(lum[lum > 0], 90))
+    assert 0.2 * 64 < cols.mean() < 0.8 * 64 and 0.1 * 48 < rows.mean() < 0.9 * 48
