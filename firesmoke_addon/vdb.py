@@ -29,6 +29,7 @@ import sys
 import numpy as np
 
 from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS, Frame
+from .files import atomic_output
 
 GRID_NAMES = {field: (grid, units) for field, grid, units in FIELDS.values()}
 _openvdb = None
@@ -71,10 +72,12 @@ def _transform(vdb, world_from_index: np.ndarray):
 
 
 def write_grids(path: str | os.PathLike, arrays: dict, world_from_index: np.ndarray, metadata: dict,
-                backgrounds: dict | None = None, units: dict | None = None) -> str:
-    """Write float grids (name -> float32 [x, y, z] array, one transform) as one `.vdb`.
-    The file is written beside and renamed, so a failed write never leaves half a file
-    where a good one was."""
+                backgrounds: dict | None = None, units: dict | None = None, overwrite: bool = True) -> str:
+    """Write float grids (name -> float32 [x, y, z] array, one transform) as one `.vdb`,
+    atomically (files.atomic_output: a unique temporary file beside it, renamed when
+    complete, so a failed or killed write never leaves half a file under the name, and a
+    symlink there is replaced, not written through). An existing file is replaced unless
+    `overwrite` is false. Callers build `path` from safe names (files.safe_name)."""
     vdb = import_openvdb()
     path = os.fspath(path)
     transform = _transform(vdb, world_from_index)
@@ -91,14 +94,14 @@ def write_grids(path: str | os.PathLike, arrays: dict, world_from_index: np.ndar
         if units and name in units:
             grid["units"] = units[name]
         grids.append(grid)
-    tmp = path + ".part"
-    vdb.write(tmp, grids=grids, metadata=metadata)
-    os.replace(tmp, path)
-    return path
+    folder, name = os.path.split(os.path.abspath(path))
+    with atomic_output(folder, name, overwrite) as temporary:
+        vdb.write(temporary, grids=grids, metadata=metadata)
+    return os.path.join(os.path.realpath(folder), name)
 
 
 def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: str,
-                emission: np.ndarray | None = None) -> str:
+                emission: np.ndarray | None = None, overwrite: bool = True) -> str:
     """Write one FDS frame as a `.vdb` (grids as in the module docstring). `emission` is
     the frame's default-model source term if the caller has it (else it is derived here)."""
     from .scene import scene_from_frame
@@ -125,7 +128,7 @@ def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: s
         "creator": "firesmoke",
     }
     return write_grids(path, arrays, frame.grid.world_from_index(), metadata,
-                       {"temperature": AMBIENT_TEMPERATURE_K}, units)
+                       {"temperature": AMBIENT_TEMPERATURE_K}, units, overwrite)
 
 
 def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None) -> tuple[dict, dict]:

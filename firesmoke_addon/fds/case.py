@@ -449,7 +449,8 @@ def soot_absorption_per_m(soot_kg_m3: np.ndarray, temperature_k: np.ndarray) -> 
     return (3.83 * SOOT_C0 * f_v * temperature_k / C2_M_K).astype(np.float32)
 
 
-def open_case(smv_path: str | os.PathLike) -> FdsCase:
-    """Open an FDS case from its `.smv` index. Raises FdsFormatError for bad input."""
-    return FdsCase(parse_smv(smv_path))
+def open_case(smv_path: str | os.PathLike, allow_outside_files: bool = False) -> FdsCase:
+    """Open an FDS case from its `.smv` index. Raises FdsFormatError for bad input. Data
+    files named outside the case's folder are not read unless `allow_outside_files`."""
+    return FdsCase(parse_smv(smv_path, allow_outside_files))
 

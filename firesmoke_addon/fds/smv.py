@@ -172,8 +172,12 @@ def _finite(values, lines: _Lines, keyword: str, what: str):
     return values
 
 
-def parse_smv(path: str | os.PathLike) -> SmvIndex:
-    """Parse a `.smv` file. Raises `FdsFormatError` for a missing or malformed index."""
+def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> SmvIndex:
+    """Parse a `.smv` file. Raises `FdsFormatError` for a missing or malformed index.
+
+    A case is untrusted input: a data file the index names outside its own folder (an
+    absolute name, `..`, or a symlink leading out) is not read, with a warning, unless
+    `allow_outside_files`."""
     path = os.fspath(path)
     try:
         with open(path, "rb") as fh:
@@ -299,8 +303,23 @@ def parse_smv(path: str | os.PathLike) -> SmvIndex:
     for keyword, count in unknown.items():
         times = f" ({count} blocks)" if count > 1 else ""
         index.warnings.append(f"{os.path.basename(path)}: skipped unknown keyword {keyword}{times}")
+    if not allow_outside_files:
+        inside = []
+        for entry in index.files:
+            if _inside(entry.path, folder):
+                inside.append(entry)
+            else:
+                index.warnings.append(f"{os.path.basename(path)} line {entry.line}: {entry.path} is outside the "
+                                      f"case folder {folder}; not read (allow_outside_files reads it)")
+        index.files = inside
     _check_index(index)
     return index
+
+
+def _inside(path: str, folder: str) -> bool:
+    """Is `path`, with every symlink resolved, inside `folder` (itself resolved)?"""
+    root = os.path.realpath(folder)
+    return os.path.commonpath([root, os.path.realpath(path)]) == root
 
 
 def _file_entry(keyword: str, tokens: list[str], line: str, lines: _Lines, folder: str) -> FileEntry:

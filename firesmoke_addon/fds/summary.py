@@ -109,3 +109,35 @@ def format_text(summary: dict) -> str:
         lines.append("  warnings:")
         lines.extend(f"    - {w}" for w in summary["warnings"])
     return "\n".join(lines)
+
+
+def frame_time_warnings(case: FdsCase, frame, source: str = "auto") -> list[str]:
+    """What a frame mixes or stretches in time: a quantity whose data lie more than half
+    its output interval from the frame's time (another quantity's file was cut short, or
+    the time is past the run), or a time outside a quantity's data (clamped to its ends)."""
+    out = []
+    t = frame.time_s
+    for key, used in sorted(frame.source_times_s.items()):
+        times = case.times(key, source)
+        if not len(times) or not used:
+            continue
+        interval = float(np.median(np.diff(times))) if len(times) > 1 else float("inf")
+        label = FIELDS[key][0]
+        if t < times[0] - 0.5 * interval or t > times[-1] + 0.5 * interval:
+            out.append(f"{label}: {t:g} s is outside its data ({times[0]:g}..{times[-1]:g} s); the frame at "
+                       f"{', '.join(f'{u:g}' for u in used)} s is used")
+        elif max(abs(u - t) for u in used) > 0.5 * interval + 1e-9:
+            out.append(f"{label}: data from {', '.join(f'{u:g}' for u in used)} s used for {t:g} s, more than half "
+                       f"its output interval ({interval:g} s) apart")
+    return out
+
+
+def strict_json(value):
+    """`value` with every non-finite float made None, so json.dumps writes strict JSON."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    return value
