@@ -174,3 +174,57 @@ def test_a_frame_of_mixed_times_is_a_warning_and_strict_refuses_it(tmp_path):
     assert strict.returncode == 3 and "--strict" in strict.stderr
     nan = export(smv, "--time", "nan", "--out", out)
     assert nan.returncode == 2 and "finite" in nan.stderr
+
+
+def edit_line(smv, keyword, occurrence, new_values):
+    """Replace the data line after the `occurrence`-th `keyword` line of an index."""
+    lines = smv.read_text(encoding="latin-1").splitlines()
+    at = [n for n, line in enumerate(lines) if line.split() and line.split()[0] == keyword][occurrence]
+    lines[at + 1] = new_values
+    smv.write_text("\n".join(lines) + "\n", encoding="latin-1")
+
+
+@pytest.mark.parametrize("keyword, values, says", [
+    ("GRID", "  16.7  16  24  0 0 0 0 0 0", "IBAR JBAR KBAR"),
+    ("PDIM", "  1.0 0.0 0.0 1.0 0.0 1.5 0 0 0", "expected a positive size"),
+    ("PDIM", "  0.0 0.0 0.0 1.0 0.0 1.5 0 0 0", "expected a positive size"),
+    ("PDIM", "  0.0 1e308 0.0 1.0 0.0 1.5 0 0 0", "expected a positive size"),
+    ("ALBEDO", "  nan", "albedo"),
+])
+def test_the_geometry_is_checked_before_anything_is_allocated(tmp_path, keyword, values, says):
+    """One number in the index can ask for terabytes (GRID 1000^3 made `info` take 991 MB
+    from a 9 KB .smv) or be nonsense that was read silently (GRID 16.7 as 16, PDIM reversed):
+    each is one clear error naming the index, its line and what is wrong."""
+    from firesmoke_addon.fds import FdsFormatError
+
+    case, smv = copy_case(tmp_path)
+    edit_line(smv, keyword, 0, values)
+    with pytest.raises(FdsFormatError, match=says) as info:
+        open_case(smv)
+    assert str(smv) in str(info.value)
+
+
+def test_meshes_far_apart_are_refused_with_the_size_they_would_need(tmp_path, monkeypatch):
+    """multimesh with its second mesh moved 1000 km away (the issue's 28.6 GiB request): the
+    global grid over both at 5 cm would be 2e7 cells along x; refused before allocating,
+    with the size and the limit; a raised limit (FIRESMOKE_MEMORY_GB) is the user's to give."""
+    from firesmoke_addon.fds import FdsFormatError
+
+    case, smv = copy_case(tmp_path, "multimesh")
+    lines = smv.read_text(encoding="latin-1").splitlines()
+    second = [n for n, line in enumerate(lines) if line.strip() == "TRNX"][1]
+    for n in range(second + 2, second + 2 + 17):  # its 17 node lines: "index coordinate"
+        i, x = lines[n].split()
+        lines[n] = f"    {i}    {float(x) + 1e6:.5f}"
+    smv.write_text("\n".join(lines) + "\n", encoding="latin-1")
+    with pytest.raises(FdsFormatError, match=r"global grid.*GiB.*FIRESMOKE_MEMORY_GB"):
+        open_case(smv)
+    monkeypatch.setenv("FIRESMOKE_MEMORY_GB", "nonsense")
+    with pytest.raises(ValueError, match="FIRESMOKE_MEMORY_GB"):
+        open_case(smv)
+    # The limit applies to any case: tiny_burner's 6144 cells need about 0.6 MB a frame.
+    monkeypatch.setenv("FIRESMOKE_MEMORY_GB", "0.0001")
+    with pytest.raises(FdsFormatError, match="GiB per frame"):
+        open_case(copy_case(tmp_path / "tiny")[1])
+    monkeypatch.setenv("FIRESMOKE_MEMORY_GB", "0.01")
+    assert open_case(tmp_path / "tiny" / "case" / "tiny_burner.smv").global_grid().shape == (16, 16, 24)

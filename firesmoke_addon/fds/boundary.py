@@ -45,7 +45,7 @@ def _nodes(mesh: MeshIndex, axis: int) -> np.ndarray:
     if nodes is None:
         lo, hi = mesh.pdim_m[2 * axis], mesh.pdim_m[2 * axis + 1]
         nodes = np.linspace(lo, hi, mesh.ijk[axis] + 1)
-    return np.asarray(nodes, np.float64) + mesh.offset_m[axis]
+    return np.asarray(nodes, np.float64)  # world coordinates, as the case reads them
 
 
 def _extent(mesh: MeshIndex) -> list[tuple[float, float]]:

@@ -44,6 +44,30 @@ SMOKE3D_KEYWORDS = {"SMOKE3D", "SMOKF3D", "SMOKG3D"}
 # Default mass extinction coefficient of soot (m2/kg) that FDS uses when the index
 # does not state one (FDS 5 `SMOKE3D` lines, FDS User's Guide MASS_EXTINCTION_COEFFICIENT).
 DEFAULT_MASS_EXTINCTION_M2_KG = 8700.0
+# The largest mesh side believed (m): FDS domains are buildings and city blocks, not 1e308 m.
+MAX_EXTENT_M = 1e6
+# Memory for one frame on the global grid, per cell: the five float32 fields, the solid and
+# occupancy masks, the render scene's coefficients, its RGB emission and the core's copies
+# (measured peak on room_fire_small: about 90 bytes a cell over the process at rest).
+BYTES_PER_CELL = 96
+
+
+def memory_limit_bytes() -> int:
+    """The largest one-frame footprint a case may ask for: FIRESMOKE_MEMORY_GB (GiB) if set,
+    else 60% of this machine's memory."""
+    text = os.environ.get("FIRESMOKE_MEMORY_GB")
+    if text:
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"FIRESMOKE_MEMORY_GB={text!r}: expected a number of GiB") from None
+        if not value > 0:
+            raise ValueError(f"FIRESMOKE_MEMORY_GB={text!r}: expected a positive number of GiB")
+        return int(value * 2**30)
+    try:
+        return int(0.6 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
 
 
 @dataclass
@@ -152,7 +176,12 @@ class _Lines:
             self.pos -= 1
             raise self.error(f"expected {count} numbers ({what}), found {line.strip()!r}", keyword)
         try:
-            return [kind(float(t)) if kind is int else kind(t) for t in tokens[:count]]
+            if kind is int:  # "16.7" is not a cell count: integers must be written as integers
+                values = [float(t) for t in tokens[:count]]
+                if not all(np.isfinite(v) and v == int(v) for v in values):
+                    raise ValueError
+                return [int(v) for v in values]
+            return [kind(t) for t in tokens[:count]]
         except (ValueError, OverflowError):
             self.pos -= 1
             raise self.error(f"expected {count} numbers ({what}), found {line.strip()!r}", keyword) from None
@@ -220,6 +249,9 @@ def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> Smv
                 raise lines.error(f"mesh count {index.nmeshes} is not between 1 and 100000", keyword)
         elif keyword == "ALBEDO":
             (index.albedo,) = lines.numbers(keyword, "smoke albedo", 1)
+            if not 0.0 <= index.albedo <= 1.0:  # also NaN
+                lines.pos -= 1
+                raise lines.error(f"smoke albedo {index.albedo} must be between 0 and 1", keyword)
         elif keyword == "HRRPUVCUT":
             (count,) = lines.numbers(keyword, "count", 1, int)
             if not 0 <= count <= 1000:
@@ -235,8 +267,16 @@ def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> Smv
             index.meshes.append(MeshIndex(len(index.meshes) + 1, mesh_id, ijk, offset_m=pending_offset))
         elif keyword == "PDIM":
             mesh = current_mesh(keyword)
-            mesh.pdim_m = tuple(_finite(lines.numbers(keyword, "XMIN XMAX YMIN YMAX ZMIN ZMAX", 6),
-                                        lines, keyword, "mesh bounds"))
+            pdim = tuple(_finite(lines.numbers(keyword, "XMIN XMAX YMIN YMAX ZMIN ZMAX", 6),
+                                 lines, keyword, "mesh bounds"))
+            for a in range(3):
+                extent = pdim[2 * a + 1] - pdim[2 * a]
+                if not 0 < extent < MAX_EXTENT_M:
+                    lines.pos -= 1
+                    raise lines.error(f"mesh {mesh.id!r} extends {extent:g} m along {'xyz'[a]} "
+                                      f"({pdim[2 * a]:g} to {pdim[2 * a + 1]:g}); expected a positive size "
+                                      f"below {MAX_EXTENT_M:g} m", keyword)
+            mesh.pdim_m = pdim
         elif keyword in ("TRNX", "TRNY", "TRNZ"):
             mesh = current_mesh(keyword)
             axis = "xyz".index(keyword[-1].lower())
@@ -316,6 +356,27 @@ def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> Smv
     return index
 
 
+def _check_memory(index: SmvIndex) -> None:
+    """The geometry's memory before anything is allocated: the meshes' own cells, and the
+    global grid that covers them all at the finest spacing (meshes far apart make it large)."""
+    limit = memory_limit_bytes()
+    own = sum(int(np.prod(m.ijk, dtype=np.int64)) for m in index.meshes)
+    lo = np.min([[m.x_nodes_m[0], m.y_nodes_m[0], m.z_nodes_m[0]] for m in index.meshes], axis=0)
+    hi = np.max([[m.x_nodes_m[-1], m.y_nodes_m[-1], m.z_nodes_m[-1]] for m in index.meshes], axis=0)
+    finest = np.min([[np.diff(n).min() for n in (m.x_nodes_m, m.y_nodes_m, m.z_nodes_m)] for m in index.meshes],
+                    axis=0)
+    shape = np.maximum(1, np.round((hi - lo) / finest))
+    cells = float(np.prod(shape))
+    for what, count in (("the meshes' cells", float(own)), ("the global grid over all meshes", cells)):
+        need = count * BYTES_PER_CELL
+        if need > limit:
+            raise FdsFormatError(
+                index.path, f"{what} ({count:.3g} cells, {' x '.join(str(int(n)) for n in shape)} for the global "
+                f"grid) need about {need / 2**30:.1f} GiB per frame, over the limit of {limit / 2**30:.1f} GiB "
+                "(set FIRESMOKE_MEMORY_GB to raise it; meshes far apart make the global grid large: import one "
+                "mesh with --mesh)")
+
+
 def _inside(path: str, folder: str) -> bool:
     """Is `path`, with every symlink resolved, inside `folder` (itself resolved)?"""
     root = os.path.realpath(folder)
@@ -371,6 +432,7 @@ def _check_index(index: SmvIndex) -> None:
                 a = "xyz".index(axis)
                 lo, hi = mesh.pdim_m[2 * a], mesh.pdim_m[2 * a + 1]
                 setattr(mesh, f"{axis}_nodes_m", np.linspace(lo, hi, mesh.ijk[a] + 1))
+    _check_memory(index)
     for entry in index.files:
         if not 1 <= entry.mesh_number <= len(index.meshes):
             raise FdsFormatError(
