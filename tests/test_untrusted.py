@@ -228,3 +228,18 @@ def test_meshes_far_apart_are_refused_with_the_size_they_would_need(tmp_path, mo
         open_case(copy_case(tmp_path / "tiny")[1])
     monkeypatch.setenv("FIRESMOKE_MEMORY_GB", "0.01")
     assert open_case(tmp_path / "tiny" / "case" / "tiny_burner.smv").global_grid().shape == (16, 16, 24)
+
+
+@pytest.mark.parametrize("value", ["abc", "nan", "-8700", "inf"])
+def test_a_bad_mass_extinction_coefficient_is_an_error_naming_the_line(tmp_path, value):
+    from firesmoke_addon.fds import FdsFormatError
+
+    case, smv = copy_case(tmp_path)
+    lines = smv.read_text(encoding="latin-1").splitlines()
+    at = next(n for n, line in enumerate(lines) if line.startswith("SMOKF3D"))
+    parts = lines[at].split()
+    parts[2] = value
+    lines[at] = " ".join(parts)
+    smv.write_text("\n".join(lines) + "\n", encoding="latin-1")
+    with pytest.raises(FdsFormatError, match=f"line {at + 1}.*mass extinction coefficient"):
+        open_case(smv)

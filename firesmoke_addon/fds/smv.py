@@ -405,8 +405,15 @@ def _file_entry(keyword: str, tokens: list[str], line: str, lines: _Lines, folde
             lines.pos -= 1
             raise lines.error(f"cannot read six index extents from {line.strip()!r}", keyword)
         entry.extent = extent
-    if keyword in SMOKE3D_KEYWORDS:
-        entry.mass_extinction_m2_kg = float(tokens[2]) if len(tokens) > 2 else None
+    if keyword in SMOKE3D_KEYWORDS and len(tokens) > 2:
+        try:
+            k = float(tokens[2])
+        except ValueError:
+            k = float("nan")
+        if not (np.isfinite(k) and k >= 0):  # FDS writes 0 for quantities that are not soot
+            lines.pos -= 1
+            raise lines.error(f"mass extinction coefficient {tokens[2]!r} must be a number >= 0 (m2/kg)", keyword)
+        entry.mass_extinction_m2_kg = k or None
     entry.path = os.path.join(folder, lines.take(keyword, "the file name").strip())
     n_quantities = 5 if keyword == "PL3D" else 1
     for q in range(n_quantities):
