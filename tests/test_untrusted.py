@@ -243,3 +243,25 @@ def test_a_bad_mass_extinction_coefficient_is_an_error_naming_the_line(tmp_path,
     smv.write_text("\n".join(lines) + "\n", encoding="latin-1")
     with pytest.raises(FdsFormatError, match=f"line {at + 1}.*mass extinction coefficient"):
         open_case(smv)
+
+
+def test_info_peaks_read_a_bounded_number_of_frames(monkeypatch):
+    """`info` on a long series reads at most PEAK_FRAMES frames per quantity for its peaks
+    (evenly spread, so a peak near the end is still seen), and --no-peaks reads none."""
+    from firesmoke_addon.fds import summary
+
+    case = open_case(case_dir("tiny_burner") + "/tiny_burner.smv")
+    reads = []
+    real_read = case.read
+    monkeypatch.setattr(case, "read", lambda t, *a, **k: reads.append(t) or real_read(t, *a, **k))
+    quantities = {"hrrpuv": summary.summarise(case, "smoke3d", peaks=False)["quantities"]["hrrpuv"]}
+    n = len(quantities["hrrpuv"]["times"])
+    assert n > 40
+    sampled = summary.peak_values(case, quantities, "smoke3d", max_frames=10)
+    assert len(reads) == 10 and reads[0] == quantities["hrrpuv"]["times"][0] and reads[-1] == quantities["hrrpuv"]["times"][-1]
+    reads.clear()
+    full = summary.peak_values(case, quantities, "smoke3d", max_frames=n)
+    assert len(reads) == n and 0.5 * full["hrrpuv_kw_m3"] < sampled["hrrpuv_kw_m3"] <= full["hrrpuv_kw_m3"]
+    proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.fds", "info", case.path, "--json", "--no-peaks"],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
+    assert proc.returncode == 0 and '"peaks"' not in proc.stdout

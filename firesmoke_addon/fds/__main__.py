@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     info.add_argument("smv")
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.add_argument("--source", default="auto", choices=("auto",) + SOURCE_PREFERENCE)
+    info.add_argument("--no-peaks", action="store_true", help="skip the peak values (they read frames)")
     export = sub.add_parser("export", help="write one OpenVDB file per frame")
     export.add_argument("smv")
     when = export.add_mutually_exclusive_group(required=True)
@@ -79,7 +80,7 @@ def _run(args) -> int:
     started = time.perf_counter()
     case = open_case(args.smv)
     if args.command == "info":
-        summary = strict_json(summarise(case, args.source))
+        summary = strict_json(summarise(case, args.source, peaks=not args.no_peaks))
         print(json.dumps(summary, indent=1, allow_nan=False) if args.json else format_text(summary))
         return 0
     from ..vdb import write_frame  # OpenVDB is only needed to export

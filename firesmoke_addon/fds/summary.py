@@ -19,6 +19,11 @@ def timeline(case: FdsCase, source: str = "auto") -> np.ndarray:
     return np.zeros(0)
 
 
+# Peaks read at most this many frames per quantity (evenly spaced, both ends included):
+# `info` on a 20,000-frame Smoke3D series took 57 s reading every one.
+PEAK_FRAMES = 64
+
+
 def summarise(case: FdsCase, source: str = "auto", peaks: bool = True) -> dict:
     """A JSON-ready description of the case (keys documented in docs/importer.md)."""
     meshes = [{"id": m.id, "number": m.number, "ijk": list(m.ijk), "bounds": [round(v, 6) for v in m.bounds_m],
@@ -66,15 +71,19 @@ def summarise(case: FdsCase, source: str = "auto", peaks: bool = True) -> dict:
     return result
 
 
-def peak_values(case: FdsCase, quantities: dict, source: str = "auto") -> dict:
-    """Largest value of each quantity over gas cells and every complete frame of its source."""
+def peak_values(case: FdsCase, quantities: dict, source: str = "auto", max_frames: int = PEAK_FRAMES) -> dict:
+    """Largest value of each quantity over gas cells and its source's complete frames: every
+    frame up to `max_frames`, else that many evenly spaced (the first and last among them)."""
     out = {}
     for key, info in quantities.items():
         if not info["times"]:
             out[PEAK_NAMES[key]] = None
             continue
         peak = -np.inf
-        for t in info["times"]:
+        times = info["times"]
+        if len(times) > max_frames:
+            times = [times[i] for i in np.unique(np.linspace(0, len(times) - 1, max_frames).round().astype(int))]
+        for t in times:
             frame = case.read(t, [key], source=source)
             gas = frame.inside & (frame.solid < 0.5)
             values = frame.fields[PEAK_NAMES[key]][gas]
@@ -102,7 +111,9 @@ def format_text(summary: dict) -> str:
         src = q["source"] if q["source"] != "derived" else f"derived: {q['rule']}"
         lines.append(f"    {key:13s} {src!s:10s} {span}{cut}")
     if "peaks" in summary:
-        lines.append("  peaks over gas cells, all frames:")
+        longest = max((len(q["times"]) for q in summary["quantities"].values()), default=0)
+        lines.append("  peaks over gas cells, " + ("all frames:" if longest <= PEAK_FRAMES else
+                                                   f"{PEAK_FRAMES} frames spread over each series:"))
         for name, v in summary["peaks"].items():
             lines.append(f"    {name:17s} {'-' if v is None else f'{v:.4g}'}")
     if summary["warnings"]:
