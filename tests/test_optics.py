@@ -94,11 +94,12 @@ def test_emission_power_rules():
     q = np.array([500.0, 500.0, -3.0, 15.0])  # FDS writes small negative HRRPUV
     j = fire.emission_w_m3_sr(t, q, None, "hrrpuv")
     lum = j @ fire.LUMINANCE
-    # HRRPUV power does not look at the temperature: 900 K burns as 1200 K does (in 1000 K's colour).
+    # HRRPUV power does not look at the temperature: 900 K burns as 1200 K does (in the floor's colour).
     np.testing.assert_allclose(lum[:2], 0.35 * 500e3 / (4 * np.pi), rtol=1e-6)
     assert lum[2] == 0  # negative HRRPUV emits nothing
     assert lum[3] == pytest.approx(0.35 * 15e3 * 0.5 / (4 * np.pi), rel=1e-6)  # halfway up the 10-20 kW/m3 ramp
-    np.testing.assert_allclose(j[0] / lum[0], fire.fire_colour(np.array([1000.0]))[0], rtol=1e-6)
+    np.testing.assert_allclose(j[0] / lum[0], fire.fire_colour(np.array([fire.FLAME_COLOUR_FLOOR_K]))[0], rtol=1e-6)
+    np.testing.assert_allclose(j[1] / lum[1], j[0] / lum[0], rtol=1e-6)  # 1200 K is under the floor too
     kappa = np.array([2.0, 2.0, 2.0, 2.0])
     j = fire.emission_w_m3_sr(t, q, kappa, "stefan_boltzmann")
     sb = 2.0 * 5.670374419e-8 * t**4 / np.pi

@@ -13,9 +13,12 @@ Emission source j (W/(m3 sr), RGB), one model under every render mode (docs/theo
   absorption coefficient kappa (1/m), faded in linearly over the LIT_FADE_K below
   LIT_TEMPERATURE_K (the thesis's Algorithm 2 switches voxels on at 1000 K; the fade keeps
   that rule without the switch, and keeps warm smoke, whose T^4 is infrared, dark);
-- colour: the fire colour at max(T, 1000 K) (colour.py; the locus starts at 1000 K, and the
-  cell-mean temperature of a voxel that burns is below its flame's, which FDS does not
-  resolve), of unit luminance, so luminance carries j.
+- colour: the fire colour at max(T, FLAME_COLOUR_FLOOR_K) (colour.py), of unit luminance, so
+  luminance carries j. A voxel that burns holds a flame sheet FDS does not resolve, so its
+  cell-mean temperature is diluted by the cold gas beside the sheet (the median burning
+  voxel of room_fire_small at 12 s is at 805 K, the tenth percentile at 456 K): the floor is
+  a typical soot temperature of luminous flames, so those voxels glow orange, not the deep
+  red of the locus's 1000 K start.
 
 The thesis's point lights are the same emission lumped per voxel: a lit voxel of
 volume V is a point light of intensity I = j V (W/sr) at its centre.
@@ -30,6 +33,7 @@ from .colour import LUMINANCE_WEIGHTS, locus_rgb, planck_rgb
 LIT_TEMPERATURE_K = 1000.0  # Algorithm 2's threshold; also the coolest colour of the locus
 LIT_FADE_K = 200.0          # Stefan-Boltzmann power fades in over this many kelvin below it
 MIN_HRRPUV_KW_M3 = 10.0     # HRRPUV power fades in from here to twice this
+FLAME_COLOUR_FLOOR_K = 1300.0  # the coolest colour a burning voxel takes
 STEFAN_BOLTZMANN_W_M2_K4 = 5.670374419e-8
 RADIATIVE_FRACTION = 0.35
 LUMINANCE = LUMINANCE_WEIGHTS  # linear sRGB -> Y
@@ -76,7 +80,7 @@ def emission_w_m3_sr(temperature_k: np.ndarray, hrrpuv_kw_m3: np.ndarray, absorp
     out = np.zeros(t.shape + (3,), np.float32)
     lit = j > 0
     if lit.any():
-        out[lit] = (j[lit][:, None] * fire_colour(np.maximum(t[lit], LIT_TEMPERATURE_K), colour)).astype(np.float32)
+        out[lit] = (j[lit][:, None] * fire_colour(np.maximum(t[lit], FLAME_COLOUR_FLOOR_K), colour)).astype(np.float32)
     return out
 
 
