@@ -185,10 +185,16 @@ def test_smv_mesh_count_mismatch(tmp_path):
 
 
 def test_smv_names_a_missing_file(copy_case):
+    """A file the index names but that is gone does not stop the case: a warning names it,
+    and its quantity comes from the next source (here absorption is derived)."""
     smv = copy_case("room_fire_small")
-    os.remove(os.path.join(os.path.dirname(smv), "room_fire_small_1_4.sf"))
-    with pytest.raises(FdsFormatError, match=r"room_fire_small_1_4\.sf.*missing"):
-        open_case(smv)
+    path = os.path.join(os.path.dirname(smv), "room_fire_small_1_4.sf")
+    os.remove(path)
+    case = open_case(smv)
+    assert any("room_fire_small_1_4.sf" in w and "missing" in w for w in case.warnings)
+    assert path in case.skipped_files and case.source("absorption", 1, "slice") is None
+    assert case.read(12.0, ["absorption"], source="slice").derived == {"absorption_per_m": case.derivation(
+        "absorption", "slice")}
 
 
 def test_smv_unknown_keyword_is_a_warning(copy_case):

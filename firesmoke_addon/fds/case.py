@@ -2,7 +2,10 @@
 
 `open_case(smv)` reads the index, opens (memory-maps) every 3D slice, Plot3D and Smoke3D
 file it names, and checks each file's header and record markers. No frame data is read
-until a frame is asked for with `FdsCase.read`.
+until a frame is asked for with `FdsCase.read`. A file the index names that is missing or
+unreadable does not stop the case from opening: it is left out, named in `warnings` and
+in `skipped_files` (path -> reason), and a quantity it held comes from the next source
+(or a derivation) instead. 2D slices (the `.smv` line's extents are flat) are never opened.
 
 Quantities (names carry their units):
 
@@ -136,6 +139,10 @@ def _solid_mask(index: MeshIndex, path: str) -> np.ndarray:
     return solid
 
 
+class _IndexMismatch(FdsFormatError):
+    """A file whose header contradicts the `.smv` line naming it (an error, not a skip)."""
+
+
 @dataclass
 class Source:
     """One quantity on one mesh from one kind of file, with its frame times."""
@@ -210,6 +217,7 @@ class FdsCase:
         ]
         self.mass_extinction_m2_kg = DEFAULT_MASS_EXTINCTION_M2_KG
         self.sources: dict[tuple[str, int], dict[str, Source]] = {}
+        self.skipped_files: dict[str, str] = {}  # path -> why it was left out
         self._open_sources()
         self._grid: GridSpec | None = None
         self._remaps: dict[tuple[int, GridSpec], AxisRemap] = {}
@@ -227,31 +235,51 @@ class FdsCase:
             return
         kinds[source.kind] = source
 
+    def _skip(self, path: str, reason: str) -> None:
+        self.skipped_files[path] = reason
+        self.warnings.append(f"{os.path.basename(path)}: {reason}; not used")
+
     def _open_sources(self) -> None:
         plot3d: dict[int, list] = {}
         for entry in self.index.files:
             mesh = self.meshes[entry.mesh_number - 1]
-            name = os.path.basename(entry.path)
+            if entry.keyword in ("SLCC", "SLCF") and entry.extent is not None and (
+                    entry.extent[0] == entry.extent[1] or entry.extent[2] == entry.extent[3]
+                    or entry.extent[4] == entry.extent[5]):
+                continue  # a 2D slice (flat extents on the FDS 6 line): nothing to render, never opened
+            if entry.keyword != "PL3D" and quantity_key(entry.labels[0][0]) is None:
+                continue  # a quantity firesmoke does not use: not opened either
             if not os.path.exists(entry.path):
-                raise FdsFormatError(entry.path, f"named in {os.path.basename(self.path)} line {entry.line} "
-                                     "but missing")
+                self._skip(entry.path, f"named in {os.path.basename(self.path)} line {entry.line} but missing")
+                continue
             if entry.keyword == "PL3D":
                 plot3d.setdefault(mesh.number, []).append(entry)
                 continue
-            key = quantity_key(entry.labels[0][0])
-            if key is None:
-                continue
+            try:
+                self._open_entry(entry, mesh)
+            except _IndexMismatch:
+                raise  # the index and the file disagree: the index itself is suspect
+            except FdsFormatError as exc:
+                self._skip(entry.path, f"unreadable ({exc.what})")
+        for number, entries in plot3d.items():
+            self._open_plot3d(self.meshes[number - 1], entries)
+
+    def _open_entry(self, entry, mesh: Mesh) -> None:
+        """Open one slice or Smoke3D file; FdsFormatError if it is broken."""
+        name = os.path.basename(entry.path)
+        key = quantity_key(entry.labels[0][0])
+        if True:
             units = entry.labels[0][2]
             if entry.keyword in ("SLCC", "SLCF"):
                 sf = SliceFile(entry.path, cell_centred=entry.keyword == "SLCC")
                 if not sf.is_3d:
-                    continue
+                    return
                 full = (0, mesh.ijk[0], 0, mesh.ijk[1], 0, mesh.ijk[2])
                 if sf.extent != full:
                     self.warnings.append(f"{name}: 3D slice over {sf.extent}, not the whole mesh {full}; not used")
-                    continue
+                    return
                 if entry.extent is not None and tuple(entry.extent) != sf.extent:
-                    raise FdsFormatError(entry.path, f"header extents {sf.extent} disagree with the .smv "
+                    raise _IndexMismatch(entry.path, f"header extents {sf.extent} disagree with the .smv "
                                          f"line {entry.line} ({entry.extent})", record="header index extents")
                 src = Source("slice", key, mesh, sf.times_s, [entry.path], sf.truncated, sf.truncation, sf, units)
             else:
@@ -268,8 +296,6 @@ class FdsCase:
             if src.truncated:
                 self.warnings.append(f"{name}: {src.complete_frames} complete frames, {src.truncation}")
             self._add(src)
-        for number, entries in plot3d.items():
-            self._open_plot3d(self.meshes[number - 1], entries)
 
     def _open_plot3d(self, mesh: Mesh, entries: list) -> None:
         per_key: dict[str, list] = {}
@@ -279,9 +305,11 @@ class FdsCase:
             except FdsFormatError as exc:
                 # One dump per file: a dump FDS has not finished is dropped, the rest stay.
                 if "past the end" in exc.what or "file ends" in exc.what:
+                    self.skipped_files[entry.path] = f"incomplete Plot3D dump ({exc.what})"
                     self.warnings.append(f"{os.path.basename(entry.path)}: incomplete Plot3D dump skipped ({exc.what})")
-                    continue
-                raise
+                else:
+                    self._skip(entry.path, f"unreadable ({exc.what})")
+                continue
             for q, (long_label, _, units) in enumerate(entry.labels):
                 key = quantity_key(long_label)
                 if key is not None:

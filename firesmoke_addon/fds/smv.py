@@ -28,7 +28,7 @@ from .errors import FdsFormatError
 
 # Keywords whose blocks carry nothing the importer needs: skipped without a warning.
 IGNORED_KEYWORDS = {
-    "TITLE", "INPF", "CSVF", "TIMES", "VIEWTIMES", "IBLANK", "GVEC", "SURFDEF", "SURFACE",
+    "TITLE", "INPF", "CSVF", "TIMES", "VIEWTIMES", "IBLANK", "GVEC", "SURFDEF",
     "OUTLINE", "TOFFSET", "HoC", "FUEL", "PROP", "DEVICE", "DEVICE_ACT", "VENTORIG", "CVENT",
     "RAMP", "ENDF", "MATL", "CLASS_OF_PARTICLES", "PRT5", "PART", "ISOF", "TISOF", "ISOG",
     "BNDF", "BNDC", "BNDE", "BNDS", "XYZ", "CADGEOM", "GEOM", "SMOKEDIFF", "ENDIAN",
@@ -53,6 +53,18 @@ class Obstruction:
     bounds_m: tuple[float, float, float, float, float, float]
     node_box: tuple[int, int, int, int, int, int] | None
     label: str = ""
+    # Indices into SmvIndex.surfaces of the six faces (-x, +x, -y, +y, -z, +z), where given.
+    surface_indices: tuple[int, ...] = ()
+    # The obstruction's own colour (linear 0..1 RGB as Smokeview stores it: colour index -3), or None.
+    colour_rgb: tuple[float, float, float] | None = None
+
+
+@dataclass
+class Surface:
+    """A `SURFACE` block: its name and Smokeview colour (0..1 RGB)."""
+
+    name: str
+    colour_rgb: tuple[float, float, float]
 
 
 @dataclass
@@ -105,6 +117,7 @@ class SmvIndex:
     files: list[FileEntry] = field(default_factory=list)
     hrrpuv_cut_kw_m3: list[float] = field(default_factory=list)
     albedo: float | None = None
+    surfaces: list[Surface] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
 
@@ -248,10 +261,13 @@ def parse_smv(path: str | os.PathLike) -> SmvIndex:
                 label = raw.split("!", 1)[1].strip() if "!" in raw else ""
                 lines.pos -= 1
                 bounds = tuple(lines.numbers(keyword, f"obstruction {n + 1} bounds", 6))
-                boxes.append((_finite(bounds, lines, keyword, "obstruction bounds"), label))
-            for n, (bounds, label) in enumerate(boxes):
+                boxes.append((_finite(bounds, lines, keyword, "obstruction bounds"), label,
+                              _optional_ints(raw, 7, 6)))
+            for n, (bounds, label, surfaces) in enumerate(boxes):
+                raw = lines.take(keyword, f"obstruction {n + 1} index box")
+                lines.pos -= 1
                 node_box = tuple(lines.numbers(keyword, f"obstruction {n + 1} index box", 6, int))
-                mesh.obstructions.append(Obstruction(bounds, node_box, label))
+                mesh.obstructions.append(Obstruction(bounds, node_box, label, surfaces, _obst_colour(raw)))
         elif keyword == "VENT":
             mesh = current_mesh(keyword)
             count, _ = lines.numbers(keyword, "vent counts", 2, int)
@@ -261,6 +277,13 @@ def parse_smv(path: str | os.PathLike) -> SmvIndex:
             for n in range(count):
                 node_box = tuple(lines.numbers(keyword, f"vent {n + 1} index box", 6, int))
                 mesh.vents.append(Vent(bounds[n], node_box))
+        elif keyword == "SURFACE":
+            # name, "temperature thickness", "type texture_w texture_h r g b a" (Smokeview's colour)
+            name = lines.take(keyword, "the surface name").strip()
+            lines.take(keyword, "the surface's temperature and thickness")
+            rgb = _optional_floats(lines.take(keyword, "the surface's type, texture size and colour"), 3, 3)
+            index.surfaces.append(Surface(name, rgb if rgb is not None else (0.6, 0.6, 0.6)))
+            lines.skip_block()
         elif keyword in SLICE_KEYWORDS or keyword in SMOKE3D_KEYWORDS or keyword == "PL3D":
             index.files.append(_file_entry(keyword, tokens, line, lines, folder))
         elif keyword in IGNORED_KEYWORDS:
@@ -274,6 +297,31 @@ def parse_smv(path: str | os.PathLike) -> SmvIndex:
         index.warnings.append(f"{os.path.basename(path)}: skipped unknown keyword {keyword}{times}")
     _check_index(index)
     return index
+
+
+def _optional_floats(line: str, start: int, count: int) -> tuple[float, ...] | None:
+    """`count` numbers from token `start` of a data line, or None when the line has fewer
+    (older FDS versions write less) or they are not numbers: optional data, never an error."""
+    tokens = line.split("!")[0].split()
+    try:
+        values = tuple(float(t) for t in tokens[start:start + count])
+    except ValueError:
+        return None
+    return values if len(values) == count and all(np.isfinite(values)) else None
+
+
+def _optional_ints(line: str, start: int, count: int) -> tuple[int, ...]:
+    values = _optional_floats(line, start, count)
+    return () if values is None else tuple(int(v) for v in values)
+
+
+def _obst_colour(line: str) -> tuple[float, float, float] | None:
+    """The RGB after an OBST index box whose colour index is -3 (Smokeview: explicit colour)."""
+    head = _optional_floats(line, 6, 1)
+    if head is None or int(head[0]) != -3:
+        return None
+    rgb = _optional_floats(line, 8, 3)
+    return None if rgb is None else tuple(min(max(c, 0.0), 1.0) for c in rgb)
 
 
 def _file_entry(keyword: str, tokens: list[str], line: str, lines: _Lines, folder: str) -> FileEntry:
