@@ -9,7 +9,8 @@ One file per frame. Float grids, in metres, at cell centres (the transform maps 
 (0, 0, 0) to the centre of the first cell, so the FDS origin is kept):
 `density` (soot, kg/m3), `temperature` (K), `hrrpuv` (kW/m3), `absorption` (1/m),
 `extinction` (1/m), `solid` (1 in obstruction cells), and `emission`, a vector grid: the
-fire's source term j in W/(m3 sr), linear sRGB, with the default fire model (power from
+fire's source term j in kW/(m3 sr) (kilowatts: a flame's 1e5-1e6 W/(m3 sr) would overflow
+the half floats EEVEE keeps volume textures in), linear sRGB, with the default fire model (power from
 HRRPUV, colour from the Planckian locus; the FIRESMOKE engine derives its own from its
 settings, other renderers can use this one). Voxels equal to a grid's
 background (0; ambient 293.15 K for temperature) are left inactive, so the files stay
@@ -30,6 +31,7 @@ import numpy as np
 
 from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS, Frame
 
+EMISSION_GRID_W_PER_UNIT = 1000.0  # the emission grid holds j in kW/(m3 sr): W/(m3 sr) per grid unit
 GRID_NAMES = {field: (grid, units) for field, grid, units in FIELDS.values()}
 _openvdb = None
 
@@ -112,8 +114,8 @@ def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: s
         emission = scene_from_frame(frame).emission
     if emission is not None:
         # The fire's source term with the default fire model, for Cycles and other renderers.
-        arrays["emission"] = emission
-        units["emission"] = "W/(m3 sr), linear sRGB; power from HRRPUV, colour from the Planckian locus"
+        arrays["emission"] = (np.asarray(emission, np.float32) / np.float32(EMISSION_GRID_W_PER_UNIT)).astype(np.float32)
+        units["emission"] = "kW/(m3 sr), linear sRGB; power from HRRPUV, colour from the Planckian locus"
     metadata = {
         "chid": chid,
         "fds_version": fds_version,

@@ -35,10 +35,12 @@ def test_round_trip(tmp_path, name, time_s):
         np.testing.assert_array_equal(values, frame.fields[field])
         np.testing.assert_allclose(world_from_index, frame.grid.world_from_index(), atol=1e-12)
     np.testing.assert_array_equal(grids["solid"][0], frame.solid)
-    # The derived emission: the renderer's own source term for this frame, bit for bit.
+    # The derived emission: the renderer's own source term for this frame, in kW/(m3 sr)
+    # (one float32 division: within 1 ulp).
     from firesmoke_addon.scene import scene_from_frame
 
-    np.testing.assert_array_equal(grids["emission"][0], scene_from_frame(frame).emission)
+    np.testing.assert_allclose(grids["emission"][0] * vdb_module.EMISSION_GRID_W_PER_UNIT,
+                               scene_from_frame(frame).emission, rtol=2e-7, atol=0)
     assert metadata["chid"] == case.chid and metadata["fds_version"] == case.fds_version
     assert metadata["time_s"] == pytest.approx(time_s)
     assert json.loads(metadata["source_times_s"]) == frame.source_times_s
@@ -53,7 +55,7 @@ def test_grids_carry_units(tmp_path):
     vdb = vdb_module.import_openvdb()
     grids, _ = vdb.readAll(path)
     units = {g.name: g["units"] for g in grids}
-    assert units.pop("emission").startswith("W/(m3 sr)")
+    assert units.pop("emission").startswith("kW/(m3 sr)")
     assert units == {"density": "kg/m3", "temperature": "K", "hrrpuv": "kW/m3", "absorption": "1/m",
                      "extinction": "1/m", "solid": "fraction"}
 
@@ -80,8 +82,11 @@ def test_failed_export_keeps_earlier_files(tmp_path, copy_case):
     subprocess.run([sys.executable, "-m", "firesmoke_addon.fds", "export", smv, "--frames", "0:1", "--out", str(out)],
                    check=True, capture_output=True, cwd=ROOT)
     before = (out / "tiny_burner_0000.vdb").read_bytes()
-    os.remove(os.path.join(os.path.dirname(smv), "tiny_burner_1_2.sf"))
+    # A file the export does not need may be missing (open_case leaves it out with a warning),
+    # so the failure here is the index itself, cut inside a block.
+    with open(smv, "a") as fh:
+        fh.write("GRID\n")
     run = subprocess.run([sys.executable, "-m", "firesmoke_addon.fds", "export", smv, "--frames", "0:1",
                           "--out", str(out)], capture_output=True, text=True, cwd=ROOT, check=False)
-    assert run.returncode == 2 and "tiny_burner_1_2.sf" in run.stderr
+    assert run.returncode == 2 and "tiny_burner.smv" in run.stderr
     assert (out / "tiny_burner_0000.vdb").read_bytes() == before

@@ -16,9 +16,11 @@ def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.TOPBAR_MT_file_import.append(operators.menu_import)
+    operators.register_handlers()
 
 
 def unregister():
+    operators.unregister_handlers()
     bpy.types.TOPBAR_MT_file_import.remove(operators.menu_import)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -1,10 +1,18 @@
 """File > Import > FDS Simulation (.smv): the case as Blender objects.
 
-Creates, in a collection named after the CHID: a Volume object whose .vdb sequence follows
-the frames (next to the .blend in firesmoke_cache/, or in the temporary folder for an
-unsaved file), the light-emitting voxels of each frame (a small octahedron each, with
-colour and intensity attributes, shown on their frames), the obstructions as one box
-mesh, and a camera framing the fire. What it
+Creates, in a collection named after the CHID, under one parent empty `CHID` (tagged
+`firesmoke_role = "case"`; moving it moves the whole case):
+- a Volume object whose .vdb sequence follows the frames, with an editable Principled
+  Volume material, so Cycles and EEVEE show the case as it is (`volume_material`);
+- the light-emitting voxels of each frame (a small octahedron each, with colour and
+  intensity attributes, shown on their frames) for the FIRESMOKE engine, invisible to
+  Cycles and EEVEE (`hide_from_other_engines`);
+- the obstructions as one box mesh with the case's Smokeview colours;
+- a camera framing the fire;
+- a sun (`firesmoke_role = "default_light"`) when no imported frame has fire, so cold
+  smoke is not black.
+The cache folder is new for every import (`importer.unique_cache_folder`), next to the
+.blend as a relative `//firesmoke_cache/CHID[_n]/` path, or in a chosen folder. What it
 writes and reads is done by the library (importer.py); this only makes objects.
 """
 
@@ -13,19 +21,43 @@ import tempfile
 
 import bpy
 import numpy as np
+from bpy.app.handlers import persistent
 from bpy_extras.io_utils import ImportHelper
 from mathutils import Vector
 
 from ..fds import FdsFormatError, open_case
-from ..importer import export_sequence, framing_camera, obstruction_boxes
+from ..fds.case import FIELDS
+from ..importer import (display_emission_scale, export_sequence, framing_camera, obstruction_boxes, obstruction_colours,
+                        srgb_to_linear, unique_cache_folder)
+from ..optics.medium import SOOT_ALBEDO
+from ..vdb import EMISSION_GRID_W_PER_UNIT
+
+ROLE = "firesmoke_role"
+DEFAULT_SUN_IRRADIANCE_W_M2 = 5.0  # the default light's strength (a sun's strength is its irradiance)
 
 
-def cache_folder(chid: str) -> str:
-    base = os.path.dirname(bpy.data.filepath) if bpy.data.filepath else tempfile.gettempdir()
-    return os.path.join(base, "firesmoke_cache", chid)
+def cache_base(location: str, directory: str) -> str:
+    """The folder that holds firesmoke_cache/: next to the saved .blend ("blend"; the
+    temporary folder for an unsaved file), or the chosen directory ("folder")."""
+    if location == "folder":
+        if not directory:
+            raise ValueError("Cache Location is 'Folder' but no cache folder was chosen")
+        return bpy.path.abspath(directory)
+    return os.path.dirname(bpy.data.filepath) if bpy.data.filepath else tempfile.gettempdir()
 
 
-def box_mesh(name: str, boxes) -> bpy.types.Mesh:
+def blend_relative(path: str) -> str:
+    """`//...` relative to the saved .blend when there is one (Blender's relative paths),
+    else the absolute path (made relative when the file is saved: `make_cache_paths_relative`)."""
+    if bpy.data.filepath:
+        try:
+            return bpy.path.relpath(path)
+        except ValueError:  # another drive (Windows): cannot be relative
+            return path
+    return path
+
+
+def box_mesh(name: str, boxes, material_indices=None) -> bpy.types.Mesh:
     verts, faces = [], []
     quads = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3))
     for x0, x1, y0, y1, z0, z1 in boxes:
@@ -34,8 +66,88 @@ def box_mesh(name: str, boxes) -> bpy.types.Mesh:
         faces += [tuple(base + i for i in q) for q in quads]
     mesh = bpy.data.meshes.new(name)
     mesh.from_pydata(verts, [], faces)
+    if material_indices is not None:
+        mesh.polygons.foreach_set("material_index", np.repeat(np.asarray(material_indices, np.int32), 6))
     mesh.update()
     return mesh
+
+
+def surface_material(name: str, rgb_linear) -> bpy.types.Material:
+    """A Principled BSDF (roughness 1, no specular sheen to speak of) of one base colour:
+    the obstruction surfaces as Cycles, EEVEE and the FIRESMOKE cross-check render them."""
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    bsdf = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Base Color"].default_value = (*rgb_linear, 1.0)
+    bsdf.inputs["Roughness"].default_value = 1.0
+    mat.diffuse_color = (*rgb_linear, 1.0)  # the Solid viewport's colour
+    return mat
+
+
+def volume_material(name: str, albedo: float, anisotropy: float, emission_scale: float) -> bpy.types.Material:
+    """The imported volume's material for Cycles and EEVEE, from the VDB's grids:
+    Principled Volume with Density = 1 x the `extinction` grid (Cycles' density is an
+    extinction coefficient in 1/m), Color = the soot albedo (scattering = albedo x
+    extinction; absorption colour black, so absorption = (1 - albedo) x extinction, the
+    FIRESMOKE "soot" medium), Anisotropy = the scene's g, and emission = the `emission`
+    grid (the fire's source term j in kW/(m3 sr)) x 1000/K: the emission per metre is
+    j / K, with K from `importer.display_emission_scale` (the brightest part of what the
+    import camera sees lands near 1 at exposure 0); the node labels state it."""
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputMaterial")
+    out.location = (400, 0)
+    volume = nodes.new("ShaderNodeVolumePrincipled")
+    volume.label = "Smoke: density = extinction grid (1/m) x Density"
+    volume.inputs["Density"].default_value = 1.0
+    volume.inputs["Density Attribute"].default_value = "extinction"
+    volume.inputs["Color"].default_value = (albedo, albedo, albedo, 1.0)
+    volume.inputs["Absorption Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    volume.inputs["Anisotropy"].default_value = anisotropy
+    volume.inputs["Emission Strength"].default_value = EMISSION_GRID_W_PER_UNIT / emission_scale
+    volume.inputs["Blackbody Intensity"].default_value = 0.0
+    emission = nodes.new("ShaderNodeAttribute")
+    emission.attribute_type = "GEOMETRY"
+    emission.attribute_name = "emission"
+    emission.label = f"Fire: emission grid j, kW/(m3 sr); Emission Strength = 1000/K, K = {emission_scale:.4g}"
+    emission.location = (-300, -200)
+    links.new(emission.outputs["Color"], volume.inputs["Emission Color"])
+    links.new(volume.outputs[0], out.inputs["Volume"])
+    mat["firesmoke_emission_scale"] = float(emission_scale)
+    return mat
+
+
+def _invisible_material() -> bpy.types.Material:
+    mat = bpy.data.materials.get("firesmoke fire lights (invisible)")
+    if mat is None:
+        mat = bpy.data.materials.new("firesmoke fire lights (invisible)")
+        mat.use_nodes = True
+        nodes = mat.node_tree.nodes
+        nodes.clear()
+        transparent = nodes.new("ShaderNodeBsdfTransparent")
+        transparent.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)  # passes everything through
+        mat.node_tree.links.new(transparent.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+        if hasattr(mat, "surface_render_method"):  # EEVEE (4.2+): stochastic transparency
+            mat.surface_render_method = "DITHERED"
+        if hasattr(mat, "use_transparent_shadow"):
+            mat.use_transparent_shadow = True
+        mat.diffuse_color = (1.0, 0.4, 0.1, 1.0)  # orange in the Solid viewport
+    return mat
+
+
+def hide_from_other_engines(obj) -> None:
+    """The fire-light octahedra are data for the FIRESMOKE engine (it reads which one is
+    visible, not their geometry): off for every Cycles/EEVEE ray type, and a fully
+    transparent material besides (for engines that ignore ray visibility). `hide_render`
+    stays free for the frame keyframes."""
+    for ray in ("visible_camera", "visible_diffuse", "visible_glossy", "visible_transmission",
+                "visible_volume_scatter", "visible_shadow"):
+        if hasattr(obj, ray):
+            setattr(obj, ray, False)
+    obj.data.materials.clear()
+    obj.data.materials.append(_invisible_material())
 
 
 # Each light-emitting voxel is drawn as a small octahedron, so the artist sees them in the
@@ -64,31 +176,57 @@ def fire_lights_mesh(name: str, lights: np.ndarray, size_m: float) -> bpy.types.
     return mesh
 
 
-def link_fire_lights(collection, chid: str, sequence, size_m: float) -> list:
-    """One object per FDS frame, shown (viewport and render) only on the Blender frames
-    that show that FDS frame, by keyframed visibility (booleans keyframe as steps). The FIRESMOKE engine takes the fire
-    from the visible one: hiding it renders the smoke without fire, and its `intensity`
-    property scales the fire's light."""
+def link_fire_lights(collection, chid: str, sequence, size_m: float, parent=None, frame_start: int = 1) -> list:
+    """One object per FDS frame (or, with linear interpolation, per Blender frame), shown
+    (viewport and render) only on the Blender frames that show it, by keyframed visibility
+    (booleans keyframe as steps). The FIRESMOKE engine takes the fire from the visible one:
+    hiding it renders the smoke without fire, and its `intensity` property scales the
+    fire's light."""
     group = bpy.data.collections.new(f"{chid} fire lights")
     collection.children.link(group)
     objects = []
     for n, lights in sequence.fire_lights.items():
-        obj = bpy.data.objects.new(f"{chid} fire lights {n:04d}", fire_lights_mesh(f"{chid} fire {n:04d}", lights,
+        label = f"{n:04d}" if n >= 0 else f"f{-n:04d}"
+        obj = bpy.data.objects.new(f"{chid} fire lights {label}", fire_lights_mesh(f"{chid} fire {label}", lights,
                                                                                     size_m))
-        obj["firesmoke_role"] = "fire_lights"
+        obj[ROLE] = "fire_lights"
         obj["intensity"] = 1.0
         obj.id_properties_ui("intensity").update(min=0.0, soft_max=10.0,
                                                  description="Multiplier on this frame's fire light (FIRESMOKE)")
+        hide_from_other_engines(obj)
         group.objects.link(obj)
-        shown = [f + 1 for f, m in enumerate(sequence.source_frames) if m == n]
+        obj.parent = parent
+        shown = {f for f, m in enumerate(sequence.source_frames) if m == n}
         if len(sequence.fire_lights) > 1:
-            for frame in range(1, len(sequence.source_frames) + 1):
-                hidden = frame not in shown
-                obj.hide_viewport = obj.hide_render = hidden
-                obj.keyframe_insert("hide_viewport", frame=frame)
-                obj.keyframe_insert("hide_render", frame=frame)
+            for f in range(len(sequence.source_frames)):
+                obj.hide_viewport = obj.hide_render = f not in shown
+                obj.keyframe_insert("hide_viewport", frame=frame_start + f)
+                obj.keyframe_insert("hide_render", frame=frame_start + f)
         objects.append(obj)
     return objects
+
+
+def add_default_light(collection, chid: str, position, target, parent=None):
+    """A sun from above and behind the camera, for a case whose frames have no fire: the
+    smoke is lit (not black) in every engine. Tagged `firesmoke_role = "default_light"`;
+    delete it freely."""
+    sun = bpy.data.lights.new(f"{chid} default light", "SUN")
+    sun.energy = DEFAULT_SUN_IRRADIANCE_W_M2
+    obj = bpy.data.objects.new(f"{chid} default light", sun)
+    obj[ROLE] = "default_light"
+    forward = Vector(target) - Vector(position)
+    forward.z = 0.0
+    forward = forward.normalized() if forward.length > 1e-9 else Vector((0.0, -1.0, 0.0))
+    direction = (forward + Vector((0.0, 0.0, -1.0))).normalized()  # travelling away from the camera, 45 deg down
+    obj.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
+    obj.location = Vector(position) + Vector((0.0, 0.0, 1.0))
+    collection.objects.link(obj)
+    obj.parent = parent
+    return obj
+
+
+QUANTITY_ITEMS = [(key, key.replace("_", " ").title(), f"The {grid} grid ({units})")
+                  for key, (_, grid, units) in FIELDS.items()]
 
 
 class FIRESMOKE_OT_import_fds(bpy.types.Operator, ImportHelper):
@@ -104,10 +242,70 @@ class FIRESMOKE_OT_import_fds(bpy.types.Operator, ImportHelper):
         items=[("auto", "Automatic", "3D slices, else Plot3D, else Smoke3D"), ("slice", "3D Slices", ""),
                ("plot3d", "Plot3D", ""), ("smoke3d", "Smoke3D", "FDS's default 8-bit output")],
         description="Which FDS output files to read the quantities from")
-    time_start: bpy.props.FloatProperty(name="Start (s)", default=-1.0,
-                                        description="First FDS time to import (negative: the first frame)")
-    time_end: bpy.props.FloatProperty(name="End (s)", default=-1.0,
-                                      description="Last FDS time to import (negative: the last frame)")
+    time_start: bpy.props.FloatProperty(
+        name="Start", default=-1.0, unit="TIME_ABSOLUTE",
+        description="First FDS time to import, in seconds of simulation time (negative: the run's first frame; "
+                    "times outside the run are clamped to it, with a warning)")
+    time_end: bpy.props.FloatProperty(
+        name="End", default=-1.0, unit="TIME_ABSOLUTE",
+        description="Last FDS time to import, in seconds of simulation time (negative: the run's last frame)")
+    stride: bpy.props.IntProperty(name="Stride", default=1, min=1, soft_max=20,
+                                  description="Use every n-th FDS output frame (fewer files, coarser motion)")
+    time_scale: bpy.props.FloatProperty(
+        name="Time Scale", default=1.0, min=1e-4, soft_max=100.0,
+        description="Blender seconds per FDS second: 1 plays the fire in real time at the scene's frame rate, "
+                    "2 at half speed")
+    frame_start: bpy.props.IntProperty(name="First Frame", default=1, min=-100000, max=1000000,
+                                       description="The Blender frame that shows the start time")
+    mesh: bpy.props.IntProperty(name="Mesh", default=0, min=0,
+                                description="Import one FDS mesh (its number, 1..) on its own grid; 0: every mesh")
+    quantities: bpy.props.EnumProperty(
+        name="Quantities", items=QUANTITY_ITEMS, options={"ENUM_FLAG"}, default=set(FIELDS),
+        description="The grids written to the VDB files (the emission grid and the fire lights always come from "
+                    "extinction, temperature and HRRPUV)")
+    interpolation: bpy.props.EnumProperty(
+        name="Interpolation", default="nearest",
+        items=[("nearest", "Nearest", "Each Blender frame shows the FDS frame nearest its time (one file per FDS "
+                                      "frame, hard-linked)"),
+               ("linear", "Linear", "Frames between FDS frames blend the two around them (one file per Blender "
+                                    "frame)")],
+        description="How Blender frames between FDS output frames are filled")
+    import_fire_lights: bpy.props.BoolProperty(
+        name="Fire Lights", default=True,
+        description="The light-emitting voxels of each frame, which the FIRESMOKE engine lights the smoke with")
+    import_obstructions: bpy.props.BoolProperty(name="Obstructions", default=True,
+                                                description="The OBST boxes as one mesh with their FDS colours")
+    import_camera: bpy.props.BoolProperty(name="Camera", default=True,
+                                          description="A camera framing the fire, made the scene camera")
+    cache_location: bpy.props.EnumProperty(
+        name="Cache", default="blend",
+        items=[("blend", "Next to .blend", "firesmoke_cache/ next to the saved .blend, stored as a relative path "
+                                           "(the temporary folder for an unsaved file)"),
+               ("folder", "Folder", "firesmoke_cache/ in the folder below")],
+        description="Where the VDB files are written (a new folder for every import; nothing is overwritten)")
+    cache_directory: bpy.props.StringProperty(name="Cache Folder", subtype="DIR_PATH", default="",
+                                              description="The folder for firesmoke_cache/ (Cache: Folder)")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(self, "source")
+        col = layout.column(heading="Time (FDS s)")
+        col.prop(self, "time_start")
+        col.prop(self, "time_end")
+        col.prop(self, "stride")
+        col.prop(self, "time_scale")
+        col.prop(self, "frame_start")
+        col.prop(self, "interpolation")
+        layout.prop(self, "mesh")
+        layout.prop(self, "quantities")
+        col = layout.column(heading="Create")
+        col.prop(self, "import_fire_lights")
+        col.prop(self, "import_obstructions")
+        col.prop(self, "import_camera")
+        layout.prop(self, "cache_location")
+        if self.cache_location == "folder":
+            layout.prop(self, "cache_directory")
 
     def execute(self, context):
         try:
@@ -115,15 +313,22 @@ class FIRESMOKE_OT_import_fds(bpy.types.Operator, ImportHelper):
         except FdsFormatError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
+        if self.mesh > len(case.meshes):
+            self.report({"ERROR"}, f"{case.path}: mesh {self.mesh} asked for, the case has {len(case.meshes)}")
+            return {"CANCELLED"}
         scene = context.scene
         fps = scene.render.fps / scene.render.fps_base
+        options = {"stride": self.stride, "time_scale": self.time_scale, "interpolation": self.interpolation,
+                   "mesh": self.mesh or None, "quantities": sorted(self.quantities)}
+        t_start = None if self.time_start < 0 else self.time_start
+        t_end = None if self.time_end < 0 else self.time_end
         wm = context.window_manager
         wm.progress_begin(0, 100)
         try:
-            sequence = export_sequence(
-                case, cache_folder(case.chid), fps, None if self.time_start < 0 else self.time_start,
-                None if self.time_end < 0 else self.time_end, self.source,
-                progress=lambda done, total: wm.progress_update(int(100 * done / total)))
+            folder = unique_cache_folder(cache_base(self.cache_location, self.cache_directory), case.chid)
+            sequence = export_sequence(case, folder, fps, t_start, t_end, self.source,
+                                       progress=lambda done, total: wm.progress_update(int(100 * done / total)),
+                                       **options)
         except (FdsFormatError, ValueError, OSError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
@@ -131,38 +336,193 @@ class FIRESMOKE_OT_import_fds(bpy.types.Operator, ImportHelper):
             wm.progress_end()
         collection = bpy.data.collections.new(case.chid)
         scene.collection.children.link(collection)
-        volume = bpy.data.volumes.new(case.chid)
-        volume.filepath = sequence.first_file
-        volume.is_sequence = len(sequence.files) > 1
-        volume.frame_duration = len(sequence.files)
-        volume.frame_start = 1
-        volume.sequence_mode = "CLIP"
-        volume_object = bpy.data.objects.new(f"{case.chid} smoke", volume)
-        collection.objects.link(volume_object)
-        spacing = min(case.global_grid().spacing_m)
-        link_fire_lights(collection, case.chid, sequence, 0.25 * spacing)
-        boxes = obstruction_boxes(case)
-        if boxes:
-            obstructions = bpy.data.objects.new(f"{case.chid} obstructions", box_mesh(f"{case.chid} obstructions",
-                                                                                     boxes))
-            obstructions["firesmoke_role"] = "obstructions"  # the Cycles cross-check renders these surfaces
-            collection.objects.link(obstructions)
+        parent = bpy.data.objects.new(case.chid, None)
+        parent.empty_display_type = "CUBE"
+        g = case.global_grid()
+        parent.empty_display_size = 0.05 * max(b - a for a, b in zip(g.min_corner_m, g.max_corner_m))
+        parent[ROLE] = "case"
+        # What re-timing (FIRESMOKE_OT_retime_import) needs to redo the sequence.
+        parent["firesmoke_smv"] = os.path.abspath(self.filepath)
+        parent["firesmoke_cache"] = blend_relative(folder)
+        parent["firesmoke_source"] = self.source
+        parent["firesmoke_time_range_s"] = [-1.0 if t_start is None else t_start, -1.0 if t_end is None else t_end]
+        parent["firesmoke_stride"] = self.stride
+        parent["firesmoke_time_scale"] = self.time_scale
+        parent["firesmoke_frame_start"] = self.frame_start
+        parent["firesmoke_interpolation"] = self.interpolation
+        parent["firesmoke_mesh"] = self.mesh
+        parent["firesmoke_quantities"] = ",".join(sorted(self.quantities))
+        parent["firesmoke_fps"] = fps
+        parent["firesmoke_fire_light_size_m"] = 0.25 * min(case.global_grid().spacing_m)
+        collection.objects.link(parent)
+
         position, target = framing_camera(case, sequence.frame_times_s[len(sequence.frame_times_s) // 2])
-        camera = bpy.data.objects.new(f"{case.chid} camera", bpy.data.cameras.new(f"{case.chid} camera"))
-        camera.location = position
-        camera.rotation_euler = (Vector(target) - Vector(position)).to_track_quat("-Z", "Y").to_euler()
-        collection.objects.link(camera)
-        scene.camera = camera
-        scene.frame_start, scene.frame_end = 1, len(sequence.files)
-        for warning in case.warnings:
+        middle_time_s = sequence.frame_times_s[len(sequence.frame_times_s) // 2]
+        k_display = display_emission_scale(case, middle_time_s, position, target, mesh=self.mesh or None,
+                                           source=self.source) if sequence.has_fire else 1.0
+        volume = bpy.data.volumes.new(case.chid)
+        volume.materials.append(volume_material(f"{case.chid} smoke", scene.firesmoke.albedo
+                                                if hasattr(scene, "firesmoke") else SOOT_ALBEDO,
+                                                scene.firesmoke.g if hasattr(scene, "firesmoke") else 0.0,
+                                                k_display))
+        volume_object = bpy.data.objects.new(f"{case.chid} smoke", volume)
+        volume_object[ROLE] = "volume"
+        set_sequence(volume, sequence, self.frame_start)
+        collection.objects.link(volume_object)
+        volume_object.parent = parent
+        spacing = min(case.global_grid().spacing_m)
+        if self.import_fire_lights:
+            link_fire_lights(collection, case.chid, sequence, 0.25 * spacing, parent, self.frame_start)
+        boxes = obstruction_boxes(case) if self.import_obstructions else []
+        if boxes:
+            colours = obstruction_colours(case)
+            palette = sorted(set(colours))
+            mesh = box_mesh(f"{case.chid} obstructions", boxes, [palette.index(c) for c in colours])
+            for rgb in palette:
+                hex_colour = "".join(f"{round(255 * c):02x}" for c in rgb)
+                mesh.materials.append(surface_material(f"{case.chid} obstruction #{hex_colour}", srgb_to_linear(rgb)))
+            obstructions = bpy.data.objects.new(f"{case.chid} obstructions", mesh)
+            obstructions[ROLE] = "obstructions"  # the Cycles cross-check renders these surfaces
+            collection.objects.link(obstructions)
+            obstructions.parent = parent
+        if self.import_camera:
+            camera = bpy.data.objects.new(f"{case.chid} camera", bpy.data.cameras.new(f"{case.chid} camera"))
+            camera.location = position
+            camera.rotation_euler = (Vector(target) - Vector(position)).to_track_quat("-Z", "Y").to_euler()
+            collection.objects.link(camera)
+            camera.parent = parent
+            scene.camera = camera
+        if not sequence.has_fire:
+            add_default_light(collection, case.chid, position, target, parent)
+            self.report({"INFO"}, f"{case.chid}: no imported frame has fire (no voxel above 1000 K); added the sun "
+                                  f"'{case.chid} default light' so the smoke is lit (delete it freely)")
+        scene.frame_start, scene.frame_end = self.frame_start, self.frame_start + len(sequence.files) - 1
+        for warning in case.warnings + sequence.warnings:
             self.report({"WARNING"}, warning)
         self.report({"INFO"}, f"{case.chid}: {len(sequence.files)} frames at {fps:g} fps from "
-                              f"{len(set(sequence.source_frames))} FDS frames, {len(boxes)} obstructions")
+                              f"{len(set(sequence.source_frames))} FDS frames, {len(boxes)} obstructions, "
+                              f"files in {folder}")
         return {"FINISHED"}
+
+
+def set_sequence(volume, sequence, frame_start: int) -> None:
+    """Point a Volume datablock at a sequence: file 1 shows at frame_start."""
+    volume.filepath = blend_relative(sequence.first_file)
+    volume.is_sequence = len(sequence.files) > 1
+    volume.frame_duration = len(sequence.files)
+    volume.frame_start = frame_start
+    volume.frame_offset = 0
+    volume.sequence_mode = "CLIP"
+    # Half floats end at 65504: the emission grid (j up to about 1e6 W/(m3 sr)) would turn
+    # to infinity in EEVEE's textures (black and green blocks). Full precision keeps it.
+    volume.render.precision = "FULL"
+
+
+def case_objects(parent) -> list:
+    return [o for o in parent.children_recursive]
+
+
+class FIRESMOKE_OT_retime_import(bpy.types.Operator):
+    """Write the selected FDS import's frames again for the scene's current frame rate
+    (the VDB sequence, the fire-light keyframes and the frame range), in its own cache folder"""
+
+    bl_idname = "firesmoke.retime_import"
+    bl_label = "Re-time FDS Import"
+    bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012 - Blender reads a set
+
+    @classmethod
+    def poll(cls, context):
+        return find_case(context) is not None
+
+    def execute(self, context):
+        parent = find_case(context)
+        scene = context.scene
+        fps = scene.render.fps / scene.render.fps_base
+        try:
+            case = open_case(parent["firesmoke_smv"])
+            folder = bpy.path.abspath(parent["firesmoke_cache"])
+            t0, t1 = parent["firesmoke_time_range_s"]
+            for name in os.listdir(folder):  # this import's own per-frame links only
+                if name.startswith(f"{case.chid}_") and name.endswith(".vdb"):
+                    os.remove(os.path.join(folder, name))
+            sequence = export_sequence(
+                case, folder, fps, None if t0 < 0 else t0, None if t1 < 0 else t1, parent["firesmoke_source"],
+                stride=int(parent["firesmoke_stride"]), time_scale=float(parent["firesmoke_time_scale"]),
+                interpolation=parent["firesmoke_interpolation"], mesh=int(parent["firesmoke_mesh"]) or None,
+                quantities=parent["firesmoke_quantities"].split(","))
+        except (FdsFormatError, ValueError, OSError, KeyError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        frame_start = int(parent["firesmoke_frame_start"])
+        children = case_objects(parent)
+        for obj in children:
+            if obj.get(ROLE) == "volume":
+                set_sequence(obj.data, sequence, frame_start)
+                obj.data.grids.load()
+        old = [o for o in children if o.get(ROLE) == "fire_lights"]
+        if old:
+            intensity = old[0].get("intensity", 1.0)
+            collections = list(old[0].users_collection)
+            size = float(parent.get("firesmoke_fire_light_size_m", 0.01))
+            group = collections[0]
+            owner = next((c for c in bpy.data.collections if group.name in c.children), scene.collection)
+            for obj in old:
+                mesh = obj.data
+                bpy.data.objects.remove(obj)
+                bpy.data.meshes.remove(mesh)
+            owner.children.unlink(group)
+            bpy.data.collections.remove(group)
+            for obj in link_fire_lights(owner, case.chid, sequence, size, parent, frame_start):
+                obj["intensity"] = intensity
+        parent["firesmoke_fps"] = fps
+        scene.frame_start, scene.frame_end = frame_start, frame_start + len(sequence.files) - 1
+        self.report({"INFO"}, f"{case.chid}: re-timed to {len(sequence.files)} frames at {fps:g} fps")
+        return {"FINISHED"}
+
+
+def find_case(context):
+    """The import the active object belongs to (its `case` parent), else the scene's only one."""
+    obj = context.active_object
+    while obj is not None:
+        if obj.get(ROLE) == "case":
+            return obj
+        obj = obj.parent
+    cases = [o for o in context.scene.objects if o.get(ROLE) == "case"]
+    return cases[0] if len(cases) == 1 else None
+
+
+@persistent
+def make_cache_paths_relative(*args):
+    """Before a save: the imported volumes' file paths (and the cases' cache records)
+    become `//` paths relative to the file being saved, so the .blend and its
+    firesmoke_cache/ can move together."""
+    target = next((a for a in args if isinstance(a, str) and a), "") or bpy.data.filepath
+    if not target:
+        return
+    start = os.path.dirname(os.path.abspath(target))
+    for obj in bpy.data.objects:
+        role = obj.get(ROLE)
+        try:
+            if role == "volume" and obj.data and not obj.data.filepath.startswith("//"):
+                obj.data.filepath = bpy.path.relpath(bpy.path.abspath(obj.data.filepath), start=start)
+            elif role == "case" and "firesmoke_cache" in obj and not obj["firesmoke_cache"].startswith("//"):
+                obj["firesmoke_cache"] = bpy.path.relpath(bpy.path.abspath(obj["firesmoke_cache"]), start=start)
+        except ValueError:  # another drive: stays absolute
+            continue
 
 
 def menu_import(self, context):
     self.layout.operator(FIRESMOKE_OT_import_fds.bl_idname, text="FDS Simulation (.smv)")
 
 
-CLASSES = (FIRESMOKE_OT_import_fds,)
+def register_handlers():
+    if make_cache_paths_relative not in bpy.app.handlers.save_pre:
+        bpy.app.handlers.save_pre.append(make_cache_paths_relative)
+
+
+def unregister_handlers():
+    if make_cache_paths_relative in bpy.app.handlers.save_pre:
+        bpy.app.handlers.save_pre.remove(make_cache_paths_relative)
+
+
+CLASSES = (FIRESMOKE_OT_import_fds, FIRESMOKE_OT_retime_import)
