@@ -6,9 +6,13 @@ the FIRESMOKE engine renders (crosscheck.py has the physics and the emission sca
     image = exr_pixels * setup.emission_scale
 
 `cycles_scene` changes the scene only inside the `with`: on exit (also on error) the
-engine, the lamps, the world and the objects' visibility are as they were, and the
-Cycles volume object is removed, unless `keep=True` (then it stays, shown only in
-Cycles renders, and the view exposure is raised by log2 K so Cycles' image looks right).
+engine, the lamps, the world, the objects' visibility and the obstructions' materials
+are as they were, and the Cycles volume is removed. `build_crosscheck_scene` (the
+*Cycles Cross-Check Setup* button) leaves the artist's scene alone altogether: it makes
+(or remakes) a separate scene "NAME (Cycles cross-check)" that links the same camera and
+holds its own copies of the lamps, the obstructions and the world, scaled by 1/K, with the
+view exposure raised by log2 K. Both are in Render Properties > FIRESMOKE Cycles
+Cross-Check (FIRESMOKE_PT_crosscheck).
 """
 
 import contextlib
@@ -75,16 +79,37 @@ def _material(name: str, g: float) -> bpy.types.Material:
     return mat
 
 
-def _black_material() -> bpy.types.Material:
-    """A surface that reflects and emits nothing: FIRESMOKE's obstructions only block."""
-    mat = bpy.data.materials.new("firesmoke black obstruction")
+def base_colour(material) -> tuple[float, float, float]:
+    """A material's base colour (linear RGB): its Principled BSDF's Base Color or Diffuse
+    BSDF's Color where unlinked, else its viewport colour; black for no material."""
+    if material is None:
+        return (0.0, 0.0, 0.0)
+    if material.use_nodes and material.node_tree is not None:
+        for node in material.node_tree.nodes:
+            name = {"BSDF_PRINCIPLED": "Base Color", "BSDF_DIFFUSE": "Color"}.get(node.type)
+            if name and not node.inputs[name].is_linked:
+                return tuple(float(c) for c in node.inputs[name].default_value[:3])
+    return tuple(float(c) for c in material.diffuse_color[:3])
+
+
+def _diffuse_material(name: str, rgb) -> bpy.types.Material:
+    """A Lambertian surface of one colour, as FIRESMOKE shades scene meshes (opaque,
+    Lambertian, their material's base colour)."""
+    mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nodes = mat.node_tree.nodes
     nodes.clear()
     diffuse = nodes.new("ShaderNodeBsdfDiffuse")
-    diffuse.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    diffuse.inputs["Color"].default_value = (*rgb, 1.0)
+    diffuse.inputs["Roughness"].default_value = 0.0  # Lambert (Oren-Nayar at 0)
     mat.node_tree.links.new(diffuse.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    mat[ROLE] = "cycles"
     return mat
+
+
+def _diffuse_twins(materials) -> list:
+    """For each material slot's material, a diffuse material of its base colour."""
+    return [_diffuse_material(f"{m.name if m else 'none'} (Cycles diffuse)", base_colour(m)) for m in materials]
 
 
 def _settings(scene, samples: int, max_bounces: int) -> None:
@@ -109,15 +134,27 @@ def _settings(scene, samples: int, max_bounces: int) -> None:
         c.volume_max_steps = 4096
 
 
-@contextlib.contextmanager
-def cycles_scene(scene, samples: int = 64, upsample: int = 4, keep: bool = False, folder: str | None = None):
-    """Set `scene` up for Cycles from the FIRESMOKE scene of the current frame (module
-    docstring); yields a CyclesSetup."""
+def _world_background(world):
+    """The world's Background node (made, wired to the output, if it has none)."""
+    world.use_nodes = True
+    background = next((n for n in world.node_tree.nodes if n.type == "BACKGROUND"), None)
+    if background is None:
+        background = world.node_tree.nodes.new("ShaderNodeBackground")
+        output = next((n for n in world.node_tree.nodes if n.type == "OUTPUT_WORLD"), None) or \
+            world.node_tree.nodes.new("ShaderNodeOutputWorld")
+        world.node_tree.links.new(background.outputs[0], output.inputs["Surface"])
+    return background
+
+
+def _crosscheck_volume(scene, samples_folder: str | None, upsample: int):
+    """The cross-check's grids of the current frame written to a .vdb, and a Volume
+    object (not linked anywhere yet) with the cross-check material: (object, K, path,
+    obstruction objects, the FDS volume object)."""
     depsgraph = bpy.context.evaluated_depsgraph_get()
     props = scene.firesmoke
     render_scene, matrix, source = sync.render_scene(depsgraph, props, with_object=True)
-    # The importer's obstruction boxes as black surfaces where the scene has them: sharp
-    # edges where the flame meets the couch, as FIRESMOKE's solid voxels have.
+    # The importer's obstruction boxes as surfaces where the scene has them: sharp edges
+    # where the flame meets the couch, as FIRESMOKE's solid voxels have.
     obstructions = [o for o in scene.objects if o.get(ROLE) == "obstructions" and not o.hide_render]
     grids = cycles_grids(render_scene, upsample, solids_as_volume=not obstructions)
     if bpy.app.version < (5, 0, 0):
@@ -125,9 +162,8 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, keep: bool = False
         # Blender 5, PR 138449): shift this file so Cycles sees the voxels where they are.
         g = grids.grid
         grids.grid = GridSpec(tuple(c - 0.5 * d for c, d in zip(g.min_corner_m, g.spacing_m)), g.spacing_m, g.shape)
-    k = grids.emission_scale
-    folder = folder or os.path.join(os.path.dirname(bpy.data.filepath) if bpy.data.filepath
-                                    else tempfile.gettempdir(), "firesmoke_cache", "cycles")
+    folder = samples_folder or os.path.join(os.path.dirname(bpy.data.filepath) if bpy.data.filepath
+                                            else tempfile.gettempdir(), "firesmoke_cache", "cycles")
     os.makedirs(folder, exist_ok=True)
     path = write_cycles_vdb(os.path.join(folder, f"{bpy.path.clean_name(source.name)}_{scene.frame_current:04d}"
                                                   ".vdb"), grids)
@@ -139,60 +175,164 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, keep: bool = False
     obj = bpy.data.objects.new(f"{source.name} (Cycles)", volume)
     obj[ROLE] = "cycles"
     obj.matrix_world = matrix
-    scene.collection.objects.link(obj)
+    return obj, grids.emission_scale, path, obstructions, source
 
+
+def _remove_volume_object(obj) -> None:
+    volume = obj.data
+    materials = [m for m in volume.materials if m is not None]
+    bpy.data.objects.remove(obj)
+    bpy.data.volumes.remove(volume)
+    for m in materials:
+        bpy.data.materials.remove(m)
+
+
+def scene_differences(scene) -> list[str]:
+    """What Cycles and FIRESMOKE would not see alike in `scene`: objects the cross-check
+    leaves out of Cycles because FIRESMOKE does not render them, and lamps FIRESMOKE
+    ignores. Empty when both see the same scene."""
+    notes = []
+    volumes = [o for o in scene.objects if o.type == "VOLUME" and not o.hide_render and o.get(ROLE) != "cycles"]
+    if len(volumes) > 1:
+        notes.append(f"FIRESMOKE renders only the first volume ({volumes[0].name}); left out of Cycles too: "
+                     + ", ".join(o.name for o in volumes[1:]))
+    meshes = [o.name for o in scene.objects if o.type == "MESH" and not o.hide_render
+              and o.get(ROLE) not in ("obstructions", "fire_lights")]
+    if meshes:
+        notes.append("meshes FIRESMOKE does not render, left out of Cycles: " + ", ".join(meshes))
+    lamps = [o.name for o in scene.objects if o.type == "LIGHT" and not o.hide_render
+             and o.data.type not in ("POINT", "SPOT", "SUN")]
+    if lamps:
+        notes.append("lamps FIRESMOKE ignores (area lamps), which Cycles renders: " + ", ".join(lamps))
+    return notes
+
+
+@contextlib.contextmanager
+def cycles_scene(scene, samples: int = 64, upsample: int = 4, folder: str | None = None):
+    """Set `scene` up for Cycles from the FIRESMOKE scene of the current frame (module
+    docstring), and put everything back on exit; yields a CyclesSetup."""
+    props = scene.firesmoke
+    obj, k, path, obstructions, _ = _crosscheck_volume(scene, folder, upsample)
+    scene.collection.objects.link(obj)
     saved_engine = scene.render.engine
     hidden = [o for o in scene.objects if o is not obj and o.type in ("VOLUME", "MESH") and not o.hide_render
               and o not in obstructions]
-    black = _black_material() if obstructions else None
     saved_materials = [(o.data, list(o.data.materials)) for o in obstructions]
+    twins = [(mesh, _diffuse_twins(materials)) for mesh, materials in saved_materials]
     lamps = [(o.data, o.data.energy) for o in scene.objects if o.type == "LIGHT"]
-    world = scene.world or bpy.data.worlds.new("firesmoke world")
+    saved_world = scene.world
+    world = bpy.data.worlds.new("firesmoke cross-check world")
     scene.world = world
-    world.use_nodes = True
-    background = next((n for n in world.node_tree.nodes if n.type == "BACKGROUND"), None)
-    if background is None:
-        background = world.node_tree.nodes.new("ShaderNodeBackground")
-        output = next((n for n in world.node_tree.nodes if n.type == "OUTPUT_WORLD"), None) or \
-            world.node_tree.nodes.new("ShaderNodeOutputWorld")
-        world.node_tree.links.new(background.outputs[0], output.inputs["Surface"])
-    saved_world = (tuple(background.inputs["Color"].default_value), background.inputs["Strength"].default_value)
+    background = _world_background(world)
     try:
         scene.render.engine = "CYCLES"
         _settings(scene, samples, props.max_depth)
         # The FDS volume renders from the cross-check's grids instead; the obstructions are
-        # the importer's mesh in black, or (without it) opaque voxels in those grids.
+        # the importer's mesh as diffuse surfaces of their own colours, or (without it)
+        # opaque voxels in those grids.
         for o in hidden:
             o.hide_render = True
-        for mesh, _ in saved_materials:
+        for mesh, diffuse in twins:
             mesh.materials.clear()
-            mesh.materials.append(black)
+            for m in diffuse:
+                mesh.materials.append(m)
         for light, energy in lamps:
             light.energy = energy / k
         background.inputs["Color"].default_value = (*(c / k for c in props.background), 1.0)
         background.inputs["Strength"].default_value = 1.0
-        if keep:
-            scene.view_settings.exposure += math.log2(k)
         yield CyclesSetup(obj, k, path)
     finally:
-        if not keep:
-            scene.render.engine = saved_engine
-            for o in hidden:
-                o.hide_render = False
-            for mesh, materials in saved_materials:
-                mesh.materials.clear()
-                for m in materials:
-                    mesh.materials.append(m)
-            if black is not None:
-                bpy.data.materials.remove(black)
-            for light, energy in lamps:
-                light.energy = energy
-            background.inputs["Color"].default_value = saved_world[0]
-            background.inputs["Strength"].default_value = saved_world[1]
-            material = volume.materials[0]
+        scene.render.engine = saved_engine
+        for o in hidden:
+            o.hide_render = False
+        for mesh, materials in saved_materials:
+            mesh.materials.clear()
+            for m in materials:
+                mesh.materials.append(m)
+        for _, diffuse in twins:
+            for m in diffuse:
+                bpy.data.materials.remove(m)
+        for light, energy in lamps:
+            light.energy = energy
+        scene.world = saved_world
+        bpy.data.worlds.remove(world)
+        _remove_volume_object(obj)
+
+
+CROSSCHECK_OF = "firesmoke_crosscheck_of"  # on a cross-check scene: the name of the scene it checks
+
+
+def remove_crosscheck_scene(scene) -> None:
+    """Remove the cross-check scene made from `scene` and everything it owns."""
+    for other in list(bpy.data.scenes):
+        if other is scene or other.get(CROSSCHECK_OF) != scene.name:
+            continue
+        for obj in list(other.collection.all_objects):
+            if obj.get(ROLE) != "cycles":
+                continue  # the shared camera
+            data = obj.data
+            if obj.type == "VOLUME":
+                _remove_volume_object(obj)
+                continue
             bpy.data.objects.remove(obj)
-            bpy.data.volumes.remove(volume)
-            bpy.data.materials.remove(material)
+            if data is not None and data.users == 0:
+                (bpy.data.lights if obj.type == "LIGHT" else bpy.data.meshes).remove(data)
+        for m in [m for m in bpy.data.materials if m.get(ROLE) == "cycles" and m.users == 0]:
+            bpy.data.materials.remove(m)
+        world = other.world
+        bpy.data.scenes.remove(other)
+        if world is not None and world.users == 0:
+            bpy.data.worlds.remove(world)
+
+
+def build_crosscheck_scene(scene, samples: int = 256, upsample: int = 4, folder: str | None = None):
+    """A separate scene "NAME (Cycles cross-check)" that renders the current frame of
+    `scene` with Cycles as the cross-check does, leaving `scene` untouched: the same
+    camera (linked), copies of the lamps and the obstructions, its own world and the
+    Cycles volume, sources scaled by 1/K and the exposure raised by log2 K. Made again
+    (the old one removed) on every call. Returns (the new scene, K)."""
+    remove_crosscheck_scene(scene)
+    props = scene.firesmoke
+    obj, k, _, obstructions, _ = _crosscheck_volume(scene, folder, upsample)
+    check = bpy.data.scenes.new(f"{scene.name} (Cycles cross-check)")
+    check[CROSSCHECK_OF] = scene.name
+    check.collection.objects.link(obj)
+    check.camera = scene.camera
+    if scene.camera is not None:
+        check.collection.objects.link(scene.camera)
+    for lamp in [o for o in scene.objects if o.type == "LIGHT" and not o.hide_render]:
+        twin = lamp.copy()
+        twin.data = lamp.data.copy()
+        twin.data.energy = lamp.data.energy / k
+        twin.parent = None
+        twin.matrix_world = lamp.matrix_world.copy()
+        twin[ROLE] = "cycles"
+        check.collection.objects.link(twin)
+    for ob in obstructions:
+        twin = ob.copy()  # the mesh is shared; the diffuse materials sit on the object's slots
+        twin.parent = None
+        twin.matrix_world = ob.matrix_world.copy()
+        twin[ROLE] = "cycles"
+        for slot, diffuse in zip(twin.material_slots, _diffuse_twins(list(ob.data.materials))):
+            slot.link = "OBJECT"
+            slot.material = diffuse
+        check.collection.objects.link(twin)
+    world = bpy.data.worlds.new(f"{scene.name} (Cycles cross-check)")
+    background = _world_background(world)
+    background.inputs["Color"].default_value = (*(c / k for c in props.background), 1.0)
+    background.inputs["Strength"].default_value = 1.0
+    check.world = world
+    check.frame_start, check.frame_end = scene.frame_start, scene.frame_end
+    check.frame_current = scene.frame_current
+    for name in ("resolution_x", "resolution_y", "resolution_percentage", "fps", "fps_base"):
+        setattr(check.render, name, getattr(scene.render, name))
+    check.render.engine = "CYCLES"
+    check.firesmoke.seed = props.seed
+    _settings(check, samples, props.max_depth)
+    check.view_settings.view_transform = scene.view_settings.view_transform
+    check.view_settings.look = scene.view_settings.look
+    check.view_settings.exposure = scene.view_settings.exposure + math.log2(k)
+    return check, k
 
 
 def render_exr(scene, path: str) -> np.ndarray:
@@ -214,27 +354,42 @@ def render_exr(scene, path: str) -> np.ndarray:
     return np.ascontiguousarray(pixels)
 
 
+BLACK_RADIANCE = 1e-9  # W/(m2 sr): an image whose every pixel is below this is black
+
+
 def compare_engines(scene, folder: str, cycles_samples: int = 64, name: str = "frame") -> dict:
     """Render the current frame with FIRESMOKE (its settings as they are) and with Cycles
     from the same grids; write both images and the difference as PNG (one exposure) and
-    the linear images as EXR; return times, RMS (0-255 sRGB) and relative L2."""
+    the linear images as EXR; return times, RMS (0-255 sRGB), relative L2 and `warnings`
+    (both images black; what the two engines do not see alike). The scene is left as it
+    was (cycles_scene restores it)."""
     from .. import images
     from ..crosscheck import compare
 
     os.makedirs(folder, exist_ok=True)
+    warnings = scene_differences(scene)
     saved_engine = scene.render.engine
-    scene.render.engine = "FIRESMOKE"
-    t = time.perf_counter()
-    firesmoke = render_exr(scene, os.path.join(folder, f"{name}_firesmoke.exr"))
-    firesmoke_s = time.perf_counter() - t
-    t = time.perf_counter()
-    with cycles_scene(scene, samples=cycles_samples) as setup:
-        cycles = render_exr(scene, os.path.join(folder, f"{name}_cycles_scaled.exr"))
-    cycles_s = time.perf_counter() - t
-    scene.render.engine = saved_engine
+    try:
+        scene.render.engine = "FIRESMOKE"
+        t = time.perf_counter()
+        firesmoke = render_exr(scene, os.path.join(folder, f"{name}_firesmoke.exr"))
+        firesmoke_s = time.perf_counter() - t
+        t = time.perf_counter()
+        with cycles_scene(scene, samples=cycles_samples) as setup:
+            cycles = render_exr(scene, os.path.join(folder, f"{name}_cycles_scaled.exr"))
+        cycles_s = time.perf_counter() - t
+    finally:
+        scene.render.engine = saved_engine
     cycles[..., :3] *= np.float32(setup.emission_scale)
     os.remove(os.path.join(folder, f"{name}_cycles_scaled.exr"))
-    result = compare(cycles, firesmoke)
+    black = [label for label, pixels in (("FIRESMOKE", firesmoke), ("Cycles", cycles))
+             if not np.nanmax(pixels[..., :3], initial=0.0) > BLACK_RADIANCE]
+    if len(black) == 2:
+        warnings.append("both images are black: no light reaches the camera (no fire at this frame, no lamps, "
+                        "black world?) or the camera does not see the volume")
+    elif black:
+        warnings.append(f"the {black[0]} image is black and the other is not: the engines do not see the same scene")
+    result = compare(cycles, firesmoke, exposure=1.0 if len(black) == 2 else None)
     paths = {}
     for label, pixels in (("firesmoke", firesmoke), ("cycles", cycles)):
         paths[label] = images.write_png(os.path.join(folder, f"{name}_{label}.png"),
@@ -242,12 +397,22 @@ def compare_engines(scene, folder: str, cycles_samples: int = 64, name: str = "f
     paths["difference"] = images.write_png(os.path.join(folder, f"{name}_difference.png"), result.difference_srgb)
     return {"firesmoke_s": firesmoke_s, "cycles_s": cycles_s, "cycles_samples": cycles_samples,
             "emission_scale": setup.emission_scale, "rms_255": result.rms_255, "rel_l2": result.rel_l2,
-            "exposure": result.exposure, "images": paths}
+            "exposure": result.exposure, "images": paths, "warnings": warnings}
+
+
+# The last comparison's numbers, shown in the panel.
+last_comparison: dict = {}
+
+
+def compare_folder() -> str:
+    base = os.path.dirname(bpy.data.filepath) if bpy.data.filepath else tempfile.gettempdir()
+    return os.path.join(base, "firesmoke_compare")
 
 
 class FIRESMOKE_OT_cycles_compare(bpy.types.Operator):
     """Render the current frame with FIRESMOKE and with Cycles from the same grids, and write
-    both images and their difference next to the .blend (firesmoke_compare/)"""
+    both images and their difference next to the .blend (firesmoke_compare/). The scene is
+    left exactly as it was"""
 
     bl_idname = "firesmoke.cycles_compare"
     bl_label = "Compare with Cycles"
@@ -256,13 +421,16 @@ class FIRESMOKE_OT_cycles_compare(bpy.types.Operator):
                                    description="Cycles samples per pixel (the difference includes its noise)")
 
     def execute(self, context):
-        base = os.path.dirname(bpy.data.filepath) if bpy.data.filepath else tempfile.gettempdir()
         try:
-            info = compare_engines(context.scene, os.path.join(base, "firesmoke_compare"), self.samples,
+            info = compare_engines(context.scene, compare_folder(), self.samples,
                                    f"frame_{context.scene.frame_current:04d}")
         except (sync.SyncError, ValueError, OSError, RuntimeError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
+        last_comparison.clear()
+        last_comparison.update(info, frame=context.scene.frame_current)
+        for warning in info["warnings"]:
+            self.report({"WARNING"}, f"Cycles cross-check: {warning}")
         self.report({"INFO"}, f"FIRESMOKE {info['firesmoke_s']:.1f} s, Cycles {info['cycles_s']:.1f} s: RMS "
                               f"{info['rms_255']:.2f}/255, relative L2 {100 * info['rel_l2']:.1f}%; images in "
                               f"{os.path.dirname(info['images']['difference'])}")
@@ -270,26 +438,62 @@ class FIRESMOKE_OT_cycles_compare(bpy.types.Operator):
 
 
 class FIRESMOKE_OT_cycles_setup(bpy.types.Operator):
-    """Build a Cycles material for the FDS volume from the same grids the FIRESMOKE engine
-    renders, and switch the scene to Cycles (the image is scaled by the view exposure)"""
+    """Make (or make again) a separate scene that renders this frame with Cycles from the same
+    grids the FIRESMOKE engine renders; this scene is not changed"""
 
     bl_idname = "firesmoke.cycles_setup"
-    bl_label = "Cycles Cross-Check Setup"
+    bl_label = "Cycles Cross-Check Scene"
     bl_options = {"REGISTER", "UNDO"}  # noqa: RUF012 - Blender reads a set
 
     samples: bpy.props.IntProperty(name="Samples", default=256, min=1,
                                    description="Cycles samples per pixel")
+    switch: bpy.props.BoolProperty(name="Switch to It", default=True,
+                                   description="Show the cross-check scene in this window")
 
     def execute(self, context):
+        scene = context.scene
+        if scene.get(CROSSCHECK_OF):
+            self.report({"ERROR"}, f"'{scene.name}' is a cross-check scene; run this from '{scene[CROSSCHECK_OF]}'")
+            return {"CANCELLED"}
         try:
-            with cycles_scene(context.scene, self.samples, keep=True) as setup:
-                pass
+            check, k = build_crosscheck_scene(scene, self.samples)
         except (sync.SyncError, ValueError, OSError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Cycles set up from {setup.vdb_path}; emission scaled by 1/{setup.emission_scale:.4g} "
-                              f"and the view exposure raised by {math.log2(setup.emission_scale):.2f} stops")
+        if self.switch and context.window is not None:
+            context.window.scene = check
+        for warning in scene_differences(scene):
+            self.report({"WARNING"}, f"Cycles cross-check: {warning}")
+        self.report({"INFO"}, f"scene '{check.name}': Cycles from the FIRESMOKE grids of frame {scene.frame_current}, "
+                              f"sources scaled by 1/{k:.4g} and its exposure raised by {math.log2(k):.2f} stops; "
+                              f"'{scene.name}' is unchanged")
         return {"FINISHED"}
 
 
-CLASSES = (FIRESMOKE_OT_cycles_setup, FIRESMOKE_OT_cycles_compare)
+class FIRESMOKE_PT_crosscheck(bpy.types.Panel):
+    """Render Properties > FIRESMOKE Cycles Cross-Check: the comparison and the Cycles scene."""
+
+    bl_label = "FIRESMOKE Cycles Cross-Check"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+    bl_options = {"DEFAULT_CLOSED"}  # noqa: RUF012 - Blender reads a set
+
+    @classmethod
+    def poll(cls, context):
+        return context.engine == "FIRESMOKE"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.operator(FIRESMOKE_OT_cycles_compare.bl_idname, icon="IMAGE_REFERENCE")
+        layout.operator(FIRESMOKE_OT_cycles_setup.bl_idname, icon="SCENE_DATA")
+        if last_comparison:
+            col = layout.column(align=True)
+            col.label(text=f"Frame {last_comparison['frame']}: RMS {last_comparison['rms_255']:.2f}/255, "
+                           f"relative L2 {100 * last_comparison['rel_l2']:.1f}%")
+            col.label(text=f"FIRESMOKE {last_comparison['firesmoke_s']:.1f} s, Cycles {last_comparison['cycles_s']:.1f} s")
+            for warning in last_comparison["warnings"]:
+                col.label(text=warning, icon="ERROR")
+
+
+CLASSES = (FIRESMOKE_OT_cycles_setup, FIRESMOKE_OT_cycles_compare, FIRESMOKE_PT_crosscheck)

@@ -511,6 +511,34 @@ def make_cache_paths_relative(*args):
             continue
 
 
+class FIRESMOKE_PT_import(bpy.types.Panel):
+    """Object Properties > FDS Import: what the active object's import holds, and re-timing."""
+
+    bl_label = "FDS Import"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "object"
+
+    @classmethod
+    def poll(cls, context):
+        return find_case(context) is not None
+
+    def draw(self, context):
+        parent = find_case(context)
+        layout = self.layout
+        col = layout.column(align=True)
+        col.label(text=f"Case: {os.path.basename(parent.get('firesmoke_smv', '?'))}")
+        t0, t1 = parent.get("firesmoke_time_range_s", (-1.0, -1.0))
+        col.label(text=f"FDS time {'start' if t0 < 0 else f'{t0:g} s'} .. {'end' if t1 < 0 else f'{t1:g} s'}, "
+                       f"stride {parent.get('firesmoke_stride', 1)}, x{parent.get('firesmoke_time_scale', 1.0):g}")
+        col.label(text=f"Cache: {parent.get('firesmoke_cache', '?')}")
+        fps = context.scene.render.fps / context.scene.render.fps_base
+        imported = float(parent.get("firesmoke_fps", fps))
+        if abs(imported - fps) > 1e-6:
+            col.label(text=f"Imported at {imported:g} fps, the scene runs at {fps:g}", icon="ERROR")
+        layout.operator(FIRESMOKE_OT_retime_import.bl_idname, icon="TIME")
+
+
 def menu_import(self, context):
     self.layout.operator(FIRESMOKE_OT_import_fds.bl_idname, text="FDS Simulation (.smv)")
 
@@ -525,4 +553,4 @@ def unregister_handlers():
         bpy.app.handlers.save_pre.remove(make_cache_paths_relative)
 
 
-CLASSES = (FIRESMOKE_OT_import_fds, FIRESMOKE_OT_retime_import)
+CLASSES = (FIRESMOKE_OT_import_fds, FIRESMOKE_OT_retime_import, FIRESMOKE_PT_import)
