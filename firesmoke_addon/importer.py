@@ -12,7 +12,8 @@ import numpy as np
 
 from .fds.case import FdsCase
 from .fds.summary import timeline
-from .scene import scene_from_frame
+from .fds.case import AMBIENT_TEMPERATURE_K
+from .scene import scene_from_fields, scene_from_frame
 from .vdb import write_frame
 
 
@@ -144,7 +145,15 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
     def write(name: str, time_s: float, how: str) -> str:
         nonlocal j_max, sigma_max
         frame = case.read(time_s, read_keys, interpolation=how, source=source, mesh=mesh)
-        scene = scene_from_frame(frame)  # the default fire model: the VDB's emission and the fire lights
+        # A case without temperature or HRRPUV output is cold smoke: ambient, no heat release.
+        fields = dict(frame.fields)
+        fields.setdefault("temperature_k", np.full(frame.grid.shape, AMBIENT_TEMPERATURE_K, np.float32))
+        fields.setdefault("hrrpuv_kw_m3", np.zeros(frame.grid.shape, np.float32))
+        if "extinction_per_m" not in fields:
+            raise ValueError(f"{case.path}: neither soot density nor extinction can be read at t = {time_s:g} s "
+                             f"from source {source!r}; nothing to render")
+        # The default fire model: the VDB's emission and the fire lights.
+        scene = scene_from_fields(fields, frame.grid, frame.solid)
         j_max = max(j_max, float(scene.emission.max()) if scene.emission.size else 0.0)
         sigma_max = max(sigma_max, float(scene.sigma_t.max()) if scene.sigma_t.size else 0.0)
         keep = {FIELDS[k][0] for k in chosen}
