@@ -210,7 +210,7 @@ BLENDER_DEFAULT_FOV_Y_DEG = 39.6  # a 50 mm lens on Blender's 36 mm sensor, squa
 
 def display_emission_scale(case: FdsCase, time_s: float, position, target, size: int = 24,
                            samples: int = 4, mesh: int | None = None, source: str = "auto") -> float:
-    """K_display >= 1: the 99.5th-percentile luminance (W/(m2 sr)) of a small FIRESMOKE
+    """K_display >= 1: the 99.5th percentile of the brightest channel (W/(m2 sr)) of a small FIRESMOKE
     render (thesis marcher, size x size, `samples` spp) of the frame at `time_s` from the
     import camera. The import's Cycles/EEVEE material divides the fire's source term by
     it, so the brightest part of what that camera sees lands near 1 at exposure 0 (a flame
@@ -223,9 +223,9 @@ def display_emission_scale(case: FdsCase, time_s: float, position, target, size:
     camera = Camera(tuple(map(float, position)), tuple(map(float, target)), BLENDER_DEFAULT_FOV_Y_DEG, size, size)
     marcher = Marcher(scene, camera, seed=7)
     marcher.render(samples, samples)
-    rgb = np.asarray(marcher.image(), np.float64)[..., :3]
-    luminance = rgb @ np.array([0.2126, 0.7152, 0.0722])
-    high = float(np.percentile(luminance, 99.5)) if luminance.size else 0.0
+    # The brightest channel, not luminance: a flame's red is about three times its luminance.
+    peak = np.asarray(marcher.image(), np.float64)[..., :3].max(axis=-1)
+    high = float(np.percentile(peak, 99.5)) if peak.size else 0.0
     return max(high, 1.0) if np.isfinite(high) else 1.0
 
 

@@ -146,11 +146,21 @@ def _world_background(world):
     return background
 
 
+class _RenderVisible:
+    """The context's (viewport) depsgraph as a final render sees it: without the objects
+    hidden from renders. The viewport depsgraph keeps them, so a fire-lights object the
+    artist hid (smoke without fire) would still light the Cycles side."""
+
+    def __init__(self, depsgraph):
+        self.scene = depsgraph.scene
+        self.objects = [o for o in depsgraph.objects if not o.hide_render]
+
+
 def _crosscheck_volume(scene, samples_folder: str | None, upsample: int):
     """The cross-check's grids of the current frame written to a .vdb, and a Volume
     object (not linked anywhere yet) with the cross-check material: (object, K, path,
     obstruction objects, the FDS volume object)."""
-    depsgraph = bpy.context.evaluated_depsgraph_get()
+    depsgraph = _RenderVisible(bpy.context.evaluated_depsgraph_get())
     props = scene.firesmoke
     render_scene, matrix, source = sync.render_scene(depsgraph, props, with_object=True)
     # The importer's obstruction boxes as surfaces where the scene has them: sharp edges
@@ -270,13 +280,13 @@ def remove_crosscheck_scene(scene) -> None:
         for obj in list(other.collection.all_objects):
             if obj.get(ROLE) != "cycles":
                 continue  # the shared camera
-            data = obj.data
-            if obj.type == "VOLUME":
+            data, kind = obj.data, obj.type
+            if kind == "VOLUME":
                 _remove_volume_object(obj)
                 continue
             bpy.data.objects.remove(obj)
-            if data is not None and data.users == 0:
-                (bpy.data.lights if obj.type == "LIGHT" else bpy.data.meshes).remove(data)
+            if kind == "LIGHT" and data is not None and data.users == 0:
+                bpy.data.lights.remove(data)  # the copy; obstruction twins share the artist's mesh
         for m in [m for m in bpy.data.materials if m.get(ROLE) == "cycles" and m.users == 0]:
             bpy.data.materials.remove(m)
         world = other.world

@@ -111,7 +111,7 @@ def volume_material(name: str, albedo: float, anisotropy: float, emission_scale:
     emission = nodes.new("ShaderNodeAttribute")
     emission.attribute_type = "GEOMETRY"
     emission.attribute_name = "emission"
-    emission.label = f"Fire: emission grid j, kW/(m3 sr); Emission Strength = 1000/K, K = {emission_scale:.4g}"
+    emission.label = f"Fire j, kW/(m3 sr); strength 1000/K, K = {emission_scale:.4g}"  # labels hold 63 chars
     emission.location = (-300, -200)
     links.new(emission.outputs["Color"], volume.inputs["Emission Color"])
     links.new(volume.outputs[0], out.inputs["Volume"])
