@@ -10,12 +10,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .fds.case import FdsCase
+from .fds.case import AMBIENT_TEMPERATURE_K, FdsCase
 from .fds.summary import timeline
-from .fds.case import AMBIENT_TEMPERATURE_K
 from .scene import scene_from_fields, scene_from_frame
 from .vdb import write_frame
-
 
 INTERPOLATIONS = ("nearest", "linear")
 # The grids a render needs whatever the artist picks: the medium (extinction) and the fire

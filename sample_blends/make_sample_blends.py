@@ -30,6 +30,11 @@ def make(name: str, t_start: float, t_end: float) -> str:
     bpy.context.preferences.filepaths.save_version = 0  # no .blend1 backups
     path = os.path.join(HERE, f"{name}.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)  # saved first, so the cache lands beside it
+    # Every import writes a new cache folder (CHID, CHID_2, ...): remove this sample's own
+    # old one first, so the sample keeps firesmoke_cache/CHID.
+    import shutil
+
+    shutil.rmtree(os.path.join(HERE, "firesmoke_cache", name), ignore_errors=True)
     smv = os.path.join(ROOT, "tests", "data", "fds", name, f"{name}.smv")
     result = bpy.ops.firesmoke.import_fds(filepath=smv, time_start=t_start, time_end=t_end)
     if "FINISHED" not in result:

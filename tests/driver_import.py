@@ -11,12 +11,12 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-import blender_driver  # noqa: E402 - sets the path, the watchdog and imports bpy
-import bpy  # noqa: E402
-import numpy as np  # noqa: E402
+import blender_driver
+import bpy
+import numpy as np
 
-import firesmoke_addon  # noqa: E402
-from firesmoke_addon.blender.cycles import render_exr  # noqa: E402
+import firesmoke_addon
+from firesmoke_addon.blender.cycles import render_exr
 
 clear_scene = blender_driver.clear_scene
 EEVEE = "BLENDER_EEVEE_NEXT" if bpy.app.version < (5, 0, 0) else "BLENDER_EEVEE"
@@ -182,7 +182,8 @@ def crosscheck_twice(smv, time_s, out_dir):
     twin_colours = [[list(base_colour(slot.material)) for slot in o.material_slots] for o in obstruction_twins]
     source_colours = [[list(base_colour(m)) for m in o.data.materials] for o in role("obstructions")]
     firesmoke = render_exr(scene, os.path.join(out_dir, "after.exr"))
-    return {"reports": reports, "same_after_compare": before == after_compare, "same_after_setup": before == after_setup,
+    return {"reports": reports, "same_after_compare": before == after_compare,
+            "same_after_setup": before == after_setup,
             "before": before, "after": after_setup, "crosscheck_scenes": len(checks),
             "volumes_in_data": len(bpy.data.volumes), "check_volumes": sum(o.type == "VOLUME" for o in check.objects),
             "check_lamps": {o.name: o.data.energy for o in check.objects if o.type == "LIGHT"},
@@ -219,14 +220,14 @@ def two_imports(smv, out_dir):
     """Two imports of one case into a saved .blend: two cache folders, `//` paths, the
     first import's files unchanged; then the file saved, reopened, and rendered from its
     relative paths. An unsaved file's import becomes relative when it is saved."""
-    scene = fresh(out_dir)
+    fresh(out_dir)
     import_case(smv, time_start=2.0, time_end=2.5)
     (first,) = [o for o in bpy.data.objects if o.type == "VOLUME"]
     first_path = first.data.filepath
     first_folder = os.path.dirname(bpy.path.abspath(first_path))
     before = files_of(first_folder)
     import_case(smv, time_start=3.0, time_end=3.5)
-    second = [o for o in bpy.data.objects if o.type == "VOLUME" and o is not first][0]
+    second = next(o for o in bpy.data.objects if o.type == "VOLUME" and o is not first)
     second_folder = os.path.dirname(bpy.path.abspath(second.data.filepath))
     after = files_of(first_folder)
     cases = role("case")
@@ -274,7 +275,8 @@ def import_options(smv, multimesh_smv):
                 import_fire_lights=False, import_obstructions=False, import_camera=False)
     (volume,) = [o for o in bpy.data.objects if o.type == "VOLUME"]
     volume.data.grids.load()
-    out["linear"] = {"objects": sorted(o.type for o in bpy.data.objects), "grids": sorted(g.name for g in volume.data.grids),
+    out["linear"] = {"objects": sorted(o.type for o in bpy.data.objects),
+                     "grids": sorted(g.name for g in volume.data.grids),
                      "frames": bpy.context.scene.frame_end, "camera": bpy.context.scene.camera is not None}
     fresh()
     out["mesh2"] = import_case(multimesh_smv, time_start=3.0, time_end=3.0, mesh=2)

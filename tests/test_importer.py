@@ -57,11 +57,14 @@ def test_second_export_leaves_the_first_untouched(tmp_path):
     """Two imports of one CHID write into two folders: no file of the first changes."""
     case = open_case(smv_path("tiny_burner"))
     a = importer.export_sequence(case, importer.unique_cache_folder(str(tmp_path), case.chid), 24, 2.0, 2.5)
-    before = {p: (os.stat(p).st_mtime_ns, open(p, "rb").read()) for p in os.listdir(a.folder) for p in
-              [os.path.join(a.folder, p)]}
+    def state(path):
+        with open(path, "rb") as fh:
+            return os.stat(path).st_mtime_ns, fh.read()
+
+    before = {p: state(p) for p in (os.path.join(a.folder, name) for name in os.listdir(a.folder))}
     b = importer.export_sequence(case, importer.unique_cache_folder(str(tmp_path), case.chid), 24, 3.0, 3.5)
     assert a.folder != b.folder
-    after = {p: (os.stat(p).st_mtime_ns, open(p, "rb").read()) for p in before}
+    after = {p: state(p) for p in before}
     assert after == before and sorted(os.listdir(a.folder)) == sorted(os.path.basename(p) for p in before)
 
 

@@ -501,7 +501,8 @@ class FIRESMOKE_PT_crosscheck(bpy.types.Panel):
             col = layout.column(align=True)
             col.label(text=f"Frame {last_comparison['frame']}: RMS {last_comparison['rms_255']:.2f}/255, "
                            f"relative L2 {100 * last_comparison['rel_l2']:.1f}%")
-            col.label(text=f"FIRESMOKE {last_comparison['firesmoke_s']:.1f} s, Cycles {last_comparison['cycles_s']:.1f} s")
+            col.label(text=f"FIRESMOKE {last_comparison['firesmoke_s']:.1f} s, "
+                           f"Cycles {last_comparison['cycles_s']:.1f} s")
             for warning in last_comparison["warnings"]:
                 col.label(text=warning, icon="ERROR")
 

@@ -27,8 +27,15 @@ from mathutils import Vector
 
 from ..fds import FdsFormatError, open_case
 from ..fds.case import FIELDS
-from ..importer import (display_emission_scale, export_sequence, framing_camera, obstruction_boxes, obstruction_colours,
-                        srgb_to_linear, unique_cache_folder)
+from ..importer import (
+    display_emission_scale,
+    export_sequence,
+    framing_camera,
+    obstruction_boxes,
+    obstruction_colours,
+    srgb_to_linear,
+    unique_cache_folder,
+)
 from ..optics.medium import SOOT_ALBEDO
 from ..vdb import EMISSION_GRID_W_PER_UNIT
 
@@ -265,10 +272,10 @@ class FIRESMOKE_OT_import_fds(bpy.types.Operator, ImportHelper):
                     "extinction, temperature and HRRPUV)")
     interpolation: bpy.props.EnumProperty(
         name="Interpolation", default="nearest",
-        items=[("nearest", "Nearest", "Each Blender frame shows the FDS frame nearest its time (one file per FDS "
-                                      "frame, hard-linked)"),
-               ("linear", "Linear", "Frames between FDS frames blend the two around them (one file per Blender "
-                                    "frame)")],
+        items=[("nearest", "Nearest", ("Each Blender frame shows the FDS frame nearest its time (one file per "
+                                       "FDS frame, hard-linked)")),
+               ("linear", "Linear", ("Frames between FDS frames blend the two around them (one file per Blender "
+                                     "frame)"))],
         description="How Blender frames between FDS output frames are filled")
     import_fire_lights: bpy.props.BoolProperty(
         name="Fire Lights", default=True,
@@ -279,8 +286,8 @@ class FIRESMOKE_OT_import_fds(bpy.types.Operator, ImportHelper):
                                           description="A camera framing the fire, made the scene camera")
     cache_location: bpy.props.EnumProperty(
         name="Cache", default="blend",
-        items=[("blend", "Next to .blend", "firesmoke_cache/ next to the saved .blend, stored as a relative path "
-                                           "(the temporary folder for an unsaved file)"),
+        items=[("blend", "Next to .blend", ("firesmoke_cache/ next to the saved .blend, stored as a relative "
+                                            "path (the temporary folder for an unsaved file)")),
                ("folder", "Folder", "firesmoke_cache/ in the folder below")],
         description="Where the VDB files are written (a new folder for every import; nothing is overwritten)")
     cache_directory: bpy.props.StringProperty(name="Cache Folder", subtype="DIR_PATH", default="",
