@@ -358,6 +358,54 @@ def cold_case(smv, out_dir):
             "unlit_max": float(unlit[..., :3].max())}
 
 
+class RecordingLayout:
+    """Stands in for a panel's UILayout (there is no window here): records every call."""
+
+    def __init__(self, calls):
+        self.calls = calls
+        self.use_property_split = False
+
+    def __getattr__(self, name):
+        def call(*args, **kwargs):
+            self.calls.append([name, [a for a in args if isinstance(a, str)], kwargs.get("text", "")])
+            return RecordingLayout(self.calls)
+
+        return call
+
+
+def panels(smv, out_dir):
+    """The cross-check panel polls on the FIRESMOKE engine only and offers both operators
+    (and the last comparison); the FDS Import panel shows for an imported object and offers
+    re-timing; the import dialog draws every option."""
+    from types import SimpleNamespace
+
+    from firesmoke_addon.blender import cycles, operators
+
+    scene = fresh(out_dir)
+    import_case(smv, time_start=3.0, time_end=3.0)
+    scene.render.engine = "FIRESMOKE"
+    scene.render.resolution_x = scene.render.resolution_y = 8
+    scene.firesmoke.samples = 1
+    bpy.ops.firesmoke.cycles_compare(samples=1)
+    panel = cycles.FIRESMOKE_PT_crosscheck
+    calls = []
+    panel.draw(SimpleNamespace(layout=RecordingLayout(calls)), bpy.context)
+    (volume,) = [o for o in bpy.data.objects if o.type == "VOLUME"]
+    bpy.context.view_layer.objects.active = volume
+    import_calls = []
+    operators.FIRESMOKE_PT_import.draw(SimpleNamespace(layout=RecordingLayout(import_calls)), bpy.context)
+    dialog_calls = []
+    dialog = SimpleNamespace(layout=RecordingLayout(dialog_calls), cache_location="folder")
+    operators.FIRESMOKE_OT_import_fds.draw(dialog, bpy.context)
+    return {"poll_firesmoke": panel.poll(SimpleNamespace(engine="FIRESMOKE")),
+            "poll_cycles": panel.poll(SimpleNamespace(engine="CYCLES")),
+            "crosscheck_operators": [c[1][0] for c in calls if c[0] == "operator"],
+            "crosscheck_labels": [c[2] for c in calls if c[0] == "label"],
+            "import_poll": operators.FIRESMOKE_PT_import.poll(bpy.context),
+            "import_operators": [c[1][0] for c in import_calls if c[0] == "operator"],
+            "dialog_props": [c[1][0] for c in dialog_calls if c[0] == "prop"]}
+
+
 if __name__ == "__main__":
     import traceback
 

@@ -154,3 +154,17 @@ def test_case_without_fire_gets_a_default_light(tmp_path):
     for engine in ("cycles", "firesmoke"):
         assert info[engine]["max"] > 0.1 and info[engine]["clipped"] == 0.0, (engine, info[engine])
     assert info["unlit_max"] == 0.0
+
+
+def test_panels_offer_the_crosscheck_and_retiming(tmp_path):
+    """Render Properties > FIRESMOKE Cycles Cross-Check shows for the FIRESMOKE engine only,
+    with Compare with Cycles, the cross-check scene and the last comparison's numbers;
+    Object Properties > FDS Import offers Re-time; the import dialog draws every option."""
+    info, _ = run("panels", smv_path("tiny_burner"), tmp_path)
+    assert info["poll_firesmoke"] and not info["poll_cycles"]
+    assert info["crosscheck_operators"] == ["firesmoke.cycles_compare", "firesmoke.cycles_setup"]
+    assert any("RMS" in label for label in info["crosscheck_labels"])
+    assert info["import_poll"] and info["import_operators"] == ["firesmoke.retime_import"]
+    assert set(info["dialog_props"]) == {"source", "time_start", "time_end", "stride", "time_scale", "frame_start",
+                                         "interpolation", "mesh", "quantities", "import_fire_lights",
+                                         "import_obstructions", "import_camera", "cache_location", "cache_directory"}
