@@ -114,6 +114,13 @@ def engines_from_import(smv, time_s, out_dir, size, samples):
             scene.eevee.taa_render_samples = samples
         eevee = render_exr(scene, os.path.join(out_dir, "eevee.exr"))
         info["eevee"] = png_stats(eevee, os.path.join(out_dir, f"{stem}_eevee_{version}.png"))
+        # The same image without the fire-light objects: EEVEE must not see them either.
+        for obj in fire:
+            obj.hide_render = True
+        eevee_no_fire = render_exr(scene, os.path.join(out_dir, "eevee_no_fire.exr"))
+        for obj in fire:
+            obj.hide_render = False
+        info["eevee_fire_objects_add"] = float(np.abs(eevee - eevee_no_fire)[..., :3].max())
     except Exception as exc:  # noqa: BLE001 - headless EEVEE may lack a GPU context: say so
         info["eevee_error"] = f"{type(exc).__name__}: {exc}"
     return info

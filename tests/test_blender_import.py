@@ -33,7 +33,8 @@ def test_cycles_and_eevee_see_the_import(tmp_path, name, time_s):
     (the flame or the smoke it lights reaches at least 0.15 of white) and not clipped (under
     1% of pixels at 1.0 or more, linear). The fire-light octahedra add nothing to a Cycles
     image (rendered alone in a black world, with and without them). EEVEE is tried; where
-    it renders it must pass the same checks."""
+    it renders (it does headless in both wheels) it must not be black either, and the
+    octahedra add nothing to its image."""
     import bpy
 
     info, _ = run("engines_from_import", smv_path(name), time_s, tmp_path, 32, 8)
@@ -57,6 +58,8 @@ def test_cycles_and_eevee_see_the_import(tmp_path, name, time_s):
         if engine == "cycles":
             assert stats["clipped"] < 0.01, f"{engine} image is clipped: {stats}"
         assert os.path.exists(stats["png"])
+        if engine == "eevee":
+            assert info["eevee_fire_objects_add"] == 0.0
 
 
 def test_crosscheck_twice_leaves_the_scene_as_it_was(tmp_path):
