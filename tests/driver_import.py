@@ -312,6 +312,16 @@ def import_options(smv, multimesh_smv):
     (volume,) = [o for o in bpy.data.objects if o.type == "VOLUME"]
     out["retimed"] = {"before": before, "after": scene.frame_end, "volume_frames": volume.data.frame_duration,
                       "shown": shown}
+    # A re-time that cannot read its case (moved away) fails and keeps every file.
+    folder = os.path.dirname(bpy.path.abspath(volume.data.filepath))
+    kept = files_of(folder)
+    role("case")[0]["firesmoke_smv"] = os.path.join(folder, "moved_away.smv")
+    scene.render.fps = 24
+    try:
+        out["retime_failed"] = sorted(bpy.ops.firesmoke.retime_import())
+    except RuntimeError as exc:
+        out["retime_failed"] = ["ERROR", str(exc)]
+    out["retime_failed_kept"] = files_of(folder) == kept and scene.frame_end == 13
     return out
 
 

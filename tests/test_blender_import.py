@@ -115,7 +115,8 @@ def test_import_options():
     frames, one fire-light object shown on every frame. Linear interpolation with two
     quantities and nothing else created: those grids (plus solid and emission), 7 frames
     for 0.25 s, no camera. Mesh 2 of multimesh on its own grid from x = 0.8 m; mesh 5 is an
-    error naming the file. Re-timing at 12 fps halves the frames, fire lights still shown."""
+    error naming the file. Re-timing at 12 fps halves the frames, fire lights still shown;
+    a re-time whose case has moved away fails naming it and keeps every file."""
     multimesh = os.path.join(case_dir("multimesh"), "multimesh.smv")
     info, stdout = run("import_options", smv_path("tiny_burner"), multimesh)
     assert info["clamped"] == ["FINISHED"] and info["clamped_frames"] == [1, 49]
@@ -132,6 +133,8 @@ def test_import_options():
     assert info["retime"] == ["FINISHED"]
     assert info["retimed"]["before"] == 25 and info["retimed"]["after"] == 13
     assert info["retimed"]["volume_frames"] == 13 and info["retimed"]["shown"] == [1] * 13
+    assert info["retime_failed"][0] == "ERROR" and "moved_away.smv" in info["retime_failed"][1]
+    assert info["retime_failed_kept"]
 
 
 def test_moving_the_parent_moves_the_case(tmp_path):

@@ -17,6 +17,7 @@ writes and reads is done by the library (importer.py); this only makes objects.
 """
 
 import os
+import shutil
 import tempfile
 
 import bpy
@@ -449,17 +450,25 @@ class FIRESMOKE_OT_retime_import(bpy.types.Operator):
             case = open_case(parent["firesmoke_smv"])
             folder = bpy.path.abspath(parent["firesmoke_cache"])
             t0, t1 = parent["firesmoke_time_range_s"]
-            for name in os.listdir(folder):  # this import's own per-frame links only
-                if name.startswith(f"{case.chid}_") and name.endswith(".vdb"):
-                    os.remove(os.path.join(folder, name))
+            # Written beside the cache first: if the export fails, the import's files stay as they were.
+            staging = f"{folder}.retime"
+            shutil.rmtree(staging, ignore_errors=True)
             sequence = export_sequence(
-                case, folder, fps, None if t0 < 0 else t0, None if t1 < 0 else t1, parent["firesmoke_source"],
+                case, staging, fps, None if t0 < 0 else t0, None if t1 < 0 else t1, parent["firesmoke_source"],
                 stride=int(parent["firesmoke_stride"]), time_scale=float(parent["firesmoke_time_scale"]),
                 interpolation=parent["firesmoke_interpolation"], mesh=int(parent["firesmoke_mesh"]) or None,
                 quantities=parent["firesmoke_quantities"].split(","))
         except (FdsFormatError, ValueError, OSError, KeyError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
+        for name in os.listdir(folder):  # this import's own frames only
+            if name.startswith(f"{case.chid}_") and name.endswith(".vdb"):
+                os.remove(os.path.join(folder, name))
+        for name in os.listdir(staging):  # a rename keeps the hard links linked
+            os.replace(os.path.join(staging, name), os.path.join(folder, name))
+        os.rmdir(staging)
+        sequence.folder = folder
+        sequence.files = [os.path.join(folder, os.path.basename(p)) for p in sequence.files]
         frame_start = int(parent["firesmoke_frame_start"])
         children = case_objects(parent)
         for obj in children:
