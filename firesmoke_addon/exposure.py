@@ -78,7 +78,7 @@ def exposure_ev(reference_radiance_w_m2_sr: float, lamp_irradiance_w_m2: float =
 
 
 def case_reference_radiance(case: FdsCase, times_s, source: str = "auto", max_frames: int = 6,
-                            **scene_options) -> float:
+                            mesh: int | None = None, **scene_options) -> float:
     """L_ref of a case over the FDS times it shows (the frames nearest up to `max_frames`
     times spread evenly over them), with the render scene's fire model (`scene_options` as for
     scene.scene_from_fields)."""
@@ -86,5 +86,5 @@ def case_reference_radiance(case: FdsCase, times_s, source: str = "auto", max_fr
     if times.size == 0:
         return 0.0
     picks = times[np.unique(np.linspace(0, times.size - 1, min(max_frames, times.size)).round().astype(int))]
-    scenes = [scene_from_frame(case.read(float(t), source=source), **scene_options) for t in picks]
+    scenes = [scene_from_frame(case.read(float(t), source=source, mesh=mesh), **scene_options) for t in picks]
     return reference_radiance(scenes)

@@ -97,7 +97,6 @@ def atomic_output(folder: str, name: str, overwrite: bool = False):
 
 def write_text(folder: str, name: str, text: str, overwrite: bool = False) -> str:
     """A text file (UTF-8) written atomically as `atomic_output`; returns its path."""
-    with atomic_output(folder, name, overwrite) as temporary:
-        with open(temporary, "w", encoding="utf-8") as fh:
-            fh.write(text)
+    with atomic_output(folder, name, overwrite) as temporary, open(temporary, "w", encoding="utf-8") as fh:
+        fh.write(text)
     return os.path.join(os.path.realpath(folder), name)

@@ -22,7 +22,7 @@ def test_surfaces_and_vent_surfaces_are_read():
     index = parse_smv(smv_path("room_fire_small"))
     names = [s.name for s in index.surfaces]
     assert names[:5] == ["INERT", "CUSHION FIRE", "UPHOLSTERY", "WOOD", "OPEN"]
-    assert index.surfaces[2].rgb == pytest.approx((0.64706, 0.16471, 0.16471))  # COLOR='BROWN'
+    assert index.surfaces[2].colour_rgb == pytest.approx((0.64706, 0.16471, 0.16471))  # COLOR='BROWN'
     door = [v for v in index.meshes[0].vents if v.bounds_m[0] == v.bounds_m[1] == 8.0 and v.bounds_m[5] < 2.0]
     assert [index.surfaces[v.surface].name for v in door] == ["OPEN"]
 

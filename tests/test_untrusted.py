@@ -48,7 +48,7 @@ def snapshot(folder):
 
 @pytest.mark.parametrize("chid", ["../../escaped", "/tmp/firesmoke_absolute_chid", "a/b\\c\x07d"])
 def test_the_chid_cannot_steer_a_write_outside_out(tmp_path, chid):
-    case, smv = copy_case(tmp_path)
+    _, smv = copy_case(tmp_path)
     set_chid(smv, chid)
     out = tmp_path / "out" / "deep"
     before = snapshot(tmp_path)
@@ -63,7 +63,7 @@ def test_the_chid_cannot_steer_a_write_outside_out(tmp_path, chid):
 
 
 def test_existing_outputs_are_kept_unless_asked(tmp_path):
-    case, smv = copy_case(tmp_path)
+    _, smv = copy_case(tmp_path)
     out = tmp_path / "out"
     assert export(smv, "--time", "3", "--out", out).returncode == 0
     vdb = out / "tiny_burner_t0003.000.vdb"
@@ -76,7 +76,7 @@ def test_existing_outputs_are_kept_unless_asked(tmp_path):
 
 
 def test_a_planted_symlink_is_never_written_through(tmp_path):
-    case, smv = copy_case(tmp_path)
+    _, smv = copy_case(tmp_path)
     out = tmp_path / "out"
     out.mkdir()
     victim = tmp_path / "victim.txt"
@@ -95,7 +95,7 @@ def test_a_planted_symlink_is_never_written_through(tmp_path):
 def test_concurrent_exports_into_one_folder(tmp_path):
     """Unique temporary names: nine exports of one frame into one folder at once all succeed
     (a fixed `.part` name made 1 of 9 fail on rename)."""
-    case, smv = copy_case(tmp_path)
+    _, smv = copy_case(tmp_path)
     out = tmp_path / "out"
     out.mkdir()
     procs = [subprocess.Popen([sys.executable, "-m", "firesmoke_addon.fds", "export", str(smv), "--time", "3",
@@ -108,7 +108,7 @@ def test_concurrent_exports_into_one_folder(tmp_path):
 
 @pytest.mark.parametrize("what", ["empty", "a file", "read-only"])
 def test_an_unusable_out_is_one_clear_error(tmp_path, what):
-    case, smv = copy_case(tmp_path)
+    _, smv = copy_case(tmp_path)
     if what == "empty":
         out = ""
     elif what == "a file":
@@ -133,9 +133,8 @@ def test_a_failed_write_leaves_nothing(tmp_path):
             fh.write("half")
         raise RuntimeError("killed mid-write")
     assert os.listdir(tmp_path) == []
-    with pytest.raises(OutputError):
-        with atomic_output(str(tmp_path), "../x.vdb"):
-            pass
+    with pytest.raises(OutputError), atomic_output(str(tmp_path), "../x.vdb"):
+        pass
 
 
 def test_reads_stay_in_the_case_folder(tmp_path):
@@ -197,7 +196,7 @@ def test_the_geometry_is_checked_before_anything_is_allocated(tmp_path, keyword,
     each is one clear error naming the index, its line and what is wrong."""
     from firesmoke_addon.fds import FdsFormatError
 
-    case, smv = copy_case(tmp_path)
+    _, smv = copy_case(tmp_path)
     edit_line(smv, keyword, 0, values)
     with pytest.raises(FdsFormatError, match=says) as info:
         open_case(smv)
@@ -210,7 +209,7 @@ def test_meshes_far_apart_are_refused_with_the_size_they_would_need(tmp_path, mo
     with the size and the limit; a raised limit (FIRESMOKE_MEMORY_GB) is the user's to give."""
     from firesmoke_addon.fds import FdsFormatError
 
-    case, smv = copy_case(tmp_path, "multimesh")
+    _, smv = copy_case(tmp_path, "multimesh")
     lines = smv.read_text(encoding="latin-1").splitlines()
     second = [n for n, line in enumerate(lines) if line.strip() == "TRNX"][1]
     for n in range(second + 2, second + 2 + 17):  # its 17 node lines: "index coordinate"
@@ -234,7 +233,7 @@ def test_meshes_far_apart_are_refused_with_the_size_they_would_need(tmp_path, mo
 def test_a_bad_mass_extinction_coefficient_is_an_error_naming_the_line(tmp_path, value):
     from firesmoke_addon.fds import FdsFormatError
 
-    case, smv = copy_case(tmp_path)
+    _, smv = copy_case(tmp_path)
     lines = smv.read_text(encoding="latin-1").splitlines()
     at = next(n for n, line in enumerate(lines) if line.startswith("SMOKF3D"))
     parts = lines[at].split()

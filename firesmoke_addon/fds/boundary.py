@@ -69,27 +69,29 @@ def boundary_walls(index: SmvIndex) -> list[Wall]:
             for side in (0, 1):
                 plane = ext[axis][side]
                 solid = np.ones((len(u_mid), len(v_mid)), bool)
-
-                def clear(u_range, v_range):
-                    inside_u = (u_mid > u_range[0] - tol) & (u_mid < u_range[1] + tol)
-                    inside_v = (v_mid > v_range[0] - tol) & (v_mid < v_range[1] + tol)
-                    solid[np.ix_(inside_u, inside_v)] = False
-
                 # Another mesh on the far side of this face: the flow goes on there.
                 for other_number, other in enumerate(extents):
                     if other_number == number:
                         continue
                     touching = other[axis][1 - side]
                     if abs(touching - plane) <= tol:
-                        clear(other[u_axis], other[v_axis])
+                        _clear(solid, u_mid, v_mid, other[u_axis], other[v_axis], tol)
                 # OPEN vents on this face (the VENT line's SURF index, as Smokeview reads it).
                 for vent in mesh.vents:
                     b = vent.bounds_m
                     on_plane = abs(b[2 * axis] - plane) <= tol and abs(b[2 * axis + 1] - plane) <= tol
                     if on_plane and vent.surface in open_surfaces:
-                        clear((b[2 * u_axis], b[2 * u_axis + 1]), (b[2 * v_axis], b[2 * v_axis + 1]))
+                        _clear(solid, u_mid, v_mid, (b[2 * u_axis], b[2 * u_axis + 1]),
+                               (b[2 * v_axis], b[2 * v_axis + 1]), tol)
                 walls += _rectangles(solid, u_nodes, v_nodes, axis, plane, +1 if side == 0 else -1)
     return walls
+
+
+def _clear(solid: np.ndarray, u_mid, v_mid, u_range, v_range, tol: float) -> None:
+    """Mark the face cells whose centres lie in u_range x v_range as not solid."""
+    inside_u = (u_mid > u_range[0] - tol) & (u_mid < u_range[1] + tol)
+    inside_v = (v_mid > v_range[0] - tol) & (v_mid < v_range[1] + tol)
+    solid[np.ix_(inside_u, inside_v)] = False
 
 
 def _rectangles(solid: np.ndarray, u_nodes, v_nodes, axis: int, plane: float, normal_sign: int) -> list[Wall]:

@@ -77,6 +77,10 @@ class Obstruction:
     bounds_m: tuple[float, float, float, float, float, float]
     node_box: tuple[int, int, int, int, int, int] | None
     label: str = ""
+    # Indices into SmvIndex.surfaces of the six faces (-x, +x, -y, +y, -z, +z), where given.
+    surface_indices: tuple[int, ...] = ()
+    # The obstruction's own colour (linear 0..1 RGB as Smokeview stores it: colour index -3), or None.
+    colour_rgb: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -92,8 +96,8 @@ class Surface:
     its colour (linear 0-1 RGB as FDS writes it)."""
 
     name: str
-    kind: int
-    rgb: tuple[float, float, float]
+    colour_rgb: tuple[float, float, float]
+    kind: int = 0
 
     @property
     def is_open(self) -> bool:
@@ -308,10 +312,13 @@ def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> Smv
                 label = raw.split("!", 1)[1].strip() if "!" in raw else ""
                 lines.pos -= 1
                 bounds = tuple(lines.numbers(keyword, f"obstruction {n + 1} bounds", 6))
-                boxes.append((_finite(bounds, lines, keyword, "obstruction bounds"), label))
-            for n, (bounds, label) in enumerate(boxes):
+                boxes.append((_finite(bounds, lines, keyword, "obstruction bounds"), label,
+                              _optional_ints(raw, 7, 6)))
+            for n, (bounds, label, surfaces) in enumerate(boxes):
+                raw = lines.take(keyword, f"obstruction {n + 1} index box")
+                lines.pos -= 1
                 node_box = tuple(lines.numbers(keyword, f"obstruction {n + 1} index box", 6, int))
-                mesh.obstructions.append(Obstruction(bounds, node_box, label))
+                mesh.obstructions.append(Obstruction(bounds, node_box, label, surfaces, _obst_colour(raw)))
         elif keyword == "VENT":
             mesh = current_mesh(keyword)
             count, _ = lines.numbers(keyword, "vent counts", 2, int)
@@ -326,11 +333,13 @@ def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> Smv
                 surface = int(rows[n][7]) if len(rows[n]) > 7 and rows[n][7].lstrip("-").isdigit() else None
                 mesh.vents.append(Vent(bounds[n], node_box, surface))
         elif keyword == "SURFACE":
+            # name, "temperature thickness", "type texture_w texture_h r g b a" (Smokeview's colour)
             name = lines.take(keyword, "the surface name").strip()
-            lines.take(keyword, "the surface temperature and emissivity")
-            values = lines.numbers(keyword, "the surface type, texture size and colour", 7)
-            index.surfaces.append(Surface(name, int(values[0]), tuple(float(np.clip(v, 0.0, 1.0))
-                                                                      for v in values[3:6])))
+            lines.take(keyword, "the surface's temperature and thickness")
+            values = _optional_floats(lines.take(keyword, "the surface's type, texture size and colour"), 0, 6)
+            rgb = None if values is None else tuple(min(max(c, 0.0), 1.0) for c in values[3:6])
+            kind = 0 if values is None else int(values[0])  # 2 marks OPEN, -2 MIRROR
+            index.surfaces.append(Surface(name, rgb if rgb is not None else (0.6, 0.6, 0.6), kind))
             lines.skip_block()
         elif keyword in SLICE_KEYWORDS or keyword in SMOKE3D_KEYWORDS or keyword == "PL3D":
             index.files.append(_file_entry(keyword, tokens, line, lines, folder))
@@ -381,6 +390,31 @@ def _inside(path: str, folder: str) -> bool:
     """Is `path`, with every symlink resolved, inside `folder` (itself resolved)?"""
     root = os.path.realpath(folder)
     return os.path.commonpath([root, os.path.realpath(path)]) == root
+
+
+def _optional_floats(line: str, start: int, count: int) -> tuple[float, ...] | None:
+    """`count` numbers from token `start` of a data line, or None when the line has fewer
+    (older FDS versions write less) or they are not numbers: optional data, never an error."""
+    tokens = line.split("!")[0].split()
+    try:
+        values = tuple(float(t) for t in tokens[start:start + count])
+    except ValueError:
+        return None
+    return values if len(values) == count and all(np.isfinite(values)) else None
+
+
+def _optional_ints(line: str, start: int, count: int) -> tuple[int, ...]:
+    values = _optional_floats(line, start, count)
+    return () if values is None else tuple(int(v) for v in values)
+
+
+def _obst_colour(line: str) -> tuple[float, float, float] | None:
+    """The RGB after an OBST index box whose colour index is -3 (Smokeview: explicit colour)."""
+    head = _optional_floats(line, 6, 1)
+    if head is None or int(head[0]) != -3:
+        return None
+    rgb = _optional_floats(line, 8, 3)
+    return None if rgb is None else tuple(min(max(c, 0.0), 1.0) for c in rgb)
 
 
 def _file_entry(keyword: str, tokens: list[str], line: str, lines: _Lines, folder: str) -> FileEntry:
