@@ -18,7 +18,6 @@ import numpy as np
 
 from .scene import RenderScene
 
-LAYERS = ("combined", "transmittance", "emission", "single", "multiple")
 CHOICES = {
     "mode": {"thesis": 0, "reference": 1},
     "light_selection": {"monte_carlo": 0, "closest": 1, "strongest": 1, "all": 2, "power": 3, "importance": 4},
@@ -80,6 +79,19 @@ def native():
                           "(they build native/ into the venv)") from exc
 
 
+def layers() -> tuple[str, ...]:
+    """The output layers' names, from the native core (the one list of them): combined,
+    transmittance, emission, single, multiple, surface, depth."""
+    return tuple(native().layers())
+
+
+def __getattr__(name: str):
+    # LAYERS reads the core's list on first use, so importing this module needs no core.
+    if name == "LAYERS":
+        return layers()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 @dataclass
 class Camera:
     """A pinhole camera: position (m), the point it looks at, vertical field of view."""
@@ -132,7 +144,9 @@ class Marcher:
             lights=scene.lights if len(scene.lights) else None,
             placement=_placement() if self.settings["placement"] == "voxel" else None,
             lamps=scene.lamp_array(), min_corner=scene.grid.min_corner_m, spacing=scene.grid.spacing_m,
-            camera=camera.as_dict(), settings=native_settings)
+            camera=camera.as_dict(), settings=native_settings,
+            triangles=scene.surfaces.triangles if scene.surfaces is not None and len(scene.surfaces) else None,
+            triangle_albedo=scene.surfaces.albedo if scene.surfaces is not None and len(scene.surfaces) else None)
         self.samples = 0
 
     def render(self, samples: int, samples_per_pass: int = 1, progress=None, cancel=None) -> int:
@@ -177,8 +191,14 @@ class Marcher:
         return self.samples
 
     def image(self, layer: str = "combined") -> np.ndarray:
+        """A layer's mean so far, float32 (height, width, 4). "depth": metres along the camera
+        ray to the first surface (mean over the samples that hit one, 1e10 where none did),
+        alpha the share of samples that hit."""
+        names = layers()
+        if layer not in names:
+            raise ValueError(f"unknown layer {layer!r}; known: {', '.join(names)}")
         out = np.zeros((self.camera.height, self.camera.width, 4), np.float32)
-        self._core.read(self._handle, LAYERS.index(layer), out)
+        self._core.read(self._handle, names.index(layer), out)
         return out
 
     def pixel_seconds(self) -> np.ndarray:

@@ -15,13 +15,16 @@ from .fds.case import Frame
 from .fds.grid import GridSpec
 from .optics import fire, medium
 
-LAMP_POINT, LAMP_SPOT, LAMP_SUN = 0, 1, 2
+LAMP_POINT, LAMP_SPOT, LAMP_SUN, LAMP_AREA = 0, 1, 2, 3
 
 
 @dataclass
 class Lamp:
-    """An external light. Point and spot: `rgb` is intensity (W/sr); sun: irradiance (W/m2).
-    `direction` is the way the light travels (spot axis, sun rays)."""
+    """An external light. Point and spot: `rgb` is intensity (W/sr); sun: irradiance (W/m2);
+    area: the on-axis intensity I0 (W/sr) of a one-sided Lambertian emitter at `position`,
+    I(theta) = I0 max(0, cos theta) about `direction` (a Blender area light of power P W
+    has I0 = P / pi; approximated as a point at its centre, exact far from it).
+    `direction` is the way the light travels (spot axis, sun rays, area normal)."""
 
     kind: str
     rgb: tuple[float, float, float]
@@ -31,10 +34,53 @@ class Lamp:
     spot_blend: float = 0.15
 
     def row(self) -> list[float]:
-        kind = {"point": LAMP_POINT, "spot": LAMP_SPOT, "sun": LAMP_SUN}[self.kind]
+        kind = {"point": LAMP_POINT, "spot": LAMP_SPOT, "sun": LAMP_SUN, "area": LAMP_AREA}[self.kind]
         cos_outer = float(np.cos(self.spot_angle_rad / 2))
         cos_inner = float(np.cos(self.spot_angle_rad / 2 * (1 - self.spot_blend)))
         return [kind, *self.position, *self.direction, *self.rgb, cos_outer, cos_inner]
+
+
+@dataclass
+class Surfaces:
+    """Opaque, double-sided Lambertian surfaces: `triangles` float32 (n, 3, 3), three
+    vertices (x, y, z) in metres in the grid's frame (anywhere, not only inside the grid);
+    `albedo` float32 (n, 3), linear-RGB diffuse reflectance in [0, 1] per triangle."""
+
+    triangles: np.ndarray
+    albedo: np.ndarray
+
+    def __post_init__(self):
+        self.triangles = np.ascontiguousarray(self.triangles, np.float32)
+        self.albedo = np.ascontiguousarray(self.albedo, np.float32)
+        if self.triangles.ndim != 3 or self.triangles.shape[1:] != (3, 3):
+            raise ValueError(f"surface triangles must have shape (n, 3, 3), got {self.triangles.shape}")
+        if self.albedo.shape != (len(self.triangles), 3):
+            raise ValueError(f"surface albedo must have shape ({len(self.triangles)}, 3), got {self.albedo.shape}")
+
+    def __len__(self) -> int:
+        return len(self.triangles)
+
+    @classmethod
+    def concatenate(cls, parts: list[Surfaces]) -> Surfaces:
+        return cls(np.concatenate([p.triangles for p in parts]), np.concatenate([p.albedo for p in parts]))
+
+
+# The 12 triangles of a box, as corner numbers (bit 0: x max, bit 1: y max, bit 2: z max).
+_BOX_FACES = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+                       [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+
+
+def box_surfaces(boxes, albedo=(0.5, 0.5, 0.5)) -> Surfaces:
+    """12 triangles per box (xmin, xmax, ymin, ymax, zmin, zmax) in metres, as
+    importer.obstruction_boxes gives them; `albedo` one RGB for all, or one per box."""
+    b = np.asarray(boxes, np.float64).reshape(-1, 6)
+    if (b[:, 1] < b[:, 0]).any() or (b[:, 3] < b[:, 2]).any() or (b[:, 5] < b[:, 4]).any():
+        raise ValueError("every box must have xmin <= xmax, ymin <= ymax, zmin <= zmax")
+    corners = np.stack([np.stack([b[:, 0 + (c & 1)], b[:, 2 + ((c >> 1) & 1)], b[:, 4 + ((c >> 2) & 1)]], -1)
+                        for c in range(8)], 1)  # (n, 8, 3)
+    triangles = corners[:, _BOX_FACES].reshape(-1, 3, 3)
+    rho = np.broadcast_to(np.asarray(albedo, np.float32).reshape(-1, 3), (len(b), 3))
+    return Surfaces(triangles, np.repeat(rho, 12, axis=0))
 
 
 @dataclass
@@ -47,6 +93,7 @@ class RenderScene:
     hrrpuv_kw_m3: np.ndarray | None = None
     lights: np.ndarray = field(default_factory=lambda: np.zeros((0, 7), np.float32))
     lamps: list[Lamp] = field(default_factory=list)
+    surfaces: Surfaces | None = None    # opaque triangles (FIRESMOKE renders them; the grid's solid is separate)
     _index_grids: dict = field(default_factory=dict)
     _gradient: np.ndarray | None = None
 

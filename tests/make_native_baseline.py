@@ -25,7 +25,9 @@ CONFIGS = {
     "thesis": dict(),
     "thesis_lamps": dict(lamps=True),
     "thesis_ms": dict(ms_directions=3, light_selection="power", placement="sphere"),
-    "thesis_cache": dict(voxel_cache=True, ms_directions=2),
+    # one thread: the voxel cache keeps the first thread's double value for it and float for the
+    # others, so with more threads the last bits depend on which thread fills a voxel first
+    "thesis_cache": dict(voxel_cache=True, ms_directions=2, threads=1),
     "reference": dict(mode="reference"),
     "reference_lamps": dict(mode="reference", lamps=True, g=0.5),
 }

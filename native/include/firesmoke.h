@@ -31,7 +31,10 @@ enum { FS_SELECT_MONTE_CARLO = 0, FS_SELECT_INDEX_GRID = 1, FS_SELECT_ALL = 2, F
 enum { FS_PLACE_POINT = 0, FS_PLACE_SPHERE = 1, FS_PLACE_VOXEL = 2, FS_PLACE_VOLUME = 3 };
 enum { FS_FALLOFF_INVERSE_SQUARE = 0, FS_FALLOFF_THESIS = 1 };
 enum { FS_COMBINE_UNBIASED = 0, FS_COMBINE_THESIS = 1 };
-enum { FS_LAMP_POINT = 0, FS_LAMP_SPOT = 1, FS_LAMP_SUN = 2 };
+/* FS_LAMP_AREA: a one-sided emitter at `position` facing `direction`, radiant intensity
+ * rgb x max(0, cos theta) about it (Lambertian); a Blender area light of power P has
+ * rgb = P / pi. BIASED: a point at the lamp's centre, exact far from the lamp. */
+enum { FS_LAMP_POINT = 0, FS_LAMP_SPOT = 1, FS_LAMP_SUN = 2, FS_LAMP_AREA = 3 };
 
 /* Output layers, each width*height*4 floats (RGBA, or value in all of RGB). */
 enum {
@@ -40,14 +43,19 @@ enum {
     FS_LAYER_EMISSION = 2,       /* emission seen directly along the camera ray */
     FS_LAYER_SINGLE = 3,         /* single-scattered light */
     FS_LAYER_MULTIPLE = 4,       /* light scattered more than once */
-    FS_LAYER_COUNT = 5
+    FS_LAYER_SURFACE = 5,        /* light reflected by surfaces (triangles) towards the camera */
+    FS_LAYER_DEPTH = 6,          /* metres along the camera ray to the first surface: the mean over the
+                                  * samples that hit one, 1e10 where none did; alpha = share that hit */
+    FS_LAYER_COUNT = 7
 };
+/* The layer's name ("combined", ..., "depth"), or NULL outside 0..FS_LAYER_COUNT-1. */
+const char *fs_layer_name(int layer);
 
 typedef struct FsLamp {
     int type;                 /* FS_LAMP_* */
-    float position[3];        /* m (point, spot) */
-    float direction[3];       /* unit, the way the light travels (spot axis, sun) */
-    float rgb[3];             /* point/spot: intensity W/sr; sun: irradiance W/m2 */
+    float position[3];        /* m (point, spot, area) */
+    float direction[3];       /* unit, the way the light travels (spot axis, sun, area normal) */
+    float rgb[3];             /* point/spot: intensity W/sr; area: on-axis intensity W/sr; sun: irradiance W/m2 */
     float cos_outer, cos_inner; /* spot cone */
 } FsLamp;
 
@@ -99,6 +107,12 @@ typedef struct FsSceneDesc {
     int n_placement;
     const FsLamp *lamps;
     int n_lamps;
+    /* Opaque surfaces, anywhere in the world (not only in the grid): n_triangles x 3
+     * vertices x (x y z) metres, and per triangle the linear-RGB diffuse reflectance in
+     * [0, 1] (Lambertian, both faces). NULL / 0: none. */
+    const float *triangles;
+    const float *triangle_albedo;
+    int n_triangles;
 } FsSceneDesc;
 
 typedef struct FsRenderer FsRenderer;

@@ -23,6 +23,7 @@
 #define MAX_VOXELS ((Py_ssize_t)1 << 31)
 #define MAX_LIGHTS 50000000
 #define MAX_PIXELS ((Py_ssize_t)1 << 26) /* 8192 x 8192 */
+#define MAX_TRIANGLES ((Py_ssize_t)1 << 24) /* 16.7 million: 1.3 GB of BVH, far beyond a room */
 
 typedef struct {
     FsRenderer *renderer;
@@ -264,14 +265,17 @@ static Handle *get_handle(PyObject *obj) {
 static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
     (void)self;
     static char *kw[] = {"sigma_t", "sigma_s", "emission", "solid", "gradient", "light_index", "lights",
-                         "placement", "lamps", "min_corner", "spacing", "camera", "settings", NULL};
+                         "placement", "lamps", "min_corner", "spacing", "camera", "settings", "triangles",
+                         "triangle_albedo", NULL};
     PyObject *o_st, *o_ss = NULL, *o_em = NULL, *o_solid = NULL, *o_grad = NULL, *o_li = NULL, *o_lights = NULL,
                     *o_place = NULL, *o_lamps = NULL, *o_corner = NULL, *o_spacing = NULL, *o_cam = NULL,
-                    *o_set = NULL;
-    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "O|OOOOOOOOOOOO", kw, &o_st, &o_ss, &o_em, &o_solid, &o_grad,
-                                     &o_li, &o_lights, &o_place, &o_lamps, &o_corner, &o_spacing, &o_cam, &o_set))
+                    *o_set = NULL, *o_tris = NULL, *o_albedo = NULL;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "O|OOOOOOOOOOOOOO", kw, &o_st, &o_ss, &o_em, &o_solid, &o_grad,
+                                     &o_li, &o_lights, &o_place, &o_lamps, &o_corner, &o_spacing, &o_cam, &o_set,
+                                     &o_tris, &o_albedo))
         return NULL;
-    Buf st = {0}, ss = {0}, em = {0}, solid = {0}, grad = {0}, li = {0}, lights = {0}, place = {0}, lamps = {0};
+    Buf st = {0}, ss = {0}, em = {0}, solid = {0}, grad = {0}, li = {0}, lights = {0}, place = {0}, lamps = {0},
+        tris = {0}, albedo = {0};
     FsLamp *lamp_array = NULL;
     PyObject *result = NULL;
     FsSettings settings;
@@ -299,6 +303,32 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
         get_array(o_place, "placement", 'f', 2, place_shape, &place, 0) ||
         get_array(o_lamps, "lamps", 'f', 2, lamp_shape, &lamps, 0))
         goto done;
+    /* Surfaces: (n, 3, 3) vertices in metres and (n, 3) albedo, both or neither. */
+    Py_ssize_t tri_shape[3] = {-1, 3, 3};
+    if (get_array(o_tris, "triangles", 'f', 3, tri_shape, &tris, 0)) goto done;
+    Py_ssize_t n_tris = tris.held ? tris.view.shape[0] : 0;
+    Py_ssize_t albedo_shape[2] = {n_tris, 3};
+    if ((o_albedo && o_albedo != Py_None) != tris.held) {
+        PyErr_SetString(PyExc_ValueError, tris.held ? "triangles need triangle_albedo, an (n, 3) float32 array"
+                                                    : "triangle_albedo was given without triangles");
+        goto done;
+    }
+    if (get_array(o_albedo, "triangle_albedo", 'f', 2, albedo_shape, &albedo, 0)) goto done;
+    if (n_tris > MAX_TRIANGLES) {
+        PyErr_Format(PyExc_ValueError, "triangles holds %zd triangles, more than %zd", n_tris, MAX_TRIANGLES);
+        goto done;
+    }
+    if (albedo.held) {
+        const float *rho = (const float *)albedo.view.buf;
+        for (Py_ssize_t i = 0; i < 3 * n_tris; ++i)
+            if (!(rho[i] >= 0.0f && rho[i] <= 1.0f)) {
+                char msg[160];
+                snprintf(msg, sizeof(msg), "triangle_albedo[%zd, %zd] = %g is outside [0, 1]", i / 3, i % 3,
+                         (double)rho[i]);
+                PyErr_SetString(PyExc_ValueError, msg);
+                goto done;
+            }
+    }
     if (parse_settings(o_set, &settings) || parse_camera(o_cam, &camera)) goto done;
     PyObject *geometry = PyDict_New();
     if (!geometry) goto done;
@@ -344,9 +374,10 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
         for (Py_ssize_t i = 0; i < n_lamps; ++i) {
             const float *row = L + 12 * i;
             int type = (int)row[0];
-            if (row[0] != (float)type || type < 0 || type > 2) {
+            if (row[0] != (float)type || type < 0 || type > 3) {
                 char msg[160];
-                snprintf(msg, sizeof(msg), "lamp %d type %g is not 0 (point), 1 (spot) or 2 (sun)", (int)i, row[0]);
+                snprintf(msg, sizeof(msg), "lamp %d type %g is not 0 (point), 1 (spot), 2 (sun) or 3 (area)", (int)i,
+                         row[0]);
                 PyErr_SetString(PyExc_ValueError, msg);
                 goto done;
             }
@@ -365,7 +396,7 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
             lp->cos_inner = row[11];
             double dl = (double)row[4] * row[4] + (double)row[5] * row[5] + (double)row[6] * row[6];
             if (type != FS_LAMP_POINT && dl < 1e-12) {
-                PyErr_Format(PyExc_ValueError, "lamp %zd (spot or sun) needs a direction", i);
+                PyErr_Format(PyExc_ValueError, "lamp %zd (spot, sun or area) needs a direction", i);
                 goto done;
             }
         }
@@ -385,6 +416,9 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
     scene.n_placement = place.held ? (int)place.view.shape[0] : 0;
     scene.lamps = lamp_array;
     scene.n_lamps = (int)n_lamps;
+    scene.triangles = tris.held ? (const float *)tris.view.buf : NULL;
+    scene.triangle_albedo = albedo.held ? (const float *)albedo.view.buf : NULL;
+    scene.n_triangles = (int)n_tris;
     char err[256] = {0};
     FsRenderer *r;
     Py_BEGIN_ALLOW_THREADS
@@ -412,6 +446,7 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
 done:
     buf_release(&st); buf_release(&ss); buf_release(&em); buf_release(&solid); buf_release(&grad);
     buf_release(&li); buf_release(&lights); buf_release(&place); buf_release(&lamps);
+    buf_release(&tris); buf_release(&albedo);
     PyMem_Free(lamp_array);
     return result;
 }
@@ -584,12 +619,30 @@ static PyObject *py_select_light(PyObject *self, PyObject *args) {
     return PyLong_FromLong(fs_select_light(counter, rotation, n));
 }
 
+static PyObject *py_layers(PyObject *self, PyObject *args) {
+    (void)self;
+    (void)args;
+    PyObject *names = PyTuple_New(FS_LAYER_COUNT);
+    if (!names) return NULL;
+    for (int l = 0; l < FS_LAYER_COUNT; ++l) {
+        PyObject *name = PyUnicode_FromString(fs_layer_name(l));
+        if (!name) {
+            Py_DECREF(names);
+            return NULL;
+        }
+        PyTuple_SetItem(names, l, name);
+    }
+    return names;
+}
+
 static PyMethodDef METHODS[] = {
+    {"layers", py_layers, METH_NOARGS, "layers() -> the output layers' names, in the order read() numbers them"},
     {"sample_ball", py_sample_ball, METH_VARARGS, "sample_ball(seed, stream, index) -> point in the unit ball"},
     {"select_light", py_select_light, METH_VARARGS, "select_light(counter, rotation, n) -> light number"},
     {"create", (PyCFunction)(void (*)(void))py_create, METH_VARARGS | METH_KEYWORDS,
      "create(sigma_t, sigma_s=None, emission=None, solid=None, gradient=None, light_index=None, lights=None, "
-     "placement=None, lamps=None, min_corner=(0,0,0), spacing=(1,1,1), camera={...}, settings={...}) -> handle"},
+     "placement=None, lamps=None, min_corner=(0,0,0), spacing=(1,1,1), camera={...}, settings={...}, "
+     "triangles=None (n, 3, 3) float32 m, triangle_albedo=None (n, 3) float32 in [0, 1]) -> handle"},
     {"render_pass", py_render_pass, METH_VARARGS, "render_pass(handle, samples) -> samples per pixel so far"},
     {"render_pixels", py_render_pixels, METH_VARARGS,
      "render_pixels(handle, samples_per_pixel (H, W) int32) -> the fewest samples any pixel has"},

@@ -17,6 +17,12 @@
  *   integrated analytically along every path segment, scattering continues to any depth
  *   (Russian roulette on weak paths), lamps by next-event estimation.
  *
+ * Surfaces (docs/theory.md, "Surfaces and the world light"): triangles in a BVH
+ * (fs_bvh.c), opaque, Lambertian and double-sided. Camera rays integrate the medium up to
+ * the first surface and add its reflected light times the transmittance (Eq. S.1); every
+ * shadow ray and reference path segment stops at them. Without triangles no code path
+ * below changes: the images are bit for bit those of the volume-only core.
+ *
  * Grids are C-order [i][j][k] (x slowest), values at cell centres, piecewise constant
  * within a cell. Empty-space skipping: 8^3-voxel bricks that hold nothing (no
  * extinction, no emission, no solid) are stepped over in one jump by the marcher.
@@ -28,6 +34,7 @@
 #include <string.h>
 
 #include "firesmoke.h"
+#include "fs_bvh.h"
 #include "fs_platform.h"
 #include "fs_sample.h"
 
@@ -70,6 +77,10 @@ struct FsRenderer {
     int n_placement;
     FsLamp *lamps;
     int n_lamps;
+    FsBvh *bvh;           /* the surfaces, or NULL */
+    float *albedo;        /* per triangle, linear RGB diffuse reflectance */
+    int world;            /* the background radiance is nonzero: it lights smoke and surfaces */
+    int any_scattering;   /* some voxel has sigma_s > 0 */
     int nb[3];
     uint8_t *brick_active;
     float *emit_pdf;      /* per voxel: NEE pdf per volume, power / (total power x voxel volume) */
@@ -350,6 +361,7 @@ static inline int walk_step(FsWalk *w, int axis) {
  * piecewise-constant grid); 0 if a solid voxel is in the way. The hot loop of every
  * shadow ray, so it is a tight 3D-DDA of its own rather than dda_next. */
 static double transmittance(const FsRenderer *r, const double o_in[3], const double dir[3], double dist) {
+    if (r->bvh && fs_bvh_occluded(r->bvh, o_in, dir, dist)) return 0.0; /* a surface is in the way */
     double o[3] = {o_in[0], o_in[1], o_in[2]};
     double t = 0.0;
     int inside = 1;
@@ -385,8 +397,21 @@ static double transmittance(const FsRenderer *r, const double o_in[3], const dou
 }
 
 /* ---------------------------------------------------------------- light sources */
-/* Light from lamps scattered at p towards -dir, without sigma_s. */
-static void lamps_inscatter(const FsRenderer *r, const double p[3], const double dir[3], double out[3], double g) {
+/* What a point does with light arriving from wi (pointing to the light): in the medium
+ * the phase function towards -dir; on a surface with the normal n (facing the viewer)
+ * the Lambertian cosine lobe max(0, n.wi) / pi, which times the albedo is f cos (Eq. S.2). */
+static inline double response(double g, const double dir[3], const double *normal, const double wi[3]) {
+    if (normal) {
+        double c = dot3(normal, wi);
+        return c > 0.0 ? c / FS_PI : 0.0;
+    }
+    return hg_phase(g, dot3(wi, dir)); /* light travels -wi, scatters to -dir */
+}
+
+/* Light from lamps scattered at p towards -dir (without sigma_s), or reflected by a
+ * surface with the normal `normal` (without the albedo; NULL in the medium). */
+static void lamps_inscatter(const FsRenderer *r, const double p[3], const double dir[3], double out[3], double g,
+                            const double *normal) {
     for (int l = 0; l < r->n_lamps; ++l) {
         const FsLamp *lamp = &r->lamps[l];
         double wi[3], dist, scale;
@@ -411,11 +436,20 @@ static void lamps_inscatter(const FsRenderer *r, const double p[3], const double
                     double x = (c - lamp->cos_outer) / (lamp->cos_inner - lamp->cos_outer);
                     scale *= x * x * (3.0 - 2.0 * x); /* smoothstep blend, as Blender's spot */
                 }
+            } else if (lamp->type == FS_LAMP_AREA) {
+                /* BIASED: an area light as a point at its centre with I0 max(0, cos theta),
+                 * the far field of a Lambertian emitter; near the lamp its size is ignored. */
+                double axis[3] = {lamp->direction[0], lamp->direction[1], lamp->direction[2]};
+                normalize3(axis);
+                double c = -dot3(wi, axis);
+                if (c <= 0.0) continue;
+                scale *= c;
             }
         }
+        double ph = response(g, dir, normal, wi);
+        if (!(ph > 0.0)) continue;
         double tr = transmittance(r, p, wi, dist);
         if (tr <= 0.0) continue;
-        double ph = hg_phase(g, dot3(wi, dir)); /* light travels -wi, scatters to -dir */
         for (int a = 0; a < 3; ++a) out[a] += ph * tr * scale * lamp->rgb[a];
     }
 }
@@ -432,7 +466,7 @@ static int light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]) {
 
 /* One fire light's contribution at p (Algorithm 5), without sigma_s. */
 static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const double p[3], const double dir[3],
-                       double out[3], double weight, double g) {
+                       double out[3], double weight, double g, const double *normal) {
     const float *L = r->lights + 7 * (size_t)index;
     double y[3] = {L[0], L[1], L[2]};
     double radius = L[6];
@@ -463,7 +497,7 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
                 if (!(s > 0 && s < INFINITY)) return;
                 double st = r->sigma_t[lv];
                 double line = st * s > 1e-6 ? -expm1(-st * s) / st : s;
-                double scale = weight * 4.0 * FS_PI * hg_phase(g, dot3(w, dir)) * line /
+                double scale = weight * 4.0 * FS_PI * response(g, dir, normal, w) * line /
                                (r->d[0] * r->d[1] * r->d[2]);
                 for (int a = 0; a < 3; ++a) out[a] += scale * L[3 + a];
                 return;
@@ -492,6 +526,8 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
     double dcap2 = d2 > d2_min ? d2 : d2_min;
     if (dist > 0) for (int a = 0; a < 3; ++a) wi[a] /= dist;
     else { wi[0] = dir[0]; wi[1] = dir[1]; wi[2] = dir[2]; }
+    double ph = response(g, dir, normal, wi);
+    if (!(ph > 0.0)) return; /* behind a surface: no shadow ray */
     double tr = transmittance(r, p, wi, dist);
     if (tr <= 0.0) return;
     double falloff;
@@ -499,7 +535,6 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
         falloff = tr / sqrt(dcap2); /* Algorithm 5: tau = e^{-T} / distance */
     else
         falloff = tr / dcap2;       /* physical inverse square */
-    double ph = hg_phase(g, dot3(wi, dir));
     for (int a = 0; a < 3; ++a) out[a] += weight * ph * falloff * L[3 + a];
 }
 
@@ -697,23 +732,23 @@ static int build_importance(FsRenderer *r, char *err, size_t err_len) {
 /* In-scattered light at p from fire lights and lamps, without sigma_s (Eq. 3.5's inner
  * integral), with phase asymmetry g. */
 static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
-                             double g, int selection, double out[3]) {
+                             double g, int selection, const double *normal, double out[3]) {
     out[0] = out[1] = out[2] = 0.0;
     if (r->n_lights > 0) {
         double scale = r->s.light_scale;
         if (selection == FS_SELECT_ALL) {
-            for (int l = 0; l < r->n_lights; ++l) fire_light(r, sp, l, p, dir, out, scale, g);
+            for (int l = 0; l < r->n_lights; ++l) fire_light(r, sp, l, p, dir, out, scale, g, normal);
         } else if (selection == FS_SELECT_INDEX_GRID) {
             /* BIASED: one light per voxel (closest, Section 3.3.2, or strongest, Algorithm 6). */
             int l = r->light_index ? r->light_index[v] : -1;
-            if (l >= 0 && l < r->n_lights) fire_light(r, sp, l, p, dir, out, scale, g);
+            if (l >= 0 && l < r->n_lights) fire_light(r, sp, l, p, dir, out, scale, g, normal);
         } else if (selection == FS_SELECT_IMPORTANCE && r->light_of_voxel) {
             int k = r->s.lights_per_step > 0 ? r->s.lights_per_step : 1;
             for (int c = 0; c < k; ++c) {
                 float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
                 double pmf;
                 int l = select_importance(r, p, u, &pmf);
-                if (l >= 0 && pmf > 0) fire_light(r, sp, l, p, dir, out, scale / (k * pmf), g);
+                if (l >= 0 && pmf > 0) fire_light(r, sp, l, p, dir, out, scale / (k * pmf), g, normal);
             }
         } else if (selection == FS_SELECT_POWER) {
             /* Beyond the thesis: lights picked in proportion to their power (luminance)
@@ -725,7 +760,7 @@ static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const
                 float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
                 size_t l = cdf_search(r->light_cdf, (size_t)r->n_lights, u);
                 double pmf = (r->light_cdf[l] - (l ? r->light_cdf[l - 1] : 0.0)) / total;
-                if (pmf > 0) fire_light(r, sp, (int)l, p, dir, out, scale / (k * pmf), g);
+                if (pmf > 0) fire_light(r, sp, (int)l, p, dir, out, scale / (k * pmf), g, normal);
             }
         } else {
             /* Monte-Carlo light selection: index from a van der Corput sequence, weighted
@@ -734,11 +769,11 @@ static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const
             double w = scale * (double)r->n_lights / k;
             for (int c = 0; c < k; ++c) {
                 int l = fs_select_light(sp->light_counter++, sp->light_rotation, r->n_lights);
-                fire_light(r, sp, l, p, dir, out, w, g);
+                fire_light(r, sp, l, p, dir, out, w, g, normal);
             }
         }
     }
-    if (r->n_lamps > 0) lamps_inscatter(r, p, dir, out, g);
+    if (r->n_lamps > 0) lamps_inscatter(r, p, dir, out, g, normal);
 }
 
 /* Section 4.1.1 voxelization: the in-scattered light of a voxel, computed once at its
@@ -765,7 +800,7 @@ static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, doubl
     double centre[3], any_dir[3] = {0, 0, 1};
     for (int a = 0; a < 3; ++a) centre[a] = r->lo[a] + (ijk[a] + 0.5) * r->d[a];
     int selection = r->s.light_selection == FS_SELECT_INDEX_GRID ? FS_SELECT_INDEX_GRID : FS_SELECT_ALL;
-    inscatter_direct(r, &local, v, centre, any_dir, 0.0, selection, out);
+    inscatter_direct(r, &local, v, centre, any_dir, 0.0, selection, NULL, out);
     if (fs_atomic_cas(&r->cache_state[v], 0, 1)) {
         for (int a = 0; a < 3; ++a) r->cache_value[3 * v + a] = (float)out[a];
         fs_atomic_store(&r->cache_state[v], 2);
@@ -775,18 +810,74 @@ static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, doubl
 static void inscatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
                       double out[3]) {
     if (r->s.voxel_cache) inscatter_cached(r, sp, v, out);
-    else inscatter_direct(r, sp, v, p, dir, r->s.g, r->s.light_selection, out);
+    else inscatter_direct(r, sp, v, p, dir, r->s.g, r->s.light_selection, NULL, out);
 }
 
 /* ---------------------------------------------------------------- thesis marcher */
+/* A direction wi with density p(wi . dir), the phase function of the medium. */
+static void sample_direction(const FsRenderer *r, FsSampler *sp, const double dir[3], double out[3]) {
+    float local[3];
+    fs_sample_hg(r->s.g, fs_rng_float(&sp->rng), fs_rng_float(&sp->rng), local);
+    to_world(local, dir, out);
+}
+
 typedef struct {
     double emission[3], single[3], multiple[3];
+    double surface[3];    /* light reflected by the first surface hit, times the transmittance to it */
     double transmittance;
     int blocked;
+    int surface_hit;      /* the ray ended on a surface (at depth_m metres) */
+    double depth_m;
 } FsMarch;
 
 static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
-                         FsMarch *out);
+                         double t_max, FsMarch *out);
+
+/* Distance along o + t dir to the first surface (DBL_MAX if none), and its triangle (-1). */
+static inline double surface_distance(const FsRenderer *r, const double o[3], const double dir[3], int *tri) {
+    double t = DBL_MAX;
+    int hit = r->bvh ? fs_bvh_closest(r->bvh, o, dir, DBL_MAX, &t) : -1;
+    if (tri) *tri = hit;
+    return hit >= 0 ? t : DBL_MAX;
+}
+
+/* A direction about n with density cos / pi (Malley's method: a uniform point in the
+ * unit disc lifted to the hemisphere). */
+static void sample_cosine(FsSampler *sp, const double n[3], double out[3]) {
+    double u = fs_rng_float(&sp->rng), phi = 2.0 * FS_PI * fs_rng_float(&sp->rng), rad = sqrt(u);
+    float local[3] = {(float)(rad * cos(phi)), (float)(rad * sin(phi)), (float)sqrt(1.0 - u)};
+    to_world(local, n, out);
+}
+
+/* The hit point o + t dir of a ray on triangle tri, pushed off the surface to the side
+ * the ray came from, and the normal on that side. */
+static void surface_point(const FsRenderer *r, const double o[3], const double dir[3], double t, int tri, double p[3],
+                          double n[3]) {
+    fs_bvh_normal(r->bvh, tri, dir, n);
+    for (int a = 0; a < 3; ++a) p[a] = o[a] + t * dir[a];
+    double eps = fs_bvh_offset(p);
+    for (int a = 0; a < 3; ++a) p[a] += eps * n[a];
+}
+
+/* Thesis mode: the radiance a Lambertian surface reflects towards -dir at p (already off
+ * the surface, normal n on the viewer's side), Eq. S.1: the fire lights (the volume's
+ * light selection and placement) and the lamps with their shadow rays, and the world by
+ * one cosine-sampled direction (Eq. S.3). */
+static void shade_surface_thesis(const FsRenderer *r, FsSampler *sp, const double p[3], const double n[3],
+                                 const double dir[3], int tri, double out[3]) {
+    int ijk[3];
+    size_t v = voxel_at(r, p, ijk); /* the nearest voxel, for the index-grid selection */
+    double e[3];
+    inscatter_direct(r, sp, v, p, dir, 0.0, r->s.light_selection, n, e);
+    const float *rho = r->albedo + 3 * (size_t)tri;
+    for (int a = 0; a < 3; ++a) out[a] = rho[a] * e[a];
+    if (r->world) {
+        double wi[3];
+        sample_cosine(sp, n, wi);
+        double T = transmittance(r, p, wi, DBL_MAX);
+        for (int a = 0; a < 3; ++a) out[a] += rho[a] * T * r->s.background[a];
+    }
+}
 
 /* Eq. 3.6, second term: N directions around a pivot, each traced for the light it brings. */
 static void multiple_scatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
@@ -823,7 +914,7 @@ static void multiple_scatter(const FsRenderer *r, FsSampler *sp, size_t v, const
         double pdf = fs_hg_pdf(s->direction_g, local[2]); /* Eq. 3.19 per solid angle */
         double ph = hg_phase(s->g, dot3(wdir, dir));
         FsMarch sub;
-        march_thesis(r, sp, p, wdir, depth + 1, &sub);
+        march_thesis(r, sp, p, wdir, depth + 1, surface_distance(r, p, wdir, NULL), &sub);
         double li[3];
         for (int a = 0; a < 3; ++a) li[a] = sub.single[a] + sub.multiple[a];
         if (s->combine == FS_COMBINE_THESIS) {
@@ -914,19 +1005,22 @@ static void march_emission_absorption(const FsRenderer *r, const double o[3], co
     out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-(double)tau);
 }
 
+/* The medium is integrated over [0, t_max] of the ray (t_max: the first surface, or DBL_MAX). */
 static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
-                         FsMarch *out) {
+                         double t_max, FsMarch *out) {
     memset(out, 0, sizeof(*out));
     out->transmittance = 1.0;
     double t0, t1;
     if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return;
     if (t0 < 0) t0 = 0;
+    if (t1 > t_max) t1 = t_max;
     if (t1 <= t0) return;
     const FsSettings *s = &r->s;
     const double step = s->step_m;
     const double offset = fs_rng_float(&sp->rng); /* one jitter per ray: stratified samples */
     const int want_ms = s->ms_directions > 0 && depth + 1 < s->ms_depth;
-    const int want_ss = s->single_scattering && (r->n_lights > 0 || r->n_lamps > 0);
+    const int world = r->world && r->any_scattering;
+    const int want_ss = s->single_scattering && (r->n_lights > 0 || r->n_lamps > 0 || world);
     if (depth == 0 && !want_ms && !want_ss && 4 * r->stats.empty_bricks < (uint64_t)r->nb[0] * r->nb[1] * r->nb[2]) {
         march_emission_absorption(r, o, dir, t0, t1, out);
         return;
@@ -984,6 +1078,13 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
                 if (want_ss) {
                     double ls[3];
                     inscatter(r, sp, v, p, dir, ls); /* Eq. 3.6, first term (Eq. 3.5 for one bounce) */
+                    if (world) {
+                        /* Eq. S.4: the world's light, one phase-sampled direction (phase / pdf = 1). */
+                        double wi[3];
+                        sample_direction(r, sp, dir, wi);
+                        double T = transmittance(r, p, wi, DBL_MAX);
+                        for (int a = 0; a < 3; ++a) ls[a] += T * s->background[a];
+                    }
                     double *dst = depth == 0 ? out->single : out->multiple;
                     for (int a = 0; a < 3; ++a) dst[a] += weight * ls[a];
                 }
@@ -1001,11 +1102,6 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
 }
 
 /* ---------------------------------------------------------------- reference estimator */
-static void sample_direction(const FsRenderer *r, FsSampler *sp, const double dir[3], double out[3]) {
-    float local[3];
-    fs_sample_hg(r->s.g, fs_rng_float(&sp->rng), fs_rng_float(&sp->rng), local);
-    to_world(local, dir, out);
-}
 
 /* Next-event estimation towards the emitting voxels picks a voxel from the same mixture
  * as the importance light selection (thesis mode): near lights by power / d^2 at the
@@ -1036,7 +1132,8 @@ static size_t nee_pick(const FsRenderer *r, const FsMixture *c, double u) {
 /* Emission seen from o along dir without further scattering, and the solid-angle pdf
  * with which next-event estimation picks dir: for emitting voxels crossed at distances
  * [ta, tb], sum of pdf_volume(v) (tb^3 - ta^3) / 3 (a point uniform in a voxel chosen by
- * power, seen from o). Emission stops at a solid; the pdf runs on to the grid's edge. */
+ * power, seen from o). Emission stops at a solid or a surface; the pdf runs on to the
+ * grid's edge. */
 static void emission_line(const FsRenderer *r, const FsMixture *c, const double o[3], const double dir[3], double e[3],
                           double *pdf) {
     e[0] = e[1] = e[2] = 0.0;
@@ -1045,23 +1142,26 @@ static void emission_line(const FsRenderer *r, const FsMixture *c, const double 
     if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return;
     if (t0 < 0) t0 = 0;
     if (t1 <= t0) return;
+    const double t_surf = r->bvh ? surface_distance(r, o, dir, NULL) : DBL_MAX;
     FsDda w;
     dda_begin(r, o, dir, t0, t1, &w);
     size_t v;
     double ta, tb, T = 1.0;
-    int blocked = 0;
+    int blocked = t_surf <= t0;
     while (dda_next(r, &w, &v, &ta, &tb, NULL)) {
         if (r->solid && r->solid[v]) blocked = 1;
         if (r->emit_pdf[v] > 0) {
             double density = nee_pmf(r, c, v) / (r->d[0] * r->d[1] * r->d[2]);
             *pdf += density * (tb * tb * tb - ta * ta * ta) / 3.0;
             if (!blocked) {
-                double st = r->sigma_t[v], len = tb - ta;
+                double tb_seen = tb < t_surf ? tb : t_surf; /* up to the surface */
+                double st = r->sigma_t[v], len = tb_seen - ta;
                 double seg = transmittance_integral(st, len);
                 for (int a = 0; a < 3; ++a) e[a] += T * seg * r->emission[3 * v + a];
             }
         }
         if (!blocked) T *= exp(-r->sigma_t[v] * (tb - ta));
+        if (tb >= t_surf) blocked = 1;
     }
 }
 
@@ -1076,15 +1176,25 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
     memset(out, 0, sizeof(*out));
     double o[3] = {o_in[0], o_in[1], o_in[2]}, dir[3] = {d_in[0], d_in[1], d_in[2]};
     double beta = 1.0;
+    /* The colour of the path's throughput, max component 1, when surfaces have tinted it:
+     * the scalar beta keeps the magnitude (its roulette and the tests on it are those of
+     * a grey path), and multiplying by 1.0 leaves a path without surfaces bit for bit. */
+    double tint[3] = {1.0, 1.0, 1.0};
+    int surface_path = 0;    /* the camera ray ended on a surface: all its light is "surface" */
     double phase_pdf = -1.0; /* pdf of the direction of this segment (< 0: the camera ray) */
     const FsSettings *s = &r->s;
     const int nee = s->emission && r->n_emit > 0;
     FsMixture origin_nee; /* the NEE mixture at this segment's origin (the last scattering point) */
     memset(&origin_nee, 0, sizeof(origin_nee));
     for (int depth = 0;; ++depth) {
-        double *layer = depth == 0 ? out->emission : depth == 1 ? out->single : out->multiple;
+        double *layer = depth == 0 ? out->emission : surface_path ? out->surface : depth == 1 ? out->single
+                                                                                            : out->multiple;
         double t0, t1;
         int collided = 0, blocked = 0;
+        /* The first surface along the segment: the medium counts only up to it. */
+        int tri = -1;
+        const double t_surf = r->bvh ? surface_distance(r, o, dir, &tri) : DBL_MAX;
+        double T_surf = -1.0; /* transmittance to the surface, once reached */
         double tc = 0.0;
         double T = 1.0;
         /* Emission along a scattered segment is one of two ways of reaching the emitters;
@@ -1111,6 +1221,10 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                 if (mis && r->emit_pdf[v] > 0)
                     nee_pdf += nee_pmf(r, &origin_nee, v) / (r->d[0] * r->d[1] * r->d[2]) *
                                (tb * tb * tb - ta * ta * ta) / 3.0;
+                /* The segment reaches the surface: the medium up to it only (the NEE pdf
+                 * above runs on, as that sampling does not know about occluders). */
+                const int reaches_surface = !blocked && tb >= t_surf;
+                if (reaches_surface) len = t_surf > ta ? t_surf - ta : 0.0;
                 if (T > 0.0) {
                     if (s->emission && r->emission) {
                         /* Emission: analytic integral of T j over the segment (expected value). */
@@ -1143,10 +1257,16 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                     T *= exp(-st * len);
                     if (T < 1e-12) T = 0.0; /* BIASED: below 1e-12 of the emission is dropped */
                 }
+                if (reaches_surface) {
+                    T_surf = T;
+                    blocked = 1; /* what lies behind the surface is hidden */
+                    T = 0.0;
+                    if (!mis) break;
+                }
                 if (T == 0.0 && !mis) break; /* no collision or emission can follow */
             }
             double weight = mis ? power_heuristic(phase_pdf, nee_pdf) : 1.0;
-            for (int a = 0; a < 3; ++a) layer[a] += beta * weight * e[a];
+            for (int a = 0; a < 3; ++a) layer[a] += beta * weight * e[a] * tint[a];
             /* Where the path scatters next. Beyond plain free flight (density sigma_t T), a
              * guided part samples sigma_s T L~, with L~ the importance table's estimate of
              * the light arriving in each cell, so collisions go where light is scattered
@@ -1194,27 +1314,90 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                 tc = g->ta + t_local;
             }
         }
+        if (tri >= 0 && T_surf < 0.0) T_surf = blocked ? 0.0 : T; /* the surface lies beyond the grid */
+        if (tri >= 0 && T_surf > 0.0) blocked = 1;
         if (depth == 0) {
             out->transmittance = blocked ? 0.0 : T;
             out->blocked = blocked;
+        }
+        if (!collided && tri >= 0 && T_surf > 0.0) {
+            /* A surface vertex (Eq. S.5): the path reached the surface, with probability
+             * (1 - share) T_surf and throughput T_surf (guided collisions never pass it). */
+            double p[3], n[3];
+            surface_point(r, o, dir, t_surf, tri, p, n);
+            if (depth == 0) {
+                surface_path = 1;
+                out->surface_hit = 1;
+                out->depth_m = t_surf;
+            }
+            beta /= 1.0 - escape_share;
+            if (depth + 1 >= s->max_depth) break;
+            const float *rho = r->albedo + 3 * (size_t)tri;
+            double *next = surface_path ? out->surface : out->multiple;
+            if (r->n_lamps > 0) {
+                /* Next-event estimation towards the lamps: f cos = rho x response. */
+                double ll[3] = {0, 0, 0};
+                lamps_inscatter(r, p, dir, ll, 0.0, n);
+                for (int a = 0; a < 3; ++a) next[a] += beta * tint[a] * rho[a] * ll[a];
+            }
+            if (nee) {
+                /* Next-event estimation towards the emitting voxels, as at a volume vertex,
+                 * with MIS against the cosine-sampled continuation (power heuristic). */
+                mixture_begin(r, p, &origin_nee);
+                size_t ev = nee_pick(r, &origin_nee, fs_rng_float(&sp->rng));
+                if (ev != (size_t)-1 && r->emit_pdf[ev] > 0) {
+                    int ijk[3] = {(int)(ev / ((size_t)r->n[1] * r->n[2])), (int)((ev / r->n[2]) % r->n[1]),
+                                  (int)(ev % r->n[2])};
+                    double wi[3];
+                    for (int a = 0; a < 3; ++a) wi[a] = r->lo[a] + (ijk[a] + fs_rng_float(&sp->rng)) * r->d[a] - p[a];
+                    double dist = sqrt(dot3(wi, wi));
+                    if (dist > 1e-9) {
+                        for (int a = 0; a < 3; ++a) wi[a] /= dist;
+                        double cos_pdf = response(0.0, dir, n, wi); /* cos / pi */
+                        double le[3], pdf;
+                        if (cos_pdf > 0.0) {
+                            emission_line(r, &origin_nee, p, wi, le, &pdf);
+                            if (pdf > 0) {
+                                double wgt = beta * cos_pdf * power_heuristic(pdf, cos_pdf) / pdf;
+                                for (int a = 0; a < 3; ++a) next[a] += wgt * tint[a] * rho[a] * le[a];
+                            }
+                        }
+                    }
+                }
+            }
+            /* Continuation: a cosine-sampled direction, weight f cos / pdf = rho. */
+            double rho_max = fmax(rho[0], fmax(rho[1], rho[2]));
+            if (!(rho_max > 0.0)) break;
+            beta *= rho_max;
+            for (int a = 0; a < 3; ++a) tint[a] *= rho[a] / rho_max;
+            if (beta < FS_RR_BETA) {
+                if (fs_rng_float(&sp->rng) * FS_RR_BETA >= beta) break;
+                beta = FS_RR_BETA;
+            }
+            double nd[3];
+            sample_cosine(sp, n, nd);
+            phase_pdf = response(0.0, dir, n, nd);
+            if (!(phase_pdf > 0.0)) break;
+            for (int a = 0; a < 3; ++a) { o[a] = p[a]; dir[a] = nd[a]; }
+            continue;
         }
         if (!collided) {
             /* Escaped: only free flight escapes, with probability (1 - share) T, so the
              * background is weighted by 1 / (1 - share). The camera ray's background is
              * added by the caller, with its transmittance. */
             if (!blocked && depth > 0)
-                for (int a = 0; a < 3; ++a) layer[a] += beta * s->background[a] / (1.0 - escape_share);
+                for (int a = 0; a < 3; ++a) layer[a] += beta * s->background[a] / (1.0 - escape_share) * tint[a];
             break;
         }
         double p[3] = {o[0] + tc * dir[0], o[1] + tc * dir[1], o[2] + tc * dir[2]};
         beta *= collision_weight;
         if (beta <= 0.0 || depth + 1 >= s->max_depth) break;
-        double *next = depth == 0 ? out->single : out->multiple;
+        double *next = surface_path ? out->surface : depth == 0 ? out->single : out->multiple;
         if (r->n_lamps > 0) {
             /* Next-event estimation towards the lamps (delta lights cannot be hit). */
             double ll[3] = {0, 0, 0};
-            lamps_inscatter(r, p, dir, ll, s->g);
-            for (int a = 0; a < 3; ++a) next[a] += beta * ll[a];
+            lamps_inscatter(r, p, dir, ll, s->g, NULL);
+            for (int a = 0; a < 3; ++a) next[a] += beta * ll[a] * tint[a];
         }
         if (nee) {
             /* Next-event estimation towards the emitting voxels: a voxel by power, a point
@@ -1240,7 +1423,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                     double ph = hg_phase(s->g, dot3(wi, dir));
                     if (pdf > 0) {
                         double wgt = beta * ph * power_heuristic(pdf, ph) / pdf;
-                        for (int a = 0; a < 3; ++a) next[a] += wgt * le[a];
+                        for (int a = 0; a < 3; ++a) next[a] += wgt * le[a] * tint[a];
                     }
                 }
             }
@@ -1308,23 +1491,48 @@ static void render_row(void *context, int row, int thread) {
             for (int a = 0; a < 3; ++a) dir[a] = r->fwd[a] + sx * r->right[a] + sy * r->up[a];
             normalize3(dir);
             FsMarch m;
-            if (r->s.mode == FS_MODE_REFERENCE)
+            if (r->s.mode == FS_MODE_REFERENCE) {
                 trace_reference(r, &sp, o, dir, &m);
-            else
-                march_thesis(r, &sp, o, dir, 0, &m);
+            } else {
+                int tri = -1;
+                const double t_surf = r->bvh ? surface_distance(r, o, dir, &tri) : DBL_MAX;
+                march_thesis(r, &sp, o, dir, 0, t_surf, &m);
+                if (tri >= 0 && !m.blocked) {
+                    /* Eq. S.1: the medium up to the surface, then its light times the
+                     * transmittance to it; behind it nothing (transmittance 0, alpha 1). */
+                    m.surface_hit = 1;
+                    m.depth_m = t_surf;
+                    if (m.transmittance > 0.0) {
+                        double p[3], n[3], ls[3];
+                        surface_point(r, o, dir, t_surf, tri, p, n);
+                        shade_surface_thesis(r, &sp, p, n, dir, tri, ls);
+                        for (int a = 0; a < 3; ++a) m.surface[a] = m.transmittance * ls[a];
+                    }
+                    m.blocked = 1;
+                    m.transmittance = 0.0;
+                }
+            }
             double bg = m.blocked ? 0.0 : m.transmittance;
             for (int a = 0; a < 3; ++a) {
                 double total = m.emission[a] + m.single[a] + m.multiple[a] + bg * r->s.background[a];
+                if (r->bvh) total += m.surface[a]; /* without surfaces, the sum's bits as before */
                 sum[FS_LAYER_COMBINED][a] += total;
                 sum[FS_LAYER_TRANSMITTANCE][a] += m.transmittance;
                 sum[FS_LAYER_EMISSION][a] += m.emission[a];
                 sum[FS_LAYER_SINGLE][a] += m.single[a];
                 sum[FS_LAYER_MULTIPLE][a] += m.multiple[a];
+                sum[FS_LAYER_SURFACE][a] += m.surface[a];
             }
             lookups += sp.cache_lookups;
             hits += sp.cache_hits;
-            sum[FS_LAYER_COMBINED][3] += 1.0 - m.transmittance;
-            for (int l = 1; l < FS_LAYER_COUNT; ++l) sum[l][3] += 1.0;
+            sum[FS_LAYER_COMBINED][3] += 1.0 - m.transmittance; /* 1 on a surface: transmittance 0 there */
+            for (int l = 1; l < FS_LAYER_COUNT; ++l)
+                if (l != FS_LAYER_DEPTH) sum[l][3] += 1.0;
+            if (m.surface_hit) {
+                /* depth: the distance summed over the samples that hit, and their count */
+                for (int a = 0; a < 3; ++a) sum[FS_LAYER_DEPTH][a] += m.depth_m;
+                sum[FS_LAYER_DEPTH][3] += 1.0;
+            }
         }
         size_t base = 4 * (size_t)pixel;
         for (int l = 0; l < FS_LAYER_COUNT; ++l)
@@ -1360,9 +1568,26 @@ int fs_renderer_pass_pixels(FsRenderer *r, const int32_t *samples_per_pixel) {
     return renderer_pass(r, 0, samples_per_pixel);
 }
 
-/* Each pixel's mean over its own samples (a pixel without samples reads 0). */
+static const char *const LAYER_NAMES[FS_LAYER_COUNT] = {"combined", "transmittance", "emission", "single",
+                                                          "multiple", "surface",       "depth"};
+
+const char *fs_layer_name(int layer) { return layer >= 0 && layer < FS_LAYER_COUNT ? LAYER_NAMES[layer] : NULL; }
+
+#define FS_DEPTH_NONE 1e10 /* depth where no sample hit a surface, as Blender's Z of the background */
+
+/* Each pixel's mean over its own samples (a pixel without samples reads 0). Depth: the
+ * mean over the samples that hit a surface, and the share of samples that did. */
 void fs_renderer_read(const FsRenderer *r, int layer, float *out) {
     size_t n = (size_t)r->cam.width * r->cam.height;
+    if (layer == FS_LAYER_DEPTH) {
+        for (size_t p = 0; p < n; ++p) {
+            const double *acc = r->accum[layer] + 4 * p;
+            double depth = acc[3] > 0 ? acc[0] / acc[3] : FS_DEPTH_NONE;
+            for (int a = 0; a < 3; ++a) out[4 * p + a] = (float)depth;
+            out[4 * p + 3] = r->pixel_samples[p] ? (float)(acc[3] / r->pixel_samples[p]) : 0.0f;
+        }
+        return;
+    }
     for (size_t p = 0; p < n; ++p) {
         double inv = r->pixel_samples[p] ? 1.0 / (double)r->pixel_samples[p] : 0.0;
         for (int a = 0; a < 4; ++a) out[4 * p + a] = (float)(r->accum[layer][4 * p + a] * inv);
@@ -1423,6 +1648,8 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->near_fire);
     free(r->placement);
     free(r->lamps);
+    fs_bvh_destroy(r->bvh);
+    free(r->albedo);
     free(r->brick_active);
     free(r->emit_pdf);
     free(r->emit_voxel);
@@ -1469,6 +1696,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         if (ss > st) ss = st; /* albedo at most 1 */
         r->sigma_t[v] = st;
         r->sigma_s[v] = ss;
+        r->any_scattering |= ss > 0;
     }
     if (sc->emission) {
         r->emission = (float *)copy_array(sc->emission, 3 * n * sizeof(float));
@@ -1515,6 +1743,20 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     r->n_lamps = sc->n_lamps;
     if (sc->n_lamps > 0 && !(r->lamps = (FsLamp *)copy_array(sc->lamps, (size_t)sc->n_lamps * sizeof(FsLamp))))
         FAIL("out of memory");
+    if (sc->n_triangles < 0 || (sc->n_triangles > 0 && (!sc->triangles || !sc->triangle_albedo)))
+        FAIL("triangles need their vertices and albedo");
+    if (sc->n_triangles > 0) {
+        /* Built before the importance table, whose shadow rays it blocks. */
+        for (size_t t = 0; t < 9 * (size_t)sc->n_triangles; ++t)
+            if (!isfinite(sc->triangles[t])) FAIL("triangle %zu has a non-finite vertex", t / 9);
+        for (size_t t = 0; t < 3 * (size_t)sc->n_triangles; ++t)
+            if (!(sc->triangle_albedo[t] >= 0.0f && sc->triangle_albedo[t] <= 1.0f))
+                FAIL("triangle %zu has an albedo outside [0, 1]", t / 3);
+        r->albedo = (float *)copy_array(sc->triangle_albedo, 3 * (size_t)sc->n_triangles * sizeof(float));
+        r->bvh = fs_bvh_build(sc->triangles, sc->n_triangles);
+        if (!r->albedo || !r->bvh) FAIL("out of memory for %d triangles", sc->n_triangles);
+    }
+    r->world = set->background[0] > 0 || set->background[1] > 0 || set->background[2] > 0;
     /* Bricks that hold nothing are skipped by the marcher. */
     for (int a = 0; a < 3; ++a) r->nb[a] = (r->n[a] + FS_BRICK - 1) / FS_BRICK;
     size_t nbricks = (size_t)r->nb[0] * r->nb[1] * r->nb[2];
@@ -1580,7 +1822,8 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     r->pixel_seconds = (double *)calloc(npix / 4, sizeof(double));
     if (!r->pixel_samples || !r->pixel_seconds) FAIL("out of memory for the image");
     /* Tables the in-scattering samples use: none when nothing scatters light. */
-    const int scatters = r->n_lights > 0 && (r->s.single_scattering || r->s.ms_directions > 0);
+    /* Surfaces are lit by the fire lights whatever the medium settings. */
+    const int scatters = r->n_lights > 0 && (r->s.single_scattering || r->s.ms_directions > 0 || r->bvh);
     if (scatters && build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
     /* The reference mode uses the importance table's per-cell light for its collisions. */
     const int wants_table = (scatters && r->s.light_selection == FS_SELECT_IMPORTANCE) ||
