@@ -72,15 +72,19 @@ _BOX_FACES = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1
 
 def box_surfaces(boxes, albedo=(0.5, 0.5, 0.5)) -> Surfaces:
     """12 triangles per box (xmin, xmax, ymin, ymax, zmin, zmax) in metres, as
-    importer.obstruction_boxes gives them; `albedo` one RGB for all, or one per box."""
+    importer.obstruction_boxes gives them; `albedo` one RGB for all, or one per box. A box
+    flat on one axis (a wall or floor of zero thickness) keeps only its triangles with an
+    area: the two faces of its plane."""
     b = np.asarray(boxes, np.float64).reshape(-1, 6)
     if (b[:, 1] < b[:, 0]).any() or (b[:, 3] < b[:, 2]).any() or (b[:, 5] < b[:, 4]).any():
         raise ValueError("every box must have xmin <= xmax, ymin <= ymax, zmin <= zmax")
     corners = np.stack([np.stack([b[:, 0 + (c & 1)], b[:, 2 + ((c >> 1) & 1)], b[:, 4 + ((c >> 2) & 1)]], -1)
                         for c in range(8)], 1)  # (n, 8, 3)
     triangles = corners[:, _BOX_FACES].reshape(-1, 3, 3)
-    rho = np.broadcast_to(np.asarray(albedo, np.float32).reshape(-1, 3), (len(b), 3))
-    return Surfaces(triangles, np.repeat(rho, 12, axis=0))
+    rho = np.repeat(np.broadcast_to(np.asarray(albedo, np.float32).reshape(-1, 3), (len(b), 3)), 12, axis=0)
+    area2 = np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)
+    keep = area2 > 0
+    return Surfaces(triangles[keep], rho[keep])
 
 
 @dataclass

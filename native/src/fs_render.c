@@ -360,8 +360,17 @@ static inline int walk_step(FsWalk *w, int axis) {
 /* Transmittance from o along dir over distance dist (Algorithm 5 line 3, exact for the
  * piecewise-constant grid); 0 if a solid voxel is in the way. The hot loop of every
  * shadow ray, so it is a tight 3D-DDA of its own rather than dda_next. */
+static double transmittance_grid(const FsRenderer *r, const double o_in[3], const double dir[3], double dist);
+
+/* The same, and 0 if a surface is in the way (tested after the grid, which is cheaper to
+ * walk than the BVH and often already gives 0). */
 static double transmittance(const FsRenderer *r, const double o_in[3], const double dir[3], double dist) {
-    if (r->bvh && fs_bvh_occluded(r->bvh, o_in, dir, dist)) return 0.0; /* a surface is in the way */
+    double T = transmittance_grid(r, o_in, dir, dist);
+    if (T > 0.0 && r->bvh && fs_bvh_occluded(r->bvh, o_in, dir, dist)) return 0.0;
+    return T;
+}
+
+static double transmittance_grid(const FsRenderer *r, const double o_in[3], const double dir[3], double dist) {
     double o[3] = {o_in[0], o_in[1], o_in[2]};
     double t = 0.0;
     int inside = 1;

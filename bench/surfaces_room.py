@@ -1,0 +1,76 @@
+"""room_fire_small at t = 12 s with its obstructions as surfaces: the couch, the chairs,
+the table and the partition lit by the fire, and the room itself.
+
+Run: `.venv/bin/python bench/surfaces_room.py [--spp N] [--mode thesis|reference]`.
+Writes out/room_fire_small_surfaces_<mode>.png (and _volume_only for the same render with
+the obstructions as solid voxels, no surfaces) and prints both times.
+
+The FDS domain's boundary is the room's floor, ceiling and walls (they are not
+obstructions), so they are added here as zero-thickness boxes at the domain's faces, the
+x = 8 m wall with the open vent (y 1.5-2.5 m, z < 1.89 m) left open. Everything has albedo
+0.5; `solid` is dropped so the voxels do not double the obstructions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+
+from firesmoke_addon import images  # noqa: E402
+from firesmoke_addon.fds import open_case  # noqa: E402
+from firesmoke_addon.importer import obstruction_boxes  # noqa: E402
+from firesmoke_addon.marcher import Camera, Marcher  # noqa: E402
+from firesmoke_addon.scene import box_surfaces, scene_from_frame  # noqa: E402
+
+CASE = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
+CAMERA = Camera((1.5, 3.9, 0.35), (1.5, 0.45, 0.6), 60.0, 200, 200)
+
+
+def room_boxes(grid) -> list[tuple[float, ...]]:
+    """Floor, ceiling and walls of the domain (zero-thickness boxes), the vent left open."""
+    x0, y0, z0 = grid.min_corner_m
+    x1, y1, z1 = (lo + n * d for lo, n, d in zip(grid.min_corner_m, grid.shape, grid.spacing_m))
+    return [(x0, x1, y0, y1, z0, z0), (x0, x1, y0, y1, z1, z1), (x0, x1, y0, y0, z0, z1), (x0, x1, y1, y1, z0, z1),
+            (x0, x0, y0, y1, z0, z1), (x1, x1, y0, 1.5, z0, z1), (x1, x1, 2.5, y1, z0, z1),
+            (x1, x1, 1.5, 2.5, 1.89, z1)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--spp", type=int, default=16)
+    parser.add_argument("--mode", default="thesis")
+    parser.add_argument("--out", default=os.path.join(ROOT, "out"))
+    args = parser.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    case = open_case(CASE)
+    frame = case.read(12.0)
+    boxes = obstruction_boxes(case)
+    results = {}
+    for name in ("volume_only", "surfaces"):
+        scene = scene_from_frame(frame)
+        if name == "surfaces":
+            scene.solid = None
+            scene.surfaces = box_surfaces(boxes + room_boxes(frame.grid), albedo=(0.5, 0.5, 0.5))
+        m = Marcher(scene, CAMERA, mode=args.mode)
+        start = time.perf_counter()
+        m.render(args.spp, samples_per_pass=4)
+        seconds = time.perf_counter() - start
+        rgba = m.image()
+        results[name] = (seconds, rgba)
+        n_tri = 0 if scene.surfaces is None else len(scene.surfaces)
+        print(f"{name:12s} {args.mode} {args.spp} spp 200x200, {n_tri} triangles: {seconds:.2f} s")
+    exposure = images.auto_exposure(results["surfaces"][1])
+    for name, (_, rgba) in results.items():
+        path = os.path.join(args.out, f"room_fire_small_{name}_{args.mode}.png")
+        images.write_png(path, images.to_srgb8(rgba, exposure))
+        print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()
