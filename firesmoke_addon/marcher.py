@@ -151,14 +151,17 @@ class Marcher:
 
     def render(self, samples: int, samples_per_pass: int = 1, progress=None, cancel=None) -> int:
         """Add `samples` camera samples per pixel in passes; between passes call
-        progress(done, total) and stop early if cancel() is true. Returns samples done."""
+        progress(done, total) and stop early if cancel() is true. cancel() is also asked
+        every 0.05 s while a pass runs, and a true answer stops the pass after the pixels
+        being rendered (each pixel keeps all of a pass's samples or none). Returns the
+        fewest samples any pixel has."""
         if samples < 1 or samples_per_pass < 1:
             raise ValueError("samples and samples_per_pass must be >= 1")
         target = self.samples + samples
         while self.samples < target:
             if cancel is not None and cancel():
                 break
-            self.samples = self._core.render_pass(self._handle, min(samples_per_pass, target - self.samples))
+            self.samples = self._core.render_pass(self._handle, min(samples_per_pass, target - self.samples), cancel)
             if progress is not None:
                 progress(self.samples - (target - samples), samples)
         return self.samples
@@ -183,7 +186,7 @@ class Marcher:
             if cancel is not None and cancel():
                 break
             step = np.minimum(remaining, samples_per_pass).astype(np.int32)
-            self.samples = self._core.render_pixels(self._handle, np.ascontiguousarray(step))
+            self.samples = self._core.render_pixels(self._handle, np.ascontiguousarray(step), cancel)
             remaining -= step
             done += samples_per_pass
             if progress is not None:

@@ -129,3 +129,33 @@ def test_volume_placement_matches_the_transfer_equation_for_a_thick_flame(flame_
     assert SETTINGS["placement"] == "volume"
     assert abs(single(256) / reference - 1) < 0.05
     assert single(64, placement="point") / reference < 0.7
+
+
+def test_cancel_stops_a_pass_from_inside(scene):
+    """A pass of 40 000 samples per pixel (about 30 s on one core): cancel() says no before
+    the pass and yes when the binding asks it during the pass, so the pass stops after the
+    pixels being rendered. Pixels keep all of the pass or none: the fewest is 0, most
+    pixels have no time spent on them, the ones reached read a full pass's mean."""
+    calls = []
+    m = Marcher(scene, CAMERA, mode="reference")
+    done = m.render(40000, samples_per_pass=40000, cancel=lambda: calls.append(1) or len(calls) > 1)
+    assert done == 0 and len(calls) >= 2
+    reached = m.pixel_seconds() > 0
+    assert reached.mean() < 0.5
+    assert np.all(m.image()[~reached] == 0)
+
+
+def test_a_cancel_callback_that_raises_stops_the_pass_and_raises():
+    core = pytest.importorskip("firesmoke_native._core")
+    cam = {"position": (0.5, 0.5, -1.0), "forward": (0, 0, 1), "up": (0, 1, 0), "fov_y": 0.5, "width": 8, "height": 8}
+    st = np.full((8, 8, 8), 1.0, np.float32)
+    handle = core.create(st, sigma_s=st, camera=cam, settings={"mode": 1, "background": (1, 1, 1)})
+
+    def cancel():
+        raise KeyError("stop here")
+
+    with pytest.raises(KeyError, match="stop here"):
+        core.render_pass(handle, 1 << 20, cancel)
+    with pytest.raises(TypeError, match="cancel must be a callable"):
+        core.render_pass(handle, 1, 3)
+    assert core.render_pass(handle, 2, None) >= 2  # the handle is usable again (not busy)

@@ -131,11 +131,16 @@ typedef struct FsStats {
 FsRenderer *fs_renderer_create(const FsSceneDesc *scene, const FsCamera *camera,
                                const FsSettings *settings, char *err, size_t err_len);
 void fs_renderer_destroy(FsRenderer *r);
-/* Adds `samples` camera samples to every pixel. Thread-safe to call from any one thread. */
+/* Adds `samples` camera samples to every pixel. Thread-safe to call from any one thread.
+ * Returns 1 if a cancel request stopped it (the pixels not reached keep what they had;
+ * each pixel gets all of its samples or none), else 0. */
 int fs_renderer_pass(FsRenderer *r, int samples);
 /* Adds samples_per_pixel[p] (>= 0) camera samples to pixel p (rows top to bottom): adaptive
  * sampling, with each pixel's sequence continuing where it stopped. */
 int fs_renderer_pass_pixels(FsRenderer *r, const int32_t *samples_per_pixel);
+/* Sets (1) or clears (0) the cancel request, from any thread: while it is set, a pass
+ * stops after the pixels its threads are on. The caller clears it before a pass. */
+void fs_renderer_cancel(FsRenderer *r, int cancel);
 /* Copies the mean of a layer so far into out (width*height*4 floats, rows top to bottom). */
 void fs_renderer_read(const FsRenderer *r, int layer, float *out);
 /* Wall seconds spent on each pixel so far (width*height floats): where the time goes. */

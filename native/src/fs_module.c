@@ -19,6 +19,7 @@
 #include <string.h>
 
 #include "firesmoke.h"
+#include "fs_platform.h"
 
 #define MAX_VOXELS ((Py_ssize_t)1 << 31)
 #define MAX_LIGHTS 50000000
@@ -451,43 +452,93 @@ done:
     return result;
 }
 
+typedef struct {
+    FsRenderer *renderer;
+    int samples;
+    const int32_t *per_pixel;
+} PassArgs;
+
+static void pass_main(void *context, int item, int thread) {
+    (void)item;
+    (void)thread;
+    PassArgs *a = (PassArgs *)context;
+    if (a->per_pixel)
+        fs_renderer_pass_pixels(a->renderer, a->per_pixel);
+    else
+        fs_renderer_pass(a->renderer, a->samples);
+}
+
+#define CANCEL_POLL_S 0.05 /* how often a running pass asks Python's cancel callback */
+
 /* One pass, uniform (per_pixel NULL: `samples` each) or adaptive, with the GIL released;
- * refused while another thread renders on this handle. Returns the fewest samples any
- * pixel has. */
-static PyObject *run_pass(Handle *h, int samples, const int32_t *per_pixel) {
+ * refused while another thread renders on this handle. With a cancel callback the pass
+ * runs on a thread of its own while this one calls cancel() every CANCEL_POLL_S seconds;
+ * a true answer (or an exception, raised once the pass has stopped) stops the pass after
+ * the pixels its threads are on. Returns the fewest samples any pixel has. */
+static PyObject *run_pass(Handle *h, int samples, const int32_t *per_pixel, PyObject *cancel) {
     if (h->busy) {
         PyErr_SetString(PyExc_RuntimeError, "this renderer is already rendering a pass in another thread");
         return NULL;
     }
+    if (cancel == Py_None) cancel = NULL;
+    if (cancel && !PyCallable_Check(cancel)) {
+        PyErr_SetString(PyExc_TypeError, "cancel must be a callable returning true to stop the pass, or None");
+        return NULL;
+    }
     h->busy = 1;
-    Py_BEGIN_ALLOW_THREADS
-    if (per_pixel)
-        fs_renderer_pass_pixels(h->renderer, per_pixel);
-    else
-        fs_renderer_pass(h->renderer, samples);
-    Py_END_ALLOW_THREADS
+    PassArgs args = {h->renderer, samples, per_pixel};
+    fs_renderer_cancel(h->renderer, 0);
+    FsTask *task = NULL;
+    if (cancel) {
+        Py_BEGIN_ALLOW_THREADS
+        task = fs_task_start(pass_main, &args);
+        Py_END_ALLOW_THREADS
+    }
+    int failed = 0;
+    if (!task) {
+        /* No callback (or no thread could be started): the pass on this thread. */
+        Py_BEGIN_ALLOW_THREADS
+        pass_main(&args, 0, 0);
+        Py_END_ALLOW_THREADS
+    } else {
+        for (;;) {
+            int done;
+            Py_BEGIN_ALLOW_THREADS
+            done = fs_task_wait(task, CANCEL_POLL_S);
+            Py_END_ALLOW_THREADS
+            if (done) break;
+            if (failed) continue; /* cancelled already: wait for the pass to stop */
+            PyObject *answer = PyObject_CallNoArgs(cancel);
+            int stop = answer ? PyObject_IsTrue(answer) : -1;
+            Py_XDECREF(answer);
+            if (stop < 0) failed = 1; /* the exception stays set; the pass must stop first */
+            if (stop != 0) fs_renderer_cancel(h->renderer, 1);
+        }
+    }
+    fs_renderer_cancel(h->renderer, 0);
     h->busy = 0;
+    if (failed) return NULL;
     return PyLong_FromUnsignedLongLong(fs_renderer_stats(h->renderer).samples);
 }
 
 static PyObject *py_render_pass(PyObject *self, PyObject *args) {
     (void)self;
-    PyObject *cap;
+    PyObject *cap, *cancel = NULL;
     int samples;
-    if (!PyArg_ParseTuple(args, "Oi", &cap, &samples)) return NULL;
+    if (!PyArg_ParseTuple(args, "Oi|O", &cap, &samples, &cancel)) return NULL;
     Handle *h = get_handle(cap);
     if (!h) return NULL;
     if (samples < 1 || samples > 1 << 20) {
         PyErr_Format(PyExc_ValueError, "samples per pass %d must be in 1..%d", samples, 1 << 20);
         return NULL;
     }
-    return run_pass(h, samples, NULL);
+    return run_pass(h, samples, NULL, cancel);
 }
 
 static PyObject *py_render_pixels(PyObject *self, PyObject *args) {
     (void)self;
-    PyObject *cap, *counts;
-    if (!PyArg_ParseTuple(args, "OO", &cap, &counts)) return NULL;
+    PyObject *cap, *counts, *cancel = NULL;
+    if (!PyArg_ParseTuple(args, "OO|O", &cap, &counts, &cancel)) return NULL;
     Handle *h = get_handle(cap);
     if (!h) return NULL;
     Py_ssize_t shape[2] = {h->height, h->width};
@@ -502,7 +553,7 @@ static PyObject *py_render_pixels(PyObject *self, PyObject *args) {
             return NULL;
         }
     }
-    PyObject *result = run_pass(h, 0, c);
+    PyObject *result = run_pass(h, 0, c, cancel);
     buf_release(&b);
     return result;
 }
@@ -643,9 +694,11 @@ static PyMethodDef METHODS[] = {
      "create(sigma_t, sigma_s=None, emission=None, solid=None, gradient=None, light_index=None, lights=None, "
      "placement=None, lamps=None, min_corner=(0,0,0), spacing=(1,1,1), camera={...}, settings={...}, "
      "triangles=None (n, 3, 3) float32 m, triangle_albedo=None (n, 3) float32 in [0, 1]) -> handle"},
-    {"render_pass", py_render_pass, METH_VARARGS, "render_pass(handle, samples) -> samples per pixel so far"},
+    {"render_pass", py_render_pass, METH_VARARGS,
+     "render_pass(handle, samples, cancel=None) -> the fewest samples any pixel has; cancel() is asked every "
+     "0.05 s while the pass runs and a true answer stops it (each pixel keeps all its samples or none)"},
     {"render_pixels", py_render_pixels, METH_VARARGS,
-     "render_pixels(handle, samples_per_pixel (H, W) int32) -> the fewest samples any pixel has"},
+     "render_pixels(handle, samples_per_pixel (H, W) int32, cancel=None) -> the fewest samples any pixel has"},
     {"read", py_read, METH_VARARGS, "read(handle, layer, out) copies a layer's mean into out (H, W, 4) float32"},
     {"read_seconds", py_read_seconds, METH_VARARGS,
      "read_seconds(handle, out) copies the wall seconds spent on each pixel into out (H, W) float32"},

@@ -74,6 +74,62 @@ double fs_seconds(void) {
 #endif
 }
 
+struct FsTask {
+    FsWorkFn fn;
+    void *context;
+    volatile long done;
+    FsThread thread;
+};
+
+static void fs_task_run(FsTask *task) {
+    task->fn(task->context, 0, 0);
+#ifdef _WIN32
+    InterlockedExchange((volatile LONG *)&task->done, 1);
+#else
+    __atomic_store_n(&task->done, 1, __ATOMIC_RELEASE);
+#endif
+}
+
+#ifdef _WIN32
+static DWORD WINAPI fs_task_main(LPVOID arg) { fs_task_run((FsTask *)arg); return 0; }
+#else
+static void *fs_task_main(void *arg) { fs_task_run((FsTask *)arg); return NULL; }
+#endif
+
+FsTask *fs_task_start(FsWorkFn fn, void *context) {
+    FsTask *task = (FsTask *)calloc(1, sizeof(FsTask));
+    if (!task) return NULL;
+    task->fn = fn;
+    task->context = context;
+#ifdef _WIN32
+    task->thread = CreateThread(NULL, 0, fs_task_main, task, 0, NULL);
+    if (!task->thread) { free(task); return NULL; }
+#else
+    if (pthread_create(&task->thread, NULL, fs_task_main, task) != 0) { free(task); return NULL; }
+#endif
+    return task;
+}
+
+int fs_task_wait(FsTask *task, double seconds) {
+#ifdef _WIN32
+    DWORD ms = seconds > 0 ? (DWORD)(seconds * 1000.0) : 0;
+    if (WaitForSingleObject(task->thread, ms) != WAIT_OBJECT_0) return 0;
+    CloseHandle(task->thread);
+#else
+    /* Polled in 2 ms sleeps: portable (no timed join), and far below the 0.1 s a cancel
+     * may take. */
+    double end = fs_seconds() + seconds;
+    while (!__atomic_load_n(&task->done, __ATOMIC_ACQUIRE)) {
+        if (fs_seconds() >= end) return 0;
+        struct timespec pause = {0, 2000000};
+        nanosleep(&pause, NULL);
+    }
+    pthread_join(task->thread, NULL);
+#endif
+    free(task);
+    return 1;
+}
+
 int fs_parallel_for(int n_items, int n_threads, FsWorkFn fn, void *context) {
     FsQueue queue = {fn, context, n_items, 0};
     if (n_threads < 1) n_threads = 1;

@@ -10,6 +10,15 @@ typedef void (*FsWorkFn)(void *context, int item, int thread);
  * could be started (the work is then done on the calling thread). */
 int fs_parallel_for(int n_items, int n_threads, FsWorkFn fn, void *context);
 int fs_cpu_count(void);
+
+/* One function on a thread of its own, for a caller that must stay responsive (the
+ * binding polls Python's cancel callback while a pass runs). */
+typedef struct FsTask FsTask;
+/* Starts fn(context, 0, 0) on a new thread; NULL if no thread could be started. */
+FsTask *fs_task_start(FsWorkFn fn, void *context);
+/* Waits up to `seconds` for the task: 1 when it has finished (the task is then freed and
+ * must not be used again), 0 if it is still running. */
+int fs_task_wait(FsTask *task, double seconds);
 /* A monotonic clock in seconds (for the per-pixel cost map). */
 double fs_seconds(void);
 

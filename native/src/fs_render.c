@@ -96,6 +96,7 @@ struct FsRenderer {
     double *pixel_seconds;   /* wall time spent on each pixel's samples */
     uint64_t samples;        /* the fewest of them */
     FsStats stats;
+    volatile long cancel;    /* fs_renderer_cancel: while set, a pass's threads stop at the next pixel */
 };
 
 typedef struct {
@@ -1470,6 +1471,7 @@ static void render_row(void *context, int row, int thread) {
     FsSegment *segments = r->s.mode == FS_MODE_REFERENCE ? (FsSegment *)malloc(max_segments * sizeof(FsSegment))
                                                         : NULL;
     for (int x = 0; x < c->width; ++x) {
+        if (fs_atomic_load(&r->cancel)) break; /* cancelled: this pixel and the rest keep what they had */
         uint32_t pixel = (uint32_t)(row * c->width + x);
         const int count = job->per_pixel ? job->per_pixel[pixel] : job->samples;
         const uint32_t first = r->pixel_samples[pixel];
@@ -1568,8 +1570,10 @@ static int renderer_pass(FsRenderer *r, int samples, const int32_t *per_pixel) {
     r->stats.samples = r->samples;
     r->stats.cache_lookups = (uint64_t)r->cache_lookups;
     r->stats.cache_hits = (uint64_t)r->cache_hits;
-    return 0;
+    return fs_atomic_load(&r->cancel) ? 1 : 0;
 }
+
+void fs_renderer_cancel(FsRenderer *r, int cancel) { fs_atomic_store(&r->cancel, cancel ? 1 : 0); }
 
 int fs_renderer_pass(FsRenderer *r, int samples) { return samples > 0 ? renderer_pass(r, samples, NULL) : 0; }
 
