@@ -63,12 +63,19 @@ def main() -> None:
         seconds = time.perf_counter() - start
         rgba = m.image()
         results[name] = (seconds, rgba)
+        if name == "surfaces":
+            surface = m.image("surface")
         n_tri = 0 if scene.surfaces is None else len(scene.surfaces)
         print(f"{name:12s} {args.mode} {args.spp} spp 200x200, {n_tri} triangles: {seconds:.2f} s")
     exposure = images.auto_exposure(results["surfaces"][1])
-    for name, (_, rgba) in results.items():
+    # The fire sets the auto exposure; the room is some 400 times darker. A second picture
+    # exposed for the surfaces shows how they are lit.
+    room_exposure = images.auto_exposure(surface, 99.0)
+    pictures = [(name, rgba, exposure) for name, (_, rgba) in results.items()]
+    pictures.append(("surfaces_room_exposure", results["surfaces"][1], room_exposure))
+    for name, rgba, e in pictures:
         path = os.path.join(args.out, f"room_fire_small_{name}_{args.mode}.png")
-        images.write_png(path, images.to_srgb8(rgba, exposure))
+        images.write_png(path, images.to_srgb8(rgba, e))
         print("wrote", path)
 
 

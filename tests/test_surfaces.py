@@ -286,6 +286,20 @@ def test_bvh_finds_the_nearest_of_many_triangles():
     assert 30 < hits < 150  # both hits and misses were tested
 
 
+def test_bvh_of_coincident_and_flat_triangles():
+    """Cases the SAH cannot split: 500 copies of one triangle (centroids equal: median
+    splits by index), and a one-triangle scene; the hit is found through any of them."""
+    tri = np.array([[[0.0, 0.0, 0.3], [1.0, 0.0, 0.3], [0.0, 1.0, 0.3]]], np.float32)
+    for triangles in (np.repeat(tri, 500, axis=0), tri):
+        albedo = np.full((len(triangles), 3), 0.5, np.float32)
+        handle = core.create(np.zeros((2, 2, 2), np.float32), camera=camera(position=(0.2, 0.2, 2.0)),
+                             triangles=triangles, triangle_albedo=albedo)
+        core.render_pass(handle, 1)
+        img = np.zeros((1, 1, 4), np.float32)
+        core.read(handle, LAYERS["depth"], img)
+        assert img[0, 0, 0] == pytest.approx(1.7, rel=1e-4)
+
+
 # ------------------------------------------------------------------ reference against thesis
 def test_reference_direct_light_from_the_fire_on_a_floor_matches_the_thesis():
     """A floor under a block of emitting, absorbing voxels and beside a point lamp. With
