@@ -105,6 +105,14 @@ FsBvh *fs_bvh_build(const float *triangles, int n) {
     FsBuild b = {0};
     FsTask *stack = NULL;
     if (n < 1) goto fail;
+    FsBox scene;
+    box_empty(&scene);
+    for (size_t t = 0; t < 3 * (size_t)n; ++t) box_grow(&scene, triangles + 3 * t);
+    double scene_extent = 0.0;
+    for (int a = 0; a < 3; ++a) scene_extent = fmax(scene_extent, fmax(fabs(scene.lo[a]), fabs(scene.hi[a])));
+    /* Node boxes grow by this on every side: 100 times the float round-off of a slab test
+     * anywhere in the scene (2^-23 relative to its largest coordinate). */
+    const float pad = (float)(1e-5 * (1.0 + scene_extent));
     bvh->n_tris = n;
     bvh->tris = (FsTri *)malloc((size_t)n * sizeof(FsTri));
     bvh->original = (int32_t *)malloc((size_t)n * sizeof(int32_t));
@@ -135,8 +143,10 @@ FsBvh *fs_bvh_build(const float *triangles, int n) {
             box_merge(&box, &b.bounds[b.order[i]]);
             box_grow(&cbox, &b.centroid[3 * b.order[i]]);
         }
-        memcpy(node->lo, box.lo, sizeof(box.lo));
-        memcpy(node->hi, box.hi, sizeof(box.hi));
+        for (int a = 0; a < 3; ++a) {
+            node->lo[a] = box.lo[a] - pad;
+            node->hi[a] = box.hi[a] + pad;
+        }
         int count = task.end - task.begin;
         int axis = 0;
         for (int a = 1; a < 3; ++a)
@@ -206,15 +216,21 @@ FsBvh *fs_bvh_build(const float *triangles, int n) {
         stack[top++] = (FsTask){left, task.begin, mid, task.depth + 1};
     }
     for (int i = 0; i < n; ++i) {
-        int t = b.order[i];
-        const float *v = triangles + 9 * (size_t)t;
-        bvh->original[i] = t;
+        const float *v = triangles + 9 * (size_t)b.order[i];
+        bvh->original[i] = b.order[i];
         for (int a = 0; a < 3; ++a) {
             bvh->tris[i].v0[a] = v[a];
             bvh->tris[i].e1[a] = (double)v[3 + a] - v[a];
             bvh->tris[i].e2[a] = (double)v[6 + a] - v[a];
         }
-        const double *e1 = bvh->tris[i].e1, *e2 = bvh->tris[i].e2;
+    }
+    for (int t = 0; t < n; ++t) {
+        const float *v = triangles + 9 * (size_t)t;
+        double e1[3], e2[3];
+        for (int a = 0; a < 3; ++a) {
+            e1[a] = (double)v[3 + a] - v[a];
+            e2[a] = (double)v[6 + a] - v[a];
+        }
         double c[3] = {e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]};
         double len = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
         for (int a = 0; a < 3; ++a) bvh->normal[3 * (size_t)t + a] = len > 0 ? c[a] / len : 0.0;
@@ -242,31 +258,34 @@ void fs_bvh_destroy(FsBvh *bvh) {
     free(bvh);
 }
 
+/* The slab tests run in single precision, as the boxes are stored (no conversions); the
+ * node boxes are padded at build time by far more than its round-off (see fs_bvh_build),
+ * so a box is never culled wrongly, and the triangle tests stay in double. */
 typedef struct {
-    double o[3], inv[3];
+    float o[3], inv[3];
 } FsRay;
 
 static inline void ray_init(FsRay *ray, const double o[3], const double dir[3]) {
     for (int a = 0; a < 3; ++a) {
-        ray->o[a] = o[a];
+        ray->o[a] = (float)o[a];
         /* A zero component becomes a huge finite one: no 0 x inf = NaN in the slab test. */
-        double d = dir[a] != 0.0 ? dir[a] : 1e-300;
-        ray->inv[a] = 1.0 / d;
+        float d = dir[a] != 0.0 && fabs(dir[a]) > 1e-30 ? (float)dir[a] : 1e-30f;
+        ray->inv[a] = 1.0f / d;
     }
 }
 
-/* Entry distance of the ray into the node's box, or DBL_MAX if it misses within (0, t_max). */
-static inline double node_entry(const FsBvhNode *node, const FsRay *ray, double t_max) {
-    double a = 0.0, b = t_max;
+#define FS_NO_ENTRY FLT_MAX
+
+/* Entry distance of the ray into the node's box, or FS_NO_ENTRY if it misses within (0, t_max). */
+static inline float node_entry(const FsBvhNode *node, const FsRay *ray, float t_max) {
+    float a = 0.0f, b = t_max;
     for (int k = 0; k < 3; ++k) {
-        double ta = (node->lo[k] - ray->o[k]) * ray->inv[k], tb = (node->hi[k] - ray->o[k]) * ray->inv[k];
-        if (ta > tb) { double t = ta; ta = tb; tb = t; }
+        float ta = (node->lo[k] - ray->o[k]) * ray->inv[k], tb = (node->hi[k] - ray->o[k]) * ray->inv[k];
+        if (ta > tb) { float t = ta; ta = tb; tb = t; }
         if (ta > a) a = ta;
         if (tb < b) b = tb;
     }
-    /* Boxes are float while rays are double: 1e-9 relative slack keeps a ray grazing a
-     * face (a floor's box has zero thickness) inside it. */
-    return a <= b * (1.0 + 1e-9) + 1e-12 ? a : DBL_MAX;
+    return a <= b ? a : FS_NO_ENTRY;
 }
 
 /* Moller-Trumbore, both faces: the hit distance in (0, t_max), or 0. */
@@ -296,7 +315,10 @@ static int traverse(const FsBvh *bvh, const double o[3], const double dir[3], do
     int stack[FS_BVH_STACK];
     int top = 0, best = -1;
     double best_t = t_max;
-    if (node_entry(&bvh->nodes[0], &ray, best_t) == DBL_MAX) return -1;
+    /* the box cull's limit: best_t rounded up, so a box at exactly best_t is still visited */
+#define FS_CULL_T(t) ((t) < 1e37 ? (float)(t) * 1.000001f : FLT_MAX)
+    float cull_t = FS_CULL_T(best_t);
+    if (node_entry(&bvh->nodes[0], &ray, cull_t) == FS_NO_ENTRY) return -1;
     stack[top++] = 0;
     while (top > 0) {
         const FsBvhNode *node = &bvh->nodes[stack[--top]];
@@ -305,6 +327,7 @@ static int traverse(const FsBvh *bvh, const double o[3], const double dir[3], do
                 double t = tri_hit(&bvh->tris[i], o, dir, best_t);
                 if (t > 0.0) {
                     best_t = t;
+                    cull_t = FS_CULL_T(best_t);
                     best = i;
                     if (any_hit) goto found;
                 }
@@ -312,12 +335,13 @@ static int traverse(const FsBvh *bvh, const double o[3], const double dir[3], do
             continue;
         }
         int l = node->first, rgt = node->first + 1;
-        double tl = node_entry(&bvh->nodes[l], &ray, best_t), tr = node_entry(&bvh->nodes[rgt], &ray, best_t);
+        float tl = node_entry(&bvh->nodes[l], &ray, cull_t), tr = node_entry(&bvh->nodes[rgt], &ray, cull_t);
         /* Push the farther child first, so the nearer is visited next. */
-        if (tl > tr) { int t = l; l = rgt; rgt = t; double x = tl; tl = tr; tr = x; }
-        if (tr != DBL_MAX && top < FS_BVH_STACK) stack[top++] = rgt;
-        if (tl != DBL_MAX && top < FS_BVH_STACK) stack[top++] = l;
+        if (tl > tr) { int t = l; l = rgt; rgt = t; float x = tl; tl = tr; tr = x; }
+        if (tr != FS_NO_ENTRY && top < FS_BVH_STACK) stack[top++] = rgt;
+        if (tl != FS_NO_ENTRY && top < FS_BVH_STACK) stack[top++] = l;
     }
+#undef FS_CULL_T
 found:
     if (best < 0) return -1;
     if (t_hit) *t_hit = best_t;
