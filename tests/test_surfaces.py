@@ -95,16 +95,18 @@ def test_sun_over_a_diffuse_square(mode):
     np.testing.assert_allclose(out["surface"][0, 0, :3], rho / math.pi * irradiance * 0.5, rtol=1e-5)
 
 
-def test_area_lamp_is_a_cosine_emitter():
+@pytest.mark.parametrize("mode", [0, 1])
+def test_area_lamp_is_a_cosine_emitter(mode):
     """An area lamp above the point, tilted 60 degrees: I0 cos 60 / h^2 reaches it; turned
     away (facing up) it gives nothing, one-sided."""
     rho, i0, h = 0.5, 8.0, 2.0
     tilt = (math.sin(math.radians(60)), 0.0, -math.cos(math.radians(60)))
     lamps = np.array([lamp_row(3, (0.5, 0.5, h), tilt, i0)], np.float32)
-    out = render(triangles=square(), albedo=rho, lamps=lamps, cam=camera(position=(0.5, 0.5, 1.0)))
+    cam = camera(position=(0.5, 0.5, 1.0))
+    out = render(triangles=square(), albedo=rho, lamps=lamps, cam=cam, settings={"mode": mode})
     np.testing.assert_allclose(out["surface"][0, 0, :3], rho / math.pi * i0 * 0.5 / h**2, rtol=1e-4)
     away = np.array([lamp_row(3, (0.5, 0.5, h), (0, 0, 1), i0)], np.float32)
-    assert not render(triangles=square(), lamps=away, cam=camera(position=(0.5, 0.5, 1.0)))["surface"][..., :3].any()
+    assert not render(triangles=square(), lamps=away, cam=cam, settings={"mode": mode})["surface"][..., :3].any()
 
 
 @pytest.mark.parametrize("mode", [0, 1])
