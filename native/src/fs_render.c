@@ -1244,7 +1244,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
                             for (int a = 0; a < 3; ++a) e[a] += T * seg * j[a];
                         }
                     }
-                    if (st > 0) {
+                    if (st > 0 && !(reaches_surface && len <= 0.0)) { /* nothing to collide with past it */
                         if (n_seg < sp->max_segments) {
                             FsSegment *g = &sp->segments[n_seg++];
                             g->ta = ta;
