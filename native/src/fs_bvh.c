@@ -69,7 +69,7 @@ typedef struct {
     int32_t *order;  /* permutation of the input triangles */
 } FsBuild;
 
-typedef struct { int node, begin, end, depth; } FsTask;
+typedef struct { int node, begin, end, depth; } FsBuildTask;
 
 /* Partition order[begin, end) by centroid on axis below/above `split`; returns the middle. */
 static int partition(FsBuild *b, int begin, int end, int axis, float split) {
@@ -103,7 +103,7 @@ FsBvh *fs_bvh_build(const float *triangles, int n) {
     FsBvh *bvh = (FsBvh *)calloc(1, sizeof(FsBvh));
     if (!bvh) return NULL;
     FsBuild b = {0};
-    FsTask *stack = NULL;
+    FsBuildTask *stack = NULL;
     if (n < 1) goto fail;
     FsBox scene;
     box_empty(&scene);
@@ -121,7 +121,7 @@ FsBvh *fs_bvh_build(const float *triangles, int n) {
     b.bounds = (FsBox *)malloc((size_t)n * sizeof(FsBox));
     b.centroid = (float *)malloc((size_t)n * 3 * sizeof(float));
     b.order = (int32_t *)malloc((size_t)n * sizeof(int32_t));
-    stack = (FsTask *)malloc((size_t)(FS_BVH_STACK + 2) * 2 * sizeof(FsTask));
+    stack = (FsBuildTask *)malloc((size_t)(FS_BVH_STACK + 2) * 2 * sizeof(FsBuildTask));
     if (!bvh->tris || !bvh->original || !bvh->normal || !bvh->nodes || !b.bounds || !b.centroid || !b.order || !stack) goto fail;
     for (int t = 0; t < n; ++t) {
         const float *v = triangles + 9 * (size_t)t;
@@ -132,9 +132,9 @@ FsBvh *fs_bvh_build(const float *triangles, int n) {
     }
     int top = 0;
     bvh->n_nodes = 1;
-    stack[top++] = (FsTask){0, 0, n, 0};
+    stack[top++] = (FsBuildTask){0, 0, n, 0};
     while (top > 0) {
-        FsTask task = stack[--top];
+        FsBuildTask task = stack[--top];
         FsBvhNode *node = &bvh->nodes[task.node];
         FsBox box, cbox;
         box_empty(&box);
@@ -212,8 +212,8 @@ FsBvh *fs_bvh_build(const float *triangles, int n) {
         bvh->n_nodes += 2;
         node->first = left;
         node->count = 0;
-        stack[top++] = (FsTask){left + 1, mid, task.end, task.depth + 1};
-        stack[top++] = (FsTask){left, task.begin, mid, task.depth + 1};
+        stack[top++] = (FsBuildTask){left + 1, mid, task.end, task.depth + 1};
+        stack[top++] = (FsBuildTask){left, task.begin, mid, task.depth + 1};
     }
     for (int i = 0; i < n; ++i) {
         const float *v = triangles + 9 * (size_t)b.order[i];

@@ -407,6 +407,22 @@ static double transmittance_grid(const FsRenderer *r, const double o_in[3], cons
 }
 
 /* ---------------------------------------------------------------- light sources */
+/* Distance along o + t dir to the first surface (DBL_MAX if none), and its triangle (-1). */
+static inline double surface_distance(const FsRenderer *r, const double o[3], const double dir[3], int *tri) {
+    double t = DBL_MAX;
+    int hit = r->bvh ? fs_bvh_closest(r->bvh, o, dir, DBL_MAX, &t) : -1;
+    if (tri) *tri = hit;
+    return hit >= 0 ? t : DBL_MAX;
+}
+
+/* A direction about n with density cos / pi (Malley's method: a uniform point in the
+ * unit disc lifted to the hemisphere). */
+static void sample_cosine(FsSampler *sp, const double n[3], double out[3]) {
+    double u = fs_rng_float(&sp->rng), phi = 2.0 * FS_PI * fs_rng_float(&sp->rng), rad = sqrt(u);
+    float local[3] = {(float)(rad * cos(phi)), (float)(rad * sin(phi)), (float)sqrt(1.0 - u)};
+    to_world(local, n, out);
+}
+
 /* What a point does with light arriving from wi (pointing to the light): in the medium
  * the phase function towards -dir; on a surface with the normal n (facing the viewer)
  * the Lambertian cosine lobe max(0, n.wi) / pi, which times the albedo is f cos (Eq. S.2). */
@@ -474,6 +490,36 @@ static int light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]) {
     return 1;
 }
 
+static inline double power_heuristic(double pa, double pb) {
+    double a = pa * pa, b = pb * pb;
+    return a + b > 0 ? a / (a + b) : 0.0;
+}
+
+/* Along p + t w through voxel lijk (index lv): the emission integral over its chord per
+ * unit emission j, T(p, t_a) (1 - e^{-sigma_t l}) / sigma_t, up to the first surface (0
+ * if one hides the chord); and *pdf_point, the solid-angle density with which a point
+ * uniform in the voxel gives w, (t_b^3 - t_a^3) / (3 V). *chord: the chord's length. */
+static double voxel_chord(const FsRenderer *r, const int lijk[3], size_t lv, const double p[3], const double w[3],
+                          double *chord, double *pdf_point) {
+    double vlo[3], vhi[3], ta, tb;
+    *chord = 0.0;
+    *pdf_point = 0.0;
+    for (int a = 0; a < 3; ++a) {
+        vlo[a] = r->lo[a] + lijk[a] * r->d[a];
+        vhi[a] = vlo[a] + r->d[a];
+    }
+    if (!box_hit(vlo, vhi, p, w, &ta, &tb)) return 0.0;
+    if (ta < 0) ta = 0;
+    if (!(tb > ta)) return 0.0;
+    *pdf_point = (tb * tb * tb - ta * ta * ta) / 3.0 / (r->d[0] * r->d[1] * r->d[2]);
+    *chord = tb - ta;
+    double t_surf = surface_distance(r, p, w, NULL);
+    if (tb > t_surf) tb = t_surf; /* a surface cuts the chord, or hides it */
+    if (!(tb > ta)) return 0.0;
+    double T = ta > 0 ? transmittance_grid(r, p, w, ta) : 1.0;
+    return T * transmittance_integral(r->sigma_t[lv], tb - ta);
+}
+
 /* One fire light's contribution at p (Algorithm 5), without sigma_s. */
 static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const double p[3], const double dir[3],
                        double out[3], double weight, double g, const double *normal) {
@@ -494,6 +540,34 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
         int lijk[3], here[3];
         if (light_voxel(r, index, &lv, lijk)) {
             voxel_at(r, p, here);
+            if (normal && abs(here[0] - lijk[0]) <= 1 && abs(here[1] - lijk[1]) <= 1 && abs(here[2] - lijk[2]) <= 1) {
+                /* Eq. S.6: a surface beside its light. A point in the voxel alone would
+                 * bring a 1/d^2 of unbounded variance (the fireflies on a couch's arm
+                 * beside the flame), a cosine-sampled direction alone would mostly miss
+                 * a small voxel: one of each, combined by the power heuristic. */
+                double acc = 0.0;
+                for (int technique = 0; technique < 2; ++technique) {
+                    double w[3];
+                    if (technique == 0) {
+                        for (int a = 0; a < 3; ++a)
+                            w[a] = r->lo[a] + (lijk[a] + fs_rng_float(&sp->rng)) * r->d[a] - p[a];
+                        normalize3(w);
+                    } else {
+                        sample_cosine(sp, normal, w);
+                    }
+                    double cos_pdf = response(0.0, dir, normal, w); /* cos / pi */
+                    double chord, pdf_point;
+                    double G = voxel_chord(r, lijk, lv, p, w, &chord, &pdf_point); /* per unit j */
+                    if (!(G > 0.0) || !(cos_pdf > 0.0)) continue;
+                    double mis = technique == 0 ? power_heuristic(pdf_point, cos_pdf)
+                                                : power_heuristic(cos_pdf, pdf_point);
+                    acc += mis * cos_pdf * G / (technique == 0 ? pdf_point : cos_pdf);
+                }
+                /* j = I / V: the light's intensity spread through its voxel */
+                double scale = weight * acc / (r->d[0] * r->d[1] * r->d[2]);
+                for (int a = 0; a < 3; ++a) out[a] += scale * L[3 + a];
+                return;
+            }
             if (here[0] == lijk[0] && here[1] == lijk[1] && here[2] == lijk[2]) {
                 double w[3], z = 1.0 - 2.0 * fs_rng_float(&sp->rng), phi = 2.0 * FS_PI * fs_rng_float(&sp->rng);
                 double sxy = sqrt(fmax(0.0, 1.0 - z * z));
@@ -843,22 +917,6 @@ typedef struct {
 static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
                          double t_max, FsMarch *out);
 
-/* Distance along o + t dir to the first surface (DBL_MAX if none), and its triangle (-1). */
-static inline double surface_distance(const FsRenderer *r, const double o[3], const double dir[3], int *tri) {
-    double t = DBL_MAX;
-    int hit = r->bvh ? fs_bvh_closest(r->bvh, o, dir, DBL_MAX, &t) : -1;
-    if (tri) *tri = hit;
-    return hit >= 0 ? t : DBL_MAX;
-}
-
-/* A direction about n with density cos / pi (Malley's method: a uniform point in the
- * unit disc lifted to the hemisphere). */
-static void sample_cosine(FsSampler *sp, const double n[3], double out[3]) {
-    double u = fs_rng_float(&sp->rng), phi = 2.0 * FS_PI * fs_rng_float(&sp->rng), rad = sqrt(u);
-    float local[3] = {(float)(rad * cos(phi)), (float)(rad * sin(phi)), (float)sqrt(1.0 - u)};
-    to_world(local, n, out);
-}
-
 /* The hit point o + t dir of a ray on triangle tri, pushed off the surface to the side
  * the ray came from, and the normal on that side. */
 static void surface_point(const FsRenderer *r, const double o[3], const double dir[3], double t, int tri, double p[3],
@@ -1173,11 +1231,6 @@ static void emission_line(const FsRenderer *r, const FsMixture *c, const double 
         if (!blocked) T *= exp(-r->sigma_t[v] * (tb - ta));
         if (tb >= t_surf) blocked = 1;
     }
-}
-
-static inline double power_heuristic(double pa, double pb) {
-    double a = pa * pa, b = pb * pb;
-    return a + b > 0 ? a / (a + b) : 0.0;
 }
 
 
