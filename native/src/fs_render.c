@@ -520,6 +520,16 @@ static double voxel_chord(const FsRenderer *r, const int lijk[3], size_t lv, con
     return T * transmittance_integral(r->sigma_t[lv], tb - ta);
 }
 
+/* p lies within one voxel of voxel lijk's box on every axis (the true distance: a
+ * point outside the grid is not near an edge voxel however voxel_at clamps it). */
+static inline int near_voxel(const FsRenderer *r, const int lijk[3], const double p[3]) {
+    for (int a = 0; a < 3; ++a) {
+        double lo = r->lo[a] + lijk[a] * r->d[a], hi = lo + r->d[a];
+        if (p[a] < lo - r->d[a] || p[a] > hi + r->d[a]) return 0;
+    }
+    return 1;
+}
+
 /* One fire light's contribution at p (Algorithm 5), without sigma_s. */
 static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const double p[3], const double dir[3],
                        double out[3], double weight, double g, const double *normal) {
@@ -540,7 +550,7 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
         int lijk[3], here[3];
         if (light_voxel(r, index, &lv, lijk)) {
             voxel_at(r, p, here);
-            if (normal && abs(here[0] - lijk[0]) <= 1 && abs(here[1] - lijk[1]) <= 1 && abs(here[2] - lijk[2]) <= 1) {
+            if (normal && near_voxel(r, lijk, p)) {
                 /* Eq. S.6: a surface beside its light. A point in the voxel alone would
                  * bring a 1/d^2 of unbounded variance (the fireflies on a couch's arm
                  * beside the flame), a cosine-sampled direction alone would mostly miss
@@ -568,7 +578,9 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
                 for (int a = 0; a < 3; ++a) out[a] += scale * L[3 + a];
                 return;
             }
-            if (here[0] == lijk[0] && here[1] == lijk[1] && here[2] == lijk[2]) {
+            /* (a surface point is never here: near_voxel above covers its own voxel, and
+             * outside the grid voxel_at's clamped voxel is not where the point is) */
+            if (!normal && here[0] == lijk[0] && here[1] == lijk[1] && here[2] == lijk[2]) {
                 double w[3], z = 1.0 - 2.0 * fs_rng_float(&sp->rng), phi = 2.0 * FS_PI * fs_rng_float(&sp->rng);
                 double sxy = sqrt(fmax(0.0, 1.0 - z * z));
                 w[0] = sxy * cos(phi), w[1] = sxy * sin(phi), w[2] = z;
