@@ -331,24 +331,29 @@ def test_reference_direct_light_from_the_fire_on_a_floor_matches_the_thesis():
         assert a > 0.05 and abs(a - b) < 4 * math.hypot(ea, eb)
 
 
-def test_a_floor_beside_the_flame_matches_the_reference():
-    """Emitting voxels standing on the floor, seen beside them: the thesis lights a
-    surface point from a voxel next to it by one cosine-sampled direction and the voxel's
-    emission along its chord (Eq. S.6, bounded where a point in the voxel has 1/d^2);
-    unbiased for the voxel emitter, so it must agree with the reference's direct light
-    within noise, and its noise must not be the spikes of point sampling (the standard
-    error stays within 5% of the mean)."""
+@pytest.mark.parametrize("lift_m, x_m", [(0.0, 0.2), (0.1, 0.2), (0.0, 0.4), (0.6, 0.4)])
+def test_a_floor_near_the_flame_matches_the_reference(lift_m, x_m):
+    """Emitting voxels (x in [0.25, 0.75]) at the bottom of the grid, the floor lift_m
+    below it (0: the grid stands on it; 0.1: less than a voxel below; 0.6: far below, where
+    voxel_at's clamping would put the floor point in the flame's voxel), seen at x_m
+    beside the flame or under it (through it). The thesis
+    lights a surface point from a voxel within one voxel of it by the two directions of
+    Eq. S.6, others as point lights; unbiased for the voxel emitter, so it must agree with
+    the reference's direct light within noise, and its noise must not be the spikes of
+    point sampling (the standard error stays within 5% of the mean)."""
     st = np.zeros(CUBE, np.float32)
     emission = np.zeros(CUBE + (3,), np.float32)
     st[2:6, 2:6, 0:2] = 2.0
     emission[2:6, 2:6, 0:2] = (30.0, 15.0, 5.0)
     from firesmoke_addon.optics.fire import point_lights
 
-    lights = point_lights(emission, (0.0, 0.0, 0.0), SPACING)
-    cam = camera(position=(0.2, 0.45, 0.6))  # looks down at (0.2, 0.45, 0), in the voxel beside the block
+    corner = (0.0, 0.0, lift_m)
+    lights = point_lights(emission, corner, SPACING)
+    cam = camera(position=(x_m, 0.45, lift_m + 0.6))  # looks down at (x_m, 0.45, 0)
     results = {}
     for mode, samples in ((0, 64), (1, 256)):
         values = [render(st, emission=emission, lights=lights, triangles=square(z=0.0), albedo=0.7, cam=cam,
+                         min_corner=corner,
                          samples=samples, settings={"mode": mode, "max_depth": 2, "placement": 3,
                                                     "light_selection": 4, "seed": seed})["surface"][0, 0, :3]
                   for seed in range(16)]
