@@ -31,7 +31,10 @@ enum { FS_SELECT_MONTE_CARLO = 0, FS_SELECT_INDEX_GRID = 1, FS_SELECT_ALL = 2, F
 enum { FS_PLACE_POINT = 0, FS_PLACE_SPHERE = 1, FS_PLACE_VOXEL = 2, FS_PLACE_VOLUME = 3 };
 enum { FS_FALLOFF_INVERSE_SQUARE = 0, FS_FALLOFF_THESIS = 1 };
 enum { FS_COMBINE_UNBIASED = 0, FS_COMBINE_THESIS = 1 };
-enum { FS_LAMP_POINT = 0, FS_LAMP_SPOT = 1, FS_LAMP_SUN = 2 };
+/* FS_LAMP_AREA: a one-sided emitter at `position` facing `direction`, radiant intensity
+ * rgb x max(0, cos theta) about it (Lambertian); a Blender area light of power P has
+ * rgb = P / pi. BIASED: a point at the lamp's centre, exact far from the lamp. */
+enum { FS_LAMP_POINT = 0, FS_LAMP_SPOT = 1, FS_LAMP_SUN = 2, FS_LAMP_AREA = 3 };
 
 /* Output layers, each width*height*4 floats (RGBA, or value in all of RGB). */
 enum {
@@ -40,14 +43,19 @@ enum {
     FS_LAYER_EMISSION = 2,       /* emission seen directly along the camera ray */
     FS_LAYER_SINGLE = 3,         /* single-scattered light */
     FS_LAYER_MULTIPLE = 4,       /* light scattered more than once */
-    FS_LAYER_COUNT = 5
+    FS_LAYER_SURFACE = 5,        /* light reflected by surfaces (triangles) towards the camera */
+    FS_LAYER_DEPTH = 6,          /* metres along the camera ray to the first surface: the mean over the
+                                  * samples that hit one, 1e10 where none did; alpha = share that hit */
+    FS_LAYER_COUNT = 7
 };
+/* The layer's name ("combined", ..., "depth"), or NULL outside 0..FS_LAYER_COUNT-1. */
+const char *fs_layer_name(int layer);
 
 typedef struct FsLamp {
     int type;                 /* FS_LAMP_* */
-    float position[3];        /* m (point, spot) */
-    float direction[3];       /* unit, the way the light travels (spot axis, sun) */
-    float rgb[3];             /* point/spot: intensity W/sr; sun: irradiance W/m2 */
+    float position[3];        /* m (point, spot, area) */
+    float direction[3];       /* unit, the way the light travels (spot axis, sun, area normal) */
+    float rgb[3];             /* point/spot: intensity W/sr; area: on-axis intensity W/sr; sun: irradiance W/m2 */
     float cos_outer, cos_inner; /* spot cone */
 } FsLamp;
 
@@ -99,6 +107,12 @@ typedef struct FsSceneDesc {
     int n_placement;
     const FsLamp *lamps;
     int n_lamps;
+    /* Opaque surfaces, anywhere in the world (not only in the grid): n_triangles x 3
+     * vertices x (x y z) metres, and per triangle the linear-RGB diffuse reflectance in
+     * [0, 1] (Lambertian, both faces). NULL / 0: none. */
+    const float *triangles;
+    const float *triangle_albedo;
+    int n_triangles;
 } FsSceneDesc;
 
 typedef struct FsRenderer FsRenderer;
@@ -117,11 +131,16 @@ typedef struct FsStats {
 FsRenderer *fs_renderer_create(const FsSceneDesc *scene, const FsCamera *camera,
                                const FsSettings *settings, char *err, size_t err_len);
 void fs_renderer_destroy(FsRenderer *r);
-/* Adds `samples` camera samples to every pixel. Thread-safe to call from any one thread. */
+/* Adds `samples` camera samples to every pixel. Thread-safe to call from any one thread.
+ * Returns 1 if a cancel request stopped it (the pixels not reached keep what they had;
+ * each pixel gets all of its samples or none), else 0. */
 int fs_renderer_pass(FsRenderer *r, int samples);
 /* Adds samples_per_pixel[p] (>= 0) camera samples to pixel p (rows top to bottom): adaptive
  * sampling, with each pixel's sequence continuing where it stopped. */
 int fs_renderer_pass_pixels(FsRenderer *r, const int32_t *samples_per_pixel);
+/* Sets (1) or clears (0) the cancel request, from any thread: while it is set, a pass
+ * stops after the pixels its threads are on. The caller clears it before a pass. */
+void fs_renderer_cancel(FsRenderer *r, int cancel);
 /* Copies the mean of a layer so far into out (width*height*4 floats, rows top to bottom). */
 void fs_renderer_read(const FsRenderer *r, int layer, float *out);
 /* Wall seconds spent on each pixel so far (width*height floats): where the time goes. */
