@@ -6,11 +6,11 @@ the FIRESMOKE engine renders (crosscheck.py has the physics and the emission sca
     image = exr_pixels * setup.emission_scale
 
 `cycles_scene` changes the scene only inside the `with`: on exit (also on error) the
-engine, the lamps, the world, the objects' visibility and the obstructions' materials
+engine, the lamps, the world, the objects' visibility and the surfaces' materials
 are as they were, and the Cycles volume is removed. `build_crosscheck_scene` (the
 *Cycles Cross-Check Setup* button) leaves the artist's scene alone altogether: it makes
 (or remakes) a separate scene "NAME (Cycles cross-check)" that links the same camera and
-holds its own copies of the lamps, the obstructions and the world, scaled by 1/K, with the
+holds its own copies of the lamps, the scene's surfaces and the world, scaled by 1/K, with the
 view exposure raised by log2 K. Both are in Render Properties > FIRESMOKE Cycles
 Cross-Check (FIRESMOKE_PT_crosscheck).
 """
@@ -80,16 +80,10 @@ def _material(name: str, g: float) -> bpy.types.Material:
 
 
 def base_colour(material) -> tuple[float, float, float]:
-    """A material's base colour (linear RGB): its Principled BSDF's Base Color or Diffuse
-    BSDF's Color where unlinked, else its viewport colour; black for no material."""
-    if material is None:
-        return (0.0, 0.0, 0.0)
-    if material.use_nodes and material.node_tree is not None:
-        for node in material.node_tree.nodes:
-            name = {"BSDF_PRINCIPLED": "Base Color", "BSDF_DIFFUSE": "Color"}.get(node.type)
-            if name and not node.inputs[name].is_linked:
-                return tuple(float(c) for c in node.inputs[name].default_value[:3])
-    return tuple(float(c) for c in material.diffuse_color[:3])
+    """A material's base colour (linear RGB) as FIRESMOKE shades it (sync.material_albedo:
+    its Principled or Diffuse BSDF's plain colour, else its viewport colour; Blender's 0.8
+    grey for no material), so both engines see the same surface."""
+    return sync.material_albedo(material, [])
 
 
 def _diffuse_material(name: str, rgb) -> bpy.types.Material:
@@ -159,14 +153,15 @@ class _RenderVisible:
 def _crosscheck_volume(scene, samples_folder: str | None, upsample: int):
     """The cross-check's grids of the current frame written to a .vdb, and a Volume
     object (not linked anywhere yet) with the cross-check material: (object, K, path,
-    obstruction objects, the FDS volume object)."""
+    the surface objects, the FDS volume object). The surfaces are what FIRESMOKE renders as
+    surfaces (sync.surfaces: every visible mesh but the fire lights'), drawn by Cycles as
+    diffuse surfaces of the same colours; the volume has no solid voxels, as in FIRESMOKE."""
     depsgraph = _RenderVisible(bpy.context.evaluated_depsgraph_get())
     props = scene.firesmoke
     render_scene, matrix, source = sync.render_scene(depsgraph, props, with_object=True)
-    # The importer's obstruction boxes as surfaces where the scene has them: sharp edges
-    # where the flame meets the couch, as FIRESMOKE's solid voxels have.
-    obstructions = [o for o in scene.objects if o.get(ROLE) == "obstructions" and not o.hide_render]
-    grids = cycles_grids(render_scene, upsample, solids_as_volume=not obstructions)
+    surfaces = [o for o in scene.objects if o.type in sync.SURFACE_TYPES and not o.hide_render
+                and o.get(ROLE) not in sync.NOT_SURFACES]
+    grids = cycles_grids(render_scene, upsample, solids_as_volume=False)
     if bpy.app.version < (5, 0, 0):
         # Blender 4 samples a VDB voxel half a voxel above its OpenVDB position (fixed in
         # Blender 5, PR 138449): shift this file so Cycles sees the voxels where they are.
@@ -185,7 +180,7 @@ def _crosscheck_volume(scene, samples_folder: str | None, upsample: int):
     obj = bpy.data.objects.new(f"{source.name} (Cycles)", volume)
     obj[ROLE] = "cycles"
     obj.matrix_world = matrix
-    return obj, grids.emission_scale, path, obstructions, source
+    return obj, grids.emission_scale, path, surfaces, source
 
 
 def _remove_volume_object(obj) -> None:
@@ -198,23 +193,21 @@ def _remove_volume_object(obj) -> None:
 
 
 def scene_differences(scene) -> list[str]:
-    """What Cycles and FIRESMOKE would not see alike in `scene`: objects the cross-check
-    leaves out of Cycles because FIRESMOKE does not render them, and lamps FIRESMOKE
-    ignores. Empty when both see the same scene."""
+    """What Cycles and FIRESMOKE would not see alike in `scene`: volumes FIRESMOKE leaves
+    out (it renders the first), and what FIRESMOKE approximates (area lamps as points, a
+    world that is more than a plain Background). Empty when both see the same scene."""
     notes = []
     volumes = [o for o in scene.objects if o.type == "VOLUME" and not o.hide_render and o.get(ROLE) != "cycles"]
     if len(volumes) > 1:
         notes.append(f"FIRESMOKE renders only the first volume ({volumes[0].name}); left out of Cycles too: "
                      + ", ".join(o.name for o in volumes[1:]))
-    meshes = [o.name for o in scene.objects if o.type == "MESH" and not o.hide_render
-              and o.get(ROLE) not in ("obstructions", "fire_lights")]
-    if meshes:
-        notes.append("meshes FIRESMOKE does not render, left out of Cycles: " + ", ".join(meshes))
-    lamps = [o.name for o in scene.objects if o.type == "LIGHT" and not o.hide_render
-             and o.data.type not in ("POINT", "SPOT", "SUN")]
+    lamps = [o.name for o in scene.objects if o.type == "LIGHT" and not o.hide_render and o.data.type == "AREA"]
     if lamps:
-        notes.append("lamps FIRESMOKE ignores (area lamps), which Cycles renders: " + ", ".join(lamps))
-    return notes
+        notes.append("area lamps FIRESMOKE renders as points with a cosine falloff, Cycles as areas: "
+                     + ", ".join(lamps))
+    world_notes: list[str] = []
+    sync.world_background(scene, world_notes)
+    return notes + world_notes
 
 
 @contextlib.contextmanager
@@ -222,12 +215,11 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, folder: str | None
     """Set `scene` up for Cycles from the FIRESMOKE scene of the current frame (module
     docstring), and put everything back on exit; yields a CyclesSetup."""
     props = scene.firesmoke
-    obj, k, path, obstructions, _ = _crosscheck_volume(scene, folder, upsample)
+    obj, k, path, surfaces, _ = _crosscheck_volume(scene, folder, upsample)
     scene.collection.objects.link(obj)
     saved_engine = scene.render.engine
-    hidden = [o for o in scene.objects if o is not obj and o.type in ("VOLUME", "MESH") and not o.hide_render
-              and o not in obstructions]
-    saved_materials = [(o.data, list(o.data.materials)) for o in obstructions]
+    hidden = [o for o in scene.objects if o is not obj and o.type == "VOLUME" and not o.hide_render]
+    saved_materials = [(o.data, list(o.data.materials)) for o in surfaces if o.type == "MESH"]
     twins = [(mesh, _diffuse_twins(materials)) for mesh, materials in saved_materials]
     lamps = [(o.data, o.data.energy) for o in scene.objects if o.type == "LIGHT"]
     saved_world = scene.world
@@ -237,9 +229,8 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, folder: str | None
     try:
         scene.render.engine = "CYCLES"
         _settings(scene, samples, props.max_depth)
-        # The FDS volume renders from the cross-check's grids instead; the obstructions are
-        # the importer's mesh as diffuse surfaces of their own colours, or (without it)
-        # opaque voxels in those grids.
+        # The FDS volume renders from the cross-check's grids instead; every surface FIRESMOKE
+        # renders is a diffuse surface of its own colour, as FIRESMOKE shades it.
         for o in hidden:
             o.hide_render = True
         for mesh, diffuse in twins:
@@ -248,7 +239,7 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, folder: str | None
                 mesh.materials.append(m)
         for light, energy in lamps:
             light.energy = energy / k
-        background.inputs["Color"].default_value = (*(c / k for c in props.background), 1.0)
+        background.inputs["Color"].default_value = (*(c / k for c in sync.world_background(scene)), 1.0)
         background.inputs["Strength"].default_value = 1.0
         yield CyclesSetup(obj, k, path)
     finally:
@@ -298,12 +289,12 @@ def remove_crosscheck_scene(scene) -> None:
 def build_crosscheck_scene(scene, samples: int = 256, upsample: int = 4, folder: str | None = None):
     """A separate scene "NAME (Cycles cross-check)" that renders the current frame of
     `scene` with Cycles as the cross-check does, leaving `scene` untouched: the same
-    camera (linked), copies of the lamps and the obstructions, its own world and the
+    camera (linked), copies of the lamps and the surfaces, its own world and the
     Cycles volume, sources scaled by 1/K and the exposure raised by log2 K. Made again
     (the old one removed) on every call. Returns (the new scene, K)."""
     remove_crosscheck_scene(scene)
     props = scene.firesmoke
-    obj, k, _, obstructions, _ = _crosscheck_volume(scene, folder, upsample)
+    obj, k, _, surfaces, _ = _crosscheck_volume(scene, folder, upsample)
     check = bpy.data.scenes.new(f"{scene.name} (Cycles cross-check)")
     check[CROSSCHECK_OF] = scene.name
     check.collection.objects.link(obj)
@@ -318,7 +309,7 @@ def build_crosscheck_scene(scene, samples: int = 256, upsample: int = 4, folder:
         twin.matrix_world = lamp.matrix_world.copy()
         twin[ROLE] = "cycles"
         check.collection.objects.link(twin)
-    for ob in obstructions:
+    for ob in surfaces:
         twin = ob.copy()  # the mesh is shared; the diffuse materials sit on the object's slots
         twin.parent = None
         twin.matrix_world = ob.matrix_world.copy()
@@ -329,7 +320,7 @@ def build_crosscheck_scene(scene, samples: int = 256, upsample: int = 4, folder:
         check.collection.objects.link(twin)
     world = bpy.data.worlds.new(f"{scene.name} (Cycles cross-check)")
     background = _world_background(world)
-    background.inputs["Color"].default_value = (*(c / k for c in props.background), 1.0)
+    background.inputs["Color"].default_value = (*(c / k for c in sync.world_background(scene)), 1.0)
     background.inputs["Strength"].default_value = 1.0
     check.world = world
     check.frame_start, check.frame_end = scene.frame_start, scene.frame_end
