@@ -363,6 +363,34 @@ def test_a_floor_near_the_flame_matches_the_reference(lift_m, x_m):
     assert np.all(ea < 0.05 * a)
 
 
+def test_smoke_lit_by_a_wall_matches_the_reference():
+    """A spot between a scattering cube and a wall (x = 1.2) shines on the wall only (the
+    smoke is behind it): the smoke is lit by the wall alone. Thesis multiple scattering
+    (directions that end on the wall take its direct light, Eq. S.1) against the
+    reference's second order (max_depth 3: smoke, wall, the lamp by next-event
+    estimation); with a black wall nothing at all."""
+    st = np.full(CUBE, 1.0, np.float32)
+    ss = np.full(CUBE, 0.9, np.float32)
+    spot = [1, 1.05, 0.5, 0.5, 1.0, 0.0, 0.0, 50.0, 50.0, 50.0, math.cos(math.radians(45)),
+            math.cos(math.radians(40))]
+    lamps = np.array([spot], np.float32)
+    cam = camera(position=(0.7, -1.0, 0.5), forward=(0.0, 1.0, 0.0), up=(0.0, 0.0, 1.0))
+    results = {}
+    for mode, samples in ((0, 16), (1, 8192)):
+        values = []
+        for seed in range(16):
+            out = render(st, sigma_s=ss, lamps=lamps, triangles=wall_x(1.2), albedo=0.8, cam=cam, samples=samples,
+                         settings={"mode": mode, "ms_directions": 16, "ms_depth": 2, "max_depth": 3, "seed": seed})
+            assert out["single"][0, 0, 0] == 0.0  # the spot never reaches the smoke
+            values.append(out["multiple"][0, 0, 0])
+        results[mode] = mean_and_error(values)
+    (a, ea), (b, eb) = results[0], results[1]
+    assert a > 1e-3 and abs(a - b) < 4 * math.hypot(ea, eb) and ea < 0.05 * a
+    black = render(st, sigma_s=ss, lamps=lamps, triangles=wall_x(1.2), albedo=0.0, cam=cam,
+                   settings={"ms_directions": 16, "ms_depth": 2})
+    assert not black["multiple"][..., :3].any()
+
+
 # ------------------------------------------------------------------ bad input
 GOOD = np.zeros((2, 3, 3), np.float32)
 GOOD[:, 1, 0] = 1.0

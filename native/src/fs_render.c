@@ -994,9 +994,19 @@ static void multiple_scatter(const FsRenderer *r, FsSampler *sp, size_t v, const
         double pdf = fs_hg_pdf(s->direction_g, local[2]); /* Eq. 3.19 per solid angle */
         double ph = hg_phase(s->g, dot3(wdir, dir));
         FsMarch sub;
-        march_thesis(r, sp, p, wdir, depth + 1, surface_distance(r, p, wdir, NULL), &sub);
+        int tri = -1;
+        const double t_surf = r->bvh ? surface_distance(r, p, wdir, &tri) : DBL_MAX;
+        march_thesis(r, sp, p, wdir, depth + 1, t_surf, &sub);
         double li[3];
         for (int a = 0; a < 3; ++a) li[a] = sub.single[a] + sub.multiple[a];
+        if (tri >= 0 && !sub.blocked && sub.transmittance > 0.0) {
+            /* The direction ends on a surface: its direct light (Eq. S.1) lights the smoke
+             * here too, one bounce off the room. */
+            double q[3], nq[3], ls[3];
+            surface_point(r, p, wdir, t_surf, tri, q, nq);
+            shade_surface_thesis(r, sp, q, nq, wdir, tri, ls);
+            for (int a = 0; a < 3; ++a) li[a] += sub.transmittance * ls[a];
+        }
         if (s->combine == FS_COMBINE_THESIS) {
             /* Eq. 3.20: BIASED unless every pdf is equal (then it is Eq. 3.6's 4 pi / N). */
             for (int a = 0; a < 3; ++a) acc[a] += ph * li[a] * pdf;
