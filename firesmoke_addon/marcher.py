@@ -72,6 +72,29 @@ DESCRIPTIONS = {
 }
 
 
+# One description per choice of each enum setting: Blender shows it as the item's tooltip.
+CHOICE_DESCRIPTIONS = {
+    "mode": {"thesis": "Ray marching with fire voxels as point lights (Shin 2013): fast, slightly biased",
+             "reference": "Unbiased solution of the same transfer equation: slow, converges to the truth"},
+    "light_selection": {
+        "monte_carlo": "One fire light picked uniformly at random per in-scattering sample",
+        "closest": "The light in the nearest lit voxel (thesis Section 3.3.2; biased)",
+        "strongest": "The light giving the most at each voxel, luminance / distance squared (thesis "
+                     "Algorithm 6; biased)",
+        "all": "Every fire light at every sample: no selection noise, slowest",
+        "power": "A pick in proportion to each light's power",
+        "importance": "A pick in proportion to what each light gives at the sample: least noise (default)"},
+    "placement": {"point": "The voxel's centre (the thesis's first placement)",
+                  "sphere": "A random point in the sphere inscribed in the voxel",
+                  "voxel": "One of 1000 stratified points in the voxel",
+                  "volume": "Spread through the voxel as the transfer equation has it (default)"},
+    "falloff": {"inverse_square": "Physical inverse-square falloff with distance (default)",
+                "thesis": "The thesis's exp(-T) / distance"},
+    "combine": {"unbiased": "Multiple-scattering directions weighted by unbiased importance weights (default)",
+                "thesis": "The thesis's Eq. 3.20"},
+}
+
+
 def native():
     try:
         return importlib.import_module("firesmoke_native._core")

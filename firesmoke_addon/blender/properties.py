@@ -1,46 +1,93 @@
 """Scene.firesmoke: every render setting as a Blender property, generated from the one
 table in marcher.py (SETTINGS, CHOICES, DESCRIPTIONS), so the two never drift apart."""
 
+from dataclasses import dataclass
+
 import bpy
 
-from ..marcher import CHOICES, DESCRIPTIONS, SETTINGS
+from ..marcher import CHOICE_DESCRIPTIONS, CHOICES, DESCRIPTIONS, SETTINGS
 from ..optics.fire import RADIATIVE_FRACTION
 from ..optics.medium import SOOT_ALBEDO
+from ..passes import passes
 
 LIMITS = {  # the binding's ranges, so the UI offers only what the core accepts
     "step_m": (1e-4, 10.0), "lights_per_step": (1, 4096), "light_scale": (0.0, 1e6), "ms_directions": (0, 64),
     "ms_depth": (1, 16), "g": (-0.999, 0.999), "direction_g": (-0.999, 0.999), "adaptive_kw_m3": (1e-3, 1e6),
     "adaptive_max": (1, 64), "max_depth": (1, 100000), "seed": (0, 2**31 - 1), "threads": (0, 1024),
 }
-LABELS = {"step_m": "Step (m)", "g": "Anisotropy", "ms_directions": "Scattering Directions",
-          "adaptive_kw_m3": "Adaptive Step (kW/m3)"}
+
+
+@dataclass(frozen=True)
+class Ui:
+    """How a setting of marcher.SETTINGS looks in Blender (its meaning and default are
+    in marcher.py): a plain label, the slider's range for real scenes (typing a value
+    still reaches the hard LIMITS), Blender's subtype (DISTANCE shows metres, FACTOR a
+    0-1 slider) and unit."""
+
+    label: str
+    soft: tuple | None = None
+    subtype: str = "NONE"
+    unit: str = "NONE"
+
+
+UI = {
+    "mode": Ui("Integrator"),
+    "step_m": Ui("Step Length", (0.005, 0.5), "DISTANCE", "LENGTH"),
+    "emission": Ui("Fire Emission"),
+    "single_scattering": Ui("Single Scattering"),
+    "light_selection": Ui("Light Selection"),
+    "lights_per_step": Ui("Lights per Step", (1, 16)),
+    "light_scale": Ui("Light Multiplier", (0.0, 10.0)),
+    "placement": Ui("Light Placement"),
+    "falloff": Ui("Falloff"),
+    "ms_directions": Ui("Directions", (0, 16)),
+    "ms_depth": Ui("Bounces", (1, 4)),
+    "g": Ui("Anisotropy", (-0.9, 0.9), "FACTOR"),
+    "direction_g": Ui("Direction Anisotropy", (-0.9, 0.9), "FACTOR"),
+    "gradient_rotation": Ui("Follow Heat Gradient"),
+    "gradient_adaptive": Ui("Adaptive Directions"),
+    "adaptive_kw_m3": Ui("Gradient per Direction (kW/m\u00b3)", (1.0, 1000.0)),
+    "adaptive_max": Ui("Max Directions", (1, 32)),
+    "combine": Ui("Combine Directions"),
+    "max_depth": Ui("Max Path Bounces", (1, 256)),
+    "background": Ui("Background", (0.0, 1.0), "COLOR"),
+    "seed": Ui("Seed"),
+    "threads": Ui("Threads", (0, 64)),
+    "voxel_cache": Ui("Voxel Cache"),
+}
+
+
+def _items(name: str) -> list[tuple[str, str, str]]:
+    """An enum setting's items: (identifier, label, the item's own description)."""
+    return [(key, key.replace("_", " ").title(), CHOICE_DESCRIPTIONS[name][key]) for key in CHOICES[name]]
 
 
 def _property(name, default):
-    label = LABELS.get(name, name.replace("_", " ").title())
-    kw = {"name": label, "description": DESCRIPTIONS[name]}
+    ui = UI[name]
+    kw = {"name": ui.label, "description": DESCRIPTIONS[name]}
     if name in CHOICES:
-        items = [(key, key.replace("_", " ").title(), DESCRIPTIONS[name]) for key in CHOICES[name]]
-        return bpy.props.EnumProperty(items=items, default=default, **kw)
+        return bpy.props.EnumProperty(items=_items(name), default=default, **kw)
     if isinstance(default, bool):
         return bpy.props.BoolProperty(default=default, **kw)
     lo, hi = LIMITS.get(name, (None, None))
+    soft = {} if ui.soft is None else {"soft_min": ui.soft[0], "soft_max": ui.soft[1]}
     if isinstance(default, int):
         return bpy.props.IntProperty(default=default, min=lo if lo is not None else -2**31,
-                                     max=hi if hi is not None else 2**31 - 1, **kw)
+                                     max=hi if hi is not None else 2**31 - 1, subtype=ui.subtype, **soft, **kw)
     if isinstance(default, float):
         return bpy.props.FloatProperty(default=default, min=lo if lo is not None else -1e30,
-                                       max=hi if hi is not None else 1e30, **kw)
-    return bpy.props.FloatVectorProperty(default=default, size=3, min=0.0, subtype="COLOR", **kw)
+                                       max=hi if hi is not None else 1e30, subtype=ui.subtype, unit=ui.unit,
+                                       **soft, **kw)
+    return bpy.props.FloatVectorProperty(default=default, size=3, min=0.0, subtype=ui.subtype, **soft, **kw)
 
 
 class FiresmokeSceneSettings(bpy.types.PropertyGroup):
     __annotations__ = {name: _property(name, default) for name, default in SETTINGS.items()}
     __annotations__.update({
-        "samples": bpy.props.IntProperty(name="Samples", default=15, min=1, max=1 << 20,
+        "samples": bpy.props.IntProperty(name="Samples", default=15, min=1, max=1 << 20, soft_max=1024,
                                          description="Camera samples per pixel of a final render"),
         "samples_per_pass": bpy.props.IntProperty(
-            name="Samples per Pass", default=1, min=1, max=4096,
+            name="Samples per Pass", default=1, min=1, max=4096, soft_max=64,
             description="Samples added before the image is updated and Esc is checked"),
         "medium_model": bpy.props.EnumProperty(
             name="Smoke Model", default="soot",
@@ -48,7 +95,7 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
                    ("thesis", "Thesis", "Scattering = extinction - FDS absorption (Eq. 3.3)"),
                    ("thesis_constant", "Constant 7.8 m2/g", "Scattering = 7.8 m2/g x soot density")],
             description="How the smoke scatters light (docs/theory.md)"),
-        "albedo": bpy.props.FloatProperty(name="Soot Albedo", default=SOOT_ALBEDO, min=0.0, max=1.0,
+        "albedo": bpy.props.FloatProperty(name="Soot Albedo", default=SOOT_ALBEDO, min=0.0, max=1.0, subtype="FACTOR",
                                           description="Visible single-scattering albedo of soot (soot model)"),
         "power": bpy.props.EnumProperty(
             name="Fire Power", default="hrrpuv",
@@ -61,7 +108,7 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
                    ("planck", "Planck's Law", "Blackbody spectrum against the CIE 1931 functions")],
             description="How the fire's colour follows its temperature"),
         "radiative_fraction": bpy.props.FloatProperty(
-            name="Radiative Fraction", default=RADIATIVE_FRACTION, min=0.0, max=1.0,
+            name="Radiative Fraction", default=RADIATIVE_FRACTION, min=0.0, max=1.0, subtype="FACTOR",
             description="Share of the heat release rate given off as light (FDS default 0.35)"),
         "fire_intensity": bpy.props.FloatProperty(
             name="Fire Intensity", default=1.0, min=0.0, soft_max=10.0,
@@ -76,14 +123,18 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
             description="Let the effect planner choose which effects to render and how many samples, within "
                         "this error (RMS in 0-255 sRGB against the image with every effect)"),
         "error_budget_rms": bpy.props.FloatProperty(
-            name="Budget RMS", default=2.0, min=0.0, max=255.0,
+            name="Budget RMS", default=2.0, min=0.0, max=255.0, soft_min=0.25, soft_max=16.0,
             description="Custom error budget: RMS difference in 0-255 sRGB"),
+        "denoise": bpy.props.BoolProperty(
+            name="Denoise", default=False,
+            description="Run Blender's Denoise compositor node (OpenImageDenoise) on the final render: smooths "
+                        "the noise of few-sample previews, and can blur fine smoke; off for physical images"),
         "time_budget_s": bpy.props.FloatProperty(
             name="Time Budget", default=0.0, min=0.0, soft_max=600.0, unit="TIME_ABSOLUTE",
             description="With an error budget: the longest the render may take (seconds; 0 = no limit). The "
                         "planner then takes the samples that fit and reports the noise they leave"),
         "density_to_extinction": bpy.props.FloatProperty(
-            name="Extinction per Density", default=8700.0, min=0.0,
+            name="Extinction per Density (m\u00b2/kg)", default=8700.0, min=0.0, soft_max=20000.0,
             description="For volumes without an extinction grid: extinction (1/m) per unit of density "
                         "(8700 m2/kg turns FDS soot density into its visible extinction)"),
     })
@@ -99,16 +150,32 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
                 for name in SETTINGS}
 
 
-CLASSES = (FiresmokeSceneSettings,)
+def _passes_changed(self, context):
+    # Blender asks the engine for its passes again (update_render_passes).
+    context.view_layer.update_render_passes()
+
+
+class FiresmokeViewLayerSettings(bpy.types.PropertyGroup):
+    """ViewLayer.firesmoke: which of FIRESMOKE's passes (passes.PASS_TABLE) the final
+    render writes; Depth is Blender's own `use_pass_z`."""
+
+    __annotations__ = {p.toggle: bpy.props.BoolProperty(name=p.label, description=p.description, default=False,
+                                                        update=_passes_changed)
+                       for p in passes() if p.toggle and p.toggle != "use_pass_z"}
+
+
+CLASSES = (FiresmokeSceneSettings, FiresmokeViewLayerSettings)
 
 
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.Scene.firesmoke = bpy.props.PointerProperty(type=FiresmokeSceneSettings)
+    bpy.types.ViewLayer.firesmoke = bpy.props.PointerProperty(type=FiresmokeViewLayerSettings)
 
 
 def unregister():
+    del bpy.types.ViewLayer.firesmoke
     del bpy.types.Scene.firesmoke
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

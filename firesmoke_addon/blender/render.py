@@ -1,10 +1,17 @@
-"""Final renders of the FIRESMOKE engine: progressive passes, progress, Esc, results kept."""
+"""Final renders of the FIRESMOKE engine: progressive passes, progress with an estimate,
+Esc, every enabled pass (passes.py) written, results kept.
+
+Nothing raised inside the render callback reaches Blender (an exception there can take
+Blender down): every failure becomes one engine.report ERROR, a black image and a clean
+end_result, and `last_render["error"]` holds the message for the headless command.
+"""
 
 import time
 
 import numpy as np
 
 from ..marcher import Marcher
+from ..passes import pass_pixels, passes
 from ..planner import Planner
 from . import sync
 
@@ -13,48 +20,145 @@ from . import sync
 last_render: dict = {}
 # One planner for the session, so frames of an animation reuse what does not change.
 planner = Planner()
+# Called as progress_listener(done, total) after every pass of a final render (samples
+# done, samples asked for): the headless command's terminal progress bar. None in Blender.
+progress_listener = None
+
+
+class RenderRefused(Exception):
+    """A scene the engine cannot render as asked; the message says what to change."""
+
+
+def unsupported_camera(camera_object) -> str | None:
+    """Why the core's pinhole camera (vertical field of view, centred, everything in
+    focus) cannot render this Blender camera, with what to change; None if it can."""
+    data, name = camera_object.data, camera_object.name
+    if data.type != "PERSP":
+        kind = {"ORTHO": "orthographic", "PANO": "panoramic"}.get(data.type, data.type.lower())
+        return (f"camera '{name}' is {kind}; FIRESMOKE renders perspective cameras only: set Camera "
+                "Properties > Lens > Type to Perspective")
+    if data.shift_x != 0.0 or data.shift_y != 0.0:
+        return (f"camera '{name}' has a lens shift ({data.shift_x:g}, {data.shift_y:g}); FIRESMOKE renders "
+                "centred lenses only: set Camera Properties > Lens > Shift X and Y to 0")
+    if data.dof.use_dof:
+        return (f"camera '{name}' uses depth of field; FIRESMOKE renders pinhole cameras (everything in "
+                "focus) only: turn off Camera Properties > Depth of Field")
+    return None
+
+
+def enabled_passes(view_layer) -> list:
+    """The passes of passes.PASS_TABLE this view layer asks for, Combined first."""
+    out = []
+    for spec in passes():
+        if spec.toggle is None:
+            on = True
+        elif spec.toggle == "use_pass_z":
+            on = bool(getattr(view_layer, "use_pass_z", False))
+        else:
+            settings = getattr(view_layer, "firesmoke", None)
+            on = bool(getattr(settings, spec.toggle, False))
+        if on:
+            out.append(spec)
+    return out
 
 
 def render_final(engine, depsgraph) -> None:
     scene = depsgraph.scene
-    props = scene.firesmoke
     scale = scene.render.resolution_percentage / 100.0
     width = max(1, int(scene.render.resolution_x * scale))
     height = max(1, int(scene.render.resolution_y * scale))
-    try:
-        render_scene, to_local = sync.lit_scene(depsgraph, props)
-        camera = sync.camera(depsgraph, to_local, width, height)
-    except (sync.SyncError, ValueError, OSError) as exc:
-        engine.report({"ERROR"}, f"FIRESMOKE: {exc}")
-        return
-    settings, samples, plan = props.marcher_settings(), props.samples, None
-    if props.budget() is not None:
-        try:
-            plan = planner.plan(render_scene, camera, settings, props.budget(), props.time_budget_s or None)
-        except ValueError as exc:
-            engine.report({"ERROR"}, f"FIRESMOKE planner: {exc}")
-            return
-        render_scene, settings, samples = plan.scene, plan.settings, plan.samples
-    marcher = Marcher(render_scene, camera, **settings)
     last_render.clear()
-    last_render["fire_light_voxels"] = len(render_scene.lights)
-    last_render["plan"] = [d.as_dict() for d in plan.decisions] if plan else []
-    last_render["samples"] = samples
-    plan_text = f" | {plan.summary()}" if plan else ""
-    result = engine.begin_result(0, 0, width, height)
-    combined = result.layers[0].passes["Combined"]
-    started = time.perf_counter()
+    job = _Job(engine, depsgraph, width, height)
+    try:
+        job.run()
+    except Exception as exc:  # noqa: BLE001 - reported to the artist, never raised into Blender
+        message = str(exc) if isinstance(exc, (RenderRefused, sync.SyncError)) else f"{type(exc).__name__}: {exc}"
+        last_render["error"] = f"FIRESMOKE: {message}"
+        engine.report({"ERROR"}, last_render["error"])
+        job.end_black()
 
-    def show(done, total):
-        # Blender's rows run bottom to top; the core's top to bottom.
-        combined.rect.foreach_set(np.ascontiguousarray(marcher.image()[::-1]).ravel())
-        engine.update_result(result)
-        engine.update_progress(done / total)
-        engine.update_stats("", f"FIRESMOKE | sample {done}/{total} | {time.perf_counter() - started:.1f} s | "
-                                f"{len(render_scene.lights)} fire lights{plan_text}")
 
-    done = marcher.render(samples, props.samples_per_pass, progress=show, cancel=engine.test_break)
-    last_render["samples_done"] = done
-    if done == 0:
-        combined.rect.foreach_set(np.zeros(width * height * 4, np.float32))
-    engine.end_result(result)
+class _Job:
+    """One final render: begin_result, passes of samples, end_result (once)."""
+
+    def __init__(self, engine, depsgraph, width, height):
+        self.engine, self.depsgraph, self.width, self.height = engine, depsgraph, width, height
+        self.result = None
+        self.ended = False
+
+    def begin(self):
+        self.result = self.engine.begin_result(0, 0, self.width, self.height,
+                                               layer=self.depsgraph.view_layer.name)
+
+    def end_black(self):
+        """Whatever failed: a black image in every pass, and the result ended."""
+        if self.ended:
+            return
+        try:
+            if self.result is None:
+                self.begin()
+            for render_pass in self.result.layers[0].passes:
+                render_pass.rect.foreach_set(np.zeros(self.width * self.height * render_pass.channels, np.float32))
+        finally:
+            if self.result is not None:
+                self.engine.end_result(self.result)
+            self.ended = True
+
+    def run(self):
+        engine, depsgraph = self.engine, self.depsgraph
+        scene = depsgraph.scene
+        props = scene.firesmoke
+        if scene.camera is None:
+            raise RenderRefused("the scene has no camera (Scene Properties > Camera)")
+        problem = unsupported_camera(scene.camera)
+        if problem:
+            raise RenderRefused(problem)
+        area_lights = [o.name for o in depsgraph.objects if o.type == "LIGHT" and o.data.type == "AREA"]
+        if area_lights:
+            engine.report({"WARNING"}, f"FIRESMOKE renders point, spot and sun lights; area lights left out: "
+                                       f"{', '.join(area_lights)}")
+        engine.update_stats("", "FIRESMOKE | reading the volume")
+        render_scene, to_local = sync.lit_scene(depsgraph, props)
+        camera = sync.camera(depsgraph, to_local, self.width, self.height)
+        settings, samples, plan = props.marcher_settings(), props.samples, None
+        if props.budget() is not None:
+            engine.update_stats("", "FIRESMOKE | planning the effects")
+            plan = planner.plan(render_scene, camera, settings, props.budget(), props.time_budget_s or None)
+            render_scene, settings, samples = plan.scene, plan.settings, plan.samples
+        marcher = Marcher(render_scene, camera, **settings)
+        last_render["fire_light_voxels"] = len(render_scene.lights)
+        last_render["plan"] = [d.as_dict() for d in plan.decisions] if plan else []
+        last_render["samples"] = samples
+        plan_text = f" | {plan.summary()}" if plan else ""
+
+        self.begin()
+        blender_passes = {p.name: p for p in self.result.layers[0].passes}
+        wanted = [spec for spec in enabled_passes(depsgraph.view_layer) if spec.name in blender_passes]
+        transparent = bool(scene.render.film_transparent)
+        background = tuple(settings["background"])
+
+        def write(specs):
+            for spec in specs:
+                blender_passes[spec.name].rect.foreach_set(pass_pixels(spec, marcher.image, transparent, background))
+
+        started = time.perf_counter()
+
+        def show(done, total):
+            write(wanted[:1])  # Combined, so the image grows; the other passes at the end
+            engine.update_result(self.result)
+            engine.update_progress(done / total)
+            elapsed = time.perf_counter() - started
+            left = elapsed / done * (total - done)
+            engine.update_stats("", f"FIRESMOKE | sample {done}/{total} | {elapsed:.1f} s, about {left:.0f} s "
+                                    f"left | {len(render_scene.lights)} fire lights{plan_text}")
+            if progress_listener is not None:
+                progress_listener(done, total)
+
+        done = marcher.render(samples, props.samples_per_pass, progress=show, cancel=engine.test_break)
+        last_render["samples_done"] = done
+        if done == 0:
+            self.end_black()
+            return
+        write(wanted)
+        engine.end_result(self.result)
+        self.ended = True
