@@ -6,14 +6,22 @@ grids: blender/cycles.py), writes PNG, EXR or .npy (by the extension of IMAGE), 
 radiance in W/(m2 sr) for EXR and .npy, and prints the time spent. `--set NAME=VALUE` sets any render setting by its property
 name (as in Render Properties > FIRESMOKE); `--json STATS` writes the timings, the
 settings used and the number of fire-light voxels.
+
+It prints its own results, not Blender's render log (Blender's standard output is
+silenced while it renders), shows a progress bar with an estimate on a terminal (plain
+lines otherwise), and runs the code it was started from even where the firesmoke
+extension is installed and enabled in that Blender (the extension is disabled in this
+process only). A render that fails leaves with exit code 1 and one line on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 
@@ -22,7 +30,97 @@ import numpy as np
 
 from .. import register
 from ..marcher import SETTINGS
+from . import render as engine_render
 from .cycles import compare_engines, cycles_scene, render_exr
+
+
+class RenderFailed(Exception):
+    """The render reported an error (the message is the engine's)."""
+
+
+def _disable_installed_extension() -> list[str]:
+    """Disable, in this process only (the preferences are left alone), any other copy of
+    firesmoke enabled in this Blender (an installed extension, bl_ext.REPO.firesmoke), so
+    the command registers and runs the code it was started from. Returns what it disabled."""
+    import addon_utils
+
+    ours = __name__.split(".")[0]
+    disabled = []
+    for addon in list(bpy.context.preferences.addons):
+        module = addon.module
+        if module.split(".")[-1] == "firesmoke" and module != ours:
+            addon_utils.disable(module, default_set=False)
+            disabled.append(module)
+    return disabled
+
+
+@contextlib.contextmanager
+def _blender_quiet():
+    """Silence Blender's standard output (its per-sample render log: it writes to the C
+    stdout, which sys.stdout does not reach) by pointing file descriptor 1 elsewhere."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 1)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+class _Progress:
+    """The terminal's view of a final render's passes: a tqdm bar with an estimate on a
+    terminal (when tqdm is installed), plain lines at every tenth otherwise."""
+
+    def __init__(self, label: str, stream=None):
+        self.label, self.stream, self.bar, self.shown, self.started = label, stream or sys.stderr, None, -1, None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.started is None:
+            self.started = time.perf_counter()
+            if self.stream.isatty():
+                try:
+                    from tqdm import tqdm
+
+                    self.bar = tqdm(total=total, desc=self.label, unit="spp", file=self.stream, leave=False)
+                except ImportError:
+                    self.bar = None
+        if self.bar is not None:
+            self.bar.update(done - self.bar.n)
+            return
+        tenth = 10 * done // total
+        if tenth > self.shown:
+            self.shown = tenth
+            elapsed = time.perf_counter() - self.started
+            left = elapsed / done * (total - done)
+            print(f"{self.label}: {done}/{total} spp, {elapsed:.1f} s, about {left:.0f} s left", file=self.stream,
+                  flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _render(call, *args, label: str = "FIRESMOKE"):
+    """call(*args) (something that runs bpy.ops.render.render) with Blender quiet, the
+    FIRESMOKE passes on a progress bar, and the engine's reported error raised as
+    RenderFailed."""
+    progress = _Progress(label)
+    engine_render.progress_listener = progress
+    try:
+        with _blender_quiet():
+            try:
+                result = call(*args)
+            except RuntimeError as exc:  # Blender turns an ERROR report into an exception
+                raise RenderFailed(engine_render.last_render.get("error") or str(exc).strip()) from None
+    finally:
+        engine_render.progress_listener = None
+        progress.close()
+    if engine_render.last_render.get("error"):
+        raise RenderFailed(engine_render.last_render["error"])
+    return result
 
 
 def _value(name: str, text: str):
@@ -91,7 +189,9 @@ def _place_camera(camera, position: str, look_at: str | None, fov_deg: float) ->
 def _compare(args, scene, started: float, imported: float) -> int:
     out = os.path.abspath(args.out)
     stem = os.path.splitext(os.path.basename(out))[0]
-    info = compare_engines(scene, os.path.dirname(out), args.compare_cycles, stem)
+    print(f"rendering with FIRESMOKE ({args.spp} spp), then with Cycles ({args.compare_cycles} spp)", file=sys.stderr,
+          flush=True)
+    info = _render(compare_engines, scene, os.path.dirname(out), args.compare_cycles, stem)
     if out.endswith(".png"):  # the FIRESMOKE image goes where --out says; the others beside it
         os.replace(info["images"]["firesmoke"], out)
         info["images"]["firesmoke"] = out
@@ -134,6 +234,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     started = time.perf_counter()
+    for module in _disable_installed_extension():
+        print(f"note: the installed extension {module} is disabled for this run (this command uses "
+              f"{os.path.dirname(os.path.dirname(os.path.abspath(__file__)))})", file=sys.stderr)
     register()
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj)
@@ -168,17 +271,22 @@ def main(argv=None) -> int:
         name, _, text = item.partition("=")
         setattr(scene.firesmoke, name, _value(name, text))
     scene.frame_set(1)
-    if args.compare_cycles > 0:
-        return _compare(args, scene, started, imported)
-    with tempfile.NamedTemporaryFile(suffix=".exr", delete=False) as handle:
-        exr = handle.name
-    scale = 1.0
-    if args.engine == "cycles":
-        with cycles_scene(scene, samples=args.spp) as setup:
-            pixels = render_exr(scene, exr)
-        scale = setup.emission_scale
-    else:
-        pixels = render_exr(scene, exr)
+    try:
+        if args.compare_cycles > 0:
+            return _compare(args, scene, started, imported)
+        with tempfile.NamedTemporaryFile(suffix=".exr", delete=False) as handle:
+            exr = handle.name
+        scale = 1.0
+        if args.engine == "cycles":
+            print(f"rendering with Cycles ({args.spp} spp)", file=sys.stderr, flush=True)
+            with cycles_scene(scene, samples=args.spp) as setup:
+                pixels = _render(render_exr, scene, exr)
+            scale = setup.emission_scale
+        else:
+            pixels = _render(render_exr, scene, exr)
+    except RenderFailed as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     rendered = time.perf_counter()
     pixels[..., :3] *= np.float32(scale)  # Cycles rendered the sources divided by K
     out = os.path.abspath(args.out)

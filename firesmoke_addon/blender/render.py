@@ -72,7 +72,10 @@ def render_final(engine, depsgraph) -> None:
     try:
         job.run()
     except Exception as exc:  # noqa: BLE001 - reported to the artist, never raised into Blender
-        message = str(exc) if isinstance(exc, (RenderRefused, sync.SyncError)) else f"{type(exc).__name__}: {exc}"
+        # The core's and the readers' messages name the setting or file; anything else
+        # also says what kind of failure it was.
+        known = (RenderRefused, sync.SyncError, ValueError, OSError)
+        message = str(exc) if isinstance(exc, known) else f"{type(exc).__name__}: {exc}"
         last_render["error"] = f"FIRESMOKE: {message}"
         engine.report({"ERROR"}, last_render["error"])
         job.end_black()
