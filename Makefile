@@ -45,7 +45,7 @@ PYTHON313 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.13*/bin/python3.13
 VENV313 := .venv313
 venv313: $(NATIVE)
 	test -x $(VENV313)/bin/python || $(PYTHON313) -m venv $(VENV313)
-	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q "bpy==5.3.0" "numpy>=2" scipy pytest
+	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q "bpy==5.3.0" "numpy>=2" scipy pytest tqdm
 	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q --no-deps --force-reinstall dist/firesmoke_native-*.whl
 
 test-py313: venv313
