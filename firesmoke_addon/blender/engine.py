@@ -161,7 +161,7 @@ class FIRESMOKE_PT_film(_FiresmokePanel, bpy.types.Panel):
         layout.use_property_split = True
         layout.use_property_decorate = False
         layout.prop(context.scene.render, "film_transparent", text="Transparent")
-        super().draw(context)
+        _FiresmokePanel.draw(self, context)
 
 
 class FIRESMOKE_PT_performance(_FiresmokePanel, bpy.types.Panel):

@@ -1,0 +1,290 @@
+"""Scenarios of tests/test_blender_engine.py on the bpy wheel, each in a child process
+(python tests/driver_engine.py NAME ARGS...), printing one JSON line starting with RESULT
+and leaving with os._exit, as tests/blender_driver.py does."""
+
+from __future__ import annotations
+
+import faulthandler
+import json
+import os
+import sys
+import threading
+from types import SimpleNamespace
+
+faulthandler.dump_traceback_later(240, exit=True)
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import bpy
+import numpy as np
+from blender_driver import imported_scene
+
+import firesmoke_addon
+
+# Blender's own panels an artist needs with FIRESMOKE (the bug report's list and more).
+MUST_SHOW = ("RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_output", "RENDER_PT_stamp",
+             "RENDER_PT_color_management", "RENDER_PT_post_processing", "DATA_PT_lens", "DATA_PT_camera",
+             "DATA_PT_camera_dof", "DATA_PT_light", "DATA_PT_context_light", "DATA_PT_volume_file",
+             "OBJECT_PT_visibility", "OBJECT_PT_custom_props", "VIEWLAYER_PT_layer", "WORLD_PT_context_world")
+MUST_NOT_SHOW = ("CYCLES_RENDER_PT_sampling", "RENDER_PT_eevee_next_sampling", "RENDER_PT_stereoscopy")
+
+
+class RecordingLayout:
+    """A stand-in for bpy.types.UILayout (panels need a window for a real one): records
+    every prop() and operator() a panel's draw makes."""
+
+    def __init__(self, record):
+        self.record = record
+        self.use_property_split = self.use_property_decorate = self.active = self.enabled = True
+
+    def prop(self, data, name, **kwargs):
+        self.record.append(("prop", type(data).__name__, name))
+
+    def operator(self, idname, **kwargs):
+        self.record.append(("operator", idname))
+
+    def label(self, **kwargs):
+        self.record.append(("label", kwargs.get("text", "")))
+
+    def _child(self, *args, **kwargs):
+        return RecordingLayout(self.record)
+
+    row = column = box = split = _child
+
+
+def _context(scene):
+    camera = scene.camera
+    light = next((o for o in bpy.data.objects if o.type == "LIGHT"), None)
+    volume = next(o for o in bpy.data.objects if o.type == "VOLUME")
+    context = SimpleNamespace(engine=scene.render.engine, scene=scene, view_layer=bpy.context.view_layer,
+                              camera=camera.data, light=light.data if light else None, object=volume,
+                              volume=volume.data, world=scene.world, mesh=None,
+                              space_data=SimpleNamespace(pin_id=None), active_object=volume, render=scene.render)
+    context.path_resolve = lambda path: getattr(context, path)  # what custom-property panels poll with
+    return context
+
+
+def panels(smv):
+    """Poll Blender's panels and FIRESMOKE's own with the engine set; draw FIRESMOKE's
+    settings panels into a recording layout; look at the settings' RNA; unregister."""
+    from firesmoke_addon.blender import engine
+    from firesmoke_addon.passes import passes
+
+    scene = imported_scene(smv, 3.0, 16)
+    bpy.ops.object.light_add(type="POINT")
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("World")
+    context = _context(scene)
+    polls = {}
+    for name in MUST_SHOW + MUST_NOT_SHOW:
+        cls = getattr(bpy.types, name, None)
+        polls[name] = None if cls is None else bool(cls.poll(context))
+    missing = [name for name in engine.BLENDER_PANELS if not hasattr(bpy.types, name)]
+    without_compat = [name for name in engine.BLENDER_PANELS
+                      if hasattr(bpy.types, name) and "FIRESMOKE" not in getattr(bpy.types, name).COMPAT_ENGINES]
+    record = []
+    for cls in (*engine.SETTINGS_PANELS, engine.FIRESMOKE_PT_passes, engine.FIRESMOKE_PT_cross_check):
+        panel = SimpleNamespace(layout=RecordingLayout(record), settings=getattr(cls, "settings", ()))
+        cls.draw(panel, context) if "draw" in vars(cls) else engine._FiresmokePanel.draw(panel, context)
+    own_polls = {cls.__name__: bool(cls.poll(context)) for cls in engine.CLASSES if hasattr(cls, "poll")}
+    drawn = [name for kind, owner, *rest in record if kind == "prop" and owner == "FiresmokeSceneSettings"
+             for name in rest]
+    pass_toggles = [rest[-1] for kind, *rest in record if kind == "prop" and rest[0] in ("ViewLayer",
+                                                                                         "FiresmokeViewLayerSettings")]
+    rna = {}
+    for prop in scene.firesmoke.bl_rna.properties:
+        if prop.identifier == "rna_type":
+            continue
+        info = {"label": prop.name, "description": prop.description, "type": prop.type, "subtype": prop.subtype}
+        if prop.type in ("INT", "FLOAT"):
+            info.update(hard=[prop.hard_min, prop.hard_max], soft=[prop.soft_min, prop.soft_max],
+                        unit=getattr(prop, "unit", "NONE"))
+        if prop.type == "ENUM":
+            info["items"] = {item.identifier: item.description for item in prop.enum_items}
+        rna[prop.identifier] = info
+    scene.render.engine = "CYCLES"
+    cycles_polls = {name: bool(getattr(bpy.types, name).poll(_context(scene))) for name in ("RENDER_PT_format",)}
+    firesmoke_with_cycles = bool(engine.FIRESMOKE_PT_sampling.poll(_context(scene)))
+    firesmoke_addon.unregister()
+    left = [name for name in engine.BLENDER_PANELS
+            if hasattr(bpy.types, name) and "FIRESMOKE" in getattr(bpy.types, name).COMPAT_ENGINES]
+    return {"polls": polls, "missing": missing, "without_compat": without_compat, "own_polls": own_polls,
+            "drawn": drawn, "operators": [r[1] for r in record if r[0] == "operator"], "pass_toggles": pass_toggles,
+            "pass_names": [p.name for p in passes()], "rna": rna, "cycles_polls": cycles_polls,
+            "firesmoke_with_cycles": firesmoke_with_cycles, "left_after_unregister": left,
+            "version": list(bpy.app.version)}
+
+
+def _read_multilayer(path):
+    """Every pass of a multilayer EXR as {pass name: (H, W, C) array, top row first}, read
+    with OpenImageIO (Blender's images API gives only one pass's pixels)."""
+    from firesmoke_addon.vdb import import_openvdb
+
+    import_openvdb()  # puts the wheel's own site-packages (with OpenImageIO) on sys.path
+    import OpenImageIO as oiio
+
+    image = oiio.ImageInput.open(path)
+    spec = image.spec()
+    pixels = image.read_image(0, 0, 0, spec.nchannels, "float")
+    image.close()
+    passes = {}
+    for index, channel in enumerate(spec.channelnames):
+        _layer, name, component = channel.split(".")
+        passes.setdefault(name, {})[component] = pixels[..., index]
+    order = {"R": 0, "G": 1, "B": 2, "A": 3, "Z": 0, "V": 0, "X": 0, "Y": 1}
+    return {name: np.stack([c for _, c in sorted(comps.items(), key=lambda kv: order.get(kv[0], 9))], axis=-1)
+            for name, comps in passes.items()}
+
+
+def passes_render(smv, out_dir, background):
+    """A FIRESMOKE render with every pass on, written as a multilayer EXR, with an opaque
+    and with a transparent film; each pass saved as out_dir/{opaque,transparent}_NAME.npy."""
+    scene = imported_scene(smv, 3.0, 24)
+    view_layer = bpy.context.view_layer
+    from firesmoke_addon.passes import passes
+
+    for spec in passes():
+        if spec.toggle == "use_pass_z":
+            view_layer.use_pass_z = True
+        elif spec.toggle:
+            setattr(view_layer.firesmoke, spec.toggle, True)
+    scene.firesmoke.samples = 3
+    scene.firesmoke.background = tuple(float(v) for v in background.split(","))
+    scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
+    scene.render.image_settings.color_depth = "32"
+    names = {}
+    for film, transparent in (("opaque", False), ("transparent", True)):
+        scene.render.film_transparent = transparent
+        scene.render.filepath = os.path.join(out_dir, f"{film}.exr")
+        bpy.ops.render.render(write_still=True)
+        read = _read_multilayer(scene.render.filepath)
+        names[film] = sorted(read)
+        for name, pixels in read.items():
+            np.save(os.path.join(out_dir, f"{film}_{name}.npy"), pixels)
+    return {"names": names}
+
+
+def camera_refusals(smv):
+    """A final render and the viewport preview through the camera, for an orthographic
+    camera, a lens shift and depth of field: the engine's error and the preview's."""
+    from firesmoke_addon.blender import render, viewport
+
+    scene = imported_scene(smv, 3.0, 16)
+    scene.firesmoke.samples = 1
+    cam = scene.camera.data
+    out = {}
+    for case in ("ortho", "shift", "dof", "fine"):
+        cam.type = "ORTHO" if case == "ortho" else "PERSP"
+        cam.shift_x = 0.1 if case == "shift" else 0.0
+        cam.dof.use_dof = case == "dof"
+        raised = None
+        try:
+            bpy.ops.render.render()
+        except RuntimeError as exc:
+            raised = str(exc)
+        final = render.last_render.get("error")
+        preview = viewport.Preview()
+        preview.update(bpy.context.evaluated_depsgraph_get())
+        region = SimpleNamespace(width=64, height=48)
+        data = SimpleNamespace(view_perspective="CAMERA", view_matrix=scene.camera.matrix_world.inverted(),
+                               window_matrix=scene.camera.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(),
+                                                                             x=64, y=48))
+        preview.request(region, data)
+        out[case] = {"final": final, "raised": raised, "preview": preview.error, "job": preview.job is not None}
+        preview.stop()
+    return out
+
+
+def viewport_thread(smv):
+    """The viewport preview's job on a worker thread (drawing needs a GPU, which a
+    background process has not; the job does not): request() returns while the job's
+    first pass is held back, the job's passes run on another thread, it stops at the
+    scene's samples, a moved view or a changed setting replaces it (the old one
+    cancelled), an orthographic view is refused with a message. Also: looking through
+    the scene camera, it renders the final render's camera."""
+    from mathutils import Matrix
+
+    from firesmoke_addon.blender import sync, viewport
+
+    scene = imported_scene(smv, 3.0, 16)
+    scene.firesmoke.samples = 3
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    cam = scene.camera
+    view = cam.matrix_world.inverted()
+    window = cam.calc_matrix_camera(depsgraph, x=64, y=48)
+    _, matrix = sync.render_scene(depsgraph, scene.firesmoke)
+    final = sync.camera(depsgraph, matrix.inverted(), 64, 48)
+    preview_cam = viewport.camera_from_view(view, window, matrix.inverted(), 64, 48)
+
+    gate, threads = threading.Event(), []
+    plain = viewport.Marcher
+
+    class HeldBack(plain):
+        def render(self, samples, *args, **kwargs):
+            threads.append(threading.get_ident())
+            gate.wait(30)
+            return super().render(samples, *args, **kwargs)
+
+    viewport.Marcher = HeldBack
+    preview = viewport.Preview()
+    preview.update(depsgraph)
+    region = SimpleNamespace(width=640, height=480)
+    data = SimpleNamespace(view_perspective="PERSP", view_matrix=view, window_matrix=window)
+    preview.request(region, data)
+    returned_while_held = preview.job.is_alive() and preview.latest()[0] is None
+    gate.set()
+    first = preview.job
+    first.join(60)
+    image, samples = preview.latest()
+    same_job_again = (preview.request(region, data), preview.job is first)[1]
+    moved = SimpleNamespace(view_perspective="PERSP", view_matrix=view @ Matrix.Translation((0.1, 0, 0)),
+                            window_matrix=window)
+    preview.request(region, moved)
+    second = preview.job
+    second.join(60)
+    scene.firesmoke.samples = 5
+    preview.update(bpy.context.evaluated_depsgraph_get())
+    preview.request(region, moved)
+    third = preview.job
+    third.join(60)
+    ortho = SimpleNamespace(view_perspective="ORTHO", view_matrix=view, window_matrix=Matrix.Identity(4))
+    preview.request(region, ortho)
+    viewport.Marcher = plain
+    return {"final": [list(final.position), list(final.look_at), final.fov_y_deg],
+            "preview": [list(preview_cam.position), list(preview_cam.look_at), preview_cam.fov_y_deg],
+            "returned_while_held": returned_while_held, "main_thread": threading.get_ident(),
+            "job_threads": sorted(set(threads)), "image_shape": list(image.shape),
+            "image_max": float(image[..., :3].max()), "samples": samples, "same_job_again": same_job_again,
+            "first_cancelled": first.cancelled.is_set(), "second_samples": second.latest()[1],
+            "third_samples": third.latest()[1], "second_cancelled": second.cancelled.is_set(),
+            "ortho_job": preview.job is not None, "ortho_error": preview.error}
+
+
+def extension_enabled(zip_path, smv, out):
+    """Install the built extension zip the way a user does and enable it, then run the
+    headless command's main() in that same Blender."""
+    result = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                                      enable_on_install=True)
+    enabled = [a.module for a in bpy.context.preferences.addons if a.module.endswith("firesmoke")]
+    registered = hasattr(bpy.types.Scene, "firesmoke")
+    from firesmoke_addon.blender.cli import main
+
+    code = main([smv, "--time", "3", "--out", out, "--width", "16", "--height", "16", "--spp", "2"])
+    still_enabled = [a.module for a in bpy.context.preferences.addons if a.module.endswith("firesmoke")]
+    return {"install": sorted(result), "enabled": enabled, "registered_before": registered, "code": code,
+            "written": os.path.exists(out), "preferences_after": still_enabled}
+
+
+if __name__ == "__main__":
+    import traceback
+
+    name, args = sys.argv[1], sys.argv[2:]
+    try:
+        print("RESULT " + json.dumps(globals()[name](*args)), flush=True)
+        code = 0
+    except BaseException:  # noqa: BLE001 - report it, then leave by os._exit: bpy's teardown can hang
+        traceback.print_exc()
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
