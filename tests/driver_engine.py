@@ -93,7 +93,7 @@ def panels(smv):
                                                                                          "FiresmokeViewLayerSettings")]
     rna = {}
     for prop in scene.firesmoke.bl_rna.properties:
-        if prop.identifier == "rna_type":
+        if prop.identifier in ("rna_type", "name"):  # every PropertyGroup has these
             continue
         info = {"label": prop.name, "description": prop.description, "type": prop.type, "subtype": prop.subtype}
         if prop.type in ("INT", "FLOAT"):

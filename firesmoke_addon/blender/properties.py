@@ -51,7 +51,7 @@ UI = {
     "combine": Ui("Combine Directions"),
     "max_depth": Ui("Max Path Bounces", (1, 256)),
     "background": Ui("Background", (0.0, 1.0), "COLOR"),
-    "seed": Ui("Seed"),
+    "seed": Ui("Seed", (0, 1000)),
     "threads": Ui("Threads", (0, 64)),
     "voxel_cache": Ui("Voxel Cache"),
 }
