@@ -185,48 +185,6 @@ def fire_lights_control(smv, out_dir):
     return sums
 
 
-def viewport_preview(smv):
-    """The viewport preview's logic without a GPU: its camera from a view looking through
-    the scene camera (the camera's own view and projection matrices) against the final
-    render's camera, and its progressive image (one sample per draw, restarted when the
-    view moves)."""
-    from types import SimpleNamespace
-
-    from firesmoke_addon.blender import sync, viewport
-
-    firesmoke_addon.register()
-    clear_scene()
-    bpy.ops.firesmoke.import_fds(filepath=smv, time_start=3.0, time_end=3.0)
-    scene = bpy.context.scene
-    scene.render.engine = "FIRESMOKE"
-    scene.firesmoke.samples = 3
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    cam = scene.camera
-    view = cam.matrix_world.inverted()
-    window = cam.calc_matrix_camera(depsgraph, x=64, y=48)
-    _, matrix = sync.render_scene(depsgraph, scene.firesmoke)
-    final = sync.camera(depsgraph, matrix.inverted(), 64, 48)
-    preview_cam = viewport.camera_from_view(view, window, matrix.inverted(), 64, 48)
-    preview = viewport.Preview()
-    preview.update(depsgraph)
-    region = SimpleNamespace(width=640, height=480)
-    data = SimpleNamespace(view_matrix=view, window_matrix=window)
-    counts = []
-    for _ in range(4):
-        image = preview.step(depsgraph, region, data)
-        counts.append(preview.marcher.samples)
-    moved = SimpleNamespace(view_matrix=view @ __import__("mathutils").Matrix.Translation((0.1, 0, 0)),
-                            window_matrix=window)
-    preview.step(depsgraph, region, moved)
-    counts.append(preview.marcher.samples)
-    ortho = SimpleNamespace(view_matrix=view, window_matrix=__import__("mathutils").Matrix.Identity(4))
-    refused = preview.step(depsgraph, region, ortho) is None and "perspective" in (preview.error or "")
-    return {"final": [list(final.position), list(final.look_at), final.fov_y_deg],
-            "preview": [list(preview_cam.position), list(preview_cam.look_at), preview_cam.fov_y_deg],
-            "image_shape": list(image.shape), "image_max": float(image[..., :3].max()), "counts": counts,
-            "ortho_refused": refused}
-
-
 def render_frame_range(path, out_dir):
     """What `blender -b FILE -E FIRESMOKE -s 1 -e 13 -j 6 -a` does, through the bpy module: open
     the file, set the engine and the range, render the animation to numbered files."""

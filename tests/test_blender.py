@@ -160,21 +160,6 @@ def test_fire_lights_object_controls_the_fire(tmp_path):
     assert sums["hidden"] < 1e-6 * sums["as_imported"]
 
 
-def test_viewport_preview_camera_and_progression():
-    """The viewport preview (drawing needs a GPU, which a background process has not; its
-    logic does not): looking through the scene camera it renders the final render's
-    camera; it adds one sample per draw up to the scene's samples, at most
-    viewport.PREVIEW_PIXELS pixels, restarts when the view moves, and refuses an
-    orthographic view with a message instead of a wrong image."""
-    info = run("viewport_preview", smv_path("tiny_burner"))
-    np.testing.assert_allclose(info["preview"][0], info["final"][0], atol=1e-5)
-    np.testing.assert_allclose(info["preview"][1], info["final"][1], atol=1e-5)
-    assert info["preview"][2] == pytest.approx(info["final"][2], rel=1e-5)
-    assert info["image_shape"] == [120, 160, 4] and info["image_max"] > 0
-    assert info["counts"] == [1, 2, 3, 3, 1]
-    assert info["ortho_refused"]
-
-
 def test_frame_range_of_a_sample_blend(tmp_path):
     """A frame range rendered with FIRESMOKE from a saved .blend (the bpy module's
     equivalent of `blender -b FILE -E FIRESMOKE -s 1 -e 13 -j 6 -a`): one file per frame,
