@@ -112,7 +112,7 @@ def panels(smv):
             "drawn": drawn, "operators": [r[1] for r in record if r[0] == "operator"], "pass_toggles": pass_toggles,
             "pass_names": [p.name for p in passes()], "rna": rna, "cycles_polls": cycles_polls,
             "firesmoke_with_cycles": firesmoke_with_cycles, "left_after_unregister": left,
-            "version": list(bpy.app.version)}
+            "version_specific": sorted(engine.VERSION_SPECIFIC_PANELS), "version": list(bpy.app.version)}
 
 
 def _read_multilayer(path):
@@ -124,13 +124,15 @@ def _read_multilayer(path):
     import OpenImageIO as oiio
 
     image = oiio.ImageInput.open(path)
-    spec = image.spec()
-    pixels = image.read_image(0, 0, 0, spec.nchannels, "float")
+    passes, part = {}, 0
+    while part == 0 or image.seek_subimage(part, 0):  # Blender 5 writes one EXR part per pass
+        spec = image.spec()
+        pixels = image.read_image(part, 0, 0, spec.nchannels, "float")
+        for index, channel in enumerate(spec.channelnames):
+            _layer, name, component = channel.split(".")
+            passes.setdefault(name, {})[component] = pixels[..., index]
+        part += 1
     image.close()
-    passes = {}
-    for index, channel in enumerate(spec.channelnames):
-        _layer, name, component = channel.split(".")
-        passes.setdefault(name, {})[component] = pixels[..., index]
     order = {"R": 0, "G": 1, "B": 2, "A": 3, "Z": 0, "V": 0, "X": 0, "Y": 1}
     return {name: np.stack([c for _, c in sorted(comps.items(), key=lambda kv: order.get(kv[0], 9))], axis=-1)
             for name, comps in passes.items()}
@@ -150,6 +152,8 @@ def passes_render(smv, out_dir, background):
             setattr(view_layer.firesmoke, spec.toggle, True)
     scene.firesmoke.samples = 3
     scene.firesmoke.background = tuple(float(v) for v in background.split(","))
+    if hasattr(scene.render.image_settings, "media_type"):  # Blender 5: multilayer is a media type
+        scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
     scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
     scene.render.image_settings.color_depth = "32"
     names = {}

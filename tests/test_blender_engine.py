@@ -18,7 +18,7 @@ from conftest import ROOT, smv_path
 pytest.importorskip("bpy", reason="the bpy wheel is installed by `make test`")
 DRIVER = os.path.join(ROOT, "tests", "driver_engine.py")
 
-from firesmoke_addon.marcher import CHOICES, LAYERS, SETTINGS  # noqa: E402
+from firesmoke_addon.marcher import CHOICES, LAYERS  # noqa: E402
 from firesmoke_addon.passes import PASS_TABLE, layers_without_pass, pass_pixels, passes  # noqa: E402
 
 
@@ -52,7 +52,7 @@ def test_blender_panels_show_with_firesmoke(panels):
         assert shown[name] is True, name
     for name in ("CYCLES_RENDER_PT_sampling", "RENDER_PT_stereoscopy"):
         assert shown[name] is False, name
-    assert panels["missing"] == [] and panels["without_compat"] == []
+    assert set(panels["missing"]) <= set(panels["version_specific"]) and panels["without_compat"] == []
     assert panels["left_after_unregister"] == []
     assert panels["cycles_polls"] == {"RENDER_PT_format": True} and not panels["firesmoke_with_cycles"]
     assert all(panels["own_polls"].values())

@@ -13,7 +13,7 @@ from . import render, viewport
 # stereoscopy (the engine renders one view), light probes, Freestyle, grease pencil,
 # simplify, motion blur, the volume object's render settings (FIRESMOKE reads the grids
 # as they are) and the World (the background is Medium > Background). A name missing in
-# a Blender version is skipped (tests list those of 4.5 and 5.x).
+# a Blender version is skipped (VERSION_SPECIFIC_PANELS lists those).
 BLENDER_PANELS = (
     # Output Properties: resolution, frame range, output file, metadata, post-processing
     "RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_time_stretching",
@@ -21,8 +21,9 @@ BLENDER_PANELS = (
     "RENDER_PT_output_pixel_density", "RENDER_PT_encoding", "RENDER_PT_encoding_video", "RENDER_PT_encoding_audio",
     "RENDER_PT_stamp", "RENDER_PT_stamp_note", "RENDER_PT_stamp_burn", "RENDER_PT_post_processing",
     # Render Properties: colour management (view transform, look, exposure, gamma, curves)
-    "RENDER_PT_color_management", "RENDER_PT_color_management_display_settings",
-    "RENDER_PT_color_management_curves", "RENDER_PT_color_management_white_balance",
+    "RENDER_PT_color_management", "RENDER_PT_color_management_curves", "RENDER_PT_color_management_white_balance",
+    "RENDER_PT_color_management_display_settings",  # Blender 4.x
+    "RENDER_PT_color_management_advanced", "RENDER_PT_color_management_working_space",  # Blender 5.x
     # View Layer Properties: use for rendering
     "VIEWLAYER_PT_layer",
     # Camera: lens (focal length, type, shift: orthographic and shift are refused with a
@@ -42,6 +43,11 @@ BLENDER_PANELS = (
     # World: which world the scene uses and its custom properties
     "WORLD_PT_context_world", "WORLD_PT_custom_props",
 )
+
+# The names of BLENDER_PANELS that only some Blender versions have.
+VERSION_SPECIFIC_PANELS = {"RENDER_PT_color_management_display_settings": "4.x",
+                           "RENDER_PT_color_management_advanced": "5.x",
+                           "RENDER_PT_color_management_working_space": "5.x"}
 
 
 class FiresmokeRenderEngine(bpy.types.RenderEngine):
