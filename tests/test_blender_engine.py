@@ -18,8 +18,8 @@ from conftest import ROOT, smv_path
 pytest.importorskip("bpy", reason="the bpy wheel is installed by `make test`")
 DRIVER = os.path.join(ROOT, "tests", "driver_engine.py")
 
-from firesmoke_addon.marcher import CHOICES, LAYERS  # noqa: E402
-from firesmoke_addon.passes import PASS_TABLE, layers_without_pass, pass_pixels, passes  # noqa: E402
+from firesmoke_addon.marcher import CHOICES, LAYERS
+from firesmoke_addon.passes import PASS_TABLE, layers_without_pass, pass_pixels, passes
 
 
 def run(*args, timeout=300, env=None):
