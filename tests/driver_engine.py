@@ -264,6 +264,27 @@ def viewport_thread(smv):
             "ortho_job": preview.job is not None, "ortho_error": preview.error}
 
 
+def denoise(smv, out_dir):
+    """Final renders of tiny_burner at 2 spp with Denoise off, on, and off again, and one
+    at 256 spp as the reference; the compositor's nodes after each switch."""
+    from firesmoke_addon.blender.cycles import render_exr
+    from firesmoke_addon.blender.render import DENOISE_NODE, _compositor_tree
+
+    scene = imported_scene(smv, 4.0, 48)
+    scene.firesmoke.single_scattering = True
+    images, nodes = {}, {}
+    for label, samples, on in (("noisy", 2, False), ("denoised", 2, True), ("off_again", 2, False),
+                               ("reference", 256, False)):
+        scene.firesmoke.denoise = on
+        scene.firesmoke.samples = samples
+        scene.firesmoke.samples_per_pass = 32
+        tree = _compositor_tree(scene, create=False)
+        nodes[label] = sorted(n.name for n in tree.nodes) if tree else []
+        images[label] = render_exr(scene, os.path.join(out_dir, label + ".exr"))
+        np.save(os.path.join(out_dir, label + ".npy"), images[label])
+    return {"nodes": nodes, "denoise_node": DENOISE_NODE}
+
+
 def extension_enabled(zip_path, smv, out):
     """Install the built extension zip the way a user does and enable it, then run the
     headless command's main() in that same Blender."""

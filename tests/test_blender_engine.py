@@ -225,3 +225,23 @@ def test_headless_with_the_extension_installed_and_enabled(tmp_path):
     assert info["enabled"] == ["bl_ext.user_default.firesmoke"]
     assert info["code"] == 0 and info["written"]
     assert info["preferences_after"] == info["enabled"]
+
+
+def test_denoise_through_blenders_compositor(tmp_path):
+    """Film > Denoise puts Blender's Denoise node after Render Layers (and only then):
+    the 2-spp render comes out closer to a 256-spp reference (measured: relative RMS 0.30
+    noisy, 0.24 denoised on this 48x48 frame; 0.85x leaves room for another OIDN build
+    while a node that does nothing fails), and turned off again the node is gone and the
+    render is the noisy one pixel for pixel (renders are deterministic)."""
+    info = run("denoise", smv_path("tiny_burner"), tmp_path)
+    node = info["denoise_node"]
+    assert node in info["nodes"]["denoised"]
+    assert node not in info["nodes"]["off_again"] and node not in info["nodes"]["reference"]
+    noisy, denoised, off, ref = (np.load(tmp_path / f"{k}.npy")[..., :3]
+                                 for k in ("noisy", "denoised", "off_again", "reference"))
+
+    def rel_rms(image):
+        return float(np.sqrt(((image - ref) ** 2).mean()) / ref.mean())
+
+    assert rel_rms(denoised) < 0.85 * rel_rms(noisy), (rel_rms(denoised), rel_rms(noisy))
+    np.testing.assert_array_equal(off, noisy)

@@ -126,9 +126,10 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
             name="Budget RMS", default=2.0, min=0.0, max=255.0, soft_min=0.25, soft_max=16.0,
             description="Custom error budget: RMS difference in 0-255 sRGB"),
         "denoise": bpy.props.BoolProperty(
-            name="Denoise", default=False,
+            name="Denoise", default=False, update=lambda self, context: _denoise_changed(self),
             description="Run Blender's Denoise compositor node (OpenImageDenoise) on the final render: smooths "
-                        "the noise of few-sample previews, and can blur fine smoke; off for physical images"),
+                        "the noise of few-sample previews, and can blur fine smoke; off for physical images. Adds the "
+                        "node 'FIRESMOKE Denoise' after Render Layers in the Compositor, and takes it out again"),
         "time_budget_s": bpy.props.FloatProperty(
             name="Time Budget", default=0.0, min=0.0, soft_max=600.0, unit="TIME_ABSOLUTE",
             description="With an error budget: the longest the render may take (seconds; 0 = no limit). The "
@@ -148,6 +149,12 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
     def marcher_settings(self) -> dict:
         return {name: (tuple(getattr(self, name)) if name == "background" else getattr(self, name))
                 for name in SETTINGS}
+
+
+def _denoise_changed(settings):
+    from .render import set_denoise
+
+    set_denoise(settings.id_data, settings.denoise)
 
 
 def _passes_changed(self, context):

@@ -8,6 +8,8 @@ end_result, and `last_render["error"]` holds the message for the headless comman
 
 import time
 
+import bpy
+
 import numpy as np
 
 from ..marcher import Marcher
@@ -165,3 +167,64 @@ class _Job:
         write(wanted)
         engine.end_result(self.result)
         self.ended = True
+
+
+DENOISE_NODE = "FIRESMOKE Denoise"
+
+
+def _compositor_tree(scene, create: bool):
+    """The scene's compositor node tree (Blender 4: scene.node_tree; 5: a node group in
+    scene.compositing_node_group), made with Render Layers -> output when `create`."""
+    if hasattr(scene, "compositing_node_group"):  # Blender 5
+        tree = scene.compositing_node_group
+        if tree is None and create:
+            tree = bpy.data.node_groups.new("Compositing", "CompositorNodeTree")
+            tree.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+            tree.nodes.new("CompositorNodeRLayers")
+            tree.nodes.new("NodeGroupOutput").location = (600, 0)
+            scene.compositing_node_group = tree
+        return tree
+    if create and not scene.use_nodes:
+        scene.use_nodes = True  # Blender 4 makes Render Layers -> Composite
+    return scene.node_tree if scene.use_nodes else None
+
+
+def set_denoise(scene, on: bool) -> None:
+    """Put Blender's Denoise compositor node (OpenImageDenoise, HDR) after the Render
+    Layers node's image, or take it out again and reconnect what it fed. The artist sees
+    it in the Compositor; the rest of their node tree is left as it was."""
+    tree = _compositor_tree(scene, create=on)
+    if tree is None:
+        return
+    nodes, links = tree.nodes, tree.links
+    node = nodes.get(DENOISE_NODE)
+    if not on:
+        if node is not None:
+            sources = [link.from_socket for link in node.inputs["Image"].links]
+            targets = [link.to_socket for link in node.outputs["Image"].links]
+            nodes.remove(node)
+            for source in sources:
+                for target in targets:
+                    links.new(source, target)
+        return
+    if node is not None:
+        return
+    layers = next((n for n in nodes if n.bl_idname == "CompositorNodeRLayers"), None) or \
+        nodes.new("CompositorNodeRLayers")
+    targets = [link.to_socket for link in layers.outputs["Image"].links]
+    if not targets:
+        output = next((n for n in nodes if n.bl_idname in ("CompositorNodeComposite", "NodeGroupOutput")), None)
+        if output is None:
+            raise RenderRefused("the compositor has no output node to denoise into (add a Composite or Group "
+                                "Output node)")
+        targets = [output.inputs[0]]
+    denoise = nodes.new("CompositorNodeDenoise")
+    denoise.name = denoise.label = DENOISE_NODE
+    denoise.location = (layers.location.x + 300, layers.location.y)
+    if "HDR" in denoise.inputs:  # radiance, not a 0-1 image
+        denoise.inputs["HDR"].default_value = True
+    elif hasattr(denoise, "use_hdr"):
+        denoise.use_hdr = True
+    links.new(layers.outputs["Image"], denoise.inputs["Image"])
+    for target in targets:
+        links.new(denoise.outputs["Image"], target)
