@@ -84,7 +84,12 @@ class _Progress:
                 try:
                     from tqdm import tqdm
 
-                    self.bar = tqdm(total=total, desc=self.label, unit="spp", file=self.stream, leave=False)
+                    try:  # the terminal the bar draws on (stdout is silenced meanwhile); 0 = unknown
+                        columns = os.get_terminal_size(self.stream.fileno()).columns
+                    except OSError:
+                        columns = 0
+                    self.bar = tqdm(total=total, desc=self.label, unit="spp", file=self.stream, leave=False,
+                                    ncols=columns or 80)
                 except ImportError:
                     self.bar = None
         if self.bar is not None:
