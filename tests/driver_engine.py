@@ -24,9 +24,26 @@ import firesmoke_addon
 # Blender's own panels an artist needs with FIRESMOKE (the bug report's list and more).
 MUST_SHOW = ("RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_output", "RENDER_PT_stamp",
              "RENDER_PT_color_management", "RENDER_PT_post_processing", "DATA_PT_lens", "DATA_PT_camera",
-             "DATA_PT_camera_dof", "DATA_PT_light", "DATA_PT_context_light", "DATA_PT_volume_file",
+             "DATA_PT_camera_dof", "DATA_PT_context_light", "DATA_PT_spot", "DATA_PT_volume_file",
              "OBJECT_PT_visibility", "OBJECT_PT_custom_props", "VIEWLAYER_PT_layer", "WORLD_PT_context_world")
-MUST_NOT_SHOW = ("CYCLES_RENDER_PT_sampling", "RENDER_PT_eevee_next_sampling", "RENDER_PT_stereoscopy")
+MUST_NOT_SHOW = ("CYCLES_RENDER_PT_sampling", "RENDER_PT_eevee_next_sampling", "RENDER_PT_stereoscopy",
+                 "DATA_PT_light", "CYCLES_LIGHT_PT_light", "DATA_PT_EEVEE_light")
+
+
+class PanelStandIn:
+    """`self` for a panel class's draw without Blender's Panel instance: the class's
+    attributes and methods (bound to the stand-in) and a recording layout."""
+
+    def __init__(self, cls, record):
+        self._cls, self.layout = cls, RecordingLayout(record)
+
+    def __getattr__(self, name):
+        import inspect
+
+        raw = inspect.getattr_static(self._cls, name)
+        if isinstance(raw, (staticmethod, classmethod)) or not callable(raw):
+            return getattr(self._cls, name)
+        return raw.__get__(self)
 
 
 class RecordingLayout:
@@ -50,6 +67,9 @@ class RecordingLayout:
         return RecordingLayout(self.record)
 
     row = column = box = split = _child
+
+    def __getattr__(self, name):  # template_*, separator, menu, panel, ...: a child that records
+        return self._child
 
 
 def _context(scene):
@@ -84,9 +104,20 @@ def panels(smv):
                       if hasattr(bpy.types, name) and "FIRESMOKE" not in getattr(bpy.types, name).COMPAT_ENGINES]
     record = []
     for cls in (*engine.SETTINGS_PANELS, engine.FIRESMOKE_PT_passes, engine.FIRESMOKE_PT_cross_check):
-        panel = SimpleNamespace(layout=RecordingLayout(record), settings=getattr(cls, "settings", ()))
-        cls.draw(panel, context) if "draw" in vars(cls) else engine._FiresmokePanel.draw(panel, context)
+        cls.draw(PanelStandIn(cls, record), context)
+    light_record = []
+    engine.FIRESMOKE_PT_light.draw(PanelStandIn(engine.FIRESMOKE_PT_light, light_record), context)
     own_polls = {cls.__name__: bool(cls.poll(context)) for cls in engine.CLASSES if hasattr(cls, "poll")}
+    # Blender's own panels drawn with FIRESMOKE as the engine: what they show, or how they fail.
+    blender_draws = {}
+    for name in MUST_SHOW:
+        drawn_props = []
+        cls = getattr(bpy.types, name)
+        try:
+            cls.draw(PanelStandIn(cls, drawn_props), context)
+            blender_draws[name] = sorted({r[2] for r in drawn_props if r[0] == "prop"})
+        except Exception as exc:  # noqa: BLE001 - the test shows which panel failed and why
+            blender_draws[name] = f"{type(exc).__name__}: {exc}"
     drawn = [name for kind, owner, *rest in record if kind == "prop" and owner == "FiresmokeSceneSettings"
              for name in rest]
     pass_toggles = [rest[-1] for kind, *rest in record if kind == "prop" and rest[0] in ("ViewLayer",
@@ -108,7 +139,7 @@ def panels(smv):
     firesmoke_addon.unregister()
     left = [name for name in engine.BLENDER_PANELS
             if hasattr(bpy.types, name) and "FIRESMOKE" in getattr(bpy.types, name).COMPAT_ENGINES]
-    return {"polls": polls, "missing": missing, "without_compat": without_compat, "own_polls": own_polls,
+    return {"polls": polls, "blender_draws": blender_draws, "light_panel": [r[2] for r in light_record if r[0] == "prop"], "missing": missing, "without_compat": without_compat, "own_polls": own_polls,
             "drawn": drawn, "operators": [r[1] for r in record if r[0] == "operator"], "pass_toggles": pass_toggles,
             "pass_names": [p.name for p in passes()], "rna": rna, "cycles_polls": cycles_polls,
             "firesmoke_with_cycles": firesmoke_with_cycles, "left_after_unregister": left,

@@ -47,15 +47,33 @@ def test_blender_panels_show_with_firesmoke(panels):
     FIRESMOKE leaves their COMPAT_ENGINES at unregister."""
     shown = {name: ok for name, ok in panels["polls"].items()}
     for name in ("RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_output", "RENDER_PT_color_management",
-                 "DATA_PT_lens", "DATA_PT_light", "RENDER_PT_stamp", "DATA_PT_camera_dof", "OBJECT_PT_custom_props",
+                 "DATA_PT_lens", "RENDER_PT_stamp", "DATA_PT_camera_dof", "OBJECT_PT_custom_props",
                  "VIEWLAYER_PT_layer"):
         assert shown[name] is True, name
-    for name in ("CYCLES_RENDER_PT_sampling", "RENDER_PT_stereoscopy"):
+    # Blender's Light panel draws only the light's type (each engine adds the rest):
+    # FIRESMOKE_PT_light replaces it, as Cycles' and EEVEE's own light panels do.
+    for name in ("CYCLES_RENDER_PT_sampling", "RENDER_PT_stereoscopy", "DATA_PT_light", "DATA_PT_EEVEE_light"):
         assert shown[name] is False, name
+    assert panels["own_polls"]["FIRESMOKE_PT_light"] and panels["light_panel"] == ["type", "color", "energy"]
     assert set(panels["missing"]) <= set(panels["version_specific"]) and panels["without_compat"] == []
     assert panels["left_after_unregister"] == []
     assert panels["cycles_polls"] == {"RENDER_PT_format": True} and not panels["firesmoke_with_cycles"]
     assert all(panels["own_polls"].values())
+
+
+def test_blender_panels_draw_what_the_artist_asked_for(panels):
+    """Drawn with FIRESMOKE as the engine (into a recording layout), Blender's panels show
+    the resolution, the frame range, the output path, exposure and view transform, the
+    focal length and lens type. Depth of Field and Custom Properties need Blender's own
+    UI context to draw (prop_data_path, the panel's RNA type) and are only polled."""
+    draws = panels["blender_draws"]
+    expect = {"RENDER_PT_format": {"resolution_x", "resolution_y", "resolution_percentage"},
+              "RENDER_PT_frame_range": {"frame_start", "frame_end", "frame_step"},
+              "RENDER_PT_output": {"filepath"}, "RENDER_PT_color_management": {"exposure", "view_transform"},
+              "DATA_PT_lens": {"lens", "type", "shift_x"}, "DATA_PT_camera": {"sensor_fit"},
+              "DATA_PT_spot": {"spot_size", "spot_blend"}, "OBJECT_PT_visibility": {"hide_render"}}
+    for name, props in expect.items():
+        assert isinstance(draws[name], list) and props <= set(draws[name]), (name, draws[name])
 
 
 def test_every_setting_is_drawn_once_with_a_plain_label(panels):

@@ -32,9 +32,9 @@ BLENDER_PANELS = (
     "DATA_PT_camera_dof_aperture", "DATA_PT_camera_display", "DATA_PT_camera_display_composition_guides",
     "DATA_PT_camera_safe_areas", "DATA_PT_camera_safe_areas_center_cut", "DATA_PT_camera_background_image",
     "DATA_PT_camera_animation", "DATA_PT_custom_props_camera", "CAMERA_PT_presets", "CAMERA_PT_safe_areas_presets",
-    # Lights: type, colour, power, spot shape
-    "DATA_PT_context_light", "DATA_PT_light", "DATA_PT_spot", "DATA_PT_light_animation",
-    "DATA_PT_custom_props_light",
+    # Lights: which light, spot shape (type, colour and power: FIRESMOKE_PT_light; Blender's
+    # DATA_PT_light draws only the type, each engine draws the rest)
+    "DATA_PT_context_light", "DATA_PT_spot", "DATA_PT_light_animation", "DATA_PT_custom_props_light",
     # The FDS volume: its file and grids; objects: visibility and the fire lights' custom
     # property `intensity`
     "DATA_PT_context_volume", "DATA_PT_volume_file", "DATA_PT_volume_grids", "DATA_PT_volume_viewport_display",
@@ -236,11 +236,40 @@ class FIRESMOKE_PT_passes(bpy.types.Panel):
                 column.prop(view_layer.firesmoke, spec.toggle)
 
 
+class FIRESMOKE_PT_light(bpy.types.Panel):
+    """Light Properties > Light: what FIRESMOKE takes from a lamp (sync.lamps)."""
+
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "data"
+    bl_label = "Light"
+    COMPAT_ENGINES = {"FIRESMOKE"}  # noqa: RUF012 - the set Blender panels use
+
+    @classmethod
+    def poll(cls, context):
+        return context.light is not None and context.engine in cls.COMPAT_ENGINES
+
+    def draw(self, context):
+        layout = self.layout
+        light = context.light
+        layout.row().prop(light, "type", expand=True)
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        if light.type == "AREA":
+            layout.label(text="FIRESMOKE renders point, spot and sun lights; area lights are left out", icon="ERROR")
+            return
+        column = layout.column()
+        column.prop(light, "color")
+        # A point or spot of power P (W) is an intensity of P/(4 pi) W/sr; a sun's strength
+        # is its irradiance (W/m2).
+        column.prop(light, "energy", text="Strength" if light.type == "SUN" else "Power")
+
+
 SETTINGS_PANELS = (FIRESMOKE_PT_sampling, FIRESMOKE_PT_light_paths, FIRESMOKE_PT_multiple_scattering,
                    FIRESMOKE_PT_fire, FIRESMOKE_PT_fire_lights, FIRESMOKE_PT_medium, FIRESMOKE_PT_film,
                    FIRESMOKE_PT_performance, FIRESMOKE_PT_planner)
 CLASSES = (FiresmokeRenderEngine, *SETTINGS_PANELS, FIRESMOKE_PT_planner_report, FIRESMOKE_PT_cross_check,
-           FIRESMOKE_PT_passes)
+           FIRESMOKE_PT_passes, FIRESMOKE_PT_light)
 
 
 def blender_panels() -> list:
