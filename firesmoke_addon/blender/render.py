@@ -9,7 +9,6 @@ end_result, and `last_render["error"]` holds the message for the headless comman
 import time
 
 import bpy
-
 import numpy as np
 
 from ..marcher import Marcher
