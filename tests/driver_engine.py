@@ -230,6 +230,29 @@ def camera_refusals(smv):
     return out
 
 
+def missing_volume_file(smv, out_dir):
+    """A final render whose volume's .vdb file has gone (moved cache folder): what the
+    engine reports, whether Blender's operator raised it, and that Blender goes on (a
+    second render after the file is back)."""
+    from firesmoke_addon.blender import render
+
+    scene = imported_scene(smv, 3.0, 16)
+    scene.firesmoke.samples = 1
+    volume = next(o for o in bpy.data.objects if o.type == "VOLUME").data
+    saved = volume.filepath
+    volume.filepath = os.path.join(out_dir, "gone", "tiny_burner_0001.vdb")
+    raised = None
+    try:
+        bpy.ops.render.render()
+    except RuntimeError as exc:
+        raised = str(exc)
+    error = render.last_render.get("error")
+    volume.filepath = saved
+    bpy.ops.render.render()
+    return {"error": error, "raised": raised, "after": render.last_render.get("error"),
+            "samples_after": render.last_render.get("samples_done")}
+
+
 def viewport_thread(smv):
     """The viewport preview's job on a worker thread (drawing needs a GPU, which a
     background process has not; the job does not): request() returns while the job's

@@ -263,3 +263,13 @@ def test_denoise_through_blenders_compositor(tmp_path):
 
     assert rel_rms(denoised) < 0.85 * rel_rms(noisy), (rel_rms(denoised), rel_rms(noisy))
     np.testing.assert_array_equal(off, noisy)
+
+
+def test_a_missing_volume_file_is_one_error_and_blender_goes_on(tmp_path):
+    """The VDB cache moved away: the render reports one error naming the file (Blender's
+    render operator raises it), nothing crashes, and with the file back the next render
+    works."""
+    info = run("missing_volume_file", smv_path("tiny_burner"), tmp_path)
+    assert info["error"].startswith("FIRESMOKE: ") and "tiny_burner_0001.vdb" in info["error"]
+    assert info["error"] in info["raised"]
+    assert info["after"] is None and info["samples_after"] == 1

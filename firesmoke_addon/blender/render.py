@@ -79,7 +79,10 @@ def render_final(engine, depsgraph) -> None:
         message = str(exc) if isinstance(exc, known) else f"{type(exc).__name__}: {exc}"
         last_render["error"] = f"FIRESMOKE: {message}"
         engine.report({"ERROR"}, last_render["error"])
-        job.end_black()
+        try:
+            job.end_black()
+        except Exception as end_exc:  # noqa: BLE001 - as above: reported, never raised into Blender
+            engine.report({"ERROR"}, f"FIRESMOKE: could not end the render result: {end_exc}")
 
 
 class _Job:
