@@ -346,12 +346,18 @@ def extension_enabled(zip_path, smv, out):
                                                       enable_on_install=True)
     enabled = [a.module for a in bpy.context.preferences.addons if a.module.endswith("firesmoke")]
     registered = hasattr(bpy.types.Scene, "firesmoke")
-    from firesmoke_addon.blender.cli import main
+    import importlib
 
-    code = main([smv, "--time", "3", "--out", out, "--width", "16", "--height", "16", "--spp", "2"])
+    # The headless command of the installed extension itself, then the repository's.
+    args = [smv, "--time", "3", "--width", "16", "--height", "16", "--spp", "2", "--out"]
+    codes = {}
+    for label, package in (("extension", enabled[0]), ("repository", "firesmoke_addon")):
+        main = importlib.import_module(package + ".blender.cli").main
+        codes[label] = main([*args, f"{out}_{label}.png"])
+        codes[label + "_written"] = os.path.exists(f"{out}_{label}.png")
     still_enabled = [a.module for a in bpy.context.preferences.addons if a.module.endswith("firesmoke")]
-    return {"install": sorted(result), "enabled": enabled, "registered_before": registered, "code": code,
-            "written": os.path.exists(out), "preferences_after": still_enabled}
+    return {"install": sorted(result), "enabled": enabled, "registered_before": registered, "codes": codes,
+            "preferences_after": still_enabled}
 
 
 if __name__ == "__main__":

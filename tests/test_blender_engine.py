@@ -231,8 +231,10 @@ def test_headless_output_is_its_own(tmp_path, engine):
 
 def test_headless_with_the_extension_installed_and_enabled(tmp_path):
     """The built zip installed with package_install_files and enabled (as a user does, in
-    a Blender whose user folder is tmp_path): the headless command in that Blender still
-    runs (the extension is disabled in that process only, the preferences keep it)."""
+    a Blender whose user folder is tmp_path): in that Blender the extension's own headless
+    command runs (it was "already registered as a subclass 'FiresmokeSceneSettings'"),
+    and so does the repository's after it (the extension is disabled in that process only;
+    the preferences keep it). Without the extension: test_blender.py's headless tests."""
     build = subprocess.run([sys.executable, os.path.join(ROOT, ".ci", "build_extension.py"), "--out",
                             str(tmp_path / "dist")], capture_output=True, text=True, timeout=300, cwd=ROOT, check=False)
     assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
@@ -241,7 +243,7 @@ def test_headless_with_the_extension_installed_and_enabled(tmp_path):
     info = run("extension_enabled", zip_path, smv_path("tiny_burner"), tmp_path / "x.png", env=env)
     assert info["install"] == ["FINISHED"] and info["registered_before"]
     assert info["enabled"] == ["bl_ext.user_default.firesmoke"]
-    assert info["code"] == 0 and info["written"]
+    assert info["codes"] == {"extension": 0, "extension_written": True, "repository": 0, "repository_written": True}
     assert info["preferences_after"] == info["enabled"]
 
 

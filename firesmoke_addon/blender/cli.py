@@ -9,9 +9,9 @@ settings used and the number of fire-light voxels.
 
 It prints its own results, not Blender's render log (Blender's standard output is
 silenced while it renders), shows a progress bar with an estimate on a terminal (plain
-lines otherwise), and runs the code it was started from even where the firesmoke
-extension is installed and enabled in that Blender (the extension is disabled in this
-process only). A render that fails leaves with exit code 1 and one line on stderr.
+lines otherwise), and runs the code it was started from, whether or not a firesmoke extension is
+installed and enabled in that Blender (another enabled copy is disabled in this process
+only; started from the enabled extension itself, it uses it as registered). A render that fails leaves with exit code 1 and one line on stderr.
 """
 
 from __future__ import annotations
@@ -38,19 +38,30 @@ class RenderFailed(Exception):
     """The render reported an error (the message is the engine's)."""
 
 
-def _disable_installed_extension() -> list[str]:
-    """Disable, in this process only (the preferences are left alone), any other copy of
-    firesmoke enabled in this Blender (an installed extension, bl_ext.REPO.firesmoke), so
-    the command registers and runs the code it was started from. Returns what it disabled."""
+# The package this command belongs to: "firesmoke_addon" from the repository, or
+# "bl_ext.REPO.firesmoke" inside an installed extension.
+PACKAGE = __package__.rsplit(".", 1)[0]
+_registered_by_main = False
+
+
+def _register_this_copy() -> list[str]:
+    """Make this copy of firesmoke the registered one, in this process only (the
+    preferences are left alone): where another copy is enabled (an installed extension
+    beside the repository's, or the other way round) that one is disabled; where this
+    copy is the enabled extension it is already registered and is left as it is.
+    Returns the copies it disabled."""
     import addon_utils
 
-    ours = __name__.split(".")[0]
+    global _registered_by_main
+    enabled = {addon.module for addon in bpy.context.preferences.addons}
     disabled = []
-    for addon in list(bpy.context.preferences.addons):
-        module = addon.module
-        if module.split(".")[-1] == "firesmoke" and module != ours:
+    for module in sorted(enabled):
+        if module.split(".")[-1] in ("firesmoke", "firesmoke_addon") and module != PACKAGE:
             addon_utils.disable(module, default_set=False)
             disabled.append(module)
+    if PACKAGE not in enabled and not _registered_by_main:
+        register()
+        _registered_by_main = True
     return disabled
 
 
@@ -239,10 +250,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     started = time.perf_counter()
-    for module in _disable_installed_extension():
-        print(f"note: the installed extension {module} is disabled for this run (this command uses "
+    for module in _register_this_copy():
+        print(f"note: {module} is disabled for this run (this command uses {PACKAGE} from "
               f"{os.path.dirname(os.path.dirname(os.path.abspath(__file__)))})", file=sys.stderr)
-    register()
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj)
     scene = bpy.context.scene
