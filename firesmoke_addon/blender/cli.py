@@ -3,17 +3,32 @@
 Imports an FDS case into an empty scene with the bpy module, renders the frame nearest
 time T with the FIRESMOKE engine (or, with `--engine cycles`, with Cycles from the same
 grids: blender/cycles.py), writes PNG, EXR or .npy (by the extension of IMAGE), linear
-radiance in W/(m2 sr) for EXR and .npy, and prints the time spent. `--set NAME=VALUE` sets any render setting by its property
-name (as in Render Properties > FIRESMOKE); `--json STATS` writes the timings, the
-settings used and the number of fire-light voxels.
+radiance in W/(m2 sr) for EXR and .npy, and prints the time spent. `--set NAME=VALUE` sets
+any render setting by its property name (as in Render Properties > FIRESMOKE); `--json
+STATS` writes the timings, the settings used and the number of fire-light voxels.
+
+The PNG goes through the scene's colour management, as F12's image does: Blender's view
+transform at the case's exposure (exposure.py: one for the whole run, so separate
+commands for the frames of a sequence give one exposure; `--exposure EV` sets it). The
+world (`--background R,G,B`, W/(m2 sr), black by default as in the cases' own
+renders) and lamps (`--sun IRRADIANCE[,AZIMUTH,ELEVATION]` in W/m2 and degrees, `--lamp
+X,Y,Z,POWER` in m and W) are the scene's, as the engine renders them in Blender.
+
+It prints its own results, not Blender's render log (Blender's standard output is
+silenced while it renders), shows a progress bar with an estimate on a terminal (plain
+lines otherwise), and runs the code it was started from, whether or not a firesmoke extension is
+installed and enabled in that Blender (another enabled copy is disabled in this process
+only; started from the enabled extension itself, it uses it as registered). A render that fails leaves with exit code 1 and one line on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 
@@ -21,8 +36,119 @@ import bpy
 import numpy as np
 
 from .. import register
+from ..exposure import case_reference_radiance, exposure_ev
+from ..fds import open_case
+from ..fds.summary import timeline
+from ..files import output_folder
 from ..marcher import SETTINGS
+from . import render as engine_render
 from .cycles import compare_engines, cycles_scene, render_exr
+from .operators import DEFAULT_SUN_IRRADIANCE_W_M2
+
+
+class RenderFailed(Exception):
+    """The render reported an error (the message is the engine's)."""
+
+
+# The package this command belongs to: "firesmoke_addon" from the repository, or
+# "bl_ext.REPO.firesmoke" inside an installed extension.
+PACKAGE = __package__.rsplit(".", 1)[0]
+_registered_by_main = False
+
+
+def _register_this_copy() -> list[str]:
+    """Make this copy of firesmoke the registered one, in this process only (the
+    preferences are left alone): where another copy is enabled (an installed extension
+    beside the repository's, or the other way round) that one is disabled; where this
+    copy is the enabled extension it is already registered and is left as it is.
+    Returns the copies it disabled."""
+    import addon_utils
+
+    global _registered_by_main
+    enabled = {addon.module for addon in bpy.context.preferences.addons}
+    disabled = []
+    for module in sorted(enabled):
+        if module.split(".")[-1] in ("firesmoke", "firesmoke_addon") and module != PACKAGE:
+            addon_utils.disable(module, default_set=False)
+            disabled.append(module)
+    if PACKAGE not in enabled and not _registered_by_main:
+        register()
+        _registered_by_main = True
+    return disabled
+
+
+@contextlib.contextmanager
+def _blender_quiet():
+    """Silence Blender's standard output (its per-sample render log: it writes to the C
+    stdout, which sys.stdout does not reach) by pointing file descriptor 1 elsewhere."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 1)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+class _Progress:
+    """The terminal's view of a final render's passes: a tqdm bar with an estimate on a
+    terminal (when tqdm is installed), plain lines at every tenth otherwise."""
+
+    def __init__(self, label: str, stream=None):
+        self.label, self.stream, self.bar, self.shown, self.started = label, stream or sys.stderr, None, -1, None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.started is None:
+            self.started = time.perf_counter()
+            if self.stream.isatty():
+                try:
+                    from tqdm import tqdm
+
+                    try:  # the terminal the bar draws on (stdout is silenced meanwhile); 0 = unknown
+                        columns = os.get_terminal_size(self.stream.fileno()).columns
+                    except OSError:
+                        columns = 0
+                    self.bar = tqdm(total=total, desc=self.label, unit="spp", file=self.stream, leave=False,
+                                    ncols=columns or 80)
+                except ImportError:
+                    self.bar = None
+        if self.bar is not None:
+            self.bar.update(done - self.bar.n)
+            return
+        tenth = 10 * done // total
+        if tenth > self.shown:
+            self.shown = tenth
+            elapsed = time.perf_counter() - self.started
+            left = elapsed / done * (total - done)
+            print(f"{self.label}: {done}/{total} spp, {elapsed:.1f} s, about {left:.0f} s left", file=self.stream,
+                  flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _render(call, *args, label: str = "FIRESMOKE"):
+    """call(*args) (something that runs bpy.ops.render.render) with Blender quiet, the
+    FIRESMOKE passes on a progress bar, and the engine's reported error raised as
+    RenderFailed."""
+    progress = _Progress(label)
+    engine_render.progress_listener = progress
+    try:
+        with _blender_quiet():
+            try:
+                result = call(*args)
+            except RuntimeError as exc:  # Blender turns an ERROR report into an exception
+                raise RenderFailed(engine_render.last_render.get("error") or str(exc).strip()) from None
+    finally:
+        engine_render.progress_listener = None
+        progress.close()
+    if engine_render.last_render.get("error"):
+        raise RenderFailed(engine_render.last_render["error"])
+    return result
 
 
 def _value(name: str, text: str):
@@ -61,14 +187,77 @@ def _write_exr(path: str, pixels: np.ndarray) -> None:
     bpy.data.images.remove(image)
 
 
-def _triple(text: str, option: str) -> tuple[float, float, float]:
+def _write_png(path: str, pixels: np.ndarray, scene) -> None:
+    """An 8-bit PNG through the scene's colour management (view transform, look, exposure),
+    as Blender writes F12's image."""
+    h, w = pixels.shape[:2]
+    image = bpy.data.images.new("firesmoke_out", w, h, alpha=True, float_buffer=True)
+    image.pixels.foreach_set(np.ascontiguousarray(pixels[::-1], np.float32).ravel())
+    settings = scene.render.image_settings
+    saved = (settings.file_format, settings.color_mode, settings.color_depth)
+    settings.file_format, settings.color_mode, settings.color_depth = "PNG", "RGB", "8"
+    try:
+        image.save_render(path, scene=scene)
+    finally:
+        settings.file_format, settings.color_mode, settings.color_depth = saved
+        bpy.data.images.remove(image)
+
+
+def _numbers(text: str, option: str, counts: tuple[int, ...], what: str) -> tuple[float, ...]:
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         values = ()
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise SystemExit(f"{option} {text}: expected three numbers X,Y,Z")
+    if len(values) not in counts or not all(math.isfinite(v) for v in values):
+        raise SystemExit(f"{option} {text}: expected {what}")
     return values
+
+
+def _triple(text: str, option: str) -> tuple[float, float, float]:
+    return _numbers(text, option, (3,), "three numbers X,Y,Z")
+
+
+def _set_world(scene, rgb) -> None:
+    """A world of uniform radiance `rgb` (W/(m2 sr)): a plain Background node, strength 1."""
+    if any(c < 0 for c in rgb):
+        raise SystemExit(f"--background {','.join(map(str, rgb))}: radiance must be >= 0")
+    world = scene.world or bpy.data.worlds.new("firesmoke world")
+    scene.world = world
+    world.use_nodes = True
+    nodes = world.node_tree.nodes
+    nodes.clear()
+    background = nodes.new("ShaderNodeBackground")
+    background.inputs["Color"].default_value = (*rgb, 1.0)
+    background.inputs["Strength"].default_value = 1.0
+    world.node_tree.links.new(background.outputs[0], nodes.new("ShaderNodeOutputWorld").inputs["Surface"])
+
+
+def _add_lamps(scene, suns: list[str], lamps: list[str]) -> None:
+    """--sun IRRADIANCE[,AZIMUTH,ELEVATION] (W/m2, degrees; default from above at 45 degrees)
+    and --lamp X,Y,Z,POWER (m, W): Blender lamps in the scene, rendered as Blender renders them."""
+    from mathutils import Vector
+
+    for n, text in enumerate(suns):
+        values = _numbers(text, "--sun", (1, 3), "IRRADIANCE or IRRADIANCE,AZIMUTH,ELEVATION")
+        irradiance, azimuth, elevation = (*values, 0.0, 45.0) if len(values) == 1 else values
+        if irradiance < 0 or not -90 <= elevation <= 90:
+            raise SystemExit(f"--sun {text}: irradiance >= 0 W/m2 and elevation -90..90 degrees expected")
+        light = bpy.data.lights.new(f"--sun {n + 1}", "SUN")
+        light.energy = irradiance
+        obj = bpy.data.objects.new(f"--sun {n + 1}", light)
+        a, e = math.radians(azimuth), math.radians(elevation)
+        towards = Vector((math.cos(e) * math.sin(a), math.cos(e) * math.cos(a), math.sin(e)))  # towards the sun
+        obj.rotation_euler = (-towards).to_track_quat("-Z", "Y").to_euler()
+        scene.collection.objects.link(obj)
+    for n, text in enumerate(lamps):
+        x, y, z, power = _numbers(text, "--lamp", (4,), "X,Y,Z,POWER (m and W)")
+        if power < 0:
+            raise SystemExit(f"--lamp {text}: power must be >= 0 W")
+        light = bpy.data.lights.new(f"--lamp {n + 1}", "POINT")
+        light.energy = power
+        obj = bpy.data.objects.new(f"--lamp {n + 1}", light)
+        obj.location = (x, y, z)
+        scene.collection.objects.link(obj)
 
 
 def _place_camera(camera, position: str, look_at: str | None, fov_deg: float) -> None:
@@ -91,7 +280,9 @@ def _place_camera(camera, position: str, look_at: str | None, fov_deg: float) ->
 def _compare(args, scene, started: float, imported: float) -> int:
     out = os.path.abspath(args.out)
     stem = os.path.splitext(os.path.basename(out))[0]
-    info = compare_engines(scene, os.path.dirname(out), args.compare_cycles, stem)
+    print(f"rendering with FIRESMOKE ({args.spp} spp), then with Cycles ({args.compare_cycles} spp)", file=sys.stderr,
+          flush=True)
+    info = _render(compare_engines, scene, os.path.dirname(out), args.compare_cycles, stem)
     if out.endswith(".png"):  # the FIRESMOKE image goes where --out says; the others beside it
         os.replace(info["images"]["firesmoke"], out)
         info["images"]["firesmoke"] = out
@@ -128,21 +319,53 @@ def main(argv=None) -> int:
                                                                          "the planner takes the samples that fit")
     parser.add_argument("--fov", type=float, default=60.0, help="vertical field of view with --camera (degrees)")
     parser.add_argument("--json", metavar="STATS")
+    parser.add_argument("--exposure", type=float, metavar="EV", help="the view exposure (stops); default: the "
+                                                                       "case's, from its whole run (exposure.py)")
+    parser.add_argument("--background", metavar="R,G,B", default="0,0,0",
+                        help="the world's radiance (W/(m2 sr)); it lights the smoke and the surfaces")
+    parser.add_argument("--sun", action="append", default=[], metavar="E[,AZ,EL]",
+                        help="add a sun of irradiance E (W/m2) from azimuth AZ and elevation EL (degrees)")
+    parser.add_argument("--lamp", action="append", default=[], metavar="X,Y,Z,P",
+                        help="add a point lamp of power P (W) at X,Y,Z (m)")
     parser.add_argument("--compare-cycles", type=int, metavar="SPP", default=0,
                         help="also render with Cycles at SPP samples from the same grids and write "
                              "IMAGE_cycles.png and IMAGE_difference.png; prints the RMS difference")
     args = parser.parse_args(argv)
 
     started = time.perf_counter()
-    register()
+    for module in _register_this_copy():
+        print(f"note: {module} is disabled for this run (this command uses {PACKAGE} from "
+              f"{os.path.dirname(os.path.dirname(os.path.abspath(__file__)))})", file=sys.stderr)
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj)
     scene = bpy.context.scene
-    result = bpy.ops.firesmoke.import_fds(filepath=os.path.abspath(args.smv), time_start=args.time,
-                                          time_end=args.time)
+    if not math.isfinite(args.time):
+        raise SystemExit(f"--time {args.time}: expected a finite time in seconds")
+    background = _triple(args.background, "--background")
+    for path in (args.out, args.json):  # before the import: a bad output is an error now, not after it
+        if path:
+            output_folder(os.path.dirname(os.path.abspath(path)))
+    try:
+        result = bpy.ops.firesmoke.import_fds(filepath=os.path.abspath(args.smv), time_start=args.time,
+                                              time_end=args.time)
+    except RuntimeError as exc:  # the operator reported an ERROR: the case's own message
+        raise SystemExit(str(exc).removeprefix("Error: ").strip()) from None
     if "FINISHED" not in result:
         return 2
     imported = time.perf_counter()
+    # One exposure for the whole run, as the import of every frame would set (a single
+    # frame's own would flicker along a sequence rendered one command per frame).
+    if args.exposure is not None:
+        if not math.isfinite(args.exposure):
+            raise SystemExit(f"--exposure {args.exposure}: expected a number of stops")
+        scene.view_settings.exposure = args.exposure
+    else:
+        case = open_case(os.path.abspath(args.smv))
+        has_fire = any(o.get("firesmoke_role") == "fire_lights" for o in scene.objects)
+        scene.view_settings.exposure = exposure_ev(case_reference_radiance(case, timeline(case)),
+                                                   0.0 if has_fire else DEFAULT_SUN_IRRADIANCE_W_M2)
+    _set_world(scene, background)
+    _add_lamps(scene, args.sun, args.lamp)
     if args.camera:
         _place_camera(scene.camera, args.camera, args.look_at, args.fov)
     scene.render.engine = "FIRESMOKE"
@@ -168,17 +391,22 @@ def main(argv=None) -> int:
         name, _, text = item.partition("=")
         setattr(scene.firesmoke, name, _value(name, text))
     scene.frame_set(1)
-    if args.compare_cycles > 0:
-        return _compare(args, scene, started, imported)
-    with tempfile.NamedTemporaryFile(suffix=".exr", delete=False) as handle:
-        exr = handle.name
-    scale = 1.0
-    if args.engine == "cycles":
-        with cycles_scene(scene, samples=args.spp) as setup:
-            pixels = render_exr(scene, exr)
-        scale = setup.emission_scale
-    else:
-        pixels = render_exr(scene, exr)
+    try:
+        if args.compare_cycles > 0:
+            return _compare(args, scene, started, imported)
+        with tempfile.NamedTemporaryFile(suffix=".exr", delete=False) as handle:
+            exr = handle.name
+        scale = 1.0
+        if args.engine == "cycles":
+            print(f"rendering with Cycles ({args.spp} spp)", file=sys.stderr, flush=True)
+            with cycles_scene(scene, samples=args.spp) as setup:
+                pixels = _render(render_exr, scene, exr)
+            scale = setup.emission_scale
+        else:
+            pixels = _render(render_exr, scene, exr)
+    except RenderFailed as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     rendered = time.perf_counter()
     pixels[..., :3] *= np.float32(scale)  # Cycles rendered the sources divided by K
     out = os.path.abspath(args.out)
@@ -191,9 +419,7 @@ def main(argv=None) -> int:
         elif out.endswith(".npy"):
             np.save(out, pixels)
         else:
-            from ..images import auto_exposure, to_srgb8, write_png
-
-            write_png(out, to_srgb8(pixels, auto_exposure(pixels)))
+            _write_png(out, pixels, scene)
     from .render import last_render
 
     lights = last_render.get("fire_light_voxels", 0)
