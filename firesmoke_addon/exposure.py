@@ -16,9 +16,12 @@ firesmoke does the same:
   Exposure), which FIRESMOKE, Cycles, EEVEE and the headless command all apply, and which
   the artist can change like any other Blender setting.
 
-KEY = 2 puts the flame's core two stops under the white point of Blender's default view
-transform (AgX maps about 16 to white) and one stop over Standard's: a bright but unclipped
-flame under AgX, with the smoke it lights in the mid-tones. A case with no fire at all has
+KEY = 4 puts the flame's core two stops under the white point of Blender's default view
+transform (AgX maps about 16 to white; 4 shows as 0.91) and two over Standard's: a bright
+but unclipped flame under AgX. The room the fire lights is about 2000 times darker than
+the flame (room_fire_small: its floor at 5 W/(m2 sr) near the couch against 1e4 in the
+flame), so it shows dim, as it would to a camera exposed for the flame; lamps or a higher
+exposure show more of it. A case with no fire at all has
 no L_ref: `exposure_ev` then exposes for a lamp of the given irradiance on a white diffuse
 surface (radiance E / pi), the default light rig's.
 """
@@ -32,7 +35,7 @@ import numpy as np
 from .fds.case import FdsCase
 from .scene import RenderScene, scene_from_frame
 
-KEY = 2.0               # scene-linear value the reference radiance maps to
+KEY = 4.0               # scene-linear value the reference radiance maps to
 PERCENTILE = 99.0       # of the lit columns' brightest channel
 MIN_EV, MAX_EV = -30.0, 30.0
 
@@ -86,5 +89,9 @@ def case_reference_radiance(case: FdsCase, times_s, source: str = "auto", max_fr
     if times.size == 0:
         return 0.0
     picks = times[np.unique(np.linspace(0, times.size - 1, min(max_frames, times.size)).round().astype(int))]
-    scenes = [scene_from_frame(case.read(float(t), source=source, mesh=mesh), **scene_options) for t in picks]
+    scenes = []
+    for t in picks:
+        frame = case.read(float(t), source=source, mesh=mesh)
+        if {"temperature_k", "hrrpuv_kw_m3", "extinction_per_m"} <= set(frame.fields):  # else cold smoke: no fire
+            scenes.append(scene_from_frame(frame, **scene_options))
     return reference_radiance(scenes)

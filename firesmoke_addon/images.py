@@ -48,3 +48,32 @@ def write_png(path: str, srgb_255: np.ndarray) -> str:
     with open(path, "wb") as fh:
         fh.write(png)
     return path
+
+
+def read_multilayer_exr(path: str) -> dict[str, np.ndarray]:
+    """Every pass of a multilayer EXR Blender wrote, as {pass name: (H, W, C) float array,
+    top row first}, read with the OpenImageIO module of Blender / the bpy wheel (Blender's
+    images API gives only one pass's pixels). Blender 5 writes one EXR part per pass."""
+    from .vdb import import_openvdb
+
+    import_openvdb()  # puts the wheel's own site-packages (with OpenImageIO) on sys.path
+    import OpenImageIO as oiio
+
+    image = oiio.ImageInput.open(path)
+    if image is None:
+        raise OSError(f"{path}: cannot open as an EXR ({oiio.geterror()})")
+    passes: dict[str, dict[str, np.ndarray]] = {}
+    part = 0
+    try:
+        while part == 0 or image.seek_subimage(part, 0):
+            spec = image.spec()
+            pixels = image.read_image(part, 0, 0, spec.nchannels, "float")
+            for index, channel in enumerate(spec.channelnames):
+                _layer, name, component = channel.split(".")
+                passes.setdefault(name, {})[component] = pixels[..., index]
+            part += 1
+    finally:
+        image.close()
+    order = {"R": 0, "G": 1, "B": 2, "A": 3, "Z": 0, "V": 0, "X": 0, "Y": 1}
+    return {name: np.stack([c for _, c in sorted(comps.items(), key=lambda kv: order.get(kv[0], 9))], axis=-1)
+            for name, comps in passes.items()}

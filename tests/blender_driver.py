@@ -176,6 +176,7 @@ def fire_lights_control(smv, out_dir):
     scene = imported_scene(smv, 3.0, 16)
     scene.firesmoke.single_scattering = False
     scene.firesmoke.samples = 2
+    scene.world = None  # no world light on the floor: the image is the fire's alone, linear in it
     (fire,) = [o for o in bpy.data.objects if o.get("firesmoke_role") == "fire_lights"]
     sums = {}
     for label, intensity, hidden in (("as_imported", 1.0, False), ("doubled", 2.0, False), ("hidden", 1.0, True)):

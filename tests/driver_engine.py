@@ -147,26 +147,9 @@ def panels(smv):
 
 
 def _read_multilayer(path):
-    """Every pass of a multilayer EXR as {pass name: (H, W, C) array, top row first}, read
-    with OpenImageIO (Blender's images API gives only one pass's pixels)."""
-    from firesmoke_addon.vdb import import_openvdb
+    from firesmoke_addon.images import read_multilayer_exr
 
-    import_openvdb()  # puts the wheel's own site-packages (with OpenImageIO) on sys.path
-    import OpenImageIO as oiio
-
-    image = oiio.ImageInput.open(path)
-    passes, part = {}, 0
-    while part == 0 or image.seek_subimage(part, 0):  # Blender 5 writes one EXR part per pass
-        spec = image.spec()
-        pixels = image.read_image(part, 0, 0, spec.nchannels, "float")
-        for index, channel in enumerate(spec.channelnames):
-            _layer, name, component = channel.split(".")
-            passes.setdefault(name, {})[component] = pixels[..., index]
-        part += 1
-    image.close()
-    order = {"R": 0, "G": 1, "B": 2, "A": 3, "Z": 0, "V": 0, "X": 0, "Y": 1}
-    return {name: np.stack([c for _, c in sorted(comps.items(), key=lambda kv: order.get(kv[0], 9))], axis=-1)
-            for name, comps in passes.items()}
+    return read_multilayer_exr(path)
 
 
 def passes_render(smv, out_dir, background):

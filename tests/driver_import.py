@@ -50,15 +50,16 @@ def role(name):
     return [o for o in bpy.data.objects if o.get("firesmoke_role") == name]
 
 
-def png_stats(pixels: np.ndarray, path: str) -> dict:
-    """What a person looks at in an image shown at exposure 0 (standard view): its mean and
-    peak display value and the share of clipped pixels; written as PNG to look at."""
+def png_stats(pixels: np.ndarray, path: str, exposure_ev: float = 0.0) -> dict:
+    """What a person looks at in an image shown at the scene's exposure (standard view): its
+    mean and peak display value and the share of clipped pixels; written as PNG to look at."""
     from firesmoke_addon import images
 
-    srgb = images.to_srgb8(pixels[..., :3], 1.0) / 255.0
+    scale = 2.0 ** exposure_ev
+    srgb = images.to_srgb8(pixels[..., :3], scale) / 255.0
     images.write_png(path, srgb * 255.0)
     return {"mean": float(srgb.mean()), "max": float(srgb.max()),
-            "clipped": float((pixels[..., :3].max(axis=-1) >= 1.0).mean()), "png": path}
+            "clipped": float((pixels[..., :3].max(axis=-1) * scale >= 1.0).mean()), "png": path}
 
 
 def engines_from_import(smv, time_s, out_dir, size, samples):
@@ -90,7 +91,8 @@ def engines_from_import(smv, time_s, out_dir, size, samples):
     version = f"{bpy.app.version[0]}.{bpy.app.version[1]}"
     scene.render.engine = "CYCLES"
     with_fire = render_exr(scene, os.path.join(out_dir, "cycles.exr"))
-    info["cycles"] = png_stats(with_fire, os.path.join(out_dir, f"{stem}_cycles_{version}.png"))
+    ev = scene.view_settings.exposure
+    info["cycles"] = png_stats(with_fire, os.path.join(out_dir, f"{stem}_cycles_{version}.png"), ev)
     # Only the fire lights, nothing else in front of a black world: they must add nothing.
     volume.hide_render = True
     scene.world = bpy.data.worlds.new("black")
@@ -113,7 +115,7 @@ def engines_from_import(smv, time_s, out_dir, size, samples):
         if hasattr(scene.eevee, "taa_render_samples"):
             scene.eevee.taa_render_samples = samples
         eevee = render_exr(scene, os.path.join(out_dir, "eevee.exr"))
-        info["eevee"] = png_stats(eevee, os.path.join(out_dir, f"{stem}_eevee_{version}.png"))
+        info["eevee"] = png_stats(eevee, os.path.join(out_dir, f"{stem}_eevee_{version}.png"), ev)
         # The same image without the fire-light objects: EEVEE must not see them either.
         for obj in fire:
             obj.hide_render = True
@@ -183,11 +185,14 @@ def crosscheck_twice(smv, time_s, out_dir):
     after_setup = snapshot(scene)
     checks = [s for s in bpy.data.scenes if s.get("firesmoke_crosscheck_of") == scene.name]
     check = checks[0]
-    obstruction_twins = [o for o in check.objects if o.type == "MESH"]
+    from firesmoke_addon.blender import sync
     from firesmoke_addon.blender.cycles import base_colour, last_comparison
 
-    twin_colours = [[list(base_colour(slot.material)) for slot in o.material_slots] for o in obstruction_twins]
-    source_colours = [[list(base_colour(m)) for m in o.data.materials] for o in role("obstructions")]
+    twins = sorted((o for o in check.objects if o.type == "MESH"), key=lambda o: o.name)
+    surfaces = sorted((o for o in scene.objects if o.type in sync.SURFACE_TYPES and not o.hide_render
+                       and o.get("firesmoke_role") not in sync.NOT_SURFACES), key=lambda o: o.name)
+    twin_colours = [[list(base_colour(slot.material)) for slot in o.material_slots] for o in twins]
+    source_colours = [[list(base_colour(m)) for m in o.data.materials] for o in surfaces]
     firesmoke = render_exr(scene, os.path.join(out_dir, "after.exr"))
     return {"reports": reports, "same_after_compare": before == after_compare,
             "same_after_setup": before == after_setup,
@@ -196,6 +201,7 @@ def crosscheck_twice(smv, time_s, out_dir):
             "check_lamps": {o.name: o.data.energy for o in check.objects if o.type == "LIGHT"},
             "check_exposure": check.view_settings.exposure, "emission_scale": last_comparison["emission_scale"],
             "twin_colours": twin_colours, "source_colours": source_colours,
+            "twin_names": [o.name for o in twins], "surface_names": [o.name for o in surfaces],
             "warnings": last_comparison["warnings"], "firesmoke_after_max": float(firesmoke[..., :3].max())}
 
 
@@ -209,6 +215,7 @@ def black_crosscheck(smv, out_dir):
     scene.firesmoke.samples = 1
     for obj in role("fire_lights"):
         obj.hide_render = True
+    scene.world = None  # no world light either (the factory world's grey lights the floor)
     from firesmoke_addon.blender.cycles import compare_engines
 
     return compare_engines(scene, os.path.join(out_dir, "cmp"), 2)["warnings"]
@@ -370,8 +377,9 @@ def cold_case(smv, out_dir):
     unlit = render_exr(scene, os.path.join(out_dir, "cold_firesmoke_unlit.exr"))
     return {"result": result, "default_lights": len(lights), "fire_lights": len(role("fire_lights")),
             "type": light_type,
-            "cycles": png_stats(cycles, os.path.join(out_dir, "cold_cycles.png")),
-            "firesmoke": png_stats(firesmoke, os.path.join(out_dir, "cold_firesmoke.png")),
+            "cycles": png_stats(cycles, os.path.join(out_dir, "cold_cycles.png"), scene.view_settings.exposure),
+            "firesmoke": png_stats(firesmoke, os.path.join(out_dir, "cold_firesmoke.png"),
+                                   scene.view_settings.exposure),
             "unlit_max": float(unlit[..., :3].max())}
 
 

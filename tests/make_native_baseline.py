@@ -14,23 +14,23 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from conftest import smv_path  # noqa: E402
+from conftest import smv_path
 
-from firesmoke_addon.fds import open_case  # noqa: E402
-from firesmoke_addon.marcher import Camera, Marcher  # noqa: E402
-from firesmoke_addon.scene import Lamp, scene_from_frame  # noqa: E402
+from firesmoke_addon.fds import open_case
+from firesmoke_addon.marcher import Camera, Marcher
+from firesmoke_addon.scene import Lamp, scene_from_frame
 
 CAMERA = Camera((0.5, 1.6, 0.6), (0.5, 0.5, 0.5), 50.0, 16, 12)
 CONFIGS = {
-    "emission_absorption": dict(single_scattering=False),
-    "thesis": dict(),
-    "thesis_lamps": dict(lamps=True),
-    "thesis_ms": dict(ms_directions=3, light_selection="power", placement="sphere"),
+    "emission_absorption": {"single_scattering": False},
+    "thesis": {},
+    "thesis_lamps": {"lamps": True},
+    "thesis_ms": {"ms_directions": 3, "light_selection": "power", "placement": "sphere"},
     # one thread: the voxel cache keeps the first thread's double value for it and float for the
     # others, so with more threads the last bits depend on which thread fills a voxel first
-    "thesis_cache": dict(voxel_cache=True, ms_directions=2, threads=1),
-    "reference": dict(mode="reference"),
-    "reference_lamps": dict(mode="reference", lamps=True, g=0.5),
+    "thesis_cache": {"voxel_cache": True, "ms_directions": 2, "threads": 1},
+    "reference": {"mode": "reference"},
+    "reference_lamps": {"mode": "reference", "lamps": True, "g": 0.5},
 }
 LAMPS = [Lamp("point", (0.3, 0.2, 0.1), (0.2, 1.2, 1.0)), Lamp("sun", (0.5, 0.5, 0.5), direction=(0.3, -0.2, -1.0)),
          Lamp("spot", (1.0, 0.8, 0.6), (0.5, 0.5, 1.5), (0.0, 0.0, -1.0))]

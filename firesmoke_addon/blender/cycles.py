@@ -222,6 +222,7 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, folder: str | None
     saved_materials = [(o.data, list(o.data.materials)) for o in surfaces if o.type == "MESH"]
     twins = [(mesh, _diffuse_twins(materials)) for mesh, materials in saved_materials]
     lamps = [(o.data, o.data.energy) for o in scene.objects if o.type == "LIGHT"]
+    environment = sync.world_background(scene)  # the artist's world, before it is swapped out
     saved_world = scene.world
     world = bpy.data.worlds.new("firesmoke cross-check world")
     scene.world = world
@@ -239,7 +240,7 @@ def cycles_scene(scene, samples: int = 64, upsample: int = 4, folder: str | None
                 mesh.materials.append(m)
         for light, energy in lamps:
             light.energy = energy / k
-        background.inputs["Color"].default_value = (*(c / k for c in sync.world_background(scene)), 1.0)
+        background.inputs["Color"].default_value = (*(c / k for c in environment), 1.0)
         background.inputs["Strength"].default_value = 1.0
         yield CyclesSetup(obj, k, path)
     finally:
