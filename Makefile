@@ -10,7 +10,7 @@ NATIVE := $(VENV)/.native-built
 SAMPLE := tests/data/fds/room_fire_small/room_fire_small.smv
 OUT    := out
 
-.PHONY: demo test bench bench-accuracy clean native sanitize test-py313 venv313
+.PHONY: demo test bench bench-accuracy clean native sanitize test-py313 venv313 pictures
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -49,7 +49,8 @@ venv313: $(NATIVE)
 	$(VENV313)/bin/python -m pip install --disable-pip-version-check -q --no-deps --force-reinstall dist/firesmoke_native-*.whl
 
 test-py313: venv313
-	$(VENV313)/bin/python -m pytest -q -p no:cacheprovider tests/test_native.py tests/test_blender.py
+	$(VENV313)/bin/python -m pytest -q -p no:cacheprovider tests/test_native.py tests/test_surfaces.py tests/test_blender.py \
+	    tests/test_blender_engine.py tests/test_blender_import.py tests/test_artist_path.py
 
 # The native tests again on a build with AddressSanitizer and UndefinedBehaviorSanitizer
 # (Python itself is not instrumented, so the runtimes are preloaded).
@@ -78,6 +79,11 @@ bench: $(STAMP) $(NATIVE)
 bench-accuracy: $(STAMP) $(NATIVE)
 	-$(MAKE) venv313
 	$(PY) bench/bench_accuracy.py
+
+# The pictures of docs/blender.md: each shipped case imported and rendered with F12's
+# defaults in FIRESMOKE, Cycles and EEVEE, and FIRESMOKE's passes (docs/images/blender_*.png).
+pictures: $(STAMP) $(NATIVE)
+	$(PY) docs/make_pictures.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache native/build dist $(NATIVE)

@@ -50,16 +50,22 @@ def role(name):
     return [o for o in bpy.data.objects if o.get("firesmoke_role") == name]
 
 
+# Scene-linear value Blender's default view transform (AgX) shows as white (measured: 16
+# maps to 1.000, 8 to 0.961): the case exposure is made for it.
+AGX_WHITE = 16.0
+
+
 def png_stats(pixels: np.ndarray, path: str, exposure_ev: float = 0.0) -> dict:
-    """What a person looks at in an image shown at the scene's exposure (standard view): its
-    mean and peak display value and the share of clipped pixels; written as PNG to look at."""
+    """What a person looks at in an image shown at the scene's exposure: its mean and peak
+    display value in plain sRGB (written as PNG to look at), and the share of pixels at or
+    over the white of Blender's default view transform, AgX (clipped)."""
     from firesmoke_addon import images
 
     scale = 2.0 ** exposure_ev
     srgb = images.to_srgb8(pixels[..., :3], scale) / 255.0
     images.write_png(path, srgb * 255.0)
     return {"mean": float(srgb.mean()), "max": float(srgb.max()),
-            "clipped": float((pixels[..., :3].max(axis=-1) * scale >= 1.0).mean()), "png": path}
+            "clipped": float((pixels[..., :3].max(axis=-1) * scale >= AGX_WHITE).mean()), "png": path}
 
 
 def engines_from_import(smv, time_s, out_dir, size, samples):

@@ -31,7 +31,8 @@ def run(*args, timeout=300):
 def test_cycles_and_eevee_see_the_import(tmp_path, name, time_s):
     """32x32, 8 samples, nothing changed after the import: at the exposure the import set,
     the Cycles image is not black (the flame or the smoke it lights reaches at least 0.15 of
-    white) and not clipped (under 2% of pixels at 1.0 or more, linear). The material's
+    white) and not clipped (under 1% of pixels at the white of Blender's default view
+    transform, AgX, the one the case exposure is made for). The material's
     emission is physical (the grid's kW x 1000), as FIRESMOKE's. The fire-light octahedra add nothing to a Cycles
     image (rendered alone in a black world, with and without them). EEVEE is tried; where
     it renders (it does headless in both wheels) it must not be black either, and the
@@ -67,9 +68,7 @@ def test_cycles_and_eevee_see_the_import(tmp_path, name, time_s):
             pytest.xfail(f"Cycles 5 renders the room's flame dark: {stats}")
         assert stats["max"] > 0.15, f"{engine} image is black: {stats}"
         if engine == "cycles":
-            # The case's exposure puts the brightest flame at scene-linear 2 (for AgX), over
-            # this plain sRGB view's white: a few of its pixels clip, not the image.
-            assert stats["clipped"] < 0.02, f"{engine} image is clipped: {stats}"
+            assert stats["clipped"] < 0.01, f"{engine} image is clipped: {stats}"
 
 
 def test_crosscheck_twice_leaves_the_scene_as_it_was(tmp_path):
