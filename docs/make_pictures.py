@@ -25,7 +25,6 @@ import numpy as np
 
 import firesmoke_addon
 from firesmoke_addon.images import read_multilayer_exr, to_srgb8, write_png
-from firesmoke_addon.passes import passes
 
 CASES = {"room_fire_small": "tests/data/fds/room_fire_small/room_fire_small.smv",
          "tiny_burner": "tests/data/fds/tiny_burner/tiny_burner.smv"}
@@ -66,12 +65,9 @@ def render(scene, engine: str, path: str) -> float:
 def pass_strip(scene, folder: str, out: str) -> list[str]:
     """FIRESMOKE's passes of the scene's frame side by side (each exposed for itself: the
     light passes at the scene's exposure, transmittance 0..1, depth near to far)."""
-    view_layer = bpy.context.view_layer
-    for spec in passes():
-        if spec.toggle == "use_pass_z":
-            view_layer.use_pass_z = True
-        elif spec.toggle:
-            setattr(view_layer.firesmoke, spec.toggle, True)
+    from firesmoke_addon.blender.render import enable_all_passes
+
+    enable_all_passes(bpy.context.view_layer)
     settings = scene.render.image_settings
     if hasattr(settings, "media_type"):
         settings.media_type = "MULTI_LAYER_IMAGE"

@@ -55,3 +55,15 @@ def fdsreader_simulation(name: str):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return fdsreader.Simulation(case_dir(name))
+
+
+def snapshot_files(folder) -> dict:
+    """Every file under `folder` (links not followed) with its size and modification time:
+    what a test compares to see that nothing else was written."""
+    out = {}
+    for root, _, files in os.walk(folder):
+        for name in files:
+            path = os.path.join(root, name)
+            st = os.lstat(path)
+            out[os.path.relpath(path, folder)] = (st.st_size, st.st_mtime_ns)
+    return out

@@ -5,7 +5,6 @@ python tests/driver_artist.py NAME ARGS... prints one RESULT line of JSON."""
 from __future__ import annotations
 
 import faulthandler
-import json
 import os
 import sys
 
@@ -96,14 +95,7 @@ def room(zip_path, smv, out_dir, percent):
 
 
 if __name__ == "__main__":
-    import traceback
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from scenario import main
 
-    name, args = sys.argv[1], sys.argv[2:]
-    try:
-        print("RESULT " + json.dumps(globals()[name](*args)), flush=True)
-        code = 0
-    except BaseException:  # noqa: BLE001 - report it, then leave by os._exit: bpy's teardown can hang
-        traceback.print_exc()
-        code = 1
-    sys.stdout.flush()
-    os._exit(code)
+    main(globals())

@@ -5,7 +5,6 @@ and leaving with os._exit, as tests/blender_driver.py does."""
 from __future__ import annotations
 
 import faulthandler
-import json
 import os
 import sys
 import threading
@@ -156,14 +155,9 @@ def passes_render(smv, out_dir, background):
     """A FIRESMOKE render with every pass on, written as a multilayer EXR, with an opaque
     and with a transparent film; each pass saved as out_dir/{opaque,transparent}_NAME.npy."""
     scene = imported_scene(smv, 3.0, 24)
-    view_layer = bpy.context.view_layer
-    from firesmoke_addon.passes import passes
+    from firesmoke_addon.blender.render import enable_all_passes
 
-    for spec in passes():
-        if spec.toggle == "use_pass_z":
-            view_layer.use_pass_z = True
-        elif spec.toggle:
-            setattr(view_layer.firesmoke, spec.toggle, True)
+    enable_all_passes(bpy.context.view_layer)
     scene.firesmoke.samples = 3
     # FIRESMOKE's background is the world's: a plain Background node of that radiance.
     world = scene.world or bpy.data.worlds.new("test world")
@@ -350,15 +344,7 @@ def extension_enabled(zip_path, smv, out):
 
 
 if __name__ == "__main__":
-    import traceback
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from scenario import main
 
-    name, args = sys.argv[1], sys.argv[2:]
-    try:
-        print("RESULT " + json.dumps(globals()[name](*args)), flush=True)
-        code = 0
-    except BaseException:  # noqa: BLE001 - report it, then leave by os._exit: bpy's teardown can hang
-        traceback.print_exc()
-        code = 1
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    main(globals())

@@ -5,7 +5,6 @@ line starting with RESULT."""
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import sys
 
@@ -438,15 +437,7 @@ def panels(smv, out_dir):
 
 
 if __name__ == "__main__":
-    import traceback
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from scenario import main
 
-    name, args = sys.argv[1], sys.argv[2:]
-    try:
-        print("RESULT " + json.dumps(globals()[name](*args)), flush=True)
-        code = 0
-    except BaseException:  # noqa: BLE001 - report it, then leave by os._exit: bpy's teardown can hang
-        traceback.print_exc()
-        code = 1
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    main(globals())

@@ -12,7 +12,7 @@ import shutil
 import subprocess
 import sys
 
-from conftest import ROOT, case_dir
+from conftest import ROOT, case_dir, snapshot_files
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -20,16 +20,6 @@ EXAMPLES = max(5, int(os.environ.get("FIRESMOKE_FUZZ_EXAMPLES", "150")) // 6)
 CLI = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
 TOKENS = ["", "0", "-1", "1e308", "nan", "inf", "16.7", "2147483648", "../../outside.sf", "/etc/passwd",
           "CHID", "GRID", "OBST", "SLCC     1 # STRUCTURED &     0    16     0    16     0    24", "\x00", "é"]
-
-
-def snapshot(folder: str) -> dict:
-    out = {}
-    for root, _, files in os.walk(folder):
-        for f in files:
-            p = os.path.join(root, f)
-            st_ = os.lstat(p)
-            out[os.path.relpath(p, folder)] = (st_.st_size, st_.st_mtime_ns)
-    return out
 
 
 def run(*args) -> subprocess.CompletedProcess:
@@ -57,7 +47,7 @@ def test_mutated_cases_through_the_command_line(tmp_path_factory, line, token, d
     data[offset % len(data)] = value
     (case / binary).write_bytes(bytes(data[:cut] if cut is not None else data))
     out = work / "out"
-    before = snapshot(str(work))
+    before = snapshot_files(str(work))
     info = run("info", str(smv), "--json")
     export = run("export", str(smv), "--time", "3", "--out", str(out))
     for proc in (info, export):
@@ -67,5 +57,5 @@ def test_mutated_cases_through_the_command_line(tmp_path_factory, line, token, d
             assert proc.stderr.strip().splitlines()[-1].startswith("error: "), proc.stderr[-2000:]
     if info.returncode == 0:
         json.loads(info.stdout, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
-    changed = {p for p, v in snapshot(str(work)).items() if before.get(p) != v}
+    changed = {p for p, v in snapshot_files(str(work)).items() if before.get(p) != v}
     assert all(p.startswith("out" + os.sep) for p in changed), changed

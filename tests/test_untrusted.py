@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT, case_dir
+from conftest import ROOT, case_dir, snapshot_files
 
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.files import OutputError, atomic_output, safe_name
@@ -35,26 +35,15 @@ def export(*args, timeout=300):
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT, check=False)
 
 
-def snapshot(folder):
-    """Every file under folder with its size and modification time."""
-    out = {}
-    for root, _, files in os.walk(folder):
-        for f in files:
-            p = os.path.join(root, f)
-            st = os.lstat(p)
-            out[os.path.relpath(p, folder)] = (st.st_size, st.st_mtime_ns)
-    return out
-
-
 @pytest.mark.parametrize("chid", ["../../escaped", "/tmp/firesmoke_absolute_chid", "a/b\\c\x07d"])
 def test_the_chid_cannot_steer_a_write_outside_out(tmp_path, chid):
     _, smv = copy_case(tmp_path)
     set_chid(smv, chid)
     out = tmp_path / "out" / "deep"
-    before = snapshot(tmp_path)
+    before = snapshot_files(tmp_path)
     proc = export(smv, "--time", "3", "--out", out)
     assert proc.returncode == 0, proc.stderr
-    after = snapshot(tmp_path)
+    after = snapshot_files(tmp_path)
     new = set(after) - set(before)
     assert new and all(p.startswith(os.path.join("out", "deep") + os.sep) for p in new), new
     assert all(not n.split(os.sep)[-1].startswith(".") for n in new)  # no temporary file left

@@ -257,7 +257,7 @@ class FIRESMOKE_PT_light(bpy.types.Panel):
         layout.use_property_split = True
         layout.use_property_decorate = False
         if light.type == "AREA":
-            layout.label(text="FIRESMOKE renders point, spot and sun lights; area lights are left out", icon="ERROR")
+            layout.label(text="FIRESMOKE renders an area light as a point at its centre, cosine falloff", icon="INFO")
             return
         column = layout.column()
         column.prop(light, "color")

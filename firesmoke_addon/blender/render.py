@@ -63,6 +63,15 @@ def enabled_passes(view_layer) -> list:
     return out
 
 
+def enable_all_passes(view_layer) -> None:
+    """Turn every FIRESMOKE pass of the view layer on (Depth through Blender's own Z)."""
+    for spec in passes():
+        if spec.toggle == "use_pass_z":
+            view_layer.use_pass_z = True
+        elif spec.toggle:
+            setattr(view_layer.firesmoke, spec.toggle, True)
+
+
 def render_final(engine, depsgraph) -> None:
     scene = depsgraph.scene
     scale = scene.render.resolution_percentage / 100.0
