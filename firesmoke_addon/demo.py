@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     }
     with open(os.path.join(args.out, f"{tag}_stats.json"), "w") as fh:
         json.dump(stats, fh, indent=1)
-    print(f"{case.chid} at t = {args.time:g} s: {len(scene.lights)} lit voxels, imported in {import_s:.3f} s")
+    print(f"{case.chid} at t = {args.time:g} s: {len(scene.lights)} emitting voxels, imported in {import_s:.3f} s")
     print(f"firesmoke default (thesis single scattering, importance light selection, {args.spp} spp, "
           f"{args.size}x{args.size}): {default_s:.2f} s")
     print(f"reference estimator ({args.reference_spp} spp): {reference_s:.2f} s, its own noise about "

@@ -300,6 +300,13 @@ def _compare(args, scene, started: float, imported: float) -> int:
 
 
 def main(argv=None) -> int:
+    """The command (module docstring). The VDB cache of its import lives in a temporary
+    folder of its own, removed when it ends: a headless render leaves only its outputs."""
+    with tempfile.TemporaryDirectory(prefix="firesmoke_render_") as cache:
+        return _main(argv, cache)
+
+
+def _main(argv, cache: str) -> int:
     parser = argparse.ArgumentParser(prog="python -m firesmoke_addon.render", description=__doc__.split("\n")[0])
     parser.add_argument("smv")
     parser.add_argument("--time", type=float, required=True, help="FDS time to render (s)")
@@ -347,7 +354,7 @@ def main(argv=None) -> int:
             output_folder(os.path.dirname(os.path.abspath(path)))
     try:
         result = bpy.ops.firesmoke.import_fds(filepath=os.path.abspath(args.smv), time_start=args.time,
-                                              time_end=args.time)
+                                              time_end=args.time, cache_location="folder", cache_directory=cache)
     except RuntimeError as exc:  # the operator reported an ERROR: the case's own message
         raise SystemExit(str(exc).removeprefix("Error: ").strip()) from None
     if "FINISHED" not in result:
