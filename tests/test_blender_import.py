@@ -29,7 +29,8 @@ def run(*args, timeout=300):
 
 @pytest.mark.parametrize("name,time_s", [("tiny_burner", 3.0), ("room_fire_small", 12.0)])
 def test_cycles_and_eevee_see_the_import(tmp_path, name, time_s):
-    """32x32, 8 samples, nothing changed after the import: at the exposure the import set,
+    """96x96 (EEVEE's volume froxels are 8 pixels: at 32x32 its flame is lost), 8 samples,
+    nothing changed after the import: at the exposure the import set,
     the Cycles image is not black (the flame or the smoke it lights reaches at least 0.15 of
     white) and not clipped (under 1% of pixels at the white of Blender's default view
     transform, AgX, the one the case exposure is made for). The material's
@@ -39,7 +40,7 @@ def test_cycles_and_eevee_see_the_import(tmp_path, name, time_s):
     octahedra add nothing to its image."""
     import bpy
 
-    info, _ = run("engines_from_import", smv_path(name), time_s, tmp_path, 32, 8)
+    info, _ = run("engines_from_import", smv_path(name), time_s, tmp_path, 96, 8)
     assert info["result"] == ["FINISHED"]
     known_dark = name == "room_fire_small" and bpy.app.version >= (5, 0, 0)
     material = info["material"]
@@ -56,12 +57,10 @@ def test_cycles_and_eevee_see_the_import(tmp_path, name, time_s):
         assert os.path.exists(stats["png"])
         if engine == "eevee":
             assert info["eevee_fire_objects_add"] == 0.0
-            if stats["max"] <= 0.15:
-                # docs/blender.md, "Cycles and EEVEE from the import": EEVEE's volume
-                # integration grows far slower than the emission (0.34 to 2.0 linear for
-                # strength 1 to 1000 on tiny_burner, where Cycles grows 1000x), so a flame's
-                # physical radiance (1e4) is black at the case's exposure.
-                pytest.xfail(f"EEVEE cannot reach a flame's physical radiance: {stats}")
+            if stats["max"] <= 0.15 and name == "room_fire_small":
+                # docs/blender.md, "Cycles and EEVEE from the import": EEVEE's froxels
+                # average the room's thin flame sheet with the smoke around it.
+                pytest.xfail(f"EEVEE's coarse volume froxels lose the room's flame at this size: {stats}")
         if engine == "cycles" and known_dark and stats["max"] <= 0.15:
             # docs/blender.md: Cycles 5 collects volume emission far above the extinction only
             # on rare paths (j about 1e4 times sigma_t here): unconverged at artist samples.
