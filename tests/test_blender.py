@@ -203,3 +203,30 @@ def test_headless_command_with_an_error_budget(tmp_path):
                            "--out", str(out), "--max-seconds", "5"], capture_output=True, text=True, timeout=300,
                           cwd=ROOT, check=False)
     assert lone.returncode != 0 and "--max-seconds" in lone.stderr
+
+
+def test_headless_world_and_lamps(tmp_path):
+    """--background is the world (seen behind the thin smoke in the frame's top corners, at its
+    radiance), --sun and --lamp add Blender lamps that FIRESMOKE renders (they light the
+    floor and the smoke: the image, deterministic for a seed, gains light); bad values are
+    one error line each, before anything renders."""
+    def render(*extra):
+        out = tmp_path / f"r{len(list(tmp_path.iterdir()))}.npy"
+        proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
+                               "--out", str(out), "--width", "24", "--height", "24", "--spp", "2", *extra],
+                              capture_output=True, text=True, timeout=300, cwd=ROOT, check=False)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return np.load(out)[..., :3].astype(np.float64)
+
+    dark = render()
+    world = render("--background", "20,20,20")
+    corner = (slice(0, 3), slice(0, 3))
+    assert dark[corner].max() < 1e-3 and world[corner].mean() == pytest.approx(20.0, rel=0.02)
+    for lit in (render("--sun", "200,0,60"), render("--lamp", "0.5,0.1,0.5,50000")):
+        assert lit.sum() > 1.005 * dark.sum() and (lit >= dark - 1e-3 * dark.max()).all()
+    for bad, says in ((("--sun", "5,0,100"), "--sun"), (("--lamp", "1,2,3"), "--lamp"),
+                      (("--background", "-1,0,0"), "--background"), (("--exposure", "nan"), "--exposure")):
+        proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time",
+                               "3", "--out", str(tmp_path / "bad.npy"), *bad], capture_output=True, text=True,
+                              timeout=300, cwd=ROOT, check=False)
+        assert proc.returncode == 2 and says in proc.stderr and "Traceback" not in proc.stderr, proc.stderr[-800:]
