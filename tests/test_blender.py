@@ -225,7 +225,8 @@ def test_headless_world_and_lamps(tmp_path):
     for lit in (render("--sun", "200,0,60"), render("--lamp", "0.5,0.1,0.5,50000")):
         assert lit.sum() > 1.005 * dark.sum() and (lit >= dark - 1e-3 * dark.max()).all()
     for bad, says in ((("--sun", "5,0,100"), "--sun"), (("--lamp", "1,2,3"), "--lamp"),
-                      (("--background", "-1,0,0"), "--background"), (("--exposure", "nan"), "--exposure")):
+                      (("--background", "-1,0,0"), "--background"), (("--exposure", "nan"), "--exposure"),
+                      (("--width", "0"), "--width")):  # Blender made it 4 pixels without a word
         proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time",
                                "3", "--out", str(tmp_path / "bad.npy"), *bad], capture_output=True, text=True,
                               timeout=300, cwd=ROOT, check=False)

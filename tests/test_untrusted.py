@@ -253,3 +253,49 @@ def test_info_peaks_read_a_bounded_number_of_frames(monkeypatch):
     proc = subprocess.run([sys.executable, "-m", "firesmoke_addon.fds", "info", case.path, "--json", "--no-peaks"],
                           capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
     assert proc.returncode == 0 and '"peaks"' not in proc.stdout
+
+
+def test_silent_misreadings_are_errors_or_warnings(tmp_path):
+    """What was read wrong without a word: a second TRNX block for a mesh (the last won), a
+    slice whose frame times go backwards (nearest and linear frames chose wrong frames: the
+    file is left out with its reason, like any unreadable file), a UTF-8 CHID with a byte
+    that str.splitlines() breaks at (U+00C5 is C3 85) and a file name with it, and an index
+    that is not UTF-8."""
+    import struct
+
+    from firesmoke_addon.fds import FdsFormatError
+
+    _, smv = copy_case(tmp_path)
+    lines = smv.read_text(encoding="utf-8").splitlines()
+    at = lines.index("TRNX")
+    block = lines[at:at + 2 + 17]
+    twice = smv.with_name("twice.smv")
+    twice.write_text("\n".join(lines[:at] + block + lines[at:]) + "\n", encoding="utf-8")
+    with pytest.raises(FdsFormatError, match="a second TRNX block"):
+        open_case(twice)
+
+    sf = smv.parent / "tiny_burner_1_1.sf"
+    data = bytearray(sf.read_bytes())
+    header = 3 * (30 + 8) + (24 + 8)
+    frame = 4 + 4 + 4 + 4 * 16 * 16 * 24 + 4 + 4  # time record, values record
+    first, second = header + 4, header + frame + 4
+    data[first:first + 4], data[second:second + 4] = struct.pack("<f", 2.0), struct.pack("<f", 1.0)
+    sf.write_bytes(bytes(data))
+    case = open_case(smv)
+    assert any("frame times do not increase" in why for why in case.skipped_files.values())
+
+    _, smv2 = copy_case(tmp_path / "utf8")
+    text = smv2.read_text(encoding="utf-8")
+    chid_line = text.split("\n").index("CHID") + 1
+    lines = text.split("\n")
+    lines[chid_line] = "BRÅND"
+    renamed = smv2.parent / "tiny_burner_Å_1.sf"
+    (smv2.parent / "tiny_burner_1_1.sf").rename(renamed)
+    text = "\n".join(lines).replace(" tiny_burner_1_1.sf\n", " tiny_burner_Å_1.sf\n")
+    smv2.write_text(text, encoding="utf-8")
+    case = open_case(smv2)
+    assert case.chid == "BRÅND"
+    assert any(e.path == str(renamed) for e in case.index.files) and str(renamed) not in case.skipped_files
+    smv2.write_bytes(smv2.read_bytes().replace("BRÅND".encode(), b"BR\xc5ND"))  # latin-1, not UTF-8
+    with pytest.raises(FdsFormatError, match=r"not UTF-8"):
+        open_case(smv2)

@@ -349,6 +349,10 @@ def _main(argv, cache: str) -> int:
     if not math.isfinite(args.time):
         raise SystemExit(f"--time {args.time}: expected a finite time in seconds")
     background = _triple(args.background, "--background")
+    for option, value in (("--width", args.width), ("--height", args.height), ("--spp", args.spp)):
+        low = 1 if option == "--spp" else 4  # Blender makes a smaller image 4 pixels without a word
+        if value < low:
+            raise SystemExit(f"{option} {value}: expected at least {low}")
     for path in (args.out, args.json):  # before the import: a bad output is an error now, not after it
         if path:
             output_folder(os.path.dirname(os.path.abspath(path)))

@@ -97,6 +97,7 @@ class SliceFile:
         if not np.all(np.isfinite(times)):
             bad = int(np.nonzero(~np.isfinite(times))[0][0])
             raise FdsFormatError(self.path, f"time {times[bad]} is not finite", record=f"frame {bad} time")
+        check_increasing(times, self.path)
         return times
 
     def frame(self, n: int) -> np.ndarray:
@@ -113,3 +114,13 @@ class SliceFile:
         if not self.cell_centred:
             raise ValueError(f"{self.path}: cells() is for cell-centred slices; this one is node-centred")
         return self.frame(n)[1:, 1:, 1:]
+
+
+def check_increasing(times_s: np.ndarray, path: str) -> None:
+    """FDS writes frames in time order: times that do not increase (a file put together from
+    pieces, or corrupt) would make nearest and linear frame choices take the wrong frames."""
+    steps = np.diff(np.asarray(times_s, np.float64))
+    if steps.size and not np.all(steps > 0):
+        bad = int(np.nonzero(steps <= 0)[0][0])
+        raise FdsFormatError(path, f"frame times do not increase: {times_s[bad]:g} s then {times_s[bad + 1]:g} s",
+                             record=f"frames {bad} and {bad + 1}")

@@ -45,6 +45,7 @@ import numpy as np
 
 from .errors import FdsFormatError
 from .fortran import RecordFile, checked_extent
+from .slices import check_increasing
 
 HRRPUV_MAX_SMV_KW_M3 = 1200.0
 TEMP_MIN_SMV_C = 20.0
@@ -137,6 +138,7 @@ class Smoke3DFile:
             lengths.append(n_out)
             offset = nxt
         self.times_s = np.array(times, dtype=np.float64)
+        check_increasing(self.times_s, self.path)
         self._starts = starts
         self._lengths = lengths
 

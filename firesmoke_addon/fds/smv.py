@@ -157,7 +157,11 @@ class _Lines:
 
     def __init__(self, path: str, text: str):
         self.path = path
-        self.lines = text.splitlines()
+        # Lines end at \n (and \r\n) only: str.splitlines() also breaks at \x85, \u2028 and
+        # others, which can sit inside a name.
+        self.lines = [line.removesuffix("\r") for line in text.split("\n")]
+        if self.lines and not self.lines[-1]:
+            self.lines.pop()  # the newline that ends the last line starts no line
         self.pos = 0
 
     def error(self, what: str, keyword: str) -> FdsFormatError:
@@ -214,11 +218,17 @@ def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> Smv
     path = os.fspath(path)
     try:
         with open(path, "rb") as fh:
-            text = fh.read().decode("latin-1")
+            raw = fh.read()
     except OSError as exc:
         raise FdsFormatError(path, f"cannot read the Smokeview index: {exc.strerror or exc}") from None
-    if "\x00" in text:
+    if b"\x00" in raw:
         raise FdsFormatError(path, "contains NUL bytes: this is not a Smokeview text index")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:  # FDS writes ASCII, and names it was given in UTF-8
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise FdsFormatError(path, f"byte {exc.start} is not UTF-8 text ({raw[exc.start:exc.start + 1]!r})",
+                             record=f"line {line}") from None
     index = SmvIndex(path=path)
     folder = os.path.dirname(os.path.abspath(path))
     lines = _Lines(path, text)
@@ -289,6 +299,10 @@ def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> Smv
                 raise lines.error(f"count of stretching points {n_custom} out of range", keyword)
             for _ in range(n_custom):
                 lines.take(keyword, "a stretching point")
+            if getattr(mesh, f"{'xyz'[axis]}_nodes_m") is not None:
+                lines.pos -= 1
+                raise lines.error(f"a second {keyword} block for mesh {mesh.id!r}: which one holds its nodes?",
+                                  keyword)
             n_nodes = mesh.ijk[axis] + 1
             nodes = np.empty(n_nodes)
             for i in range(n_nodes):
