@@ -6,9 +6,9 @@ Writes out/room_fire_small_surfaces_<mode>.png (and _volume_only for the same re
 the obstructions as solid voxels, no surfaces) and prints both times.
 
 The FDS domain's boundary is the room's floor, ceiling and walls (they are not
-obstructions), so they are added here as zero-thickness boxes at the domain's faces, the
-x = 8 m wall with the open vent (y 1.5-2.5 m, z < 1.89 m) left open. Everything has albedo
-0.5; `solid` is dropped so the voxels do not double the obstructions.
+obstructions): fds/boundary.py finds them as the importer does (the x = 8 m wall's OPEN
+vent left open), as zero-thickness boxes. Everything has albedo 0.5; `solid` is dropped
+so the voxels do not double the obstructions.
 """
 
 from __future__ import annotations
@@ -24,21 +24,13 @@ sys.path.insert(0, ROOT)
 
 from firesmoke_addon import images
 from firesmoke_addon.fds import open_case
+from firesmoke_addon.fds.boundary import boundary_walls
 from firesmoke_addon.importer import obstruction_boxes
 from firesmoke_addon.marcher import Camera, Marcher
 from firesmoke_addon.scene import box_surfaces, scene_from_frame
 
 CASE = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
 CAMERA = Camera((1.5, 3.9, 0.35), (1.5, 0.45, 0.6), 60.0, 200, 200)
-
-
-def room_boxes(grid) -> list[tuple[float, ...]]:
-    """Floor, ceiling and walls of the domain (zero-thickness boxes), the vent left open."""
-    x0, y0, z0 = grid.min_corner_m
-    x1, y1, z1 = (lo + n * d for lo, n, d in zip(grid.min_corner_m, grid.shape, grid.spacing_m))
-    return [(x0, x1, y0, y1, z0, z0), (x0, x1, y0, y1, z1, z1), (x0, x1, y0, y0, z0, z1), (x0, x1, y1, y1, z0, z1),
-            (x0, x0, y0, y1, z0, z1), (x1, x1, y0, 1.5, z0, z1), (x1, x1, 2.5, y1, z0, z1),
-            (x1, x1, 1.5, 2.5, 1.89, z1)]
 
 
 def main() -> None:
@@ -56,7 +48,8 @@ def main() -> None:
         scene = scene_from_frame(frame)
         if name == "surfaces":
             scene.solid = None
-            scene.surfaces = box_surfaces(boxes + room_boxes(frame.grid), albedo=(0.5, 0.5, 0.5))
+            walls = [w.bounds_m() for w in boundary_walls(case.index)]  # as the importer makes them
+            scene.surfaces = box_surfaces(boxes + walls, albedo=(0.5, 0.5, 0.5))
         m = Marcher(scene, CAMERA, mode=args.mode)
         start = time.perf_counter()
         m.render(args.spp, samples_per_pass=4)
