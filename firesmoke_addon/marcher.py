@@ -94,6 +94,29 @@ CHOICE_DESCRIPTIONS = {
 }
 
 
+# Above this many shadow-ray walks per camera-ray step the thesis estimators take minutes
+# per pass on the sample cases (64 directions at depth 3: 262144); a warning says so first.
+COSTLY_WALKS_PER_STEP = 10_000
+
+
+def cost_warning(settings: dict) -> str | None:
+    """A warning before the render when the settings make the thesis estimators' cost explode:
+    its multiple scattering traces ms_directions new directions at every scattering point
+    down to ms_depth (Eq. 3.6 recursively), each with lights_per_step shadow rays, so a camera
+    step costs about lights_per_step x ms_directions^ms_depth walks. None when it is sane."""
+    merged = {**SETTINGS, **settings}
+    if merged["mode"] != "thesis":
+        return None
+    directions = int(merged["ms_directions"])
+    walks = int(merged["lights_per_step"]) * (directions ** int(merged["ms_depth"]) if directions else 1)
+    if walks <= COSTLY_WALKS_PER_STEP:
+        return None
+    return (f"ms_directions {directions} at ms_depth {merged['ms_depth']} with lights_per_step "
+            f"{merged['lights_per_step']} make about {walks:.3g} shadow-ray walks per camera step (over "
+            f"{COSTLY_WALKS_PER_STEP:,}): a pass may take minutes; Esc stops it at once. The reference estimator "
+            f"gathers every order far faster (docs/planner.md)")
+
+
 def native():
     try:
         return importlib.import_module("firesmoke_native._core")

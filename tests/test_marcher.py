@@ -159,3 +159,17 @@ def test_a_cancel_callback_that_raises_stops_the_pass_and_raises():
     with pytest.raises(TypeError, match="cancel must be a callable"):
         core.render_pass(handle, 1, 3)
     assert core.render_pass(handle, 2, None) >= 2  # the handle is usable again (not busy)
+
+
+def test_settings_whose_cost_explodes_are_warned_before_the_render():
+    """ms_directions^ms_depth shadow-ray walks per step: 64 directions at depth 16 (inside
+    the UI's limits) ran for minutes; the defaults, single scattering and the reference
+    estimator (which gathers every order by paths) say nothing."""
+    from firesmoke_addon.marcher import COSTLY_WALKS_PER_STEP, cost_warning
+
+    assert cost_warning({}) is None
+    assert cost_warning({"ms_directions": 5, "ms_depth": 2}) is None  # the thesis's own
+    assert cost_warning({"ms_directions": 64, "ms_depth": 16, "mode": "reference"}) is None
+    said = cost_warning({"ms_directions": 64, "ms_depth": 16})
+    assert said and "ms_directions 64" in said and "minutes" in said
+    assert cost_warning({"lights_per_step": COSTLY_WALKS_PER_STEP + 1})

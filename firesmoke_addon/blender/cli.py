@@ -40,7 +40,7 @@ from ..exposure import case_reference_radiance, exposure_ev
 from ..fds import open_case
 from ..fds.summary import timeline
 from ..files import output_folder
-from ..marcher import SETTINGS
+from ..marcher import SETTINGS, cost_warning
 from . import render as engine_render
 from .cycles import compare_engines, cycles_scene, render_exr
 from .operators import DEFAULT_SUN_IRRADIANCE_W_M2
@@ -402,6 +402,9 @@ def _main(argv, cache: str) -> int:
         name, _, text = item.partition("=")
         setattr(scene.firesmoke, name, _value(name, text))
     scene.frame_set(1)
+    costly = cost_warning(scene.firesmoke.marcher_settings()) if args.engine == "firesmoke" else None
+    if costly:  # before the render starts, where the person can still stop it
+        print(f"warning: {costly}", file=sys.stderr, flush=True)
     try:
         if args.compare_cycles > 0:
             return _compare(args, scene, started, imported)
@@ -438,6 +441,7 @@ def _main(argv, cache: str) -> int:
              "width": args.width, "height": args.height, "spp": args.spp, "import_s": imported - started,
              "render_s": rendered - imported, "fire_light_voxels": lights, "emission_scale": scale,
              "plan": last_render.get("plan", []), "samples_rendered": last_render.get("samples", args.spp),
+             "warnings": last_render.get("warnings", []),
              "settings": {name: (list(v) if isinstance(v, tuple) else v)
                           for name, v in scene.firesmoke.marcher_settings().items() if name in SETTINGS}}
     print(f"imported in {stats['import_s']:.2f} s, rendered {args.width}x{args.height} at {args.spp} spp in "

@@ -11,7 +11,7 @@ import time
 import bpy
 import numpy as np
 
-from ..marcher import Marcher
+from ..marcher import Marcher, cost_warning
 from ..passes import pass_pixels, passes
 from ..planner import Planner
 from . import sync
@@ -134,6 +134,9 @@ class _Job:
         render_scene, to_local = sync.lit_scene(depsgraph, props, warnings)
         camera = sync.camera(depsgraph, to_local, self.width, self.height)
         settings, samples, plan = props.marcher_settings(warnings), props.samples, None
+        costly = cost_warning(settings)
+        if costly:
+            warnings.append(costly)
         for line in dict.fromkeys(warnings):  # what is approximated or left out, once each
             engine.report({"WARNING"}, f"FIRESMOKE: {line}")
         last_render["warnings"] = list(dict.fromkeys(warnings))
