@@ -51,9 +51,9 @@ PASS_TABLE = (
     RenderPass("multiple", "Multiple Scattering", "RGB", "COLOR", "Multiple Scattering",
                "Light scattered more than once (W/(m2 sr))"),
     RenderPass("surface", "Surface", "RGB", "COLOR", "Surface",
-               "Light reflected by obstruction surfaces (W/(m2 sr))"),
+               "Light the scene's surfaces (its meshes) reflect towards the camera (W/(m2 sr))"),
     RenderPass("transmittance", "Transmittance", "RGB", "COLOR", "Transmittance",
-               "Fraction of the background seen through the smoke (0 to 1; 0 behind obstructions)"),
+               "Fraction of the background seen through the smoke (0 to 1; 0 on a surface)"),
     RenderPass("depth", "Depth", "Z", "VALUE", "Z",
                "Distance to the first thing the camera ray meets, in metres (Blender's Depth pass)"),
 )
