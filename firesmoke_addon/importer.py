@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .fds.case import AMBIENT_TEMPERATURE_K, FdsCase
+from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS, FdsCase
 from .fds.summary import timeline
 from .files import safe_name
 from .scene import scene_from_fields
@@ -35,8 +35,6 @@ class Sequence:
     # FDS frame index -> its fire lights, (n, 6) float32: x y z (m), r g b intensity (W/sr)
     fire_lights: dict[int, np.ndarray] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
-    emission_max_w_m3_sr: float = 0.0   # the largest source term j over the imported frames
-    extinction_max_per_m: float = 0.0   # the largest extinction over the imported frames
 
     @property
     def first_file(self) -> str:
@@ -122,8 +120,6 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
     temperature and HRRPUV, read whatever is picked)."""
     if interpolation not in INTERPOLATIONS:
         raise ValueError(f"interpolation {interpolation!r} is not one of {', '.join(INTERPOLATIONS)}")
-    from .fds.case import FIELDS
-
     chosen = list(FIELDS) if quantities is None else list(quantities)
     unknown = [q for q in chosen if q not in FIELDS]
     if unknown or not chosen:
@@ -142,10 +138,7 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
     written: dict = {}
     lights: dict[int, np.ndarray] = {}
     files, shown, used = [], [], []
-    j_max = sigma_max = 0.0
-
-    def write(name: str, time_s: float, how: str) -> str:
-        nonlocal j_max, sigma_max
+    def write(name: str, time_s: float, how: str):
         frame = case.read(time_s, read_keys, interpolation=how, source=source, mesh=mesh)
         # A case without temperature or HRRPUV output is cold smoke: ambient, no heat release.
         fields = dict(frame.fields)
@@ -156,8 +149,6 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
                              f"from source {source!r}; nothing to render")
         # The default fire model: the VDB's emission and the fire lights.
         scene = scene_from_fields(fields, frame.grid, frame.solid)
-        j_max = max(j_max, float(scene.emission.max()) if scene.emission.size else 0.0)
-        sigma_max = max(sigma_max, float(scene.sigma_t.max()) if scene.sigma_t.size else 0.0)
         keep = {FIELDS[k][0] for k in chosen}
         frame.fields = {k: v for k, v in frame.fields.items() if k in keep}
         path = write_frame(os.path.join(folder, name), frame, case.chid, case.fds_version, scene.emission)
@@ -194,7 +185,7 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
         files.append(path)
         if progress is not None:
             progress(f + 1, count)
-    return Sequence(folder, files, shown, used, lights, list(schedule.warnings), j_max, sigma_max)
+    return Sequence(folder, files, shown, used, lights, list(schedule.warnings))
 
 
 def obstruction_boxes(case: FdsCase) -> list[tuple[float, float, float, float, float, float]]:
@@ -238,18 +229,27 @@ def srgb_to_linear(rgb) -> tuple[float, ...]:
     return tuple(float(v) for v in np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4))
 
 
-def framing_camera(case: FdsCase, time_s: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """(position, look_at): looking at the heat-release-weighted centre of the fire from
-    inside the domain, towards -y, from 90% of the way to the far +y side."""
+def _fire_centre(case: FdsCase, time_s: float):
+    """The frame's grid, its HRRPUV (>= 0, kW/m3), each axis's cell-centre coordinates (m)
+    and the heat-release-weighted centre of the fire (the domain's centre where nothing
+    burns): what both cameras aim at."""
     frame = case.read(time_s, ["hrrpuv"])
-    q = np.maximum(frame.fields["hrrpuv_kw_m3"], 0.0)
     g = frame.grid
+    q = np.maximum(frame.fields["hrrpuv_kw_m3"], 0.0)
     centres = [g.min_corner_m[a] + (np.arange(g.shape[a]) + 0.5) * g.spacing_m[a] for a in range(3)]
     if q.sum() > 0:
         w = q / q.sum()
-        target = [float((w.sum(axis=tuple(b for b in range(3) if b != a)) * centres[a]).sum()) for a in range(3)]
+        centre = np.array([(w.sum(axis=tuple(b for b in range(3) if b != a)) * centres[a]).sum() for a in range(3)])
     else:
-        target = [0.5 * (g.min_corner_m[a] + g.max_corner_m[a]) for a in range(3)]
+        centre = np.array([0.5 * (g.min_corner_m[a] + g.max_corner_m[a]) for a in range(3)])
+    return g, q, centres, centre
+
+
+def framing_camera(case: FdsCase, time_s: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(position, look_at): looking at the heat-release-weighted centre of the fire from
+    inside the domain, towards -y, from 90% of the way to the far +y side."""
+    g, _, _, centre = _fire_centre(case, time_s)
+    target = [float(v) for v in centre]
     y_far = g.max_corner_m[1]
     z_mid = 0.5 * (g.min_corner_m[2] + g.max_corner_m[2])
     position = (target[0], target[1] + 0.9 * (y_far - target[1]), max(target[2], z_mid))
@@ -272,21 +272,15 @@ def import_camera(case: FdsCase, time_s: float) -> tuple[tuple[float, float, flo
     over the tangent of half the field of view) to show the whole flame."""
     from .fds.boundary import boundary_walls
 
-    frame = case.read(time_s, ["hrrpuv"])
-    g = frame.grid
-    q = np.maximum(frame.fields["hrrpuv_kw_m3"], 0.0)
-    centres = [g.min_corner_m[a] + (np.arange(g.shape[a]) + 0.5) * g.spacing_m[a] for a in range(3)]
+    g, q, centres, target = _fire_centre(case, time_s)
     lo, hi = np.array(g.min_corner_m, float), np.array(g.max_corner_m, float)
     if q.max() > 0:
-        w = q / q.sum()
-        target = np.array([(w.sum(axis=tuple(b for b in range(3) if b != a)) * centres[a]).sum() for a in range(3)])
         burning = np.nonzero(q > 0.1 * q.max())
         size = max(float(centres[a][burning[a]].max() - centres[a][burning[a]].min() + g.spacing_m[a])
                    for a in range(3))
         # Level with the middle of the flame's height, not its heat-weighted centre (its base).
         target[2] = 0.5 * (centres[2][burning[2]].min() + centres[2][burning[2]].max())
     else:
-        target = 0.5 * (lo + hi)
         size = float(np.max(hi - lo)) / 2
     walls = [w.bounds_m() for w in boundary_walls(case.index)]
 

@@ -12,6 +12,7 @@ from conftest import smv_path
 
 from firesmoke_addon import importer
 from firesmoke_addon.fds import open_case
+from firesmoke_addon.scene import scene_from_frame
 from firesmoke_addon.vdb import EMISSION_GRID_W_PER_UNIT, read_vdb
 
 
@@ -129,13 +130,15 @@ def test_cold_smoke_case_has_no_fire(copy_case, tmp_path):
     smv = copy_case("tiny_burner")
     os.remove(os.path.join(os.path.dirname(smv), "tiny_burner_1_2.sf"))
     sequence = importer.export_sequence(open_case(smv), str(tmp_path / "c"), 24, 3.0, 3.0, source="slice")
-    assert not sequence.has_fire and sequence.extinction_max_per_m > 1.0
-    hot = importer.export_sequence(open_case(smv_path("tiny_burner")), str(tmp_path / "h"), 24, 3.0, 3.0)
+    assert not sequence.has_fire and read_vdb(sequence.first_file)[0]["extinction"][0].max() > 1.0
+    case = open_case(smv_path("tiny_burner"))
+    hot = importer.export_sequence(case, str(tmp_path / "h"), 24, 3.0, 3.0)
     assert hot.has_fire
     grids = read_vdb(hot.first_file)[0]
     # The emission grid holds kW/(m3 sr): below half-float's 65504 for a real flame.
     assert 1.0 < grids["emission"][0].max() < 65504
-    assert grids["emission"][0].max() * EMISSION_GRID_W_PER_UNIT == pytest.approx(hot.emission_max_w_m3_sr, rel=1e-6)
+    j_max = float(scene_from_frame(case.read(3.0)).emission.max())  # the default fire model, W/(m3 sr)
+    assert grids["emission"][0].max() * EMISSION_GRID_W_PER_UNIT == pytest.approx(j_max, rel=1e-6)
 
 
 def test_obstruction_colours_follow_the_smv():
