@@ -3,8 +3,11 @@ are read from ../shared/fds_cases when that folder is there, and skipped otherwi
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import subprocess
+import sys
 import warnings
 
 import pytest
@@ -67,3 +70,26 @@ def snapshot_files(folder) -> dict:
             st = os.lstat(path)
             out[os.path.relpath(path, folder)] = (st.st_size, st.st_mtime_ns)
     return out
+
+
+def run_scenario(driver: str, *args, timeout: float = 300, env: dict | None = None, cwd: str = ROOT):
+    """Run one scenario of a bpy driver (tests/blender_driver.py, driver_*.py) in a child
+    process: (its RESULT as JSON, its stdout). A child that prints no result fails the test
+    with the end of its output."""
+    proc = subprocess.run([sys.executable, driver, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd, check=False, env=env)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    assert lines, f"no result from {args}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    return json.loads(lines[-1][len("RESULT "):]), proc.stdout
+
+
+@pytest.fixture(scope="session")
+def extension_zip(tmp_path_factory):
+    """The extension zip, built once per test run by .ci/build_extension.py (Blender's
+    blender_ext.py validate and build)."""
+    out = tmp_path_factory.mktemp("dist")
+    build = subprocess.run([sys.executable, os.path.join(ROOT, ".ci", "build_extension.py"), "--out", str(out)],
+                           capture_output=True, text=True, timeout=300, cwd=ROOT, check=False)
+    assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
+    (zip_path,) = out.glob("firesmoke-*.zip")
+    return zip_path

@@ -8,38 +8,21 @@ lights the room and a cube in front of it hides it. Scenarios: tests/driver_arti
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import ALL_CASES, ROOT, smv_path
+from conftest import ALL_CASES, ROOT, run_scenario, smv_path
 
 pytest.importorskip("bpy", reason="the bpy wheel is installed by `make test`")
 DRIVER = os.path.join(ROOT, "tests", "driver_artist.py")
-
-
-@pytest.fixture(scope="module")
-def extension_zip(tmp_path_factory):
-    out = tmp_path_factory.mktemp("dist")
-    build = subprocess.run([sys.executable, os.path.join(ROOT, ".ci", "build_extension.py"), "--out", str(out)],
-                           capture_output=True, text=True, timeout=300, cwd=ROOT, check=False)
-    assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
-    (zip_path,) = out.glob("firesmoke-*.zip")
-    return zip_path
 
 
 def run(name, *args, tmp_path, timeout=900):
     # No repository on the path: the child imports firesmoke only from the installed zip.
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["BLENDER_USER_RESOURCES"] = str(tmp_path / "blender_user")
-    proc = subprocess.run([sys.executable, DRIVER, name, *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=str(tmp_path), check=False, env=env)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-    assert lines, f"no result from {name}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    return json.loads(lines[-1][len("RESULT "):])
+    return run_scenario(DRIVER, name, *args, timeout=timeout, env=env, cwd=str(tmp_path))[0]
 
 
 @pytest.mark.parametrize("name", ALL_CASES)

@@ -13,18 +13,14 @@ import zipfile
 
 import numpy as np
 import pytest
-from conftest import ALL_CASES, ROOT, smv_path
+from conftest import ALL_CASES, ROOT, run_scenario, smv_path
 
 pytest.importorskip("bpy", reason="the bpy wheel is installed by `make test`")
 DRIVER = os.path.join(ROOT, "tests", "blender_driver.py")
 
 
 def run(*args, timeout=300):
-    proc = subprocess.run([sys.executable, DRIVER, *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT, check=False)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-    assert lines, f"no result from {args}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    return json.loads(lines[-1][len("RESULT "):])
+    return run_scenario(DRIVER, *args, timeout=timeout)[0]
 
 
 def test_register_twice():

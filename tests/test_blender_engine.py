@@ -6,14 +6,13 @@ cleanly). Scenarios run in a child process (tests/driver_engine.py)."""
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT, smv_path
+from conftest import ROOT, run_scenario, smv_path
 
 pytest.importorskip("bpy", reason="the bpy wheel is installed by `make test`")
 DRIVER = os.path.join(ROOT, "tests", "driver_engine.py")
@@ -23,11 +22,7 @@ from firesmoke_addon.passes import PASS_TABLE, layers_without_pass, pass_pixels,
 
 
 def run(*args, timeout=300, env=None):
-    proc = subprocess.run([sys.executable, DRIVER, *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT, check=False, env=env)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-    assert lines, f"no result from {args}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    return json.loads(lines[-1][len("RESULT "):])
+    return run_scenario(DRIVER, *args, timeout=timeout, env=env)[0]
 
 
 def headless(*args, env=None):
@@ -230,18 +225,14 @@ def test_headless_output_is_its_own(tmp_path, engine):
         assert 2 <= len(progress) <= 11 and progress[-1].startswith("FIRESMOKE: 8/8 spp") and "left" in progress[-1]
 
 
-def test_headless_with_the_extension_installed_and_enabled(tmp_path):
+def test_headless_with_the_extension_installed_and_enabled(tmp_path, extension_zip):
     """The built zip installed with package_install_files and enabled (as a user does, in
     a Blender whose user folder is tmp_path): in that Blender the extension's own headless
     command runs (it was "already registered as a subclass 'FiresmokeSceneSettings'"),
     and so does the repository's after it (the extension is disabled in that process only;
     the preferences keep it). Without the extension: test_blender.py's headless tests."""
-    build = subprocess.run([sys.executable, os.path.join(ROOT, ".ci", "build_extension.py"), "--out",
-                            str(tmp_path / "dist")], capture_output=True, text=True, timeout=300, cwd=ROOT, check=False)
-    assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
-    (zip_path,) = (tmp_path / "dist").glob("firesmoke-*.zip")
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "blender_user"))
-    info = run("extension_enabled", zip_path, smv_path("tiny_burner"), tmp_path / "x.png", env=env)
+    info = run("extension_enabled", extension_zip, smv_path("tiny_burner"), tmp_path / "x.png", env=env)
     assert info["install"] == ["FINISHED"] and info["registered_before"]
     assert info["enabled"] == ["bl_ext.user_default.firesmoke"]
     assert info["codes"] == {"extension": 0, "extension_written": True, "repository": 0, "repository_written": True}

@@ -6,25 +6,18 @@ for a case without fire. Scenarios run in a child process (tests/driver_import.p
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
-import subprocess
-import sys
 
 import pytest
-from conftest import ROOT, case_dir, smv_path
+from conftest import ROOT, case_dir, run_scenario, smv_path
 
 pytest.importorskip("bpy", reason="the bpy wheel is installed by `make test`")
 DRIVER = os.path.join(ROOT, "tests", "driver_import.py")
 
 
 def run(*args, timeout=300):
-    proc = subprocess.run([sys.executable, DRIVER, *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT, check=False)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-    assert lines, f"no result from {args}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    return json.loads(lines[-1][len("RESULT "):]), proc.stdout
+    return run_scenario(DRIVER, *args, timeout=timeout)
 
 
 @pytest.mark.parametrize("name,time_s", [("tiny_burner", 3.0), ("room_fire_small", 12.0)])
