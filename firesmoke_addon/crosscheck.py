@@ -5,8 +5,9 @@ same medium and the same source term, so the grids here come from the very `Rend
 the FIRESMOKE engine renders:
 
 - `sigma_a`, `sigma_s` (1/m): Volume Absorption and Volume Scatter densities; solid
-  voxels get `SOLID_SIGMA_A_PER_M`, enough to make them opaque (e^-100 per voxel), unless
-  the obstructions are rendered as black surfaces (the importer's obstruction mesh).
+  voxels, where the scene has them, get `SOLID_SIGMA_A_PER_M`, enough to make them opaque
+  (e^-100 per voxel). In Blender the solids are the scene's meshes instead, rendered by
+  Cycles as the diffuse surfaces FIRESMOKE shades (blender/cycles.py).
 - `emission_r`, `emission_g`, `emission_b`: the source term j (W/(m3 sr)) divided by the
   emission scale K. Cycles integrates a volume Emission shader of strength 1 as radiance
   per metre, so colour = j gives the same source term.
@@ -57,11 +58,12 @@ def emission_scale(scene: RenderScene) -> float:
     return max(j_max / max(sigma_max, 1.0), 1.0)
 
 
-def cycles_grids(scene: RenderScene, upsample: int = 2, solids_as_volume: bool = True) -> CyclesGrids:
-    """The grids of `scene` for Cycles (see the module docstring). `solids_as_volume`
-    False: the obstructions are left out of the grids (zero absorption) because Cycles
-    renders them as surfaces; as opaque voxels, Cycles' trilinear interpolation spreads
-    their absorption into the fluid voxels next to them (the flame on a couch's seat)."""
+def cycles_grids(scene: RenderScene, upsample: int = 2) -> CyclesGrids:
+    """The grids of `scene` for Cycles (see the module docstring): its solid voxels, where
+    it has them, opaque as FIRESMOKE renders them. The Blender cross-check's scenes have
+    none (blender/sync.py: the solids are the scene's meshes, which Cycles renders as
+    surfaces; as opaque voxels, Cycles' trilinear interpolation spreads their absorption
+    into the fluid voxels next to them, the flame on a couch's seat)."""
     if not 1 <= int(upsample) <= 8:
         raise ValueError(f"upsample {upsample} must be 1..8")
     n = int(upsample)
@@ -69,10 +71,7 @@ def cycles_grids(scene: RenderScene, upsample: int = 2, solids_as_volume: bool =
     sigma_s = np.maximum(scene.sigma_s, 0.0)
     sigma_a = np.maximum(scene.sigma_t - sigma_s, 0.0)
     if scene.solid is not None:
-        inside = scene.solid > 0.5
-        sigma_a = np.where(inside, np.float32(SOLID_SIGMA_A_PER_M if solids_as_volume else 0.0), sigma_a)
-        if not solids_as_volume:
-            sigma_s = np.where(inside, np.float32(0.0), sigma_s)
+        sigma_a = np.where(scene.solid > 0.5, np.float32(SOLID_SIGMA_A_PER_M), sigma_a)
     # Every voxel active (OpenVDB leaves voxels equal to the background out): Cycles bounds
     # a volume by its active voxels, and a camera in an inactive pocket inside the domain
     # then sees nothing along its first ray. 1e-12/m changes no transmittance.

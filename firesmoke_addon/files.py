@@ -92,7 +92,6 @@ def atomic_output(folder: str, name: str, overwrite: bool = False):
         with contextlib.suppress(OSError):
             os.remove(temporary)
         raise
-    return final
 
 
 def write_text(folder: str, name: str, text: str, overwrite: bool = False) -> str:

@@ -182,6 +182,7 @@ class Marcher:
         selection = self.settings["light_selection"]
         light_index = scene.light_index(selection) if selection in ("closest", "strongest") else None
         needs_gradient = self.settings["gradient_rotation"] or self.settings["gradient_adaptive"]
+        surfaces = scene.surfaces if scene.surfaces is not None and len(scene.surfaces) else None
         self.camera = camera
         self._core = native()
         self._handle = self._core.create(
@@ -191,8 +192,7 @@ class Marcher:
             placement=_placement() if self.settings["placement"] == "voxel" else None,
             lamps=scene.lamp_array(), min_corner=scene.grid.min_corner_m, spacing=scene.grid.spacing_m,
             camera=camera.as_dict(), settings=native_settings,
-            triangles=scene.surfaces.triangles if scene.surfaces is not None and len(scene.surfaces) else None,
-            triangle_albedo=scene.surfaces.albedo if scene.surfaces is not None and len(scene.surfaces) else None)
+            triangles=surfaces.triangles if surfaces else None, triangle_albedo=surfaces.albedo if surfaces else None)
         self.samples = 0
 
     def render(self, samples: int, samples_per_pass: int = 1, progress=None, cancel=None) -> int:

@@ -60,10 +60,6 @@ class Surfaces:
     def __len__(self) -> int:
         return len(self.triangles)
 
-    @classmethod
-    def concatenate(cls, parts: list[Surfaces]) -> Surfaces:
-        return cls(np.concatenate([p.triangles for p in parts]), np.concatenate([p.albedo for p in parts]))
-
 
 # The 12 triangles of a box, as corner numbers (bit 0: x max, bit 1: y max, bit 2: z max).
 _BOX_FACES = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],

@@ -161,7 +161,7 @@ def _crosscheck_volume(scene, samples_folder: str | None, upsample: int):
     render_scene, matrix, source = sync.render_scene(depsgraph, props, with_object=True)
     surfaces = [o for o in scene.objects if o.type in sync.SURFACE_TYPES and not o.hide_render
                 and o.get(ROLE) not in sync.NOT_SURFACES]
-    grids = cycles_grids(render_scene, upsample, solids_as_volume=False)
+    grids = cycles_grids(render_scene, upsample)  # no solid voxels: sync gives the scene's meshes instead
     if bpy.app.version < (5, 0, 0):
         # Blender 4 samples a VDB voxel half a voxel above its OpenVDB position (fixed in
         # Blender 5, PR 138449): shift this file so Cycles sees the voxels where they are.

@@ -268,34 +268,33 @@ class FdsCase:
         """Open one slice or Smoke3D file; FdsFormatError if it is broken."""
         name = os.path.basename(entry.path)
         key = quantity_key(entry.labels[0][0])
-        if True:
-            units = entry.labels[0][2]
-            if entry.keyword in ("SLCC", "SLCF"):
-                sf = SliceFile(entry.path, cell_centred=entry.keyword == "SLCC")
-                if not sf.is_3d:
-                    return
-                full = (0, mesh.ijk[0], 0, mesh.ijk[1], 0, mesh.ijk[2])
-                if sf.extent != full:
-                    self.warnings.append(f"{name}: 3D slice over {sf.extent}, not the whole mesh {full}; not used")
-                    return
-                if entry.extent is not None and tuple(entry.extent) != sf.extent:
-                    raise _IndexMismatch(entry.path, f"header extents {sf.extent} disagree with the .smv "
-                                         f"line {entry.line} ({entry.extent})", record="header index extents")
-                src = Source("slice", key, mesh, sf.times_s, [entry.path], sf.truncated, sf.truncation, sf, units)
-            else:
-                sm = s3d.Smoke3DFile(entry.path)
-                nodes = (0, mesh.ijk[0], 0, mesh.ijk[1], 0, mesh.ijk[2])
-                if sm.extent != nodes:
-                    raise FdsFormatError(entry.path, f"extents {sm.extent} disagree with mesh {mesh.id!r} {nodes}",
-                                         record="header")
-                k = entry.mass_extinction_m2_kg or DEFAULT_MASS_EXTINCTION_M2_KG
-                if key == "soot_density":
-                    self.mass_extinction_m2_kg = k
-                src = Source("smoke3d", key, mesh, sm.times_s, [entry.path], sm.truncated, sm.truncation, sm,
-                             "C" if key == "temperature" else units, {"mass_extinction_m2_kg": k})
-            if src.truncated:
-                self.warnings.append(f"{name}: {src.complete_frames} complete frames, {src.truncation}")
-            self._add(src)
+        units = entry.labels[0][2]
+        if entry.keyword in ("SLCC", "SLCF"):
+            sf = SliceFile(entry.path, cell_centred=entry.keyword == "SLCC")
+            if not sf.is_3d:
+                return
+            full = (0, mesh.ijk[0], 0, mesh.ijk[1], 0, mesh.ijk[2])
+            if sf.extent != full:
+                self.warnings.append(f"{name}: 3D slice over {sf.extent}, not the whole mesh {full}; not used")
+                return
+            if entry.extent is not None and tuple(entry.extent) != sf.extent:
+                raise _IndexMismatch(entry.path, f"header extents {sf.extent} disagree with the .smv "
+                                     f"line {entry.line} ({entry.extent})", record="header index extents")
+            src = Source("slice", key, mesh, sf.times_s, [entry.path], sf.truncated, sf.truncation, sf, units)
+        else:
+            sm = s3d.Smoke3DFile(entry.path)
+            nodes = (0, mesh.ijk[0], 0, mesh.ijk[1], 0, mesh.ijk[2])
+            if sm.extent != nodes:
+                raise FdsFormatError(entry.path, f"extents {sm.extent} disagree with mesh {mesh.id!r} {nodes}",
+                                     record="header")
+            k = entry.mass_extinction_m2_kg or DEFAULT_MASS_EXTINCTION_M2_KG
+            if key == "soot_density":
+                self.mass_extinction_m2_kg = k
+            src = Source("smoke3d", key, mesh, sm.times_s, [entry.path], sm.truncated, sm.truncation, sm,
+                         "C" if key == "temperature" else units, {"mass_extinction_m2_kg": k})
+        if src.truncated:
+            self.warnings.append(f"{name}: {src.complete_frames} complete frames, {src.truncation}")
+        self._add(src)
 
     def _open_plot3d(self, mesh: Mesh, entries: list) -> None:
         per_key: dict[str, list] = {}

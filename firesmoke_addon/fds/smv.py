@@ -338,14 +338,14 @@ def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> Smv
             count, _ = lines.numbers(keyword, "vent counts", 2, int)
             if not 0 <= count <= 10_000_000:
                 raise lines.error(f"vent count {count} out of range", keyword)
-            rows = [lines.take(keyword, f"vent {n + 1} bounds").split() for n in range(count)]
+            rows = [lines.take(keyword, f"vent {n + 1} bounds") for n in range(count)]
             lines.pos -= count
             bounds = [tuple(lines.numbers(keyword, f"vent {n + 1} bounds", 6)) for n in range(count)]
             for n in range(count):
                 node_box = tuple(lines.numbers(keyword, f"vent {n + 1} index box", 6, int))
                 # Bounds, the vent's number, then its SURF's index (FDS 5 and 6 alike).
-                surface = int(rows[n][7]) if len(rows[n]) > 7 and rows[n][7].lstrip("-").isdigit() else None
-                mesh.vents.append(Vent(bounds[n], node_box, surface))
+                surface = _optional_ints(rows[n], 7, 1)
+                mesh.vents.append(Vent(bounds[n], node_box, surface[0] if surface else None))
         elif keyword == "SURFACE":
             # name, "temperature thickness", "type texture_w texture_h r g b a" (Smokeview's colour)
             name = lines.take(keyword, "the surface name").strip()
