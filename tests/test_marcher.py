@@ -173,3 +173,39 @@ def test_settings_whose_cost_explodes_are_warned_before_the_render():
     said = cost_warning({"ms_directions": 64, "ms_depth": 16})
     assert said and "ms_directions 64" in said and "minutes" in said
     assert cost_warning({"lights_per_step": COSTLY_WALKS_PER_STEP + 1})
+
+
+COSTLIEST = {
+    "multiple scattering": {"ms_directions": 4096, "ms_depth": 16, "gradient_adaptive": True,
+                            "adaptive_kw_m3": 1e-6, "adaptive_max": 4096, "step_m": 1e-6},
+    "lights per step": {"lights_per_step": 1 << 20, "light_selection": "monte_carlo", "step_m": 1e-6},
+    "every light": {"light_selection": "all", "ms_directions": 4096, "ms_depth": 16, "step_m": 1e-6},
+    "voxel cache": {"voxel_cache": True, "ms_directions": 4096, "ms_depth": 16, "lights_per_step": 1 << 20},
+    "reference": {"mode": "reference", "max_depth": 100000},
+}
+
+
+@pytest.mark.parametrize("costly", list(COSTLIEST), ids=list(COSTLIEST))
+def test_cancel_stops_the_costliest_legal_render_at_once(scene, costly):
+    """Issue 14's cancel test: each setting at the top of its legal range makes one camera
+    sample last hours (ms_directions^ms_depth shadow-ray walks, 2^20 lights per step); the
+    render is cancelled 0.2 s in and must return within 0.1 s of cancel's first yes (the
+    binding asks every 0.05 s; the core then checks inside every costly loop), keeping
+    only pixels whose samples all finished."""
+    import time
+
+    m = Marcher(scene, CAMERA, **COSTLIEST[costly])
+    said_yes = []
+
+    def cancel():
+        if time.perf_counter() - started > 0.2:
+            said_yes.append(said_yes[0] if said_yes else time.perf_counter())
+        return bool(said_yes)
+
+    started = time.perf_counter()
+    done = m.render(100000, samples_per_pass=100000, cancel=cancel)
+    returned = time.perf_counter()
+    assert done == 0 and said_yes
+    assert returned - said_yes[0] < 0.1, f"{costly}: returned {returned - said_yes[0]:.3f} s after cancel"
+    reached = m.pixel_seconds() > 0
+    assert np.all(m.image()[~reached] == 0) and np.isfinite(m.image()).all()

@@ -117,6 +117,11 @@ typedef struct FsSegment {
 } FsSegment;
 
 /* ---------------------------------------------------------------- vector helpers */
+/* Cancel is asked inside the loops whose count a setting can make huge (directions,
+ * lights per step, path vertices, samples per pixel), so any pass stops within a few
+ * shadow rays of work; the pixel being rendered then keeps what it had. */
+static inline int cancelled(const FsRenderer *r) { return fs_atomic_load(&r->cancel) != 0; }
+
 static inline double dot3(const double a[3], const double b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 static inline void normalize3(double a[3]) {
     double l = sqrt(dot3(a, a));
@@ -833,14 +838,14 @@ static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const
     if (r->n_lights > 0) {
         double scale = r->s.light_scale;
         if (selection == FS_SELECT_ALL) {
-            for (int l = 0; l < r->n_lights; ++l) fire_light(r, sp, l, p, dir, out, scale, g, normal);
+            for (int l = 0; l < r->n_lights && !cancelled(r); ++l) fire_light(r, sp, l, p, dir, out, scale, g, normal);
         } else if (selection == FS_SELECT_INDEX_GRID) {
             /* BIASED: one light per voxel (closest, Section 3.3.2, or strongest, Algorithm 6). */
             int l = r->light_index ? r->light_index[v] : -1;
             if (l >= 0 && l < r->n_lights) fire_light(r, sp, l, p, dir, out, scale, g, normal);
         } else if (selection == FS_SELECT_IMPORTANCE && r->light_of_voxel) {
             int k = r->s.lights_per_step > 0 ? r->s.lights_per_step : 1;
-            for (int c = 0; c < k; ++c) {
+            for (int c = 0; c < k && !cancelled(r); ++c) {
                 float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
                 double pmf;
                 int l = select_importance(r, p, u, &pmf);
@@ -852,7 +857,7 @@ static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const
              * and far less noisy than uniform picks when a few lights dominate. */
             int k = r->s.lights_per_step > 0 ? r->s.lights_per_step : 1;
             double total = r->light_cdf[r->n_lights - 1];
-            for (int c = 0; c < k; ++c) {
+            for (int c = 0; c < k && !cancelled(r); ++c) {
                 float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->light_counter++)) + sp->light_rotation);
                 size_t l = cdf_search(r->light_cdf, (size_t)r->n_lights, u);
                 double pmf = (r->light_cdf[l] - (l ? r->light_cdf[l - 1] : 0.0)) / total;
@@ -863,7 +868,7 @@ static void inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const
              * by n_lights / lights_per_step so the sum over all lights is unbiased. */
             int k = r->s.lights_per_step > 0 ? r->s.lights_per_step : 1;
             double w = scale * (double)r->n_lights / k;
-            for (int c = 0; c < k; ++c) {
+            for (int c = 0; c < k && !cancelled(r); ++c) {
                 int l = fs_select_light(sp->light_counter++, sp->light_rotation, r->n_lights);
                 fire_light(r, sp, l, p, dir, out, w, g, normal);
             }
@@ -983,7 +988,7 @@ static void multiple_scatter(const FsRenderer *r, FsSampler *sp, size_t v, const
     if (n <= 0) return;
     float ru = fs_rng_float(&sp->rng), rv = fs_rng_float(&sp->rng);
     double acc[3] = {0, 0, 0}, pdf_sum = 0.0;
-    for (int i = 0; i < n; ++i) {
+    for (int i = 0; i < n && !cancelled(r); ++i) {
         /* 2D Sobol points (rotated per scattering point) through the inverse HG, Eqs. 3.14-3.18. */
         float u = frac1(fs_u32_to_unit(fs_van_der_corput((uint32_t)i)) + ru);
         float w2 = frac1(fs_u32_to_unit(fs_sobol2((uint32_t)i)) + rv);
@@ -1153,7 +1158,7 @@ static void march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], 
             if (k < k_next) k = k_next;
             for (;; ++k) {
                 double t = t0 + (k + offset) * step;
-                if (t >= tb) break;
+                if (t >= tb || cancelled(r)) break;
                 if (t < ta) continue;
                 k_next = k + 1;
                 double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
@@ -1271,7 +1276,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
     const int nee = s->emission && r->n_emit > 0;
     FsMixture origin_nee; /* the NEE mixture at this segment's origin (the last scattering point) */
     memset(&origin_nee, 0, sizeof(origin_nee));
-    for (int depth = 0;; ++depth) {
+    for (int depth = 0; !cancelled(r); ++depth) {
         double *layer = depth == 0 ? out->emission : surface_path ? out->surface : depth == 1 ? out->single
                                                                                             : out->multiple;
         double t0, t1;
@@ -1546,7 +1551,7 @@ static void render_row(void *context, int row, int thread) {
     FsSegment *segments = r->s.mode == FS_MODE_REFERENCE ? (FsSegment *)malloc(max_segments * sizeof(FsSegment))
                                                         : NULL;
     for (int x = 0; x < c->width; ++x) {
-        if (fs_atomic_load(&r->cancel)) break; /* cancelled: this pixel and the rest keep what they had */
+        if (cancelled(r)) break; /* cancelled: this pixel and the rest keep what they had */
         uint32_t pixel = (uint32_t)(row * c->width + x);
         const int count = job->per_pixel ? job->per_pixel[pixel] : job->samples;
         const uint32_t first = r->pixel_samples[pixel];
@@ -1555,7 +1560,7 @@ static void render_row(void *context, int row, int thread) {
         uint32_t scramble_y = fs_hash32(r->s.seed * 0x02e5be93u ^ fs_hash32(pixel * 2u + 2u));
         double sum[FS_LAYER_COUNT][4];
         memset(sum, 0, sizeof(sum));
-        for (int si = 0; si < count; ++si) {
+        for (int si = 0; si < count && !cancelled(r); ++si) {
             uint32_t sample = first + (uint32_t)si;
             FsSampler sp;
             sp.segments = segments;
@@ -1620,6 +1625,7 @@ static void render_row(void *context, int row, int thread) {
                 sum[FS_LAYER_DEPTH][3] += 1.0;
             }
         }
+        if (cancelled(r)) break; /* cut off inside this pixel: it keeps what it had */
         size_t base = 4 * (size_t)pixel;
         for (int l = 0; l < FS_LAYER_COUNT; ++l)
             for (int a = 0; a < 4; ++a) r->accum[l][base + a] += sum[l][a];
