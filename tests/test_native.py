@@ -326,6 +326,12 @@ def test_g_extremes_and_zero():
                  "height": 10**5}}, (ValueError, "width")),
     ({"spacing": (0.1, 0.0, 0.1)}, (ValueError, "spacing")),
     ({"lamps": np.array([[7, 0, 0, 0, 0, 0, 1, 1, 1, 1, 0, 0]], np.float32)}, (ValueError, "lamp 0 type")),
+    # Finite but beyond 1e20: one such input times a 1/r^2 or a scale overflowed to Inf pixels.
+    ({"lamps": np.array([[0, 0.5, 0.5, 2, 0, 0, -1, 3e38, 1, 1, 1, 1]], np.float32)},
+     (ValueError, "lamps holds 3e\\+38 at flat index 7, beyond the core's limit of 1e20")),
+    ({"lights": np.array([[0.5, 0.5, 0.5, 1e30, 1, 1, 0.05]], np.float32)}, (ValueError, "lights holds 1e\\+30")),
+    ({"emission": np.full((*SLAB, 3), 1e21, np.float32)}, (ValueError, "emission holds 1e\\+21")),
+    ({"settings": {"background": (1e21, 0, 0)}}, (ValueError, "background must hold 3 finite numbers of magnitude")),
 ])
 def test_bad_inputs_raise_precise_errors(bad, error):
     kwargs = {"sigma_t": np.ones(SLAB, np.float32), "spacing": SPACING, "camera": camera()}
@@ -333,6 +339,24 @@ def test_bad_inputs_raise_precise_errors(bad, error):
     exc, text = error
     with pytest.raises(exc, match=text):
         core.create(**kwargs)
+
+
+def test_an_image_beyond_float32_is_an_error_naming_the_layer():
+    """Inputs at the 1e20 limit times the largest legal light_scale (1e30): the mean
+    overflows float32, and reading it raises instead of handing out Inf pixels."""
+    lights = np.array([[0.5, 0.5, 0.5, 1e20, 1e20, 1e20, 0.05]], np.float32)
+    settings = {"light_scale": 1e30, "light_selection": 2}
+    handle = core.create(np.full(SLAB, 1.0, np.float32), sigma_s=np.full(SLAB, 0.5, np.float32), lights=lights,
+                         spacing=SPACING, camera=camera(), settings=settings)
+    core.render_pass(handle, 1)
+    out = np.zeros((camera()["height"], camera()["width"], 4), np.float32)
+    with pytest.raises(OverflowError, match=r"the combined layer overflowed float32 at pixel \(row \d+"):
+        core.read(handle, 0, out)
+    tame = core.create(np.full(SLAB, 1.0, np.float32), sigma_s=np.full(SLAB, 0.5, np.float32), lights=lights,
+                       spacing=SPACING, camera=camera(), settings={"light_selection": 2})
+    core.render_pass(tame, 1)
+    core.read(tame, 0, out)
+    assert np.isfinite(out).all() and out[..., 0].max() > 1e10
 
 
 def test_handle_misuse():

@@ -51,8 +51,14 @@ static int is_format(const char *fmt, char code) {
     return fmt[0] == code && fmt[1] == '\0';
 }
 
+/* The largest magnitude of any float input (radiance, coefficient, coordinate). Products of
+ * a few such inputs (a light's intensity times 1 / distance^2, a path's throughput) must stay
+ * finite in the image's float32; FDS data and Blender lights sit many orders below it. */
+#define INPUT_LIMIT 1e20
+
 /* Gets a C-contiguous buffer of float32 ('f') or int32 ('i') with `ndim` dimensions;
- * shape entries < 0 are free, others must match. Checks finiteness of float data. */
+ * shape entries < 0 are free, others must match. Checks that float data is finite and
+ * within INPUT_LIMIT. */
 static int get_array(PyObject *obj, const char *name, char code, int ndim, const Py_ssize_t *shape, Buf *out,
                      int writable) {
     out->held = 0;
@@ -93,6 +99,14 @@ static int get_array(PyObject *obj, const char *name, char code, int ndim, const
         for (Py_ssize_t i = 0; i < n; ++i) {
             if (!isfinite(f[i])) {
                 PyErr_Format(PyExc_ValueError, "%s holds a non-finite value (NaN or Inf) at flat index %zd", name, i);
+                buf_release(out);
+                return -1;
+            }
+            if (fabsf(f[i]) > (float)INPUT_LIMIT) {
+                char value[32];
+                snprintf(value, sizeof(value), "%.3g", (double)f[i]);
+                PyErr_Format(PyExc_ValueError, "%s holds %s at flat index %zd, beyond the core's limit of 1e20 in "
+                             "magnitude (larger values overflow the image's arithmetic)", name, value, i);
                 buf_release(out);
                 return -1;
             }
@@ -159,9 +173,9 @@ static int dict_vec3(PyObject *d, const char *key, float out[3], int required) {
         PyObject *item = PySequence_GetItem(seq, a);
         double x = item ? PyFloat_AsDouble(item) : -1.0;
         Py_XDECREF(item);
-        if ((x == -1.0 && PyErr_Occurred()) || !isfinite(x)) {
+        if ((x == -1.0 && PyErr_Occurred()) || !isfinite(x) || fabs(x) > INPUT_LIMIT) {
             PyErr_Clear();
-            PyErr_Format(PyExc_ValueError, "%s must hold 3 finite numbers", key);
+            PyErr_Format(PyExc_ValueError, "%s must hold 3 finite numbers of magnitude at most 1e20", key);
             status = -1;
         } else {
             out[a] = (float)x;
@@ -588,7 +602,19 @@ static PyObject *py_read(PyObject *self, PyObject *args) {
     Handle *h = begin_read(cap, out, 3, &channels, &b);
     if (!h) return NULL;
     fs_renderer_read(h->renderer, layer, (float *)b.view.buf);
+    /* Inputs are bounded, but a setting such as light_scale multiplies them: a mean beyond
+     * float32 is an error, never an Inf pixel handed to the caller. */
+    const float *px = (const float *)b.view.buf;
+    Py_ssize_t n = b.view.len / 4, bad = -1;
+    for (Py_ssize_t i = 0; i < n && bad < 0; ++i)
+        if (!isfinite(px[i])) bad = i;
     buf_release(&b);
+    if (bad >= 0) {
+        PyErr_Format(PyExc_OverflowError, "the %s layer overflowed float32 at pixel (row %zd, column %zd): the "
+                     "lights, lamps, world or light scale are too bright to represent; lower them",
+                     fs_layer_name(layer), bad / 4 / h->width, bad / 4 % h->width);
+        return NULL;
+    }
     Py_RETURN_NONE;
 }
 
