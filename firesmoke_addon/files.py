@@ -72,6 +72,15 @@ def output_path(folder: str, name: str, overwrite: bool = False) -> str:
     return path
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it (Linux), else the usual 022."""
+    with contextlib.suppress(OSError, ValueError), open("/proc/self/status", encoding="ascii") as fh:
+        for line in fh:
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    return 0o022
+
+
 @contextlib.contextmanager
 def atomic_output(folder: str, name: str, overwrite: bool = False):
     """Yield a unique temporary path beside the final one; when the block ends without an
@@ -85,6 +94,9 @@ def atomic_output(folder: str, name: str, overwrite: bool = False):
         yield temporary
         with open(temporary, "rb+") as fh:
             os.fsync(fh.fileno())
+        # mkstemp makes the file private (0600); the output gets a new file's usual mode,
+        # so the renders and caches on shared storage can be read by others.
+        os.chmod(temporary, 0o666 & ~_umask())
         # Checked again: another process may have made the name meanwhile.
         output_path(folder, name, overwrite)
         os.replace(temporary, final)

@@ -299,6 +299,79 @@ def _compare(args, scene, started: float, imported: float) -> int:
     return 0
 
 
+def _sequence_frames(args):
+    """With --frames: (the frames [(number, FDS time)], warnings), after checking the
+    options a sequence takes; args.time becomes the time of the strongest fire among them,
+    which the import's camera aims at (one camera for the whole sequence). None without."""
+    from ..sequence import SequenceError, frame_name, parse_frames, strongest_time
+
+    sequence_only = [name for name in ("fps", "scheduler") if getattr(args, name) is not None]
+    if args.frames is None:
+        if sequence_only or args.workers:
+            raise SystemExit(f"--{(sequence_only or ['workers'])[0]} needs --frames")
+        if args.time is None:
+            raise SystemExit("give --time T (one frame) or --frames A:B[:STEP] (a sequence)")
+        return None
+    refused = {"--time": args.time is not None, "--engine cycles": args.engine != "firesmoke",
+               "--compare-cycles": args.compare_cycles > 0, "--json (the frames' stats go to the log beside them)":
+               args.json is not None, "--max-seconds (a frame's samples would depend on the worker's speed)":
+               args.max_seconds is not None, "--workers with --scheduler": bool(args.workers and args.scheduler)}
+    for what, given in refused.items():
+        if given:
+            raise SystemExit(f"--frames does not take {what}")
+    if args.workers < 0:
+        raise SystemExit(f"--workers {args.workers}: expected a number of worker processes >= 1")
+    try:
+        case = open_case(os.path.abspath(args.smv))
+        frames, warnings = parse_frames(args.frames, timeline(case), args.fps)
+        frame_name(os.path.basename(args.out), frames[0][0])  # the name has its #
+    except SequenceError as exc:
+        raise SystemExit(str(exc)) from None
+    args.time = strongest_time(case, [t for _, t in frames])
+    return frames, warnings
+
+
+def _sequence(args, scene, frames, warnings) -> int:
+    """Render the frames with the FIRESMOKE engine's scene as it stands (camera, lamps,
+    surfaces, world, settings, exposure), each frame's volume read from the case by the
+    workers (sequence.py, no bpy there)."""
+    from ..files import OutputError
+    from ..sequence import SequenceError, SequenceJob, ViewSettings, run
+    from . import sync
+
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    props = scene.firesmoke
+    problem = engine_render.unsupported_camera(scene.camera)
+    if problem:
+        raise SystemExit(problem)
+    warnings = list(warnings)
+    lit, to_local = sync.lit_scene(depsgraph, props, warnings)
+    settings = props.marcher_settings(warnings)
+    view = scene.view_settings
+    try:
+        job = SequenceJob(
+            os.path.abspath(args.smv), os.path.abspath(args.out), frames,
+            sync.camera(depsgraph, to_local, args.width, args.height), settings, props.samples,
+            props.samples_per_pass, sync.fire_model(depsgraph, props), list(lit.lamps),
+            None if lit.surfaces is None else (lit.surfaces.triangles, lit.surfaces.albedo),
+            bool(scene.render.film_transparent), props.budget(),
+            ViewSettings(view.exposure, view.view_transform, view.look, view.gamma,
+                         scene.display_settings.display_device),
+            warnings=list(dict.fromkeys(warnings)))
+        for line in job.warnings:
+            print(f"warning: {line}", file=sys.stderr, flush=True)
+        where = (f"the Dask cluster at {args.scheduler}" if args.scheduler else
+                 f"a LocalCluster of {args.workers} workers" if args.workers else "this process")
+        print(f"rendering {len(frames)} frames of {os.path.basename(args.smv)} with FIRESMOKE in {where}",
+              file=sys.stderr, flush=True)
+        result = run(job, workers=args.workers, scheduler=args.scheduler)
+    except (SequenceError, OutputError) as exc:
+        raise SystemExit(str(exc)) from None
+    print(f"rendered {len(result.rendered)} frames, {len(result.skipped)} already complete, in "
+          f"{result.seconds:.1f} s: {os.path.dirname(job.out)}; stats: {result.log}")
+    return 0
+
+
 def main(argv=None) -> int:
     """The command (module docstring). The VDB cache of its import lives in a temporary
     folder of its own, removed when it ends: a headless render leaves only its outputs."""
@@ -309,8 +382,18 @@ def main(argv=None) -> int:
 def _main(argv, cache: str) -> int:
     parser = argparse.ArgumentParser(prog="python -m firesmoke_addon.render", description=__doc__.split("\n")[0])
     parser.add_argument("smv")
-    parser.add_argument("--time", type=float, required=True, help="FDS time to render (s)")
-    parser.add_argument("--out", required=True, help="image file: .png, .exr or .npy")
+    parser.add_argument("--time", type=float, help="FDS time to render (s)")
+    parser.add_argument("--out", required=True, help="image file: .png, .exr or .npy; with --frames, a name with # "
+                                                     "for the frame number (DIR/NAME_####.exr)")
+    parser.add_argument("--frames", metavar="A:B[:STEP]", help="render a sequence instead of --time: FDS seconds A to "
+                                                               "B (every output frame, or every STEP s), or Blender "
+                                                               "frames with --fps; resumable (docs/scale.md)")
+    parser.add_argument("--fps", type=float, help="with --frames: A, B and STEP are Blender frames at this rate "
+                                                  "(frame 1 shows the run's start)")
+    parser.add_argument("--workers", type=int, default=0, metavar="N", help="with --frames: render on a Dask "
+                                                                           "LocalCluster of N worker processes")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="with --frames: render on the Dask cluster whose "
+                                                               "scheduler is at ADDRESS (tcp://host:8786)")
     parser.add_argument("--engine", default="firesmoke", choices=("firesmoke", "cycles"))
     parser.add_argument("--width", type=int, default=200)
     parser.add_argument("--height", type=int, default=200)
@@ -346,6 +429,7 @@ def _main(argv, cache: str) -> int:
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj)
     scene = bpy.context.scene
+    frames = _sequence_frames(args)  # None without --frames; sets args.time to the frame the camera aims at
     if not math.isfinite(args.time):
         raise SystemExit(f"--time {args.time}: expected a finite time in seconds")
     background = _triple(args.background, "--background")
@@ -405,6 +489,8 @@ def _main(argv, cache: str) -> int:
     costly = cost_warning(scene.firesmoke.marcher_settings()) if args.engine == "firesmoke" else None
     if costly:  # before the render starts, where the person can still stop it
         print(f"warning: {costly}", file=sys.stderr, flush=True)
+    if frames is not None:
+        return _sequence(args, scene, *frames)
     try:
         if args.compare_cycles > 0:
             return _compare(args, scene, started, imported)

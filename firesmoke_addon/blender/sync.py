@@ -70,12 +70,18 @@ def render_scene(depsgraph, props, with_object: bool = False):
     fields.setdefault("temperature_k", np.full(shape, 293.15, np.float32))
     fields.setdefault("hrrpuv_kw_m3", np.zeros(shape, np.float32))
     # The solids are the scene's meshes (surfaces()), not the volume's solid voxels.
-    scene = scene_from_fields(fields, grid_spec(transform, shape), None, props.medium_model, props.albedo,
-                              props.power, props.colour, props.radiative_fraction,
-                              props.fire_intensity * fire_lights_multiplier(depsgraph))
+    scene = scene_from_fields(fields, grid_spec(transform, shape), None, **fire_model(depsgraph, props))
     if with_object:
         return scene, obj.matrix_world.copy(), obj.original
     return scene, obj.matrix_world.copy()
+
+
+def fire_model(depsgraph, props) -> dict:
+    """The medium and fire model of the scene's settings, as scene.scene_from_fields'
+    keywords (also what a headless sequence's workers build each frame with)."""
+    return {"medium_model": props.medium_model, "albedo": props.albedo, "power": props.power,
+            "colour": props.colour, "radiative_fraction": props.radiative_fraction,
+            "fire_intensity": props.fire_intensity * fire_lights_multiplier(depsgraph)}
 
 
 def fire_lights_multiplier(depsgraph) -> float:
