@@ -39,6 +39,7 @@ import glob
 import hashlib
 import importlib.util
 import json
+import logging
 import math
 import os
 import re
@@ -390,6 +391,7 @@ def write_image(path: str, pixels: np.ndarray, kind: str, view: ViewSettings) ->
         raise OutputError(f"{path}: no OpenEXR writer ({oiio.geterror()})")
     spec = oiio.ImageSpec(w, h, 4, "float")
     spec.attribute("compression", "zip")
+    spec.attribute("DateTime", "")  # none: OpenImageIO would stamp the time, and a frame is the same bits anywhere
     if not out.open(path, spec) or not out.write_image(np.ascontiguousarray(pixels, np.float32)):
         raise OutputError(f"{path}: cannot write the EXR ({out.geterror()})")
     out.close()
@@ -605,7 +607,11 @@ def _distributed(job: SequenceJob, todo, workers: int, scheduler: str | None, re
                 job = _with_threads(job, threads)
             # One task at a time per worker process; the core's own threads share the cores.
             cluster = LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs="error"
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
             )
             client = Client(cluster)
         else:
