@@ -250,19 +250,25 @@ def _plain(value):
     return str(value)
 
 
-def strongest_time(case, times_s, source: str = "auto") -> float:
-    """The time among `times_s` whose FDS frame releases the most heat (the sum of positive
-    HRRPUV): where the sequence's camera aims, as the importer aims at its strongest frame.
-    The first time when nothing burns."""
-    best, best_heat = float(times_s[0]), 0.0
-    seen = {}
-    for t in times_s:
-        frame = case.read(float(t), ["hrrpuv"], source=source)
-        if frame.time_s in seen:
-            continue
-        q = frame.fields.get("hrrpuv_kw_m3")
+AIM_FRAMES = 24  # output frames of the run the sequence camera's aim is chosen among
+
+
+def aim_time(case, source: str = "auto", max_frames: int = AIM_FRAMES) -> float:
+    """The FDS time the sequence camera aims at (importer.import_camera): the output frame
+    that releases the most heat (the sum of positive HRRPUV) among up to `max_frames` spread
+    evenly over the whole run, as the importer aims at its strongest frame. From the whole
+    run, not the frames asked for, so every range or chunk of a case (Flamenco's tasks) gets
+    the same camera; the run's first time when nothing burns."""
+    from .fds.summary import timeline
+
+    times = np.asarray(timeline(case, source), np.float64)
+    if times.size == 0:
+        raise SequenceError(f"{case.path}: no complete frames to render")
+    picks = times[np.unique(np.linspace(0, times.size - 1, min(max_frames, times.size)).round().astype(int))]
+    best, best_heat = float(picks[0]), 0.0
+    for t in picks:
+        q = case.read(float(t), ["hrrpuv"], source=source).fields.get("hrrpuv_kw_m3")
         heat = float(np.maximum(q, 0.0).sum()) if q is not None else 0.0
-        seen[frame.time_s] = heat
         if heat > best_heat:
             best, best_heat = float(t), heat
     return best

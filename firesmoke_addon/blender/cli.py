@@ -301,9 +301,10 @@ def _compare(args, scene, started: float, imported: float) -> int:
 
 def _sequence_frames(args):
     """With --frames: (the frames [(number, FDS time)], warnings), after checking the
-    options a sequence takes; args.time becomes the time of the strongest fire among them,
-    which the import's camera aims at (one camera for the whole sequence). None without."""
-    from ..sequence import SequenceError, frame_name, parse_frames, strongest_time
+    options a sequence takes; args.time becomes the time of the run's strongest fire, which
+    the import's camera aims at (sequence.aim_time: one camera for any range of the case).
+    None without."""
+    from ..sequence import SequenceError, aim_time, frame_name, parse_frames
 
     sequence_only = [name for name in ("fps", "scheduler") if getattr(args, name) is not None]
     if args.frames is None:
@@ -327,7 +328,7 @@ def _sequence_frames(args):
         frame_name(os.path.basename(args.out), frames[0][0])  # the name has its #
     except SequenceError as exc:
         raise SystemExit(str(exc)) from None
-    args.time = strongest_time(case, [t for _, t in frames])
+    args.time = aim_time(case)
     return frames, warnings
 
 
