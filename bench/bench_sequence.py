@@ -29,7 +29,7 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 
-from machine import machine  # noqa: E402
+from machine import machine
 
 CASE = os.path.normpath(os.path.join(ROOT, "..", "shared", "fds_cases", "room_fire", "room_fire.smv"))
 SMALL = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
@@ -38,8 +38,23 @@ BEGIN, END = "<!-- sequences:begin -->", "<!-- sequences:end -->"
 
 def command(smv, out, frames, size, spp, *extra):
     width, height = size.split("x")
-    return [sys.executable, "-m", "firesmoke_addon.render", smv, "--frames", frames, "--out", out, "--width", width,
-            "--height", height, "--spp", str(spp), *extra]
+    return [
+        sys.executable,
+        "-m",
+        "firesmoke_addon.render",
+        smv,
+        "--frames",
+        frames,
+        "--out",
+        out,
+        "--width",
+        width,
+        "--height",
+        height,
+        "--spp",
+        str(spp),
+        *extra,
+    ]
 
 
 def timed(cmd) -> float:
@@ -48,6 +63,14 @@ def timed(cmd) -> float:
     if proc.returncode:
         raise RuntimeError(proc.stderr[-3000:])
     return time.perf_counter() - started
+
+
+def read_text(path: str) -> str:
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return fh.read()
+    except FileNotFoundError:
+        return ""
 
 
 def files(folder) -> dict[str, bytes]:
@@ -69,17 +92,22 @@ def killed_run(cmd, folder, log) -> dict:
                     workers.append(child)
             except psutil.Error:
                 continue
-        if os.path.exists(log) and open(log).read().strip() and len(workers) == 2:
-            killed_after = len(open(log).read().splitlines())
+        logged = read_text(log).splitlines()
+        if logged and len(workers) == 2:
+            killed_after = len(logged)
             os.kill(workers[0].pid, signal.SIGKILL)
         time.sleep(0.05)
     _, stderr = proc.communicate()
     if proc.returncode:
         raise RuntimeError(stderr[-3000:])
-    lines = [json.loads(line) for line in open(log) if line.strip()]
-    return {"seconds": time.perf_counter() - started, "killed_after_frames": killed_after,
-            "log_lines": len(lines), "frames_logged": sorted(e["frame"] for e in lines),
-            "workers": sorted({e["worker"] for e in lines})}
+    lines = [json.loads(line) for line in read_text(log).splitlines() if line.strip()]
+    return {
+        "seconds": time.perf_counter() - started,
+        "killed_after_frames": killed_after,
+        "log_lines": len(lines),
+        "frames_logged": sorted(e["frame"] for e in lines),
+        "workers": sorted({e["worker"] for e in lines}),
+    }
 
 
 def flamenco(work: str) -> dict:
@@ -102,25 +130,49 @@ def flamenco(work: str) -> dict:
     eye, target, fov = tf.CAMERA
     smv = os.path.join(ROOT, "tests", "data", "fds", "tiny_burner", "tiny_burner.smv")
     make = tf.MAKE_BLEND.format(smv=smv, cache=str(shared), eye=eye, target=target, fov=fov, blend=str(blend))
-    subprocess.run([sys.executable, tf.STANDIN, "-b", "--python-expr", make], capture_output=True, cwd=ROOT,
-                   check=True)
-    two_blend = tf.compile_job(tmp, "firesmoke_blend.js", {**tf.BLEND, "frames": "25-26", "chunk_size": 2,
-                                                           "blendfile": str(blend),
-                                                           "render_output_path": str(shared / "b" / "f_######")})
-    two_case = tf.compile_job(tmp, "firesmoke_case.js", {
-        **tf.CASE, "smv": smv, "frames": "25-26", "chunk_size": 1, "width": 48, "height": 32, "samples": 4,
-        "render_output_path": str(shared / "c" / "t_####.exr"),
-        "extra_args": f"--camera {','.join(map(str, eye))} --look-at {','.join(map(str, target))} --fov {fov}"})
+    subprocess.run([sys.executable, tf.STANDIN, "-b", "--python-expr", make], capture_output=True, cwd=ROOT, check=True)
+    two_blend = tf.compile_job(
+        tmp,
+        "firesmoke_blend.js",
+        {
+            **tf.BLEND,
+            "frames": "25-26",
+            "chunk_size": 2,
+            "blendfile": str(blend),
+            "render_output_path": str(shared / "b" / "f_######"),
+        },
+    )
+    two_case = tf.compile_job(
+        tmp,
+        "firesmoke_case.js",
+        {
+            **tf.CASE,
+            "smv": smv,
+            "frames": "25-26",
+            "chunk_size": 1,
+            "width": 48,
+            "height": 32,
+            "samples": 4,
+            "render_output_path": str(shared / "c" / "t_####.exr"),
+            "extra_args": f"--camera {','.join(map(str, eye))} --look-at {','.join(map(str, target))} --fov {fov}",
+        },
+    )
     tf.execute(two_blend)
     tf.execute(two_case)
-    equal = all(np.array_equal(read_exr(str(shared / "b" / f"f_{n:06d}.exr")),
-                               read_exr(str(shared / "c" / f"t_{n:04d}.exr"))) for n in (25, 26))
+    equal = all(
+        np.array_equal(read_exr(str(shared / "b" / f"f_{n:06d}.exr")), read_exr(str(shared / "c" / f"t_{n:04d}.exr")))
+        for n in (25, 26)
+    )
     shutil.rmtree(shared)
-    return {"case_tasks": len(case_job["tasks"]), "blend_tasks": len(blend_job["tasks"]),
-            "case_first": " ".join(tf.argv(case_job["tasks"][0]["commands"][0])[1:]),
-            "blend_last": " ".join(a if "\n" not in a else "'<VDB cache check>'"
-                                   for a in tf.argv(blend_job["tasks"][-1]["commands"][0])[2:]),
-            "executed_frames_equal": bool(equal)}
+    return {
+        "case_tasks": len(case_job["tasks"]),
+        "blend_tasks": len(blend_job["tasks"]),
+        "case_first": " ".join(tf.argv(case_job["tasks"][0]["commands"][0])[1:]),
+        "blend_last": " ".join(
+            a if "\n" not in a else "'<VDB cache check>'" for a in tf.argv(blend_job["tasks"][-1]["commands"][0])[2:]
+        ),
+        "executed_frames_equal": bool(equal),
+    }
 
 
 def main() -> int:
@@ -130,8 +182,13 @@ def main() -> int:
     parser.add_argument("--frames", default="0:9.5:0.5", help="20 frames of FDS time")
     args = parser.parse_args()
     smv = CASE if os.path.exists(CASE) else SMALL
-    results = {"machine": machine(), "case": os.path.basename(smv), "size": args.size, "spp": args.spp,
-               "frames": args.frames}
+    results = {
+        "machine": machine(),
+        "case": os.path.basename(smv),
+        "size": args.size,
+        "spp": args.spp,
+        "frames": args.frames,
+    }
     with tempfile.TemporaryDirectory(prefix="bench_sequence_") as work:
         runs = {}
         for name, extra in (("serial", []), ("workers2", ["--workers", "2"])):
@@ -141,14 +198,24 @@ def main() -> int:
         serial = files(os.path.join(work, "serial"))
         assert files(os.path.join(work, "workers2")) == serial, "2 workers differ from serial"
         folder = os.path.join(work, "killed")
-        kill = killed_run(command(smv, os.path.join(folder, "room_####.exr"), args.frames, args.size, args.spp,
-                                  "--workers", "2"), folder, os.path.join(folder, "room_frames.jsonl"))
+        kill = killed_run(
+            command(smv, os.path.join(folder, "room_####.exr"), args.frames, args.size, args.spp, "--workers", "2"),
+            folder,
+            os.path.join(folder, "room_frames.jsonl"),
+        )
         kill["identical_to_serial"] = files(folder) == serial
         kill["each_frame_once"] = kill["frames_logged"] == list(range(1, len(serial) + 1))
         print(f"killed worker: {kill}", flush=True)
-        results.update({"count": len(serial), "serial_s": runs["serial"], "workers2_s": runs["workers2"],
-                        "ratio": runs["serial"] / runs["workers2"], "killed": kill,
-                        "flamenco": flamenco(work)})
+        results.update(
+            {
+                "count": len(serial),
+                "serial_s": runs["serial"],
+                "workers2_s": runs["workers2"],
+                "ratio": runs["serial"] / runs["workers2"],
+                "killed": kill,
+                "flamenco": flamenco(work),
+            }
+        )
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
     with open(os.path.join(ROOT, "bench", "results", "sequence.json"), "w") as fh:
         json.dump(results, fh, indent=1)
@@ -186,10 +253,10 @@ Frames 25 and 26 of tiny_burner executed from a .blend (through a blender stand-
 bpy wheel) and from the case job's headless commands: {"equal pixels" if f["executed_frames_equal"] else "DIFFERENT pixels"}.
 {END}"""
     path = os.path.join(ROOT, "docs", "scale.md")
-    doc = open(path).read() if os.path.exists(path) else "# Scale\n\n" + BEGIN + "\n" + END + "\n"
+    doc = read_text(path) if os.path.exists(path) else "# Scale\n\n" + BEGIN + "\n" + END + "\n"
     if BEGIN not in doc:
         doc = doc.rstrip("\n") + "\n\n" + BEGIN + "\n" + END + "\n"
-    doc = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _: text, doc, flags=re.S)
+    doc = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _: text, doc, flags=re.DOTALL)
     with open(path, "w") as fh:
         fh.write(doc)
 
