@@ -560,29 +560,43 @@ def run(
         log.append(done[n])
     todo = [(n, t) for n, t in job.frames if n not in done]
     bar = _Progress(len(job.frames), len(done)) if progress else None
-    rendered = []
+    rendered, failed = [], {}
     try:
         if not todo:
-            pass
+            results = []
         elif workers <= 0 and scheduler is None:
-            for n, t in todo:
-                stats = render_frame(job, n, t)
-                log.append(stats)
-                rendered.append(n)
-                if bar:
-                    bar.update(stats)
+            results = _serial(job, todo)
         else:
-            for stats in _distributed(job, todo, workers, scheduler, retries):
-                log.append(stats)
-                rendered.append(stats["frame"])
-                if bar:
-                    bar.update(stats)
+            results = _distributed(job, todo, workers, scheduler, retries)
+        for number, outcome in results:
+            if isinstance(outcome, BaseException):  # the other frames go on; the failures are reported at the end
+                failed[number] = outcome
+                continue
+            log.append(outcome)
+            rendered.append(number)
+            if bar:
+                bar.update(outcome)
     finally:
         if bar:
             bar.close()
+    if failed:
+        listed = "; ".join(f"frame {n}: {type(e).__name__}: {e}" for n, e in sorted(failed.items())[:5])
+        raise SequenceError(
+            f"{len(failed)} of {len(todo)} frames failed ({listed}); the others are written, and "
+            "running the command again renders only what is missing"
+        )
     if len(done) + len(rendered) == len(job.frames):
         _remove_stale_parts(job)
     return SequenceResult(rendered, sorted(done), log.path, time.perf_counter() - started)
+
+
+def _serial(job: SequenceJob, todo):
+    """(frame number, stats or the exception it raised) for each frame, in this process."""
+    for n, t in todo:
+        try:
+            yield n, render_frame(job, n, t)
+        except Exception as exc:  # noqa: BLE001 - reported with the frame's number by run()
+            yield n, exc
 
 
 def _remove_stale_parts(job: SequenceJob) -> None:
@@ -596,7 +610,8 @@ def _remove_stale_parts(job: SequenceJob) -> None:
 
 
 def _distributed(job: SequenceJob, todo, workers: int, scheduler: str | None, retries: int):
-    """Yield the stats of each frame as its task completes on a Dask cluster."""
+    """(frame number, stats or the exception it raised) for each frame as its task ends on a
+    Dask cluster."""
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError as exc:
@@ -627,8 +642,12 @@ def _distributed(job: SequenceJob, todo, workers: int, scheduler: str | None, re
                 client.submit(render_frame, job, n, t, key=f"firesmoke-{job.key}-{n}", retries=retries, pure=False)
                 for n, t in todo
             ]
+            numbers = {future.key: n for future, (n, _) in zip(futures, todo)}
             for future in as_completed(futures):
-                yield future.result()
+                try:
+                    yield numbers[future.key], future.result()
+                except Exception as exc:  # noqa: BLE001 - the task's own error, or KilledWorker after retries
+                    yield numbers[future.key], exc
         finally:
             client.close()
             if cluster is not None:

@@ -255,3 +255,39 @@ def test_workers_need_no_bpy(tmp_path, serial):
     image = np.load(tmp_path / "lib_02.npy")
     assert image.shape == (16, 24, 4) and np.isfinite(image).all() and image[..., :3].max() > 0
     assert read_exr(str(serial / "tiny_0001.exr")).shape == (48, 64, 4)
+
+
+def test_png_frames_go_through_blender_colour_management(tmp_path):
+    """A PNG frame is the EXR/npy frame through Blender's OpenColorIO configuration: with the
+    Standard view, the sRGB curve at the job's exposure (images.to_srgb8, an independent
+    implementation of the same curve; OpenColorIO evaluates it from a table, hence 1/255);
+    with AgX, the pixels the PNG holds are display_rgb's."""
+    from PIL import Image
+
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.images import to_srgb8
+    from firesmoke_addon.importer import import_camera
+    from firesmoke_addon.marcher import SETTINGS, Camera
+    from firesmoke_addon.sequence import SequenceJob, ViewSettings, display_rgb
+    from firesmoke_addon.sequence import run as run_sequence
+
+    position, target = import_camera(open_case(smv_path("tiny_burner")), 2.0)
+    camera = Camera(position, target, 50.0, 24, 16)
+
+    def job(name, view):
+        return SequenceJob(
+            smv_path("tiny_burner"), str(tmp_path / name), [(1, 2.0)], camera, dict(SETTINGS), samples=2, view=view
+        )
+
+    run_sequence(job("lin_#.npy", ViewSettings()), progress=False)
+    linear = np.load(tmp_path / "lin_1.npy")
+    standard = ViewSettings(exposure_ev=-12.0, view_transform="Standard")
+    run_sequence(job("std_#.png", standard), progress=False)
+    png = np.asarray(Image.open(tmp_path / "std_1.png"), np.float64)
+    assert png.shape == (16, 24, 3) and png.max() > 100
+    np.testing.assert_allclose(png, np.rint(to_srgb8(linear, 2.0**-12.0)), atol=1.0)
+    agx = ViewSettings(exposure_ev=-12.0)
+    run_sequence(job("agx_#.png", agx), progress=False)
+    expected = np.rint(np.clip(display_rgb(linear, agx), 0, 1) * 255)
+    np.testing.assert_array_equal(np.asarray(Image.open(tmp_path / "agx_1.png"), np.float64), expected)
+    assert np.abs(expected - png).max() > 10  # AgX is not the plain sRGB curve
