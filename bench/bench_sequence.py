@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -122,7 +123,7 @@ def flamenco(work: str) -> dict:
     from firesmoke_addon.sequence import read_exr
 
     tmp = Path(work)
-    case_job = tf.compile_job(tmp, "firesmoke_case.js", {**tf.CASE, "smv": CASE})
+    case_job = tf.compile_job(tmp, "firesmoke_case.js", tf.CASE)
     blend_job = tf.compile_job(tmp, "firesmoke_blend.js", tf.BLEND)
     shared = tmp / "shared"
     shared.mkdir()
@@ -167,7 +168,7 @@ def flamenco(work: str) -> dict:
     return {
         "case_tasks": len(case_job["tasks"]),
         "blend_tasks": len(blend_job["tasks"]),
-        "case_first": " ".join(tf.argv(case_job["tasks"][0]["commands"][0])[1:]),
+        "case_first": shlex.join(tf.argv(case_job["tasks"][0]["commands"][0])[1:]),
         "blend_last": " ".join(
             a if "\n" not in a else "'<VDB cache check>'" for a in tf.argv(blend_job["tasks"][-1]["commands"][0])[2:]
         ),
@@ -236,7 +237,7 @@ same cores: the times are noisy, the ratio only roughly right.
 | LocalCluster of 2 workers (`--workers 2`) | {r["workers2_s"]:.1f} s: {r["ratio"]:.2f}x the serial speed |
 | 2 workers, one killed after {k["killed_after_frames"]} frame(s) | {k["seconds"]:.1f} s; {k["log_lines"]} log lines for {r["count"]} frames ({"each frame once" if k["each_frame_once"] else "NOT each frame once"}), files {"byte-identical" if k["identical_to_serial"] else "DIFFERENT"} to the serial run's |
 
-Both runs use the machine's two cores (the serial run's core with 2 threads, each worker's
+Both runs use the machine's two cores (the serial run renders with 2 threads, each worker
 with 1), so the ratio is what the per-frame overlap of reading, building and writing adds,
 less the cluster's start (about 3 s of processes importing numpy and the core).
 
