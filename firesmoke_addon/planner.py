@@ -6,7 +6,8 @@
 
 The budget is an RMS difference in 0-255 sRGB (the thesis's measure) against the image
 with every effect on, encoded at the exposure of that image (`auto_exposure`): presets
-`preview` (8), `final` (2) and `reference` (0.5), or a number (0: nothing is dropped). Each
+`preview` (8), `final` (2) and `reference` (0.5), or a number (0: nothing is dropped and the
+samples asked for are rendered). Each
 choice states the error it may add: exact choices (nothing to add: no fire, no
 scattering medium, an effect whose light is zero) say 0; estimated ones are measured on a
 cheap pilot render (a small image, few samples) that renders the frame with and without
@@ -283,15 +284,20 @@ class Planner:
         self._noise_model: NoiseModel | None = None
 
     def plan(self, scene: RenderScene, camera: Camera, settings: dict | None = None, budget="final",
-             max_seconds: float | None = None) -> Plan:
+             max_seconds: float | None = None, samples: int | None = None) -> Plan:
         """`budget`: a preset or an RMS (0-255); `max_seconds`: the render's time budget
-        (None or 0: none), which caps the samples."""
+        (None or 0: none), which caps the samples; `samples`: the samples per pixel asked
+        for without the planner, which a budget of 0 (nothing dropped, nothing chosen)
+        renders as they are and which it needs."""
         started = time.perf_counter()
         budget = budget_rms(budget)
         if max_seconds is not None and not (math.isfinite(max_seconds) and max_seconds >= 0):
             raise ValueError(f"time budget {max_seconds!r} must be a number of seconds >= 0")
+        if samples is not None and not (isinstance(samples, int) and samples >= 1):
+            raise ValueError(f"samples {samples!r} must be an integer >= 1")
+        if budget == 0.0 and samples is None:
+            raise ValueError("an error budget of 0 drops nothing and renders the samples asked for: pass samples")
         settings = dict(settings or {})
-        given_samples = int(settings.pop("samples", 64))  # the planner chooses; this is for budget 0
         settings.setdefault("light_selection", "importance")
         key = (camera, tuple(sorted((k, str(v)) for k, v in settings.items())), budget, scene.grid)
         reuse = key == self._key and self._frames % self.refresh != 0
@@ -306,7 +312,7 @@ class Planner:
 
         if budget == 0.0:
             decisions.append(Decision("all", "on", "reference budget: nothing is dropped", 0.0))
-            return Plan(scene, settings, given_samples, budget, decisions, time.perf_counter() - started)
+            return Plan(scene, settings, samples, budget, decisions, time.perf_counter() - started)
 
         # Exact decisions first: effects whose light is zero.
         decisions.append(Decision("fire lights", "on" if has_fire else "none",

@@ -199,6 +199,13 @@ def test_headless_command_with_an_error_budget(tmp_path):
                            "--out", str(out), "--max-seconds", "5"], capture_output=True, text=True, timeout=300,
                           cwd=ROOT, check=False)
     assert lone.returncode != 0 and "--max-seconds" in lone.stderr
+    # A custom budget of 0 drops nothing and renders the samples asked for (it rendered 64).
+    zero = subprocess.run([sys.executable, "-m", "firesmoke_addon.render", smv_path("tiny_burner"), "--time", "3",
+                           "--out", str(out), "--width", "8", "--height", "8", "--spp", "3", "--budget", "0",
+                           "--json", str(stats)], capture_output=True, text=True, timeout=300, cwd=ROOT, check=False)
+    assert zero.returncode == 0, zero.stderr[-2000:]
+    info = json.loads(stats.read_text())
+    assert info["samples_rendered"] == 3 and [d["effect"] for d in info["plan"]] == ["all"]
 
 
 def test_headless_world_and_lamps(tmp_path):

@@ -114,8 +114,21 @@ def test_smoke_in_a_corner_outside_the_view_is_cropped_away():
 
 def test_settings_with_a_seed_and_samples_are_taken_as_given():
     """The engine passes every setting, seed included: the planner's pilots set their own."""
-    plan = Planner().plan(scene(), CAMERA, {"seed": 5, "samples": 7, "threads": 1}, budget="preview")
+    plan = Planner().plan(scene(), CAMERA, {"seed": 5, "threads": 1}, budget="preview", samples=7)
     assert plan.settings["seed"] == 5 and "samples" not in plan.settings and plan.samples >= 1
+
+
+@pytest.mark.parametrize("samples", [1, 3, 200])
+def test_a_budget_of_zero_renders_the_samples_asked_for(samples):
+    """Budget 0 drops nothing and chooses nothing: the samples are the artist's (they were
+    64 whatever was asked, because the engine never passed them)."""
+    plan = Planner().plan(scene(), CAMERA, {"ms_directions": 2}, budget=0, samples=samples)
+    assert plan.samples == samples and plan.settings["ms_directions"] == 2
+    assert [d.effect for d in plan.decisions] == ["all"]
+    with pytest.raises(ValueError, match="samples"):
+        Planner().plan(scene(), CAMERA, budget=0)
+    with pytest.raises(ValueError, match="samples"):
+        Planner().plan(scene(), CAMERA, budget=0, samples=0)
 
 
 def test_animation_frames_reuse_the_calibration():

@@ -142,7 +142,8 @@ class _Job:
         last_render["warnings"] = list(dict.fromkeys(warnings))
         if props.budget() is not None:
             engine.update_stats("", "FIRESMOKE | planning the effects")
-            plan = planner.plan(render_scene, camera, settings, props.budget(), props.time_budget_s or None)
+            plan = planner.plan(render_scene, camera, settings, props.budget(), props.time_budget_s or None,
+                                samples=samples)
             render_scene, settings, samples = plan.scene, plan.settings, plan.samples
         marcher = Marcher(render_scene, camera, **settings)
         last_render["fire_light_voxels"] = len(render_scene.lights)
