@@ -17,7 +17,7 @@ core = pytest.importorskip("firesmoke_native._core", reason="the native core is 
 
 from native_reference import render as reference_render
 
-LAYERS = {"combined": 0, "transmittance": 1, "emission": 2, "single": 3, "multiple": 4}
+LAYERS = {name: number for number, name in enumerate(core.layers())}  # read() numbers them so
 
 
 def camera(width=1, height=1, position=(0.5, 0.5, -1.0), forward=(0.0, 0.0, 1.0), up=(0.0, 1.0, 0.0), fov=1e-3):
@@ -94,7 +94,7 @@ def test_single_scattering_from_a_point_light(g, as_lamp):
     values = []
     for seed in range(64):
         img, _ = render(st, sigma_s=ss, spacing=SPACING, samples=4, layer="single",
-                        settings={"g": g, "step_m": 0.02, "seed": seed}, **kw)
+                        settings={"g": g, "step_m": 0.02, "seed": seed, "placement": "point"}, **kw)
         values.append(img[0, 0, 0])
     mean, sem = np.mean(values), np.std(values, ddof=1) / math.sqrt(len(values))
     want = _single_scatter_quadrature(sigma_t, sigma_s, g, light, intensity)
@@ -169,7 +169,7 @@ def test_against_python_reference_sample_for_sample():
     lo, d = (0.0, 0.0, 0.0), (0.25, 0.25, 0.25)
     cam = {"position": (0.5, -1.0, 0.5), "forward": (0.0, 1.0, 0.0), "up": (0.0, 0.0, 1.0), "fov_y": 0.75,
            "width": 8, "height": 8}
-    settings = {"light_selection": 2, "step_m": 0.125, "g": 0.5, "seed": 11}
+    settings = {"light_selection": "all", "placement": "point", "step_m": 0.125, "g": 0.5, "seed": 11}
     img, _ = render(st, samples=3, cam=cam, sigma_s=ss, emission=em, lights=lights, min_corner=lo, spacing=d,
                     settings=settings)
     want = reference_render(st, ss, em, lights, lo, d, cam, 0.125, 0.5, 11, 3)
@@ -464,7 +464,8 @@ def test_thesis_falloff_is_exp_over_distance():
     sigma_t, sigma_s, intensity, light = 0.8, 0.6, 5.0, (0.5, 0.9, 0.55)
     lights = np.array([[*light, intensity, intensity, intensity, 0.0]], np.float32)
     kw = {"sigma_s": np.full(SLAB, sigma_s, np.float32), "lights": lights, "spacing": SPACING, "layer": "single"}
-    img, _ = render(np.full(SLAB, sigma_t, np.float32), samples=1024, settings={"falloff": 1, "step_m": 0.01}, **kw)
+    img, _ = render(np.full(SLAB, sigma_t, np.float32), samples=1024,
+                    settings={"falloff": "thesis", "placement": "point", "step_m": 0.01}, **kw)
 
     def integrand(t):
         r = math.dist((0.5, 0.5, t), light)

@@ -101,7 +101,7 @@ typedef struct FsSceneDesc {
     const float *solid;       /* >= 0.5 opaque, or NULL */
     const float *gradient;    /* HRRPUV gradient (kW/m3 per voxel), xyz interleaved, or NULL */
     const int32_t *light_index; /* per-voxel light for FS_SELECT_INDEX_GRID (-1 none), or NULL */
-    const float *lights;      /* n_lights * 7: x y z (m), r g b intensity (W/sr), voxel radius (m) */
+    const float *lights;      /* n_lights * FS_LIGHT_FLOATS: x y z (m), r g b intensity (W/sr), voxel radius (m) */
     int n_lights;
     const float *placement;   /* n_placement * 3 offsets in voxel units [-0.5, 0.5], or NULL */
     int n_placement;
@@ -146,7 +146,60 @@ void fs_renderer_read(const FsRenderer *r, int layer, float *out);
 /* Wall seconds spent on each pixel so far (width*height floats): where the time goes. */
 void fs_renderer_read_seconds(const FsRenderer *r, float *out);
 FsStats fs_renderer_stats(const FsRenderer *r);
+
+/* ---------------------------------------------------------------- the settings table
+ * Every field of FsSettings declared once (fs_settings.c): kind, default, range, unit,
+ * description and enum items. The binding parses and checks settings by it and exports
+ * it as _core.settings(); the Python library and Blender derive theirs from that. */
+typedef enum { FS_SETTING_INT = 0, FS_SETTING_FLOAT = 1, FS_SETTING_BOOL = 2, FS_SETTING_ENUM = 3,
+               FS_SETTING_VEC3 = 4 } FsSettingKind;
+
+typedef struct FsSettingItem {
+    const char *name;         /* identifier, e.g. "importance" */
+    int value;                /* the FS_* constant stored (several names may share one) */
+    const char *description;
+} FsSettingItem;
+
+typedef struct FsSettingSpec {
+    const char *name;         /* the FsSettings field, as Python passes it */
+    size_t offset;            /* offsetof(FsSettings, field): an int, a float, or 3 floats (vec3) */
+    FsSettingKind kind;
+    double default_value[3];  /* [0] for scalars (an enum's: its item's value), all 3 for vec3 */
+    double min, max;          /* accepted, inclusive (vec3: each component); unused for enums */
+    const char *unit;         /* "m", "kW/m3", ... or "" */
+    const char *description;  /* what it does, for the user (Blender's tooltip) */
+    const FsSettingItem *items; /* enums: the items, ended by a NULL name; else NULL */
+} FsSettingSpec;
+
+/* The table in its fixed order; *count (if not NULL) gets its length. */
+const FsSettingSpec *fs_settings_table(int *count);
+/* The setting of that name, or NULL. */
+const FsSettingSpec *fs_setting_find(const char *name);
+/* The enum item of that name, or NULL. */
+const FsSettingItem *fs_setting_item(const FsSettingSpec *spec, const char *name);
+/* Stores a value (an enum's: an item's value; component: 0-2 for vec3, else 0): 0, or -1
+ * with a message naming the setting and its range in err when it is outside. */
+int fs_setting_set(FsSettings *s, const FsSettingSpec *spec, int component, double value, char *err,
+                   size_t err_len);
+/* Every setting at its default. */
 void fs_settings_default(FsSettings *s);
+
+/* The rows the binding reads for fire lights (n x FS_LIGHT_FLOATS floats) and lamps
+ * (n x FS_LAMP_FLOATS), field by field; _core.light_fields() and _core.lamp_fields(). */
+enum { FS_LIGHT_POSITION = 0, FS_LIGHT_RGB = 3, FS_LIGHT_RADIUS = 6, FS_LIGHT_FLOATS = 7 };
+enum { FS_LAMP_TYPE = 0, FS_LAMP_POSITION = 1, FS_LAMP_DIRECTION = 4, FS_LAMP_RGB = 7, FS_LAMP_COS_OUTER = 10,
+       FS_LAMP_COS_INNER = 11, FS_LAMP_FLOATS = 12 };
+
+typedef struct FsRowField {
+    const char *name;
+    int offset, width;        /* floats from the row's start, floats in the field */
+    const char *unit;
+    const char *description;
+    const FsSettingItem *items; /* a field holding an enum's value (the lamp's type): its items */
+} FsRowField;
+
+const FsRowField *fs_light_fields(int *count);
+const FsRowField *fs_lamp_fields(int *count);
 
 /* Samplers, exposed for their statistical tests. */
 void fs_sample_hg(float g, float u, float v, float out[3]);

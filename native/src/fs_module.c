@@ -171,12 +171,96 @@ static int dict_vec3(PyObject *d, const char *key, float out[3], int required) {
     return status;
 }
 
-static const char *SETTING_KEYS[] = {
-    "mode", "step_m", "emission", "single_scattering", "light_selection", "lights_per_step", "light_scale",
-    "placement", "falloff", "ms_directions", "ms_depth", "g", "direction_g", "gradient_rotation",
-    "gradient_adaptive", "adaptive_kw_m3", "adaptive_max", "combine", "max_depth", "background", "seed",
-    "threads", "voxel_cache", NULL};
+/* ------------------------------------------------------------------ settings (fs_settings.c's table) */
+/* "a, b or c": an enum's item names, for messages. */
+static void item_names(const FsSettingSpec *spec, char *out, size_t len) {
+    out[0] = '\0';
+    for (const FsSettingItem *it = spec->items; it && it->name; ++it) {
+        size_t used = strlen(out);
+        snprintf(out + used, len - used, "%s%s", used ? (it[1].name ? ", " : " or ") : "", it->name);
+    }
+}
 
+static int store(FsSettings *s, const FsSettingSpec *spec, int component, double value) {
+    char err[256];
+    if (fs_setting_set(s, spec, component, value, err, sizeof(err)) == 0) return 0;
+    PyErr_SetString(PyExc_ValueError, err);
+    return -1;
+}
+
+/* One setting from Python, by its kind: a number (bool and int settings take integers,
+ * float settings any real number), an enum's item name (or its value), a vec3's three
+ * numbers; the range and the items are the table's. */
+static int parse_setting(const FsSettingSpec *spec, PyObject *v, FsSettings *s) {
+    if (spec->kind == FS_SETTING_ENUM && PyUnicode_Check(v)) {
+        const char *name = PyUnicode_AsUTF8AndSize(v, NULL);
+        const FsSettingItem *item = name ? fs_setting_item(spec, name) : NULL;
+        if (!item) {
+            char names[512];
+            item_names(spec, names, sizeof(names));
+            PyErr_Clear();
+            PyErr_Format(PyExc_ValueError, "setting %s = %R is not one of %s", spec->name, v, names);
+            return -1;
+        }
+        return store(s, spec, 0, item->value);
+    }
+    if (spec->kind == FS_SETTING_VEC3) {
+        PyObject *seq = PyUnicode_Check(v) ? NULL : PySequence_Fast(v, "");
+        if (!seq || PySequence_Size(seq) != 3) {
+            PyErr_Clear();
+            Py_XDECREF(seq);
+            PyErr_Format(PyExc_TypeError, "setting %s must be a sequence of 3 numbers", spec->name);
+            return -1;
+        }
+        int status = 0;
+        for (Py_ssize_t a = 0; status == 0 && a < 3; ++a) {
+            PyObject *item = PySequence_GetItem(seq, a);
+            double x = item ? PyFloat_AsDouble(item) : -1.0;
+            Py_XDECREF(item);
+            if (x == -1.0 && PyErr_Occurred()) {
+                PyErr_Clear();
+                PyErr_Format(PyExc_TypeError, "setting %s must be a sequence of 3 numbers", spec->name);
+                status = -1;
+            } else {
+                status = store(s, spec, (int)a, x);
+            }
+        }
+        Py_DECREF(seq);
+        return status;
+    }
+    if (spec->kind == FS_SETTING_FLOAT) {
+        double x = PyFloat_AsDouble(v);
+        if (x == -1.0 && PyErr_Occurred()) {
+            PyErr_Clear();
+            PyErr_Format(PyExc_TypeError, "setting %s must be a number", spec->name);
+            return -1;
+        }
+        return store(s, spec, 0, x);
+    }
+    /* int, bool, or an enum by its value: anything with __index__ (numpy's integers too) */
+    PyObject *index = PyNumber_Index(v);
+    double x = index ? PyLong_AsDouble(index) : -1.0; /* exact for every integer in range */
+    Py_XDECREF(index);
+    if (index && x == -1.0 && PyErr_Occurred()) { /* beyond a double: far outside any range */
+        PyErr_Clear();
+        x = HUGE_VAL;
+    }
+    if (!index) {
+        PyErr_Clear();
+        if (spec->kind == FS_SETTING_ENUM) {
+            char names[512];
+            item_names(spec, names, sizeof(names));
+            PyErr_Format(PyExc_TypeError, "setting %s must be one of %s", spec->name, names);
+        } else {
+            PyErr_Format(PyExc_TypeError, "setting %s must be %s", spec->name,
+                         spec->kind == FS_SETTING_BOOL ? "true or false" : "an integer");
+        }
+        return -1;
+    }
+    return store(s, spec, 0, x);
+}
+
+/* The settings dict onto the table's defaults: every key a setting of the table. */
 static int parse_settings(PyObject *d, FsSettings *s) {
     fs_settings_default(s);
     if (!d || d == Py_None) return 0;
@@ -188,37 +272,24 @@ static int parse_settings(PyObject *d, FsSettings *s) {
     Py_ssize_t pos = 0;
     while (PyDict_Next(d, &pos, &key, &value)) {
         const char *k = PyUnicode_Check(key) ? PyUnicode_AsUTF8AndSize(key, NULL) : NULL;
-        int known = 0;
-        for (int i = 0; k && SETTING_KEYS[i]; ++i) known |= strcmp(k, SETTING_KEYS[i]) == 0;
-        if (!known) {
+        const FsSettingSpec *spec = k ? fs_setting_find(k) : NULL;
+        if (!spec) {
+            PyErr_Clear();
             PyErr_Format(PyExc_KeyError, "unknown setting %R", key);
             return -1;
         }
+        if (parse_setting(spec, value, s)) return -1;
     }
-    int seed = 1;
-    if (dict_int(d, "mode", &s->mode, 0, 1) || dict_float(d, "step_m", &s->step_m, 1e-6, 1e6) ||
-        dict_int(d, "emission", &s->emission, 0, 1) || dict_int(d, "single_scattering", &s->single_scattering, 0, 1) ||
-        dict_int(d, "light_selection", &s->light_selection, 0, 4) ||
-        dict_int(d, "lights_per_step", &s->lights_per_step, 1, 1 << 20) ||
-        dict_float(d, "light_scale", &s->light_scale, 0.0, 1e30) || dict_int(d, "placement", &s->placement, 0, 3) ||
-        dict_int(d, "falloff", &s->falloff, 0, 1) || dict_int(d, "ms_directions", &s->ms_directions, 0, 4096) ||
-        dict_int(d, "ms_depth", &s->ms_depth, 1, 16) || dict_float(d, "g", &s->g, -0.999, 0.999) ||
-        dict_float(d, "direction_g", &s->direction_g, -0.999, 0.999) ||
-        dict_int(d, "gradient_rotation", &s->gradient_rotation, 0, 1) ||
-        dict_int(d, "gradient_adaptive", &s->gradient_adaptive, 0, 1) ||
-        dict_float(d, "adaptive_kw_m3", &s->adaptive_kw_m3, 1e-6, 1e12) ||
-        dict_int(d, "adaptive_max", &s->adaptive_max, 1, 4096) || dict_int(d, "combine", &s->combine, 0, 1) ||
-        dict_int(d, "max_depth", &s->max_depth, 1, 100000) || dict_vec3(d, "background", s->background, 0) ||
-        dict_int(d, "seed", &seed, 0, 0x7fffffff) || dict_int(d, "threads", &s->threads, 0, 1024) ||
-        dict_int(d, "voxel_cache", &s->voxel_cache, 0, 1))
-        return -1;
-    s->seed = (uint32_t)seed;
-    for (int a = 0; a < 3; ++a)
-        if (s->background[a] < 0) {
-            PyErr_SetString(PyExc_ValueError, "background radiance must be >= 0");
-            return -1;
-        }
     return 0;
+}
+
+/* The lamp type field's items (fs_settings.c). */
+static const FsSettingItem *lamp_types(void) {
+    int n;
+    const FsRowField *fields = fs_lamp_fields(&n);
+    for (int f = 0; f < n; ++f)
+        if (fields[f].offset == FS_LAMP_TYPE) return fields[f].items;
+    return NULL; /* not reached: the table has the type */
 }
 
 static int parse_camera(PyObject *d, FsCamera *c) {
@@ -299,7 +370,7 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
         get_array(o_grad, "gradient", 'f', 4, shape, &grad, 0) ||
         get_array(o_li, "light_index", 'i', 3, shape, &li, 0))
         goto done;
-    Py_ssize_t light_shape[2] = {-1, 7}, place_shape[2] = {-1, 3}, lamp_shape[2] = {-1, 12};
+    Py_ssize_t light_shape[2] = {-1, FS_LIGHT_FLOATS}, place_shape[2] = {-1, 3}, lamp_shape[2] = {-1, FS_LAMP_FLOATS};
     if (get_array(o_lights, "lights", 'f', 2, light_shape, &lights, 0) ||
         get_array(o_place, "placement", 'f', 2, place_shape, &place, 0) ||
         get_array(o_lamps, "lamps", 'f', 2, lamp_shape, &lamps, 0))
@@ -361,42 +432,52 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
     }
     if (lights.held) {
         const float *L = (const float *)lights.view.buf;
-        for (Py_ssize_t i = 0; i < n_lights; ++i)
-            if (L[7 * i + 3] < 0 || L[7 * i + 4] < 0 || L[7 * i + 5] < 0 || L[7 * i + 6] < 0) {
+        for (Py_ssize_t i = 0; i < n_lights; ++i) {
+            const float *row = L + FS_LIGHT_FLOATS * i;
+            if (row[FS_LIGHT_RGB] < 0 || row[FS_LIGHT_RGB + 1] < 0 || row[FS_LIGHT_RGB + 2] < 0 ||
+                row[FS_LIGHT_RADIUS] < 0) {
                 PyErr_Format(PyExc_ValueError, "light %zd has a negative intensity or radius", i);
                 goto done;
             }
+        }
     }
     Py_ssize_t n_lamps = lamps.held ? lamps.view.shape[0] : 0;
     if (n_lamps > 0) {
         lamp_array = (FsLamp *)PyMem_Calloc((size_t)n_lamps, sizeof(FsLamp));
         if (!lamp_array) { PyErr_NoMemory(); goto done; }
         const float *L = (const float *)lamps.view.buf;
+        const FsSettingItem *types = lamp_types();
         for (Py_ssize_t i = 0; i < n_lamps; ++i) {
-            const float *row = L + 12 * i;
-            int type = (int)row[0];
-            if (row[0] != (float)type || type < 0 || type > 3) {
-                char msg[160];
-                snprintf(msg, sizeof(msg), "lamp %d type %g is not 0 (point), 1 (spot), 2 (sun) or 3 (area)", (int)i,
-                         row[0]);
+            const float *row = L + FS_LAMP_FLOATS * i;
+            const FsSettingItem *type = types;
+            while (type->name && (float)type->value != row[FS_LAMP_TYPE]) ++type;
+            if (!type->name) {
+                char msg[256], names[160] = "";
+                for (const FsSettingItem *t = types; t->name; ++t) {
+                    size_t used = strlen(names);
+                    snprintf(names + used, sizeof(names) - used, "%s%d (%s)", used ? (t[1].name ? ", " : " or ") : "",
+                             t->value, t->name);
+                }
+                snprintf(msg, sizeof(msg), "lamp %d type %g is not %s", (int)i, row[FS_LAMP_TYPE], names);
                 PyErr_SetString(PyExc_ValueError, msg);
                 goto done;
             }
             FsLamp *lp = &lamp_array[i];
-            lp->type = type;
+            lp->type = type->value;
             for (int a = 0; a < 3; ++a) {
-                lp->position[a] = row[1 + a];
-                lp->direction[a] = row[4 + a];
-                lp->rgb[a] = row[7 + a];
-                if (row[7 + a] < 0) {
+                lp->position[a] = row[FS_LAMP_POSITION + a];
+                lp->direction[a] = row[FS_LAMP_DIRECTION + a];
+                lp->rgb[a] = row[FS_LAMP_RGB + a];
+                if (row[FS_LAMP_RGB + a] < 0) {
                     PyErr_Format(PyExc_ValueError, "lamp %zd has a negative colour", i);
                     goto done;
                 }
             }
-            lp->cos_outer = row[10];
-            lp->cos_inner = row[11];
-            double dl = (double)row[4] * row[4] + (double)row[5] * row[5] + (double)row[6] * row[6];
-            if (type != FS_LAMP_POINT && dl < 1e-12) {
+            lp->cos_outer = row[FS_LAMP_COS_OUTER];
+            lp->cos_inner = row[FS_LAMP_COS_INNER];
+            const float *dir = row + FS_LAMP_DIRECTION;
+            double dl = (double)dir[0] * dir[0] + (double)dir[1] * dir[1] + (double)dir[2] * dir[2];
+            if (lp->type != FS_LAMP_POINT && dl < 1e-12) {
                 PyErr_Format(PyExc_ValueError, "lamp %zd (spot, sun or area) needs a direction", i);
                 goto done;
             }
@@ -670,6 +751,136 @@ static PyObject *py_select_light(PyObject *self, PyObject *args) {
     return PyLong_FromLong(fs_select_light(counter, rotation, n));
 }
 
+/* ------------------------------------------------------------------ the tables, for Python */
+/* d[key] = value, stealing value; -1 if value is NULL or the store fails. */
+static int put(PyObject *d, const char *key, PyObject *value) {
+    if (!value) return -1;
+    int status = PyDict_SetItemString(d, key, value);
+    Py_DECREF(value);
+    return status;
+}
+
+static PyObject *items_tuple(const FsSettingItem *items) {
+    Py_ssize_t n = 0;
+    while (items && items[n].name) ++n;
+    PyObject *out = PyTuple_New(n);
+    for (Py_ssize_t i = 0; out && i < n; ++i) {
+        PyObject *item = Py_BuildValue("{s:s,s:i,s:s}", "name", items[i].name, "value", items[i].value,
+                                       "description", items[i].description);
+        if (!item) {
+            Py_CLEAR(out);
+            break;
+        }
+        PyTuple_SetItem(out, i, item);
+    }
+    return out;
+}
+
+static PyObject *setting_dict(const FsSettingSpec *spec) {
+    static const char *KINDS[] = {"int", "float", "bool", "enum", "vec3"};
+    PyObject *d = PyDict_New();
+    if (!d) return NULL;
+    PyObject *def, *lo = Py_None, *hi = Py_None;
+    const double *v = spec->default_value;
+    int bounded = 1;
+    switch (spec->kind) {
+    case FS_SETTING_INT:
+        def = PyLong_FromLong((long)v[0]);
+        lo = PyLong_FromLong((long)spec->min);
+        hi = PyLong_FromLong((long)spec->max);
+        break;
+    case FS_SETTING_FLOAT:
+        def = PyFloat_FromDouble(v[0]);
+        lo = PyFloat_FromDouble(spec->min);
+        hi = PyFloat_FromDouble(spec->max);
+        break;
+    case FS_SETTING_BOOL:
+        def = PyBool_FromLong(v[0] != 0);
+        bounded = 0;
+        break;
+    case FS_SETTING_ENUM: {
+        const FsSettingItem *it = spec->items;
+        while (it->name && it->value != (int)v[0]) ++it; /* the first item of the default's value */
+        def = PyUnicode_FromString(it->name ? it->name : "");
+        bounded = 0;
+        break;
+    }
+    default: /* FS_SETTING_VEC3 */
+        def = Py_BuildValue("(ddd)", v[0], v[1], v[2]);
+        lo = PyFloat_FromDouble(spec->min);
+        hi = PyFloat_FromDouble(spec->max);
+        break;
+    }
+    if (!bounded) {
+        Py_INCREF(Py_None);
+        Py_INCREF(Py_None);
+    }
+    if (put(d, "name", PyUnicode_FromString(spec->name)) || put(d, "kind", PyUnicode_FromString(KINDS[spec->kind])) ||
+        put(d, "default", def) || put(d, "min", lo) || put(d, "max", hi) ||
+        put(d, "unit", PyUnicode_FromString(spec->unit)) ||
+        put(d, "description", PyUnicode_FromString(spec->description)) || put(d, "items", items_tuple(spec->items))) {
+        Py_DECREF(d);
+        return NULL;
+    }
+    return d;
+}
+
+static PyObject *py_settings(PyObject *self, PyObject *args) {
+    (void)self;
+    (void)args;
+    int n;
+    const FsSettingSpec *table = fs_settings_table(&n);
+    PyObject *out = PyTuple_New(n);
+    for (int i = 0; out && i < n; ++i) {
+        PyObject *d = setting_dict(&table[i]);
+        if (!d) {
+            Py_CLEAR(out);
+            break;
+        }
+        PyTuple_SetItem(out, i, d);
+    }
+    return out;
+}
+
+static PyObject *fields_tuple(const FsRowField *fields, int n) {
+    PyObject *out = PyTuple_New(n);
+    for (int i = 0; out && i < n; ++i) {
+        PyObject *d = Py_BuildValue("{s:s,s:i,s:i,s:s,s:s}", "name", fields[i].name, "offset", fields[i].offset,
+                                    "width", fields[i].width, "unit", fields[i].unit, "description",
+                                    fields[i].description);
+        if (!d || put(d, "items", items_tuple(fields[i].items))) {
+            Py_XDECREF(d);
+            Py_CLEAR(out);
+            break;
+        }
+        PyTuple_SetItem(out, i, d);
+    }
+    return out;
+}
+
+static PyObject *py_light_fields(PyObject *self, PyObject *args) {
+    (void)self;
+    (void)args;
+    int n;
+    const FsRowField *fields = fs_light_fields(&n);
+    return fields_tuple(fields, n);
+}
+
+static PyObject *py_lamp_fields(PyObject *self, PyObject *args) {
+    (void)self;
+    (void)args;
+    int n;
+    const FsRowField *fields = fs_lamp_fields(&n);
+    return fields_tuple(fields, n);
+}
+
+static PyObject *py_check_settings(PyObject *self, PyObject *arg) {
+    (void)self;
+    FsSettings settings;
+    if (parse_settings(arg, &settings)) return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyObject *py_layers(PyObject *self, PyObject *args) {
     (void)self;
     (void)args;
@@ -688,6 +899,15 @@ static PyObject *py_layers(PyObject *self, PyObject *args) {
 
 static PyMethodDef METHODS[] = {
     {"layers", py_layers, METH_NOARGS, "layers() -> the output layers' names, in the order read() numbers them"},
+    {"settings", py_settings, METH_NOARGS,
+     "settings() -> the settings table: one dict per setting (name, kind 'int'/'float'/'bool'/'enum'/'vec3', "
+     "default, min, max (None for bool and enum), unit, description, items: ({name, value, description}, ...))"},
+    {"check_settings", py_check_settings, METH_O,
+     "check_settings(dict) -> None, or the error create() would raise for these settings"},
+    {"light_fields", py_light_fields, METH_NOARGS,
+     "light_fields() -> the fields of a fire-light row: ({name, offset, width, unit, description, items}, ...)"},
+    {"lamp_fields", py_lamp_fields, METH_NOARGS,
+     "lamp_fields() -> the fields of a lamp row: ({name, offset, width, unit, description, items}, ...)"},
     {"sample_ball", py_sample_ball, METH_VARARGS, "sample_ball(seed, stream, index) -> point in the unit ball"},
     {"select_light", py_select_light, METH_VARARGS, "select_light(counter, rotation, n) -> light number"},
     {"create", (PyCFunction)(void (*)(void))py_create, METH_VARARGS | METH_KEYWORDS,
@@ -716,5 +936,7 @@ PyMODINIT_FUNC PyInit__core(void) {
     PyObject *m = PyModule_Create(&MODULE);
     if (!m) return NULL;
     PyModule_AddIntConstant(m, "LAYER_COUNT", FS_LAYER_COUNT);
+    PyModule_AddIntConstant(m, "LIGHT_FLOATS", FS_LIGHT_FLOATS);
+    PyModule_AddIntConstant(m, "LAMP_FLOATS", FS_LAMP_FLOATS);
     return m;
 }

@@ -1689,29 +1689,6 @@ void fs_renderer_read_seconds(const FsRenderer *r, float *out) {
 
 FsStats fs_renderer_stats(const FsRenderer *r) { return r->stats; }
 
-void fs_settings_default(FsSettings *s) {
-    memset(s, 0, sizeof(*s));
-    s->mode = FS_MODE_THESIS;
-    s->step_m = 0.05f;
-    s->emission = 1;
-    s->single_scattering = 1;
-    s->light_selection = FS_SELECT_MONTE_CARLO;
-    s->lights_per_step = 1;
-    s->light_scale = 1.0f;
-    s->placement = FS_PLACE_POINT;
-    s->falloff = FS_FALLOFF_INVERSE_SQUARE;
-    s->ms_directions = 0;
-    s->ms_depth = 2;
-    s->g = 0.0f;
-    s->direction_g = 0.0f;
-    s->adaptive_kw_m3 = 100.0f;
-    s->adaptive_max = 10;
-    s->combine = FS_COMBINE_UNBIASED;
-    s->max_depth = 64;
-    s->seed = 1;
-    s->threads = 0;
-}
-
 /* ---------------------------------------------------------------- creation */
 static void *copy_array(const void *src, size_t bytes) {
     if (!src || !bytes) return NULL;
