@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import core
 from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS, FdsCase
 from .fds.summary import timeline
 from .files import safe_name
@@ -62,6 +63,13 @@ class FrameSchedule:
     t_start_s: float
     t_end_s: float
     warnings: list[str] = field(default_factory=list)
+
+
+def _light_objects(lights: np.ndarray) -> np.ndarray:
+    """The Sequence's fire lights, (n, 6) x y z r g b, from the core's rows (core.light_fields)."""
+    fields = core.light_fields()
+    return np.ascontiguousarray(np.concatenate([lights[:, fields["position"].columns],
+                                                lights[:, fields["rgb"].columns]], axis=1))
 
 
 def frame_schedule(fds_times_s: np.ndarray, fps: float, t_start_s: float | None = None,
@@ -164,7 +172,7 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
         if exact:
             if index not in written:
                 written[index], scene = write(f"{stem}_fds_{index:04d}.vdb", float(strided[n]), "nearest")
-                lights[index] = np.ascontiguousarray(scene.lights[:, :6])
+                lights[index] = _light_objects(scene.lights)
             if os.path.lexists(path):
                 os.remove(path)
             try:
@@ -179,7 +187,7 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
             # Linear: this frame's own file, each quantity blended from its two FDS frames around t.
             _, scene = write(os.path.basename(path), t, "linear")
             # Its fire lights are keyed by -(Blender frame), never an FDS frame index.
-            lights[-(f + 1)] = np.ascontiguousarray(scene.lights[:, :6])
+            lights[-(f + 1)] = _light_objects(scene.lights)
             shown.append(t)
             used.append(-(f + 1))
         files.append(path)

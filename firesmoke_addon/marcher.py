@@ -4,95 +4,21 @@
     m.render(samples=15, progress=lambda done, total: ..., cancel=lambda: False)
     rgba = m.image("combined")          # float32 (height, width, 4), linear
 
-Every setting (names and defaults in SETTINGS, meaning in docs/theory.md) is passed to
-the core by name; the core checks ranges and raises ValueError, never crashes. The
-native module is imported on first use, so the rest of firesmoke works without it.
+Every setting is the core's (core.settings(): name, default, range, description, enum
+items; the table in docs/settings.md, the meaning in docs/theory.md) and is passed to it
+by name; the core checks ranges and raises ValueError, never crashes. The native module
+is imported on first use, so the rest of firesmoke works without it.
 """
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import core
+from .core import native
 from .scene import RenderScene
-
-CHOICES = {
-    "mode": {"thesis": 0, "reference": 1},
-    "light_selection": {"monte_carlo": 0, "closest": 1, "strongest": 1, "all": 2, "power": 3, "importance": 4},
-    "placement": {"point": 0, "sphere": 1, "voxel": 2, "volume": 3},
-    "falloff": {"inverse_square": 0, "thesis": 1},
-    "combine": {"unbiased": 0, "thesis": 1},
-}
-SETTINGS = {
-    "mode": "thesis", "step_m": 0.05, "emission": True, "single_scattering": True,
-    "light_selection": "importance", "lights_per_step": 1, "light_scale": 1.0, "placement": "volume",
-    "falloff": "inverse_square", "ms_directions": 0, "ms_depth": 2, "g": 0.0, "direction_g": 0.0,
-    "gradient_rotation": False, "gradient_adaptive": False, "adaptive_kw_m3": 100.0, "adaptive_max": 10,
-    "combine": "unbiased", "max_depth": 64, "background": (0.0, 0.0, 0.0), "seed": 1, "threads": 0,
-    "voxel_cache": False,
-}
-
-# Each setting's user documentation: Blender shows it as the property's tooltip.
-DESCRIPTIONS = {
-    "mode": "Thesis: ray marching with fire voxels as point lights (fast). Reference: unbiased solution of "
-            "the same transfer equation (slow, converges to the truth)",
-    "step_m": "Distance between in-scattering samples along a ray (m); smaller is less noisy and slower",
-    "emission": "Show the fire's own light along camera rays (the thesis leaves it out for most images)",
-    "single_scattering": "Light from the fire and lamps scattered once by the smoke towards the camera",
-    "light_selection": "Which fire lights each sample uses: a Monte-Carlo pick, the closest lit voxel, the "
-                       "strongest light per voxel, all of them, a pick in proportion to power, or a pick in "
-                       "proportion to what each light gives at the sample (importance: least noise)",
-    "lights_per_step": "Fire lights sampled at each in-scattering sample (Monte-Carlo and power selection)",
-    "light_scale": "Multiplier on the light of the fire lights (the thesis normalises closest-light images)",
-    "placement": "Where a fire light sits in its voxel: the centre, a random point in the inscribed sphere, "
-                 "one of 1000 stratified points (the thesis's three), or spread through the voxel as the "
-                 "transfer equation has it (volume: the default; the centre underestimates the light of thick "
-                 "flames)",
-    "falloff": "Light falloff: physical inverse square, or the thesis's exp(-T)/distance",
-    "ms_directions": "Multiple scattering: directions traced per in-scattering sample (0 = single scattering "
-                     "only; the thesis uses 5, 10 and 15)",
-    "ms_depth": "Scattering depth limit of the thesis's multiple scattering (it uses 2)",
-    "g": "Henyey-Greenstein asymmetry of the smoke's phase function (0 isotropic, > 0 forward)",
-    "direction_g": "Henyey-Greenstein parameter of the sampled multiple-scattering directions",
-    "gradient_rotation": "Turn the multiple-scattering directions towards rising heat release (thesis 3.4)",
-    "gradient_adaptive": "More multiple-scattering directions where the heat release changes fast (thesis 3.4)",
-    "adaptive_kw_m3": "One more direction per this much heat-release gradient (kW/m3)",
-    "adaptive_max": "Most multiple-scattering directions per sample with adaptive directions",
-    "combine": "How multiple-scattering directions are combined: unbiased importance weights, or the "
-               "thesis's Eq. 3.20",
-    "max_depth": "Reference mode: longest light path (scattering events)",
-    "background": "Radiance of the world behind the smoke (W/(m2 sr))",
-    "seed": "Random seed; the same seed gives the same image",
-    "threads": "Render threads (0 = one per CPU)",
-    "voxel_cache": "Compute in-scattering once per voxel and reuse it (thesis 4.1.1): much faster with multiple "
-                   "scattering, but blocky",
-}
-
-
-# One description per choice of each enum setting: Blender shows it as the item's tooltip.
-CHOICE_DESCRIPTIONS = {
-    "mode": {"thesis": "Ray marching with fire voxels as point lights (Shin 2013): fast, slightly biased",
-             "reference": "Unbiased solution of the same transfer equation: slow, converges to the truth"},
-    "light_selection": {
-        "monte_carlo": "One fire light picked uniformly at random per in-scattering sample",
-        "closest": "The light in the nearest lit voxel (thesis Section 3.3.2; biased)",
-        "strongest": "The light giving the most at each voxel, luminance / distance squared (thesis "
-                     "Algorithm 6; biased)",
-        "all": "Every fire light at every sample: no selection noise, slowest",
-        "power": "A pick in proportion to each light's power",
-        "importance": "A pick in proportion to what each light gives at the sample: least noise (default)"},
-    "placement": {"point": "The voxel's centre (the thesis's first placement)",
-                  "sphere": "A random point in the sphere inscribed in the voxel",
-                  "voxel": "One of 1000 stratified points in the voxel",
-                  "volume": "Spread through the voxel as the transfer equation has it (default)"},
-    "falloff": {"inverse_square": "Physical inverse-square falloff with distance (default)",
-                "thesis": "The thesis's exp(-T) / distance"},
-    "combine": {"unbiased": "Multiple-scattering directions weighted by unbiased importance weights (default)",
-                "thesis": "The thesis's Eq. 3.20"},
-}
-
 
 # Above this many shadow-ray walks per camera-ray step the thesis estimators take minutes
 # per pass on the sample cases (64 directions at depth 3: 262144); a warning says so first.
@@ -104,7 +30,7 @@ def cost_warning(settings: dict) -> str | None:
     its multiple scattering traces ms_directions new directions at every scattering point
     down to ms_depth (Eq. 3.6 recursively), each with lights_per_step shadow rays, so a camera
     step costs about lights_per_step x ms_directions^ms_depth walks. None when it is sane."""
-    merged = {**SETTINGS, **settings}
+    merged = {**core.defaults(), **settings}
     if merged["mode"] != "thesis":
         return None
     directions = int(merged["ms_directions"])
@@ -117,24 +43,21 @@ def cost_warning(settings: dict) -> str | None:
             f"gathers every order far faster (docs/planner.md)")
 
 
-def native():
-    try:
-        return importlib.import_module("firesmoke_native._core")
-    except ImportError as exc:
-        raise ImportError("the firesmoke native core is not installed: run `make test` or `make demo` once "
-                          "(they build native/ into the venv)") from exc
-
-
 def layers() -> tuple[str, ...]:
     """The output layers' names, from the native core (the one list of them): combined,
     transmittance, emission, single, multiple, surface, depth."""
-    return tuple(native().layers())
+    return core.layers()
 
 
 def __getattr__(name: str):
-    # LAYERS reads the core's list on first use, so importing this module needs no core.
+    # Read from the core on first use, so importing this module needs no core. SETTINGS:
+    # the defaults by name; CHOICES: each enum setting's item names and values.
     if name == "LAYERS":
         return layers()
+    if name == "SETTINGS":
+        return core.defaults()
+    if name == "CHOICES":
+        return {n: {i.name: i.value for i in s.items} for n, s in core.settings().items() if s.kind == "enum"}
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -166,19 +89,15 @@ class Camera:
 
 class Marcher:
     def __init__(self, scene: RenderScene, camera: Camera, **settings):
-        unknown = set(settings) - set(SETTINGS)
+        specs = core.settings()
+        unknown = set(settings) - set(specs)
         if unknown:
-            raise KeyError(f"unknown setting(s) {', '.join(sorted(unknown))}; known: {', '.join(SETTINGS)}")
-        self.settings = {**SETTINGS, **settings}
-        native_settings = {}
-        for key, value in self.settings.items():
-            if key in CHOICES:
-                if value not in CHOICES[key]:
-                    raise ValueError(f"{key} = {value!r} is not one of {', '.join(CHOICES[key])}")
-                value = CHOICES[key][value]
-            elif isinstance(value, bool):
-                value = int(value)
-            native_settings[key] = value
+            raise KeyError(f"unknown setting(s) {', '.join(sorted(unknown))}; known: {', '.join(specs)}")
+        self.settings = {**core.defaults(), **settings}
+        for name, value in self.settings.items():
+            # Enums by name here (the core also takes values, but closest and strongest share one).
+            if specs[name].kind == "enum" and value not in specs[name].item_names:
+                raise ValueError(f"{name} = {value!r} is not one of {', '.join(specs[name].item_names)}")
         selection = self.settings["light_selection"]
         light_index = scene.light_index(selection) if selection in ("closest", "strongest") else None
         needs_gradient = self.settings["gradient_rotation"] or self.settings["gradient_adaptive"]
@@ -191,7 +110,7 @@ class Marcher:
             lights=scene.lights if len(scene.lights) else None,
             placement=_placement() if self.settings["placement"] == "voxel" else None,
             lamps=scene.lamp_array(), min_corner=scene.grid.min_corner_m, spacing=scene.grid.spacing_m,
-            camera=camera.as_dict(), settings=native_settings,
+            camera=camera.as_dict(), settings=self.settings,
             triangles=surfaces.triangles if surfaces else None, triangle_albedo=surfaces.albedo if surfaces else None)
         self.samples = 0
 

@@ -25,7 +25,8 @@ What the planner decides, in order:
   unbiased): per sample it costs about what thesis-mode single scattering does, where
   the thesis's 5-direction gather costs hundreds of times more;
 - lamps: their shadow rays only when a lamp exists and something scatters;
-- light selection (thesis mode): importance (least noise per time, docs/accuracy.md);
+- light selection (thesis mode): as the settings say (the default, importance, has the least
+  noise per time: docs/accuracy.md);
 - the in-scattering step (thesis mode): the smallest voxel spacing, so every voxel a ray
   crosses gets a sample on average (any step is unbiased; the samples per pixel set the
   noise, and half a voxel costs twice the time for no less noise per second);
@@ -53,7 +54,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import images
+from . import core, images
 from .fds.grid import GridSpec
 from .marcher import Camera, Marcher
 from .scene import RenderScene
@@ -250,7 +251,8 @@ def visible_box(scene: RenderScene, camera: Camera, margin_voxels: int = 1) -> t
     seen &= ~hidden_by_solids(scene, camera, seen)
     idx = [np.nonzero(seen.any(axis=tuple(b for b in range(3) if b != a)))[0] for a in range(3)]
     if len(scene.lights):
-        lit = np.floor((scene.lights[:, :3] - np.asarray(g.min_corner_m)) / np.asarray(g.spacing_m)).astype(int)
+        position = scene.lights[:, core.light_fields()["position"].columns]
+        lit = np.floor((position - np.asarray(g.min_corner_m)) / np.asarray(g.spacing_m)).astype(int)
         idx = [np.concatenate([idx[a], np.clip(lit[:, a], 0, g.shape[a] - 1)]) for a in range(3)]
     if any(len(i) == 0 for i in idx):
         return (slice(0, 1),) * 3  # nothing visible: any one voxel will do
@@ -297,8 +299,7 @@ class Planner:
             raise ValueError(f"samples {samples!r} must be an integer >= 1")
         if budget == 0.0 and samples is None:
             raise ValueError("an error budget of 0 drops nothing and renders the samples asked for: pass samples")
-        settings = dict(settings or {})
-        settings.setdefault("light_selection", "importance")
+        settings = {**core.defaults(), **(settings or {})}
         key = (camera, tuple(sorted((k, str(v)) for k, v in settings.items())), budget, scene.grid)
         reuse = key == self._key and self._frames % self.refresh != 0
         if key != self._key:
@@ -337,7 +338,7 @@ class Planner:
         pilot = _pilot_camera(camera)
         half = 0.5 * budget
         spent = 0.0
-        if settings.get("single_scattering", True) and scatters and lit:
+        if settings["single_scattering"] and scatters and lit:
             # One pilot with the reference estimator gives every scattering order as its own
             # layer: the share of each order is the image with and without it.
             m = Marcher(scene, pilot, **{**settings, "mode": "reference"})
@@ -348,7 +349,7 @@ class Planner:
             exposure = images.auto_exposure(full)
             ms_err = images.rms_255(no_ms, full, exposure)
             ss_err = images.rms_255(no_ss, no_ms, exposure)
-            if settings.get("mode") == "reference":
+            if settings["mode"] == "reference":
                 decisions.append(Decision("multiple scattering", "on (reference estimator, every order)",
                                           f"the reference estimator was asked for; its share is RMS {ms_err:.2f}",
                                           0.0))
@@ -366,17 +367,17 @@ class Planner:
                                           f"leaving it out would cost RMS {ms_err:.2f}; the reference estimator "
                                           "gathers every order unbiased, far faster than the thesis's directions",
                                           0.0))
-            if settings.get("mode") != "reference" and ss_err + spent <= half:
+            if settings["mode"] != "reference" and ss_err + spent <= half:
                 settings["single_scattering"] = False
                 spent += ss_err
                 decisions.append(Decision("single scattering", "off", f"the pilot measures its share at RMS "
                                           f"{ss_err:.2f}, within the budget", ss_err))
             else:
                 decisions.append(Decision("single scattering", "on", f"its share is RMS {ss_err:.2f}", 0.0))
-        reference = settings.get("mode") == "reference"
+        reference = settings["mode"] == "reference"
         if reference:
             settings["ms_directions"] = 0
-        elif settings.get("single_scattering", True) and scatters and lit:
+        elif settings["single_scattering"] and scatters and lit:
             step = float(min(scene.grid.spacing_m))
             settings["step_m"] = step
             decisions.append(Decision("step", f"{100 * step:.3g} cm", "the smallest voxel spacing: each voxel a ray "
@@ -388,7 +389,7 @@ class Planner:
                                       "least noise per second on the benchmarks (docs/accuracy.md)", 0.0))
 
         # The sub-volume the camera can see, with every fire light.
-        if has_lamps or reference or settings.get("ms_directions", 0) > 0:
+        if has_lamps or reference or settings["ms_directions"] > 0:
             decisions.append(Decision("sub-volume", "whole grid", "lamps or multiple scattering may bring light "
                                       "from anywhere", 0.0))
         else:

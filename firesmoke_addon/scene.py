@@ -1,8 +1,9 @@
 """The render-ready scene: plain arrays for the native core, built from an FDS frame.
 
-No bpy and no native import here: the Blender shell, the command line and the
-benchmarks all build a `RenderScene` the same way and hand it to `marcher.Marcher`.
-Grids are float32 C-order [i, j, k] = [x, y, z] at cell centres on `GridSpec`.
+No bpy here: the Blender shell, the command line and the benchmarks all build a
+`RenderScene` the same way and hand it to `marcher.Marcher`. Of the native core only
+the layout of its fire-light and lamp rows is read (core.light_fields, core.lamp_fields),
+on first use. Grids are float32 C-order [i, j, k] = [x, y, z] at cell centres on `GridSpec`.
 """
 
 from __future__ import annotations
@@ -11,11 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import core
 from .fds.case import Frame
 from .fds.grid import GridSpec
 from .optics import fire, medium
-
-LAMP_POINT, LAMP_SPOT, LAMP_SUN, LAMP_AREA = 0, 1, 2, 3
 
 
 @dataclass
@@ -33,11 +33,18 @@ class Lamp:
     spot_angle_rad: float = np.pi / 4  # full cone angle, as Blender's spot_size
     spot_blend: float = 0.15
 
-    def row(self) -> list[float]:
-        kind = {"point": LAMP_POINT, "spot": LAMP_SPOT, "sun": LAMP_SUN, "area": LAMP_AREA}[self.kind]
-        cos_outer = float(np.cos(self.spot_angle_rad / 2))
-        cos_inner = float(np.cos(self.spot_angle_rad / 2 * (1 - self.spot_blend)))
-        return [kind, *self.position, *self.direction, *self.rgb, cos_outer, cos_inner]
+    def row(self) -> np.ndarray:
+        """The core's lamp row (core.lamp_fields: type, position, direction, rgb, cos_outer,
+        cos_inner), float32."""
+        fields = core.lamp_fields()
+        values = {"type": fields["type"].value_of(self.kind), "position": self.position,
+                  "direction": self.direction, "rgb": self.rgb,
+                  "cos_outer": np.cos(self.spot_angle_rad / 2),
+                  "cos_inner": np.cos(self.spot_angle_rad / 2 * (1 - self.spot_blend))}
+        row = np.zeros(core.row_floats(fields), np.float32)
+        for name, f in fields.items():
+            row[f.columns] = values[name]  # a field the core gains and this lacks is a KeyError here
+        return row
 
 
 @dataclass
@@ -91,7 +98,7 @@ class RenderScene:
     emission: np.ndarray | None = None  # j, W/(m3 sr), RGB [..., 3]
     solid: np.ndarray | None = None     # 1 in opaque cells
     hrrpuv_kw_m3: np.ndarray | None = None
-    lights: np.ndarray = field(default_factory=lambda: np.zeros((0, 7), np.float32))
+    lights: np.ndarray = field(default_factory=fire.no_lights)  # rows of core.light_fields
     lamps: list[Lamp] = field(default_factory=list)
     surfaces: Surfaces | None = None    # opaque triangles (FIRESMOKE renders them; the grid's solid is separate)
     _index_grids: dict = field(default_factory=dict)
@@ -111,7 +118,7 @@ class RenderScene:
     def lamp_array(self) -> np.ndarray | None:
         if not self.lamps:
             return None
-        return np.array([lamp.row() for lamp in self.lamps], np.float32)
+        return np.stack([lamp.row() for lamp in self.lamps])
 
 
 def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = None, medium_model: str = "soot",

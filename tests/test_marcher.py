@@ -9,6 +9,7 @@ pytest.importorskip("firesmoke_native._core", reason="the native core is built b
 
 from conftest import smv_path
 
+from firesmoke_addon import core
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.marcher import SETTINGS, Camera, Marcher
 from firesmoke_addon.scene import scene_from_frame
@@ -83,16 +84,18 @@ def test_adaptive_samples_reject_bad_maps(scene):
 
 
 def test_every_setting_by_name(scene):
-    for name in ("light_selection", "placement", "falloff", "combine", "mode"):
-        for value in __import__("firesmoke_addon.marcher", fromlist=["CHOICES"]).CHOICES[name]:
-            m = Marcher(scene, CAMERA, **{name: value, "ms_directions": 1})
+    enums = [spec for spec in core.settings().values() if spec.kind == "enum"]
+    assert {spec.name for spec in enums} >= {"light_selection", "placement", "falloff", "combine", "mode"}
+    for spec in enums:
+        for value in spec.item_names:
+            m = Marcher(scene, CAMERA, **{spec.name: value, "ms_directions": 1})
             m.render(1)
             assert np.all(np.isfinite(m.image()))
     with pytest.raises(KeyError, match="unknown setting"):
         Marcher(scene, CAMERA, colour_temperature=3)
     with pytest.raises(ValueError, match="light_selection"):
         Marcher(scene, CAMERA, light_selection="nearest")
-    assert set(SETTINGS) == set(__import__("firesmoke_addon.marcher", fromlist=["DESCRIPTIONS"]).DESCRIPTIONS)
+    assert all(spec.description for spec in core.settings().values())
 
 
 @pytest.mark.parametrize("flame_albedo", [0.0, 0.5])

@@ -35,12 +35,12 @@ import time
 import bpy
 import numpy as np
 
-from .. import register
+from .. import core, register
 from ..exposure import case_reference_radiance, exposure_ev
 from ..fds import open_case
 from ..fds.summary import timeline
 from ..files import output_folder
-from ..marcher import SETTINGS, cost_warning
+from ..marcher import cost_warning
 from . import render as engine_render
 from .cycles import compare_engines, cycles_scene, render_exr
 from .operators import DEFAULT_SUN_IRRADIANCE_W_M2
@@ -152,15 +152,25 @@ def _render(call, *args, label: str = "FIRESMOKE"):
 
 
 def _value(name: str, text: str):
-    """A --set value in the type of the setting it names."""
+    """A --set value in the type of the setting it names: a core setting's by the core's
+    table (its kind, range and items, the message the library gives), the add-on's own
+    by its Blender property."""
     props = bpy.context.scene.firesmoke
     if not hasattr(props, name):
         raise SystemExit(f"--set {name}: no such setting; known: {', '.join(sorted(props.__annotations__))}")
+    spec = core.settings().get(name)
+    if spec is not None:
+        try:
+            value = spec.from_text(text)
+            core.check({name: value})
+        except (ValueError, TypeError) as exc:
+            raise SystemExit(f"--set {name}={text}: {exc}") from None
+        return value
     current = getattr(props, name)
     if isinstance(current, bool):
-        if text.lower() not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
+        if text.lower() not in core.BOOL_WORDS:
             raise SystemExit(f"--set {name}={text}: expected true or false")
-        return text.lower() in ("1", "true", "yes", "on")
+        return core.BOOL_WORDS[text.lower()]
     if isinstance(current, (int, float)):
         try:
             value = type(current)(text)
@@ -172,6 +182,9 @@ def _value(name: str, text: str):
             raise SystemExit(f"--set {name}={text}: outside [{rna.hard_min:g}, {rna.hard_max:g}]")
         return value
     if isinstance(current, str):
+        items = [item.identifier for item in props.bl_rna.properties[name].enum_items]
+        if text not in items:
+            raise SystemExit(f"--set {name}={text}: not one of {', '.join(items)}")
         return text
     return tuple(float(v) for v in text.split(","))
 
@@ -443,7 +456,7 @@ def _main(argv, cache: str) -> int:
              "plan": last_render.get("plan", []), "samples_rendered": last_render.get("samples", args.spp),
              "warnings": last_render.get("warnings", []),
              "settings": {name: (list(v) if isinstance(v, tuple) else v)
-                          for name, v in scene.firesmoke.marcher_settings().items() if name in SETTINGS}}
+                          for name, v in scene.firesmoke.marcher_settings().items() if name in core.settings()}}
     print(f"imported in {stats['import_s']:.2f} s, rendered {args.width}x{args.height} at {args.spp} spp in "
           f"{stats['render_s']:.2f} s, {lights} fire-light voxels: {out}")
     if args.json:

@@ -1,28 +1,25 @@
-"""Scene.firesmoke: every render setting as a Blender property, generated from the one
-table in marcher.py (SETTINGS, CHOICES, DESCRIPTIONS), so the two never drift apart."""
+"""Scene.firesmoke: every render setting of the core as a Blender property, built from the
+core's table (core.settings(): default, range, description, enum items and their
+descriptions), so the two never drift apart; UI below holds only what is Blender's (label,
+slider range, subtype, unit). The add-on's own settings (samples, fire model, planner)
+follow."""
 
 from dataclasses import dataclass
 
 import bpy
 
-from ..marcher import CHOICE_DESCRIPTIONS, CHOICES, DESCRIPTIONS, SETTINGS
+from .. import core
 from ..optics.fire import RADIATIVE_FRACTION
 from ..optics.medium import SOOT_ALBEDO
 from ..passes import passes
 
-LIMITS = {  # the binding's ranges, so the UI offers only what the core accepts
-    "step_m": (1e-4, 10.0), "lights_per_step": (1, 4096), "light_scale": (0.0, 1e6), "ms_directions": (0, 64),
-    "ms_depth": (1, 16), "g": (-0.999, 0.999), "direction_g": (-0.999, 0.999), "adaptive_kw_m3": (1e-3, 1e6),
-    "adaptive_max": (1, 64), "max_depth": (1, 100000), "seed": (0, 2**31 - 1), "threads": (0, 1024),
-}
-
 
 @dataclass(frozen=True)
 class Ui:
-    """How a setting of marcher.SETTINGS looks in Blender (its meaning and default are
-    in marcher.py): a plain label, the slider's range for real scenes (typing a value
-    still reaches the hard LIMITS), Blender's subtype (DISTANCE shows metres, FACTOR a
-    0-1 slider) and unit."""
+    """How a core setting looks in Blender (its meaning, default and hard range are the
+    core's): a plain label, the slider's range for real scenes (typing a value still
+    reaches the core's range), Blender's subtype (DISTANCE shows metres, FACTOR a 0-1
+    slider) and unit."""
 
     label: str
     soft: tuple | None = None
@@ -56,28 +53,28 @@ UI = {
 }
 
 
-def _items(name: str) -> list[tuple[str, str, str]]:
+def _items(spec: core.Setting) -> list[tuple[str, str, str]]:
     """An enum setting's items: (identifier, label, the item's own description)."""
-    return [(key, key.replace("_", " ").title(), CHOICE_DESCRIPTIONS[name][key]) for key in CHOICES[name]]
+    return [(item.name, item.name.replace("_", " ").title(), item.description) for item in spec.items]
 
 
-def _property(name, default):
-    ui = UI[name]
-    kw = {"name": ui.label, "description": DESCRIPTIONS[name]}
-    if name in CHOICES:
-        return bpy.props.EnumProperty(items=_items(name), default=default, **kw)
-    if isinstance(default, bool):
-        return bpy.props.BoolProperty(default=default, **kw)
-    lo, hi = LIMITS.get(name, (None, None))
-    soft = {} if ui.soft is None else {"soft_min": ui.soft[0], "soft_max": ui.soft[1]}
-    if isinstance(default, int):
-        return bpy.props.IntProperty(default=default, min=lo if lo is not None else -2**31,
-                                     max=hi if hi is not None else 2**31 - 1, subtype=ui.subtype, **soft, **kw)
-    if isinstance(default, float):
-        return bpy.props.FloatProperty(default=default, min=lo if lo is not None else -1e30,
-                                       max=hi if hi is not None else 1e30, subtype=ui.subtype, unit=ui.unit,
-                                       **soft, **kw)
-    return bpy.props.FloatVectorProperty(default=default, size=3, min=0.0, subtype=ui.subtype, **soft, **kw)
+def _property(spec: core.Setting):
+    """The Blender property of a core setting: its default, hard range, description and
+    items from the core, the rest from UI."""
+    ui = UI[spec.name]
+    kw = {"name": ui.label, "description": spec.description}
+    if spec.kind == "enum":
+        return bpy.props.EnumProperty(items=_items(spec), default=spec.default, **kw)
+    if spec.kind == "bool":
+        return bpy.props.BoolProperty(default=spec.default, **kw)
+    kw.update(default=spec.default, min=spec.min, max=spec.max, subtype=ui.subtype)
+    if ui.soft is not None:
+        kw.update(soft_min=ui.soft[0], soft_max=ui.soft[1])
+    if spec.kind == "int":
+        return bpy.props.IntProperty(**kw)
+    if spec.kind == "float":
+        return bpy.props.FloatProperty(unit=ui.unit, **kw)
+    return bpy.props.FloatVectorProperty(size=3, unit=ui.unit, **kw)
 
 
 # Core settings Blender already holds elsewhere: not properties of their own, read from there.
@@ -85,8 +82,7 @@ FROM_BLENDER = {"background": "the scene's World (a plain Background node's colo
 
 
 class FiresmokeSceneSettings(bpy.types.PropertyGroup):
-    __annotations__ = {name: _property(name, default) for name, default in SETTINGS.items()
-                       if name not in FROM_BLENDER}
+    __annotations__ = {name: _property(spec) for name, spec in core.settings().items() if name not in FROM_BLENDER}
     __annotations__.update({
         "samples": bpy.props.IntProperty(name="Samples", default=15, min=1, max=1 << 20, soft_max=1024,
                                          description="Camera samples per pixel of a final render"),
@@ -155,7 +151,7 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
         (sync.world_background; what it cannot read goes to `warnings`)."""
         from .sync import world_background
 
-        settings = {name: getattr(self, name) for name in SETTINGS if name not in FROM_BLENDER}
+        settings = {name: getattr(self, name) for name in core.settings() if name not in FROM_BLENDER}
         settings["background"] = world_background(self.id_data, warnings)
         return settings
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import core
 from .colour import LUMINANCE_WEIGHTS, locus_rgb, planck_rgb
 
 LIT_TEMPERATURE_K = 1000.0  # Algorithm 2's threshold; also the coolest colour of the locus
@@ -91,16 +92,23 @@ def radiant_power_w(emission: np.ndarray, spacing_m) -> float:
     return float(4.0 * np.pi * lum.sum() * np.prod(spacing_m))
 
 
+def no_lights() -> np.ndarray:
+    """An empty array of fire-light rows (core.light_fields)."""
+    return np.zeros((0, core.row_floats(core.light_fields())), np.float32)
+
+
 def point_lights(emission: np.ndarray, min_corner_m, spacing_m) -> np.ndarray:
-    """The lit voxels as point lights: float32 (n, 7) rows of x, y, z (m), r, g, b
-    intensity (W/sr) = j V, and the radius (m) of the sphere inscribed in the voxel."""
+    """The lit voxels as point lights: float32 rows of the core's fire-light fields
+    (core.light_fields): position x, y, z (m), rgb intensity (W/sr) = j V, and the
+    radius (m) of the sphere inscribed in the voxel."""
+    fields = core.light_fields()
     lit = np.nonzero(emission.max(axis=-1) > 0)
     volume = float(np.prod(spacing_m))
-    lights = np.empty((len(lit[0]), 7), np.float32)
-    for a in range(3):
-        lights[:, a] = min_corner_m[a] + (lit[a] + 0.5) * spacing_m[a]
-    lights[:, 3:6] = emission[lit] * volume
-    lights[:, 6] = 0.5 * min(spacing_m)
+    lights = np.empty((len(lit[0]), core.row_floats(fields)), np.float32)
+    lights[:, fields["position"].columns] = np.stack(
+        [min_corner_m[a] + (lit[a] + 0.5) * spacing_m[a] for a in range(3)], axis=-1)
+    lights[:, fields["rgb"].columns] = emission[lit] * volume
+    lights[:, fields["radius"].columns] = 0.5 * min(spacing_m)
     return lights
 
 
@@ -147,9 +155,10 @@ def light_index_grid(lights: np.ndarray, shape, min_corner_m, spacing_m, rule: s
     if len(lights) == 0:
         return out.reshape(shape)
     centres = _voxel_centres(shape, min_corner_m, spacing_m)
-    pos = lights[:, :3].astype(np.float64)
-    power = (lights[:, 3:6].astype(np.float64) * LUMINANCE).sum(axis=1)
-    d2_min = lights[:, 6].astype(np.float64) ** 2 / 3.0
+    fields = core.light_fields()
+    pos = lights[:, fields["position"].columns].astype(np.float64)
+    power = (lights[:, fields["rgb"].columns].astype(np.float64) * LUMINANCE).sum(axis=1)
+    d2_min = lights[:, fields["radius"].columns][:, 0].astype(np.float64) ** 2 / 3.0
     step = max(1, chunk * 64 // max(1, len(lights)))
     for start in range(0, n_vox, step):
         c = centres[start:start + step]
