@@ -119,7 +119,7 @@ def main() -> int:
                        "samples": plan.samples, "seconds": seconds, "pilot_seconds": plan.pilot_seconds,
                        "all_effects_seconds": all_s, "all_effects_samples": samples,
                        "speedup": all_s / seconds,
-                       "mode": plan.settings.get("mode", "thesis"),
+                       "mode": plan.settings["mode"],
                        "thesis_all_effects_seconds": thesis_per_sample * plan.samples,
                        "rms_vs_all_effects": images.rms_255(img, everything, exposure),
                        "all_effects_rms_vs_rte": all_rms,

@@ -137,10 +137,25 @@ def check(values: dict) -> None:
     native().check_settings(values)
 
 
+@dataclass(frozen=True)
+class Layer:
+    """One output layer of the core: width x height x 4 floats (RGBA, or a value in RGB)."""
+
+    name: str
+    unit: str
+    description: str
+
+
 @functools.cache
 def layers() -> tuple[str, ...]:
     """The output layers' names, in the order the core numbers them."""
     return tuple(native().layers())
+
+
+@functools.cache
+def layer_table() -> tuple[Layer, ...]:
+    """The output layers with their units and descriptions, in the core's order."""
+    return tuple(Layer(r["name"], r["unit"], r["description"]) for r in native().layer_table())
 
 
 def _fields(rows) -> dict[str, Field]:

@@ -50,6 +50,11 @@ enum {
 };
 /* The layer's name ("combined", ..., "depth"), or NULL outside 0..FS_LAYER_COUNT-1. */
 const char *fs_layer_name(int layer);
+/* The layer's name, unit and description (fs_settings.c), or NULL outside 0..FS_LAYER_COUNT-1. */
+typedef struct FsLayerSpec {
+    const char *name, *unit, *description;
+} FsLayerSpec;
+const FsLayerSpec *fs_layer(int layer);
 
 typedef struct FsLamp {
     int type;                 /* FS_LAMP_* */

@@ -874,6 +874,28 @@ static PyObject *py_lamp_fields(PyObject *self, PyObject *args) {
     return fields_tuple(fields, n);
 }
 
+static PyObject *py_layer_table(PyObject *self, PyObject *args) {
+    (void)self;
+    (void)args;
+    PyObject *out = PyTuple_New(FS_LAYER_COUNT);
+    for (int l = 0; out && l < FS_LAYER_COUNT; ++l) {
+        const FsLayerSpec *spec = fs_layer(l);
+        if (!spec->name) { /* a layer added to the enum without its row in fs_settings.c */
+            PyErr_Format(PyExc_RuntimeError, "layer %d has no row in the core's layer table", l);
+            Py_CLEAR(out);
+            break;
+        }
+        PyObject *d = Py_BuildValue("{s:s,s:s,s:s}", "name", spec->name, "unit", spec->unit, "description",
+                                    spec->description);
+        if (!d) {
+            Py_CLEAR(out);
+            break;
+        }
+        PyTuple_SetItem(out, l, d);
+    }
+    return out;
+}
+
 static PyObject *py_check_settings(PyObject *self, PyObject *arg) {
     (void)self;
     FsSettings settings;
@@ -887,7 +909,9 @@ static PyObject *py_layers(PyObject *self, PyObject *args) {
     PyObject *names = PyTuple_New(FS_LAYER_COUNT);
     if (!names) return NULL;
     for (int l = 0; l < FS_LAYER_COUNT; ++l) {
-        PyObject *name = PyUnicode_FromString(fs_layer_name(l));
+        const char *text = fs_layer_name(l);
+        PyObject *name = text ? PyUnicode_FromString(text) : NULL;
+        if (!text) PyErr_Format(PyExc_RuntimeError, "layer %d has no row in the core's layer table", l);
         if (!name) {
             Py_DECREF(names);
             return NULL;
@@ -899,6 +923,8 @@ static PyObject *py_layers(PyObject *self, PyObject *args) {
 
 static PyMethodDef METHODS[] = {
     {"layers", py_layers, METH_NOARGS, "layers() -> the output layers' names, in the order read() numbers them"},
+    {"layer_table", py_layer_table, METH_NOARGS,
+     "layer_table() -> one dict per output layer, in read()'s order: name, unit, description"},
     {"settings", py_settings, METH_NOARGS,
      "settings() -> the settings table: one dict per setting (name, kind 'int'/'float'/'bool'/'enum'/'vec3', "
      "default, min, max (None for bool and enum), unit, description, items: ({name, value, description}, ...))"},

@@ -1656,11 +1656,6 @@ int fs_renderer_pass_pixels(FsRenderer *r, const int32_t *samples_per_pixel) {
     return renderer_pass(r, 0, samples_per_pixel);
 }
 
-static const char *const LAYER_NAMES[FS_LAYER_COUNT] = {"combined", "transmittance", "emission", "single",
-                                                          "multiple", "surface",       "depth"};
-
-const char *fs_layer_name(int layer) { return layer >= 0 && layer < FS_LAYER_COUNT ? LAYER_NAMES[layer] : NULL; }
-
 #define FS_DEPTH_NONE 1e10 /* depth where no sample hit a surface, as Blender's Z of the background */
 
 /* Each pixel's mean over its own samples (a pixel without samples reads 0). Depth: the

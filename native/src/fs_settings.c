@@ -193,6 +193,23 @@ void fs_settings_default(FsSettings *s) {
     }
 }
 
+/* ---------------------------------------------------------------- the output layers */
+static const FsLayerSpec LAYERS[FS_LAYER_COUNT] = {
+    [FS_LAYER_COMBINED] = {"combined", "W/(m2 sr)", "Linear RGB radiance; alpha = 1 - mean transmittance"},
+    [FS_LAYER_TRANSMITTANCE] = {"transmittance", "", "Transmittance of the camera ray to the far side (0 on a surface)"},
+    [FS_LAYER_EMISSION] = {"emission", "W/(m2 sr)", "Emission seen directly along the camera ray"},
+    [FS_LAYER_SINGLE] = {"single", "W/(m2 sr)", "Single-scattered light"},
+    [FS_LAYER_MULTIPLE] = {"multiple", "W/(m2 sr)", "Light scattered more than once"},
+    [FS_LAYER_SURFACE] = {"surface", "W/(m2 sr)", "Light reflected by surfaces (triangles) towards the camera"},
+    [FS_LAYER_DEPTH] = {"depth", "m",
+                        "Distance along the camera ray to the first surface: the mean over the samples that hit "
+                        "one, 1e10 where none did; alpha = the share that hit"},
+};
+
+const FsLayerSpec *fs_layer(int layer) { return layer >= 0 && layer < FS_LAYER_COUNT ? &LAYERS[layer] : NULL; }
+
+const char *fs_layer_name(int layer) { return layer >= 0 && layer < FS_LAYER_COUNT ? LAYERS[layer].name : NULL; }
+
 /* ---------------------------------------------------------------- the rows of lights and lamps */
 static const FsRowField LIGHT_FIELDS[] = {
     {"position", FS_LIGHT_POSITION, 3, "m", "Centre of the lit voxel (x, y, z)", NULL},
