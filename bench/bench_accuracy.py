@@ -57,7 +57,8 @@ THESIS = {
     "placement": "RMS 2.5290, 1.8379, 2.4212, 2.5163 for Figs. 5.6(b)-(e) against 5.6(a)",
     "directions": {"isotropic": (3.1090, 919.0), "gradient rotation": (2.7658, None),
                    "gradient adaptive": (1.8648, 184.2)},
-    "colour": "Planck's law against the locus: RMS 2.1829; the locus 33x faster",
+    "colour": ("The thesis's own figures, for its image and machine: Planck's law against the locus RMS 2.1829 "
+               "(its Fig. 5.4), the locus 33x faster (its Chapter 5)"),
 }
 
 

@@ -29,15 +29,48 @@ def test_cie_table_is_colour_science():
 
 def test_locus_approximation_against_the_exact_locus():
     """The thesis states a deviation of 9e-5 in CIE 1960 UCS for Eqs. 3.7-3.10. Measured
-    here against colour-science over 1000-25000 K: median 4.5e-5, largest 3.9e-4 (at
-    2612 K, in Kim et al.'s cubic), so the claim holds for the median, not the maximum
-    (docs/theory.md). The test pins what was measured."""
-    t = np.geomspace(1000, 25000, 300)
+    here against colour-science over 1000-25000 K (2000 temperatures and the seams):
+    median 4.6e-5, largest 3.9e-4 at 2624 K in Kang et al.'s 2222-4000 K cubic, and nearly
+    as much (3.7e-4) where Kang's fit takes over at 1667 K; so the claim holds for the
+    median, not the maximum (docs/theory.md). The test pins what was measured."""
+    t = np.unique(np.concatenate([np.geomspace(1000, 25000, 2000), [1667.0, 2222.0, 4000.0]]))
     u, v = fc.xy_to_uv(*fc.locus_xy(t))
     duv = np.hypot(*(np.stack([u, v], axis=1) - exact_uv(t)).T)
-    assert np.median(duv) < 9e-5
-    assert duv.max() < 4.5e-4
-    assert duv[t < 1667].max() < 1.5e-4  # Krystek's part
+    assert 4e-5 < np.median(duv) < 5e-5
+    assert 3.8e-4 < duv.max() < 4e-4 and 2600 < t[np.argmax(duv)] < 2650
+    assert duv[t < 1667].max() < 1.4e-4  # Krystek's part
+    assert 3.6e-4 < duv[t == 1667.0][0] < 3.8e-4  # Kang's fit at its low end
+    assert duv[t >= 4000].max() < 8e-5
+
+
+def test_the_seam_at_1667_k_is_the_largest_jump():
+    """Where Krystek's fit hands over to Kang et al.'s the locus jumps by 4.3e-4 in CIE 1960
+    UCS (1.0e-4 off the exact locus just below, 3.7e-4 just above), against 3e-6 at
+    2222 K and 3e-5 at 4000 K: the pieces do not join (docs/theory.md)."""
+    jumps = {}
+    for edge in (1667.0, 2222.0, 4000.0):
+        u, v = fc.xy_to_uv(*fc.locus_xy(np.array([edge - 1e-6, edge])))
+        jumps[edge] = float(np.hypot(u[1] - u[0], v[1] - v[0]))
+    assert 4.2e-4 < jumps[1667.0] < 4.4e-4
+    assert jumps[2222.0] < 1e-5 and jumps[4000.0] < 5e-5
+
+
+def test_eq_3_10_as_printed_has_the_wrong_sign():
+    """The thesis prints the 4000-25000 K polynomial for x with -2.1070379e6 / T^2; Kang et
+    al. (colour-science's CCT_to_xy_Kang2002) and the exact locus say +. With the printed
+    sign x is 0.1 off at 6500 K (0.04 to 0.26 over 4000-10000 K) and jumps by 0.26 at
+    4000 K; with + (the code) it is within 1.5e-4 of the exact locus."""
+    t = np.array([4000.0, 5000.0, 6500.0, 10000.0, 25000.0])
+    printed = -3.0258469e9 / t**3 - 2.1070379e6 / t**2 + 0.2226347e3 / t + 0.240390
+    kang = np.array([colour.temperature.CCT_to_xy_Kang2002(tt)[0] for tt in t[1:]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        exact = np.array([colour.UCS_uv_to_xy(uv)[0] for uv in exact_uv(t)])
+    x, _ = fc.kang_xy(t)
+    np.testing.assert_allclose(x[1:], kang, atol=1e-9)
+    np.testing.assert_allclose(x, exact, atol=1.5e-4)
+    assert np.all(np.abs(printed[:-1] - exact[:-1]) > 0.04) and abs(printed[2] - exact[2]) > 0.09
+    assert fc.kang_xy(np.array([3999.999]))[0][0] - printed[0] > 0.25
 
 
 def test_planck_integration_against_the_exact_locus():
@@ -47,11 +80,11 @@ def test_planck_integration_against_the_exact_locus():
     assert duv.max() < 1e-4  # 5 nm steps against colour-science's 1 nm
 
 
-def test_kim_and_krystek_against_colour_science_formulas():
+def test_kang_and_krystek_against_colour_science_formulas():
     # Away from the branch temperatures, where the thesis's intervals ([1667, 4000)) and
     # colour-science's ((.., 4000]) put the boundary value on different sides.
     t = np.array([1667.0, 2000.0, 3000.0, 3999.0, 4001.0, 6500.0, 20000.0])
-    x, y = fc.kim_xy(t)
+    x, y = fc.kang_xy(t)
     want = np.array([colour.temperature.CCT_to_xy_Kang2002(tt) for tt in t])
     np.testing.assert_allclose(np.stack([x, y], 1), want, atol=1e-9)
     t = np.array([1000.0, 1300.0, 1666.0])

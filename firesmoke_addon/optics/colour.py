@@ -2,14 +2,17 @@
 
 Two ways:
 - `locus_rgb`: the Planckian locus by approximation, as the thesis does. Krystek (1985)
-  gives CIE 1960 (u, v) for 1000 K <= T < 1667 K (Eq. 3.7); Kim et al. (2002) give CIE
-  1931 (x, y) by cubic fits for 1667 K <= T <= 25000 K (Eq. 3.10; colour-science calls it
-  Kang 2002). (u, v) -> (x, y) by the inverse of Eq. 3.8. Fast: a few polynomials.
+  gives CIE 1960 (u, v) for 1000 K <= T < 1667 K (Eq. 3.7); Kang et al. (2002: Kang, Moon,
+  Hong, Lee, Cho and Kim; the thesis's reference [25] lists it under Kim) give CIE 1931
+  (x, y) by cubic fits for 1667 K <= T <= 25000 K (Eq. 3.10; colour-science's
+  CCT_to_xy_Kang2002). (u, v) -> (x, y) by the inverse of Eq. 3.8. Fast: a few polynomials.
 - `planck_rgb`: Planck's law integrated against the CIE 1931 2-degree colour matching
   functions, 380-780 nm every 5 nm (cie1931.py).
 
-The thesis's Eq. 3.10 prints 0.2343580e6 where Kim et al. (and colour-science) have
-0.2343589e6; the published value is used. Its Eq. 3.9 (x = -6uv / (4v(4v - 2 - uv))) is
+The thesis's Eq. 3.10 prints 0.2343580e6 where Kang et al. (and colour-science) have
+0.2343589e6, and -2.1070379e6 / T^2 in the 4000-25000 K polynomial for x where they have
++2.1070379e6 / T^2 (with the printed sign x(6500 K) would be 0.214, not 0.3135, and x would
+jump by 0.26 at 4000 K); the published values are used. Its Eq. 3.9 (x = -6uv / (4v(4v - 2 - uv))) is
 not the inverse of its Eq. 3.8;
 the inverse is x = 3u / (2u - 8v + 4), y = 2v / (2u - 8v + 4) (docs/theory.md), and that
 is what is used. Chromaticity -> XYZ with Y = 1 -> linear sRGB (IEC 61966-2-1, D65);
@@ -40,8 +43,9 @@ def krystek_uv(temperature_k):
     return u, v
 
 
-def kim_xy(temperature_k):
-    """Eq. 3.10: CIE 1931 (x, y) of the Planckian locus (Kim et al. 2002), 1667-25000 K."""
+def kang_xy(temperature_k):
+    """Eq. 3.10: CIE 1931 (x, y) of the Planckian locus (Kang et al. 2002), 1667-25000 K,
+    with Kang et al.'s +2.1070379e6 / T^2 where the thesis prints a minus."""
     t = np.asarray(temperature_k, dtype=np.float64)
     x = np.where(t < 4000.0,
                  -0.2661239e9 / t**3 - 0.2343589e6 / t**2 + 0.8776956e3 / t + 0.179910,
@@ -68,7 +72,7 @@ def locus_xy(temperature_k):
     """Chromaticity of the Planckian locus by the thesis's piecewise approximation."""
     t = np.clip(np.asarray(temperature_k, dtype=np.float64), T_MIN_K, T_MAX_K)
     xk, yk = uv_to_xy(*krystek_uv(t))
-    xm, ym = kim_xy(np.maximum(t, T_KRYSTEK_MAX_K))
+    xm, ym = kang_xy(np.maximum(t, T_KRYSTEK_MAX_K))
     low = t < T_KRYSTEK_MAX_K
     return np.where(low, xk, xm), np.where(low, yk, ym)
 
