@@ -64,6 +64,8 @@ typedef struct FsLamp {
     float cos_outer, cos_inner; /* spot cone */
 } FsLamp;
 
+/* Defaults, ranges, units and descriptions of every field: the settings table in
+ * fs_settings.c (a field without its row there fails tests/test_settings_table.py). */
 typedef struct FsSettings {
     int mode;
     float step_m;             /* ray-marching step (thesis mode) */

@@ -3,7 +3,8 @@
  *
  * The only file that includes Python.h. Every input is checked here before the core
  * sees it: buffer format (float32 / int32), dimensions, C contiguity, finiteness,
- * settings ranges and sizes that fit in memory. A bad input is a Python exception
+ * settings (by the table in fs_settings.c: name, kind, range, enum items) and sizes that
+ * fit in memory. A bad input is a Python exception
  * (TypeError, ValueError, MemoryError), never a crash of the host (Blender).
  * render_pass releases the GIL and returns after each pass, so the caller can show
  * progress and cancel between passes.
