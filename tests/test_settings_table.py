@@ -42,10 +42,11 @@ def _accepted(spec: core.Setting) -> list:
     if spec.kind == "enum":
         return [*spec.item_names, *(item.value for item in spec.items)]
     if spec.kind == "bool":
-        return [True, False, 0, 1]
+        return [True, False, 0, 1, np.True_]  # numpy's too (what mask.any() gives)
     if spec.kind == "vec3":
-        return [(spec.min,) * 3, (spec.max,) * 3, spec.default]
-    return [spec.min, spec.max, spec.default]
+        return [(spec.min,) * 3, (spec.max,) * 3, spec.default, np.asarray(spec.default, np.float32)]
+    numpy_type = np.int64 if spec.kind == "int" else np.float32
+    return [spec.min, spec.max, spec.default, numpy_type(spec.default)]
 
 
 # ---------------------------------------------------------------- the table itself
