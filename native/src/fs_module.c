@@ -240,12 +240,12 @@ static int parse_setting(const FsSettingSpec *spec, PyObject *v, FsSettings *s) 
     }
     /* int, bool, or an enum by its value: anything with __index__ (numpy's integers too);
      * a bool setting also takes what converts to 0.0 or 1.0 (numpy's bool_). */
-    PyObject *index = PyNumber_Index(v);
-    if (!index && spec->kind == FS_SETTING_BOOL && !PyUnicode_Check(v)) {
-        PyErr_Clear();
-        double b = PyFloat_AsDouble(v);
+    if (spec->kind == FS_SETTING_BOOL && !PyLong_Check(v) && !PyUnicode_Check(v)) {
+        double b = PyFloat_AsDouble(v); /* not __index__: numpy deprecates it for bool_ */
         if (!(b == -1.0 && PyErr_Occurred())) return store(s, spec, 0, b);
+        PyErr_Clear();
     }
+    PyObject *index = PyNumber_Index(v);
     double x = index ? PyLong_AsDouble(index) : -1.0; /* exact for every integer in range */
     Py_XDECREF(index);
     if (index && x == -1.0 && PyErr_Occurred()) { /* beyond a double: far outside any range */
