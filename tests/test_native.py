@@ -331,7 +331,7 @@ def test_g_extremes_and_zero():
      (ValueError, "lamps holds 3e\\+38 at flat index 7, beyond the core's limit of 1e20")),
     ({"lights": np.array([[0.5, 0.5, 0.5, 1e30, 1, 1, 0.05]], np.float32)}, (ValueError, "lights holds 1e\\+30")),
     ({"emission": np.full((*SLAB, 3), 1e21, np.float32)}, (ValueError, "emission holds 1e\\+21")),
-    ({"settings": {"background": (1e21, 0, 0)}}, (ValueError, "background must hold 3 finite numbers of magnitude")),
+    ({"settings": {"background": (1e21, 0, 0)}}, (ValueError, "background = 1e\\+21 is outside \\[0, 1e\\+20\\]")),
 ])
 def test_bad_inputs_raise_precise_errors(bad, error):
     kwargs = {"sigma_t": np.ones(SLAB, np.float32), "spacing": SPACING, "camera": camera()}

@@ -115,7 +115,7 @@ static const FsSettingSpec SETTINGS[] = {
      COMBINE_ITEMS},
     {FIELD(max_depth), FS_SETTING_INT, {64}, 1, 100000, "",
      "Reference mode: longest light path (scattering events)", NULL},
-    {FIELD(background), FS_SETTING_VEC3, {0.0, 0.0, 0.0}, 0.0, 1e30, "W/(m2 sr)",
+    {FIELD(background), FS_SETTING_VEC3, {0.0, 0.0, 0.0}, 0.0, 1e20, "W/(m2 sr)",
      "Radiance of the world behind the smoke (W/(m2 sr))", NULL},
     {FIELD(voxel_cache), FS_SETTING_BOOL, {0}, 0, 1, "",
      "Compute in-scattering once per voxel and reuse it (thesis 4.1.1): much faster with multiple scattering, "
