@@ -90,7 +90,7 @@ def test_the_global_grid_holds_each_tile_where_it_stands(tiled):
     ni = tiled.meshes[0].ijk[0]
     assert frame.grid.shape == (3 * ni, *tiled.meshes[0].ijk[1:])
     for mesh in case.meshes:
-        block = frame.fields["temperature_k"][(mesh.number - 1) * ni:mesh.number * ni]
+        block = frame.fields["temperature_k"][(mesh.number - 1) * ni : mesh.number * ni]
         expected = tiled.expected_cells("TEMPERATURE", mesh.number, 1) + np.float32(273.15)
         gas = ~mesh.solid
         np.testing.assert_array_equal(block[gas], expected[gas])

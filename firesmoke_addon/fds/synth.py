@@ -61,8 +61,9 @@ def cell_map(n_source: int, n_target: int) -> np.ndarray:
 
 def node_map(n_source_cells: int, n_target_cells: int) -> np.ndarray:
     """For each of the n_target_cells + 1 nodes, the nearest of the source's nodes."""
-    return np.minimum(np.rint(np.arange(n_target_cells + 1) * (n_source_cells / n_target_cells)).astype(np.int64),
-                      n_source_cells)
+    return np.minimum(
+        np.rint(np.arange(n_target_cells + 1) * (n_source_cells / n_target_cells)).astype(np.int64), n_source_cells
+    )
 
 
 def rle_encode(values: np.ndarray) -> np.ndarray:
@@ -78,7 +79,9 @@ def rle_encode(values: np.ndarray) -> np.ndarray:
     pieces = (run_lengths + MAX_RUN - 1) // MAX_RUN  # a longer run is cut into pieces of MAX_RUN
     run_of_piece = np.repeat(np.arange(starts.size), pieces)
     first_piece = np.repeat(np.cumsum(pieces) - pieces, pieces)
-    piece_length = np.minimum(MAX_RUN, run_lengths[run_of_piece] - MAX_RUN * (np.arange(run_of_piece.size) - first_piece))
+    piece_length = np.minimum(
+        MAX_RUN, run_lengths[run_of_piece] - MAX_RUN * (np.arange(run_of_piece.size) - first_piece)
+    )
     piece_value = values[starts[run_of_piece]]
     marked = piece_length >= 3
     out_length = np.where(marked, 3, piece_length)
@@ -162,12 +165,21 @@ def mesh_cells_for(total_cells: float, source_ijk: tuple[int, int, int], n_tiles
     """Cells per axis of each tile so that n_tiles tiles hold about total_cells cells,
     keeping the source's cell shape (the same scale on every axis)."""
     scale = (float(total_cells) / n_tiles / float(np.prod(source_ijk))) ** (1.0 / 3.0)
-    return tuple(max(1, int(round(n * scale))) for n in source_ijk)
+    return tuple(max(1, round(n * scale)) for n in source_ijk)
 
 
-def synthesise(source_smv: str | os.PathLike, out: str | os.PathLike, cells: float, tiles=(1, 1, 1),
-               gap_m: float = 0.0, slice_frames: list[int] | None = None, smoke3d: bool = True,
-               chid: str | None = None, overwrite: bool = False, progress=None) -> SynthCase:
+def synthesise(
+    source_smv: str | os.PathLike,
+    out: str | os.PathLike,
+    cells: float,
+    tiles=(1, 1, 1),
+    gap_m: float = 0.0,
+    slice_frames: list[int] | None = None,
+    smoke3d: bool = True,
+    chid: str | None = None,
+    overwrite: bool = False,
+    progress=None,
+) -> SynthCase:
     """Write a case of about `cells` cells into `out` (see the module docstring)."""
     index = parse_smv(source_smv)
     if len(index.meshes) != 1:
@@ -202,8 +214,9 @@ def synthesise(source_smv: str | os.PathLike, out: str | os.PathLike, cells: flo
         nodes = tuple(np.round(origin[a] + spacing[a] * np.arange(ijk[a] + 1), 5) for a in range(3))
         meshes.append(SynthMesh(number, tuple(int(t) for t in tile), ijk, tuple(float(v) for v in origin), nodes))
 
-    slices = [e for e in index.files if e.keyword == "SLCC" and e.extent == (0, src.ijk[0], 0, src.ijk[1], 0,
-                                                                              src.ijk[2])]
+    slices = [
+        e for e in index.files if e.keyword == "SLCC" and e.extent == (0, src.ijk[0], 0, src.ijk[1], 0, src.ijk[2])
+    ]
     smokes = [e for e in index.files if e.keyword in ("SMOKF3D", "SMOKE3D")] if smoke3d else []
     if not slices:
         raise ValueError(f"{source_smv}: no cell-centred 3D slice over the whole mesh to resample")
@@ -219,9 +232,16 @@ def synthesise(source_smv: str | os.PathLike, out: str | os.PathLike, cells: flo
         times = next(iter(smoke_readers.values())).times_s
         smoke_frames = [int(np.argmin(np.abs(times - t))) for t in slice_times]
         smoke_times = [float(times[f]) for f in smoke_frames]
-    synth = SynthCase(os.path.join(os.path.realpath(folder), f"{chid}.smv"), chid, os.fspath(source_smv), meshes,
-                      {"slice": frames, "smoke3d": smoke_frames}, {"slice": slice_times, "smoke3d": smoke_times},
-                      {e.labels[0][0]: e.path for e in slices}, {e.labels[0][0]: e.path for e in smokes})
+    synth = SynthCase(
+        os.path.join(os.path.realpath(folder), f"{chid}.smv"),
+        chid,
+        os.fspath(source_smv),
+        meshes,
+        {"slice": frames, "smoke3d": smoke_frames},
+        {"slice": slice_times, "smoke3d": smoke_times},
+        {e.labels[0][0]: e.path for e in slices},
+        {e.labels[0][0]: e.path for e in smokes},
+    )
 
     lines = _smv_head(index, chid, meshes, src)
     jobs = len(meshes) * (len(slices) + len(smokes))
@@ -231,8 +251,10 @@ def synthesise(source_smv: str | os.PathLike, out: str | os.PathLike, cells: flo
             name = f"{chid}_{mesh.number}_{q}.sf"
             _write_slice(folder, name, slice_readers[entry.labels[0][0]], synth, mesh, entry.labels[0], overwrite)
             i, j, k = mesh.ijk
-            lines += [f"SLCC {mesh.number:5d} # STRUCTURED & {0:5d} {i:5d} {0:5d} {j:5d} {0:5d} {k:5d} ! "
-                      f"{q:6d}      1      0", f" {name}", *(f" {t}" for t in entry.labels[0]), ""]
+            head = (
+                f"SLCC {mesh.number:5d} # STRUCTURED & {0:5d} {i:5d} {0:5d} {j:5d} {0:5d} {k:5d} ! {q:6d}      1      0"
+            )
+            lines += [head, f" {name}", *(f" {t}" for t in entry.labels[0]), ""]
             done += 1
             if progress:
                 progress(done, jobs)
@@ -256,13 +278,26 @@ def _smv_head(index, chid: str, meshes: list[SynthMesh], src) -> list[str]:
     lines += ["TOFFSET", "      0.00000      0.00000      0.00000", ""]  # texture origin, read by fdsreader
     for s in index.surfaces:
         r, g, b = s.colour_rgb
-        lines += ["SURFACE", f" {s.name}", " 5000.00    1.00",
-                  f" {s.kind:d}      1.00000      1.00000 {r:12.5f} {g:12.5f} {b:12.5f}      1.00000", " null", ""]
+        lines += [
+            "SURFACE",
+            f" {s.name}",
+            " 5000.00    1.00",
+            f" {s.kind:d}      1.00000      1.00000 {r:12.5f} {g:12.5f} {b:12.5f}      1.00000",
+            " null",
+            "",
+        ]
     maps = [cell_map(src.ijk[a], meshes[0].ijk[a]) for a in range(3)]
     for mesh in meshes:
-        lines += ["OFFSET", "".join(f"{v:14.5f}" for v in mesh.origin_m), "",
-                  f"GRID   MESH_{mesh.number:07d}", "".join(f"{n:6d}" for n in mesh.ijk) + "     0" * 6, "",
-                  "PDIM", "".join(f"{v:14.5f}" for n in mesh.nodes_m for v in (n[0], n[-1])) + "       0.00000" * 3]
+        lines += [
+            "OFFSET",
+            "".join(f"{v:14.5f}" for v in mesh.origin_m),
+            "",
+            f"GRID   MESH_{mesh.number:07d}",
+            "".join(f"{n:6d}" for n in mesh.ijk) + "     0" * 6,
+            "",
+            "PDIM",
+            "".join(f"{v:14.5f}" for n in mesh.nodes_m for v in (n[0], n[-1])) + "       0.00000" * 3,
+        ]
         for a, axis in enumerate("XYZ"):
             lines += ["", f"TRN{axis}", "    0"] + [f"{i:5d} {v:14.5f}" for i, v in enumerate(mesh.nodes_m[a])]
         boxes = []
@@ -286,18 +321,26 @@ def _smv_head(index, chid: str, meshes: list[SynthMesh], src) -> list[str]:
         for n, (ob, box) in enumerate(boxes, start=1):
             bounds = [mesh.nodes_m[a][box[2 * a + s]] for a in range(3) for s in (0, 1)]
             faces = list(ob.surface_indices) if len(ob.surface_indices) == 6 else [0] * 6
-            lines.append("".join(f"{v:14.5f}" for v in bounds) + f" {n:6d}" + "".join(f" {s:3d}" for s in faces)
-                         + f"  ! {ob.label or f'OBST-{n}'}")
+            lines.append(
+                "".join(f"{v:14.5f}" for v in bounds)
+                + f" {n:6d}"
+                + "".join(f" {s:3d}" for s in faces)
+                + f"  ! {ob.label or f'OBST-{n}'}"
+            )
         for ob, box in boxes:
-            colour = ("  -3   0" + "".join(f" {c:8.5f}" for c in ob.colour_rgb) + "  1.00000") if ob.colour_rgb \
+            colour = (
+                ("  -3   0" + "".join(f" {c:8.5f}" for c in ob.colour_rgb) + "  1.00000")
+                if ob.colour_rgb
                 else "  -1   0"
+            )
             lines.append("".join(f"{v:5d}" for v in box) + colour)
         lines += ["", "VENT", "     0     0", "", "CVENT", "    0", ""]
     return lines
 
 
-def _write_slice(folder: str, name: str, source: SliceFile, synth: SynthCase, mesh: SynthMesh, labels,
-                 overwrite: bool) -> None:
+def _write_slice(
+    folder: str, name: str, source: SliceFile, synth: SynthCase, mesh: SynthMesh, labels, overwrite: bool
+) -> None:
     ni, nj, nk = mesh.ijk
     # Entry 0 of each axis is the ghost (the source's own), entries 1.. the cells.
     maps = [np.concatenate([[0], 1 + cell_map(source.shape[a] - 1, mesh.ijk[a])]) for a in range(3)]
@@ -312,8 +355,9 @@ def _write_slice(folder: str, name: str, source: SliceFile, synth: SynthCase, me
             _record(fh, stored[np.ix_(maps[2], maps[1], maps[0])].astype("<f4", copy=False))
 
 
-def _write_smoke3d(folder: str, name: str, source: Smoke3DFile, synth: SynthCase, mesh: SynthMesh,
-                   overwrite: bool) -> None:
+def _write_smoke3d(
+    folder: str, name: str, source: Smoke3DFile, synth: SynthCase, mesh: SynthMesh, overwrite: bool
+) -> None:
     ni, nj, nk = mesh.ijk
     maps = [node_map(source.shape[a] - 1, mesh.ijk[a]) for a in range(3)]
     n_nodes = (ni + 1) * (nj + 1) * (nk + 1)
@@ -359,8 +403,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         tiles = tuple(int(t) for t in args.tiles.split(","))
         frames = None if args.frames is None else [int(f) for f in args.frames.split(",")]
-        synth = synthesise(args.source, args.out, args.cells, tiles, args.gap, frames, not args.no_smoke3d,
-                           args.chid, args.overwrite)
+        synth = synthesise(
+            args.source, args.out, args.cells, tiles, args.gap, frames, not args.no_smoke3d, args.chid, args.overwrite
+        )
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
