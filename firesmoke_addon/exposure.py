@@ -91,7 +91,10 @@ def case_reference_radiance(case: FdsCase, times_s, source: str = "auto", max_fr
     picks = times[np.unique(np.linspace(0, times.size - 1, min(max_frames, times.size)).round().astype(int))]
     scenes = []
     for t in picks:
-        frame = case.read(float(t), source=source, mesh=mesh)
-        if {"temperature_k", "hrrpuv_kw_m3", "extinction_per_m"} <= set(frame.fields):  # else cold smoke: no fire
-            scenes.append(scene_from_frame(frame, **scene_options))
+        # One scene per block of touching meshes (one for most cases; meshes far apart: several).
+        frames = [case.read(float(t), source=source, mesh=mesh)] if mesh else \
+            case.read_sparse(float(t), source=source).blocks
+        for frame in frames:
+            if {"temperature_k", "hrrpuv_kw_m3", "extinction_per_m"} <= set(frame.fields):  # else cold smoke: no fire
+                scenes.append(scene_from_frame(frame, **scene_options))
     return reference_radiance(scenes)

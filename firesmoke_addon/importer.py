@@ -139,20 +139,33 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
     lights: dict[int, np.ndarray] = {}
     files, shown, used = [], [], []
     def write(name: str, time_s: float, how: str):
-        frame = case.read(time_s, read_keys, interpolation=how, source=source, mesh=mesh)
-        # A case without temperature or HRRPUV output is cold smoke: ambient, no heat release.
-        fields = dict(frame.fields)
-        fields.setdefault("temperature_k", np.full(frame.grid.shape, AMBIENT_TEMPERATURE_K, np.float32))
-        fields.setdefault("hrrpuv_kw_m3", np.zeros(frame.grid.shape, np.float32))
-        if "extinction_per_m" not in fields:
-            raise ValueError(f"{case.path}: neither soot density nor extinction can be read at t = {time_s:g} s "
-                             f"from source {source!r}; nothing to render")
-        # The default fire model: the VDB's emission and the fire lights.
-        scene = scene_from_fields(fields, frame.grid, frame.solid)
+        """Write one frame; its path and fire lights. All meshes are read as blocks of touching
+        meshes (FdsCase.read_sparse), each block's scene made and dropped in turn."""
+        if mesh:
+            frame = case.read(time_s, read_keys, interpolation=how, source=source, mesh=mesh)
+            blocks = [frame]
+        else:
+            frame = case.read_sparse(time_s, read_keys, interpolation=how, source=source)
+            blocks = frame.blocks
         keep = {FIELDS[k][0] for k in chosen}
-        frame.fields = {k: v for k, v in frame.fields.items() if k in keep}
-        path = write_frame(os.path.join(folder, name), frame, case.chid, case.fds_version, scene.emission)
-        return path, scene
+        emission, lights = [], []
+        for block in blocks:
+            # A case without temperature or HRRPUV output is cold smoke: ambient, no heat release.
+            fields = dict(block.fields)
+            fields.setdefault("temperature_k", np.full(block.grid.shape, AMBIENT_TEMPERATURE_K, np.float32))
+            fields.setdefault("hrrpuv_kw_m3", np.zeros(block.grid.shape, np.float32))
+            if "extinction_per_m" not in fields:
+                raise ValueError(f"{case.path}: neither soot density nor extinction can be read at t = {time_s:g} s "
+                                 f"from source {source!r}; nothing to render")
+            # The default fire model: the VDB's emission and the fire lights.
+            scene = scene_from_fields(fields, block.grid, block.solid)
+            emission.append(scene.emission)
+            lights.append(np.ascontiguousarray(scene.lights[:, :6]))
+            del scene, fields
+            block.fields = {k: v for k, v in block.fields.items() if k in keep}
+        path = write_frame(os.path.join(folder, name), frame, case.chid, case.fds_version,
+                           emission[0] if mesh else emission)
+        return path, np.concatenate(lights) if len(lights) > 1 else lights[0]
 
     count = len(schedule.times_s)
     stem = safe_name(case.chid)  # the case's text, as a plain file name
@@ -163,8 +176,7 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
         exact = interpolation == "nearest" or abs(float(strided[n]) - t) < 1e-6
         if exact:
             if index not in written:
-                written[index], scene = write(f"{stem}_fds_{index:04d}.vdb", float(strided[n]), "nearest")
-                lights[index] = np.ascontiguousarray(scene.lights[:, :6])
+                written[index], lights[index] = write(f"{stem}_fds_{index:04d}.vdb", float(strided[n]), "nearest")
             if os.path.lexists(path):
                 os.remove(path)
             try:
@@ -177,9 +189,8 @@ def export_sequence(case: FdsCase, folder: str, fps: float, t_start: float | Non
             used.append(index)
         else:
             # Linear: this frame's own file, each quantity blended from its two FDS frames around t.
-            _, scene = write(os.path.basename(path), t, "linear")
             # Its fire lights are keyed by -(Blender frame), never an FDS frame index.
-            lights[-(f + 1)] = np.ascontiguousarray(scene.lights[:, :6])
+            _, lights[-(f + 1)] = write(os.path.basename(path), t, "linear")
             shown.append(t)
             used.append(-(f + 1))
         files.append(path)
@@ -230,25 +241,43 @@ def srgb_to_linear(rgb) -> tuple[float, ...]:
 
 
 def _fire_centre(case: FdsCase, time_s: float):
-    """The frame's grid, its HRRPUV (>= 0, kW/m3), each axis's cell-centre coordinates (m)
-    and the heat-release-weighted centre of the fire (the domain's centre where nothing
-    burns): what both cameras aim at."""
-    frame = case.read(time_s, ["hrrpuv"])
-    g = frame.grid
-    q = np.maximum(frame.fields["hrrpuv_kw_m3"], 0.0)
-    centres = [g.min_corner_m[a] + (np.arange(g.shape[a]) + 0.5) * g.spacing_m[a] for a in range(3)]
-    if q.sum() > 0:
-        w = q / q.sum()
-        centre = np.array([(w.sum(axis=tuple(b for b in range(3) if b != a)) * centres[a]).sum() for a in range(3)])
-    else:
-        centre = np.array([0.5 * (g.min_corner_m[a] + g.max_corner_m[a]) for a in range(3)])
-    return g, q, centres, centre
+    """The case's global grid, the heat-release-weighted centre of the fire at `time_s` (the
+    domain's centre where nothing burns) and the span (lo, hi per axis, m) of the cell
+    centres burning at more than a tenth of the peak HRRPUV (None without fire): what both
+    cameras aim at. Read block by block (meshes far apart: only their cells)."""
+    sparse = case.read_sparse(time_s, ["hrrpuv"])
+    g = case.global_grid()
+    total, moment, peak = 0.0, np.zeros(3), 0.0
+    for block in sparse.blocks:
+        q = np.maximum(block.fields["hrrpuv_kw_m3"], 0.0)
+        peak = max(peak, float(q.max(initial=0.0)))
+        mass = float(q.sum(dtype=np.float64))
+        if mass > 0:
+            centres = _centres(block.grid)
+            total += mass
+            moment += [float((q.sum(axis=tuple(b for b in range(3) if b != a), dtype=np.float64) * centres[a]).sum())
+                       for a in range(3)]
+    if total <= 0:
+        return g, np.array([0.5 * (g.min_corner_m[a] + g.max_corner_m[a]) for a in range(3)]), None
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for block in sparse.blocks:
+        burning = np.nonzero(block.fields["hrrpuv_kw_m3"] > 0.1 * peak)
+        if burning[0].size:
+            centres = _centres(block.grid)
+            for a in range(3):
+                lo[a] = min(lo[a], float(centres[a][burning[a]].min()))
+                hi[a] = max(hi[a], float(centres[a][burning[a]].max()))
+    return g, moment / total, (lo, hi)
+
+
+def _centres(g) -> list[np.ndarray]:
+    return [g.min_corner_m[a] + (np.arange(g.shape[a]) + 0.5) * g.spacing_m[a] for a in range(3)]
 
 
 def framing_camera(case: FdsCase, time_s: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """(position, look_at): looking at the heat-release-weighted centre of the fire from
     inside the domain, towards -y, from 90% of the way to the far +y side."""
-    g, _, _, centre = _fire_centre(case, time_s)
+    g, centre, _ = _fire_centre(case, time_s)
     target = [float(v) for v in centre]
     y_far = g.max_corner_m[1]
     z_mid = 0.5 * (g.min_corner_m[2] + g.max_corner_m[2])
@@ -272,14 +301,13 @@ def import_camera(case: FdsCase, time_s: float) -> tuple[tuple[float, float, flo
     over the tangent of half the field of view) to show the whole flame."""
     from .fds.boundary import boundary_walls
 
-    g, q, centres, target = _fire_centre(case, time_s)
+    g, target, burning = _fire_centre(case, time_s)
     lo, hi = np.array(g.min_corner_m, float), np.array(g.max_corner_m, float)
-    if q.max() > 0:
-        burning = np.nonzero(q > 0.1 * q.max())
-        size = max(float(centres[a][burning[a]].max() - centres[a][burning[a]].min() + g.spacing_m[a])
-                   for a in range(3))
+    if burning is not None:
+        b_lo, b_hi = burning
+        size = max(float(b_hi[a] - b_lo[a] + g.spacing_m[a]) for a in range(3))
         # Level with the middle of the flame's height, not its heat-weighted centre (its base).
-        target[2] = 0.5 * (centres[2][burning[2]].min() + centres[2][burning[2]].max())
+        target[2] = 0.5 * (b_lo[2] + b_hi[2])
     else:
         size = float(np.max(hi - lo)) / 2
     walls = [w.bounds_m() for w in boundary_walls(case.index)]

@@ -29,7 +29,7 @@ import sys
 
 import numpy as np
 
-from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS, Frame
+from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS, SparseFrame
 from .files import atomic_output
 
 EMISSION_GRID_W_PER_UNIT = 1000.0  # the emission grid holds j in kW/(m3 sr): W/(m3 sr) per grid unit
@@ -75,8 +75,9 @@ def _transform(vdb, world_from_index: np.ndarray):
 
 def write_grids(path: str | os.PathLike, arrays: dict, world_from_index: np.ndarray, metadata: dict,
                 backgrounds: dict | None = None, units: dict | None = None, overwrite: bool = True) -> str:
-    """Write float grids (name -> float32 [x, y, z] array, one transform) as one `.vdb`,
-    atomically (files.atomic_output: a unique temporary file beside it, renamed when
+    """Write float grids (name -> float32 [x, y, z] array, or a list of (offset (i, j, k),
+    array) blocks placed at those voxels; one transform) as one `.vdb`, atomically
+    (files.atomic_output: a unique temporary file beside it, renamed when
     complete, so a failed or killed write never leaves half a file under the name, and a
     symlink there is replaced, not written through). An existing file is replaced unless
     `overwrite` is false. Callers build `path` from safe names (files.safe_name)."""
@@ -84,13 +85,20 @@ def write_grids(path: str | os.PathLike, arrays: dict, world_from_index: np.ndar
     path = os.fspath(path)
     transform = _transform(vdb, world_from_index)
     grids = []
-    for name, values in arrays.items():
-        values = np.ascontiguousarray(values, dtype=np.float32)
-        if values.ndim == 4:  # (x, y, z, 3): a vector grid, which Blender reads as a colour
-            grid = vdb.Vec3SGrid()
-        else:
-            grid = vdb.FloatGrid(float((backgrounds or {}).get(name, 0.0)))
-        grid.copyFromArray(values)
+    for name, blocks in arrays.items():
+        if not isinstance(blocks, list):
+            blocks = [((0, 0, 0), blocks)]
+        grid = None
+        for offset, values in blocks:
+            # The binding takes writable C-contiguous float32 only (a read-only mask is copied).
+            values = np.require(values, np.float32, ["C_CONTIGUOUS", "WRITEABLE"])
+            if grid is None:
+                if values.ndim == 4:  # (x, y, z, 3): a vector grid, which Blender reads as a colour
+                    grid = vdb.Vec3SGrid()
+                else:
+                    grid = vdb.FloatGrid(float((backgrounds or {}).get(name, 0.0)))
+            grid.copyFromArray(values, tuple(int(v) for v in offset))
+            del values
         grid.name = name
         grid.transform = transform
         if units and name in units:
@@ -102,23 +110,35 @@ def write_grids(path: str | os.PathLike, arrays: dict, world_from_index: np.ndar
     return os.path.join(os.path.realpath(folder), name)
 
 
-def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: str,
-                emission: np.ndarray | None = None, overwrite: bool = True) -> str:
-    """Write one FDS frame as a `.vdb` (grids as in the module docstring). `emission` is
-    the frame's default-model source term if the caller has it (else it is derived here)."""
+def write_frame(path: str | os.PathLike, frame, chid: str, fds_version: str,
+                emission=None, overwrite: bool = True) -> str:
+    """Write one FDS frame as a `.vdb` (grids as in the module docstring). `frame` is a
+    `Frame` (one dense grid) or a `SparseFrame` (blocks on the case's lattice: each grid a
+    sparse tree holding only the blocks' voxels, one transform, the lattice's). `emission` is
+    the frame's default-model source term if the caller has it (one array per block for a
+    SparseFrame; else it is derived here, block by block)."""
     from .scene import scene_from_frame
 
-    arrays, units = {}, {}
-    for field, values in {**frame.fields, "solid": frame.solid}.items():
-        name, unit = GRID_NAMES.get(field, ("solid", "fraction"))
-        arrays[name] = values
-        units[name] = unit
-    if emission is None and {"temperature_k", "hrrpuv_kw_m3", "extinction_per_m"} <= set(frame.fields):
-        emission = scene_from_frame(frame).emission
-    if emission is not None:
-        # The fire's source term with the default fire model, for Cycles and other renderers.
-        arrays["emission"] = (np.asarray(emission, np.float32) / np.float32(EMISSION_GRID_W_PER_UNIT)).astype(np.float32)
-        units["emission"] = "kW/(m3 sr), linear sRGB; power from HRRPUV, colour from the Planckian locus"
+    blocks = frame.blocks if isinstance(frame, SparseFrame) else [frame]
+    if emission is not None and not isinstance(emission, list):
+        emission = [emission]
+    arrays: dict[str, list] = {}
+    units = {}
+    for n, block in enumerate(blocks):
+        offset = block.offset if isinstance(frame, SparseFrame) else (0, 0, 0)
+        for field, values in {**block.fields, "solid": block.solid}.items():
+            name, unit = GRID_NAMES.get(field, ("solid", "fraction"))
+            arrays.setdefault(name, []).append((offset, values))
+            units[name] = unit
+        j = emission[n] if emission is not None else None
+        if j is None and {"temperature_k", "hrrpuv_kw_m3", "extinction_per_m"} <= set(block.fields):
+            j = scene_from_frame(block).emission
+        if j is not None:
+            # The fire's source term with the default fire model, for Cycles and other renderers.
+            scaled = np.divide(j, np.float32(EMISSION_GRID_W_PER_UNIT), dtype=np.float32)
+            arrays.setdefault("emission", []).append((offset, scaled))
+            units["emission"] = "kW/(m3 sr), linear sRGB; power from HRRPUV, colour from the Planckian locus"
+        del j
     metadata = {
         "chid": chid,
         "fds_version": fds_version,
@@ -126,11 +146,37 @@ def write_frame(path: str | os.PathLike, frame: Frame, chid: str, fds_version: s
         "source_times_s": json.dumps(frame.source_times_s),
         "derived": json.dumps(frame.derived),
         "index_order": "i,j,k = x,y,z; values at cell centres",
-        "grid_shape": json.dumps(list(frame.grid.shape)),
         "creator": "firesmoke",
     }
-    return write_grids(path, arrays, frame.grid.world_from_index(), metadata,
+    if isinstance(frame, SparseFrame) and (len(blocks) > 1 or tuple(blocks[0].offset) != (0, 0, 0)):
+        grid = frame.lattice
+        # The blocks' boxes on the lattice: read_vdb reads the box around the occupied voxels.
+        metadata["blocks"] = json.dumps([[list(b.offset), list(b.grid.shape)] for b in blocks])
+        metadata["lattice_shape"] = json.dumps(list(grid.shape))
+    else:
+        grid = blocks[0].grid
+        metadata["grid_shape"] = json.dumps(list(grid.shape))
+    return write_grids(path, arrays, grid.world_from_index(), metadata,
                        {"temperature": AMBIENT_TEMPERATURE_K}, units, overwrite)
+
+
+# The grids whose active voxels a render needs (the medium and the fire): what read_vdb crops to.
+RENDER_GRIDS = ("density", "extinction", "absorption", "hrrpuv", "emission")
+
+
+def active_box(grids, names=None) -> tuple[np.ndarray, np.ndarray] | None:
+    """The voxel box [lo, hi) holding every active voxel of the named grids (all if None), or
+    None when none is active."""
+    lo, hi = None, None
+    for grid in grids:
+        if names is not None and grid.name not in names:
+            continue
+        if grid.activeVoxelCount() == 0:
+            continue
+        a, b = (np.array(c, np.int64) for c in grid.evalActiveVoxelBoundingBox())
+        lo = a if lo is None else np.minimum(lo, a)
+        hi = b + 1 if hi is None else np.maximum(hi, b + 1)
+    return None if lo is None else (lo, hi)
 
 
 def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None) -> tuple[dict, dict]:
@@ -138,12 +184,22 @@ def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None)
 
     `shape` is the dense array shape to copy into (from the voxel (0,0,0) corner); by
     default the shape firesmoke recorded in the file, else the active bounding box's upper
-    corner + 1 (per grid).
+    corner + 1 (per grid). A sparse firesmoke file (blocks far apart on the case's lattice)
+    is read, without `shape`, as the box around the active voxels of RENDER_GRIDS (what a
+    render needs: outside it the medium is empty and nothing burns), every grid on that
+    box, its transform moved to the box's corner; a box over the memory limit is an error
+    before it is allocated.
     """
     vdb = import_openvdb()
     grids, metadata = vdb.readAll(os.fspath(path))
+    corner = np.zeros(3, np.int64)
     if shape is None and "grid_shape" in metadata:
         shape = tuple(json.loads(metadata["grid_shape"]))  # firesmoke files record their dense shape
+    elif shape is None and "blocks" in metadata:
+        box = active_box(grids, RENDER_GRIDS)
+        corner, upper = box if box is not None else (np.zeros(3, np.int64), np.ones(3, np.int64))
+        shape = tuple(int(v) for v in upper - corner)
+        _check_box(path, shape, metadata)
     out = {}
     for grid in grids:
         if shape is None:
@@ -155,13 +211,28 @@ def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None)
             values = np.zeros((*dims, 3), dtype=np.float32)
         else:
             values = np.full(dims, grid.background, dtype=np.float32)
-        grid.copyToArray(values)
+        grid.copyToArray(values, tuple(int(v) for v in corner))
         m = np.eye(4)
-        origin = np.array(grid.transform.indexToWorld((0, 0, 0)))
+        origin = np.array(grid.transform.indexToWorld(tuple(float(v) for v in corner)))
         for a in range(3):
-            unit = [0, 0, 0]
-            unit[a] = 1
+            unit = [float(v) for v in corner]
+            unit[a] += 1
             m[:3, a] = np.array(grid.transform.indexToWorld(tuple(unit))) - origin
         m[:3, 3] = origin
         out[grid.name] = (values, m)
     return out, dict(metadata)
+
+
+def _check_box(path, shape, metadata) -> None:
+    from .fds.smv import BYTES_PER_CELL, memory_limit_bytes
+
+    cells = float(np.prod(shape, dtype=np.float64))
+    limit = memory_limit_bytes()
+    if cells * BYTES_PER_CELL > limit:
+        blocks = json.loads(metadata["blocks"])
+        held = sum(int(np.prod(s, dtype=np.int64)) for _, s in blocks)
+        raise ValueError(
+            f"{os.fspath(path)}: the box around the smoke and fire of its {len(blocks)} blocks "
+            f"({' x '.join(map(str, shape))} = {cells:.3g} voxels) needs about {cells * BYTES_PER_CELL / 2**30:.1f} GiB "
+            f"to render, over the limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it); the blocks "
+            f"hold {held:.3g} voxels, which a bricked render core would need (docs/scale.md)")

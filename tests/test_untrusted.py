@@ -192,10 +192,14 @@ def test_the_geometry_is_checked_before_anything_is_allocated(tmp_path, keyword,
     assert str(smv) in str(info.value)
 
 
-def test_meshes_far_apart_are_refused_with_the_size_they_would_need(tmp_path, monkeypatch):
-    """multimesh with its second mesh moved 1000 km away (the issue's 28.6 GiB request): the
-    global grid over both at 5 cm would be 2e7 cells along x; refused before allocating,
-    with the size and the limit; a raised limit (FIRESMOKE_MEMORY_GB) is the user's to give."""
+def test_meshes_far_apart_are_read_sparse_and_a_dense_grid_is_refused(tmp_path, monkeypatch):
+    """multimesh with its second mesh moved 1000 km away (the issue's 28.6 GiB request): one
+    dense grid over both at 5 cm would be 2e7 cells along x. The case opens (its budget is the
+    meshes' blocks, 2 x 6144 cells), a dense read is refused before allocating with the size and
+    the limit, and the sparse read holds each mesh as it reads alone; a raised limit
+    (FIRESMOKE_MEMORY_GB) is the user's to give."""
+    import numpy as np
+
     from firesmoke_addon.fds import FdsFormatError
 
     _, smv = copy_case(tmp_path, "multimesh")
@@ -205,8 +209,15 @@ def test_meshes_far_apart_are_refused_with_the_size_they_would_need(tmp_path, mo
         i, x = lines[n].split()
         lines[n] = f"    {i}    {float(x) + 1e6:.5f}"
     smv.write_text("\n".join(lines) + "\n", encoding="latin-1")
-    with pytest.raises(FdsFormatError, match=r"global grid.*GiB.*FIRESMOKE_MEMORY_GB"):
-        open_case(smv)
+    case = open_case(smv)
+    assert [b.grid.shape for b in case.blocks()] == [(16, 16, 24), (16, 16, 24)]
+    with pytest.raises(FdsFormatError, match=r"dense grid.*GiB.*FIRESMOKE_MEMORY_GB.*read_sparse"):
+        case.read(3.0)
+    sparse = case.read_sparse(3.0, ["soot_density"])
+    assert sparse.cells == 2 * 16 * 16 * 24 and sparse.lattice.shape[0] > 2e7
+    for block, number in zip(sparse.blocks, (1, 2)):
+        alone = case.read(3.0, ["soot_density"], mesh=number)
+        np.testing.assert_array_equal(block.fields["soot_kg_m3"], alone.fields["soot_kg_m3"])
     monkeypatch.setenv("FIRESMOKE_MEMORY_GB", "nonsense")
     with pytest.raises(ValueError, match="FIRESMOKE_MEMORY_GB"):
         open_case(smv)
@@ -240,8 +251,8 @@ def test_info_peaks_read_a_bounded_number_of_frames(monkeypatch):
 
     case = open_case(case_dir("tiny_burner") + "/tiny_burner.smv")
     reads = []
-    real_read = case.read
-    monkeypatch.setattr(case, "read", lambda t, *a, **k: reads.append(t) or real_read(t, *a, **k))
+    real_read = case.read_sparse
+    monkeypatch.setattr(case, "read_sparse", lambda t, *a, **k: reads.append(t) or real_read(t, *a, **k))
     quantities = {"hrrpuv": summary.summarise(case, "smoke3d", peaks=False)["quantities"]["hrrpuv"]}
     n = len(quantities["hrrpuv"]["times"])
     assert n > 40

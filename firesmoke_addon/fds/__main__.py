@@ -110,7 +110,9 @@ def _run(args) -> int:
         output_path(folder, name, args.overwrite)
     written, warnings = [], []
     for done, ((n, t), name) in enumerate(zip(jobs, names)):
-        frame = case.read(t, keys, args.interpolation, args.source, args.mesh)
+        # All meshes: blocks of touching meshes on the global grid (meshes far apart cost only their cells).
+        frame = case.read(t, keys, args.interpolation, args.source, args.mesh) if args.mesh else \
+            case.read_sparse(t, keys, args.interpolation, args.source)
         mixed = frame_time_warnings(case, frame, args.source)
         for line in mixed:
             print(f"warning: t = {t:g} s: {line}", file=sys.stderr)

@@ -41,10 +41,18 @@ import numpy as np
 
 from . import smoke3d as s3d
 from .errors import FdsFormatError
-from .grid import AxisRemap, GridSpec, nodes_to_cells, regular_grid_over
+from .grid import AxisRemap, Block, GridSpec, lattice_blocks, nodes_to_cells, regular_grid_over
 from .plot3d import Plot3DFile
 from .slices import SliceFile
-from .smv import DEFAULT_MASS_EXTINCTION_M2_KG, MeshIndex, SmvIndex, parse_smv, plot3d_time_s
+from .smv import (
+    BYTES_PER_CELL,
+    DEFAULT_MASS_EXTINCTION_M2_KG,
+    MeshIndex,
+    SmvIndex,
+    memory_limit_bytes,
+    parse_smv,
+    plot3d_time_s,
+)
 
 AMBIENT_TEMPERATURE_K = 293.15
 RHO_SOOT_KG_M3 = 1800.0
@@ -77,9 +85,13 @@ def quantity_key(long_label: str) -> str | None:
     return None
 
 
+def _is_celsius(units: str) -> bool:
+    return units.strip().upper() in ("C", "DEG C", "CELSIUS")
+
+
 def to_si(key: str, values: np.ndarray, units: str) -> np.ndarray:
-    if key == "temperature" and units.strip().upper() in ("C", "DEG C", "CELSIUS"):
-        return (values + np.float32(273.15)).astype(np.float32)
+    if key == "temperature" and _is_celsius(units):
+        return np.add(values, np.float32(273.15), dtype=np.float32)
     return np.asarray(values, dtype=np.float32)
 
 
@@ -93,6 +105,7 @@ class Mesh:
     nodes_m: tuple[np.ndarray, np.ndarray, np.ndarray]
     solid: np.ndarray  # bool [i, j, k], True in obstruction cells
     index: MeshIndex
+    _gas_nodes: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def bounds_m(self) -> tuple[float, ...]:
@@ -110,6 +123,13 @@ class Mesh:
     def own_grid(self) -> GridSpec:
         """The regular grid of this mesh alone (its own cells if uniform, resampled if stretched)."""
         return regular_grid_over([self.nodes_m])
+
+    def gas_nodes(self) -> np.ndarray:
+        """~solid_nodes(), computed once per mesh (the node weights of every Plot3D and Smoke3D frame)."""
+        if self._gas_nodes is None:
+            self._gas_nodes = ~self.solid_nodes()
+            self._gas_nodes.flags.writeable = False
+        return self._gas_nodes
 
     def solid_nodes(self) -> np.ndarray:
         """Nodes all of whose neighbouring cells are solid: Plot3D and Smoke3D values there
@@ -164,25 +184,30 @@ class Source:
 
     def cells(self, frame: int) -> np.ndarray:
         """Frame `frame` as float32 [i, j, k] cell values of the mesh in SI units (solids not yet masked)."""
+        # Every branch gives an array of its own (the file's bytes read into it, or computed),
+        # so the unit conversion below works in place: one mesh-sized array per frame read.
         if self.kind == "slice":
             sf: SliceFile = self._reader
             values = sf.cells(frame) if sf.cell_centred else nodes_to_cells(sf.frame(frame))
         elif self.kind == "plot3d":
             path, q = self._extra["files"][frame]
             p3 = Plot3DFile(path, 5, tuple(n + 1 for n in self.mesh.ijk))
-            values = nodes_to_cells(p3.quantity(q), ~self.mesh.solid_nodes())
+            values = nodes_to_cells(p3.quantity(q), self.mesh.gas_nodes())
         else:
             sm: s3d.Smoke3DFile = self._reader
             b = sm.frame_bytes(frame)
             if self.key == "soot_density":
-                nodes = s3d.decode_soot_kg_m3(b, self._extra["mass_extinction_m2_kg"], self.mesh.min_cell_size_m)
+                k, dx = self._extra["mass_extinction_m2_kg"], self.mesh.min_cell_size_m
+                decode = lambda part: s3d.decode_soot_kg_m3(part, k, dx)
             elif self.key == "hrrpuv":
-                nodes = s3d.decode_hrrpuv_kw_m3(b)
+                decode = s3d.decode_hrrpuv_kw_m3
             else:
-                nodes = s3d.decode_temperature_c(b)
-            values = nodes_to_cells(nodes, ~self.mesh.solid_nodes())
-        values = to_si(self.key, values, self._units)
-        if not np.all(np.isfinite(values)):
+                decode = s3d.decode_temperature_c
+            values = nodes_to_cells(b, self.mesh.gas_nodes(), decode)
+        if self.key == "temperature" and _is_celsius(self._units):
+            np.add(values, np.float32(273.15), out=values)
+        # min and max carry NaN and +-Inf through without a mask as large as the mesh.
+        if values.size and not (np.isfinite(values.min()) and np.isfinite(values.max())):
             raise FdsFormatError(self.paths[min(frame, len(self.paths) - 1)],
                                  f"non-finite values in {self.key}", record=f"frame {frame}")
         return values
@@ -200,6 +225,67 @@ class Frame:
     source_times_s: dict[str, list[float]]
     derived: dict[str, str]
     mesh: int | None = None  # mesh number for a per-mesh frame, None for the global grid
+    # This frame's first cell on the case's lattice (the global grid) when it is one block
+    # of a SparseFrame; (0, 0, 0) for the global grid itself; None for a mesh's own grid.
+    offset: tuple[int, int, int] | None = None
+
+    @property
+    def cells(self) -> int:
+        return int(np.prod(self.grid.shape, dtype=np.int64))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the frame's arrays: its fields, solid and inside masks."""
+        return int(sum(a.nbytes for a in self.fields.values()) + self.solid.nbytes + self.inside.nbytes)
+
+
+@dataclass
+class SparseFrame:
+    """One time of a case as blocks on its lattice (`FdsCase.read_sparse`): each block a
+    `Frame` over the box of a group of meshes that touch (fds.grid.lattice_blocks), with its
+    `offset` on `lattice`, the regular grid over all meshes (which is never allocated). Meshes
+    far apart cost their own cells, not the empty space between them; a case whose meshes
+    touch is one block, the global grid's Frame itself."""
+
+    time_s: float
+    lattice: GridSpec
+    blocks: list[Frame]
+
+    @property
+    def cells(self) -> int:
+        """The cells the blocks hold (what is allocated), against lattice's product."""
+        return sum(b.cells for b in self.blocks)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(b.nbytes for b in self.blocks)
+
+    @property
+    def source_times_s(self) -> dict[str, list[float]]:
+        times: dict[str, set] = {}
+        for b in self.blocks:
+            for k, v in b.source_times_s.items():
+                times.setdefault(k, set()).update(v)
+        return {k: sorted(v) for k, v in times.items()}
+
+    @property
+    def derived(self) -> dict[str, str]:
+        return dict(self.blocks[0].derived) if self.blocks else {}
+
+    def peak(self, field_name: str, gas_only: bool = True) -> float | None:
+        """The largest value of a field over the blocks (over gas cells: inside a mesh, not solid)."""
+        peaks = []
+        for b in self.blocks:
+            values = b.fields.get(field_name)
+            if values is None:
+                continue
+            if gas_only:
+                gas = b.inside & (b.solid < 0.5)
+                if gas.any():
+                    peaks.append(float(values[gas].max()))
+            else:
+                peaks.append(float(values.max()))
+        return max(peaks) if peaks else None
 
 
 class FdsCase:
@@ -220,8 +306,9 @@ class FdsCase:
         self.skipped_files: dict[str, str] = {}  # path -> why it was left out
         self._open_sources()
         self._grid: GridSpec | None = None
+        self._blocks: list[Block] | None = None
         self._remaps: dict[tuple[int, GridSpec], AxisRemap] = {}
-        self._occupancies: dict[tuple[tuple[int, ...], GridSpec], tuple[np.ndarray, np.ndarray]] = {}
+        self._occupancies: dict[tuple[tuple[int, ...], GridSpec], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     # -- opening ----------------------------------------------------------------------
     def _add(self, source: Source) -> None:
@@ -345,9 +432,17 @@ class FdsCase:
 
     # -- grids --------------------------------------------------------------------------
     def global_grid(self) -> GridSpec:
+        """The regular grid over all meshes (the lattice of every block; allocated only by
+        `read` without `mesh`)."""
         if self._grid is None:
             self._grid = regular_grid_over([m.nodes_m for m in self.meshes])
         return self._grid
+
+    def blocks(self) -> list[Block]:
+        """The blocks of `read_sparse` on the global grid: one per group of meshes that touch."""
+        if self._blocks is None:
+            self._blocks = lattice_blocks([m.nodes_m for m in self.meshes], self.global_grid())
+        return self._blocks
 
     def _remap(self, mesh: Mesh, grid: GridSpec) -> AxisRemap:
         key = (mesh.number, grid)
@@ -355,8 +450,10 @@ class FdsCase:
             self._remaps[key] = AxisRemap(grid, mesh.nodes_m)
         return self._remaps[key]
 
-    def _occupancy(self, numbers: tuple[int, ...], grid: GridSpec) -> tuple[np.ndarray, np.ndarray]:
-        """Cells inside some mesh, and the solid mask (1 in obstruction cells), on `grid`."""
+    def _occupancy(self, numbers: tuple[int, ...], grid: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cells inside some mesh, the solid mask (1 in obstruction cells) and the cells that
+        are not gas (outside every mesh, or solid), on `grid`. Kept for the frames that follow
+        (read-only: every frame on this grid shares them), for the last grids asked for."""
         key = (numbers, grid)
         if key not in self._occupancies:
             inside = np.zeros(grid.shape, bool)
@@ -367,12 +464,32 @@ class FdsCase:
                 sl = remap.target_slices
                 ins = remap.inside
                 inside[sl] |= ins
-                remapped = (remap.apply(mesh.solid.astype(np.float32)) >= 0.5).astype(np.float32)
-                solid[sl] = np.where(ins, remapped, solid[sl])
-            for array in (inside, solid):
-                array.flags.writeable = False  # shared by every frame read on this grid
-            self._occupancies[key] = (inside, solid)
+                remapped = remap.apply(mesh.solid.astype(np.float32)) >= 0.5
+                np.copyto(solid[sl], remapped, where=ins)
+            not_gas = ~inside
+            not_gas |= solid >= 0.5
+            for array in (inside, solid, not_gas):
+                array.flags.writeable = False
+            while len(self._occupancies) >= max(1, len(self.blocks())):
+                self._occupancies.pop(next(iter(self._occupancies)))  # the oldest grid's masks go
+            self._occupancies[key] = (inside, solid, not_gas)
         return self._occupancies[key]
+
+    def check_dense(self, grid: GridSpec | None = None) -> None:
+        """FdsFormatError if a dense frame on `grid` (the global grid by default) would need
+        more than the memory limit: meshes far apart make the global grid far larger than
+        their cells, and `read_sparse` reads only those."""
+        grid = self.global_grid() if grid is None else grid
+        cells = float(np.prod(grid.shape, dtype=np.float64))
+        limit = memory_limit_bytes()
+        if cells * BYTES_PER_CELL > limit:
+            occupied = sum(b.cells for b in self.blocks())
+            raise FdsFormatError(
+                self.path, f"one dense grid over all meshes ({' x '.join(map(str, grid.shape))} = {cells:.3g} cells) "
+                f"needs about {cells * BYTES_PER_CELL / 2**30:.1f} GiB per frame, over the limit of "
+                f"{limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it); the meshes' {len(self.blocks())} "
+                f"blocks hold {occupied:.3g} cells: read them sparse (FdsCase.read_sparse; `fds export` and the "
+                "importer do)")
 
     # -- reading ------------------------------------------------------------------------
     @staticmethod
@@ -402,17 +519,13 @@ class FdsCase:
         total = None
         for frame, w in self.frame_weights(src.times_s, time_s, interpolation):
             used.append(float(src.times_s[frame]))
-            part = src.cells(frame) if w == 1.0 else src.cells(frame) * np.float32(w)
-            total = part if total is None else total + part
+            part = src.cells(frame)
+            if w != 1.0:
+                part *= np.float32(w)
+            total = part if total is None else np.add(total, part, out=total)
         return total
 
-    def read(self, time_s: float, quantities: list[str] | None = None, interpolation: str = "nearest",
-             source: str = "auto", mesh: int | None = None) -> Frame:
-        """Read the quantities at `time_s` onto the global grid (or one mesh's own grid).
-
-        Derived quantities follow `derivation`. Quantities that can be neither read nor
-        derived are left out (and named in the warnings of `summary.summarise`).
-        """
+    def _check_read(self, quantities, source: str, mesh: int | None) -> list[str]:
         if source not in ("auto",) + SOURCE_PREFERENCE:
             raise ValueError(f"source {source!r} is not one of auto, slice, plot3d, smoke3d")
         keys = list(FIELDS) if quantities is None else list(quantities)
@@ -421,13 +534,47 @@ class FdsCase:
                 raise ValueError(f"unknown quantity {key!r}; expected one of {', '.join(FIELDS)}")
         if mesh is not None and not 1 <= mesh <= len(self.meshes):
             raise ValueError(f"mesh {mesh} is not one of the case's meshes 1..{len(self.meshes)}")
-        meshes = self.meshes if mesh is None else [self.meshes[mesh - 1]]
-        grid = self.global_grid() if mesh is None else meshes[0].own_grid
+        return keys
+
+    def read(self, time_s: float, quantities: list[str] | None = None, interpolation: str = "nearest",
+             source: str = "auto", mesh: int | None = None) -> Frame:
+        """Read the quantities at `time_s` onto the global grid (or one mesh's own grid).
+
+        Derived quantities follow `derivation`. Quantities that can be neither read nor
+        derived are left out (and named in the warnings of `summary.summarise`). A global
+        grid too large for the memory limit (meshes far apart) is an FdsFormatError before
+        anything is allocated: `read_sparse` reads such a case.
+        """
+        keys = self._check_read(quantities, source, mesh)
+        if mesh is not None:
+            m = self.meshes[mesh - 1]
+            return self._read_on(m.own_grid, [m], keys, time_s, interpolation, source, mesh, None)
+        self.check_dense()
+        return self._read_on(self.global_grid(), self.meshes, keys, time_s, interpolation, source, None, (0, 0, 0))
+
+    def read_sparse(self, time_s: float, quantities: list[str] | None = None, interpolation: str = "nearest",
+                    source: str = "auto") -> SparseFrame:
+        """The quantities at `time_s` as a SparseFrame: one Frame per block of touching meshes
+        (`blocks`), each on its own box of the global grid. The memory it takes is that of the
+        meshes' boxes, checked when the case was opened."""
+        keys = self._check_read(quantities, source, None)
+        frames = []
+        for block in self.blocks():
+            meshes = [self.meshes[n] for n in block.meshes]
+            frames.append(self._read_on(block.grid, meshes, keys, time_s, interpolation, source, None, block.offset))
+        return SparseFrame(float(time_s), self.global_grid(), frames)
+
+    def _read_on(self, grid: GridSpec, meshes: list[Mesh], keys: list[str], time_s: float, interpolation: str,
+                 source: str, mesh: int | None, offset) -> Frame:
+        """The quantities of `meshes` on `grid`. Memory: the frame's own arrays, the grid's
+        masks (kept for the next frame) and one mesh's cells at a time; each quantity is
+        filled in place (meshes, then ambient or 0 outside the gas) and derived ones computed
+        in place, so the peak stays near the size of the output (tests/test_scale_memory.py)."""
         fields: dict[str, np.ndarray] = {}
         used: dict[str, list[float]] = {}
         # Coarse meshes first, so where meshes overlap the finest one wins.
         order = sorted(meshes, key=lambda m: -np.prod([np.mean(np.diff(n)) for n in m.nodes_m]))
-        inside, solid = self._occupancy(tuple(m.number for m in order), grid)
+        inside, solid, not_gas = self._occupancy(tuple(m.number for m in order), grid)
         needed = set(keys)
         derived: dict[str, str] = {}
         for key in list(keys):
@@ -436,34 +583,34 @@ class FdsCase:
                 derived[key] = rule
                 needed |= {"soot_density", "extinction", "temperature"} & {
                     k for k in FIELDS if self.available(k, source)}
-        for key in needed:
+        for key in [k for k in FIELDS if k in needed]:
             if not self.available(key, source):
                 continue
-            out = np.zeros(grid.shape, np.float32)
+            # Outside every mesh and in solids: ambient temperature, 0 for everything else.
+            fill = np.float32(AMBIENT_TEMPERATURE_K if key == "temperature" else 0.0)
+            out = np.full(grid.shape, fill, np.float32)
             used[key] = []
             for m in order:
                 remap = self._remap(m, grid)
-                sl = remap.target_slices
                 values = remap.apply(self._mesh_cells(key, m, time_s, interpolation, source, used[key]))
-                out[sl] = np.where(remap.inside, values, out[sl])
+                np.copyto(out[remap.target_slices], values, where=remap.inside)
+                del values
+            np.copyto(out, fill, where=not_gas)
             fields[key] = out
-        k_ext = self.mass_extinction_m2_kg
+        k_ext = np.float32(self.mass_extinction_m2_kg)
+        # Derivations on gas cells only: 0 stays 0 (the fill), so computing everywhere is the same.
         if "extinction" in derived:
-            fields["extinction"] = (fields["soot_density"] * np.float32(k_ext)).astype(np.float32)
+            fields["extinction"] = np.multiply(fields["soot_density"], k_ext, dtype=np.float32)
         if "soot_density" in derived:
-            fields["soot_density"] = (fields["extinction"] / np.float32(k_ext)).astype(np.float32)
+            fields["soot_density"] = np.divide(fields["extinction"], k_ext, dtype=np.float32)
         if "absorption" in derived:
-            soot = fields["soot_density"] if "soot_density" in fields else fields["extinction"] / np.float32(k_ext)
+            soot = fields["soot_density"] if "soot_density" in fields else fields["extinction"] / k_ext
             fields["absorption"] = soot_absorption_per_m(soot, fields["temperature"])
-        gas = inside & (solid < 0.5)
-        result = {}
-        for key in keys:
-            if key not in fields:
-                continue
-            fill = AMBIENT_TEMPERATURE_K if key == "temperature" else 0.0
-            result[FIELDS[key][0]] = np.where(gas, fields[key], np.float32(fill)).astype(np.float32)
-        return Frame(float(time_s), grid, result, solid.copy(), inside.copy(), {k: sorted(set(v)) for k, v in used.items()},
-                     {FIELDS[k][0]: v for k, v in derived.items()}, mesh)
+            np.copyto(fields["absorption"], np.float32(0.0), where=not_gas)
+        result = {FIELDS[key][0]: fields.pop(key) for key in keys if key in fields}
+        fields.clear()
+        return Frame(float(time_s), grid, result, solid, inside, {k: sorted(set(v)) for k, v in used.items()},
+                     {FIELDS[k][0]: v for k, v in derived.items()}, mesh, offset)
 
     def times(self, key: str, kind: str = "auto") -> np.ndarray:
         src = self.source(key, 1, kind)
@@ -471,9 +618,17 @@ class FdsCase:
 
 
 def soot_absorption_per_m(soot_kg_m3: np.ndarray, temperature_k: np.ndarray) -> np.ndarray:
-    """Planck-mean absorption of soot (1/m), 3.83 C0 f_v T / C2 (Modest); soot only."""
-    f_v = np.maximum(soot_kg_m3, 0.0) / RHO_SOOT_KG_M3
-    return (3.83 * SOOT_C0 * f_v * temperature_k / C2_M_K).astype(np.float32)
+    """Planck-mean absorption of soot (1/m), 3.83 C0 f_v T / C2 (Modest); soot only.
+    Computed a slab at a time, so the work arrays stay small on large grids."""
+    soot = np.asarray(soot_kg_m3)
+    temperature = np.broadcast_to(temperature_k, soot.shape)
+    out = np.empty(soot.shape, np.float32)
+    flat_soot, flat_t, flat_out = soot.reshape(-1), temperature.reshape(-1), out.reshape(-1)
+    step = 1 << 20
+    for a in range(0, flat_out.size, step):
+        f_v = np.maximum(flat_soot[a:a + step], 0.0) / RHO_SOOT_KG_M3
+        flat_out[a:a + step] = 3.83 * SOOT_C0 * f_v * flat_t[a:a + step] / C2_M_K
+    return out
 
 
 def open_case(smv_path: str | os.PathLike, allow_outside_files: bool = False) -> FdsCase:

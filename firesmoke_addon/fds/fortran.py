@@ -4,6 +4,10 @@ FDS writes its slice, Plot3D and (FDS 6) Smoke3D files as little-endian Fortran
 unformatted records: a 4-byte length, the payload, the same 4-byte length again.
 Every length is checked against the file size *before* anything is allocated, so a
 corrupt or hostile header produces an `FdsFormatError`, never a huge allocation.
+
+Headers and record markers are read from the memory map; a frame's values are read with
+`read_array` into an array of their own, so the file's pages never join the process's
+memory (a frame of a 10^8-cell case would otherwise keep its 400 MB of mapped pages).
 """
 
 from __future__ import annotations
@@ -41,6 +45,23 @@ class RecordFile:
                 self.path, f"file ends at byte {self.size}, expected {end - offset} more bytes at {offset}",
                 record=what)
         return self.data[offset:end].view(MARKER)
+
+    def read_array(self, offset: int, count: int, dtype: str, what: str) -> np.ndarray:
+        """`count` values of `dtype` at byte `offset`, read into a new writable array."""
+        out = np.empty(count, np.dtype(dtype))
+        if offset < 0 or offset + out.nbytes > self.size:
+            raise FdsFormatError(self.path, f"file ends at byte {self.size}, expected {out.nbytes} bytes at {offset}",
+                                 record=what)
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(offset)
+                got = fh.readinto(memoryview(out).cast("B"))
+        except OSError as exc:
+            raise FdsFormatError(self.path, f"cannot read: {exc.strerror or exc}", record=what) from None
+        if got != out.nbytes:
+            raise FdsFormatError(self.path, f"read {got} of {out.nbytes} bytes at {offset} (the file shrank)",
+                                 record=what)
+        return out
 
     def record(self, offset: int, what: str, expected_length: int | None = None) -> tuple[np.ndarray, int]:
         """The payload bytes of the record starting at `offset`, and the offset after it."""

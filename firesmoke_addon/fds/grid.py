@@ -48,14 +48,19 @@ def overlap_matrix(target_nodes: np.ndarray, source_nodes: np.ndarray) -> np.nda
     """W[a, b] = |target cell a intersect source cell b| / |target cell a|.
 
     Row sums are the fraction of each target cell that the source covers. Entries within
-    1e-9 of 0 or 1 are snapped so aligned grids give an exact identity.
+    1e-9 of 0 or 1 are snapped so aligned grids give an exact identity; far from the origin
+    (a mesh 1000 km away) the snap widens to the coordinates' own float rounding, 64 ulps of
+    the largest coordinate over the smallest cell.
     """
     t_lo, t_hi = target_nodes[:-1, None], target_nodes[1:, None]
     s_lo, s_hi = source_nodes[None, :-1], source_nodes[None, 1:]
     overlap = np.clip(np.minimum(t_hi, s_hi) - np.maximum(t_lo, s_lo), 0.0, None)
     w = overlap / (t_hi - t_lo)
-    w[np.abs(w) < 1e-9] = 0.0
-    w[np.abs(w - 1.0) < 1e-9] = 1.0
+    largest = max(float(np.abs(target_nodes).max()), float(np.abs(source_nodes).max()))
+    smallest = min(float(np.diff(target_nodes).min()), float(np.diff(source_nodes).min()))
+    tolerance = max(1e-9, 64 * float(np.spacing(largest)) / smallest)
+    w[np.abs(w) < tolerance] = 0.0
+    w[np.abs(w - 1.0) < tolerance] = 1.0
     return w
 
 
@@ -73,8 +78,13 @@ class AxisRemap:
             self.weights.append(w[lo:hi])
         self.coverage = [w.sum(axis=1) for w in self.weights]
         cx, cy, cz = self.coverage
-        # Target cells (within target_slices) whose centre the source covers: at least half of them.
-        self.inside = cx[:, None, None] * cy[None, :, None] * cz[None, None, :] >= 0.5
+        shape = (len(cx), len(cy), len(cz))
+        if all(np.all(c == 1.0) for c in self.coverage):
+            # Covered whole (the usual case): a broadcast view, no memory per cell.
+            self.inside = np.broadcast_to(np.ones((1, 1, 1), bool), shape)
+        else:
+            # Target cells (within target_slices) whose centre the source covers: at least half of them.
+            self.inside = cx[:, None, None] * cy[None, :, None] * cz[None, None, :] >= 0.5
         self.identity = [w.shape[0] == w.shape[1] and np.array_equal(w, np.eye(w.shape[0])) for w in self.weights]
 
     @property
@@ -82,8 +92,11 @@ class AxisRemap:
         return tuple(slice(lo, hi) for lo, hi in self.ranges)
 
     def apply(self, cells: np.ndarray, normalise: bool = True) -> np.ndarray:
-        """Remap a source cell array [i, j, k] onto the target cells in target_slices."""
+        """Remap a source cell array [i, j, k] onto the target cells in target_slices. Where the
+        grids line up on every axis this is `cells` itself (as float32, not copied)."""
         out = np.asarray(cells)
+        if all(self.identity):
+            return np.asarray(out, dtype=np.float32)
         for a in range(3):
             if self.identity[a]:
                 continue
@@ -96,6 +109,70 @@ class AxisRemap:
         return np.ascontiguousarray(out, dtype=np.float32)
 
 
+@dataclass(frozen=True)
+class Block:
+    """A box of cells on a lattice (a regular grid, often virtual: meshes far apart make it
+    too large to allocate) that holds some meshes: `offset` is its first cell's index on the
+    lattice, `grid` its own regular grid (the lattice's spacing, its corner on a lattice
+    node), `meshes` the 0-based indices of the meshes (node sets) inside it."""
+
+    offset: tuple[int, int, int]
+    grid: GridSpec
+    meshes: tuple[int, ...]
+
+    @property
+    def cells(self) -> int:
+        return int(np.prod(self.grid.shape, dtype=np.int64))
+
+
+def lattice_box(lattice: GridSpec, nodes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The lattice cells [lo, hi) per axis that a mesh's node span touches."""
+    lo, hi = np.zeros(3, np.int64), np.zeros(3, np.int64)
+    for a in range(3):
+        d, origin, n = lattice.spacing_m[a], lattice.min_corner_m[a], lattice.shape[a]
+        lo[a] = min(max(int(np.floor((nodes[a][0] - origin) / d + 1e-6)), 0), n - 1)
+        hi[a] = min(max(int(np.ceil((nodes[a][-1] - origin) / d - 1e-6)), lo[a] + 1), n)
+    return lo, hi
+
+
+def lattice_blocks(node_sets: list[tuple[np.ndarray, np.ndarray, np.ndarray]], lattice: GridSpec) -> list[Block]:
+    """The meshes grouped into blocks on `lattice`: meshes whose boxes overlap or touch (share
+    a face, an edge or a corner) share a block, a block's box is the bounding box of its
+    meshes', and blocks whose boxes overlap or touch are merged until none do. Meshes far
+    apart thus get blocks of their own and the empty space between them no cells; meshes
+    side by side (the usual multi-mesh case) make one block, the whole lattice. Blocks are
+    ordered by their first mesh. Sweep along x, repeated until nothing merges: fast for the
+    thousands of meshes of a large study."""
+    boxes = [lattice_box(lattice, nodes) for nodes in node_sets]
+    clusters = [(lo.copy(), hi.copy(), [n]) for n, (lo, hi) in enumerate(boxes)]
+    merged = True
+    while merged:
+        merged = False
+        clusters.sort(key=lambda c: int(c[0][0]))
+        out: list = []
+        active: list = []  # clusters of `out` whose x range may still reach the next ones
+        for lo, hi, members in clusters:
+            active = [c for c in active if c[1][0] >= lo[0]]
+            for other in active:
+                if np.all(other[0] <= hi) and np.all(lo <= other[1]):  # overlap or touch on every axis
+                    np.minimum(other[0], lo, out=other[0])
+                    np.maximum(other[1], hi, out=other[1])
+                    other[2].extend(members)
+                    merged = True
+                    break
+            else:
+                cluster = (lo, hi, list(members))
+                out.append(cluster)
+                active.append(cluster)
+        clusters = out
+    blocks = []
+    for lo, hi, members in sorted(clusters, key=lambda c: min(c[2])):
+        corner = tuple(lattice.min_corner_m[a] + lattice.spacing_m[a] * int(lo[a]) for a in range(3))
+        shape = tuple(int(hi[a] - lo[a]) for a in range(3))
+        blocks.append(Block(tuple(int(v) for v in lo), GridSpec(corner, lattice.spacing_m, shape), tuple(sorted(members))))
+    return blocks
+
+
 def regular_grid_over(node_sets: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> GridSpec:
     """The regular grid over the union of the meshes, at the finest spacing of any mesh per axis."""
     lo = [min(nodes[a][0] for nodes in node_sets) for a in range(3)]
@@ -106,18 +183,34 @@ def regular_grid_over(node_sets: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
     return GridSpec(tuple(lo), tuple(spacing), tuple(shape))
 
 
-def nodes_to_cells(nodes: np.ndarray, node_weight: np.ndarray | None = None) -> np.ndarray:
+# Nodes per slab of nodes_to_cells: its float64 work arrays stay near 8 x this many bytes
+# whatever the mesh's size (one frame must not need much more memory than its output).
+SLAB_NODES = 1 << 20
+
+
+def nodes_to_cells(nodes: np.ndarray, node_weight: np.ndarray | None = None, decode=None) -> np.ndarray:
     """Cell values as the (weighted) mean of their eight corner nodes; trilinear
-    interpolation at the cell centre. Cells whose corners all have weight 0 get 0."""
-    nodes = np.asarray(nodes, dtype=np.float64)
-    if node_weight is None:
-        total = sum(nodes[a:a + nodes.shape[0] - 1, b:b + nodes.shape[1] - 1, c:c + nodes.shape[2] - 1]
-                    for a in (0, 1) for b in (0, 1) for c in (0, 1))
-        return (total / 8.0).astype(np.float32)
-    w = node_weight.astype(np.float64)
-    wv = nodes * w
-    corners = [(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+    interpolation at the cell centre. Cells whose corners all have weight 0 get 0.
+
+    `decode`, if given, turns the stored node values (Smoke3D bytes) into physical ones; it
+    is applied slab by slab along i, as the whole mesh is, so that only the float32 result
+    is as large as the mesh."""
     ni, nj, nk = (s - 1 for s in nodes.shape)
-    num = sum(wv[a:a + ni, b:b + nj, c:c + nk] for a, b, c in corners)
-    den = sum(w[a:a + ni, b:b + nj, c:c + nk] for a, b, c in corners)
-    return np.divide(num, den, out=np.zeros_like(num), where=den > 0).astype(np.float32)
+    out = np.empty((ni, nj, nk), np.float32)
+    step = max(1, SLAB_NODES // max(1, (nj + 1) * (nk + 1)))
+    corners = [(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+    for i0 in range(0, ni, step):
+        i1 = min(ni, i0 + step)
+        part = nodes[i0:i1 + 1]
+        part = np.asarray(decode(part) if decode is not None else part, dtype=np.float64)
+        n = i1 - i0
+        if node_weight is None:
+            total = sum(part[a:a + n, b:b + nj, c:c + nk] for a, b, c in corners)
+            out[i0:i1] = total / 8.0
+            continue
+        w = node_weight[i0:i1 + 1].astype(np.float64)
+        wv = part * w
+        num = sum(wv[a:a + n, b:b + nj, c:c + nk] for a, b, c in corners)
+        den = sum(w[a:a + n, b:b + nj, c:c + nk] for a, b, c in corners)
+        out[i0:i1] = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+    return out

@@ -39,12 +39,13 @@ class Plot3DFile:
         if 4 * n_values > 2**31 - 1:
             raise FdsFormatError(self.path, f"node counts {self.shape} give a record larger than Fortran can write",
                                  record="header node counts")
-        payload, _ = self.file.record(offset, "data", 4 * n_values)
-        self._values = payload.view("<f4")
+        self.file.record(offset, "data", 4 * n_values)  # checks the markers; values are read per quantity
+        self._values_offset = offset + 4
 
     def quantity(self, q: int) -> np.ndarray:
         if not 0 <= q < self.n_quantities:
             raise IndexError(f"{self.path}: quantity {q} outside 0..{self.n_quantities - 1}")
         nx, ny, nz = self.shape
         n = nx * ny * nz
-        return self._values[q * n:(q + 1) * n].reshape(nz, ny, nx).transpose(2, 1, 0)
+        values = self.file.read_array(self._values_offset + 4 * q * n, n, "<f4", f"data quantity {q + 1}")
+        return values.reshape(nz, ny, nx).transpose(2, 1, 0)

@@ -12,9 +12,9 @@ Where values sit:
   mesh it is the ghost cell beyond the boundary (FDS writes padding there; fdsreader
   drops it too). `cells()` returns the cells inside the box, i1+1..i2.
 
-Frames are read lazily from a memory map: opening a file reads its header and checks
-every frame's record markers with one vectorised pass; a frame's values are touched
-only when that frame is asked for. A file FDS is still writing is cut after its last
+Frames are read lazily: opening a file reads its header and checks every frame's record
+markers with one vectorised pass over a memory map; a frame's values are read (into an
+array of their own) only when that frame is asked for. A file FDS is still writing is cut after its last
 complete frame (`truncated`, `truncation`).
 """
 
@@ -101,11 +101,11 @@ class SliceFile:
         return times
 
     def frame(self, n: int) -> np.ndarray:
-        """Frame n as written: float32 [i, j, k] (a read-only view of the memory map)."""
+        """Frame n as written: float32 [i, j, k], a view of an array of its own (writable)."""
         if not 0 <= n < self.complete_frames:
             raise IndexError(f"{self.path}: frame {n} outside 0..{self.complete_frames - 1}")
         start = int(self._frame_offsets(n + 1)[n]) + 16  # markers 4, time 4, marker 4, marker 4
-        values = self.file.data[start:start + self._values_bytes].view("<f4")
+        values = self.file.read_array(start, self._values_bytes // 4, "<f4", f"frame {n} values")
         ni, nj, nk = self.shape
         return values.reshape(nk, nj, ni).transpose(2, 1, 0)
 

@@ -46,9 +46,9 @@ SMOKE3D_KEYWORDS = {"SMOKE3D", "SMOKF3D", "SMOKG3D"}
 DEFAULT_MASS_EXTINCTION_M2_KG = 8700.0
 # The largest mesh side believed (m): FDS domains are buildings and city blocks, not 1e308 m.
 MAX_EXTENT_M = 1e6
-# Memory for one frame on the global grid, per cell: the five float32 fields, the solid and
-# occupancy masks, the render scene's coefficients, its RGB emission and the core's copies
-# (measured peak on room_fire_small: about 90 bytes a cell over the process at rest).
+# Memory for one frame, per cell read: the five float32 fields, the solid and occupancy
+# masks, the render scene's coefficients, its RGB emission and the core's copies (measured
+# peak on room_fire_small: about 90 bytes a cell over the process at rest; docs/scale.md).
 BYTES_PER_CELL = 96
 
 
@@ -381,23 +381,24 @@ def parse_smv(path: str | os.PathLike, allow_outside_files: bool = False) -> Smv
 
 def _check_memory(index: SmvIndex) -> None:
     """The geometry's memory before anything is allocated: the meshes' own cells, and the
-    global grid that covers them all at the finest spacing (meshes far apart make it large)."""
+    blocks a frame is read into (fds.grid.lattice_blocks: meshes that touch share the box
+    around them, meshes far apart have boxes of their own, the space between costs nothing)."""
+    from .grid import lattice_blocks, regular_grid_over
+
     limit = memory_limit_bytes()
+    node_sets = [(m.x_nodes_m, m.y_nodes_m, m.z_nodes_m) for m in index.meshes]
     own = sum(int(np.prod(m.ijk, dtype=np.int64)) for m in index.meshes)
-    lo = np.min([[m.x_nodes_m[0], m.y_nodes_m[0], m.z_nodes_m[0]] for m in index.meshes], axis=0)
-    hi = np.max([[m.x_nodes_m[-1], m.y_nodes_m[-1], m.z_nodes_m[-1]] for m in index.meshes], axis=0)
-    finest = np.min([[np.diff(n).min() for n in (m.x_nodes_m, m.y_nodes_m, m.z_nodes_m)] for m in index.meshes],
-                    axis=0)
-    shape = np.maximum(1, np.round((hi - lo) / finest))
-    cells = float(np.prod(shape))
-    for what, count in (("the meshes' cells", float(own)), ("the global grid over all meshes", cells)):
-        need = count * BYTES_PER_CELL
+    blocks = lattice_blocks(node_sets, regular_grid_over(node_sets))
+    largest = max(blocks, key=lambda b: b.cells)
+    occupied = sum(b.cells for b in blocks)
+    shapes = f"{len(blocks)} block{'s' if len(blocks) > 1 else ''}, the largest {' x '.join(map(str, largest.grid.shape))}"
+    for what, count in (("the meshes' cells", own), (f"the boxes around touching meshes ({shapes})", occupied)):
+        need = float(count) * BYTES_PER_CELL
         if need > limit:
             raise FdsFormatError(
-                index.path, f"{what} ({count:.3g} cells, {' x '.join(str(int(n)) for n in shape)} for the global "
-                f"grid) need about {need / 2**30:.1f} GiB per frame, over the limit of {limit / 2**30:.1f} GiB "
-                "(set FIRESMOKE_MEMORY_GB to raise it; meshes far apart make the global grid large: import one "
-                "mesh with --mesh)")
+                index.path, f"{what}: {count:.3g} cells need about {need / 2**30:.1f} GiB per frame (about "
+                f"{BYTES_PER_CELL} bytes a cell), over the limit of {limit / 2**30:.1f} GiB (set FIRESMOKE_MEMORY_GB "
+                "to raise it, or import one mesh with --mesh)")
 
 
 def _inside(path: str, folder: str) -> bool:

@@ -84,11 +84,9 @@ def peak_values(case: FdsCase, quantities: dict, source: str = "auto", max_frame
         if len(times) > max_frames:
             times = [times[i] for i in np.unique(np.linspace(0, len(times) - 1, max_frames).round().astype(int))]
         for t in times:
-            frame = case.read(t, [key], source=source)
-            gas = frame.inside & (frame.solid < 0.5)
-            values = frame.fields[PEAK_NAMES[key]][gas]
-            if values.size:
-                peak = max(peak, float(values.max()))
+            value = case.read_sparse(t, [key], source=source).peak(PEAK_NAMES[key])
+            if value is not None:
+                peak = max(peak, value)
         out[PEAK_NAMES[key]] = None if not np.isfinite(peak) else peak
     return out
 
