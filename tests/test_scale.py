@@ -175,3 +175,22 @@ def test_a_case_over_the_limit_fails_before_allocating(tiled, far, monkeypatch, 
     (path,) = out.glob("*.vdb")
     with pytest.raises(ValueError, match=r"box around the smoke and fire of its 2 blocks.*voxels.*over the limit"):
         read_vdb(path)
+
+
+def test_the_render_grid_is_the_box_around_smoke_and_fire(far):
+    """SparseFrame.to_dense: the dense grid the render core takes, cropped to where the
+    medium or the fire is not 0; equal to the dense read there."""
+    case = open_case(far.smv)
+    t = far.times_s["slice"][1]
+    sparse, dense = case.read_sparse(t), case.read(t)
+    lo, hi = sparse.occupied_box()
+    crop = sparse.to_dense()
+    assert crop.grid.shape == tuple(hi - lo) and crop.offset == tuple(lo)
+    box = tuple(slice(a, b) for a, b in zip(lo, hi))
+    for name, values in crop.fields.items():
+        np.testing.assert_array_equal(values, dense.fields[name][box])
+    np.testing.assert_array_equal(crop.solid, dense.solid[box])
+    np.testing.assert_allclose(crop.grid.min_corner_m, np.array(dense.grid.min_corner_m) + lo * dense.grid.spacing_m)
+    outside = np.ones(dense.grid.shape, bool)
+    outside[box] = False
+    assert not dense.fields["extinction_per_m"][outside].any() and not dense.fields["hrrpuv_kw_m3"][outside].any()

@@ -272,6 +272,69 @@ class SparseFrame:
     def derived(self) -> dict[str, str]:
         return dict(self.blocks[0].derived) if self.blocks else {}
 
+    def occupied_box(self, field_names=("extinction_per_m", "soot_kg_m3", "hrrpuv_kw_m3")):
+        """The lattice box (lo, hi) around the cells where any of the fields is not 0 (smoke or
+        fire): outside it a render sees nothing. None if the frame is empty."""
+        lo, hi = None, None
+        for b in self.blocks:
+            mask = None
+            for name in field_names:
+                if name in b.fields:
+                    nonzero = b.fields[name] != 0
+                    mask = nonzero if mask is None else np.logical_or(mask, nonzero, out=mask)
+            if mask is None or not mask.any():
+                continue
+            axes = [np.flatnonzero(mask.any(axis=tuple(x for x in range(3) if x != a))) for a in range(3)]
+            b_lo = np.array([b.offset[a] + axes[a][0] for a in range(3)])
+            b_hi = np.array([b.offset[a] + axes[a][-1] + 1 for a in range(3)])
+            lo = b_lo if lo is None else np.minimum(lo, b_lo)
+            hi = b_hi if hi is None else np.maximum(hi, b_hi)
+        return None if lo is None else (lo, hi)
+
+    def to_dense(self, box=None) -> Frame:
+        """One dense Frame over a lattice box (lo, hi), by default `occupied_box()`: what the
+        render core, which takes one dense grid, is given. The blocks' values are copied in,
+        ambient temperature and 0 elsewhere. The box's cells are checked against the memory
+        limit first (fires far apart make it large: the error names what a bricked core
+        would hold instead). A box that is one whole block returns that block itself."""
+        if box is None:
+            box = self.occupied_box()
+        if box is None:  # nothing burns or smokes: the first block as it is
+            return self.blocks[0]
+        lo, hi = (np.asarray(v, np.int64) for v in box)
+        shape = tuple(int(v) for v in hi - lo)
+        for b in self.blocks:
+            if tuple(lo) == tuple(b.offset) and shape == b.grid.shape:
+                return b
+        cells = float(np.prod(shape, dtype=np.float64))
+        limit = memory_limit_bytes()
+        if cells * BYTES_PER_CELL > limit:
+            raise FdsFormatError(
+                "(sparse frame)", f"one dense render grid around the smoke and fire of {len(self.blocks)} blocks "
+                f"({' x '.join(map(str, shape))} = {cells:.3g} cells) needs about {cells * BYTES_PER_CELL / 2**30:.1f} "
+                f"GiB, over the limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it); the blocks hold "
+                f"{self.cells:.3g} cells, what a bricked render core would hold (docs/scale.md)")
+        corner = tuple(self.lattice.min_corner_m[a] + self.lattice.spacing_m[a] * int(lo[a]) for a in range(3))
+        grid = GridSpec(corner, self.lattice.spacing_m, shape)
+        names = set().union(*(b.fields for b in self.blocks))
+        fields = {n: np.full(shape, np.float32(AMBIENT_TEMPERATURE_K if n == "temperature_k" else 0.0), np.float32)
+                  for n in names}
+        solid = np.zeros(shape, np.float32)
+        inside = np.zeros(shape, bool)
+        for b in self.blocks:
+            # The part of block b inside the box, in the box's and in the block's indices.
+            start = np.maximum(lo, b.offset)
+            stop = np.minimum(hi, np.array(b.offset) + b.grid.shape)
+            if np.any(stop <= start):
+                continue
+            dst = tuple(slice(int(a - o), int(z - o)) for a, z, o in zip(start, stop, lo))
+            src = tuple(slice(int(a - o), int(z - o)) for a, z, o in zip(start, stop, b.offset))
+            for n, values in b.fields.items():
+                fields[n][dst] = values[src]
+            solid[dst] = b.solid[src]
+            inside[dst] = b.inside[src]
+        return Frame(self.time_s, grid, fields, solid, inside, self.source_times_s, self.derived, None, tuple(int(v) for v in lo))
+
     def peak(self, field_name: str, gas_only: bool = True) -> float | None:
         """The largest value of a field over the blocks (over gas cells: inside a mesh, not solid)."""
         peaks = []
