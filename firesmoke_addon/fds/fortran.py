@@ -12,6 +12,7 @@ memory (a frame of a 10^8-cell case would otherwise keep its 400 MB of mapped pa
 
 from __future__ import annotations
 
+import mmap
 import os
 
 import numpy as np
@@ -45,6 +46,18 @@ class RecordFile:
                 self.path, f"file ends at byte {self.size}, expected {end - offset} more bytes at {offset}",
                 record=what)
         return self.data[offset:end].view(MARKER)
+
+    def release(self) -> None:
+        """Drop the mapped pages that reading headers and markers touched from this process's
+        memory (the kernel maps pages around each one touched: a case of many files would
+        otherwise hold tens of MB of them). They stay in the page cache; a later access maps
+        them again."""
+        mapped = getattr(self.data, "_mmap", None)
+        if mapped is not None and hasattr(mapped, "madvise") and hasattr(mmap, "MADV_DONTNEED"):
+            try:
+                mapped.madvise(mmap.MADV_DONTNEED)
+            except OSError:
+                pass
 
     def read_array(self, offset: int, count: int, dtype: str, what: str) -> np.ndarray:
         """`count` values of `dtype` at byte `offset`, read into a new writable array."""

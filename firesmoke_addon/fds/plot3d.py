@@ -41,6 +41,7 @@ class Plot3DFile:
                                  record="header node counts")
         self.file.record(offset, "data", 4 * n_values)  # checks the markers; values are read per quantity
         self._values_offset = offset + 4
+        self.file.release()
 
     def quantity(self, q: int) -> np.ndarray:
         if not 0 <= q < self.n_quantities:

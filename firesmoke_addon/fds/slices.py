@@ -62,6 +62,7 @@ class SliceFile:
             f"{offset + n_frames * self._frame_bytes} of {self.file.size}" if self.truncated else "")
         self._check_markers(n_frames)
         self.times_s = self._read_times(n_frames)
+        self.file.release()
 
     @property
     def complete_frames(self) -> int:

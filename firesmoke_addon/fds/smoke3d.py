@@ -60,11 +60,11 @@ def rle_decode(encoded: np.ndarray, n_out: int, path: str, record: str) -> np.nd
     marks = np.nonzero(encoded == RLE_MARK)[0]
     if marks.size and (marks[-1] + 2 >= encoded.size or np.any(np.diff(marks) < 3)):
         raise FdsFormatError(path, "run-length mark without its value and count", record=record)
-    lengths = np.ones(encoded.size, np.int64)
+    lengths = np.ones(encoded.size, np.int32)
     lengths[marks] = 0
     lengths[marks + 1] = encoded[marks + 2]
     lengths[marks + 2] = 0
-    total = int(lengths.sum())
+    total = int(lengths.sum(dtype=np.int64))
     if total != n_out:
         raise FdsFormatError(path, f"run-length data expand to {total} values, expected {n_out}", record=record)
     return np.repeat(encoded, lengths)
@@ -95,6 +95,7 @@ class Smoke3DFile:
         self.shape = (i2 - i1 + 1, j2 - j1 + 1, k2 - k1 + 1)
         self.n_nodes = int(np.prod(self.shape, dtype=np.int64))
         self._scan(offset)
+        self.file.release()
 
     def _scan(self, offset: int) -> None:
         """Walk the frame headers once; stop at the first frame the file does not hold whole."""
@@ -163,7 +164,7 @@ class Smoke3DFile:
         if not 0 <= n < self.complete_frames:
             raise IndexError(f"{self.path}: frame {n} outside 0..{self.complete_frames - 1}")
         start = self._starts[n]
-        encoded = self.file.data[start:start + self._lengths[n]]
+        encoded = self.file.read_array(start, self._lengths[n], "u1", f"frame {n} bytes")
         values = rle_decode(encoded, self.n_nodes, self.path, f"frame {n} bytes")
         if np.any(values > BYTE_MAX):
             raise FdsFormatError(self.path, "decoded byte 255 is not a Smoke3D value", record=f"frame {n} bytes")
