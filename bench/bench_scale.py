@@ -29,7 +29,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
-from machine import machine  # noqa: E402
+from machine import machine
 
 SOURCE = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
 DOC = os.path.join(ROOT, "docs", "scale.md")
@@ -38,6 +38,7 @@ BEGIN, END = "<!-- grids:begin -->", "<!-- grids:end -->"
 TILES = {1e6: (4, 2, 2), 1e7: (4, 4, 2), 1e8: (8, 4, 4)}
 FAR_GAP_M = 50.0
 RENDER_PIXELS = 64
+RENDER_SAMPLES = 4
 SLICE_FRAMES = [2, 3]  # room_fire_small's 3D slice frames at t = 12 and 18 s
 GiB = 2**30
 
@@ -96,7 +97,7 @@ CHILD = textwrap.dedent(
                 marcher = Marcher(scene, camera, step_m=max(g.spacing_m))
                 out["core_setup_s"] = time.perf_counter() - started
                 started = time.perf_counter()
-                marcher.render(1)
+                marcher.render({samples})
                 out["render_s"] = time.perf_counter() - started
                 out["mean_radiance"] = float(marcher.image()[..., :3].mean())
             except Exception as exc:  # a refusal over the limit: its message is the result
@@ -129,7 +130,7 @@ def spawn(args: list[str], env: dict | None = None) -> dict:
 
 
 def child(step: str, smv: str = "-", t: float = 0.0) -> dict:
-    code = CHILD.format(root=ROOT, pixels=RENDER_PIXELS)
+    code = CHILD.format(root=ROOT, pixels=RENDER_PIXELS, samples=RENDER_SAMPLES)
     return spawn([sys.executable, "-c", code, step, smv, str(t)])
 
 
@@ -144,11 +145,33 @@ def available_bytes() -> int:
 def measure(cells: float, tiles, gap_m: float, label: str) -> dict:
     folder = os.path.join(WORK, label)
     shutil.rmtree(folder, ignore_errors=True)
-    row = {"label": label, "target_cells": cells, "tiles": list(tiles), "meshes": int(tiles[0] * tiles[1] * tiles[2]),
-           "gap_m": gap_m}
-    gen = spawn([sys.executable, "-m", "firesmoke_addon.fds.synth", SOURCE, "--out", folder, "--cells", f"{cells:g}",
-                 "--tiles", ",".join(map(str, tiles)), "--gap", str(gap_m), "--frames",
-                 ",".join(map(str, SLICE_FRAMES)), "--chid", label])
+    row = {
+        "label": label,
+        "target_cells": cells,
+        "tiles": list(tiles),
+        "meshes": int(tiles[0] * tiles[1] * tiles[2]),
+        "gap_m": gap_m,
+    }
+    gen = spawn(
+        [
+            sys.executable,
+            "-m",
+            "firesmoke_addon.fds.synth",
+            SOURCE,
+            "--out",
+            folder,
+            "--cells",
+            f"{cells:g}",
+            "--tiles",
+            ",".join(map(str, tiles)),
+            "--gap",
+            str(gap_m),
+            "--frames",
+            ",".join(map(str, SLICE_FRAMES)),
+            "--chid",
+            label,
+        ]
+    )
     if gen["returncode"] != 0:
         row["error"] = gen.get("stderr")
         return row
@@ -170,68 +193,118 @@ def measure(cells: float, tiles, gap_m: float, label: str) -> dict:
     return row
 
 
-def per_cell(step: dict, rest: int, cells: int) -> float | None:
+def per_cell(step: dict | None, rest: int, cells: int) -> float | None:
+    """Bytes a cell of a step's peak resident memory over the process at rest."""
     if not step or step.get("returncode") != 0 or not cells:
         return None
     return (step["peak_rss_bytes"] - rest) / cells
 
 
+def _f(value, spec: str, missing: str = "-") -> str:
+    return missing if value is None else format(value, spec)
+
+
 def report(rows: list[dict], rest: int, skipped: list[str]) -> str:
-    lines = [f"Measured by `bench/bench_scale.py` on {machine()}, {time.strftime('%Y-%m-%d')}, with other "
-             "jobs sharing the machine (times are noisy; memory is not). Cases from room_fire_small by "
-             f"`fds/synth.py`, t = 12 s, five quantities; memory is each step's peak resident memory over "
-             f"the {rest / 2**20:.0f} MiB of a process at rest (Python, numpy, OpenVDB, the core).", ""]
-    lines += ["| case | meshes | cells | read s | read / raw read | read MiB | read / frame's arrays | export s | "
-              "export B/cell | render cells | render s | render B/cell |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    intro = (
+        f"Measured by `bench/bench_scale.py` on {machine()}, {time.strftime('%Y-%m-%d')}, with other jobs "
+        "sharing the machine (times are noisy; memory is not). Cases made from room_fire_small by `fds/synth.py` "
+        "(tiles of its 8 x 4 x 2.1 m domain, resampled), one frame at t = 12 s, five quantities from 3D "
+        "slices. Memory: each step's peak resident memory in a process of its own, over the "
+        f"{rest / 2**20:.0f} MiB of a process at rest (Python, numpy, OpenVDB, the core). Read: "
+        "`FdsCase.read_sparse`; raw read: the same frame's bytes with np.fromfile (the baseline); export: "
+        "`fds export --time 12` (read, emission, VDB written); render: read, the dense render grid "
+        f"(`SparseFrame.to_dense`), the scene, the core, {RENDER_SAMPLES} samples at {RENDER_PIXELS}x"
+        f"{RENDER_PIXELS} pixels."
+    )
+    header = (
+        "| case | meshes | cells | read s | read / raw read | read MiB | read / frame's arrays | export s "
+        "| export B/cell | render cells | scene + core s | render s | render B/cell |"
+    )
+    lines = [intro, "", header, "|" + "---|" * header.count(" | ") + "---|"]
     for r in rows:
         read, export, render = r.get("read", {}), r.get("export", {}), r.get("render", {})
         cells = read.get("cells", 0)
-        read_extra = read.get("peak_rss_bytes", 0) - rest
-        ratio = read_extra / read["frame_bytes"] if read.get("frame_bytes") else float("nan")
-        vs_raw = read["read_s"] / r["raw_read_s"] if read.get("read_s") and r.get("raw_read_s") else float("nan")
-        ex = per_cell(export, rest, cells)
-        if render.get("refused"):
-            render_cells, render_s, render_b = "refused", "-", "-"
-        else:
-            render_cells = f"{render.get('render_cells', 0):.3g}"
-            render_s = f"{render.get('render_s', float('nan')):.1f}"
-            rb = per_cell(render, rest, render.get("render_cells", 0))
-            render_b = f"{rb:.0f}" if rb else "-"
-        lines.append(f"| {r['label']} | {r['meshes']} | {cells:.3g} | {read.get('read_s', float('nan')):.2f} | "
-                     f"{vs_raw:.1f}x | {read_extra / 2**20:.0f} | {ratio:.2f} | {export.get('wall_s', float('nan')):.1f} | "
-                     f"{ex:.0f} | {render_cells} | {render_s} | {render_b} |" if ex is not None else
-                     f"| {r['label']} | {r['meshes']} | {cells:.3g} | failed: {export.get('stderr')} |")
+        if not cells:
+            lines.append(f"| {r['label']} | {r['meshes']} | failed: {r.get('error') or read.get('stderr')} |")
+            continue
+        read_extra = read["peak_rss_bytes"] - rest
+        refused = bool(render.get("refused"))
+        setup = None if refused else render.get("scene_s", 0) + render.get("core_setup_s", 0)
+        cols = [
+            r["label"],
+            str(r["meshes"]),
+            f"{cells:.3g}",
+            f"{read['read_s']:.2f}",
+            f"{read['read_s'] / r['raw_read_s']:.0f}x",
+            f"{read_extra / 2**20:.0f}",
+            f"{read_extra / read['frame_bytes']:.2f}",
+            _f(export.get("wall_s"), ".1f"),
+            _f(per_cell(export, rest, cells), ".0f"),
+            "refused" if refused else _f(render.get("render_cells"), ".3g"),
+            _f(setup, ".1f"),
+            _f(render.get("render_s"), ".2f"),
+            _f(per_cell(render, rest, render.get("render_cells", 0)), ".0f"),
+        ]
+        lines.append("| " + " | ".join(cols) + " |")
     lines.append("")
     touching = [r for r in rows if not r["gap_m"] and r.get("read", {}).get("cells")]
     if len(touching) > 1:
         first = touching[0]
-        lines.append("Growth per cell against the smallest case (1.0 = linear in cells):")
-        lines.append("")
+        lines += ["Growth per cell against the smallest case (1.00 = linear in cells):", ""]
         for r in touching[1:]:
             f = r["read"]["cells"] / first["read"]["cells"]
             parts = [f"read time {r['read']['read_s'] / first['read']['read_s'] / f:.2f}"]
+            if r.get("export", {}).get("wall_s"):
+                parts.append(f"export time {r['export']['wall_s'] / first['export']['wall_s'] / f:.2f}")
             for step in ("read", "export", "render"):
-                a, b = per_cell(r.get(step), rest, r["read"]["cells"]), per_cell(first.get(step), rest,
-                                                                                  first["read"]["cells"])
+                a = per_cell(r.get(step), rest, r["read"]["cells"])
+                b = per_cell(first.get(step), rest, first["read"]["cells"])
                 if a and b:
                     parts.append(f"{step} memory {a / b:.2f}")
-            if r.get("export", {}).get("wall_s") and first.get("export", {}).get("wall_s"):
-                parts.append(f"export time {r['export']['wall_s'] / first['export']['wall_s'] / f:.2f}")
             lines.append(f"- {r['label']} ({f:.0f}x the cells): " + ", ".join(parts))
         lines.append("")
+    # The largest case's bytes a cell: fixed costs (module imports, per-file state) fade with size.
+    largest = touching[-1] if touching else None
+    render_b = export_b = None
+    if largest is not None:
+        render_b = per_cell(largest.get("render"), rest, largest.get("render", {}).get("render_cells", 0))
+        export_b = per_cell(largest.get("export"), rest, largest["read"]["cells"])
+    if render_b and export_b:
+        worst = max(render_b, export_b)
+        verdict = "covers that" if worst <= 96 else f"is {worst / 96:.2f}x too small for it"
+        lines += [
+            (
+                f"Per cell at {largest['read']['cells']:.2g} cells, export peaks at {export_b:.0f} bytes and a render "
+                f"at {render_b:.0f} (the frame's 25 bytes: five float32 fields, the solid and inside masks; the "
+                "scene's 28: extinction, scattering, RGB emission, solid; the core's own copies of the grids it "
+                "takes; the VDB trees). The budget checked before allocating, `BYTES_PER_CELL` = 96 (fds/smv.py), "
+                f"{verdict}. At {worst:.0f} bytes a cell the 24 GB machine holds about {24e9 / worst:.2g} cells in "
+                f"one frame; 10^9 cells would need about {1e9 * worst / GiB:.0f} GiB."
+            ),
+            "",
+        ]
     for r in rows:
-        if r["gap_m"]:
-            read = r.get("read", {})
-            lattice = read.get("lattice_cells", 0)
-            lines.append(f"Sparse union ({r['label']}: {r['meshes']} meshes {r['gap_m']:g} m apart): the blocks hold "
-                         f"{read.get('cells', 0):.3g} cells; one dense grid over them would be {lattice:.3g} cells, "
-                         f"about {lattice * 96 / GiB:.0f} GiB at 96 bytes a cell. Read and export cost the blocks' "
-                         "cells only.")
-            refused = r.get("render", {}).get("refused")
-            if refused:
-                lines.append(f"Its render is refused before allocating: \"{refused.split(': ', 1)[-1]}\"")
-            lines.append("")
+        if not r["gap_m"] or not r.get("read", {}).get("cells"):
+            continue
+        read = r["read"]
+        lattice = read["lattice_cells"]
+        lines.append(
+            f"Sparse union ({r['label']}: {r['meshes']} meshes {r['gap_m']:g} m apart): the {read['blocks']} "
+            f"blocks hold {read['cells']:.3g} cells; one dense grid over them would be {lattice:.3g} cells, "
+            f"about {lattice * 96 / GiB:.0f} GiB at 96 bytes a cell. Read and export cost the blocks' cells "
+            "only (the VDB holds them as sparse trees on one transform)."
+        )
+        refused = r.get("render", {}).get("refused")
+        if refused:
+            cells = read["cells"]
+            per = render_b or 80.0
+            lines.append(
+                f'Its render is refused before allocating: "{refused.split(": ", 1)[-1]}" The core '
+                "takes one dense grid (native/, not changed here); a bricked or sparse core holding only "
+                f"the blocks would need about {cells * per / 2**20:.0f} MiB for this frame ({per:.0f} "
+                f"bytes a cell), against {lattice * per / GiB:.0f} GiB for the dense box."
+            )
+        lines.append("")
     for r in rows:
         refused = r.get("render", {}).get("refused")
         if refused and not r["gap_m"]:
@@ -273,8 +346,9 @@ def main() -> int:
         # Export and render hold about 100 bytes a cell at once (docs/scale.md): ask for 1.3x that.
         need = 1.3 * 100 * cells + rest
         if available_bytes() < need:
-            skipped.append(f"{cells:.0e} cells: {available_bytes() / GiB:.1f} GiB available, "
-                           f"about {need / GiB:.1f} GiB needed")
+            skipped.append(
+                f"{cells:.0e} cells: {available_bytes() / GiB:.1f} GiB available, about {need / GiB:.1f} GiB needed"
+            )
             print(skipped[-1])
             continue
         label = f"tiled_{cells:.0e}".replace("+", "")
@@ -289,8 +363,18 @@ def main() -> int:
     print(text)
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     with open(os.path.join(HERE, "results", "scale.json"), "w") as fh:
-        json.dump({"machine": machine(), "date": time.strftime("%Y-%m-%d"), "rest_rss_bytes": rest, "runs": rows,
-                   "skipped": skipped}, fh, indent=1, default=str)
+        json.dump(
+            {
+                "machine": machine(),
+                "date": time.strftime("%Y-%m-%d"),
+                "rest_rss_bytes": rest,
+                "runs": rows,
+                "skipped": skipped,
+            },
+            fh,
+            indent=1,
+            default=str,
+        )
     write_doc(text)
     return 0
 

@@ -656,7 +656,10 @@ class FdsCase:
             for m in order:
                 remap = self._remap(m, grid)
                 values = remap.apply(self._mesh_cells(key, m, time_s, interpolation, source, used[key]))
-                np.copyto(out[remap.target_slices], values, where=remap.inside)
+                if remap.full:
+                    out[remap.target_slices] = values
+                else:
+                    np.copyto(out[remap.target_slices], values, where=remap.inside)
                 del values
             np.copyto(out, fill, where=not_gas)
             fields[key] = out

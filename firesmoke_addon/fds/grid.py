@@ -79,7 +79,8 @@ class AxisRemap:
         self.coverage = [w.sum(axis=1) for w in self.weights]
         cx, cy, cz = self.coverage
         shape = (len(cx), len(cy), len(cz))
-        if all(np.all(c == 1.0) for c in self.coverage):
+        self.full = all(np.all(c == 1.0) for c in self.coverage)
+        if self.full:
             # Covered whole (the usual case): a broadcast view, no memory per cell.
             self.inside = np.broadcast_to(np.ones((1, 1, 1), bool), shape)
         else:

@@ -57,30 +57,42 @@ def emission_w_m3_sr(temperature_k: np.ndarray, hrrpuv_kw_m3: np.ndarray, absorp
     Both power rules are continuous in the data (no voxel jumps from dark to full emission):
     HRRPUV power ramps in from `min_hrrpuv_kw_m3` to twice it; Stefan-Boltzmann power from
     `lit_temperature_k - LIT_FADE_K` to `lit_temperature_k`."""
-    t = np.asarray(temperature_k, dtype=np.float64)
+    temperature_k = np.asarray(temperature_k)
     if not (np.isfinite(min_hrrpuv_kw_m3) and min_hrrpuv_kw_m3 >= 0):
         raise ValueError(f"minimum HRRPUV {min_hrrpuv_kw_m3} kW/m3 must be a finite number >= 0")
     if not (np.isfinite(lit_temperature_k) and lit_temperature_k > LIT_FADE_K):
         raise ValueError(f"lit temperature {lit_temperature_k} K must be a finite number > {LIT_FADE_K:g} K")
+    # Only voxels that can emit are computed (in float64): HRRPUV > 0, or absorption > 0 for
+    # Stefan-Boltzmann; elsewhere j is 0. A large grid then costs its output, not float64 copies.
     if power == "hrrpuv":
         # FDS writes small negative HRRPUV values; they emit nothing.
-        q = np.maximum(np.asarray(hrrpuv_kw_m3, dtype=np.float64), 0.0)
+        hrrpuv = np.asarray(hrrpuv_kw_m3).reshape(-1)
+        candidates = np.flatnonzero(hrrpuv > 0)
+        q = hrrpuv[candidates].astype(np.float64)
         if min_hrrpuv_kw_m3 > 0:
             weight = np.clip(q / min_hrrpuv_kw_m3 - 1.0, 0.0, 1.0)
         else:
-            weight = (q > 0).astype(np.float64)
+            weight = np.ones_like(q)
         j = radiative_fraction * q * weight * 1e3 / (4.0 * np.pi)
     elif power == "stefan_boltzmann":
         if absorption_per_m is None:
             raise ValueError("Stefan-Boltzmann power needs the absorption coefficient")
+        kappa = np.asarray(absorption_per_m)
+        temperature_k, kappa = np.broadcast_arrays(temperature_k, kappa)
+        kappa = kappa.reshape(-1)
+        candidates = np.flatnonzero(kappa > 0)
+        t = temperature_k.reshape(-1)[candidates].astype(np.float64)
         weight = np.clip((t - (lit_temperature_k - LIT_FADE_K)) / LIT_FADE_K, 0.0, 1.0)
-        j = np.maximum(absorption_per_m, 0.0) * STEFAN_BOLTZMANN_W_M2_K4 * t**4 / np.pi * weight
+        j = np.maximum(kappa[candidates], 0.0) * STEFAN_BOLTZMANN_W_M2_K4 * t**4 / np.pi * weight
     else:
         raise ValueError(f"power {power!r} is not 'hrrpuv' or 'stefan_boltzmann'")
-    out = np.zeros(t.shape + (3,), np.float32)
+    out = np.zeros(temperature_k.shape + (3,), np.float32)
     lit = j > 0
     if lit.any():
-        out[lit] = (j[lit][:, None] * fire_colour(np.maximum(t[lit], FLAME_COLOUR_FLOOR_K), colour)).astype(np.float32)
+        where = candidates[lit]
+        t_lit = temperature_k.reshape(-1)[where].astype(np.float64)
+        out.reshape(-1, 3)[where] = (j[lit][:, None] * fire_colour(np.maximum(t_lit, FLAME_COLOUR_FLOOR_K),
+                                                                   colour)).astype(np.float32)
     return out
 
 
