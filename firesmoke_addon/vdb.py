@@ -233,6 +233,7 @@ def _check_box(path, shape, metadata) -> None:
         held = sum(int(np.prod(s, dtype=np.int64)) for _, s in blocks)
         raise ValueError(
             f"{os.fspath(path)}: the box around the smoke and fire of its {len(blocks)} blocks "
-            f"({' x '.join(map(str, shape))} = {cells:.3g} voxels) needs about {cells * BYTES_PER_CELL / 2**30:.1f} GiB "
+            f"({' x '.join(map(str, shape))} = {cells:.3g} voxels) needs about "
+            f"{cells * BYTES_PER_CELL / 2**30:.1f} GiB "
             f"to render, over the limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it); the blocks "
             f"hold {held:.3g} voxels, which a bricked render core would need (docs/scale.md)")

@@ -250,6 +250,7 @@ class SparseFrame:
     time_s: float
     lattice: GridSpec
     blocks: list[Frame]
+    path: str = ""  # the case's index, for error messages
 
     @property
     def cells(self) -> int:
@@ -310,7 +311,8 @@ class SparseFrame:
         limit = memory_limit_bytes()
         if cells * BYTES_PER_CELL > limit:
             raise FdsFormatError(
-                "(sparse frame)", f"one dense render grid around the smoke and fire of {len(self.blocks)} blocks "
+                self.path or "(sparse frame)",
+                f"one dense render grid around the smoke and fire of {len(self.blocks)} blocks "
                 f"({' x '.join(map(str, shape))} = {cells:.3g} cells) needs about {cells * BYTES_PER_CELL / 2**30:.1f} "
                 f"GiB, over the limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it); the blocks hold "
                 f"{self.cells:.3g} cells, what a bricked render core would hold (docs/scale.md)")
@@ -333,7 +335,8 @@ class SparseFrame:
                 fields[n][dst] = values[src]
             solid[dst] = b.solid[src]
             inside[dst] = b.inside[src]
-        return Frame(self.time_s, grid, fields, solid, inside, self.source_times_s, self.derived, None, tuple(int(v) for v in lo))
+        offset = tuple(int(v) for v in lo)
+        return Frame(self.time_s, grid, fields, solid, inside, self.source_times_s, self.derived, None, offset)
 
     def peak(self, field_name: str, gas_only: bool = True) -> float | None:
         """The largest value of a field over the blocks (over gas cells: inside a mesh, not solid)."""
@@ -625,7 +628,7 @@ class FdsCase:
         for block in self.blocks():
             meshes = [self.meshes[n] for n in block.meshes]
             frames.append(self._read_on(block.grid, meshes, keys, time_s, interpolation, source, None, block.offset))
-        return SparseFrame(float(time_s), self.global_grid(), frames)
+        return SparseFrame(float(time_s), self.global_grid(), frames, self.path)
 
     def _read_on(self, grid: GridSpec, meshes: list[Mesh], keys: list[str], time_s: float, interpolation: str,
                  source: str, mesh: int | None, offset) -> Frame:

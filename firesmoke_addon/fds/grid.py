@@ -170,7 +170,8 @@ def lattice_blocks(node_sets: list[tuple[np.ndarray, np.ndarray, np.ndarray]], l
     for lo, hi, members in sorted(clusters, key=lambda c: min(c[2])):
         corner = tuple(lattice.min_corner_m[a] + lattice.spacing_m[a] * int(lo[a]) for a in range(3))
         shape = tuple(int(hi[a] - lo[a]) for a in range(3))
-        blocks.append(Block(tuple(int(v) for v in lo), GridSpec(corner, lattice.spacing_m, shape), tuple(sorted(members))))
+        grid = GridSpec(corner, lattice.spacing_m, shape)
+        blocks.append(Block(tuple(int(v) for v in lo), grid, tuple(sorted(members))))
     return blocks
 
 

@@ -391,7 +391,8 @@ def _check_memory(index: SmvIndex) -> None:
     blocks = lattice_blocks(node_sets, regular_grid_over(node_sets))
     largest = max(blocks, key=lambda b: b.cells)
     occupied = sum(b.cells for b in blocks)
-    shapes = f"{len(blocks)} block{'s' if len(blocks) > 1 else ''}, the largest {' x '.join(map(str, largest.grid.shape))}"
+    shapes = (f"{len(blocks)} block{'s' if len(blocks) > 1 else ''}, "
+              f"the largest {' x '.join(map(str, largest.grid.shape))}")
     for what, count in (("the meshes' cells", own), (f"the boxes around touching meshes ({shapes})", occupied)):
         need = float(count) * BYTES_PER_CELL
         if need > limit:
