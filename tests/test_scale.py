@@ -194,3 +194,45 @@ def test_the_render_grid_is_the_box_around_smoke_and_fire(far):
     outside = np.ones(dense.grid.shape, bool)
     outside[box] = False
     assert not dense.fields["extinction_per_m"][outside].any() and not dense.fields["hrrpuv_kw_m3"][outside].any()
+
+
+def test_blender_renders_both_fires_of_a_sparse_case(far, tmp_path):
+    """The whole path in Blender (bpy wheel): the importer writes the two blocks 20 m apart
+    into sparse VDB files, Blender loads them, FIRESMOKE reads the box around both fires
+    (vdb.read_vdb) and renders it; seen from the side, both fires shine, one in each half
+    (unequally: the tiles hold the source's fire at different times)."""
+    pytest.importorskip("bpy")
+    out = tmp_path / "far.npy"
+    mid = 0.5 * (far.meshes[0].nodes_m[0][0] + far.meshes[1].nodes_m[0][-1])
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "firesmoke_addon.render",
+            far.smv,
+            "--time",
+            str(far.times_s["slice"][1]),
+            "--out",
+            str(out),
+            "--width",
+            "96",
+            "--height",
+            "24",
+            "--spp",
+            "4",
+            "--fov",
+            "20",
+            "--camera",
+            f"{mid},-60,0.5",
+            "--look-at",
+            f"{mid},0.5,0.5",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    light = np.load(out)[..., :3].sum(axis=(0, 2))
+    assert light[:48].max() > 0 and light[48:].max() > 0

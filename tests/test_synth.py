@@ -145,3 +145,26 @@ def test_meshes_far_apart_and_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match="slice frames"):
         sy.synthesise(smv_path("tiny_burner"), tmp_path / "x", 1e4, slice_frames=[99])
     assert set(FIELDS) >= {quantity_key(label) for label in far.slice_files}
+
+
+@pytest.mark.parametrize("name", ["tiny_burner", "room_fire_small"])
+def test_the_domain_walls_are_the_sources(tmp_path, name):
+    """The source's vents are resampled with its obstructions: one tile has the source's walls
+    (FDS's solid mesh faces: every face not under an OPEN vent), so tiny_burner's open sides
+    stay open and room_fire_small's door stays a door."""
+    from firesmoke_addon.fds.boundary import boundary_walls
+    from firesmoke_addon.fds.smv import parse_smv
+
+    one = sy.synthesise(smv_path(name), tmp_path, 2 * 6144, (1, 1, 1), 0.0, [1], smoke3d=False)
+
+    def walls(smv):
+        return sorted(tuple(round(v, 3) for v in w.bounds_m()) for w in boundary_walls(parse_smv(smv)))
+
+    def area(boxes):
+        return sum(max(b[1] - b[0], 1e-9) * max(b[3] - b[2], 1e-9) * max(b[5] - b[4], 1e-9) for b in boxes)
+
+    source, made = walls(smv_path(name)), walls(one.smv)
+    assert len(parse_smv(one.smv).meshes[0].vents) == len(parse_smv(smv_path(name)).meshes[0].vents)
+    assert area(made) == pytest.approx(area(source), rel=0.05)
+    if name == "tiny_burner":
+        assert len(made) == len(source) == 1  # the floor only: the sides and the top are OPEN

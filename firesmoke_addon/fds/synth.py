@@ -18,8 +18,8 @@ The files are FDS's own formats, written as FDS writes them (and read back by th
 package's readers and by fdsreader, tests/test_synth.py):
 - `CHID.smv`: `CHID`, `FDSVERSION` (the source's), `NMESHES`, the source's `SURFACE`
   blocks, then per mesh `OFFSET`, `GRID`, `PDIM`, `TRNX/TRNY/TRNZ`, `OBST` (the source's
-  obstructions, their index boxes resampled the same way as the cells), `VENT` (none),
-  `CVENT`; then one `SLCC` line per 3D slice (FDS 6: mesh number and index extents) and one
+  obstructions, their index boxes resampled the same way as the cells), `VENT` (the
+  source's vents, resampled alike: its OPEN sides stay open), `CVENT`; then one `SLCC` line per 3D slice (FDS 6: mesh number and index extents) and one
   `SMOKF3D` line per Smoke3D file.
 - 3D slices `CHID_M_Q.sf`: Fortran records; three 30-character labels, the extents
   0 I 0 J 0 K, then per frame the time and (I+1)(J+1)(K+1) float32 values, i fastest, in
@@ -300,23 +300,7 @@ def _smv_head(index, chid: str, meshes: list[SynthMesh], src) -> list[str]:
         ]
         for a, axis in enumerate("XYZ"):
             lines += ["", f"TRN{axis}", "    0"] + [f"{i:5d} {v:14.5f}" for i, v in enumerate(mesh.nodes_m[a])]
-        boxes = []
-        for ob in src.obstructions:
-            if ob.node_box is None:
-                continue
-            box = []
-            for a in range(3):
-                n1, n2 = ob.node_box[2 * a], ob.node_box[2 * a + 1]
-                if n2 > n1:  # cells n1..n2-1: the target cells whose centre lies in them
-                    held = np.flatnonzero((maps[a] >= n1) & (maps[a] < n2))
-                    if not held.size:
-                        break
-                    box += [int(held[0]), int(held[-1]) + 1]
-                else:  # a flat obstruction: the nearest node
-                    t = int(np.rint(n1 * mesh.ijk[a] / src.ijk[a]))
-                    box += [t, t]
-            else:
-                boxes.append((ob, box))
+        boxes = [(ob, box) for ob in src.obstructions if (box := _resampled_box(ob.node_box, maps, mesh, src))]
         lines += ["", "OBST", f"{len(boxes):6d}"]
         for n, (ob, box) in enumerate(boxes, start=1):
             bounds = [mesh.nodes_m[a][box[2 * a + s]] for a in range(3) for s in (0, 1)]
@@ -334,8 +318,37 @@ def _smv_head(index, chid: str, meshes: list[SynthMesh], src) -> list[str]:
                 else "  -1   0"
             )
             lines.append("".join(f"{v:5d}" for v in box) + colour)
-        lines += ["", "VENT", "     0     0", "", "CVENT", "    0", ""]
+        # The source's vents (its OPEN sides: without them every mesh face is a wall), resampled
+        # as the obstructions; FDS's -999 texture origin (none); no dummy vents.
+        vents = [(v, box) for v in src.vents if (box := _resampled_box(v.node_box, maps, mesh, src))]
+        lines += ["", "VENT", f"{len(vents):6d}     0"]
+        for n, (vent, box) in enumerate(vents, start=1):
+            bounds = [mesh.nodes_m[a][box[2 * a + s]] for a in range(3) for s in (0, 1)]
+            surface = vent.surface if vent.surface is not None else 0
+            lines.append("".join(f"{v:14.5f}" for v in bounds) + f" {n:6d} {surface:3d}" + "    -999.00000" * 3)
+        lines += ["".join(f"{v:5d}" for v in box) + "   99   0" for _, box in vents]
+        lines += ["", "CVENT", "    0", ""]
     return lines
+
+
+def _resampled_box(node_box, maps: list[np.ndarray], mesh: SynthMesh, src) -> list[int] | None:
+    """A source node box i1 i2 j1 j2 k1 k2 on a tile: along an axis it spans, the target cells
+    whose centre lies in its cells (the cell map's own choice, so the solid cells are the
+    source's, resampled); along a flat axis, the nearest node. None where it holds no cell."""
+    if node_box is None:
+        return None
+    box = []
+    for a in range(3):
+        n1, n2 = node_box[2 * a], node_box[2 * a + 1]
+        if n2 > n1:
+            held = np.flatnonzero((maps[a] >= n1) & (maps[a] < n2))
+            if not held.size:
+                return None
+            box += [int(held[0]), int(held[-1]) + 1]
+        else:
+            t = int(np.rint(n1 * mesh.ijk[a] / src.ijk[a]))
+            box += [t, t]
+    return box
 
 
 def _write_slice(
