@@ -10,7 +10,7 @@ NATIVE := $(VENV)/.native-built
 SAMPLE := tests/data/fds/room_fire_small/room_fire_small.smv
 OUT    := out
 
-.PHONY: demo test bench bench-accuracy clean native sanitize test-py313 venv313 pictures
+.PHONY: demo test bench bench-accuracy bench-scale clean native sanitize test-py313 venv313 pictures
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -79,6 +79,12 @@ bench: $(STAMP) $(NATIVE)
 bench-accuracy: $(STAMP) $(NATIVE)
 	-$(MAKE) venv313
 	$(PY) bench/bench_accuracy.py
+
+# Import and render time and memory at 10^6, 10^7 and 10^8 cells, and meshes far apart
+# (docs/scale.md's grids section, bench/results/scale.json): about 5 minutes, 10 GB of memory
+# and 5 GB of disk in /tmp at 10^8 cells (skipped when the memory is not there).
+bench-scale: $(STAMP) $(NATIVE)
+	$(PY) bench/bench_scale.py
 
 # The pictures of docs/blender.md: each shipped case imported and rendered with F12's
 # defaults in FIRESMOKE, Cycles and EEVEE, and FIRESMOKE's passes (docs/images/blender_*.png).

@@ -1,6 +1,6 @@
 """Scale: import and render time and peak memory at 10^6, 10^7 and 10^8 cells, many meshes.
 
-Run: `.venv/bin/python bench/bench_scale.py [--sizes 1e6,1e7,1e8] [--work DIR]` (about
+Run: `make bench-scale` or `.venv/bin/python bench/bench_scale.py [--sizes 1e6,1e7,1e8] [--work DIR]` (about
 10 minutes with 10^8, which needs some 20 GB of free disk and is skipped when the machine
 has less memory available than it needs). Writes bench/results/scale.json and the text
 between `<!-- grids:begin -->` and `<!-- grids:end -->` in docs/scale.md (nothing else).

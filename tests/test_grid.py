@@ -102,3 +102,22 @@ def test_per_mesh_grids_keep_their_own_transform():
     assert frame.solid.sum() == case.meshes[1].solid.sum() > 0
     with pytest.raises(ValueError, match="mesh 0 is not one of the case's meshes 1..2"):
         case.read(3.0, mesh=0)
+
+
+def test_lattice_blocks_group_touching_meshes_and_keep_far_ones_apart():
+    """Unit meshes at 0.1 m: two sharing a face and a third touching them at a corner make
+    one block (its box 3 x 2 x 1 m, some of it empty); one 5 m away has its own; and one whose
+    box would overlap the first block's box without touching any of its meshes joins it, so
+    blocks never overlap."""
+    from firesmoke_addon.fds.grid import lattice_blocks
+
+    def mesh(x, y, z=0.0, size=1.0):
+        return tuple(np.linspace(v, v + size, round(10 * size) + 1) for v in (x, y, z))
+
+    meshes = [mesh(0, 0), mesh(1, 0), mesh(2, 1), mesh(8, 0), mesh(0.2, 1.2, size=0.5)]
+    lattice = regular_grid_over(meshes)
+    blocks = lattice_blocks(meshes, lattice)
+    assert [b.meshes for b in blocks] == [(0, 1, 2, 4), (3,)]
+    assert blocks[0].grid.shape == (30, 20, 10) and blocks[0].offset == (0, 0, 0)
+    assert blocks[1].offset == (80, 0, 0) and blocks[1].grid.shape == (10, 10, 10)
+    np.testing.assert_allclose(blocks[1].grid.min_corner_m, (8.0, 0.0, 0.0))

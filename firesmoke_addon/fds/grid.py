@@ -144,20 +144,22 @@ def lattice_blocks(node_sets: list[tuple[np.ndarray, np.ndarray, np.ndarray]], l
     side by side (the usual multi-mesh case) make one block, the whole lattice. Blocks are
     ordered by their first mesh. Sweep along x, repeated until nothing merges: fast for the
     thousands of meshes of a large study."""
-    boxes = [lattice_box(lattice, nodes) for nodes in node_sets]
-    clusters = [(lo.copy(), hi.copy(), [n]) for n, (lo, hi) in enumerate(boxes)]
+    # Plain Python ints: thousands of 3-element comparisons are far faster than numpy's.
+    clusters = [([int(v) for v in lo], [int(v) for v in hi], [n])
+                for n, (lo, hi) in enumerate(lattice_box(lattice, nodes) for nodes in node_sets)]
     merged = True
     while merged:
         merged = False
-        clusters.sort(key=lambda c: int(c[0][0]))
+        clusters.sort(key=lambda c: c[0][0])
         out: list = []
         active: list = []  # clusters of `out` whose x range may still reach the next ones
         for lo, hi, members in clusters:
             active = [c for c in active if c[1][0] >= lo[0]]
             for other in active:
-                if np.all(other[0] <= hi) and np.all(lo <= other[1]):  # overlap or touch on every axis
-                    np.minimum(other[0], lo, out=other[0])
-                    np.maximum(other[1], hi, out=other[1])
+                o_lo, o_hi = other[0], other[1]
+                if all(o_lo[a] <= hi[a] and lo[a] <= o_hi[a] for a in range(3)):  # overlap or touch on every axis
+                    for a in range(3):
+                        o_lo[a], o_hi[a] = min(o_lo[a], lo[a]), max(o_hi[a], hi[a])
                     other[2].extend(members)
                     merged = True
                     break
