@@ -1,8 +1,8 @@
 """Scale: import and render time and peak memory at 10^6, 10^7 and 10^8 cells, many meshes.
 
-Run: `make bench-scale` or `.venv/bin/python bench/bench_scale.py [--sizes 1e6,1e7,1e8] [--work DIR]` (about
-10 minutes with 10^8, which needs some 20 GB of free disk and is skipped when the machine
-has less memory available than it needs). Writes bench/results/scale.json and the text
+Run: `make bench-scale` or `.venv/bin/python bench/bench_scale.py [--sizes 1e6,1e7,1e8] [--work DIR]`
+(about 5 minutes; 10^8 cells needs about 5 GB of free disk and is skipped when the machine
+has less memory available than it needs, about 13 GB). Writes bench/results/scale.json and the text
 between `<!-- grids:begin -->` and `<!-- grids:end -->` in docs/scale.md (nothing else).
 
 The cases are made by firesmoke_addon/fds/synth.py from the real room_fire_small (80x40x20
