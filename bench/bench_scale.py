@@ -204,14 +204,22 @@ def _f(value, spec: str, missing: str = "-") -> str:
     return missing if value is None else format(value, spec)
 
 
-def report(rows: list[dict], rest: int, skipped: list[str]) -> str:
+def read_seconds(r: dict) -> float:
+    """The case's read time: the faster of its two cold reads (the read step's and the render's)."""
+    times = [t for t in (r.get("read", {}).get("read_s"), r.get("render", {}).get("read_s")) if t]
+    return min(times) if times else float("nan")
+
+
+def report(rows: list[dict], rest: int, skipped: list[str], where: str) -> str:
     intro = (
-        f"Measured by `bench/bench_scale.py` on {machine()}, {time.strftime('%Y-%m-%d')}, with other jobs "
+        f"Measured by `bench/bench_scale.py` on {where}, with other jobs "
         "sharing the machine (times are noisy; memory is not). Cases made from room_fire_small by `fds/synth.py` "
         "(tiles of its 8 x 4 x 2.1 m domain, resampled), one frame at t = 12 s, five quantities from 3D "
         "slices. Memory: each step's peak resident memory in a process of its own, over the "
         f"{rest / 2**20:.0f} MiB of a process at rest (Python, numpy, OpenVDB, the core). Read: "
-        "`FdsCase.read_sparse`; raw read: the same frame's bytes with np.fromfile (the baseline); export: "
+        "`FdsCase.read_sparse` in a fresh process, the faster of two runs (it includes the first touch of the "
+        "output's memory and the grid's masks, made once per case); raw read: the same frame's bytes with "
+        "np.fromfile (the baseline, same run); export: "
         "`fds export --time 12` (read, emission, VDB written); render: read, the dense render grid "
         f"(`SparseFrame.to_dense`), the scene, the core, {RENDER_SAMPLES} samples at {RENDER_PIXELS}x"
         f"{RENDER_PIXELS} pixels."
@@ -234,8 +242,8 @@ def report(rows: list[dict], rest: int, skipped: list[str]) -> str:
             r["label"],
             str(r["meshes"]),
             f"{cells:.3g}",
-            f"{read['read_s']:.2f}",
-            f"{read['read_s'] / r['raw_read_s']:.0f}x",
+            f"{read_seconds(r):.2f}",
+            f"{read_seconds(r) / r['raw_read_s']:.0f}x",
             f"{read_extra / 2**20:.0f}",
             f"{read_extra / read['frame_bytes']:.2f}",
             _f(export.get("wall_s"), ".1f"),
@@ -253,7 +261,12 @@ def report(rows: list[dict], rest: int, skipped: list[str]) -> str:
         lines += ["Growth per cell against the smallest case (1.00 = linear in cells):", ""]
         for r in touching[1:]:
             f = r["read"]["cells"] / first["read"]["cells"]
-            parts = [f"read time {r['read']['read_s'] / first['read']['read_s'] / f:.2f}"]
+            parts = [
+                (
+                    f"read time {read_seconds(r) / read_seconds(first) / f:.2f} (raw read "
+                    f"{r['raw_read_s'] / first['raw_read_s'] / f:.2f})"
+                )
+            ]
             if r.get("export", {}).get("wall_s"):
                 parts.append(f"export time {r['export']['wall_s'] / first['export']['wall_s'] / f:.2f}")
             for step in ("read", "export", "render"):
@@ -334,7 +347,19 @@ def main() -> int:
     parser.add_argument("--sizes", default="1e6,1e7,1e8")
     parser.add_argument("--work", default=os.path.join("/tmp", "firesmoke_scale"))
     parser.add_argument("--no-far", action="store_true", help="skip the case of meshes far apart")
+    parser.add_argument(
+        "--from-json",
+        action="store_true",
+        help="write docs/scale.md again from bench/results/scale.json, measuring nothing",
+    )
     args = parser.parse_args()
+    if args.from_json:
+        with open(os.path.join(HERE, "results", "scale.json")) as fh:
+            saved = json.load(fh)
+        text = report(saved["runs"], saved["rest_rss_bytes"], saved["skipped"], f"{saved['machine']}, {saved['date']}")
+        print(text)
+        write_doc(text)
+        return 0
     WORK = args.work
     os.makedirs(WORK, exist_ok=True)
     rest = child("rest")["peak_rss_bytes"]
@@ -359,7 +384,7 @@ def main() -> int:
         row = measure(1e6, TILES[1e6], FAR_GAP_M, "far_1e06")
         rows.append(row)
         print(json.dumps(row, indent=None, default=str)[:2000])
-    text = report(rows, rest, skipped)
+    text = report(rows, rest, skipped, f"{machine()}, {time.strftime('%Y-%m-%d')}")
     print(text)
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     with open(os.path.join(HERE, "results", "scale.json"), "w") as fh:
