@@ -1,0 +1,305 @@
+/* The core's internal state, shared by its files (not part of the public API, firesmoke.h).
+ *
+ * The renderer (FsRenderer: the scene's grids, lights and tables, the camera, the image
+ * accumulators), a camera sample's sampler state (FsSampler), what a ray brings back
+ * (FsMarch), and the small vector and sampling helpers every estimator uses. The files,
+ * along pbrt-v4's seams (Pharr, Jakob & Humphreys, Physically Based Rendering, 4th ed.):
+ *   fs_grid.c       the medium: voxel grid, majorant bricks, the ray walker, transmittance
+ *   fs_lights.c     lamps, fire lights, the importance mixture (light sampling)
+ *   fs_thesis.c     the thesis estimators (Shin 2013, Chapter 3)
+ *   fs_reference.c  the unbiased reference estimator (collision and light sampling)
+ *   fs_render.c     the renderer's life cycle, camera rays and passes
+ */
+#ifndef FS_INTERNAL_H
+#define FS_INTERNAL_H
+
+#include <float.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "firesmoke.h"
+#include "fs_bvh.h"
+#include "fs_platform.h"
+#include "fs_sample.h"
+
+#define FS_BRICK_LOG2 3
+#define FS_BRICK (1 << FS_BRICK_LOG2)
+#define FS_TAU_MAX 16.118 /* BIASED: rays stop once transmittance is below e^-16.118 = 1e-7 */
+/* In-scattering behind a transmittance below this plays Russian roulette (unbiased). At
+ * 0.1 it removes a third of the shadow rays on room_fire: samples behind that much smoke
+ * carry at most a tenth of the weight of the first ones. Not within FS_NEAR_FIRE voxels
+ * of a fire light: the light there is so strong that the roulette's survivors, weighted
+ * up by 1 / survival, were nearly all of the image's fireflies (16x the noise on
+ * room_fire_small for half the time). */
+#define FS_RR_T 0.1
+#define FS_NEAR_FIRE 2
+#define FS_SIGMA_SOLID 1e30f /* extinction stored in solid voxels */
+/* Reference paths whose weight falls below this play Russian roulette. With soot's albedo
+ * (0.25) a path is below it after two or three collisions, whose light is a few per cent
+ * of the image: measured on room_fire_small at 100x100, noise^2 x time was 1.5x lower
+ * than at 1e-3 (plateau 2e-2 to 5e-2; at 1e-1 the survivors' fireflies win). */
+#define FS_RR_BETA 3e-2
+
+struct FsRenderer {
+    FsSettings s;
+    FsCamera cam;
+    int n[3];
+    size_t n_voxels;
+    double lo[3], d[3], hi[3], inv_d[3];
+    float *sigma_t, *sigma_s, *emission, *gradient;
+    uint8_t *emits; /* 1 where the emission is nonzero: one byte to test, not three floats */
+    uint8_t *solid;
+    int32_t *light_index;
+    float *lights;
+    int n_lights;
+    double *light_cdf; /* cumulative luminance of the lights, for FS_SELECT_POWER */
+    int32_t *light_of_voxel; /* FS_SELECT_IMPORTANCE: the light in each voxel, -1 none */
+    float *imp_cdf;          /* FS_SELECT_IMPORTANCE: per cell of FS_IMP^3 voxels, cumulative importance */
+    int ni[3];               /* importance cells per axis (0: no table, too big) */
+    uint8_t *near_fire;      /* 1 within FS_NEAR_FIRE voxels of a fire light: no Russian roulette there */
+    float *placement;
+    int n_placement;
+    FsLamp *lamps;
+    int n_lamps;
+    FsBvh *bvh;           /* the surfaces, or NULL */
+    float *albedo;        /* per triangle, linear RGB diffuse reflectance */
+    int world;            /* the background radiance is nonzero: it lights smoke and surfaces */
+    int any_scattering;   /* some voxel has sigma_s > 0 */
+    int nb[3];
+    uint8_t *brick_active;
+    float *emit_pdf;      /* per voxel: NEE pdf per volume, power / (total power x voxel volume) */
+    size_t *emit_voxel;   /* emitting voxels, and their cumulative power */
+    double *emit_cdf;
+    size_t n_emit;
+    volatile long *cache_state;  /* voxel cache: 0 empty, 1 being written, 2 ready */
+    float *cache_value;
+    volatile long long cache_lookups, cache_hits;
+    double right[3], up[3], fwd[3], tan_half;
+    double *accum[FS_LAYER_COUNT];
+    uint32_t *pixel_samples; /* camera samples so far, per pixel (adaptive passes differ) */
+    double *pixel_seconds;   /* wall time spent on each pixel's samples */
+    uint64_t samples;        /* the fewest of them */
+    FsStats stats;
+    volatile long cancel;    /* fs_renderer_cancel: while set, a pass's threads stop at the next pixel */
+};
+
+typedef struct {
+    FsRng rng;
+    uint32_t light_counter; /* van der Corput index for light selection (Section 3.3.3) */
+    uint32_t place_counter; /* van der Corput index for voxel placement (Section 3.3.3) */
+    float light_rotation;   /* Cranley-Patterson rotation of that sequence, per sample */
+    uint64_t cache_lookups, cache_hits;
+    struct FsSegment *segments; /* reference mode: scratch for one ray's voxel segments */
+    size_t max_segments;
+} FsSampler;
+
+/* One voxel crossed by a reference-mode ray, for guided collision sampling. */
+typedef struct FsSegment {
+    double ta, len, st, ss, T_in;
+    double light;  /* the cell's estimate of the light arriving there */
+    double weight; /* the segment's share of the guided density: light sigma_s \int T */
+} FsSegment;
+
+/* ---------------------------------------------------------------- vector helpers */
+static inline double dot3(const double a[3], const double b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+static inline void normalize3(double a[3]) {
+    double l = sqrt(dot3(a, a));
+    if (l > 0) { a[0] /= l; a[1] /= l; a[2] /= l; }
+}
+static inline void cross3(const double a[3], const double b[3], double out[3]) {
+    out[0] = a[1] * b[2] - a[2] * b[1];
+    out[1] = a[2] * b[0] - a[0] * b[2];
+    out[2] = a[0] * b[1] - a[1] * b[0];
+}
+static inline float frac1(float x) { return x - floorf(x); }
+
+/* Orthonormal basis with b3 = pivot (Section 3.4: basis1 = p x a, basis2 = basis1 x p). */
+static inline void basis_from(const double p[3], double b1[3], double b2[3]) {
+    double a[3] = {1, 0, 0};
+    if (fabs(p[0]) > 0.9) { a[0] = 0; a[1] = 1; }
+    cross3(p, a, b1);
+    normalize3(b1);
+    cross3(b1, p, b2);
+}
+
+static inline void to_world(const float local[3], const double pivot[3], double out[3]) {
+    double b1[3], b2[3];
+    basis_from(pivot, b1, b2);
+    for (int a = 0; a < 3; ++a) out[a] = local[0] * b1[a] + local[1] * b2[a] + local[2] * pivot[a];
+    normalize3(out);
+}
+
+static inline double hg_phase(double g, double cos_theta) { return fs_hg_pdf((float)g, (float)cos_theta); }
+
+/* First index whose cumulative weight exceeds u times the total (n >= 1). */
+static inline size_t cdf_search(const double *cdf, size_t n, double u) {
+    size_t lo = 0, hi = n - 1;
+    double target = u * cdf[n - 1];
+    while (lo < hi) {
+        size_t mid = (lo + hi) / 2;
+        if (cdf[mid] > target) hi = mid;
+        else lo = mid + 1;
+    }
+    return lo;
+}
+
+/* Integral of exp(-sigma_t s) for s in [0, len]: the emission weight of a homogeneous
+ * segment (its series for tiny optical depths, where 1 - e^-x loses digits). */
+static inline double transmittance_integral(double st, double len) {
+    double tau = st * len;
+    return tau > 1e-4 ? -expm1(-tau) / st : len * (1.0 - 0.5 * tau);
+}
+
+/* ---------------------------------------------------------------- grid access */
+static inline size_t vindex(const FsRenderer *r, int i, int j, int k) {
+    return ((size_t)i * (size_t)r->n[1] + (size_t)j) * (size_t)r->n[2] + (size_t)k;
+}
+
+/* Voxel containing p, clamped to the grid (callers stay inside the box). */
+static inline size_t voxel_at(const FsRenderer *r, const double p[3], int ijk[3]) {
+    for (int a = 0; a < 3; ++a) {
+        int c = (int)floor((p[a] - r->lo[a]) * r->inv_d[a]);
+        if (c < 0) c = 0;
+        if (c >= r->n[a]) c = r->n[a] - 1;
+        ijk[a] = c;
+    }
+    return vindex(r, ijk[0], ijk[1], ijk[2]);
+}
+
+/* Ray against an axis-aligned box; safe for direction components of 0 and -0.0. */
+static inline int box_hit(const double lo[3], const double hi[3], const double o[3], const double dir[3], double *t0,
+                   double *t1) {
+    double a = 0.0, b = DBL_MAX;
+    for (int k = 0; k < 3; ++k) {
+        if (dir[k] == 0.0) {
+            if (o[k] < lo[k] || o[k] > hi[k]) return 0;
+            continue;
+        }
+        double inv = 1.0 / dir[k];
+        double ta = (lo[k] - o[k]) * inv, tb = (hi[k] - o[k]) * inv;
+        if (ta > tb) { double t = ta; ta = tb; tb = t; }
+        if (ta > a) a = ta;
+        if (tb < b) b = tb;
+        if (a > b) return 0;
+    }
+    *t0 = a;
+    *t1 = b;
+    return 1;
+}
+
+
+/* ---------------------------------------------------------------- light sources */
+/* Distance along o + t dir to the first surface (DBL_MAX if none), and its triangle (-1). */
+static inline double surface_distance(const FsRenderer *r, const double o[3], const double dir[3], int *tri) {
+    double t = DBL_MAX;
+    int hit = r->bvh ? fs_bvh_closest(r->bvh, o, dir, DBL_MAX, &t) : -1;
+    if (tri) *tri = hit;
+    return hit >= 0 ? t : DBL_MAX;
+}
+
+/* A direction about n with density cos / pi (Malley's method: a uniform point in the
+ * unit disc lifted to the hemisphere). */
+static inline void sample_cosine(FsSampler *sp, const double n[3], double out[3]) {
+    double u = fs_rng_float(&sp->rng), phi = 2.0 * FS_PI * fs_rng_float(&sp->rng), rad = sqrt(u);
+    float local[3] = {(float)(rad * cos(phi)), (float)(rad * sin(phi)), (float)sqrt(1.0 - u)};
+    to_world(local, n, out);
+}
+
+/* What a point does with light arriving from wi (pointing to the light): in the medium
+ * the phase function towards -dir; on a surface with the normal n (facing the viewer)
+ * the Lambertian cosine lobe max(0, n.wi) / pi, which times the albedo is f cos (Eq. S.2). */
+static inline double response(double g, const double dir[3], const double *normal, const double wi[3]) {
+    if (normal) {
+        double c = dot3(normal, wi);
+        return c > 0.0 ? c / FS_PI : 0.0;
+    }
+    return hg_phase(g, dot3(wi, dir)); /* light travels -wi, scatters to -dir */
+}
+
+
+static inline double power_heuristic(double pa, double pb) {
+    double a = pa * pa, b = pb * pb;
+    return a + b > 0 ? a / (a + b) : 0.0;
+}
+
+#define FS_IMP_LOG2 2
+#define FS_IMP (1 << FS_IMP_LOG2)
+#define FS_IMP_NEAR 0.5
+#define FS_IMP_POWER 0.05
+#define FS_IMP_MAX_ENTRIES ((size_t)1 << 25) /* cells x lights in the table: at most 128 MiB */
+
+static inline double luminance(const float *L) { return 0.2126 * L[3] + 0.7152 * L[4] + 0.0722 * L[5]; }
+
+/* The importance table's row (cumulative over the lights) of the cell holding voxel ijk. */
+static inline const float *importance_row(const FsRenderer *r, const int ijk[3]) {
+    size_t cell = ((size_t)((ijk[0] >> FS_IMP_LOG2) * r->ni[1] + (ijk[1] >> FS_IMP_LOG2)) * r->ni[2] +
+                   (ijk[2] >> FS_IMP_LOG2));
+    return r->imp_cdf + cell * (size_t)r->n_lights;
+}
+
+/* The mixture at one point: its near lights, its cell's table row, and the shares. */
+typedef struct {
+    int ijk[3];
+    int n_near, near_id[27];
+    double near_w[27], near_total;
+    const float *cdf;
+    double cell_total, share_near, share_cell, share_power;
+} FsMixture;
+
+/* ---------------------------------------------------------------- thesis marcher */
+/* A direction wi with density p(wi . dir), the phase function of the medium. */
+static inline void sample_direction(const FsRenderer *r, FsSampler *sp, const double dir[3], double out[3]) {
+    float local[3];
+    fs_sample_hg(r->s.g, fs_rng_float(&sp->rng), fs_rng_float(&sp->rng), local);
+    to_world(local, dir, out);
+}
+
+typedef struct {
+    double emission[3], single[3], multiple[3];
+    double surface[3];    /* light reflected by the first surface hit, times the transmittance to it */
+    double transmittance;
+    int blocked;
+    int surface_hit;      /* the ray ended on a surface (at depth_m metres) */
+    double depth_m;
+} FsMarch;
+
+
+/* The hit point o + t dir of a ray on triangle tri, pushed off the surface to the side
+ * the ray came from, and the normal on that side. */
+static inline void surface_point(const FsRenderer *r, const double o[3], const double dir[3], double t, int tri, double p[3],
+                          double n[3]) {
+    fs_bvh_normal(r->bvh, tri, dir, n);
+    for (int a = 0; a < 3; ++a) p[a] = o[a] + t * dir[a];
+    double eps = fs_bvh_offset(p);
+    for (int a = 0; a < 3; ++a) p[a] += eps * n[a];
+}
+
+/* ---------------------------------------------------------------- across the files */
+/* fs_grid.c */
+double fs_transmittance_grid(const FsRenderer *r, const double o_in[3], const double dir[3], double dist);
+double fs_transmittance(const FsRenderer *r, const double o_in[3], const double dir[3], double dist);
+/* fs_lights.c */
+void fs_lamps_inscatter(const FsRenderer *r, const double p[3], const double dir[3], double out[3], double g,
+                        const double *normal);
+int fs_light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]);
+void fs_mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c);
+int fs_mixture_pick_light(const FsRenderer *r, const FsMixture *c, double u);
+double fs_mixture_light_pmf(const FsMixture *c, int l);
+int fs_build_near_fire(FsRenderer *r);
+int fs_build_importance(FsRenderer *r, char *err, size_t err_len);
+void fs_inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                         double g, int selection, const double *normal, double out[3]);
+void fs_inscatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                  double out[3]);
+/* fs_thesis.c */
+void fs_shade_surface_thesis(const FsRenderer *r, FsSampler *sp, const double p[3], const double n[3],
+                             const double dir[3], int tri, double out[3]);
+void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
+                     double t_max, FsMarch *out);
+/* fs_reference.c */
+void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
+                        FsMarch *out);
+
+#endif

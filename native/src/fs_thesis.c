@@ -1,0 +1,245 @@
+/* The thesis estimators (Shin 2013, Chapter 3): ray marching along camera rays
+ * (Algorithm 4) with single scattering from the fire lights (Eq. 3.5, Algorithm 5),
+ * multiple scattering by N directions per sample (Eq. 3.6, directions by Eqs. 3.14-3.19,
+ * gradient methods of Section 3.4, combined as Eq. 3.20 or unbiasedly), emission along the
+ * camera ray, and surfaces lit directly (docs/theory.md, Eq. S.1). Each approximation is
+ * marked BIASED.
+ */
+#include "fs_grid.h"
+
+/* Thesis mode: the radiance a Lambertian surface reflects towards -dir at p (already off
+ * the surface, normal n on the viewer's side), Eq. S.1: the fire lights (the volume's
+ * light selection and placement) and the lamps with their shadow rays, and the world by
+ * one cosine-sampled direction (Eq. S.3). */
+void fs_shade_surface_thesis(const FsRenderer *r, FsSampler *sp, const double p[3], const double n[3],
+                                 const double dir[3], int tri, double out[3]) {
+    int ijk[3];
+    size_t v = voxel_at(r, p, ijk); /* the nearest voxel, for the index-grid selection */
+    double e[3];
+    fs_inscatter_direct(r, sp, v, p, dir, 0.0, r->s.light_selection, n, e);
+    const float *rho = r->albedo + 3 * (size_t)tri;
+    for (int a = 0; a < 3; ++a) out[a] = rho[a] * e[a];
+    if (r->world) {
+        double wi[3];
+        sample_cosine(sp, n, wi);
+        double T = fs_transmittance(r, p, wi, DBL_MAX);
+        for (int a = 0; a < 3; ++a) out[a] += rho[a] * T * r->s.background[a];
+    }
+}
+
+/* Eq. 3.6, second term: N directions around a pivot, each traced for the light it brings. */
+static void multiple_scatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                             int depth, double out[3]) {
+    const FsSettings *s = &r->s;
+    int n = s->ms_directions;
+    double pivot[3] = {dir[0], dir[1], dir[2]};
+    if (r->gradient && (s->gradient_rotation || s->gradient_adaptive)) {
+        double gvec[3] = {r->gradient[3 * v], r->gradient[3 * v + 1], r->gradient[3 * v + 2]};
+        double mag = sqrt(dot3(gvec, gvec));
+        if (s->gradient_adaptive && s->adaptive_kw_m3 > 0) {
+            /* Section 3.4 method 2: one more direction per adaptive_kw_m3 of gradient. */
+            int extra = (int)fmin(mag / s->adaptive_kw_m3, 1e6);
+            n += extra;
+            if (n > s->adaptive_max) n = s->adaptive_max;
+        }
+        if (s->gradient_rotation && mag > 0) {
+            /* Section 3.4 method 1: the direction set turned towards rising HRRPUV (Eq. 3.13). */
+            for (int a = 0; a < 3; ++a) pivot[a] = gvec[a] / mag;
+        }
+    }
+    out[0] = out[1] = out[2] = 0.0;
+    if (n <= 0) return;
+    float ru = fs_rng_float(&sp->rng), rv = fs_rng_float(&sp->rng);
+    double acc[3] = {0, 0, 0}, pdf_sum = 0.0;
+    for (int i = 0; i < n; ++i) {
+        /* 2D Sobol points (rotated per scattering point) through the inverse HG, Eqs. 3.14-3.18. */
+        float u = frac1(fs_u32_to_unit(fs_van_der_corput((uint32_t)i)) + ru);
+        float w2 = frac1(fs_u32_to_unit(fs_sobol2((uint32_t)i)) + rv);
+        float local[3];
+        fs_sample_hg(s->direction_g, u, w2, local);
+        double wdir[3];
+        to_world(local, pivot, wdir);
+        double pdf = fs_hg_pdf(s->direction_g, local[2]); /* Eq. 3.19 per solid angle */
+        double ph = hg_phase(s->g, dot3(wdir, dir));
+        FsMarch sub;
+        int tri = -1;
+        const double t_surf = r->bvh ? surface_distance(r, p, wdir, &tri) : DBL_MAX;
+        fs_march_thesis(r, sp, p, wdir, depth + 1, t_surf, &sub);
+        double li[3];
+        for (int a = 0; a < 3; ++a) li[a] = sub.single[a] + sub.multiple[a];
+        if (tri >= 0 && !sub.blocked && sub.transmittance > 0.0) {
+            /* The direction ends on a surface: its direct light (Eq. S.1) lights the smoke
+             * here too, one bounce off the room. */
+            double q[3], nq[3], ls[3];
+            surface_point(r, p, wdir, t_surf, tri, q, nq);
+            fs_shade_surface_thesis(r, sp, q, nq, wdir, tri, ls);
+            for (int a = 0; a < 3; ++a) li[a] += sub.transmittance * ls[a];
+        }
+        if (s->combine == FS_COMBINE_THESIS) {
+            /* Eq. 3.20: BIASED unless every pdf is equal (then it is Eq. 3.6's 4 pi / N). */
+            for (int a = 0; a < 3; ++a) acc[a] += ph * li[a] * pdf;
+            pdf_sum += pdf;
+        } else {
+            for (int a = 0; a < 3; ++a) acc[a] += ph / pdf * li[a];
+        }
+    }
+    double norm = s->combine == FS_COMBINE_THESIS ? (pdf_sum > 0 ? 4.0 * FS_PI / pdf_sum : 0.0) : 1.0 / n;
+    for (int a = 0; a < 3; ++a) out[a] = acc[a] * norm;
+}
+
+/* Ray marching along one ray (Algorithm 4), voxel by voxel.
+ *
+ * Beyond the thesis's fixed steps: the ray walks the voxels it crosses (3D-DDA), so the
+ * transmittance and the emission integral are exact for the piecewise-constant grid,
+ * whatever the step. The step only sets where in-scattering is sampled: at the
+ * stratified points t0 + (k + u) step (one jitter u per ray), each weighted by the
+ * transmittance at that point times the step, which is an unbiased estimate of the
+ * in-scattering integral; a smaller step only lowers its noise. Empty 8^3 bricks are
+ * crossed in one jump.
+ *
+ * Secondary rays (depth > 0) carry only scattered light: fire light reaches a
+ * scattering point through the point lights, so emission along a secondary ray is not
+ * counted a second time. */
+/* Emission and absorption alone along a camera ray (nothing scatters): the same exact
+ * integral as march_thesis, in the single-precision walker (FsWalk), which is what such a
+ * ray spends its time on. Used where few bricks are empty (it does
+ * not skip them). */
+static void march_emission_absorption(const FsRenderer *r, const double o[3], const double dir[3], double t0,
+                                      double t1, FsMarch *out) {
+    double tmid = t0 + 1e-9 * (t1 - t0); /* guard: start just inside, off the cell boundary */
+    double p[3] = {o[0] + tmid * dir[0], o[1] + tmid * dir[1], o[2] + tmid * dir[2]};
+    FsWalk w;
+    walk_begin(r, o, dir, p, &w);
+    const float *sigma_t = r->sigma_t, *emission = r->s.emission ? r->emission : NULL;
+    const float fend = (float)t1;
+    float ft = (float)t0, tau = 0.0f;
+    float e0 = 0.0f, e1 = 0.0f, e2 = 0.0f;
+    for (;;) {
+        const float st = sigma_t[w.idx];
+        if (st >= FS_SIGMA_SOLID) {
+            out->blocked = 1;
+            tau = INFINITY;
+            break;
+        }
+        int axis;
+        float te = walk_exit(&w, &axis);
+        const int last = te >= fend;
+        if (last) te = fend;
+        const float len = te > ft ? te - ft : 0.0f;
+        if (emission && r->emits[w.idx]) {
+            /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
+            const float *j = emission + 3 * w.idx;
+            const float seg_tau = st * len;
+            const float T = expf(-tau);
+            const float seg = seg_tau > 1e-4f ? -expm1f(-seg_tau) / st : len * (1.0f - 0.5f * seg_tau);
+            e0 += T * seg * j[0];
+            e1 += T * seg * j[1];
+            e2 += T * seg * j[2];
+        }
+        tau += st * len;
+        if (last || tau > FS_TAU_MAX) break;
+        ft = te;
+        if (!walk_step(&w, axis)) break;
+    }
+    out->emission[0] = e0;
+    out->emission[1] = e1;
+    out->emission[2] = e2;
+    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-(double)tau);
+}
+
+/* The medium is integrated over [0, t_max] of the ray (t_max: the first surface, or DBL_MAX). */
+void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
+                         double t_max, FsMarch *out) {
+    memset(out, 0, sizeof(*out));
+    out->transmittance = 1.0;
+    double t0, t1;
+    if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return;
+    if (t0 < 0) t0 = 0;
+    if (t1 > t_max) t1 = t_max;
+    if (t1 <= t0) return;
+    const FsSettings *s = &r->s;
+    const double step = s->step_m;
+    const double offset = fs_rng_float(&sp->rng); /* one jitter per ray: stratified samples */
+    const int want_ms = s->ms_directions > 0 && depth + 1 < s->ms_depth;
+    const int world = r->world && r->any_scattering;
+    const int want_ss = s->single_scattering && (r->n_lights > 0 || r->n_lamps > 0 || world);
+    if (depth == 0 && !want_ms && !want_ss && 4 * r->stats.empty_bricks < (uint64_t)r->nb[0] * r->nb[1] * r->nb[2]) {
+        march_emission_absorption(r, o, dir, t0, t1, out);
+        return;
+    }
+    long k_next = 0; /* next in-scattering sample: t0 + (k_next + offset) step */
+    /* The optical depth so far; the transmittance exp(-tau_acc) is only formed where it
+     * is used (emitting voxels, in-scattering samples), which keeps exp off the path
+     * through plain smoke. */
+    double tau_acc = 0.0;
+    FsDda w;
+    dda_begin(r, o, dir, t0, t1, &w);
+    size_t v;
+    double ta, tb;
+    int here[3];
+    while (dda_next(r, &w, &v, &ta, &tb, here)) {
+        double skip_to;
+        if (r->stats.empty_bricks && empty_brick_exit(r, here, o, dir, &skip_to) && skip_to > tb + 1e-12 * (t1 - t0)) {
+            if (skip_to >= t1) break;
+            dda_begin(r, o, dir, skip_to, t1, &w);
+            continue;
+        }
+        if (r->solid && r->solid[v]) {
+            out->blocked = 1;
+            tau_acc = INFINITY;
+            break;
+        }
+        const double st = r->sigma_t[v], ss = r->sigma_s[v], len = tb - ta;
+        const double tau = st * len;
+        if (depth == 0 && s->emission && r->emission) {
+            /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
+            const float *j = r->emission + 3 * v;
+            if (r->emits[v]) {
+                double T = (double)expf((float)-tau_acc);
+                double seg = tau > 1e-4 ? -(double)expm1f((float)-tau) / st : len * (1.0 - 0.5 * tau);
+                for (int a = 0; a < 3; ++a) out->emission[a] += T * seg * j[a];
+            }
+        }
+        if (ss > 0 && (want_ss || want_ms)) {
+            long k = (long)ceil((ta - t0) / step - offset);
+            if (k < k_next) k = k_next;
+            for (;; ++k) {
+                double t = t0 + (k + offset) * step;
+                if (t >= tb) break;
+                if (t < ta) continue;
+                k_next = k + 1;
+                double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
+                double t_here = (double)expf((float)-(tau_acc + st * (t - ta)));
+                if (t_here < FS_RR_T && !(r->near_fire && r->near_fire[v])) {
+                    /* Russian roulette on in-scattering behind thick smoke (unbiased): the
+                     * shadow rays are evaluated with probability t_here / FS_RR_T. */
+                    if (fs_rng_float(&sp->rng) * FS_RR_T >= t_here) continue;
+                    t_here = FS_RR_T;
+                }
+                double weight = t_here * ss * step;
+                if (want_ss) {
+                    double ls[3];
+                    fs_inscatter(r, sp, v, p, dir, ls); /* Eq. 3.6, first term (Eq. 3.5 for one bounce) */
+                    if (world) {
+                        /* Eq. S.4: the world's light, one phase-sampled direction (phase / pdf = 1). */
+                        double wi[3];
+                        sample_direction(r, sp, dir, wi);
+                        double T = fs_transmittance(r, p, wi, DBL_MAX);
+                        for (int a = 0; a < 3; ++a) ls[a] += T * s->background[a];
+                    }
+                    double *dst = depth == 0 ? out->single : out->multiple;
+                    for (int a = 0; a < 3; ++a) dst[a] += weight * ls[a];
+                }
+                if (want_ms) {
+                    double lm[3];
+                    multiple_scatter(r, sp, v, p, dir, depth, lm);
+                    for (int a = 0; a < 3; ++a) out->multiple[a] += weight * lm[a];
+                }
+            }
+        }
+        tau_acc += tau; /* Eq. 3.6, third term: attenuation of what lies behind */
+        if (tau_acc > FS_TAU_MAX) break;
+    }
+    out->transmittance = tau_acc > FS_TAU_MAX ? 0.0 : exp(-tau_acc);
+}
+
