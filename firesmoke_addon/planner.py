@@ -169,35 +169,16 @@ def _noise_model(scene, pilot: Camera, settings: dict) -> NoiseModel:
 
 def _blocked(scene: RenderScene, origin, points: np.ndarray) -> np.ndarray:
     """For each point (n, 3), whether the segment from `origin` to it passes through a
-    solid voxel (other than the point's own), sampled every half of the smallest voxel
-    spacing: a solid seen edge-on between samples counts as open, which keeps more."""
+    solid voxel (other than the point's own): the native core's grid walker, the one that
+    camera and shadow rays take, so a segment only grazing a solid along a face or an edge
+    (a crossing of zero length) counts as open, which keeps more."""
+    from .marcher import native
+
     g = scene.grid
-    lo, d = np.asarray(g.min_corner_m), np.asarray(g.spacing_m)
-    origin = np.asarray(origin, float)
-    # Solid flags with a border of open cells, so points outside the grid need no test.
-    padded = np.pad(scene.solid > 0, 1).ravel()
-    strides = np.array([(g.shape[1] + 2) * (g.shape[2] + 2), g.shape[2] + 2, 1])
-    upper = np.asarray(g.shape) + 1
-
-    def flat(p):
-        return np.clip(np.floor((p - lo) / d).astype(np.int64) + 1, 0, upper) @ strides
-
-    own = flat(points)
-    length = np.linalg.norm(points - origin, axis=1)
-    steps = np.maximum(np.ceil(length / (0.5 * d.min())).astype(int), 1)
-    blocked = np.zeros(len(points), bool)
-    active = np.arange(len(points))
-    k = 1
-    while active.size:
-        active = active[k < steps[active]]  # segments with samples left
-        if not active.size:
-            break
-        cells = flat(origin + (points[active] - origin) * (k / steps[active])[:, None])
-        hit = padded[cells] & (cells != own[active])
-        blocked[active[hit]] = True
-        active = active[~hit]
-        k += 1
-    return blocked
+    out = native().segments_blocked(np.ascontiguousarray(scene.solid, np.float32), tuple(g.min_corner_m),
+                                    tuple(g.spacing_m), tuple(map(float, origin)),
+                                    np.ascontiguousarray(points, np.float32).reshape(-1, 3))
+    return np.frombuffer(out, np.uint8).astype(bool)
 
 
 def hidden_by_solids(scene: RenderScene, camera: Camera, candidates: np.ndarray) -> np.ndarray:

@@ -25,9 +25,12 @@ from firesmoke_addon.importer import obstruction_boxes
 from firesmoke_addon.marcher import Camera, Marcher, layers
 from firesmoke_addon.scene import Lamp, box_surfaces, scene_from_frame
 
-LAMPS = [Lamp("point", (0.3, 0.2, 0.1), (0.2, 1.2, 1.0)), Lamp("sun", (0.5, 0.5, 0.5), direction=(0.3, -0.2, -1.0)),
-         Lamp("spot", (1.0, 0.8, 0.6), (0.5, 0.5, 1.5), (0.0, 0.0, -1.0)),
-         Lamp("area", (0.4, 0.4, 0.4), (0.5, 0.9, 1.2), (0.0, -0.3, -1.0))]
+LAMPS = [
+    Lamp("point", (0.3, 0.2, 0.1), (0.2, 1.2, 1.0)),
+    Lamp("sun", (0.5, 0.5, 0.5), direction=(0.3, -0.2, -1.0)),
+    Lamp("spot", (1.0, 0.8, 0.6), (0.5, 0.5, 1.5), (0.0, 0.0, -1.0)),
+    Lamp("area", (0.4, 0.4, 0.4), (0.5, 0.9, 1.2), (0.0, -0.3, -1.0)),
+]
 # Every setting combination the native tests exercise (light_selection x placement, single
 # and multiple scattering and their options, the voxel cache, the reference estimator,
 # emission-absorption, lamps, the world light).
@@ -42,9 +45,16 @@ CONFIGS = {
     "thesis_power_volume": {"light_selection": "power", "placement": "volume", "lights_per_step": 2},
     "thesis_noemission": {"emission": False},
     "thesis_ms": {"ms_directions": 3, "light_selection": "power", "placement": "sphere"},
-    "thesis_ms_gradient": {"ms_directions": 2, "gradient_rotation": True, "gradient_adaptive": True,
-                           "adaptive_kw_m3": 50.0, "adaptive_max": 4, "combine": "thesis", "direction_g": 0.3,
-                           "g": 0.4},
+    "thesis_ms_gradient": {
+        "ms_directions": 2,
+        "gradient_rotation": True,
+        "gradient_adaptive": True,
+        "adaptive_kw_m3": 50.0,
+        "adaptive_max": 4,
+        "combine": "thesis",
+        "direction_g": 0.3,
+        "g": 0.4,
+    },
     "thesis_ms_depth3": {"ms_directions": 2, "ms_depth": 3, "light_selection": "importance"},
     # one thread: the voxel cache keeps the first thread's double value for it and float for the
     # others, so with more threads the last bits depend on which thread fills a voxel first

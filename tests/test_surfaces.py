@@ -449,16 +449,21 @@ def test_box_surfaces_close_the_box():
 
 
 # ------------------------------------------------------------------ the volume-only core, unchanged
-def test_without_triangles_images_are_bit_for_bit_those_before_surfaces():
+def test_without_triangles_images_are_those_before_surfaces():
     """tests/make_native_baseline.py recorded every layer in each estimator with the core
-    before surfaces existed (commit 6920d53); the same renders now must match exactly."""
+    before surfaces existed (commit 6920d53); the same renders now must match to round-off.
+    They matched bit for bit until the one grid walker (fs_grid.h): it walks in double
+    precision where emission-absorption rays and shadow rays walked in float32, and the
+    emission integral is the double one everywhere, which moves every image by float32
+    round-off, measured at most 3e-7 relative L2; 1e-6 allows for other compilers."""
     import make_native_baseline
 
     baseline = np.load(os.path.join(ROOT, "tests", "data", "native_baseline", "tiny_burner.npz"))
     images = make_native_baseline.render_all()
     assert set(images) == set(baseline.files)
     for name in baseline.files:
-        np.testing.assert_array_equal(images[name], baseline[name], err_msg=name)
+        a, b = images[name].astype(float), baseline[name].astype(float)
+        assert np.linalg.norm(a - b) <= 1e-6 * np.linalg.norm(b), name
 
 
 def test_marcher_layers_come_from_the_core():

@@ -31,6 +31,9 @@ enum { FS_SELECT_MONTE_CARLO = 0, FS_SELECT_INDEX_GRID = 1, FS_SELECT_ALL = 2, F
 enum { FS_PLACE_POINT = 0, FS_PLACE_SPHERE = 1, FS_PLACE_VOXEL = 2, FS_PLACE_VOLUME = 3 };
 enum { FS_FALLOFF_INVERSE_SQUARE = 0, FS_FALLOFF_THESIS = 1 };
 enum { FS_COMBINE_UNBIASED = 0, FS_COMBINE_THESIS = 1 };
+/* How the medium varies between cell centres: piecewise constant (each FDS cell its own
+ * value) or trilinear between the centres (docs/theory.md, "Interpolation"). */
+enum { FS_INTERP_NEAREST = 0, FS_INTERP_TRILINEAR = 1 };
 /* FS_LAMP_AREA: a one-sided emitter at `position` facing `direction`, radiant intensity
  * rgb x max(0, cos theta) about it (Lambertian); a Blender area light of power P has
  * rgb = P / pi. BIASED: a point at the lamp's centre, exact far from the lamp. */
@@ -83,6 +86,7 @@ typedef struct FsSettings {
     int voxel_cache;          /* Section 4.1.1: reuse single scattering per voxel */
     uint32_t seed;
     int threads;
+    int interpolation;        /* FS_INTERP_* */
 } FsSettings;
 
 typedef struct FsCamera {
@@ -147,6 +151,14 @@ void fs_renderer_read(const FsRenderer *r, int layer, float *out);
 void fs_renderer_read_seconds(const FsRenderer *r, float *out);
 FsStats fs_renderer_stats(const FsRenderer *r);
 void fs_settings_default(FsSettings *s);
+
+/* The planner's visibility test through the core's grid walker: for each of n_points
+ * points (x y z, m), blocked[i] = 1 if the segment from origin to it crosses a solid cell
+ * (solid: nx*ny*nz floats in C order, >= 0.5 solid) other than the cell the point lies in,
+ * else 0. Returns 0, or -1 with err written (bad grid, out of memory). */
+int fs_segments_blocked(int nx, int ny, int nz, const float min_corner[3], const float spacing[3], const float *solid,
+                        const float origin[3], const float *points, size_t n_points, uint8_t *blocked, char *err,
+                        size_t err_len);
 
 /* Samplers, exposed for their statistical tests. */
 void fs_sample_hg(float g, float u, float v, float out[3]);

@@ -1,179 +1,428 @@
-/* The voxel walkers of the core (inline: the hot loops of every estimator). */
+/* The medium's grid and its one walker.
+ *
+ * FsGrid is the scene's participating medium: extinction sigma_t and scattering sigma_s
+ * (1/m), the emission source j (W/(m3 sr), RGB interleaved) and the solid flags, dense
+ * float32 in C order [i][j][k] (x slowest), one value per cell, at the cell's centre.
+ * Between the centres the medium is either
+ *   FS_INTERP_NEAREST    piecewise constant, the value of the cell (FDS's own cells), or
+ *   FS_INTERP_TRILINEAR  the trilinear interpolation of the eight nearest centres, clamped
+ *                        to the edge values beyond the outer centres (as PBRT's grid medium,
+ *                        Mitsuba's gridvolume and Cycles); solid cells stay whole cells.
+ *
+ * The walker (FsWalk, fs_walk_begin / fs_walk_next) turns a ray into segments, each with
+ * a bound of sigma_t over it (its majorant), as pbrt-v4's majorant iterators do (Section
+ * 11.4): an 8^3 brick with nothing in it is one segment of majorant 0 (empty space skipped
+ * hierarchically, bricks then cells), every other cell one segment. In trilinear mode the
+ * cells walked are half cells (the cells and the interpolation cells between the centres
+ * cut each other there), so over every segment the field is one trilinear polynomial:
+ * cubic along the ray, its optical depth integrated exactly by Simpson's rule (Eq. M.2 of
+ * docs/theory.md). Camera rays, shadow rays, the reference estimator's free flight and the
+ * planner's visibility test all use this walker. 3D-DDA after Amanatides & Woo (1987);
+ * the boundary guard (start a hair inside, never step backwards) after NanoVDB's HDDA.
+ */
 #ifndef FS_GRID_H
 #define FS_GRID_H
 
-#include "fs_internal.h"
+#include <float.h>
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
 
-/* 3D-DDA over the voxels a ray crosses between t0 and t1 (Amanatides & Woo): the one
- * walker that turns a ray into voxel segments for the marcher and the reference. */
+#include "firesmoke.h"
+
+/* The walker's step is inlined into every loop that walks (left to the compiler, it is
+ * split and half called, which sends the walker's state through memory: 1.5x slower). */
+#if defined(_MSC_VER)
+#define FS_ALWAYS_INLINE static __forceinline
+#define FS_NOINLINE static __declspec(noinline)
+#elif defined(__GNUC__)
+#define FS_ALWAYS_INLINE static inline __attribute__((always_inline))
+#define FS_NOINLINE static __attribute__((noinline, unused))
+#else
+#define FS_ALWAYS_INLINE static inline
+#define FS_NOINLINE static
+#endif
+
+#define FS_BRICK_LOG2 3
+#define FS_BRICK (1 << FS_BRICK_LOG2)
+/* BIASED: the one optical-depth cut-off. A ray (camera, shadow or path segment) stops once
+ * its optical depth passes 16.118, a transmittance of 1e-7: what lies behind adds at most
+ * 1e-7 of the light that reached the same point unattenuated. */
+#define FS_TAU_MAX 16.118
+#define FS_T_MIN 1e-7 /* exp(-FS_TAU_MAX): the same cut-off on a transmittance */
+#define FS_SIGMA_SOLID 1e30f /* extinction stored in solid cells (nearest mode) */
+#define FS_NO_VOXEL ((size_t)-1)
+
+typedef struct FsGrid {
+    int n[3];
+    size_t n_voxels;
+    double lo[3], d[3], hi[3], inv_d[3]; /* minimum corner, spacing, maximum corner (m) */
+    int interpolation;                   /* FS_INTERP_* */
+    float *sigma_t, *sigma_s, *emission; /* per cell; emission may be NULL */
+    uint8_t *emits; /* 1 where j may be nonzero in the cell (trilinear: a neighbour emits): one byte to test */
+    uint8_t *solid; /* 1 in solid cells, or NULL */
+    int nb[3];      /* bricks per axis */
+    uint8_t *brick_active; /* 1 where the brick (trilinear: or a cell next to it) holds anything */
+    uint64_t empty_bricks;
+} FsGrid;
+
+/* One segment of a ray: ray parameters [ta, tb] (m along a unit direction) and the cell (or
+ * FS_NO_VOXEL for empty space, where nothing is). */
 typedef struct {
-    int ijk[3], step[3];
-    long stride[3];
-    size_t idx;
-    double tnext[3], tdelta[3];
-    double t, tend;
-    int done;
-} FsDda;
+    double ta, tb;
+    size_t v;
+} FsSeg;
 
-static inline void dda_begin(const FsRenderer *r, const double o[3], const double dir[3], double t0, double t1, FsDda *w) {
-    double tmid = t0 + 1e-9 * (t1 - t0); /* guard: start just inside, off the cell boundary */
-    double p[3] = {o[0] + tmid * dir[0], o[1] + tmid * dir[1], o[2] + tmid * dir[2]};
-    w->idx = voxel_at(r, p, w->ijk);
-    w->stride[0] = (long)r->n[1] * r->n[2];
-    w->stride[1] = r->n[2];
-    w->stride[2] = 1;
-    for (int a = 0; a < 3; ++a) {
-        if (dir[a] != 0.0) {
-            double inv = 1.0 / dir[a];
-            w->step[a] = dir[a] > 0 ? 1 : -1;
-            w->tdelta[a] = r->d[a] * fabs(inv);
-            w->tnext[a] = (r->lo[a] + (w->ijk[a] + (dir[a] > 0)) * r->d[a] - o[a]) * inv;
-        } else {
-            w->step[a] = 0;
-            w->tdelta[a] = DBL_MAX;
-            w->tnext[a] = DBL_MAX;
-        }
-    }
-    w->t = t0;
-    w->tend = t1;
-    w->done = t0 >= t1;
+static inline size_t vindex(const FsGrid *g, int i, int j, int k) {
+    return ((size_t)i * (size_t)g->n[1] + (size_t)j) * (size_t)g->n[2] + (size_t)k;
 }
 
-/* Next segment [*ta, *tb] in voxel *v (index triple in cur); 0 when the ray has left
- * [t0, t1] or the grid. */
-static inline int dda_next(const FsRenderer *r, FsDda *w, size_t *v, double *ta, double *tb, int cur[3]) {
+/* Cell containing p, clamped to the grid (callers stay inside the box). */
+static inline size_t voxel_at(const FsGrid *g, const double p[3], int ijk[3]) {
+    for (int a = 0; a < 3; ++a) {
+        int c = (int)floor((p[a] - g->lo[a]) * g->inv_d[a]);
+        if (c < 0) c = 0;
+        if (c >= g->n[a]) c = g->n[a] - 1;
+        ijk[a] = c;
+    }
+    return vindex(g, ijk[0], ijk[1], ijk[2]);
+}
+
+/* Ray against an axis-aligned box; safe for direction components of 0 and -0.0. */
+static inline int box_hit(const double lo[3], const double hi[3], const double o[3], const double dir[3], double *t0,
+                          double *t1) {
+    double a = 0.0, b = DBL_MAX;
+    for (int k = 0; k < 3; ++k) {
+        if (dir[k] == 0.0) {
+            if (o[k] < lo[k] || o[k] > hi[k]) return 0;
+            continue;
+        }
+        double inv = 1.0 / dir[k];
+        double ta = (lo[k] - o[k]) * inv, tb = (hi[k] - o[k]) * inv;
+        if (ta > tb) { double t = ta; ta = tb; tb = t; }
+        if (ta > a) a = ta;
+        if (tb < b) b = tb;
+        if (a > b) return 0;
+    }
+    *t0 = a;
+    *t1 = b;
+    return 1;
+}
+
+/* Integral of exp(-sigma_t s) for s in [0, len]: the emission weight of a homogeneous
+ * segment (its series for tiny optical depths, where 1 - e^-x loses digits). */
+static inline double transmittance_integral(double st, double len) {
+    double tau = st * len;
+    return tau > 1e-4 ? -expm1(-tau) / st : len * (1.0 - 0.5 * tau);
+}
+
+/* ---------------------------------------------------------------- the walker */
+/* Per-axis state in scalars, not arrays indexed by the axis, so it stays in registers (an
+ * array indexed by the chosen axis costs a store-to-load round trip per cell). Cells are
+ * walk cells: grid cells, or half cells in trilinear mode (shift 1). */
+typedef struct {
+    double tx, ty, tz, dx, dy, dz; /* next boundary and spacing along each axis (ray parameter) */
+    long sx, sy, sz;               /* signed grid-index strides, 0 along axes the ray does not move on */
+    int stx, sty, stz, ix, iy, iz; /* step (+-1, 0) and walk cell */
+    unsigned nx, ny, nz;           /* walk cells per axis */
+    int shift;                     /* log2 of walk cells per grid cell */
+    size_t idx;                    /* grid cell of the walk cell */
+    int in_empty;                  /* the walk cell's brick is empty */
+    double t, tend, tlast;         /* where the walk is, where it ends, tend less the end's guard (m) */
+    int done;
+} FsWalk;
+
+static inline int fs_brick_empty(const FsGrid *g, int bi, int bj, int bk) {
+    return g->empty_bricks && !g->brick_active[((size_t)bi * (size_t)g->nb[1] + (size_t)bj) * (size_t)g->nb[2] +
+                                               (size_t)bk];
+}
+
+FS_ALWAYS_INLINE void fs_walk_locate(const FsGrid *g, const double o[3], const double dir[3], const int cell[3],
+                                     double t_from, FsWalk *w) {
+    const double cell_scale = w->shift ? 0.5 : 1.0; /* walk cell / grid cell, exact */
+    /* Each axis spelled out (no arrays of pointers into w), so w stays in registers. */
+#define FS_WALK_AXIS(A, TN, DT, IC, STEP)                                                              \
+    do {                                                                                               \
+        w->IC = cell[A];                                                                               \
+        if (w->STEP != 0) {                                                                            \
+            double inv = 1.0 / dir[A], dw = g->d[A] * cell_scale;                                      \
+            w->DT = dw * fabs(inv);                                                                    \
+            w->TN = (g->lo[A] + (cell[A] + (dir[A] > 0)) * dw - o[A]) * inv;                           \
+            if (w->TN < t_from) w->TN = t_from; /* round-off: the boundary is never behind the walk */ \
+        } else {                                                                                       \
+            w->DT = w->TN = DBL_MAX;                                                                   \
+        }                                                                                              \
+    } while (0)
+    FS_WALK_AXIS(0, tx, dx, ix, stx);
+    FS_WALK_AXIS(1, ty, dy, iy, sty);
+    FS_WALK_AXIS(2, tz, dz, iz, stz);
+#undef FS_WALK_AXIS
+    const int sh = w->shift;
+    w->idx = vindex(g, cell[0] >> sh, cell[1] >> sh, cell[2] >> sh);
+    const int bs = FS_BRICK_LOG2 + sh;
+    w->in_empty = fs_brick_empty(g, cell[0] >> bs, cell[1] >> bs, cell[2] >> bs);
+}
+
+/* The walk of o + t dir over [t0, t1] (inside the grid's box, t0 < t1 or nothing). The
+ * boundary guard, a hair at either end: the first cell is the one 1e-9 of the span past
+ * t0, so a ray starting on a cell face starts in the cell it enters; and a cell entered
+ * within 1e-6 of the span of t1 is not entered (the last segment runs on to t1), so a ray
+ * that ends on a cell face ends in the cell it leaves. The end's hair is wider: the faces
+ * it meets there are those of surfaces on solid cells (obstructions), whose float32
+ * corners are 1e-8 relative off the cell faces computed in double. */
+static inline void fs_walk_begin(const FsGrid *g, const double o[3], const double dir[3], double t0, double t1,
+                                 FsWalk *w) {
+    w->shift = g->interpolation == FS_INTERP_TRILINEAR ? 1 : 0;
+    const int scale = 1 << w->shift;
+    w->tlast = t1 - 1e-6 * (t1 - t0);
+    double tmid = t0 + 1e-9 * (t1 - t0);
+    int cell[3];
+    for (int a = 0; a < 3; ++a) {
+        int c = (int)floor((o[a] + tmid * dir[a] - g->lo[a]) * g->inv_d[a] * scale);
+        int nw = g->n[a] * scale;
+        cell[a] = c < 0 ? 0 : c >= nw ? nw - 1 : c;
+    }
+    w->stx = dir[0] > 0 ? 1 : dir[0] < 0 ? -1 : 0;
+    w->sty = dir[1] > 0 ? 1 : dir[1] < 0 ? -1 : 0;
+    w->stz = dir[2] > 0 ? 1 : dir[2] < 0 ? -1 : 0;
+    w->sx = w->stx * (long)g->n[1] * g->n[2];
+    w->sy = w->sty * (long)g->n[2];
+    w->sz = w->stz;
+    w->nx = (unsigned)(g->n[0] * scale);
+    w->ny = (unsigned)(g->n[1] * scale);
+    w->nz = (unsigned)(g->n[2] * scale);
+    fs_walk_locate(g, o, dir, cell, t0, w);
+    w->t = t0;
+    w->tend = t1;
+    w->done = !(t0 < t1);
+}
+
+/* Past an empty brick: the segment [t, exit of the brick] with no cell, and the walk moved
+ * to the first cell beyond it (the exit axis's cell is set, not looked up, so round-off
+ * can never land the walk back in the brick). */
+FS_ALWAYS_INLINE void fs_walk_skip_brick(const FsGrid *g, const double o[3], const double dir[3], FsWalk *w,
+                                      FsSeg *s) {
+    const int sh = w->shift, bs = FS_BRICK_LOG2 + sh;
+    int cell[3] = {w->ix, w->iy, w->iz}, stp[3] = {w->stx, w->sty, w->stz};
+    unsigned nw[3] = {w->nx, w->ny, w->nz};
+    double te[3];
+    for (int a = 0; a < 3; ++a) {
+        if (stp[a] == 0) { te[a] = DBL_MAX; continue; }
+        int b = cell[a] >> bs;
+        int edge = stp[a] > 0 ? (b + 1) << bs : b << bs; /* walk-cell boundary index */
+        if (edge > (int)nw[a]) edge = (int)nw[a];
+        te[a] = (g->lo[a] + edge * (g->d[a] / (1 << sh)) - o[a]) / dir[a];
+    }
+    int axis = te[0] < te[1] ? (te[0] < te[2] ? 0 : 2) : (te[1] < te[2] ? 1 : 2);
+    double exit = te[axis] < w->tlast ? te[axis] : w->tend;
+    if (exit < w->t) exit = w->t; /* round-off never steps backwards */
+    s->ta = w->t;
+    s->tb = exit;
+    s->v = FS_NO_VOXEL;
+    w->t = exit;
+    if (exit >= w->tend) { w->done = 1; return; }
+    int b = cell[axis] >> bs;
+    int next = stp[axis] > 0 ? (b + 1) << bs : (b << bs) - 1;
+    if (next < 0 || next >= (int)nw[axis]) { w->done = 1; return; }
+    for (int a = 0; a < 3; ++a) {
+        if (a == axis) { cell[a] = next; continue; }
+        /* the other axes: where the ray is, kept within the brick it leaves (round-off) */
+        int c = (int)floor((o[a] + exit * dir[a] - g->lo[a]) * g->inv_d[a] * (1 << sh));
+        int b0 = (cell[a] >> bs) << bs, b1 = b0 + (1 << bs) - 1;
+        if (b1 >= (int)nw[a]) b1 = (int)nw[a] - 1;
+        cell[a] = c < b0 ? b0 : c > b1 ? b1 : c;
+    }
+    fs_walk_locate(g, o, dir, cell, exit, w);
+}
+
+/* The next segment, 0 when the ray has left [t0, t1] or the grid. sh is w->shift and skip
+ * whether the grid has empty bricks: constants where the hot loops are specialised for
+ * each case (fs_walk_next below asks), so that what does not apply folds away. */
+FS_ALWAYS_INLINE int fs_walk_next_k(const FsGrid *g, const double o[3], const double dir[3], FsWalk *w, FsSeg *s,
+                                    const int sh, const int skip) {
     if (w->done) return 0;
-    /* Constant indices in each branch (not tnext[axis]) let the compiler keep the walker
-     * in registers. */
+    if (skip && w->in_empty) {
+        fs_walk_skip_brick(g, o, dir, w, s);
+        return 1;
+    }
+    /* Ties go y before x when tx == ty, z before y when ty == tz, as they always did. */
     double tn;
     int axis;
-    if (w->tnext[0] < w->tnext[1]) {
-        if (w->tnext[0] < w->tnext[2]) { tn = w->tnext[0]; axis = 0; }
-        else { tn = w->tnext[2]; axis = 2; }
-    } else if (w->tnext[1] < w->tnext[2]) {
-        tn = w->tnext[1]; axis = 1;
+    if (w->tx < w->ty) {
+        if (w->tx < w->tz) { tn = w->tx; axis = 0; }
+        else { tn = w->tz; axis = 2; }
+    } else if (w->ty < w->tz) {
+        tn = w->ty; axis = 1;
     } else {
-        tn = w->tnext[2]; axis = 2;
+        tn = w->tz; axis = 2;
     }
-    double exit = tn < w->tend ? tn : w->tend;
-    if (exit < w->t) exit = w->t; /* round-off at cell boundaries never steps backwards */
-    *v = w->idx;
-    *ta = w->t;
-    *tb = exit;
-    if (cur) { cur[0] = w->ijk[0]; cur[1] = w->ijk[1]; cur[2] = w->ijk[2]; }
+    /* Never backwards: each axis's next boundary only grows and the walk starts with them
+     * at or past its start (fs_walk_locate), so their least, and exit, never fall below t. */
+    double exit = tn < w->tlast ? tn : w->tend;
+    s->ta = w->t;
+    s->tb = exit;
+    s->v = w->idx;
     w->t = exit;
     if (exit >= w->tend) {
         w->done = 1;
         return 1;
     }
-#define FS_DDA_STEP(A)                                                                  \
-    do {                                                                                \
-        w->ijk[A] += w->step[A];                                                        \
-        if (w->ijk[A] < 0 || w->ijk[A] >= r->n[A]) w->done = 1;                         \
-        else w->idx = (size_t)((long)w->idx + w->step[A] * w->stride[A]);               \
-        w->tnext[A] += w->tdelta[A];                                                    \
+    /* Into the next cell: the grid cell and the brick change only when the walk cell's
+     * index crosses theirs. */
+    const int bs = FS_BRICK_LOG2 + sh;
+#define FS_WALK_STEP(IC, STEP, N, TN, DT, S)                                                   \
+    do {                                                                                       \
+        int c0 = w->IC, c1 = c0 + w->STEP;                                                     \
+        if ((unsigned)c1 >= w->N) { w->done = 1; break; }                                      \
+        w->IC = c1;                                                                            \
+        if ((c0 >> sh) != (c1 >> sh)) w->idx = (size_t)((long)w->idx + w->S);                 \
+        if (skip && (c0 >> bs) != (c1 >> bs)) w->in_empty = fs_brick_empty(g, w->ix >> bs, w->iy >> bs, w->iz >> bs); \
+        w->TN += w->DT;                                                                        \
     } while (0)
-    if (axis == 0) FS_DDA_STEP(0);
-    else if (axis == 1) FS_DDA_STEP(1);
-    else FS_DDA_STEP(2);
-#undef FS_DDA_STEP
+    if (axis == 0) FS_WALK_STEP(ix, stx, nx, tx, dx, sx);
+    else if (axis == 1) FS_WALK_STEP(iy, sty, ny, ty, dy, sy);
+    else FS_WALK_STEP(iz, stz, nz, tz, dz, sz);
+#undef FS_WALK_STEP
     return 1;
 }
 
-/* The single-precision 3D-DDA of the hot loops (shadow rays, emission-absorption camera
- * rays): per-axis state in scalars, not arrays indexed by the axis, so it stays in
- * registers (an array indexed by the chosen axis costs a store-to-load round trip per
- * voxel). Single precision is enough: these rays span at most the grid. */
-typedef struct {
-    float tx, ty, tz, dx, dy, dz; /* next boundary and spacing along each axis (ray parameter) */
-    long sx, sy, sz;              /* signed index strides, 0 along axes the ray does not move on */
-    int stx, sty, stz, ix, iy, iz;
-    unsigned nx, ny, nz;
-    size_t idx;
-} FsWalk;
-
-/* Start in the voxel of p = o + t dir (t the parameter where the walk begins). */
-static inline void walk_begin(const FsRenderer *r, const double o[3], const double dir[3], const double p[3],
-                              FsWalk *w) {
-    int ijk[3];
-    w->idx = voxel_at(r, p, ijk);
-    /* Each axis spelled out (no arrays of pointers into w), so w stays in registers. */
-#define FS_WALK_AXIS(A, TN, DT, ST, STEP, STRIDE)                                        \
-    do {                                                                              \
-        if (dir[A] != 0.0) {                                                          \
-            double inv = 1.0 / dir[A];                                                \
-            w->STEP = dir[A] > 0 ? 1 : -1;                                            \
-            w->ST = w->STEP * (long)(STRIDE);                                         \
-            w->DT = (float)(r->d[A] * fabs(inv));                                     \
-            w->TN = (float)((r->lo[A] + (ijk[A] + (dir[A] > 0)) * r->d[A] - o[A]) * inv); \
-        } else {                                                                      \
-            w->STEP = 0;                                                              \
-            w->ST = 0;                                                                \
-            w->DT = w->TN = FLT_MAX;                                                  \
-        }                                                                             \
-    } while (0)
-    FS_WALK_AXIS(0, tx, dx, sx, stx, (long)r->n[1] * r->n[2]);
-    FS_WALK_AXIS(1, ty, dy, sy, sty, r->n[2]);
-    FS_WALK_AXIS(2, tz, dz, sz, stz, 1);
-#undef FS_WALK_AXIS
-    w->ix = ijk[0];
-    w->iy = ijk[1];
-    w->iz = ijk[2];
-    w->nx = (unsigned)r->n[0];
-    w->ny = (unsigned)r->n[1];
-    w->nz = (unsigned)r->n[2];
+FS_ALWAYS_INLINE int fs_walk_next(const FsGrid *g, const double o[3], const double dir[3], FsWalk *w, FsSeg *s) {
+    return w->shift ? fs_walk_next_k(g, o, dir, w, s, 1, 1) : fs_walk_next_k(g, o, dir, w, s, 0, 1);
 }
 
-/* Where the walk leaves the current voxel, and across which axis. Ties go as in
- * dda_next (y before x when tx == ty, z before y when ty == tz), so the walkers visit
- * the same voxels. */
-static inline float walk_exit(const FsWalk *w, int *axis) {
-    if (w->tx < w->ty) {
-        if (w->tx < w->tz) { *axis = 0; return w->tx; }
-        *axis = 2;
-        return w->tz;
-    }
-    if (w->ty < w->tz) { *axis = 1; return w->ty; }
-    *axis = 2;
-    return w->tz;
+/* Calls F(..., sh, skip) with both as constants, for the grid's case. */
+#define FS_GRID_DISPATCH(g, F, ...)                                                          \
+    ((g)->interpolation == FS_INTERP_TRILINEAR ? ((g)->empty_bricks ? F(__VA_ARGS__, 1, 1) : F(__VA_ARGS__, 1, 0)) \
+                                               : ((g)->empty_bricks ? F(__VA_ARGS__, 0, 1) : F(__VA_ARGS__, 0, 0)))
+
+/* Whether cell v is solid (nearest mode keeps FS_SIGMA_SOLID in sigma_t, so the one load
+ * that the optical depth needs also answers this). */
+FS_ALWAYS_INLINE int fs_cell_solid_sh(const FsGrid *g, size_t v, const int trilinear) {
+    if (!trilinear) return g->sigma_t[v] >= FS_SIGMA_SOLID;
+    return g->solid && g->solid[v];
 }
 
-/* Into the next voxel across axis; 0 when that leaves the grid. */
-static inline int walk_step(FsWalk *w, int axis) {
-    if (axis == 0) {
-        w->ix += w->stx;
-        if ((unsigned)w->ix >= w->nx) return 0;
-        w->idx = (size_t)((long)w->idx + w->sx);
-        w->tx += w->dx;
-    } else if (axis == 1) {
-        w->iy += w->sty;
-        if ((unsigned)w->iy >= w->ny) return 0;
-        w->idx = (size_t)((long)w->idx + w->sy);
-        w->ty += w->dy;
-    } else {
-        w->iz += w->stz;
-        if ((unsigned)w->iz >= w->nz) return 0;
-        w->idx = (size_t)((long)w->idx + w->sz);
-        w->tz += w->dz;
-    }
-    return 1;
+static inline int fs_cell_solid(const FsGrid *g, size_t v) {
+    return fs_cell_solid_sh(g, v, g->interpolation == FS_INTERP_TRILINEAR);
 }
 
-
-/* Brick containing voxel ijk is empty: return the ray parameter where the ray leaves it. */
-static inline int empty_brick_exit(const FsRenderer *r, const int ijk[3], const double o[3], const double dir[3],
-                                   double *t_exit) {
-    int b = ((ijk[0] >> FS_BRICK_LOG2) * r->nb[1] + (ijk[1] >> FS_BRICK_LOG2)) * r->nb[2] + (ijk[2] >> FS_BRICK_LOG2);
-    if (r->brick_active[b]) return 0;
-    double blo[3], bhi[3], e0, e1;
+/* ---------------------------------------------------------------- values along a segment */
+/* Trilinear interpolation of a per-cell field f (stride floats per cell, component c) at p,
+ * from the values at the cell centres, clamped to the edge values beyond the outer ones. */
+static inline double fs_grid_trilinear(const FsGrid *g, const float *f, int stride, int c, const double p[3]) {
+    int i0[3], i1[3];
+    double w1[3];
     for (int a = 0; a < 3; ++a) {
-        int c = (ijk[a] / FS_BRICK) * FS_BRICK;
-        blo[a] = r->lo[a] + c * r->d[a];
-        bhi[a] = r->lo[a] + (c + FS_BRICK < r->n[a] ? c + FS_BRICK : r->n[a]) * r->d[a];
+        double x = (p[a] - g->lo[a]) * g->inv_d[a] - 0.5;
+        double fl = floor(x);
+        int k = (int)fl;
+        w1[a] = x - fl;
+        i0[a] = k < 0 ? 0 : k >= g->n[a] ? g->n[a] - 1 : k;
+        i1[a] = k + 1 < 0 ? 0 : k + 1 >= g->n[a] ? g->n[a] - 1 : k + 1;
     }
-    if (!box_hit(blo, bhi, o, dir, &e0, &e1)) return 0;
-    *t_exit = e1;
-    return 1;
+#define FS_AT(I, J, K) ((double)f[vindex(g, I[0], J[1], K[2]) * (size_t)stride + (size_t)c])
+    double c00 = FS_AT(i0, i0, i0) * (1 - w1[2]) + FS_AT(i0, i0, i1) * w1[2];
+    double c01 = FS_AT(i0, i1, i0) * (1 - w1[2]) + FS_AT(i0, i1, i1) * w1[2];
+    double c10 = FS_AT(i1, i0, i0) * (1 - w1[2]) + FS_AT(i1, i0, i1) * w1[2];
+    double c11 = FS_AT(i1, i1, i0) * (1 - w1[2]) + FS_AT(i1, i1, i1) * w1[2];
+#undef FS_AT
+    double c0 = c00 * (1 - w1[1]) + c01 * w1[1], c1 = c10 * (1 - w1[1]) + c11 * w1[1];
+    return c0 * (1 - w1[0]) + c1 * w1[0];
 }
+
+/* A field's value at o + t dir in cell v: the cell's own (nearest) or interpolated. */
+static inline double fs_grid_value(const FsGrid *g, const float *f, int stride, int c, size_t v, const double o[3],
+                                   const double dir[3], double t) {
+    if (g->interpolation != FS_INTERP_TRILINEAR) return (double)f[v * (size_t)stride + (size_t)c];
+    double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
+    return fs_grid_trilinear(g, f, stride, c, p);
+}
+
+/* Eq. M.2: the optical depth of sigma_t over [ta, ta + len] within one segment: sigma_t len
+ * in nearest mode; in trilinear mode Simpson's rule, exact for the cubic that the
+ * trilinear field is along a ray within one interpolation cell. */
+FS_ALWAYS_INLINE double fs_segment_tau_sh(const FsGrid *g, size_t v, const double o[3], const double dir[3],
+                                          double ta, double len, const int trilinear) {
+    if (!trilinear) return (double)g->sigma_t[v] * len;
+    double fa = fs_grid_value(g, g->sigma_t, 1, 0, v, o, dir, ta);
+    double fm = fs_grid_value(g, g->sigma_t, 1, 0, v, o, dir, ta + 0.5 * len);
+    double fb = fs_grid_value(g, g->sigma_t, 1, 0, v, o, dir, ta + len);
+    return len * (fa + 4.0 * fm + fb) / 6.0;
+}
+
+static inline double fs_segment_tau(const FsGrid *g, size_t v, const double o[3], const double dir[3], double ta,
+                                    double len) {
+    return fs_segment_tau_sh(g, v, o, dir, ta, len, g->interpolation == FS_INTERP_TRILINEAR);
+}
+
+/* The majorant of sigma_t over a segment of cell v: its value in nearest mode; in
+ * trilinear mode the largest of the eight centres the segment's interpolation cell spans
+ * (the interpolation is a convex combination of them). */
+static inline double fs_segment_majorant(const FsGrid *g, size_t v, const double o[3], const double dir[3], double ta,
+                                         double tb) {
+    if (g->interpolation != FS_INTERP_TRILINEAR) return g->sigma_t[v];
+    double t = 0.5 * (ta + tb), m = 0.0;
+    int i0[3];
+    for (int a = 0; a < 3; ++a) i0[a] = (int)floor((o[a] + t * dir[a] - g->lo[a]) * g->inv_d[a] - 0.5);
+    for (int c = 0; c < 8; ++c) {
+        int ijk[3];
+        for (int a = 0; a < 3; ++a) {
+            int k = i0[a] + ((c >> a) & 1);
+            ijk[a] = k < 0 ? 0 : k >= g->n[a] ? g->n[a] - 1 : k;
+        }
+        double s = g->sigma_t[vindex(g, ijk[0], ijk[1], ijk[2])];
+        if (s > m) m = s;
+    }
+    return m;
+}
+
+/* Eq. M.3: the emission a segment sends to its start, \int T(ta, t) j(t) dt over [ta, ta + len]
+ * with T(ta, t) = exp(-tau(ta, t)) and tau = the segment's optical depth, times T_in, the
+ * transmittance up to ta. Nearest mode: exact,
+ * j (1 - e^{-tau}) / sigma_t. Trilinear mode: one point t drawn from the exponential of
+ * the segment's mean extinction tau / len with u in [0, 1) (inversion), weighted by
+ * T(ta, t) j(t) / pdf(t): unbiased for u uniform, and exact whatever u when sigma_t and j
+ * are constant on the segment. */
+FS_ALWAYS_INLINE void fs_segment_emission_sh(const FsGrid *g, size_t v, const double o[3], const double dir[3],
+                                             double ta, double len, double tau, double u, double T_in, double out[3],
+                                             const int trilinear) {
+    if (!trilinear) {
+        const float *j = g->emission + 3 * v;
+        double w = transmittance_integral(g->sigma_t[v], len);
+        for (int a = 0; a < 3; ++a) out[a] = T_in * w * j[a];
+        return;
+    }
+    out[0] = out[1] = out[2] = 0.0;
+    if (!(len > 0.0)) return;
+    double s, pdf; /* distance from ta, and its density */
+    if (tau > 1e-6) {
+        double mean = tau / len;
+        s = -log1p(-u * -expm1(-tau)) / mean;
+        if (s > len) s = len;
+        pdf = mean * exp(-mean * s) / -expm1(-tau);
+    } else {
+        s = u * len;
+        pdf = 1.0 / len;
+    }
+    double t = ta + s;
+    double T = exp(-fs_segment_tau(g, v, o, dir, ta, s));
+    double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
+    for (int a = 0; a < 3; ++a) out[a] = T_in * T * fs_grid_trilinear(g, g->emission, 3, a, p) / pdf;
+}
+
+static inline void fs_segment_emission(const FsGrid *g, size_t v, const double o[3], const double dir[3], double ta,
+                                       double len, double tau, double u, double T_in, double out[3]) {
+    fs_segment_emission_sh(g, v, o, dir, ta, len, tau, u, T_in, out, g->interpolation == FS_INTERP_TRILINEAR);
+}
+
+/* ---------------------------------------------------------------- fs_grid.c */
+/* Copies the scene's grids into g, clamped (sigma_t >= 0, 0 <= sigma_s <= sigma_t, j >= 0)
+ * and with the solid cells marked; counts the clamped sigma_s. 0, or -1 with err written. */
+int fs_grid_build(FsGrid *g, const FsSceneDesc *sc, int interpolation, uint64_t *negative_sigma_s, char *err,
+                  size_t err_len);
+void fs_grid_free(FsGrid *g);
+double fs_grid_transmittance(const FsGrid *g, const double o[3], const double dir[3], double dist);
+void fs_grid_segments_blocked(const FsGrid *g, const double origin[3], const double *points, size_t n_points,
+                              uint8_t *blocked);
 
 #endif

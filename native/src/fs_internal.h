@@ -21,12 +21,10 @@
 
 #include "firesmoke.h"
 #include "fs_bvh.h"
+#include "fs_grid.h"
 #include "fs_platform.h"
 #include "fs_sample.h"
 
-#define FS_BRICK_LOG2 3
-#define FS_BRICK (1 << FS_BRICK_LOG2)
-#define FS_TAU_MAX 16.118 /* BIASED: rays stop once transmittance is below e^-16.118 = 1e-7 */
 /* In-scattering behind a transmittance below this plays Russian roulette (unbiased). At
  * 0.1 it removes a third of the shadow rays on room_fire: samples behind that much smoke
  * carry at most a tenth of the weight of the first ones. Not within FS_NEAR_FIRE voxels
@@ -35,7 +33,6 @@
  * room_fire_small for half the time). */
 #define FS_RR_T 0.1
 #define FS_NEAR_FIRE 2
-#define FS_SIGMA_SOLID 1e30f /* extinction stored in solid voxels */
 /* Reference paths whose weight falls below this play Russian roulette. With soot's albedo
  * (0.25) a path is below it after two or three collisions, whose light is a few per cent
  * of the image: measured on room_fire_small at 100x100, noise^2 x time was 1.5x lower
@@ -45,12 +42,8 @@
 struct FsRenderer {
     FsSettings s;
     FsCamera cam;
-    int n[3];
-    size_t n_voxels;
-    double lo[3], d[3], hi[3], inv_d[3];
-    float *sigma_t, *sigma_s, *emission, *gradient;
-    uint8_t *emits; /* 1 where the emission is nonzero: one byte to test, not three floats */
-    uint8_t *solid;
+    FsGrid grid;          /* the medium */
+    float *gradient;
     int32_t *light_index;
     float *lights;
     int n_lights;
@@ -67,8 +60,6 @@ struct FsRenderer {
     float *albedo;        /* per triangle, linear RGB diffuse reflectance */
     int world;            /* the background radiance is nonzero: it lights smoke and surfaces */
     int any_scattering;   /* some voxel has sigma_s > 0 */
-    int nb[3];
-    uint8_t *brick_active;
     float *emit_pdf;      /* per voxel: NEE pdf per volume, power / (total power x voxel volume) */
     size_t *emit_voxel;   /* emitting voxels, and their cumulative power */
     double *emit_cdf;
@@ -95,9 +86,13 @@ typedef struct {
     size_t max_segments;
 } FsSampler;
 
-/* One voxel crossed by a reference-mode ray, for guided collision sampling. */
+/* One cell's segment of a reference-mode ray, recorded for collision sampling: start ta
+ * and length (m), optical depth tau, extinction st (the cell's, or the mean tau / len in
+ * trilinear mode), scattering ss (the cell's, or at the segment's middle), the
+ * transmittance to it. */
 typedef struct FsSegment {
-    double ta, len, st, ss, T_in;
+    double ta, len, tau, st, ss, T_in;
+    size_t v;
     double light;  /* the cell's estimate of the light arriving there */
     double weight; /* the segment's share of the guided density: light sigma_s \int T */
 } FsSegment;
@@ -144,51 +139,6 @@ static inline size_t cdf_search(const double *cdf, size_t n, double u) {
     }
     return lo;
 }
-
-/* Integral of exp(-sigma_t s) for s in [0, len]: the emission weight of a homogeneous
- * segment (its series for tiny optical depths, where 1 - e^-x loses digits). */
-static inline double transmittance_integral(double st, double len) {
-    double tau = st * len;
-    return tau > 1e-4 ? -expm1(-tau) / st : len * (1.0 - 0.5 * tau);
-}
-
-/* ---------------------------------------------------------------- grid access */
-static inline size_t vindex(const FsRenderer *r, int i, int j, int k) {
-    return ((size_t)i * (size_t)r->n[1] + (size_t)j) * (size_t)r->n[2] + (size_t)k;
-}
-
-/* Voxel containing p, clamped to the grid (callers stay inside the box). */
-static inline size_t voxel_at(const FsRenderer *r, const double p[3], int ijk[3]) {
-    for (int a = 0; a < 3; ++a) {
-        int c = (int)floor((p[a] - r->lo[a]) * r->inv_d[a]);
-        if (c < 0) c = 0;
-        if (c >= r->n[a]) c = r->n[a] - 1;
-        ijk[a] = c;
-    }
-    return vindex(r, ijk[0], ijk[1], ijk[2]);
-}
-
-/* Ray against an axis-aligned box; safe for direction components of 0 and -0.0. */
-static inline int box_hit(const double lo[3], const double hi[3], const double o[3], const double dir[3], double *t0,
-                   double *t1) {
-    double a = 0.0, b = DBL_MAX;
-    for (int k = 0; k < 3; ++k) {
-        if (dir[k] == 0.0) {
-            if (o[k] < lo[k] || o[k] > hi[k]) return 0;
-            continue;
-        }
-        double inv = 1.0 / dir[k];
-        double ta = (lo[k] - o[k]) * inv, tb = (hi[k] - o[k]) * inv;
-        if (ta > tb) { double t = ta; ta = tb; tb = t; }
-        if (ta > a) a = ta;
-        if (tb < b) b = tb;
-        if (a > b) return 0;
-    }
-    *t0 = a;
-    *t1 = b;
-    return 1;
-}
-
 
 /* ---------------------------------------------------------------- light sources */
 /* Distance along o + t dir to the first surface (DBL_MAX if none), and its triangle (-1). */

@@ -6,7 +6,7 @@
  */
 #include <stdio.h>
 
-#include "fs_grid.h"
+#include "fs_internal.h"
 
 /* Light from lamps scattered at p towards -dir (without sigma_s), or reflected by a
  * surface with the normal `normal` (without the albedo; NULL in the medium). */
@@ -59,8 +59,8 @@ int fs_light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]) {
     const float *L = r->lights + 7 * (size_t)l;
     double p[3] = {L[0], L[1], L[2]};
     for (int a = 0; a < 3; ++a)
-        if (!(p[a] >= r->lo[a] && p[a] <= r->hi[a])) return 0;
-    *v = voxel_at(r, p, ijk);
+        if (!(p[a] >= r->grid.lo[a] && p[a] <= r->grid.hi[a])) return 0;
+    *v = voxel_at(&r->grid, p, ijk);
     return 1;
 }
 
@@ -75,27 +75,27 @@ static double voxel_chord(const FsRenderer *r, const int lijk[3], size_t lv, con
     *chord = 0.0;
     *pdf_point = 0.0;
     for (int a = 0; a < 3; ++a) {
-        vlo[a] = r->lo[a] + lijk[a] * r->d[a];
-        vhi[a] = vlo[a] + r->d[a];
+        vlo[a] = r->grid.lo[a] + lijk[a] * r->grid.d[a];
+        vhi[a] = vlo[a] + r->grid.d[a];
     }
     if (!box_hit(vlo, vhi, p, w, &ta, &tb)) return 0.0;
     if (ta < 0) ta = 0;
     if (!(tb > ta)) return 0.0;
-    *pdf_point = (tb * tb * tb - ta * ta * ta) / 3.0 / (r->d[0] * r->d[1] * r->d[2]);
+    *pdf_point = (tb * tb * tb - ta * ta * ta) / 3.0 / (r->grid.d[0] * r->grid.d[1] * r->grid.d[2]);
     *chord = tb - ta;
     double t_surf = surface_distance(r, p, w, NULL);
     if (tb > t_surf) tb = t_surf; /* a surface cuts the chord, or hides it */
     if (!(tb > ta)) return 0.0;
     double T = ta > 0 ? fs_transmittance_grid(r, p, w, ta) : 1.0;
-    return T * transmittance_integral(r->sigma_t[lv], tb - ta);
+    return T * transmittance_integral(r->grid.sigma_t[lv], tb - ta);
 }
 
 /* p lies within one voxel of voxel lijk's box on every axis (the true distance: a
  * point outside the grid is not near an edge voxel however voxel_at clamps it). */
 static inline int near_voxel(const FsRenderer *r, const int lijk[3], const double p[3]) {
     for (int a = 0; a < 3; ++a) {
-        double lo = r->lo[a] + lijk[a] * r->d[a], hi = lo + r->d[a];
-        if (p[a] < lo - r->d[a] || p[a] > hi + r->d[a]) return 0;
+        double lo = r->grid.lo[a] + lijk[a] * r->grid.d[a], hi = lo + r->grid.d[a];
+        if (p[a] < lo - r->grid.d[a] || p[a] > hi + r->grid.d[a]) return 0;
     }
     return 1;
 }
@@ -119,7 +119,7 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
         size_t lv;
         int lijk[3], here[3];
         if (fs_light_voxel(r, index, &lv, lijk)) {
-            voxel_at(r, p, here);
+            voxel_at(&r->grid, p, here);
             if (normal && near_voxel(r, lijk, p)) {
                 /* Eq. S.6: a surface beside its light. A point in the voxel alone would
                  * bring a 1/d^2 of unbounded variance (the fireflies on a couch's arm
@@ -130,7 +130,7 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
                     double w[3];
                     if (technique == 0) {
                         for (int a = 0; a < 3; ++a)
-                            w[a] = r->lo[a] + (lijk[a] + fs_rng_float(&sp->rng)) * r->d[a] - p[a];
+                            w[a] = r->grid.lo[a] + (lijk[a] + fs_rng_float(&sp->rng)) * r->grid.d[a] - p[a];
                         normalize3(w);
                     } else {
                         sample_cosine(sp, normal, w);
@@ -144,7 +144,7 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
                     acc += mis * cos_pdf * G / (technique == 0 ? pdf_point : cos_pdf);
                 }
                 /* j = I / V: the light's intensity spread through its voxel */
-                double scale = weight * acc / (r->d[0] * r->d[1] * r->d[2]);
+                double scale = weight * acc / (r->grid.d[0] * r->grid.d[1] * r->grid.d[2]);
                 for (int a = 0; a < 3; ++a) out[a] += scale * L[3 + a];
                 return;
             }
@@ -156,19 +156,20 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
                 w[0] = sxy * cos(phi), w[1] = sxy * sin(phi), w[2] = z;
                 double s = INFINITY;
                 for (int a = 0; a < 3; ++a) {
-                    double lo = r->lo[a] + lijk[a] * r->d[a], hi = lo + r->d[a];
+                    double lo = r->grid.lo[a] + lijk[a] * r->grid.d[a], hi = lo + r->grid.d[a];
                     if (w[a] > 0) s = fmin(s, (hi - p[a]) / w[a]);
                     else if (w[a] < 0) s = fmin(s, (lo - p[a]) / w[a]);
                 }
                 if (!(s > 0 && s < INFINITY)) return;
-                double st = r->sigma_t[lv];
-                double line = st * s > 1e-6 ? -expm1(-st * s) / st : s;
+                /* the voxel's light leaving it along w: Eq. M.3 per unit j, with the voxel's
+                 * own extinction (the fire light is its voxel, in either interpolation) */
+                double line = transmittance_integral(r->grid.sigma_t[lv], s);
                 double scale = weight * 4.0 * FS_PI * response(g, dir, normal, w) * line /
-                               (r->d[0] * r->d[1] * r->d[2]);
+                               (r->grid.d[0] * r->grid.d[1] * r->grid.d[2]);
                 for (int a = 0; a < 3; ++a) out[a] += scale * L[3 + a];
                 return;
             }
-            for (int a = 0; a < 3; ++a) y[a] = r->lo[a] + (lijk[a] + fs_rng_float(&sp->rng)) * r->d[a];
+            for (int a = 0; a < 3; ++a) y[a] = r->grid.lo[a] + (lijk[a] + fs_rng_float(&sp->rng)) * r->grid.d[a];
         }
     } else if (r->s.placement == FS_PLACE_SPHERE && radius > 0) {
         /* Spherical sampling: a uniform point in the voxel's sphere, by rejection. */
@@ -181,7 +182,7 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
         float u = frac1(fs_u32_to_unit(fs_van_der_corput(sp->place_counter++)) + sp->light_rotation);
         int m = (int)(u * r->n_placement);
         if (m >= r->n_placement) m = r->n_placement - 1;
-        for (int a = 0; a < 3; ++a) y[a] += r->placement[3 * m + a] * r->d[a];
+        for (int a = 0; a < 3; ++a) y[a] += r->placement[3 * m + a] * r->grid.d[a];
     }
     double wi[3] = {y[0] - p[0], y[1] - p[1], y[2] - p[2]};
     double d2 = dot3(wi, wi);
@@ -218,7 +219,7 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
  * The returned pmf is the mixture's, so the 1 / pmf weight is exact. */
 
 void fs_mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c) {
-    voxel_at(r, p, c->ijk);
+    voxel_at(&r->grid, p, c->ijk);
     c->n_near = 0;
     c->near_total = 0.0;
     c->cdf = NULL;
@@ -229,8 +230,8 @@ void fs_mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c) {
             for (int dj = -1; dj <= 1; ++dj)
                 for (int dk = -1; dk <= 1; ++dk) {
                     int i = c->ijk[0] + di, j = c->ijk[1] + dj, k = c->ijk[2] + dk;
-                    if (i < 0 || j < 0 || k < 0 || i >= r->n[0] || j >= r->n[1] || k >= r->n[2]) continue;
-                    int l = r->light_of_voxel[vindex(r, i, j, k)];
+                    if (i < 0 || j < 0 || k < 0 || i >= r->grid.n[0] || j >= r->grid.n[1] || k >= r->grid.n[2]) continue;
+                    int l = r->light_of_voxel[vindex(&r->grid, i, j, k)];
                     if (l < 0) continue;
                     const float *L = r->lights + 7 * (size_t)l;
                     double w[3] = {L[0] - p[0], L[1] - p[1], L[2] - p[2]};
@@ -309,12 +310,21 @@ static void importance_cell(void *context, int cell, int thread) {
     int c0[3] = {ci * FS_IMP, cj * FS_IMP, ck * FS_IMP};
     double centre[3], h2 = 0.0;
     for (int a = 0; a < 3; ++a) {
-        int c1 = c0[a] + FS_IMP < r->n[a] ? c0[a] + FS_IMP : r->n[a];
-        centre[a] = r->lo[a] + 0.5 * (c0[a] + c1) * r->d[a];
-        double half = 0.5 * (c1 - c0[a]) * r->d[a];
+        int c1 = c0[a] + FS_IMP < r->grid.n[a] ? c0[a] + FS_IMP : r->grid.n[a];
+        centre[a] = r->grid.lo[a] + 0.5 * (c0[a] + c1) * r->grid.d[a];
+        double half = 0.5 * (c1 - c0[a]) * r->grid.d[a];
         h2 += half * half;
     }
     float *cdf = r->imp_cdf + (size_t)cell * (size_t)r->n_lights;
+    /* A centre in (or on the low faces of) a solid cell has no view that holds for the
+     * cell's gas (its lights on the open side are hidden from the cells behind the solid):
+     * its row stays empty, which leaves the near and power parts. */
+    int ijk[3];
+    size_t cv = voxel_at(&r->grid, centre, ijk);
+    if (r->grid.solid && r->grid.solid[cv]) {
+        memset(cdf, 0, (size_t)r->n_lights * sizeof(float));
+        return;
+    }
     double total = 0.0;
     for (int l = 0; l < r->n_lights; ++l) {
         const float *L = r->lights + 7 * (size_t)l;
@@ -332,7 +342,7 @@ static void importance_cell(void *context, int cell, int thread) {
 
 /* near_fire: the voxels within FS_NEAR_FIRE (per axis) of a fire light's voxel. */
 int fs_build_near_fire(FsRenderer *r) {
-    if (!(r->near_fire = (uint8_t *)calloc(r->n_voxels, 1))) return -1;
+    if (!(r->near_fire = (uint8_t *)calloc(r->grid.n_voxels, 1))) return -1;
     for (int l = 0; l < r->n_lights; ++l) {
         size_t v;
         int ijk[3];
@@ -340,14 +350,14 @@ int fs_build_near_fire(FsRenderer *r) {
         for (int i = ijk[0] - FS_NEAR_FIRE; i <= ijk[0] + FS_NEAR_FIRE; ++i)
             for (int j = ijk[1] - FS_NEAR_FIRE; j <= ijk[1] + FS_NEAR_FIRE; ++j)
                 for (int k = ijk[2] - FS_NEAR_FIRE; k <= ijk[2] + FS_NEAR_FIRE; ++k)
-                    if (i >= 0 && j >= 0 && k >= 0 && i < r->n[0] && j < r->n[1] && k < r->n[2])
-                        r->near_fire[vindex(r, i, j, k)] = 1;
+                    if (i >= 0 && j >= 0 && k >= 0 && i < r->grid.n[0] && j < r->grid.n[1] && k < r->grid.n[2])
+                        r->near_fire[vindex(&r->grid, i, j, k)] = 1;
     }
     return 0;
 }
 
 int fs_build_importance(FsRenderer *r, char *err, size_t err_len) {
-    size_t n = r->n_voxels;
+    size_t n = r->grid.n_voxels;
     if (!(r->light_of_voxel = (int32_t *)malloc(n * sizeof(int32_t)))) {
         snprintf(err, err_len, "out of memory for the light importance map");
         return -1;
@@ -360,7 +370,7 @@ int fs_build_importance(FsRenderer *r, char *err, size_t err_len) {
     }
     size_t cells = 1;
     for (int a = 0; a < 3; ++a) {
-        r->ni[a] = (r->n[a] + FS_IMP - 1) / FS_IMP;
+        r->ni[a] = (r->grid.n[a] + FS_IMP - 1) / FS_IMP;
         cells *= (size_t)r->ni[a];
     }
     /* BIASED: none; a table too big to keep is left out (the near and power parts remain). */
@@ -439,9 +449,9 @@ static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, doubl
     local.light_counter = local.place_counter = 0;
     local.light_rotation = fs_rng_float(&local.rng);
     local.cache_lookups = local.cache_hits = 0;
-    int ijk[3] = {(int)(v / ((size_t)r->n[1] * r->n[2])), (int)((v / r->n[2]) % r->n[1]), (int)(v % r->n[2])};
+    int ijk[3] = {(int)(v / ((size_t)r->grid.n[1] * r->grid.n[2])), (int)((v / r->grid.n[2]) % r->grid.n[1]), (int)(v % r->grid.n[2])};
     double centre[3], any_dir[3] = {0, 0, 1};
-    for (int a = 0; a < 3; ++a) centre[a] = r->lo[a] + (ijk[a] + 0.5) * r->d[a];
+    for (int a = 0; a < 3; ++a) centre[a] = r->grid.lo[a] + (ijk[a] + 0.5) * r->grid.d[a];
     int selection = r->s.light_selection == FS_SELECT_INDEX_GRID ? FS_SELECT_INDEX_GRID : FS_SELECT_ALL;
     fs_inscatter_direct(r, &local, v, centre, any_dir, 0.0, selection, NULL, out);
     if (fs_atomic_cas(&r->cache_state[v], 0, 1)) {

@@ -670,6 +670,56 @@ static PyObject *py_select_light(PyObject *self, PyObject *args) {
     return PyLong_FromLong(fs_select_light(counter, rotation, n));
 }
 
+static PyObject *py_segments_blocked(PyObject *self, PyObject *args, PyObject *kwargs) {
+    (void)self;
+    static char *kw[] = {"solid", "min_corner", "spacing", "origin", "points", NULL};
+    PyObject *o_solid, *o_corner, *o_spacing, *o_origin, *o_points;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOO", kw, &o_solid, &o_corner, &o_spacing, &o_origin,
+                                     &o_points))
+        return NULL;
+    Buf solid = {0}, points = {0};
+    PyObject *result = NULL, *geometry = NULL;
+    float corner[3], spacing[3], origin[3];
+    Py_ssize_t point_shape[2] = {-1, 3};
+    if (get_array(o_solid, "solid", 'f', 3, NULL, &solid, 0) ||
+        get_array(o_points, "points", 'f', 2, point_shape, &points, 0))
+        goto done;
+    if (!solid.held || !points.held) {
+        PyErr_SetString(PyExc_TypeError, "solid and points are required");
+        goto done;
+    }
+    if (solid.view.shape[0] < 1 || solid.view.shape[1] < 1 || solid.view.shape[2] < 1 ||
+        solid.view.shape[0] * solid.view.shape[1] > MAX_VOXELS / solid.view.shape[2]) {
+        PyErr_SetString(PyExc_ValueError, "solid's shape must be >= 1 on every axis and hold at most 2^31 voxels");
+        goto done;
+    }
+    if (!(geometry = PyDict_New())) goto done;
+    PyDict_SetItemString(geometry, "min_corner", o_corner);
+    PyDict_SetItemString(geometry, "spacing", o_spacing);
+    PyDict_SetItemString(geometry, "origin", o_origin);
+    if (dict_vec3(geometry, "min_corner", corner, 1) || dict_vec3(geometry, "spacing", spacing, 1) ||
+        dict_vec3(geometry, "origin", origin, 1))
+        goto done;
+    Py_ssize_t n = points.view.shape[0];
+    if (!(result = PyBytes_FromStringAndSize(NULL, n))) goto done;
+    char err[256] = "";
+    int status;
+    Py_BEGIN_ALLOW_THREADS
+    status = fs_segments_blocked((int)solid.view.shape[0], (int)solid.view.shape[1], (int)solid.view.shape[2], corner,
+                                 spacing, (const float *)solid.view.buf, origin, (const float *)points.view.buf,
+                                 (size_t)n, (uint8_t *)PyBytes_AsString(result), err, sizeof(err));
+    Py_END_ALLOW_THREADS
+    if (status) {
+        PyErr_SetString(PyExc_ValueError, err);
+        Py_CLEAR(result);
+    }
+done:
+    Py_XDECREF(geometry);
+    buf_release(&solid);
+    buf_release(&points);
+    return result;
+}
+
 static PyObject *py_layers(PyObject *self, PyObject *args) {
     (void)self;
     (void)args;
@@ -688,6 +738,9 @@ static PyObject *py_layers(PyObject *self, PyObject *args) {
 
 static PyMethodDef METHODS[] = {
     {"layers", py_layers, METH_NOARGS, "layers() -> the output layers' names, in the order read() numbers them"},
+    {"segments_blocked", (PyCFunction)(void (*)(void))py_segments_blocked, METH_VARARGS | METH_KEYWORDS,
+     "segments_blocked(solid, min_corner, spacing, origin, points) -> bytes: per point (n, 3) float32, 1 if the "
+     "segment from origin to it crosses a solid cell other than its own (the grid walker)"},
     {"sample_ball", py_sample_ball, METH_VARARGS, "sample_ball(seed, stream, index) -> point in the unit ball"},
     {"select_light", py_select_light, METH_VARARGS, "select_light(counter, rotation, n) -> light number"},
     {"create", (PyCFunction)(void (*)(void))py_create, METH_VARARGS | METH_KEYWORDS,

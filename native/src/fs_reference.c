@@ -1,12 +1,20 @@
 /* The reference estimator: an unbiased solution of the radiative transfer equation in the
- * same medium (docs/theory.md, "The reference estimator"): a volumetric path tracer with
- * free-flight and guided collision sampling, next-event estimation towards the lamps and
- * the emitting voxels with multiple importance sampling, surfaces as Lambertian vertices,
- * Russian roulette. pbrt-v4's VolPathIntegrator (Section 14.2) is its model.
+ * same medium (docs/theory.md, "The reference estimator", Eqs. R.1-R.7), a volumetric path
+ * tracer after pbrt-v4's VolPathIntegrator (Pharr, Jakob & Humphreys, PBR 4th ed., Section
+ * 14.2) in three parts:
+ * - collision sampling (sample_collision, pbrt's SampleT_maj): one walk of the grid's
+ *   walker along a path segment gives the emission reaching its start (Eq. R.2), the
+ *   next-event pdf of its direction for MIS (Eq. R.6), and where the path collides: free
+ *   flight (Eq. R.3) mixed with a guided density (Eq. R.4), weighted by Eq. R.5;
+ * - light sampling (sample_light, pbrt's SampleLd): next-event estimation towards the
+ *   lamps and the emitting cells, weighted by the power heuristic (Eqs. R.6, R.7);
+ * - the path (fs_trace_reference): vertices in the medium (phase-function continuation),
+ *   on surfaces (Lambertian, Eq. S.5), Russian roulette on weak paths.
+ * In trilinear mode every part stays unbiased: the optical depth is exact (Eq. M.2), free
+ * flight is sampled by inverting it exactly, and emission along a segment by one sample of
+ * Eq. M.3.
  */
-#include "fs_grid.h"
-
-/* ---------------------------------------------------------------- reference estimator */
+#include "fs_internal.h"
 
 /* Next-event estimation towards the emitting voxels picks a voxel from the same mixture
  * as the importance light selection (thesis mode): near lights by power / d^2 at the
@@ -16,7 +24,7 @@
 
 /* The mixture's probability of emitting voxel v (whose power share is emit_pdf[v] x V). */
 static double nee_pmf(const FsRenderer *r, const FsMixture *c, size_t v) {
-    const double volume = r->d[0] * r->d[1] * r->d[2];
+    const double volume = r->grid.d[0] * r->grid.d[1] * r->grid.d[2];
     double pmf = c->share_power * (double)r->emit_pdf[v] * volume;
     if ((c->share_near > 0 || c->share_cell > 0) && r->light_of_voxel[v] >= 0)
         pmf += fs_mixture_light_pmf(c, r->light_of_voxel[v]);
@@ -34,45 +42,274 @@ static size_t nee_pick(const FsRenderer *r, const FsMixture *c, double u) {
     return fs_light_voxel(r, fs_mixture_pick_light(r, c, u), &v, ijk) ? v : (size_t)-1;
 }
 
-/* Emission seen from o along dir without further scattering, and the solid-angle pdf
- * with which next-event estimation picks dir: for emitting voxels crossed at distances
- * [ta, tb], sum of pdf_volume(v) (tb^3 - ta^3) / 3 (a point uniform in a voxel chosen by
- * power, seen from o). Emission stops at a solid or a surface; the pdf runs on to the
- * grid's edge. */
-static void emission_line(const FsRenderer *r, const FsMixture *c, const double o[3], const double dir[3], double e[3],
-                          double *pdf) {
+
+/* The random number trilinear mode's emission estimate uses (none in nearest mode, whose
+ * integral is exact, so its random streams stay those of before). */
+static inline double emission_u(const FsGrid *g, FsSampler *sp) {
+    return g->interpolation == FS_INTERP_TRILINEAR ? fs_rng_float(&sp->rng) : 0.0;
+}
+
+/* Emission seen from o along dir without further scattering (Eq. R.2 along the whole ray,
+ * unbiased), and the solid-angle pdf with which next-event estimation picks dir (Eq. R.6):
+ * for emitting cells crossed at distances [ta, tb], the sum of pdf_volume(v) (tb^3 - ta^3) / 3
+ * (a point uniform in a cell chosen by power, seen from o). Emission stops at a solid or a
+ * surface; the pdf runs on to the grid's edge. */
+static void emission_line(const FsRenderer *r, FsSampler *sp, const FsMixture *c, const double o[3],
+                          const double dir[3], double e[3], double *pdf) {
+    const FsGrid *g = &r->grid;
     e[0] = e[1] = e[2] = 0.0;
     *pdf = 0.0;
     double t0, t1;
-    if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return;
+    if (!box_hit(g->lo, g->hi, o, dir, &t0, &t1)) return;
     if (t0 < 0) t0 = 0;
     if (t1 <= t0) return;
     const double t_surf = r->bvh ? surface_distance(r, o, dir, NULL) : DBL_MAX;
-    FsDda w;
-    dda_begin(r, o, dir, t0, t1, &w);
-    size_t v;
-    double ta, tb, T = 1.0;
+    const double volume = g->d[0] * g->d[1] * g->d[2];
+    FsWalk w;
+    FsSeg seg;
+    fs_walk_begin(g, o, dir, t0, t1, &w);
+    double T = 1.0;
     int blocked = t_surf <= t0;
-    while (dda_next(r, &w, &v, &ta, &tb, NULL)) {
-        if (r->solid && r->solid[v]) blocked = 1;
-        if (r->emit_pdf[v] > 0) {
-            double density = nee_pmf(r, c, v) / (r->d[0] * r->d[1] * r->d[2]);
-            *pdf += density * (tb * tb * tb - ta * ta * ta) / 3.0;
-            if (!blocked) {
+    while (fs_walk_next(g, o, dir, &w, &seg)) {
+        const size_t v = seg.v;
+        const double ta = seg.ta, tb = seg.tb;
+        if (v != FS_NO_VOXEL) {
+            if (fs_cell_solid(g, seg.v)) blocked = 1;
+            if (r->emit_pdf[v] > 0) *pdf += nee_pmf(r, c, v) / volume * (tb * tb * tb - ta * ta * ta) / 3.0;
+            if (!blocked && g->emits[v]) {
                 double tb_seen = tb < t_surf ? tb : t_surf; /* up to the surface */
-                double st = r->sigma_t[v], len = tb_seen - ta;
-                double seg = transmittance_integral(st, len);
-                for (int a = 0; a < 3; ++a) e[a] += T * seg * r->emission[3 * v + a];
+                double es[3];
+                fs_segment_emission(g, v, o, dir, ta, tb_seen - ta, fs_segment_tau(g, v, o, dir, ta, tb_seen - ta),
+                                    emission_u(g, sp), T, es);
+                for (int a = 0; a < 3; ++a) e[a] += es[a];
             }
+            if (!blocked) T *= exp(-fs_segment_tau(g, v, o, dir, ta, tb - ta));
         }
-        if (!blocked) T *= exp(-r->sigma_t[v] * (tb - ta));
         if (tb >= t_surf) blocked = 1;
     }
 }
 
+/* ---------------------------------------------------------------- collision sampling */
+/* What one path segment's walk gives (sample_collision). */
+typedef struct {
+    double e[3];            /* emission reaching the segment's start, before the MIS weight */
+    double nee_pdf;         /* next-event pdf of the segment's direction (when MIS is on) */
+    double T;               /* transmittance to the end of the walk (0 past a solid or surface) */
+    double T_surf;          /* transmittance to the surface, once reached (< 0: not reached in the grid) */
+    int blocked;            /* a solid or the surface ends the segment */
+    int collided;           /* the path collides in the medium at tc ... */
+    double tc;
+    double collision_weight; /* ... with weight T sigma_s / pdf (Eq. R.5) */
+    double escape_share;     /* share of the guided sampling, which never escapes */
+} FsFlight;
 
+/* Where within recorded segment g the optical depth from its start reaches x (0 <= x <=
+ * g->tau): x / sigma_t in nearest mode; in trilinear mode the root of the cubic
+ * tau(s) = x by Newton's method kept inside a shrinking bracket (tau is increasing, its
+ * derivative sigma_t >= 0), to round-off. */
+static double invert_tau(const FsGrid *g, const FsSegment *sg, const double o[3], const double dir[3], double x) {
+    if (g->interpolation != FS_INTERP_TRILINEAR) return x / sg->st;
+    double lo = 0.0, hi = sg->len, s = sg->st > 0 ? x / sg->st : 0.5 * sg->len;
+    for (int it = 0; it < 60; ++it) {
+        if (!(s > lo && s < hi)) s = 0.5 * (lo + hi);
+        double f = fs_segment_tau(g, sg->v, o, dir, sg->ta, s) - x;
+        if (f > 0) hi = s;
+        else lo = s;
+        if (hi - lo <= 1e-12 * sg->len) break;
+        double df = fs_grid_value(g, g->sigma_t, 1, 0, sg->v, o, dir, sg->ta + s);
+        s = df > 0 ? s - f / df : 0.5 * (lo + hi);
+    }
+    return 0.5 * (lo + hi);
+}
+
+/* One walk along o + t dir up to the first surface at t_surf: the emission reaching o,
+ * and a collision (or none), Eqs. R.2-R.5. */
+static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], double t_surf,
+                             int mis, const FsMixture *origin_nee, FsFlight *f) {
+    const FsGrid *g = &r->grid;
+    const FsSettings *s = &r->s;
+    memset(f, 0, sizeof(*f));
+    f->T = 1.0;
+    f->T_surf = -1.0;
+    double t0, t1;
+    if (!(box_hit(g->lo, g->hi, o, dir, &t0, &t1) && t1 > (t0 > 0 ? t0 : 0))) return;
+    if (t0 < 0) t0 = 0;
+    const double volume = g->d[0] * g->d[1] * g->d[2];
+    const int nearest = g->interpolation != FS_INTERP_TRILINEAR;
+    const double t_hide = t_surf - 1e-6 * (t1 - t0); /* fs_walk_begin's end guard, at the surface */
+    FsWalk w;
+    FsSeg seg;
+    fs_walk_begin(g, o, dir, t0, t1, &w);
+    double T = 1.0, guided_total = 0.0;
+    size_t n_seg = 0;
+    int blocked = 0, overflow = 0;
+    while (fs_walk_next(g, o, dir, &w, &seg)) {
+        const size_t v = seg.v;
+        const double ta = seg.ta, tb = seg.tb;
+        if (mis && v != FS_NO_VOXEL && r->emit_pdf[v] > 0)
+            f->nee_pdf += nee_pmf(r, origin_nee, v) / volume * (tb * tb * tb - ta * ta * ta) / 3.0;
+        if (!blocked && v != FS_NO_VOXEL && fs_cell_solid(g, v)) {
+            /* A solid entered at the surface (within the walker's end guard: a surface on
+             * the solid's face) is behind it: the path reaches the surface. */
+            if (ta >= t_hide) f->T_surf = T;
+            blocked = 1;
+            if (!mis) break;
+            T = 0.0;
+            continue;
+        }
+        double len = tb - ta;
+        /* The segment reaches the surface: the medium up to it only (the NEE pdf above
+         * runs on, as that sampling does not know about occluders). */
+        const int reaches_surface = !blocked && tb >= t_surf;
+        if (reaches_surface) len = t_surf > ta ? t_surf - ta : 0.0;
+        if (T > 0.0 && v != FS_NO_VOXEL) {
+            const double tau = fs_segment_tau(g, v, o, dir, ta, len);
+            if (s->emission && g->emission && g->emits[v]) {
+                /* Eq. R.2: the integral of T j over the segment (exact, or one sample of it) */
+                double es[3];
+                fs_segment_emission(g, v, o, dir, ta, len, tau, emission_u(g, sp), T, es);
+                for (int a = 0; a < 3; ++a) f->e[a] += es[a];
+            }
+            if (tau > 0 && !(reaches_surface && len <= 0.0)) { /* nothing to collide with past it */
+                if (n_seg < sp->max_segments) {
+                    FsSegment *sg = &sp->segments[n_seg++];
+                    sg->ta = ta;
+                    sg->len = len;
+                    sg->v = v;
+                    sg->tau = tau;
+                    sg->st = nearest ? (double)g->sigma_t[v] : tau / len; /* the mean in trilinear mode */
+                    double ss = nearest ? g->sigma_s[v] : fs_grid_value(g, g->sigma_s, 1, 0, v, o, dir, ta + 0.5 * len);
+                    sg->ss = ss > 0 ? ss : 0.0;
+                    sg->T_in = T;
+                    sg->light = 0.0;
+                    if (r->imp_cdf && sg->ss > 0) {
+                        int ijk[3] = {(int)(v / ((size_t)g->n[1] * g->n[2])), (int)((v / g->n[2]) % g->n[1]),
+                                      (int)(v % g->n[2])};
+                        sg->light = importance_row(r, ijk)[r->n_lights - 1];
+                    }
+                    sg->weight = sg->light * sg->ss * T * transmittance_integral(sg->st, len);
+                    guided_total += sg->weight;
+                } else {
+                    overflow = 1;
+                }
+            }
+            T *= exp(-tau);
+            if (T < FS_T_MIN) T = 0.0; /* the optical-depth cut-off, FS_TAU_MAX */
+        }
+        if (reaches_surface) {
+            f->T_surf = T;
+            blocked = 1; /* what lies behind the surface is hidden */
+            T = 0.0;
+            if (!mis) break;
+        }
+        if (T == 0.0 && !mis) break; /* no collision or emission can follow */
+    }
+    f->T = T;
+    f->blocked = blocked;
+    /* Where the path scatters next. Beyond plain free flight (density sigma_t T, Eq. R.3), a
+     * guided part samples sigma_s T L~ (Eq. R.4), with L~ the importance table's estimate
+     * of the light arriving in each cell, so collisions go where light is scattered
+     * towards the camera: behind thick smoke next to a flame free flight almost never
+     * lands, and the rare path that did carried the whole flame's light. Half the paths
+     * each way; the mixture's density sets the weight (Eq. R.5). */
+    if (overflow) guided_total = 0.0;
+    const double share_guided = guided_total > 0 ? 0.5 : 0.0;
+    f->escape_share = share_guided;
+    double u = fs_rng_float(&sp->rng);
+    const int guided = u < share_guided;
+    size_t k = 0;
+    double t_local = 0.0;
+    if (guided) {
+        /* a segment by its share of the guided integral, then t by exp(-st s) within it
+         * (the segment's own extinction, or its mean in trilinear mode) */
+        double target = fs_rng_float(&sp->rng) * guided_total, acc = 0.0;
+        for (k = 0; k + 1 < n_seg; ++k) {
+            acc += sp->segments[k].weight;
+            if (acc > target) break;
+        }
+        const FsSegment *sg = &sp->segments[k];
+        double x = fs_rng_float(&sp->rng), tau = sg->st * sg->len;
+        t_local = -log1p(-x * -expm1(-tau)) / sg->st;
+        if (t_local > sg->len) t_local = sg->len;
+        f->collided = sg->light * sg->ss > 0;
+    } else {
+        /* free flight: the optical depth -log(1 - u) along the recorded segments */
+        double tau_target = -log(1.0 - (double)fs_rng_float(&sp->rng));
+        for (k = 0; k < n_seg; ++k) {
+            double tau = sp->segments[k].tau;
+            if (tau >= tau_target) {
+                t_local = invert_tau(g, &sp->segments[k], o, dir, tau_target);
+                f->collided = 1;
+                break;
+            }
+            tau_target -= tau;
+        }
+    }
+    if (f->collided) {
+        const FsSegment *sg = &sp->segments[k];
+        double Tc, st_c, ss_c, T_guide;
+        if (nearest) {
+            Tc = T_guide = sg->T_in * exp(-sg->st * t_local);
+            st_c = sg->st;
+            ss_c = sg->ss;
+        } else {
+            Tc = sg->T_in * exp(-fs_segment_tau(g, sg->v, o, dir, sg->ta, t_local));
+            T_guide = sg->T_in * exp(-sg->st * t_local);
+            st_c = fs_grid_value(g, g->sigma_t, 1, 0, sg->v, o, dir, sg->ta + t_local);
+            ss_c = fs_grid_value(g, g->sigma_s, 1, 0, sg->v, o, dir, sg->ta + t_local);
+        }
+        double pdf = (1.0 - share_guided) * st_c * Tc;
+        if (share_guided > 0) pdf += share_guided * sg->light * sg->ss * T_guide / guided_total;
+        f->collision_weight = pdf > 0 ? Tc * ss_c / pdf : 0.0;
+        f->tc = sg->ta + t_local;
+    }
+}
+
+/* ---------------------------------------------------------------- light sampling */
+/* Next-event estimation at a path vertex p (the light arriving there that the path sends
+ * on towards -dir): the lamps with their shadow rays, and one emitting cell picked from
+ * the mixture, a point uniform in it and the emission along that direction, weighted by
+ * the power heuristic against the continuation (Eqs. R.6, R.7). In the medium (normal
+ * NULL) the response is the phase function; on a surface the Lambertian cos / pi times
+ * the albedo rho. Adds beta x tint x the estimate to next; *mix becomes p's mixture. */
+static void sample_light(const FsRenderer *r, FsSampler *sp, const double p[3], const double dir[3],
+                         const double *normal, const float *rho, double beta, const double tint[3], int nee,
+                         FsMixture *mix, double next[3]) {
+    const FsGrid *g = &r->grid;
+    const double gph = normal ? 0.0 : r->s.g;
+    if (r->n_lamps > 0) {
+        /* Next-event estimation towards the lamps (delta lights cannot be hit). */
+        double ll[3] = {0, 0, 0};
+        fs_lamps_inscatter(r, p, dir, ll, gph, normal);
+        for (int a = 0; a < 3; ++a) next[a] += normal ? beta * tint[a] * rho[a] * ll[a] : beta * ll[a] * tint[a];
+    }
+    if (!nee) return;
+    fs_mixture_begin(r, p, mix);
+    size_t ev = nee_pick(r, mix, fs_rng_float(&sp->rng));
+    /* A pick of a light outside the grid or of a cell that does not emit adds nothing; the
+     * directions' pdf counts emitting cells only, so it stays exact. */
+    if (ev == (size_t)-1 || !(r->emit_pdf[ev] > 0)) return;
+    int ijk[3] = {(int)(ev / ((size_t)g->n[1] * g->n[2])), (int)((ev / g->n[2]) % g->n[1]), (int)(ev % g->n[2])};
+    double wi[3];
+    for (int a = 0; a < 3; ++a) {
+        double y = g->lo[a] + (ijk[a] + fs_rng_float(&sp->rng)) * g->d[a];
+        wi[a] = y - p[a];
+    }
+    double dist = sqrt(dot3(wi, wi));
+    if (!(dist > 1e-9)) return;
+    for (int a = 0; a < 3; ++a) wi[a] /= dist;
+    double f = response(gph, dir, normal, wi); /* phase function, or cos / pi */
+    if (!(f > 0.0)) return;
+    double le[3], pdf;
+    emission_line(r, sp, mix, p, wi, le, &pdf);
+    if (!(pdf > 0)) return;
+    double wgt = beta * f * power_heuristic(pdf, f) / pdf;
+    for (int a = 0; a < 3; ++a) next[a] += normal ? wgt * tint[a] * rho[a] * le[a] : wgt * le[a] * tint[a];
+}
+
+/* ---------------------------------------------------------------- the path */
 void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
-                            FsMarch *out) {
+                        FsMarch *out) {
     memset(out, 0, sizeof(*out));
     double o[3] = {o_in[0], o_in[1], o_in[2]}, dir[3] = {d_in[0], d_in[1], d_in[2]};
     double beta = 1.0;
@@ -89,138 +326,26 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
     for (int depth = 0;; ++depth) {
         double *layer = depth == 0 ? out->emission : surface_path ? out->surface : depth == 1 ? out->single
                                                                                             : out->multiple;
-        double t0, t1;
-        int collided = 0, blocked = 0;
         /* The first surface along the segment: the medium counts only up to it. */
         int tri = -1;
         const double t_surf = r->bvh ? surface_distance(r, o, dir, &tri) : DBL_MAX;
-        double T_surf = -1.0; /* transmittance to the surface, once reached */
-        double tc = 0.0;
-        double T = 1.0;
         /* Emission along a scattered segment is one of two ways of reaching the emitters;
          * next-event estimation is the other, so this one is weighted by MIS and needs the
-         * NEE pdf of its direction, summed over the whole ray. */
+         * NEE pdf of its direction, summed over the whole ray (Eq. R.7). */
         const int mis = nee && phase_pdf >= 0.0;
-        double collision_weight = 0.0; /* T sigma_s / pdf at the collision */
-        double escape_share = 0.0;     /* share of the guided sampling, which never escapes */
-        if (box_hit(r->lo, r->hi, o, dir, &t0, &t1) && t1 > (t0 > 0 ? t0 : 0)) {
-            if (t0 < 0) t0 = 0;
-            FsDda w;
-            dda_begin(r, o, dir, t0, t1, &w);
-            size_t v;
-            double ta, tb, e[3] = {0, 0, 0}, nee_pdf = 0.0, guided_total = 0.0;
-            size_t n_seg = 0;
-            int overflow = 0;
-            while (dda_next(r, &w, &v, &ta, &tb, NULL)) {
-                if (!blocked && r->solid && r->solid[v]) {
-                    blocked = 1;
-                    if (!mis) break;
-                    T = 0.0;
-                }
-                double st = r->sigma_t[v], len = tb - ta;
-                if (mis && r->emit_pdf[v] > 0)
-                    nee_pdf += nee_pmf(r, &origin_nee, v) / (r->d[0] * r->d[1] * r->d[2]) *
-                               (tb * tb * tb - ta * ta * ta) / 3.0;
-                /* The segment reaches the surface: the medium up to it only (the NEE pdf
-                 * above runs on, as that sampling does not know about occluders). */
-                const int reaches_surface = !blocked && tb >= t_surf;
-                if (reaches_surface) len = t_surf > ta ? t_surf - ta : 0.0;
-                if (T > 0.0) {
-                    if (s->emission && r->emission) {
-                        /* Emission: analytic integral of T j over the segment (expected value). */
-                        const float *j = r->emission + 3 * v;
-                        if (r->emits[v]) {
-                            double seg = transmittance_integral(st, len);
-                            for (int a = 0; a < 3; ++a) e[a] += T * seg * j[a];
-                        }
-                    }
-                    if (st > 0 && !(reaches_surface && len <= 0.0)) { /* nothing to collide with past it */
-                        if (n_seg < sp->max_segments) {
-                            FsSegment *g = &sp->segments[n_seg++];
-                            g->ta = ta;
-                            g->len = len;
-                            g->st = st;
-                            g->ss = r->sigma_s[v] > 0 ? r->sigma_s[v] : 0.0;
-                            g->T_in = T;
-                            g->light = 0.0;
-                            if (r->imp_cdf && g->ss > 0) {
-                                int ijk[3] = {(int)(v / ((size_t)r->n[1] * r->n[2])), (int)((v / r->n[2]) % r->n[1]),
-                                              (int)(v % r->n[2])};
-                                g->light = importance_row(r, ijk)[r->n_lights - 1];
-                            }
-                            g->weight = g->light * g->ss * T * transmittance_integral(st, len);
-                            guided_total += g->weight;
-                        } else {
-                            overflow = 1;
-                        }
-                    }
-                    T *= exp(-st * len);
-                    if (T < 1e-12) T = 0.0; /* BIASED: below 1e-12 of the emission is dropped */
-                }
-                if (reaches_surface) {
-                    T_surf = T;
-                    blocked = 1; /* what lies behind the surface is hidden */
-                    T = 0.0;
-                    if (!mis) break;
-                }
-                if (T == 0.0 && !mis) break; /* no collision or emission can follow */
-            }
-            double weight = mis ? power_heuristic(phase_pdf, nee_pdf) : 1.0;
-            for (int a = 0; a < 3; ++a) layer[a] += beta * weight * e[a] * tint[a];
-            /* Where the path scatters next. Beyond plain free flight (density sigma_t T), a
-             * guided part samples sigma_s T L~, with L~ the importance table's estimate of
-             * the light arriving in each cell, so collisions go where light is scattered
-             * towards the camera: behind thick smoke next to a flame free flight almost
-             * never lands, and the rare path that did carried the whole flame's light.
-             * Half the paths each way; the mixture's density sets the weight. */
-            if (overflow) guided_total = 0.0;
-            const double share_guided = guided_total > 0 ? 0.5 : 0.0;
-            escape_share = share_guided;
-            double u = fs_rng_float(&sp->rng);
-            const int guided = u < share_guided;
-            size_t k = 0;
-            double t_local = 0.0;
-            if (guided) {
-                /* a segment by its share of the guided integral, then t by T within it */
-                double target = fs_rng_float(&sp->rng) * guided_total, acc = 0.0;
-                for (k = 0; k + 1 < n_seg; ++k) {
-                    acc += sp->segments[k].weight;
-                    if (acc > target) break;
-                }
-                const FsSegment *g = &sp->segments[k];
-                double x = fs_rng_float(&sp->rng), tau = g->st * g->len;
-                t_local = -log1p(-x * -expm1(-tau)) / g->st;
-                if (t_local > g->len) t_local = g->len;
-                collided = g->light * g->ss > 0;
-            } else {
-                /* free flight: the optical depth -log(1 - u) along the recorded segments */
-                double tau_target = -log(1.0 - (double)fs_rng_float(&sp->rng));
-                for (k = 0; k < n_seg; ++k) {
-                    double tau = sp->segments[k].st * sp->segments[k].len;
-                    if (tau >= tau_target) {
-                        t_local = tau_target / sp->segments[k].st;
-                        collided = 1;
-                        break;
-                    }
-                    tau_target -= tau;
-                }
-            }
-            if (collided) {
-                const FsSegment *g = &sp->segments[k];
-                double Tc = g->T_in * exp(-g->st * t_local);
-                double pdf = (1.0 - share_guided) * g->st * Tc;
-                if (share_guided > 0) pdf += share_guided * g->light * g->ss * Tc / guided_total;
-                collision_weight = pdf > 0 ? Tc * g->ss / pdf : 0.0;
-                tc = g->ta + t_local;
-            }
-        }
-        if (tri >= 0 && T_surf < 0.0) T_surf = blocked ? 0.0 : T; /* the surface lies beyond the grid */
+        FsFlight f;
+        sample_collision(r, sp, o, dir, t_surf, mis, &origin_nee, &f);
+        double weight = mis ? power_heuristic(phase_pdf, f.nee_pdf) : 1.0;
+        for (int a = 0; a < 3; ++a) layer[a] += beta * weight * f.e[a] * tint[a];
+        double T_surf = f.T_surf;
+        int blocked = f.blocked;
+        if (tri >= 0 && T_surf < 0.0) T_surf = blocked ? 0.0 : f.T; /* the surface lies beyond the grid */
         if (tri >= 0 && T_surf > 0.0) blocked = 1;
         if (depth == 0) {
-            out->transmittance = blocked ? 0.0 : T;
+            out->transmittance = blocked ? 0.0 : f.T;
             out->blocked = blocked;
         }
-        if (!collided && tri >= 0 && T_surf > 0.0) {
+        if (!f.collided && tri >= 0 && T_surf > 0.0) {
             /* A surface vertex (Eq. S.5): the path reached the surface, with probability
              * (1 - share) T_surf and throughput T_surf (guided collisions never pass it). */
             double p[3], n[3];
@@ -230,41 +355,11 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
                 out->surface_hit = 1;
                 out->depth_m = t_surf;
             }
-            beta /= 1.0 - escape_share;
+            beta /= 1.0 - f.escape_share;
             if (depth + 1 >= s->max_depth) break;
             const float *rho = r->albedo + 3 * (size_t)tri;
-            double *next = surface_path ? out->surface : out->multiple;
-            if (r->n_lamps > 0) {
-                /* Next-event estimation towards the lamps: f cos = rho x response. */
-                double ll[3] = {0, 0, 0};
-                fs_lamps_inscatter(r, p, dir, ll, 0.0, n);
-                for (int a = 0; a < 3; ++a) next[a] += beta * tint[a] * rho[a] * ll[a];
-            }
-            if (nee) {
-                /* Next-event estimation towards the emitting voxels, as at a volume vertex,
-                 * with MIS against the cosine-sampled continuation (power heuristic). */
-                fs_mixture_begin(r, p, &origin_nee);
-                size_t ev = nee_pick(r, &origin_nee, fs_rng_float(&sp->rng));
-                if (ev != (size_t)-1 && r->emit_pdf[ev] > 0) {
-                    int ijk[3] = {(int)(ev / ((size_t)r->n[1] * r->n[2])), (int)((ev / r->n[2]) % r->n[1]),
-                                  (int)(ev % r->n[2])};
-                    double wi[3];
-                    for (int a = 0; a < 3; ++a) wi[a] = r->lo[a] + (ijk[a] + fs_rng_float(&sp->rng)) * r->d[a] - p[a];
-                    double dist = sqrt(dot3(wi, wi));
-                    if (dist > 1e-9) {
-                        for (int a = 0; a < 3; ++a) wi[a] /= dist;
-                        double cos_pdf = response(0.0, dir, n, wi); /* cos / pi */
-                        double le[3], pdf;
-                        if (cos_pdf > 0.0) {
-                            emission_line(r, &origin_nee, p, wi, le, &pdf);
-                            if (pdf > 0) {
-                                double wgt = beta * cos_pdf * power_heuristic(pdf, cos_pdf) / pdf;
-                                for (int a = 0; a < 3; ++a) next[a] += wgt * tint[a] * rho[a] * le[a];
-                            }
-                        }
-                    }
-                }
-            }
+            sample_light(r, sp, p, dir, n, rho, beta, tint, nee, &origin_nee,
+                         surface_path ? out->surface : out->multiple);
             /* Continuation: a cosine-sampled direction, weight f cos / pdf = rho. */
             double rho_max = fmax(rho[0], fmax(rho[1], rho[2]));
             if (!(rho_max > 0.0)) break;
@@ -281,53 +376,19 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
             for (int a = 0; a < 3; ++a) { o[a] = p[a]; dir[a] = nd[a]; }
             continue;
         }
-        if (!collided) {
+        if (!f.collided) {
             /* Escaped: only free flight escapes, with probability (1 - share) T, so the
              * background is weighted by 1 / (1 - share). The camera ray's background is
              * added by the caller, with its transmittance. */
             if (!blocked && depth > 0)
-                for (int a = 0; a < 3; ++a) layer[a] += beta * s->background[a] / (1.0 - escape_share) * tint[a];
+                for (int a = 0; a < 3; ++a) layer[a] += beta * s->background[a] / (1.0 - f.escape_share) * tint[a];
             break;
         }
-        double p[3] = {o[0] + tc * dir[0], o[1] + tc * dir[1], o[2] + tc * dir[2]};
-        beta *= collision_weight;
+        double p[3] = {o[0] + f.tc * dir[0], o[1] + f.tc * dir[1], o[2] + f.tc * dir[2]};
+        beta *= f.collision_weight;
         if (beta <= 0.0 || depth + 1 >= s->max_depth) break;
-        double *next = surface_path ? out->surface : depth == 0 ? out->single : out->multiple;
-        if (r->n_lamps > 0) {
-            /* Next-event estimation towards the lamps (delta lights cannot be hit). */
-            double ll[3] = {0, 0, 0};
-            fs_lamps_inscatter(r, p, dir, ll, s->g, NULL);
-            for (int a = 0; a < 3; ++a) next[a] += beta * ll[a] * tint[a];
-        }
-        if (nee) {
-            /* Next-event estimation towards the emitting voxels: a voxel by power, a point
-             * uniform in it, and the emission along that direction, weighted by MIS
-             * against the phase-function direction (power heuristic). */
-            fs_mixture_begin(r, p, &origin_nee);
-            size_t ev = nee_pick(r, &origin_nee, fs_rng_float(&sp->rng));
-            /* A pick of a light outside the grid or of a voxel that does not emit adds
-             * nothing; the directions' pdf counts emitting voxels only, so it stays exact. */
-            if (ev != (size_t)-1 && r->emit_pdf[ev] > 0) {
-                int ijk[3] = {(int)(ev / ((size_t)r->n[1] * r->n[2])), (int)((ev / r->n[2]) % r->n[1]),
-                              (int)(ev % r->n[2])};
-                double y[3], wi[3];
-                for (int a = 0; a < 3; ++a) {
-                    y[a] = r->lo[a] + (ijk[a] + fs_rng_float(&sp->rng)) * r->d[a];
-                    wi[a] = y[a] - p[a];
-                }
-                double dist = sqrt(dot3(wi, wi));
-                if (dist > 1e-9) {
-                    for (int a = 0; a < 3; ++a) wi[a] /= dist;
-                    double le[3], pdf;
-                    emission_line(r, &origin_nee, p, wi, le, &pdf);
-                    double ph = hg_phase(s->g, dot3(wi, dir));
-                    if (pdf > 0) {
-                        double wgt = beta * ph * power_heuristic(pdf, ph) / pdf;
-                        for (int a = 0; a < 3; ++a) next[a] += wgt * le[a] * tint[a];
-                    }
-                }
-            }
-        }
+        sample_light(r, sp, p, dir, NULL, NULL, beta, tint, nee, &origin_nee,
+                     surface_path ? out->surface : depth == 0 ? out->single : out->multiple);
         if (beta < FS_RR_BETA) {
             /* Russian roulette on the path weight (unbiased): survivors carry FS_RR_BETA,
              * which is not lower because deep paths cost more time than their light is worth,
@@ -341,4 +402,3 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
         for (int a = 0; a < 3; ++a) { o[a] = p[a]; dir[a] = nd[a]; }
     }
 }
-

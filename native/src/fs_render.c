@@ -29,7 +29,7 @@
  */
 #include <stdio.h>
 
-#include "fs_grid.h"
+#include "fs_internal.h"
 
 /* ---------------------------------------------------------------- camera and passes */
 typedef struct {
@@ -45,8 +45,9 @@ static void render_row(void *context, int row, int thread) {
     const FsCamera *c = &r->cam;
     double aspect = (double)c->width / c->height;
     uint64_t lookups = 0, hits = 0;
-    /* A ray crosses at most nx + ny + nz voxels (plus round-off at the ends). */
-    size_t max_segments = (size_t)r->n[0] + r->n[1] + r->n[2] + 4;
+    /* A ray crosses at most nx + ny + nz cells (twice as many half cells in trilinear mode). */
+    const int shift = r->grid.interpolation == FS_INTERP_TRILINEAR ? 1 : 0;
+    size_t max_segments = (((size_t)r->grid.n[0] + r->grid.n[1] + r->grid.n[2]) << shift) + 4;
     FsSegment *segments = r->s.mode == FS_MODE_REFERENCE ? (FsSegment *)malloc(max_segments * sizeof(FsSegment))
                                                         : NULL;
     for (int x = 0; x < c->width; ++x) {
@@ -226,12 +227,8 @@ static void *copy_array(const void *src, size_t bytes) {
 
 void fs_renderer_destroy(FsRenderer *r) {
     if (!r) return;
-    free(r->sigma_t);
-    free(r->sigma_s);
-    free(r->emission);
-    free(r->emits);
+    fs_grid_free(&r->grid);
     free(r->gradient);
-    free(r->solid);
     free(r->light_index);
     free(r->lights);
     free(r->light_cdf);
@@ -242,7 +239,6 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->lamps);
     fs_bvh_destroy(r->bvh);
     free(r->albedo);
-    free(r->brick_active);
     free(r->emit_pdf);
     free(r->emit_voxel);
     free(r->emit_cdf);
@@ -262,54 +258,16 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     if (!r) { snprintf(err, err_len, "out of memory"); return NULL; }
     r->s = *set;
     r->cam = *cam;
-    int dims[3] = {sc->nx, sc->ny, sc->nz};
-    for (int a = 0; a < 3; ++a) {
-        if (dims[a] < 1) FAIL("grid dimension %d is %d, must be >= 1", a, dims[a]);
-        if (!(sc->spacing[a] > 0) || !isfinite(sc->spacing[a]) || !isfinite(sc->min_corner[a]))
-            FAIL("grid spacing and corner must be finite, spacing > 0");
-        r->n[a] = dims[a];
-        r->lo[a] = sc->min_corner[a];
-        r->d[a] = sc->spacing[a];
-        r->hi[a] = r->lo[a] + r->d[a] * r->n[a];
-        r->inv_d[a] = 1.0 / r->d[a];
+    if (fs_grid_build(&r->grid, sc, set->interpolation, &r->stats.negative_sigma_s, err, err_len)) {
+        fs_renderer_destroy(r);
+        return NULL;
     }
     if (!(set->step_m > 0) || !isfinite(set->step_m)) FAIL("step_m must be > 0");
     if (cam->width < 1 || cam->height < 1) FAIL("image size must be at least 1x1");
     if (!(cam->fov_y > 0 && cam->fov_y < 3.1)) FAIL("fov_y must be in (0, 3.1) radians");
-    size_t n = (size_t)r->n[0] * r->n[1] * r->n[2];
-    r->n_voxels = n;
-    r->sigma_t = (float *)copy_array(sc->sigma_t, n * sizeof(float));
-    r->sigma_s = (float *)malloc(n * sizeof(float));
-    if (!r->sigma_t || !r->sigma_s) FAIL("out of memory for %zu voxels", n);
-    for (size_t v = 0; v < n; ++v) {
-        float st = r->sigma_t[v] > 0 ? r->sigma_t[v] : 0.0f;
-        float ss = sc->sigma_s ? sc->sigma_s[v] : 0.0f;
-        if (ss < 0) { ss = 0; r->stats.negative_sigma_s++; } /* FDS extinction < absorption */
-        if (ss > st) ss = st; /* albedo at most 1 */
-        r->sigma_t[v] = st;
-        r->sigma_s[v] = ss;
-        r->any_scattering |= ss > 0;
-    }
-    if (sc->emission) {
-        r->emission = (float *)copy_array(sc->emission, 3 * n * sizeof(float));
-        if (!r->emission) FAIL("out of memory");
-        for (size_t v = 0; v < 3 * n; ++v) if (r->emission[v] < 0) r->emission[v] = 0; /* FDS small negatives */
-        if (!(r->emits = (uint8_t *)malloc(n))) FAIL("out of memory");
-        for (size_t v = 0; v < n; ++v)
-            r->emits[v] = r->emission[3 * v] > 0 || r->emission[3 * v + 1] > 0 || r->emission[3 * v + 2] > 0;
-    }
+    const size_t n = r->grid.n_voxels;
+    for (size_t v = 0; v < n; ++v) r->any_scattering |= r->grid.sigma_s[v] > 0;
     if (sc->gradient && !(r->gradient = (float *)copy_array(sc->gradient, 3 * n * sizeof(float)))) FAIL("out of memory");
-    if (sc->solid) {
-        r->solid = (uint8_t *)malloc(n);
-        if (!r->solid) FAIL("out of memory");
-        for (size_t v = 0; v < n; ++v) {
-            r->solid[v] = sc->solid[v] >= 0.5f;
-            if (r->solid[v]) {
-                r->sigma_t[v] = FS_SIGMA_SOLID; /* opaque for shadow rays; every other walk tests solid first */
-                r->sigma_s[v] = 0.0f;
-            }
-        }
-    }
     if (sc->light_index && !(r->light_index = (int32_t *)copy_array(sc->light_index, n * sizeof(int32_t))))
         FAIL("out of memory");
     r->n_lights = sc->n_lights;
@@ -349,19 +307,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         if (!r->albedo || !r->bvh) FAIL("out of memory for %d triangles", sc->n_triangles);
     }
     r->world = set->background[0] > 0 || set->background[1] > 0 || set->background[2] > 0;
-    /* Bricks that hold nothing are skipped by the marcher. */
-    for (int a = 0; a < 3; ++a) r->nb[a] = (r->n[a] + FS_BRICK - 1) / FS_BRICK;
-    size_t nbricks = (size_t)r->nb[0] * r->nb[1] * r->nb[2];
-    r->brick_active = (uint8_t *)calloc(nbricks, 1);
-    if (!r->brick_active) FAIL("out of memory");
-    for (int i = 0; i < r->n[0]; ++i)
-        for (int j = 0; j < r->n[1]; ++j)
-            for (int k = 0; k < r->n[2]; ++k) {
-                size_t v = vindex(r, i, j, k);
-                int active = r->sigma_t[v] > 0 || (r->solid && r->solid[v]);
-                if (r->emits) active |= r->emits[v];
-                if (active) r->brick_active[((i / FS_BRICK) * r->nb[1] + j / FS_BRICK) * r->nb[2] + k / FS_BRICK] = 1;
-            }
+    const size_t nbricks = (size_t)r->grid.nb[0] * r->grid.nb[1] * r->grid.nb[2];
     r->stats.total_bricks = nbricks;
     if (set->voxel_cache) {
         r->cache_state = (volatile long *)calloc(n, sizeof(long));
@@ -369,31 +315,31 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         if (!r->cache_state || !r->cache_value) FAIL("out of memory for the voxel cache");
     }
     /* Emitting voxels for next-event estimation, chosen by luminance (Y of linear sRGB). */
-    if (r->emission) {
+    if (r->grid.emission) {
         size_t count = 0;
         for (size_t v = 0; v < n; ++v)
-            count += r->emits[v];
+            count += r->grid.emits[v];
         r->emit_pdf = (float *)calloc(n, sizeof(float));
         r->emit_voxel = (size_t *)malloc((count ? count : 1) * sizeof(size_t));
         r->emit_cdf = (double *)malloc((count ? count : 1) * sizeof(double));
         if (!r->emit_pdf || !r->emit_voxel || !r->emit_cdf) FAIL("out of memory");
         double total = 0.0;
         for (size_t v = 0; v < n; ++v) {
-            double y = 0.2126 * r->emission[3 * v] + 0.7152 * r->emission[3 * v + 1] + 0.0722 * r->emission[3 * v + 2];
-            if (y <= 0) y = r->emission[3 * v] + r->emission[3 * v + 1] + r->emission[3 * v + 2];
+            double y = 0.2126 * r->grid.emission[3 * v] + 0.7152 * r->grid.emission[3 * v + 1] + 0.0722 * r->grid.emission[3 * v + 2];
+            if (y <= 0) y = r->grid.emission[3 * v] + r->grid.emission[3 * v + 1] + r->grid.emission[3 * v + 2];
             if (y <= 0) continue;
             total += y;
             r->emit_voxel[r->n_emit] = v;
             r->emit_cdf[r->n_emit++] = total;
         }
-        double volume = r->d[0] * r->d[1] * r->d[2];
+        double volume = r->grid.d[0] * r->grid.d[1] * r->grid.d[2];
         for (size_t e = 0; e < r->n_emit; ++e) {
             size_t v = r->emit_voxel[e];
             double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
             r->emit_pdf[v] = (float)(y / (total * volume));
         }
     }
-    for (size_t b = 0; b < nbricks; ++b) r->stats.empty_bricks += !r->brick_active[b];
+    r->stats.empty_bricks = r->grid.empty_bricks;
     /* Camera basis: forward, right = forward x up, up = right x forward. */
     for (int a = 0; a < 3; ++a) { r->fwd[a] = cam->forward[a]; r->up[a] = cam->up[a]; }
     normalize3(r->fwd);

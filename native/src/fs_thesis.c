@@ -5,7 +5,7 @@
  * camera ray, and surfaces lit directly (docs/theory.md, Eq. S.1). Each approximation is
  * marked BIASED.
  */
-#include "fs_grid.h"
+#include "fs_internal.h"
 
 /* Thesis mode: the radiance a Lambertian surface reflects towards -dir at p (already off
  * the surface, normal n on the viewer's side), Eq. S.1: the fire lights (the volume's
@@ -14,7 +14,7 @@
 void fs_shade_surface_thesis(const FsRenderer *r, FsSampler *sp, const double p[3], const double n[3],
                                  const double dir[3], int tri, double out[3]) {
     int ijk[3];
-    size_t v = voxel_at(r, p, ijk); /* the nearest voxel, for the index-grid selection */
+    size_t v = voxel_at(&r->grid, p, ijk); /* the nearest voxel, for the index-grid selection */
     double e[3];
     fs_inscatter_direct(r, sp, v, p, dir, 0.0, r->s.light_selection, n, e);
     const float *rho = r->albedo + 3 * (size_t)tri;
@@ -87,73 +87,80 @@ static void multiple_scatter(const FsRenderer *r, FsSampler *sp, size_t v, const
     for (int a = 0; a < 3; ++a) out[a] = acc[a] * norm;
 }
 
-/* Ray marching along one ray (Algorithm 4), voxel by voxel.
- *
- * Beyond the thesis's fixed steps: the ray walks the voxels it crosses (3D-DDA), so the
- * transmittance and the emission integral are exact for the piecewise-constant grid,
- * whatever the step. The step only sets where in-scattering is sampled: at the
- * stratified points t0 + (k + u) step (one jitter u per ray), each weighted by the
- * transmittance at that point times the step, which is an unbiased estimate of the
- * in-scattering integral; a smaller step only lowers its noise. Empty 8^3 bricks are
- * crossed in one jump.
- *
- * Secondary rays (depth > 0) carry only scattered light: fire light reaches a
- * scattering point through the point lights, so emission along a secondary ray is not
- * counted a second time. */
-/* Emission and absorption alone along a camera ray (nothing scatters): the same exact
- * integral as march_thesis, in the single-precision walker (FsWalk), which is what such a
- * ray spends its time on. Used where few bricks are empty (it does
- * not skip them). */
-static void march_emission_absorption(const FsRenderer *r, const double o[3], const double dir[3], double t0,
-                                      double t1, FsMarch *out) {
-    double tmid = t0 + 1e-9 * (t1 - t0); /* guard: start just inside, off the cell boundary */
-    double p[3] = {o[0] + tmid * dir[0], o[1] + tmid * dir[1], o[2] + tmid * dir[2]};
+/* Emission and absorption alone along a camera ray (nothing scatters): the loop of
+ * fs_march_thesis without its in-scattering, in a function of its own so that the walker
+ * keeps its registers (inside the full marcher it spills them: 1.3x slower), specialised for
+ * each interpolation (sh). */
+FS_ALWAYS_INLINE int march_emission_absorption_k(const FsGrid *g, const double o[3], const double dir[3], double t0,
+                                                 double t1, double u, int emit, FsMarch *out, const int sh,
+                                                 const int skip) {
     FsWalk w;
-    walk_begin(r, o, dir, p, &w);
-    const float *sigma_t = r->sigma_t, *emission = r->s.emission ? r->emission : NULL;
-    const float fend = (float)t1;
-    float ft = (float)t0, tau = 0.0f;
-    float e0 = 0.0f, e1 = 0.0f, e2 = 0.0f;
-    for (;;) {
-        const float st = sigma_t[w.idx];
-        if (st >= FS_SIGMA_SOLID) {
+    FsSeg seg;
+    fs_walk_begin(g, o, dir, t0, t1, &w);
+    double tau_acc = 0.0, e0 = 0.0, e1 = 0.0, e2 = 0.0;
+    while (fs_walk_next_k(g, o, dir, &w, &seg, sh, skip)) {
+        if (seg.v == FS_NO_VOXEL) continue;
+        if (fs_cell_solid_sh(g, seg.v, sh)) {
             out->blocked = 1;
-            tau = INFINITY;
+            tau_acc = INFINITY;
             break;
         }
-        int axis;
-        float te = walk_exit(&w, &axis);
-        const int last = te >= fend;
-        if (last) te = fend;
-        const float len = te > ft ? te - ft : 0.0f;
-        if (emission && r->emits[w.idx]) {
-            /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
-            const float *j = emission + 3 * w.idx;
-            const float seg_tau = st * len;
-            const float T = expf(-tau);
-            const float seg = seg_tau > 1e-4f ? -expm1f(-seg_tau) / st : len * (1.0f - 0.5f * seg_tau);
-            e0 += T * seg * j[0];
-            e1 += T * seg * j[1];
-            e2 += T * seg * j[2];
+        const double len = seg.tb - seg.ta, tau = fs_segment_tau_sh(g, seg.v, o, dir, seg.ta, len, sh);
+        if (emit && g->emits[seg.v]) {
+            /* Eq. 3.5, L_e: the emission source j along the camera ray (Eq. M.3). */
+            double e[3];
+            fs_segment_emission_sh(g, seg.v, o, dir, seg.ta, len, tau, u, (double)expf((float)-tau_acc), e, sh);
+            e0 += e[0];
+            e1 += e[1];
+            e2 += e[2];
         }
-        tau += st * len;
-        if (last || tau > FS_TAU_MAX) break;
-        ft = te;
-        if (!walk_step(&w, axis)) break;
+        tau_acc += tau;
+        if (tau_acc > FS_TAU_MAX) break;
     }
     out->emission[0] = e0;
     out->emission[1] = e1;
     out->emission[2] = e2;
-    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-(double)tau);
+    out->transmittance = tau_acc > FS_TAU_MAX ? 0.0 : exp(-tau_acc);
+    return 0;
 }
 
-/* The medium is integrated over [0, t_max] of the ray (t_max: the first surface, or DBL_MAX). */
+/* One copy for each case of the grid, each out of line (a function of its own keeps its
+ * registers). */
+#define FS_EA_CASE(SH, SKIP)                                                                              \
+    FS_NOINLINE int march_emission_absorption_##SH##SKIP(const FsGrid *g, const double o[3], const double dir[3], \
+                                                       double t0, double t1, double u, int emit, FsMarch *out) { \
+        return march_emission_absorption_k(g, o, dir, t0, t1, u, emit, out, SH, SKIP);                    \
+    }
+FS_EA_CASE(0, 0)
+FS_EA_CASE(0, 1)
+FS_EA_CASE(1, 0)
+FS_EA_CASE(1, 1)
+#undef FS_EA_CASE
+#define FS_EA_CALL(g, o, dir, t0, t1, u, emit, out, SH, SKIP) \
+    march_emission_absorption_##SH##SKIP(g, o, dir, t0, t1, u, emit, out)
+
+/* Ray marching along one ray (Algorithm 4), segment by segment of the grid's walker.
+ *
+ * Beyond the thesis's fixed steps: the ray walks the cells it crosses, so the
+ * transmittance is exact (Eq. M.2) and the emission integral exact in nearest mode,
+ * unbiased in trilinear mode (Eq. M.3), whatever the step. The step only sets where
+ * in-scattering is sampled: at the stratified points t0 + (k + u) step (one jitter u per
+ * ray), each weighted by the transmittance at that point times the step, which is an
+ * unbiased estimate of the in-scattering integral; a smaller step only lowers its noise.
+ * Empty 8^3 bricks are one segment each. Emission and absorption alone (nothing scatters)
+ * take the same loop, which then does nothing else.
+ *
+ * Secondary rays (depth > 0) carry only scattered light: fire light reaches a
+ * scattering point through the point lights, so emission along a secondary ray is not
+ * counted a second time. The medium is integrated over [0, t_max] of the ray (t_max: the
+ * first surface, or DBL_MAX). */
 void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
-                         double t_max, FsMarch *out) {
+                     double t_max, FsMarch *out) {
     memset(out, 0, sizeof(*out));
     out->transmittance = 1.0;
+    const FsGrid *g = &r->grid;
     double t0, t1;
-    if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return;
+    if (!box_hit(g->lo, g->hi, o, dir, &t0, &t1)) return;
     if (t0 < 0) t0 = 0;
     if (t1 > t_max) t1 = t_max;
     if (t1 <= t0) return;
@@ -163,44 +170,38 @@ void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], cons
     const int want_ms = s->ms_directions > 0 && depth + 1 < s->ms_depth;
     const int world = r->world && r->any_scattering;
     const int want_ss = s->single_scattering && (r->n_lights > 0 || r->n_lamps > 0 || world);
-    if (depth == 0 && !want_ms && !want_ss && 4 * r->stats.empty_bricks < (uint64_t)r->nb[0] * r->nb[1] * r->nb[2]) {
-        march_emission_absorption(r, o, dir, t0, t1, out);
+    const int scatter = want_ss || want_ms;
+    const int emit = depth == 0 && s->emission && g->emission;
+    if (!scatter) {
+        FS_GRID_DISPATCH(g, FS_EA_CALL, g, o, dir, t0, t1, offset, emit, out);
         return;
     }
     long k_next = 0; /* next in-scattering sample: t0 + (k_next + offset) step */
     /* The optical depth so far; the transmittance exp(-tau_acc) is only formed where it
-     * is used (emitting voxels, in-scattering samples), which keeps exp off the path
+     * is used (emitting cells, in-scattering samples), which keeps exp off the path
      * through plain smoke. */
     double tau_acc = 0.0;
-    FsDda w;
-    dda_begin(r, o, dir, t0, t1, &w);
-    size_t v;
-    double ta, tb;
-    int here[3];
-    while (dda_next(r, &w, &v, &ta, &tb, here)) {
-        double skip_to;
-        if (r->stats.empty_bricks && empty_brick_exit(r, here, o, dir, &skip_to) && skip_to > tb + 1e-12 * (t1 - t0)) {
-            if (skip_to >= t1) break;
-            dda_begin(r, o, dir, skip_to, t1, &w);
-            continue;
-        }
-        if (r->solid && r->solid[v]) {
+    FsWalk w;
+    FsSeg seg;
+    fs_walk_begin(g, o, dir, t0, t1, &w);
+    while (fs_walk_next(g, o, dir, &w, &seg)) {
+        if (seg.v == FS_NO_VOXEL) continue; /* empty space: nothing emits, absorbs or scatters */
+        if (fs_cell_solid(g, seg.v)) {
             out->blocked = 1;
             tau_acc = INFINITY;
             break;
         }
-        const double st = r->sigma_t[v], ss = r->sigma_s[v], len = tb - ta;
-        const double tau = st * len;
-        if (depth == 0 && s->emission && r->emission) {
-            /* Eq. 3.5, L_e: the emission source j along the camera ray, integrated exactly. */
-            const float *j = r->emission + 3 * v;
-            if (r->emits[v]) {
-                double T = (double)expf((float)-tau_acc);
-                double seg = tau > 1e-4 ? -(double)expm1f((float)-tau) / st : len * (1.0 - 0.5 * tau);
-                for (int a = 0; a < 3; ++a) out->emission[a] += T * seg * j[a];
-            }
+        const size_t v = seg.v;
+        const double ta = seg.ta, tb = seg.tb;
+        const double len = tb - ta, tau = fs_segment_tau(g, v, o, dir, ta, len);
+        if (emit && g->emits[v]) {
+            /* Eq. 3.5, L_e: the emission source j along the camera ray (Eq. M.3). */
+            double e[3];
+            fs_segment_emission(g, v, o, dir, ta, len, tau, offset, (double)expf((float)-tau_acc), e);
+            for (int a = 0; a < 3; ++a) out->emission[a] += e[a];
         }
-        if (ss > 0 && (want_ss || want_ms)) {
+        /* something may scatter here: the cell's sigma_s, or in trilinear mode any extinction */
+        if (scatter && (g->interpolation == FS_INTERP_TRILINEAR ? tau > 0 : g->sigma_s[v] > 0)) {
             long k = (long)ceil((ta - t0) / step - offset);
             if (k < k_next) k = k_next;
             for (;; ++k) {
@@ -209,7 +210,9 @@ void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], cons
                 if (t < ta) continue;
                 k_next = k + 1;
                 double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
-                double t_here = (double)expf((float)-(tau_acc + st * (t - ta)));
+                const double ss = fs_grid_value(g, g->sigma_s, 1, 0, v, o, dir, t);
+                if (!(ss > 0)) continue;
+                double t_here = (double)expf((float)-(tau_acc + fs_segment_tau(g, v, o, dir, ta, t - ta)));
                 if (t_here < FS_RR_T && !(r->near_fire && r->near_fire[v])) {
                     /* Russian roulette on in-scattering behind thick smoke (unbiased): the
                      * shadow rays are evaluated with probability t_here / FS_RR_T. */
