@@ -180,7 +180,8 @@ static inline double power_heuristic(double pa, double pb) {
 #define FS_IMP_POWER 0.05
 #define FS_IMP_MAX_ENTRIES ((size_t)1 << 25) /* cells x lights in the table: at most 128 MiB */
 
-static inline double luminance(const float *L) { return 0.2126 * L[3] + 0.7152 * L[4] + 0.0722 * L[5]; }
+/* Luminance Y of linear sRGB (Rec. 709): the one measure of a light's power. */
+static inline double fs_luminance(const float rgb[3]) { return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]; }
 
 /* The importance table's row (cumulative over the lights) of the cell holding voxel ijk. */
 static inline const float *importance_row(const FsRenderer *r, const int ijk[3]) {
@@ -241,8 +242,10 @@ int fs_build_near_fire(FsRenderer *r);
 int fs_build_importance(FsRenderer *r, char *err, size_t err_len);
 void fs_inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
                          double g, int selection, const double *normal, double out[3]);
-void fs_inscatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
-                  double out[3]);
+int fs_build_light_cdf(FsRenderer *r);
+int fs_build_emitters(FsRenderer *r);
+double fs_nee_pmf(const FsRenderer *r, const FsMixture *c, size_t v);
+size_t fs_nee_pick(const FsRenderer *r, const FsMixture *c, double u);
 /* fs_thesis.c */
 void fs_shade_surface_thesis(const FsRenderer *r, FsSampler *sp, const double p[3], const double n[3],
                              const double dir[3], int tri, double out[3]);

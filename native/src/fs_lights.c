@@ -236,7 +236,7 @@ void fs_mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c) {
                     const float *L = r->lights + 7 * (size_t)l;
                     double w[3] = {L[0] - p[0], L[1] - p[1], L[2] - p[2]};
                     double d2 = dot3(w, w), d2_min = L[6] > 0 ? (double)L[6] * L[6] / 3.0 : 1e-12;
-                    double wt = luminance(L) / (d2 > d2_min ? d2 : d2_min);
+                    double wt = fs_luminance(L + 3) / (d2 > d2_min ? d2 : d2_min);
                     if (!(wt > 0)) continue;
                     c->near_id[c->n_near] = l;
                     c->near_w[c->n_near++] = wt;
@@ -335,7 +335,7 @@ static void importance_cell(void *context, int cell, int thread) {
             for (int a = 0; a < 3; ++a) w[a] /= dist;
             tr = fs_transmittance(r, centre, w, dist);
         }
-        total += luminance(L) * tr / (d2 + h2);
+        total += fs_luminance(L + 3) * tr / (d2 + h2);
         cdf[l] = (float)total;
     }
 }
@@ -429,40 +429,76 @@ void fs_inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const dou
     if (r->n_lamps > 0) fs_lamps_inscatter(r, p, dir, out, g, normal);
 }
 
-/* Section 4.1.1 voxelization: the in-scattered light of a voxel, computed once at its
- * centre and reused. Computed from every fire light (with Monte-Carlo selection) or the
- * voxel's light (index grid), so the cost is paid once per voxel and the stored value
- * has no noise. BIASED: constant over the voxel and, for g != 0, the phase function's
- * dependence on the view direction is dropped (the cache holds the isotropic average). The value is computed from a sampler keyed by the voxel, so it is
- * the same whichever thread computes it first: images stay deterministic. */
-static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, double out[3]) {
-    sp->cache_lookups++;
-    if (fs_atomic_load(&r->cache_state[v]) == 2) {
-        sp->cache_hits++;
-        for (int a = 0; a < 3; ++a) out[a] = r->cache_value[3 * v + a];
-        return;
+/* ---------------------------------------------------------------- light tables */
+/* FS_SELECT_POWER's table: the lights' cumulative luminance. */
+int fs_build_light_cdf(FsRenderer *r) {
+    if (!(r->light_cdf = (double *)malloc((size_t)r->n_lights * sizeof(double)))) return -1;
+    double total = 0.0;
+    for (int l = 0; l < r->n_lights; ++l) {
+        total += fs_luminance(r->lights + 7 * (size_t)l + 3);
+        r->light_cdf[l] = total;
     }
-    FsSampler local;
-    local.segments = NULL;
-    local.max_segments = 0;
-    fs_rng_seed(&local.rng, r->s.seed ^ 0x5bd1e995u, (uint32_t)v, 0u);
-    local.light_counter = local.place_counter = 0;
-    local.light_rotation = fs_rng_float(&local.rng);
-    local.cache_lookups = local.cache_hits = 0;
-    int ijk[3] = {(int)(v / ((size_t)r->grid.n[1] * r->grid.n[2])), (int)((v / r->grid.n[2]) % r->grid.n[1]), (int)(v % r->grid.n[2])};
-    double centre[3], any_dir[3] = {0, 0, 1};
-    for (int a = 0; a < 3; ++a) centre[a] = r->grid.lo[a] + (ijk[a] + 0.5) * r->grid.d[a];
-    int selection = r->s.light_selection == FS_SELECT_INDEX_GRID ? FS_SELECT_INDEX_GRID : FS_SELECT_ALL;
-    fs_inscatter_direct(r, &local, v, centre, any_dir, 0.0, selection, NULL, out);
-    if (fs_atomic_cas(&r->cache_state[v], 0, 1)) {
-        for (int a = 0; a < 3; ++a) r->cache_value[3 * v + a] = (float)out[a];
-        fs_atomic_store(&r->cache_state[v], 2);
-    }
+    return 0;
 }
 
-void fs_inscatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
-                      double out[3]) {
-    if (r->s.voxel_cache) inscatter_cached(r, sp, v, out);
-    else fs_inscatter_direct(r, sp, v, p, dir, r->s.g, r->s.light_selection, NULL, out);
+/* The emitting voxels for next-event estimation (fs_reference.c), by luminance (Y of
+ * linear sRGB; the plain sum where Y is not positive): their list, cumulative power, and
+ * per voxel the pdf per volume, power / (total power x voxel volume). */
+int fs_build_emitters(FsRenderer *r) {
+    const size_t n = r->grid.n_voxels;
+    /* Emitting voxels for next-event estimation, chosen by luminance (Y of linear sRGB). */
+    if (!r->grid.emission) return 0;
+    {
+        size_t count = 0;
+        for (size_t v = 0; v < n; ++v)
+            count += r->grid.emission[3 * v] > 0 || r->grid.emission[3 * v + 1] > 0 || r->grid.emission[3 * v + 2] > 0;
+        r->emit_pdf = (float *)calloc(n, sizeof(float));
+        r->emit_voxel = (size_t *)malloc((count ? count : 1) * sizeof(size_t));
+        r->emit_cdf = (double *)malloc((count ? count : 1) * sizeof(double));
+        if (!r->emit_pdf || !r->emit_voxel || !r->emit_cdf) return -1;
+        double total = 0.0;
+        for (size_t v = 0; v < n; ++v) {
+            double y = fs_luminance(r->grid.emission + 3 * v);
+            if (y <= 0) y = r->grid.emission[3 * v] + r->grid.emission[3 * v + 1] + r->grid.emission[3 * v + 2];
+            if (y <= 0) continue;
+            total += y;
+            r->emit_voxel[r->n_emit] = v;
+            r->emit_cdf[r->n_emit++] = total;
+        }
+        double volume = r->grid.d[0] * r->grid.d[1] * r->grid.d[2];
+        for (size_t e = 0; e < r->n_emit; ++e) {
+            size_t v = r->emit_voxel[e];
+            double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
+            r->emit_pdf[v] = (float)(y / (total * volume));
+        }
+    }
+    return 0;
 }
+
+/* Next-event estimation towards the emitting voxels picks a voxel from the same mixture
+ * as the importance light selection (thesis mode): near lights by power / d^2 at the
+ * shading point, the cell table, and a share by power over all emitting voxels, which
+ * keeps every emitter reachable (also those without a fire light). Without fire lights
+ * (no table) it is the power part alone. A point uniform in the voxel follows. */
+
+/* The mixture's probability of emitting voxel v (whose power share is emit_pdf[v] x V). */
+double fs_nee_pmf(const FsRenderer *r, const FsMixture *c, size_t v) {
+    const double volume = r->grid.d[0] * r->grid.d[1] * r->grid.d[2];
+    double pmf = c->share_power * (double)r->emit_pdf[v] * volume;
+    if ((c->share_near > 0 || c->share_cell > 0) && r->light_of_voxel[v] >= 0)
+        pmf += fs_mixture_light_pmf(c, r->light_of_voxel[v]);
+    return pmf;
+}
+
+/* Pick an emitting voxel from the mixture; returns (size_t)-1 if the pick has no voxel. */
+size_t fs_nee_pick(const FsRenderer *r, const FsMixture *c, double u) {
+    if (u >= c->share_near + c->share_cell) {
+        double x = (u - c->share_near - c->share_cell) / c->share_power;
+        return r->emit_voxel[cdf_search(r->emit_cdf, r->n_emit, x > 1.0 ? 1.0 : x)];
+    }
+    size_t v;
+    int ijk[3];
+    return fs_light_voxel(r, fs_mixture_pick_light(r, c, u), &v, ijk) ? v : (size_t)-1;
+}
+
 

@@ -16,33 +16,6 @@
  */
 #include "fs_internal.h"
 
-/* Next-event estimation towards the emitting voxels picks a voxel from the same mixture
- * as the importance light selection (thesis mode): near lights by power / d^2 at the
- * shading point, the cell table, and a share by power over all emitting voxels, which
- * keeps every emitter reachable (also those without a fire light). Without fire lights
- * (no table) it is the power part alone. A point uniform in the voxel follows. */
-
-/* The mixture's probability of emitting voxel v (whose power share is emit_pdf[v] x V). */
-static double nee_pmf(const FsRenderer *r, const FsMixture *c, size_t v) {
-    const double volume = r->grid.d[0] * r->grid.d[1] * r->grid.d[2];
-    double pmf = c->share_power * (double)r->emit_pdf[v] * volume;
-    if ((c->share_near > 0 || c->share_cell > 0) && r->light_of_voxel[v] >= 0)
-        pmf += fs_mixture_light_pmf(c, r->light_of_voxel[v]);
-    return pmf;
-}
-
-/* Pick an emitting voxel from the mixture; returns (size_t)-1 if the pick has no voxel. */
-static size_t nee_pick(const FsRenderer *r, const FsMixture *c, double u) {
-    if (u >= c->share_near + c->share_cell) {
-        double x = (u - c->share_near - c->share_cell) / c->share_power;
-        return r->emit_voxel[cdf_search(r->emit_cdf, r->n_emit, x > 1.0 ? 1.0 : x)];
-    }
-    size_t v;
-    int ijk[3];
-    return fs_light_voxel(r, fs_mixture_pick_light(r, c, u), &v, ijk) ? v : (size_t)-1;
-}
-
-
 /* The random number trilinear mode's emission estimate uses (none in nearest mode, whose
  * integral is exact, so its random streams stay those of before). */
 static inline double emission_u(const FsGrid *g, FsSampler *sp) {
@@ -75,7 +48,7 @@ static void emission_line(const FsRenderer *r, FsSampler *sp, const FsMixture *c
         const double ta = seg.ta, tb = seg.tb;
         if (v != FS_NO_VOXEL) {
             if (fs_cell_solid(g, seg.v)) blocked = 1;
-            if (r->emit_pdf[v] > 0) *pdf += nee_pmf(r, c, v) / volume * (tb * tb * tb - ta * ta * ta) / 3.0;
+            if (r->emit_pdf[v] > 0) *pdf += fs_nee_pmf(r, c, v) / volume * (tb * tb * tb - ta * ta * ta) / 3.0;
             if (!blocked && g->emits[v]) {
                 double tb_seen = tb < t_surf ? tb : t_surf; /* up to the surface */
                 double es[3];
@@ -147,7 +120,7 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
         const size_t v = seg.v;
         const double ta = seg.ta, tb = seg.tb;
         if (mis && v != FS_NO_VOXEL && r->emit_pdf[v] > 0)
-            f->nee_pdf += nee_pmf(r, origin_nee, v) / volume * (tb * tb * tb - ta * ta * ta) / 3.0;
+            f->nee_pdf += fs_nee_pmf(r, origin_nee, v) / volume * (tb * tb * tb - ta * ta * ta) / 3.0;
         if (!blocked && v != FS_NO_VOXEL && fs_cell_solid(g, v)) {
             /* A solid entered at the surface (within the walker's end guard: a surface on
              * the solid's face) is behind it: the path reaches the surface. */
@@ -285,7 +258,7 @@ static void sample_light(const FsRenderer *r, FsSampler *sp, const double p[3], 
     }
     if (!nee) return;
     fs_mixture_begin(r, p, mix);
-    size_t ev = nee_pick(r, mix, fs_rng_float(&sp->rng));
+    size_t ev = fs_nee_pick(r, mix, fs_rng_float(&sp->rng));
     /* A pick of a light outside the grid or of a cell that does not emit adds nothing; the
      * directions' pdf counts emitting cells only, so it stays exact. */
     if (ev == (size_t)-1 || !(r->emit_pdf[ev] > 0)) return;

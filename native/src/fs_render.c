@@ -1,31 +1,15 @@
-/* The integrators of firesmoke (docs/theory.md has the equations this file cites).
+/* The renderer: its life cycle (fs_renderer_create / _destroy, firesmoke.h), camera rays,
+ * progressive passes over the pixels on a thread pool, the image layers.
  *
- * One physical model: the radiative transfer equation in a grey medium with extinction
- * sigma_t, scattering sigma_s (albedo sigma_s/sigma_t), a Henyey-Greenstein phase
- * function with asymmetry g, and an emission source j (W/(m3 sr), RGB) per voxel.
- *
- *   dL/ds = -sigma_t L + sigma_s \int p(w.w') L(w') dw' + j
- *
- * Two ways of solving it:
- * - FS_MODE_THESIS (Shin 2013): fixed-step ray marching. Each lit voxel is a point light
- *   of intensity j V (W/sr); single scattering sums light from them (Eq. 3.5) with the
- *   shadow transmittance of Algorithm 5; multiple scattering shoots N directions per
- *   step (Eq. 3.6) up to a depth limit. Each approximation is marked BIASED below.
- * - FS_MODE_REFERENCE: an unbiased estimator of the same equation. Free-flight distances
- *   are sampled exactly through the piecewise-constant grid (the optical depth is summed
- *   voxel by voxel, so no majorant and no null collisions are needed), emission is
- *   integrated analytically along every path segment, scattering continues to any depth
- *   (Russian roulette on weak paths), lamps by next-event estimation.
- *
- * Surfaces (docs/theory.md, "Surfaces and the world light"): triangles in a BVH
- * (fs_bvh.c), opaque, Lambertian and double-sided. Camera rays integrate the medium up to
- * the first surface and add its reflected light times the transmittance (Eq. S.1); every
- * shadow ray and reference path segment stops at them. Without triangles no code path
- * below changes: the images are bit for bit those of the volume-only core.
- *
- * Grids are C-order [i][j][k] (x slowest), values at cell centres, piecewise constant
- * within a cell. Empty-space skipping: 8^3-voxel bricks that hold nothing (no
- * extinction, no emission, no solid) are stepped over in one jump by the marcher.
+ * One physical model, the radiative transfer equation in a grey medium (docs/theory.md,
+ * Eq. 2.1) with extinction sigma_t, scattering sigma_s, a Henyey-Greenstein phase function
+ * and an emission source j, solved two ways: the thesis estimators (fs_thesis.c, Shin 2013)
+ * or the unbiased reference estimator (fs_reference.c). The medium and its walker are in
+ * fs_grid.h/.c, the lights and their sampling in fs_lights.c, the surfaces' BVH in
+ * fs_bvh.c. A pixel's samples use random streams keyed by (seed, pixel, sample) and the
+ * first two Sobol dimensions for the position in the pixel, so images do not depend on the
+ * thread count or how the samples are split into passes. Camera rays integrate the medium
+ * up to the first surface and add its reflected light times the transmittance (Eq. S.1).
  */
 #include <stdio.h>
 
@@ -274,16 +258,9 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     if (sc->n_lights > 0 && !(r->lights = (float *)copy_array(sc->lights, 7 * (size_t)sc->n_lights * sizeof(float))))
         FAIL("out of memory for %d lights", sc->n_lights);
     if (r->n_lights > 0) {
-        r->light_cdf = (double *)malloc((size_t)r->n_lights * sizeof(double));
-        if (!r->light_cdf) FAIL("out of memory for %d lights", r->n_lights);
-        double total = 0.0;
-        for (int l = 0; l < r->n_lights; ++l) {
-            const float *L = r->lights + 7 * (size_t)l;
-            total += 0.2126 * L[3] + 0.7152 * L[4] + 0.0722 * L[5];
-            r->light_cdf[l] = total;
-        }
+        if (fs_build_light_cdf(r)) FAIL("out of memory for %d lights", r->n_lights);
         if ((set->light_selection == FS_SELECT_POWER || set->light_selection == FS_SELECT_IMPORTANCE) &&
-            !(total > 0))
+            !(r->light_cdf[r->n_lights - 1] > 0))
             FAIL("power-weighted and importance light selection need lights with power > 0");
     }
     r->n_placement = sc->n_placement;
@@ -314,31 +291,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         r->cache_value = (float *)calloc(3 * n, sizeof(float));
         if (!r->cache_state || !r->cache_value) FAIL("out of memory for the voxel cache");
     }
-    /* Emitting voxels for next-event estimation, chosen by luminance (Y of linear sRGB). */
-    if (r->grid.emission) {
-        size_t count = 0;
-        for (size_t v = 0; v < n; ++v)
-            count += r->grid.emits[v];
-        r->emit_pdf = (float *)calloc(n, sizeof(float));
-        r->emit_voxel = (size_t *)malloc((count ? count : 1) * sizeof(size_t));
-        r->emit_cdf = (double *)malloc((count ? count : 1) * sizeof(double));
-        if (!r->emit_pdf || !r->emit_voxel || !r->emit_cdf) FAIL("out of memory");
-        double total = 0.0;
-        for (size_t v = 0; v < n; ++v) {
-            double y = 0.2126 * r->grid.emission[3 * v] + 0.7152 * r->grid.emission[3 * v + 1] + 0.0722 * r->grid.emission[3 * v + 2];
-            if (y <= 0) y = r->grid.emission[3 * v] + r->grid.emission[3 * v + 1] + r->grid.emission[3 * v + 2];
-            if (y <= 0) continue;
-            total += y;
-            r->emit_voxel[r->n_emit] = v;
-            r->emit_cdf[r->n_emit++] = total;
-        }
-        double volume = r->grid.d[0] * r->grid.d[1] * r->grid.d[2];
-        for (size_t e = 0; e < r->n_emit; ++e) {
-            size_t v = r->emit_voxel[e];
-            double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
-            r->emit_pdf[v] = (float)(y / (total * volume));
-        }
-    }
+    if (fs_build_emitters(r)) FAIL("out of memory for the emitting voxels");
     r->stats.empty_bricks = r->grid.empty_bricks;
     /* Camera basis: forward, right = forward x up, up = right x forward. */
     for (int a = 0; a < 3; ++a) { r->fwd[a] = cam->forward[a]; r->up[a] = cam->up[a]; }

@@ -7,6 +7,46 @@
  */
 #include "fs_internal.h"
 
+/* ---------------------------------------------------------------- the voxel cache */
+/* Section 4.1.1 voxelization: the in-scattered light of a voxel, computed once at its
+ * centre and reused. Computed from every fire light (with Monte-Carlo selection) or the
+ * voxel's light (index grid), so the cost is paid once per voxel and the stored value
+ * has no noise. BIASED: constant over the voxel and, for g != 0, the phase function's
+ * dependence on the view direction is dropped (the cache holds the isotropic average). The value is computed from a sampler keyed by the voxel, so it is
+ * the same whichever thread computes it first: images stay deterministic. */
+static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, double out[3]) {
+    sp->cache_lookups++;
+    if (fs_atomic_load(&r->cache_state[v]) == 2) {
+        sp->cache_hits++;
+        for (int a = 0; a < 3; ++a) out[a] = r->cache_value[3 * v + a];
+        return;
+    }
+    FsSampler local;
+    local.segments = NULL;
+    local.max_segments = 0;
+    fs_rng_seed(&local.rng, r->s.seed ^ 0x5bd1e995u, (uint32_t)v, 0u);
+    local.light_counter = local.place_counter = 0;
+    local.light_rotation = fs_rng_float(&local.rng);
+    local.cache_lookups = local.cache_hits = 0;
+    int ijk[3] = {(int)(v / ((size_t)r->grid.n[1] * r->grid.n[2])), (int)((v / r->grid.n[2]) % r->grid.n[1]), (int)(v % r->grid.n[2])};
+    double centre[3], any_dir[3] = {0, 0, 1};
+    for (int a = 0; a < 3; ++a) centre[a] = r->grid.lo[a] + (ijk[a] + 0.5) * r->grid.d[a];
+    int selection = r->s.light_selection == FS_SELECT_INDEX_GRID ? FS_SELECT_INDEX_GRID : FS_SELECT_ALL;
+    fs_inscatter_direct(r, &local, v, centre, any_dir, 0.0, selection, NULL, out);
+    if (fs_atomic_cas(&r->cache_state[v], 0, 1)) {
+        for (int a = 0; a < 3; ++a) r->cache_value[3 * v + a] = (float)out[a];
+        fs_atomic_store(&r->cache_state[v], 2);
+    }
+}
+
+/* In-scattered light at p (Eq. 3.5's inner integral): from the voxel cache, or directly. */
+static void inscatter(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                      double out[3]) {
+    if (r->s.voxel_cache) inscatter_cached(r, sp, v, out);
+    else fs_inscatter_direct(r, sp, v, p, dir, r->s.g, r->s.light_selection, NULL, out);
+}
+
+/* ---------------------------------------------------------------- the marcher */
 /* Thesis mode: the radiance a Lambertian surface reflects towards -dir at p (already off
  * the surface, normal n on the viewer's side), Eq. S.1: the fire lights (the volume's
  * light selection and placement) and the lamps with their shadow rays, and the world by
@@ -222,7 +262,7 @@ void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], cons
                 double weight = t_here * ss * step;
                 if (want_ss) {
                     double ls[3];
-                    fs_inscatter(r, sp, v, p, dir, ls); /* Eq. 3.6, first term (Eq. 3.5 for one bounce) */
+                    inscatter(r, sp, v, p, dir, ls); /* Eq. 3.6, first term (Eq. 3.5 for one bounce) */
                     if (world) {
                         /* Eq. S.4: the world's light, one phase-sampled direction (phase / pdf = 1). */
                         double wi[3];
