@@ -26,6 +26,7 @@ import importlib.util
 import json
 import os
 import sys
+from collections import defaultdict
 
 import numpy as np
 
@@ -122,13 +123,13 @@ def write_frame(path: str | os.PathLike, frame, chid: str, fds_version: str,
     blocks = frame.blocks if isinstance(frame, SparseFrame) else [frame]
     if emission is not None and not isinstance(emission, list):
         emission = [emission]
-    arrays: dict[str, list] = {}
+    arrays: dict[str, list] = defaultdict(list)  # grid name -> [(offset, values)], one per block
     units = {}
     for n, block in enumerate(blocks):
         offset = block.offset if isinstance(frame, SparseFrame) else (0, 0, 0)
         for field, values in {**block.fields, "solid": block.solid}.items():
             name, unit = GRID_NAMES.get(field, ("solid", "fraction"))
-            arrays.setdefault(name, []).append((offset, values))
+            arrays[name].append((offset, values))
             units[name] = unit
         j = emission[n] if emission is not None else None
         if j is None and {"temperature_k", "hrrpuv_kw_m3", "extinction_per_m"} <= set(block.fields):
@@ -136,7 +137,7 @@ def write_frame(path: str | os.PathLike, frame, chid: str, fds_version: str,
         if j is not None:
             # The fire's source term with the default fire model, for Cycles and other renderers.
             scaled = np.divide(j, np.float32(EMISSION_GRID_W_PER_UNIT), dtype=np.float32)
-            arrays.setdefault("emission", []).append((offset, scaled))
+            arrays["emission"].append((offset, scaled))
             units["emission"] = "kW/(m3 sr), linear sRGB; power from HRRPUV, colour from the Planckian locus"
         del j
     metadata = {

@@ -489,11 +489,20 @@ multiple = props.ms_directions > 0
     assert _restatements(ast.parse(good)) == []
 
 
+# The FDS readers' `interpolation` is between a case's frames in time (nearest or linear),
+# not the render setting of the same word (between cell centres in space): not a copy.
+TIME_INTERPOLATION = {os.path.join("firesmoke_addon", "fds", "case.py"), os.path.join("firesmoke_addon", "importer.py"),
+                      os.path.join("firesmoke_addon", "vdb.py")}
+
+
 @pytest.mark.parametrize("path", SCANNED, ids=lambda p: os.path.relpath(p, ROOT))
 def test_no_python_file_restates_a_default_or_a_range(path):
     with open(path, encoding="utf-8") as fh:
         tree = ast.parse(fh.read(), path)
-    assert _restatements(tree) == [], os.path.relpath(path, ROOT)
+    found = _restatements(tree)
+    if os.path.relpath(path, ROOT) in TIME_INTERPOLATION:
+        found = [f for f in found if "interpolation" not in f]
+    assert found == [], os.path.relpath(path, ROOT)
 
 
 ENUMS = {name for name, spec in SPECS.items() if spec.kind == "enum"}

@@ -54,6 +54,12 @@ static const FsSettingItem FALLOFF_ITEMS[] = {
     {NULL, 0, NULL},
 };
 
+static const FsSettingItem INTERPOLATION_ITEMS[] = {
+    {"nearest", FS_INTERP_NEAREST, "Each FDS cell's value over the whole cell, as FDS writes it"},
+    {"trilinear", FS_INTERP_TRILINEAR, "Values at cell centres, interpolated between them (Cycles, Mitsuba, PBRT)"},
+    {NULL, 0, NULL},
+};
+
 static const FsSettingItem COMBINE_ITEMS[] = {
     {"unbiased", FS_COMBINE_UNBIASED, "Multiple-scattering directions weighted by unbiased importance weights"},
     {"thesis", FS_COMBINE_THESIS, "The thesis's Eq. 3.20"},
@@ -123,6 +129,8 @@ static const FsSettingSpec SETTINGS[] = {
      NULL},
     {FIELD(seed), FS_SETTING_INT, {1}, 0, 0x7fffffff, "", "Random seed; the same seed gives the same image", NULL},
     {FIELD(threads), FS_SETTING_INT, {0}, 0, 1024, "", "Render threads (0 = one per CPU)", NULL},
+    {FIELD(interpolation), FS_SETTING_ENUM, {FS_INTERP_NEAREST}, 0, 0, "",
+     "How the grids are read between cell centres", INTERPOLATION_ITEMS},
 };
 
 #define N_SETTINGS ((int)(sizeof(SETTINGS) / sizeof(SETTINGS[0])))
