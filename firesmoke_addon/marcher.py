@@ -19,7 +19,7 @@ import numpy as np
 from .scene import RenderScene
 
 CHOICES = {
-    "mode": {"thesis": 0, "reference": 1},
+    "mode": {"thesis": 0, "reference": 1, "cache": 2},
     "light_selection": {"monte_carlo": 0, "closest": 1, "strongest": 1, "all": 2, "power": 3, "importance": 4},
     "placement": {"point": 0, "sphere": 1, "voxel": 2, "volume": 3},
     "falloff": {"inverse_square": 0, "thesis": 1},
@@ -31,7 +31,7 @@ SETTINGS = {
     "falloff": "inverse_square", "ms_directions": 0, "ms_depth": 2, "g": 0.0, "direction_g": 0.0,
     "gradient_rotation": False, "gradient_adaptive": False, "adaptive_kw_m3": 100.0, "adaptive_max": 10,
     "combine": "unbiased", "max_depth": 64, "background": (0.0, 0.0, 0.0), "seed": 1, "threads": 0,
-    "voxel_cache": False,
+    "voxel_cache": False, "cache_photons": 1 << 20,
 }
 
 # Each setting's user documentation: Blender shows it as the property's tooltip.
@@ -66,6 +66,8 @@ DESCRIPTIONS = {
     "background": "Radiance of the world behind the smoke (W/(m2 sr))",
     "seed": "Random seed; the same seed gives the same image",
     "threads": "Render threads (0 = one per CPU)",
+    "cache_photons": "Cache mode: photons traced from the fire, lamps and world to build the lighting cache "
+                     "(more: less noise in the cache, longer build)",
     "voxel_cache": "Compute in-scattering once per voxel and reuse it (thesis 4.1.1): much faster with multiple "
                    "scattering, but blocky",
 }
@@ -74,7 +76,9 @@ DESCRIPTIONS = {
 # One description per choice of each enum setting: Blender shows it as the item's tooltip.
 CHOICE_DESCRIPTIONS = {
     "mode": {"thesis": "Ray marching with fire voxels as point lights (Shin 2013): fast, slightly biased",
-             "reference": "Unbiased solution of the same transfer equation: slow, converges to the truth"},
+             "reference": "Unbiased solution of the same transfer equation: slow, converges to the truth",
+             "cache": "Scattered light traced once per frame from the emitters into a lighting cache, read by "
+                      "every camera ray: no scattering noise, biased by the voxel size"},
     "light_selection": {
         "monte_carlo": "One fire light picked uniformly at random per in-scattering sample",
         "closest": "The light in the nearest lit voxel (thesis Section 3.3.2; biased)",

@@ -25,7 +25,7 @@
 extern "C" {
 #endif
 
-enum { FS_MODE_THESIS = 0, FS_MODE_REFERENCE = 1 };
+enum { FS_MODE_THESIS = 0, FS_MODE_REFERENCE = 1, FS_MODE_CACHE = 2 };
 enum { FS_SELECT_MONTE_CARLO = 0, FS_SELECT_INDEX_GRID = 1, FS_SELECT_ALL = 2, FS_SELECT_POWER = 3,
        FS_SELECT_IMPORTANCE = 4 };
 enum { FS_PLACE_POINT = 0, FS_PLACE_SPHERE = 1, FS_PLACE_VOXEL = 2, FS_PLACE_VOLUME = 3 };
@@ -81,6 +81,7 @@ typedef struct FsSettings {
     int max_depth;            /* reference mode path depth */
     float background[3];      /* radiance of the environment (W/(m2 sr)) */
     int voxel_cache;          /* Section 4.1.1: reuse single scattering per voxel */
+    int cache_photons;        /* FS_MODE_CACHE: photons traced to build the lighting cache */
     uint32_t seed;
     int threads;
 } FsSettings;
@@ -124,6 +125,7 @@ typedef struct FsStats {
     uint64_t total_bricks;
     uint64_t cache_lookups;        /* voxel cache: in-scattering requests, and those served */
     uint64_t cache_hits;
+    double cache_build_seconds;    /* cache mode: the lighting cache's build (0 until built) */
 } FsStats;
 
 /* Returns NULL and writes a message into err (err_len bytes) on failure. The scene's

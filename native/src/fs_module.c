@@ -189,7 +189,7 @@ static const char *SETTING_KEYS[] = {
     "mode", "step_m", "emission", "single_scattering", "light_selection", "lights_per_step", "light_scale",
     "placement", "falloff", "ms_directions", "ms_depth", "g", "direction_g", "gradient_rotation",
     "gradient_adaptive", "adaptive_kw_m3", "adaptive_max", "combine", "max_depth", "background", "seed",
-    "threads", "voxel_cache", NULL};
+    "threads", "voxel_cache", "cache_photons", NULL};
 
 static int parse_settings(PyObject *d, FsSettings *s) {
     fs_settings_default(s);
@@ -210,7 +210,7 @@ static int parse_settings(PyObject *d, FsSettings *s) {
         }
     }
     int seed = 1;
-    if (dict_int(d, "mode", &s->mode, 0, 1) || dict_float(d, "step_m", &s->step_m, 1e-6, 1e6) ||
+    if (dict_int(d, "mode", &s->mode, 0, 2) || dict_int(d, "cache_photons", &s->cache_photons, 1, 1 << 30) || dict_float(d, "step_m", &s->step_m, 1e-6, 1e6) ||
         dict_int(d, "emission", &s->emission, 0, 1) || dict_int(d, "single_scattering", &s->single_scattering, 0, 1) ||
         dict_int(d, "light_selection", &s->light_selection, 0, 4) ||
         dict_int(d, "lights_per_step", &s->lights_per_step, 1, 1 << 20) ||
@@ -637,11 +637,11 @@ static PyObject *py_stats(PyObject *self, PyObject *args) {
     Handle *h = get_handle(cap);
     if (!h) return NULL;
     FsStats s = fs_renderer_stats(h->renderer);
-    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K}", "samples", (unsigned long long)s.samples,
+    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K,s:d}", "samples", (unsigned long long)s.samples,
                          "negative_sigma_s", (unsigned long long)s.negative_sigma_s, "empty_bricks",
                          (unsigned long long)s.empty_bricks, "total_bricks", (unsigned long long)s.total_bricks,
                          "cache_lookups", (unsigned long long)s.cache_lookups, "cache_hits",
-                         (unsigned long long)s.cache_hits);
+                         (unsigned long long)s.cache_hits, "cache_build_seconds", s.cache_build_seconds);
 }
 
 static PyObject *py_sample_hg(PyObject *self, PyObject *args) {

@@ -97,6 +97,7 @@ struct FsRenderer {
     uint64_t samples;        /* the fewest of them */
     FsStats stats;
     volatile long cancel;    /* fs_renderer_cancel: while set, a pass's threads stop at the next pixel */
+    float *cache_single, *cache_multiple; /* cache mode: in-scattered radiance per voxel, W/(m3 sr) RGB */
 };
 
 typedef struct {
@@ -1533,6 +1534,416 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
 }
 
 /* ---------------------------------------------------------------- camera and passes */
+/* ---------------------------------------------------------------- lighting cache */
+/* The scattered light as a per-frame quantity (docs/theory.md, "Lighting cache"): light
+ * tracing from every emitter (the emitting voxels by power, the lamps, the world) with an
+ * expected track-length estimate of the fluence in each voxel, every scattering order at
+ * once. Each flight deposits w T_in (1 - e^{-tau}) / sigma_t in every voxel it crosses
+ * (Eq. C.2: the expected track length, exact for the piecewise-constant voxel), then
+ * ends, collides (probability 1 - T along the flight, at a point drawn from sigma_t T) or
+ * reaches a surface; at a collision the weight takes the albedo sigma_s / sigma_t and a
+ * direction from the phase function, at a surface the triangle's albedo and a cosine
+ * direction. Camera rays then integrate j + S with S = sigma_s phi / (4 pi) (Eq. C.1, the
+ * in-scattered radiance of an isotropic phase function) exactly as emission alone: no
+ * Monte-Carlo noise from scattering on the camera's side.
+ *
+ * Deposits are summed as 64-bit fixed point (a quantum far below any deposit that
+ * matters), so the sum does not depend on the order the threads add them in: the cache
+ * is the same bits for any thread count. Photon i draws from its own stream (seed, i).
+ *
+ * BIASED: phi is each voxel's mean, so S is constant over a voxel (the light's variation
+ * inside a voxel is lost, as in the thesis's voxel cache); with g != 0 the phase function's
+ * dependence on the view direction is dropped (the isotropic average); noise of the
+ * photons stays in the cache (a frozen pattern, not a per-pixel grain). */
+
+#define FS_CACHE_BATCH 1024   /* photons per work item */
+#define FS_CACHE_BITS 40      /* fixed point: the largest possible deposit is 2^40 quanta */
+#define FS_CACHE_RR 0.1       /* Russian roulette below this share of the photon's first weight */
+
+typedef struct {
+    size_t v;
+    double t_in, len, tau_in, tau;
+} FsCacheSeg;
+
+typedef struct {
+    FsRenderer *r;
+    int64_t **acc;            /* per thread: 6 per voxel (single RGB, multiple RGB) in quanta */
+    FsCacheSeg **segs;        /* per thread: one flight's voxels */
+    size_t max_segs;
+    double quantum;           /* W m per quantum */
+    double *source_cdf;       /* fire, lamps..., world: cumulative luminance power */
+    int n_sources;
+    double radius, centre[3]; /* the grid's bounding sphere, for the sun and the world */
+    uint64_t photons;
+} FsCacheJob;
+
+static inline double lum3(const double c[3]) { return 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]; }
+
+/* A cosine-distributed direction about the unit normal n. */
+static void cosine_direction(FsRng *rng, const double n[3], double out[3]) {
+    double u = fs_rng_float(rng), phi = 2.0 * FS_PI * fs_rng_float(rng), rad = sqrt(u);
+    float local[3] = {(float)(rad * cos(phi)), (float)(rad * sin(phi)), (float)sqrt(1.0 - u)};
+    to_world(local, n, out);
+}
+
+static void sample_sphere(FsRng *rng, double w[3]) {
+    double z = 1.0 - 2.0 * fs_rng_float(rng), phi = 2.0 * FS_PI * fs_rng_float(rng);
+    double s = sqrt(fmax(0.0, 1.0 - z * z));
+    w[0] = s * cos(phi), w[1] = s * sin(phi), w[2] = z;
+}
+
+/* A uniform point on the disc of radius R perpendicular to w through c. */
+static void sample_disc(FsRng *rng, const double c[3], const double w[3], double R, double out[3]) {
+    double b1[3], b2[3];
+    basis_from(w, b1, b2);
+    double rad = R * sqrt(fs_rng_float(rng)), phi = 2.0 * FS_PI * fs_rng_float(rng);
+    for (int a = 0; a < 3; ++a) out[a] = c[a] + rad * (cos(phi) * b1[a] + sin(phi) * b2[a]);
+}
+
+/* Luminance power (W) of source s: the fire (s = 0), lamp s - 1, the world (last). The
+ * share of photons each gets; the photon's weight corrects for it, so any positive
+ * share is unbiased and these only set the noise. */
+static double cache_source_power(const FsCacheJob *job, int s, double rgb_out[3]) {
+    const FsRenderer *r = job->r;
+    double volume = r->d[0] * r->d[1] * r->d[2];
+    rgb_out[0] = rgb_out[1] = rgb_out[2] = 0.0;
+    if (s == 0) {
+        /* 4 pi j V per voxel; emit_cdf sums each voxel's luminance of j */
+        if (r->n_emit == 0) return 0.0;
+        for (size_t e = 0; e < r->n_emit; ++e)
+            for (int a = 0; a < 3; ++a) rgb_out[a] += 4.0 * FS_PI * volume * r->emission[3 * r->emit_voxel[e] + a];
+        return 4.0 * FS_PI * volume * r->emit_cdf[r->n_emit - 1];
+    }
+    if (s <= r->n_lamps) {
+        const FsLamp *lamp = &r->lamps[s - 1];
+        double solid_angle = 4.0 * FS_PI;
+        if (lamp->type == FS_LAMP_SPOT) solid_angle = 2.0 * FS_PI * (1.0 - lamp->cos_outer);
+        else if (lamp->type == FS_LAMP_AREA) solid_angle = FS_PI; /* integral of cos over the hemisphere */
+        else if (lamp->type == FS_LAMP_SUN) solid_angle = FS_PI * job->radius * job->radius; /* an area */
+        for (int a = 0; a < 3; ++a) rgb_out[a] = solid_angle * lamp->rgb[a];
+        return lum3(rgb_out);
+    }
+    if (r->world) {
+        /* every direction through the disc of the bounding sphere: 4 pi x pi R^2 x L */
+        double k = 4.0 * FS_PI * FS_PI * job->radius * job->radius;
+        for (int a = 0; a < 3; ++a) rgb_out[a] = k * r->s.background[a];
+        return lum3(rgb_out);
+    }
+    return 0.0;
+}
+
+static inline void cache_deposit(int64_t *acc, size_t v, int order, const double w[3], double track,
+                                 double quantum) {
+    int64_t *cell = acc + 6 * v + (order ? 3 : 0);
+    for (int a = 0; a < 3; ++a) cell[a] += (int64_t)llround(w[a] * track / quantum);
+}
+
+/* One photon: its source, then flights until it leaves, is absorbed or dies by roulette. */
+static void cache_photon(const FsCacheJob *job, uint64_t index, int64_t *acc, FsCacheSeg *segs) {
+    const FsRenderer *r = job->r;
+    FsRng rng;
+    fs_rng_seed(&rng, r->s.seed ^ 0xcace5eedu, (uint32_t)index, (uint32_t)(index >> 32));
+    /* the source, by luminance power */
+    double total = job->source_cdf[job->n_sources - 1], u = fs_rng_float(&rng) * total;
+    int s = 0;
+    while (s < job->n_sources - 1 && job->source_cdf[s] <= u) ++s;
+    double pmf = (job->source_cdf[s] - (s ? job->source_cdf[s - 1] : 0.0)) / total;
+    double o[3], dir[3], w[3], power[3];
+    cache_source_power(job, s, power);
+    const double per_photon = 1.0 / ((double)job->photons * pmf);
+    if (s == 0) {
+        /* an emitting voxel by luminance, a uniform point in it, a uniform direction */
+        double ue = fs_rng_float(&rng) * r->emit_cdf[r->n_emit - 1];
+        size_t e = cdf_search(r->emit_cdf, r->n_emit, ue / r->emit_cdf[r->n_emit - 1]);
+        size_t v = r->emit_voxel[e];
+        double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
+        int k = (int)(v % (size_t)r->n[2]), j = (int)((v / (size_t)r->n[2]) % (size_t)r->n[1]),
+            i = (int)(v / ((size_t)r->n[1] * r->n[2]));
+        int ijk[3] = {i, j, k};
+        for (int a = 0; a < 3; ++a) o[a] = r->lo[a] + (ijk[a] + fs_rng_float(&rng)) * r->d[a];
+        sample_sphere(&rng, dir);
+        /* weight: this voxel's 4 pi j V over (photons x pmf of the fire x pmf of the voxel) */
+        double fire_lum = r->emit_cdf[r->n_emit - 1];
+        const double volume = r->d[0] * r->d[1] * r->d[2];
+        for (int a = 0; a < 3; ++a) w[a] = 4.0 * FS_PI * volume * r->emission[3 * v + a] * fire_lum / y * per_photon;
+    } else if (s <= r->n_lamps) {
+        const FsLamp *lamp = &r->lamps[s - 1];
+        double axis[3] = {lamp->direction[0], lamp->direction[1], lamp->direction[2]};
+        normalize3(axis);
+        double falloff = 1.0;
+        if (lamp->type == FS_LAMP_SUN) {
+            sample_disc(&rng, job->centre, axis, job->radius, o);
+            for (int a = 0; a < 3; ++a) { o[a] -= 1.01 * job->radius * axis[a]; dir[a] = axis[a]; }
+        } else {
+            for (int a = 0; a < 3; ++a) o[a] = lamp->position[a];
+            if (lamp->type == FS_LAMP_POINT) {
+                sample_sphere(&rng, dir);
+            } else if (lamp->type == FS_LAMP_SPOT) {
+                /* uniform in the cone, the blend as a weight (as lamps_inscatter) */
+                double c = 1.0 - fs_rng_float(&rng) * (1.0 - lamp->cos_outer);
+                double sn = sqrt(fmax(0.0, 1.0 - c * c)), phi = 2.0 * FS_PI * fs_rng_float(&rng);
+                double b1[3], b2[3];
+                basis_from(axis, b1, b2);
+                for (int a = 0; a < 3; ++a) dir[a] = c * axis[a] + sn * (cos(phi) * b1[a] + sin(phi) * b2[a]);
+                if (c < lamp->cos_inner && lamp->cos_inner > lamp->cos_outer) {
+                    double x = (c - lamp->cos_outer) / (lamp->cos_inner - lamp->cos_outer);
+                    falloff = x * x * (3.0 - 2.0 * x);
+                }
+            } else {
+                cosine_direction(&rng, axis, dir); /* area: I0 cos theta, so weight pi I0 */
+            }
+        }
+        for (int a = 0; a < 3; ++a) w[a] = falloff * power[a] * per_photon;
+    } else {
+        /* the world: a direction, and a point on the bounding sphere's disc across it */
+        sample_sphere(&rng, dir);
+        sample_disc(&rng, job->centre, dir, job->radius, o);
+        for (int a = 0; a < 3; ++a) { o[a] -= 1.01 * job->radius * dir[a]; w[a] = power[a] * per_photon; }
+    }
+    const double w_first = lum3(w) > 0 ? lum3(w) : 1.0;
+    for (int order = 0; order < r->s.max_depth && !cancelled(r); ++order) {
+        double t0, t1;
+        int tri = -1;
+        double t_surf = DBL_MAX;
+        if (r->bvh) {
+            double th;
+            tri = fs_bvh_closest(r->bvh, o, dir, DBL_MAX, &th);
+            if (tri >= 0) t_surf = th;
+        }
+        size_t n_seg = 0;
+        double tau = 0.0;
+        int absorbed = 0;
+        if (box_hit(r->lo, r->hi, o, dir, &t0, &t1) && t1 > (t0 > 0 ? t0 : 0)) {
+            if (t0 < 0) t0 = 0;
+            if (t1 > t_surf) t1 = t_surf;
+            FsDda walk;
+            if (t1 > t0) {
+                dda_begin(r, o, dir, t0, t1, &walk);
+                size_t v;
+                double ta, tb;
+                while (n_seg < job->max_segs && dda_next(r, &walk, &v, &ta, &tb, NULL)) {
+                    if (r->solid && r->solid[v]) { absorbed = 1; break; }
+                    double st = r->sigma_t[v], len = tb - ta;
+                    /* Eq. C.2: the expected track length in this voxel (also where nothing
+                     * scatters: the fluence is smooth there and camera rays interpolate it) */
+                    cache_deposit(acc, v, order > 0, w, exp(-tau) * transmittance_integral(st, len), job->quantum);
+                    if (st > 0) {
+                        segs[n_seg++] = (FsCacheSeg){v, ta, len, tau, st * len};
+                        tau += st * len;
+                        if (tau > FS_TAU_MAX) break;
+                    }
+                }
+            }
+        }
+        double T = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
+        /* the event at the end of this flight: a collision, the surface, or gone */
+        double uc = fs_rng_float(&rng);
+        if (uc < 1.0 - T && n_seg > 0) {
+            /* a collision at the optical depth -ln(1 - uc) (uc < 1 - T: inside the flight) */
+            double tau_c = -log1p(-uc);
+            size_t k = 0;
+            while (k + 1 < n_seg && segs[k].tau_in + segs[k].tau < tau_c) ++k;
+            const FsCacheSeg *sg = &segs[k];
+            double st = r->sigma_t[sg->v];
+            double t = sg->t_in + fmin(fmax((tau_c - sg->tau_in) / st, 0.0), sg->len);
+            double albedo = st > 0 ? r->sigma_s[sg->v] / st : 0.0;
+            if (!(albedo > 0)) return;
+            for (int a = 0; a < 3; ++a) { o[a] += t * dir[a]; w[a] *= albedo; }
+            float local[3];
+            fs_sample_hg(r->s.g, fs_rng_float(&rng), fs_rng_float(&rng), local);
+            double nd[3];
+            to_world(local, dir, nd);
+            for (int a = 0; a < 3; ++a) dir[a] = nd[a];
+        } else if (!absorbed && tri >= 0 && t_surf < DBL_MAX) {
+            double p[3], n[3];
+            surface_point(r, o, dir, t_surf, tri, p, n);
+            const float *rho = r->albedo + 3 * (size_t)tri;
+            for (int a = 0; a < 3; ++a) { o[a] = p[a]; w[a] *= rho[a]; }
+            /* Lambertian: a cosine direction about the normal facing the photon, weight x albedo */
+            cosine_direction(&rng, n, dir);
+        } else {
+            return;
+        }
+        /* Russian roulette on the weight (unbiased: survivors carry 1 / q) */
+        double l = lum3(w);
+        if (!(l > 0)) return;
+        if (l < FS_CACHE_RR * w_first) {
+            double q = l / (FS_CACHE_RR * w_first);
+            if (fs_rng_float(&rng) >= q) return;
+            for (int a = 0; a < 3; ++a) w[a] /= q;
+        }
+    }
+}
+
+static void cache_batch(void *context, int batch, int thread) {
+    FsCacheJob *job = (FsCacheJob *)context;
+    uint64_t first = (uint64_t)batch * FS_CACHE_BATCH, last = first + FS_CACHE_BATCH;
+    if (last > job->photons) last = job->photons;
+    for (uint64_t i = first; i < last && !cancelled(job->r); ++i) cache_photon(job, i, job->acc[thread], job->segs[thread]);
+}
+
+/* Builds r->cache_single and r->cache_multiple (W/(m3 sr) per voxel, RGB). 0: built,
+ * 1: cancelled (nothing kept), -1: out of memory. */
+static int build_cache(FsRenderer *r) {
+    const size_t n = r->n_voxels;
+    int threads = r->s.threads > 0 ? r->s.threads : fs_cpu_count();
+    FsCacheJob job;
+    memset(&job, 0, sizeof(job));
+    job.r = r;
+    job.photons = (uint64_t)r->s.cache_photons;
+    job.max_segs = (size_t)r->n[0] + r->n[1] + r->n[2] + 4;
+    job.n_sources = r->n_lamps + 2;
+    double diag2 = 0.0;
+    for (int a = 0; a < 3; ++a) {
+        job.centre[a] = 0.5 * (r->lo[a] + r->hi[a]);
+        diag2 += (r->hi[a] - r->lo[a]) * (r->hi[a] - r->lo[a]);
+    }
+    job.radius = 0.5 * sqrt(diag2);
+    int status = -1;
+    job.source_cdf = (double *)malloc((size_t)job.n_sources * sizeof(double));
+    job.acc = (int64_t **)calloc((size_t)threads, sizeof(int64_t *));
+    job.segs = (FsCacheSeg **)calloc((size_t)threads, sizeof(FsCacheSeg *));
+    float *single = (float *)calloc(3 * n, sizeof(float)), *multiple = (float *)calloc(3 * n, sizeof(float));
+    if (!job.source_cdf || !job.acc || !job.segs || !single || !multiple) goto done;
+    double total = 0.0, largest = 0.0, rgb[3];
+    for (int s = 0; s < job.n_sources; ++s) {
+        double p = cache_source_power(&job, s, rgb);
+        total += p > 0 ? p : 0.0;
+        job.source_cdf[s] = total;
+        for (int a = 0; a < 3; ++a) largest = fmax(largest, rgb[a]);
+    }
+    if (!(total > 0)) { /* nothing shines: nothing scatters */
+        status = 0;
+        goto keep;
+    }
+    /* The largest deposit: a photon's weight (at most about the brightest source's power,
+     * times the share roulette leaves it, over its pmf) times the longest chord of a voxel. */
+    double chord = sqrt(r->d[0] * r->d[0] + r->d[1] * r->d[1] + r->d[2] * r->d[2]);
+    double w_max = 0.0;
+    for (int s = 0; s < job.n_sources; ++s) {
+        double p = job.source_cdf[s] - (s ? job.source_cdf[s - 1] : 0.0);
+        if (p > 0) w_max = fmax(w_max, largest / (p / total) / (double)job.photons);
+    }
+    /* a fire voxel's colour can exceed its luminance share: bound by the reddest voxel */
+    double ratio = 1.0;
+    for (size_t e = 0; e < r->n_emit; ++e) {
+        size_t v = r->emit_voxel[e];
+        double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
+        for (int a = 0; a < 3; ++a) if (y > 0) ratio = fmax(ratio, r->emission[3 * v + a] / y);
+    }
+    job.quantum = w_max * ratio * 4.0 * chord / (double)((int64_t)1 << FS_CACHE_BITS);
+    for (int t = 0; t < threads; ++t) {
+        job.acc[t] = (int64_t *)calloc(6 * n, sizeof(int64_t));
+        job.segs[t] = (FsCacheSeg *)malloc(job.max_segs * sizeof(FsCacheSeg));
+        if (!job.acc[t] || !job.segs[t]) goto done;
+    }
+    int batches = (int)((job.photons + FS_CACHE_BATCH - 1) / FS_CACHE_BATCH);
+    fs_parallel_for(batches, threads, cache_batch, &job);
+    if (cancelled(r)) { status = 1; goto done; }
+    /* phi / (4 pi) per voxel, phi = the deposits / V; S = sigma_s phi / (4 pi) (Eq. C.1) is
+     * formed along the camera ray, where phi is interpolated */
+    const double volume = r->d[0] * r->d[1] * r->d[2];
+    const double k = job.quantum / (4.0 * FS_PI * volume);
+    for (size_t v = 0; v < n; ++v) {
+        for (int a = 0; a < 6; ++a) {
+            int64_t sum = 0;
+            for (int t = 0; t < threads; ++t) sum += job.acc[t][6 * v + a];
+            float value = (float)(k * (double)sum);
+            if (a < 3) single[3 * v + a] = value; else multiple[3 * v + a - 3] = value;
+        }
+    }
+keep:
+    r->cache_single = single;
+    r->cache_multiple = multiple;
+    single = multiple = NULL;
+    status = 0;
+done:
+    free(single);
+    free(multiple);
+    for (int t = 0; t < threads && job.acc; ++t) free(job.acc[t]);
+    for (int t = 0; t < threads && job.segs; ++t) free(job.segs[t]);
+    free(job.acc);
+    free(job.segs);
+    free(job.source_cdf);
+    return status;
+}
+
+static inline double minmod(double a, double b) { return a * b <= 0 ? 0.0 : fabs(a) < fabs(b) ? a : b; }
+
+/* The slope of a cached field (3 channels, `field`) in voxel v along each axis: the
+ * minmod of the one-sided differences (a limited, mean-preserving linear reconstruction:
+ * zero at a peak or a trough, so never below zero), per metre. */
+static void cache_slopes(const FsRenderer *r, const float *field, size_t v, const int ijk[3], double slope[3][3]) {
+    const long stride[3] = {(long)r->n[1] * r->n[2], r->n[2], 1};
+    for (int a = 0; a < 3; ++a)
+        for (int c = 0; c < 3; ++c) {
+            slope[a][c] = 0.0;
+            if (ijk[a] == 0 || ijk[a] == r->n[a] - 1) continue;
+            double here = field[3 * v + c], up = field[3 * (v + stride[a]) + c], down = field[3 * (v - stride[a]) + c];
+            slope[a][c] = minmod(up - here, here - down) * r->inv_d[a];
+        }
+}
+
+/* A camera ray in cache mode: the emission j and the cached in-scattering S (single and
+ * multiple orders) integrated exactly voxel by voxel, as emission-absorption (Eq. C.3). */
+static void march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, FsMarch *out) {
+    memset(out, 0, sizeof(*out));
+    out->transmittance = 1.0;
+    double t0, t1;
+    if (!box_hit(r->lo, r->hi, o, dir, &t0, &t1)) return;
+    if (t0 < 0) t0 = 0;
+    if (t1 > t_max) t1 = t_max;
+    if (t1 <= t0) return;
+    FsDda w;
+    dda_begin(r, o, dir, t0, t1, &w);
+    size_t v;
+    double ta, tb, tau = 0.0;
+    int here[3];
+    const float *emission = r->s.emission ? r->emission : NULL;
+    while (dda_next(r, &w, &v, &ta, &tb, here)) {
+        double skip_to;
+        if (r->stats.empty_bricks && empty_brick_exit(r, here, o, dir, &skip_to) && skip_to > tb + 1e-12 * (t1 - t0)) {
+            if (skip_to >= t1) break;
+            dda_begin(r, o, dir, skip_to, t1, &w);
+            continue;
+        }
+        if (r->solid && r->solid[v]) {
+            out->blocked = 1;
+            tau = INFINITY;
+            break;
+        }
+        const double st = r->sigma_t[v], len = tb - ta;
+        const double seg = exp(-tau) * transmittance_integral(st, len); /* \int T over the voxel */
+        if (emission && r->emits[v])
+            for (int a = 0; a < 3; ++a) out->emission[a] += seg * emission[3 * v + a];
+        if (r->sigma_s[v] > 0) {
+            /* Eq. C.3: S = sigma_s phi / (4 pi), phi linear in the voxel about its mean (limited
+             * slopes), integrated exactly against T: phi(s) = A + B s from the entry point, and
+             * \int_0^len e^{-st s} (A + B s) ds = A I0 + B I1. */
+            const double ss = r->sigma_s[v], T_in = exp(-tau);
+            double I0 = transmittance_integral(st, len), I1;
+            const double x = st * len;
+            I1 = x > 1e-3 ? (1.0 - exp(-x) * (1.0 + x)) / (st * st) : len * len * (0.5 - x / 3.0);
+            double rel[3]; /* entry point relative to the voxel's centre */
+            for (int a = 0; a < 3; ++a) rel[a] = o[a] + ta * dir[a] - (r->lo[a] + (here[a] + 0.5) * r->d[a]);
+            const float *fields[2] = {r->cache_single, r->cache_multiple};
+            double *dst[2] = {out->single, out->multiple};
+            for (int f = 0; f < 2; ++f) {
+                double slope[3][3];
+                cache_slopes(r, fields[f], v, here, slope);
+                for (int c = 0; c < 3; ++c) {
+                    double A = fields[f][3 * v + c], B = 0.0;
+                    for (int a = 0; a < 3; ++a) { A += slope[a][c] * rel[a]; B += slope[a][c] * dir[a]; }
+                    dst[f][c] += T_in * ss * (A * I0 + B * I1);
+                }
+            }
+        }
+        tau += st * len;
+        if (tau > FS_TAU_MAX) break;
+    }
+    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
+}
+
 typedef struct {
     FsRenderer *r;
     int samples;              /* per pixel, unless per_pixel is given */
@@ -1587,7 +1998,10 @@ static void render_row(void *context, int row, int thread) {
             } else {
                 int tri = -1;
                 const double t_surf = r->bvh ? surface_distance(r, o, dir, &tri) : DBL_MAX;
-                march_thesis(r, &sp, o, dir, 0, t_surf, &m);
+                if (r->s.mode == FS_MODE_CACHE)
+                    march_cached(r, o, dir, t_surf, &m);
+                else
+                    march_thesis(r, &sp, o, dir, 0, t_surf, &m);
                 if (tri >= 0 && !m.blocked) {
                     /* Eq. S.1: the medium up to the surface, then its light times the
                      * transmittance to it; behind it nothing (transmittance 0, alpha 1). */
@@ -1640,6 +2054,13 @@ static void render_row(void *context, int row, int thread) {
 }
 
 static int renderer_pass(FsRenderer *r, int samples, const int32_t *per_pixel) {
+    if (r->s.mode == FS_MODE_CACHE && !r->cache_single) {
+        /* the first pass builds the lighting cache (cancel leaves it unbuilt) */
+        double started = fs_seconds();
+        int status = build_cache(r);
+        r->stats.cache_build_seconds = fs_seconds() - started;
+        if (status != 0) return 1;
+    }
     FsPassJob job = {r, samples, per_pixel};
     int threads = r->s.threads > 0 ? r->s.threads : fs_cpu_count();
     fs_parallel_for(r->cam.height, threads, render_row, &job);
@@ -1714,6 +2135,7 @@ void fs_settings_default(FsSettings *s) {
     s->adaptive_max = 10;
     s->combine = FS_COMBINE_UNBIASED;
     s->max_depth = 64;
+    s->cache_photons = 1 << 20;
     s->seed = 1;
     s->threads = 0;
 }
@@ -1750,6 +2172,8 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->emit_cdf);
     free((void *)r->cache_state);
     free(r->cache_value);
+    free(r->cache_single);
+    free(r->cache_multiple);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r->pixel_samples);
     free(r->pixel_seconds);
