@@ -113,7 +113,8 @@ def setting_applies(props, name: str) -> bool:
     does not is drawn greyed out, as Cycles does)."""
     multiple = props.ms_directions > 0
     return {
-        "max_depth": props.mode == "reference",
+        "max_depth": props.mode in ("reference", "cache"),
+        "cache_photons": props.mode == "cache",
         "ms_depth": multiple, "combine": multiple, "direction_g": multiple, "gradient_rotation": multiple,
         "gradient_adaptive": multiple, "adaptive_kw_m3": multiple and props.gradient_adaptive,
         "adaptive_max": multiple and props.gradient_adaptive,
@@ -126,7 +127,7 @@ def setting_applies(props, name: str) -> bool:
 
 class FIRESMOKE_PT_sampling(_FiresmokePanel, bpy.types.Panel):
     bl_label = "Sampling"
-    settings = ("mode", "samples", "samples_per_pass", "step_m", "seed")
+    settings = ("mode", "samples", "samples_per_pass", "step_m", "cache_photons", "seed")
 
 
 class FIRESMOKE_PT_light_paths(_FiresmokePanel, bpy.types.Panel):

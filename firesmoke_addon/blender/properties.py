@@ -13,7 +13,7 @@ from ..passes import passes
 LIMITS = {  # the binding's ranges, so the UI offers only what the core accepts
     "step_m": (1e-4, 10.0), "lights_per_step": (1, 4096), "light_scale": (0.0, 1e6), "ms_directions": (0, 64),
     "ms_depth": (1, 16), "g": (-0.999, 0.999), "direction_g": (-0.999, 0.999), "adaptive_kw_m3": (1e-3, 1e6),
-    "adaptive_max": (1, 64), "max_depth": (1, 100000), "seed": (0, 2**31 - 1), "threads": (0, 1024),
+    "adaptive_max": (1, 64), "max_depth": (1, 100000), "cache_photons": (1, 1 << 30), "seed": (0, 2**31 - 1), "threads": (0, 1024),
 }
 
 
@@ -53,6 +53,7 @@ UI = {
     "seed": Ui("Seed", (0, 1000)),
     "threads": Ui("Threads", (0, 64)),
     "voxel_cache": Ui("Voxel Cache"),
+    "cache_photons": Ui("Cache Photons", (1 << 14, 1 << 22)),
 }
 
 

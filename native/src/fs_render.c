@@ -97,7 +97,8 @@ struct FsRenderer {
     uint64_t samples;        /* the fewest of them */
     FsStats stats;
     volatile long cancel;    /* fs_renderer_cancel: while set, a pass's threads stop at the next pixel */
-    float *cache_single, *cache_multiple; /* cache mode: in-scattered radiance per voxel, W/(m3 sr) RGB */
+    float *cache_single, *cache_multiple; /* cache mode: phi / (4 pi) per voxel, W/(m2 sr) RGB, by order */
+    float *cache_lin;        /* cache mode: S and its slopes per voxel (cache_linearise) */
 };
 
 typedef struct {
@@ -1572,6 +1573,7 @@ typedef struct {
     size_t max_segs;
     double quantum;           /* W m per quantum */
     double *source_cdf;       /* fire, lamps..., world: cumulative luminance power */
+    double *source_rgb;       /* their RGB power (W; the sun's per unit of its irradiance's area) */
     int n_sources;
     double radius, centre[3]; /* the grid's bounding sphere, for the sun and the world */
     uint64_t photons;
@@ -1648,8 +1650,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, int64_t *acc, Fs
     int s = 0;
     while (s < job->n_sources - 1 && job->source_cdf[s] <= u) ++s;
     double pmf = (job->source_cdf[s] - (s ? job->source_cdf[s - 1] : 0.0)) / total;
-    double o[3], dir[3], w[3], power[3];
-    cache_source_power(job, s, power);
+    double o[3], dir[3], w[3];
+    const double *power = job->source_rgb + 3 * s;
     const double per_photon = 1.0 / ((double)job->photons * pmf);
     if (s == 0) {
         /* an emitting voxel by luminance, a uniform point in it, a uniform direction */
@@ -1801,13 +1803,15 @@ static int build_cache(FsRenderer *r) {
     job.radius = 0.5 * sqrt(diag2);
     int status = -1;
     job.source_cdf = (double *)malloc((size_t)job.n_sources * sizeof(double));
+    job.source_rgb = (double *)malloc(3 * (size_t)job.n_sources * sizeof(double));
     job.acc = (int64_t **)calloc((size_t)threads, sizeof(int64_t *));
     job.segs = (FsCacheSeg **)calloc((size_t)threads, sizeof(FsCacheSeg *));
     float *single = (float *)calloc(3 * n, sizeof(float)), *multiple = (float *)calloc(3 * n, sizeof(float));
-    if (!job.source_cdf || !job.acc || !job.segs || !single || !multiple) goto done;
+    if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple) goto done;
     double total = 0.0, largest = 0.0, rgb[3];
     for (int s = 0; s < job.n_sources; ++s) {
         double p = cache_source_power(&job, s, rgb);
+        for (int a = 0; a < 3; ++a) job.source_rgb[3 * s + a] = rgb[a];
         total += p > 0 ? p : 0.0;
         job.source_cdf[s] = total;
         for (int a = 0; a < 3; ++a) largest = fmax(largest, rgb[a]);
@@ -1865,27 +1869,56 @@ done:
     free(job.acc);
     free(job.segs);
     free(job.source_cdf);
+    free(job.source_rgb);
     return status;
 }
 
 static inline double minmod(double a, double b) { return a * b <= 0 ? 0.0 : fabs(a) < fabs(b) ? a : b; }
+static inline double lumf(const float *c) { return 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]; }
 
-/* The slope of a cached field (3 channels, `field`) in voxel v along each axis: the
- * minmod of the one-sided differences (a limited, mean-preserving linear reconstruction:
- * zero at a peak or a trough, so never below zero), per metre. */
-static void cache_slopes(const FsRenderer *r, const float *field, size_t v, const int ijk[3], double slope[3][3]) {
+/* After the build: per voxel that scatters, for the single and the multiple orders, S =
+ * sigma_s phi / (4 pi) (RGB) at the centre and the relative slope of its luminance per
+ * metre, the minmod of the one-sided differences: a limited, mean-preserving linear
+ * reconstruction, flat at a peak or a trough, so never below zero inside the voxel
+ * (|slope| <= 2 / h). BIASED: the colour is constant over a voxel. 12 floats per voxel;
+ * the camera rays read nothing else. */
+static int cache_linearise(FsRenderer *r) {
+    const size_t n = r->n_voxels;
+    float *lin = (float *)calloc(12 * n, sizeof(float));
+    if (!lin) return -1;
     const long stride[3] = {(long)r->n[1] * r->n[2], r->n[2], 1};
-    for (int a = 0; a < 3; ++a)
-        for (int c = 0; c < 3; ++c) {
-            slope[a][c] = 0.0;
-            if (ijk[a] == 0 || ijk[a] == r->n[a] - 1) continue;
-            double here = field[3 * v + c], up = field[3 * (v + stride[a]) + c], down = field[3 * (v - stride[a]) + c];
-            slope[a][c] = minmod(up - here, here - down) * r->inv_d[a];
-        }
+    for (int i = 0; i < r->n[0]; ++i)
+        for (int j = 0; j < r->n[1]; ++j)
+            for (int k = 0; k < r->n[2]; ++k) {
+                size_t v = vindex(r, i, j, k);
+                const double ss = r->sigma_s[v];
+                if (!(ss > 0)) continue;
+                int ijk[3] = {i, j, k};
+                const float *fields[2] = {r->cache_single, r->cache_multiple};
+                for (int f = 0; f < 2; ++f) {
+                    const float *phi = fields[f];
+                    float *row = lin + 12 * v + 6 * f;
+                    double here = lumf(phi + 3 * v);
+                    for (int c = 0; c < 3; ++c) row[c] = (float)(ss * phi[3 * v + c]);
+                    for (int a = 0; a < 3; ++a) {
+                        double slope = 0.0;
+                        if (here > 0 && ijk[a] > 0 && ijk[a] < r->n[a] - 1) {
+                            double up = lumf(phi + 3 * (v + stride[a])), down = lumf(phi + 3 * (v - stride[a]));
+                            slope = minmod(up - here, here - down) * r->inv_d[a] / here;
+                        }
+                        row[3 + a] = (float)slope;
+                    }
+                }
+            }
+    r->cache_lin = lin;
+    return 0;
 }
 
 /* A camera ray in cache mode: the emission j and the cached in-scattering S (single and
- * multiple orders) integrated exactly voxel by voxel, as emission-absorption (Eq. C.3). */
+ * multiple orders) integrated exactly voxel by voxel against the transmittance (Eq. C.3),
+ * in the emission-absorption walker. S is linear in each voxel about its mean (limited
+ * slopes): from the entry point S(s) = A + B s, and \int_0^len e^{-st s} (A + B s) ds =
+ * A I0 + B I1 with I0 = (1 - e^{-x}) / st, I1 = (1 - e^{-x} (1 + x)) / st^2, x = st len. */
 static void march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, FsMarch *out) {
     memset(out, 0, sizeof(*out));
     out->transmittance = 1.0;
@@ -1894,54 +1927,64 @@ static void march_cached(const FsRenderer *r, const double o[3], const double di
     if (t0 < 0) t0 = 0;
     if (t1 > t_max) t1 = t_max;
     if (t1 <= t0) return;
-    FsDda w;
-    dda_begin(r, o, dir, t0, t1, &w);
-    size_t v;
-    double ta, tb, tau = 0.0;
-    int here[3];
-    const float *emission = r->s.emission ? r->emission : NULL;
-    while (dda_next(r, &w, &v, &ta, &tb, here)) {
-        double skip_to;
-        if (r->stats.empty_bricks && empty_brick_exit(r, here, o, dir, &skip_to) && skip_to > tb + 1e-12 * (t1 - t0)) {
-            if (skip_to >= t1) break;
-            dda_begin(r, o, dir, skip_to, t1, &w);
-            continue;
-        }
-        if (r->solid && r->solid[v]) {
+    double tmid = t0 + 1e-9 * (t1 - t0); /* guard: start just inside, off the cell boundary */
+    double p[3] = {o[0] + tmid * dir[0], o[1] + tmid * dir[1], o[2] + tmid * dir[2]};
+    FsWalk w;
+    walk_begin(r, o, dir, p, &w);
+    const float *sigma_t = r->sigma_t, *sigma_s = r->sigma_s, *emission = r->s.emission ? r->emission : NULL;
+    const float *lin = r->cache_lin;
+    const float fend = (float)t1, dx = (float)dir[0], dy = (float)dir[1], dz = (float)dir[2];
+    /* the ray's origin relative to the grid's corner voxel centre, so the entry point
+     * relative to voxel (i, j, k)'s centre is o_rel + t dir - (i, j, k) d */
+    const float ox = (float)(o[0] - r->lo[0] - 0.5 * r->d[0]), oy = (float)(o[1] - r->lo[1] - 0.5 * r->d[1]),
+                oz = (float)(o[2] - r->lo[2] - 0.5 * r->d[2]);
+    const float hx = (float)r->d[0], hy = (float)r->d[1], hz = (float)r->d[2];
+    float ft = (float)t0, tau = 0.0f, T = 1.0f;
+    float e[3] = {0, 0, 0}, s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
+    for (;;) {
+        const float st = sigma_t[w.idx];
+        if (st >= FS_SIGMA_SOLID) {
             out->blocked = 1;
             tau = INFINITY;
             break;
         }
-        const double st = r->sigma_t[v], len = tb - ta;
-        const double seg = exp(-tau) * transmittance_integral(st, len); /* \int T over the voxel */
-        if (emission && r->emits[v])
-            for (int a = 0; a < 3; ++a) out->emission[a] += seg * emission[3 * v + a];
-        if (r->sigma_s[v] > 0) {
-            /* Eq. C.3: S = sigma_s phi / (4 pi), phi linear in the voxel about its mean (limited
-             * slopes), integrated exactly against T: phi(s) = A + B s from the entry point, and
-             * \int_0^len e^{-st s} (A + B s) ds = A I0 + B I1. */
-            const double ss = r->sigma_s[v], T_in = exp(-tau);
-            double I0 = transmittance_integral(st, len), I1;
-            const double x = st * len;
-            I1 = x > 1e-3 ? (1.0 - exp(-x) * (1.0 + x)) / (st * st) : len * len * (0.5 - x / 3.0);
-            double rel[3]; /* entry point relative to the voxel's centre */
-            for (int a = 0; a < 3; ++a) rel[a] = o[a] + ta * dir[a] - (r->lo[a] + (here[a] + 0.5) * r->d[a]);
-            const float *fields[2] = {r->cache_single, r->cache_multiple};
-            double *dst[2] = {out->single, out->multiple};
-            for (int f = 0; f < 2; ++f) {
-                double slope[3][3];
-                cache_slopes(r, fields[f], v, here, slope);
-                for (int c = 0; c < 3; ++c) {
-                    double A = fields[f][3 * v + c], B = 0.0;
-                    for (int a = 0; a < 3; ++a) { A += slope[a][c] * rel[a]; B += slope[a][c] * dir[a]; }
-                    dst[f][c] += T_in * ss * (A * I0 + B * I1);
-                }
+        int axis;
+        float te = walk_exit(&w, &axis);
+        const int last = te >= fend;
+        if (last) te = fend;
+        const float len = te > ft ? te - ft : 0.0f;
+        const float x = st * len, ex = expf(-x);
+        const float I0 = x > 1e-3f ? (1.0f - ex) / st : len * (1.0f - 0.5f * x);
+        if (emission && r->emits[w.idx]) {
+            const float *j = emission + 3 * w.idx;
+            for (int a = 0; a < 3; ++a) e[a] += T * I0 * j[a];
+        }
+        if (sigma_s[w.idx] > 0.0f) {
+            const float I1 = x > 1e-2f ? (1.0f - ex * (1.0f + x)) / (st * st) : len * len * (0.5f - x / 3.0f);
+            const float rx = ox + ft * dx - w.ix * hx, ry = oy + ft * dy - w.iy * hy, rz = oz + ft * dz - w.iz * hz;
+            const float *row = lin + 12 * w.idx;
+            /* S(s) = S (1 + g.(rel + s dir)): A = S (1 + g.rel), B = S g.dir */
+            float a1 = T * (I0 * (1.0f + row[3] * rx + row[4] * ry + row[5] * rz) +
+                            I1 * (row[3] * dx + row[4] * dy + row[5] * dz));
+            float a2 = T * (I0 * (1.0f + row[9] * rx + row[10] * ry + row[11] * rz) +
+                            I1 * (row[9] * dx + row[10] * dy + row[11] * dz));
+            for (int c = 0; c < 3; ++c) {
+                s1[c] += a1 * row[c];
+                s2[c] += a2 * row[6 + c];
             }
         }
-        tau += st * len;
-        if (tau > FS_TAU_MAX) break;
+        tau += x;
+        T *= ex;
+        if (last || tau > FS_TAU_MAX) break;
+        ft = te;
+        if (!walk_step(&w, axis)) break;
     }
-    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
+    for (int a = 0; a < 3; ++a) {
+        out->emission[a] = e[a];
+        out->single[a] = s1[a];
+        out->multiple[a] = s2[a];
+    }
+    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-(double)tau);
 }
 
 typedef struct {
@@ -2058,6 +2101,7 @@ static int renderer_pass(FsRenderer *r, int samples, const int32_t *per_pixel) {
         /* the first pass builds the lighting cache (cancel leaves it unbuilt) */
         double started = fs_seconds();
         int status = build_cache(r);
+        if (status == 0 && cache_linearise(r)) status = -1;
         r->stats.cache_build_seconds = fs_seconds() - started;
         if (status != 0) return 1;
     }
@@ -2174,6 +2218,7 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->cache_value);
     free(r->cache_single);
     free(r->cache_multiple);
+    free(r->cache_lin);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r->pixel_samples);
     free(r->pixel_seconds);

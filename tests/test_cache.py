@@ -1,0 +1,173 @@
+"""The lighting cache (mode "cache", docs/theory.md "Lighting cache"): photons traced from
+every emitter into a fluence per voxel, read by camera rays without Monte-Carlo noise.
+
+Checked against an analytic answer (an infinite emitting, scattering medium), against the
+reference estimator (an independent, unbiased solution of the same transfer equation) on
+lamps, the world, a lit wall and a real case, for determinism over thread counts, and for
+cancel during the build. The cache is biased by its resolution (phi linear in a voxel):
+where that bias is not zero the tolerance is the estimators' noise (4 standard errors from
+independent seeds) plus a stated allowance, measured here and in docs/accuracy.md.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+core = pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
+
+from conftest import smv_path
+from test_surfaces import CUBE, LAYERS, camera, mean_and_error, render, wall_x
+
+CACHE, REFERENCE = 2, 1
+
+
+def test_an_infinite_emitting_medium_is_j_over_sigma_a():
+    """Deep inside a uniform medium that emits j and scatters with albedo 1/2, the radiance
+    is j / sigma_a whatever the direction: emission j / sigma_t along the ray (exact in the
+    core) and as much again scattered, half of it once (sigma_s j / sigma_t^2). The box is
+    2.4 m from the camera, 15 diffusion lengths (1 / sqrt(3 sigma_a sigma_t) = 0.16 m): its
+    edge changes nothing measurable. Three seeds at 2^19 photons: each is within 6% (their
+    spread here is 3%), their mean within 3%."""
+    n, d = 24, 0.2
+    st = np.full((n, n, n), 5.0, np.float32)
+    em = np.broadcast_to(np.float32([1.0, 0.5, 0.25]), (n, n, n, 3)).copy()
+    cam = camera(position=(2.4, 2.4, 2.4), forward=(0.3, 0.2, 1.0), fov=2.5, width=32, height=32)
+    means = []
+    for seed in (1, 2, 3):
+        out = render(st, sigma_s=st * 0.5, emission=em, spacing=(d, d, d), cam=cam, samples=2,
+                     settings={"mode": CACHE, "cache_photons": 1 << 19, "max_depth": 10000, "seed": seed})
+        layer = {k: v[..., :3].mean((0, 1)) / np.float32([1.0, 0.5, 0.25]) for k, v in out.items()}
+        np.testing.assert_allclose(layer["emission"], 1.0 / 5.0, rtol=1e-4)  # j / sigma_t, exact
+        assert abs(layer["single"][0] / 0.1 - 1) < 0.1 and abs(layer["multiple"][0] / 0.1 - 1) < 0.1
+        np.testing.assert_allclose(layer["combined"], layer["combined"][0], rtol=1e-5)  # grey medium: j's colour
+        means.append(layer["combined"][0] / 0.4)
+        assert abs(means[-1] - 1) < 0.06, means
+    assert abs(np.mean(means) - 1) < 0.03, means
+
+
+def compare_with_reference(allowance, samples=(4, 2048), seeds=8, layer="combined", **scene):
+    """(cache, reference) means over seeds of one pixel's layer, with their errors."""
+    results = {}
+    for mode, spp in ((CACHE, samples[0]), (REFERENCE, samples[1])):
+        values = []
+        for seed in range(seeds):
+            kw = dict(scene)
+            s = {"mode": mode, "cache_photons": 1 << 17, "seed": seed + 1, **kw.pop("settings", {})}
+            values.append(render(samples=spp, settings=s, **kw)[layer][0, 0, 0])
+        results[mode] = mean_and_error(values)
+    (a, ea), (b, eb) = results[CACHE], results[REFERENCE]
+    assert b > 0 and abs(a - b) < 4 * math.hypot(ea, eb) + allowance * b, (a, ea, b, eb)
+    return a, b
+
+
+SMOKE = np.full(CUBE, 1.0, np.float32)
+LAMPS = {
+    "point": [0, 0.5, 0.5, 1.6, 0, 0, -1, 20.0, 20.0, 20.0, 0, 0],
+    "spot": [1, 0.5, 0.5, 1.6, 0, 0, -1, 20.0, 20.0, 20.0, math.cos(math.radians(30)), math.cos(math.radians(25))],
+    "sun": [2, 0, 0, 0, 0.3, 0.2, -1, 3.0, 3.0, 3.0, 0, 0],
+    "area": [3, 0.5, 0.5, 1.6, 0, 0, -1, 20.0, 20.0, 20.0, 0, 0],
+}
+
+
+@pytest.mark.parametrize("kind", list(LAMPS))
+def test_smoke_lit_by_a_lamp_matches_the_reference(kind):
+    """A scattering cube (albedo 0.8) lit by each kind of lamp, every order: the cache's
+    photons leave the lamp as the reference's next-event estimation receives it. The
+    light changes slowly across a voxel here: 3% allowance for the cache's resolution
+    (measured +0.8% point, -2.1% spot, -1.0% sun, -1.0% area, -0.2% world)."""
+    row = np.array([LAMPS[kind]], np.float32)
+    compare_with_reference(0.03, sigma_t=SMOKE, sigma_s=SMOKE * 0.8, lamps=row,
+                           cam=camera(position=(0.4, 0.6, -1.0), forward=(0.0, 0.0, 1.0)))
+
+
+def test_smoke_lit_by_the_world_matches_the_reference():
+    compare_with_reference(0.03, sigma_t=SMOKE * 1.5, sigma_s=SMOKE, settings={"background": (1.0, 0.8, 0.6)},
+                           cam=camera(position=(0.4, 0.6, -1.0), forward=(0.0, 0.0, 1.0)))
+
+
+def test_smoke_lit_by_a_wall_matches_the_reference():
+    """The spot of tests/test_surfaces.py shines on a wall beside the smoke, never on the
+    smoke: the cache's photons bounce off the wall (cosine, its albedo) into the smoke.
+    Measured 5.4% below the reference: the light falls off fast across the voxels nearest
+    the lit patch (6% allowed)."""
+    spot = [1, 1.05, 0.5, 0.5, 1.0, 0.0, 0.0, 50.0, 50.0, 50.0, math.cos(math.radians(45)),
+            math.cos(math.radians(40))]
+    cam = camera(position=(0.7, -1.0, 0.5), forward=(0.0, 1.0, 0.0), up=(0.0, 0.0, 1.0))
+    a, _ = compare_with_reference(0.06, samples=(4, 4096), sigma_t=SMOKE, sigma_s=SMOKE * 0.9,
+                                  lamps=np.array([spot], np.float32), triangles=wall_x(1.2), albedo=0.8, cam=cam,
+                                  layer="multiple")
+    assert a > 0
+    black = render(SMOKE, sigma_s=SMOKE * 0.9, lamps=np.array([spot], np.float32), triangles=wall_x(1.2),
+                   albedo=0.0, cam=cam, settings={"mode": CACHE})
+    assert not black["combined"][..., :3].any()
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.importer import framing_camera
+    from firesmoke_addon.marcher import Camera
+    from firesmoke_addon.scene import scene_from_frame
+
+    case = open_case(smv_path("tiny_burner"))
+    position, target = framing_camera(case, 4.0)
+    return scene_from_frame(case.read(4.0)), Camera(position, target, 50.0, 24, 24)
+
+
+def test_a_real_fire_matches_the_reference(tiny):
+    """tiny_burner at 4 s (FDS6 output), the framing camera: the cache's scattered light
+    against the reference estimator's, layer by layer (measured 0.9% and 1.2% apart, the
+    reference's own noise 0.2%), and the whole image within 2% relative L2."""
+    from firesmoke_addon.images import relative_l2
+    from firesmoke_addon.marcher import Marcher
+
+    scene, cam = tiny
+    ref = [Marcher(scene, cam, mode="reference", seed=s) for s in (1, 2)]
+    for m in ref:
+        m.render(256, samples_per_pass=64)
+    cached = Marcher(scene, cam, mode="cache", cache_photons=1 << 18)
+    cached.render(64, samples_per_pass=64)
+    for layer, allowance in (("single", 0.03), ("multiple", 0.05)):
+        r = sum(m.image(layer)[..., :3].sum() for m in ref) / 2
+        assert abs(cached.image(layer)[..., :3].sum() / r - 1) < allowance, layer
+    reference = 0.5 * (ref[0].image() + ref[1].image())
+    assert relative_l2(cached.image()[..., :3], reference[..., :3]) < 0.02
+    assert cached.stats()["cache_build_seconds"] > 0
+
+
+def test_the_cache_is_the_same_bits_for_any_thread_count(tiny):
+    from firesmoke_addon.marcher import Marcher
+
+    scene, cam = tiny
+    images = []
+    for threads, seed in ((1, 1), (2, 1), (3, 1), (2, 2)):
+        m = Marcher(scene, cam, mode="cache", cache_photons=1 << 15, threads=threads, seed=seed)
+        m.render(2)
+        images.append(m.image())
+    np.testing.assert_array_equal(images[0], images[1])
+    np.testing.assert_array_equal(images[0], images[2])
+    assert not np.array_equal(images[0], images[3])  # another seed, other photons
+
+
+def test_cancel_stops_the_cache_build_at_once(tiny):
+    """2^30 photons (minutes): cancelled 0.2 s in, the pass returns within 0.1 s with no
+    samples, the cache is not kept, and the next pass builds it afresh."""
+    from firesmoke_addon.marcher import Marcher
+
+    scene, cam = tiny
+    m = Marcher(scene, cam, mode="cache", cache_photons=1 << 30)
+    said_yes = []
+    started = time.perf_counter()
+
+    def cancel():
+        if time.perf_counter() - started > 0.2 and not said_yes:
+            said_yes.append(time.perf_counter())
+        return bool(said_yes)
+
+    assert m.render(1, cancel=cancel) == 0
+    assert time.perf_counter() - said_yes[0] < 0.1
+    assert not m.image()[..., :3].any()
