@@ -1548,9 +1548,9 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
  * in-scattered radiance of an isotropic phase function) exactly as emission alone: no
  * Monte-Carlo noise from scattering on the camera's side.
  *
- * Deposits are summed as 64-bit fixed point (a quantum far below any deposit that
- * matters), so the sum does not depend on the order the threads add them in: the cache
- * is the same bits for any thread count. Photon i draws from its own stream (seed, i).
+ * Deposits are added atomically as 64-bit fixed point (a quantum far below any deposit
+ * that matters), and integer sums do not depend on the order the threads add in: the
+ * cache is the same bits for any thread count. Photon i draws from its own stream (seed, i).
  *
  * BIASED: phi is each voxel's mean, so S is constant over a voxel (the light's variation
  * inside a voxel is lost, as in the thesis's voxel cache); with g != 0 the phase function's
@@ -1558,7 +1558,7 @@ static void trace_reference(const FsRenderer *r, FsSampler *sp, const double o_i
  * photons stays in the cache (a frozen pattern, not a per-pixel grain). */
 
 #define FS_CACHE_BATCH 1024   /* photons per work item */
-#define FS_CACHE_BITS 40      /* fixed point: the largest possible deposit is 2^40 quanta */
+#define FS_CACHE_BITS 40      /* fixed point: the largest possible deposit is at most 2^40 quanta */
 #define FS_CACHE_RR 0.1       /* Russian roulette below this share of the photon's first weight */
 
 typedef struct {
@@ -1568,7 +1568,7 @@ typedef struct {
 
 typedef struct {
     FsRenderer *r;
-    int64_t **acc;            /* per thread: 6 per voxel (single RGB, multiple RGB) in quanta */
+    volatile long long *acc;  /* 6 per voxel (single RGB, multiple RGB) in quanta, added atomically */
     FsCacheSeg **segs;        /* per thread: one flight's voxels */
     size_t max_segs;
     double quantum;           /* W m per quantum */
@@ -1634,14 +1634,18 @@ static double cache_source_power(const FsCacheJob *job, int s, double rgb_out[3]
     return 0.0;
 }
 
-static inline void cache_deposit(int64_t *acc, size_t v, int order, const double w[3], double track,
+/* Integer additions commute, so the threads' atomic adds give the same sum in any order. */
+static inline void cache_deposit(volatile long long *acc, size_t v, int order, const double w[3], double track,
                                  double quantum) {
-    int64_t *cell = acc + 6 * v + (order ? 3 : 0);
-    for (int a = 0; a < 3; ++a) cell[a] += (int64_t)llround(w[a] * track / quantum);
+    volatile long long *cell = acc + 6 * v + (order ? 3 : 0);
+    for (int a = 0; a < 3; ++a) {
+        long long q = llround(w[a] * track / quantum);
+        if (q) fs_atomic_add64(cell + a, q);
+    }
 }
 
 /* One photon: its source, then flights until it leaves, is absorbed or dies by roulette. */
-static void cache_photon(const FsCacheJob *job, uint64_t index, int64_t *acc, FsCacheSeg *segs) {
+static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long long *acc, FsCacheSeg *segs) {
     const FsRenderer *r = job->r;
     FsRng rng;
     fs_rng_seed(&rng, r->s.seed ^ 0xcace5eedu, (uint32_t)index, (uint32_t)(index >> 32));
@@ -1781,7 +1785,7 @@ static void cache_batch(void *context, int batch, int thread) {
     FsCacheJob *job = (FsCacheJob *)context;
     uint64_t first = (uint64_t)batch * FS_CACHE_BATCH, last = first + FS_CACHE_BATCH;
     if (last > job->photons) last = job->photons;
-    for (uint64_t i = first; i < last && !cancelled(job->r); ++i) cache_photon(job, i, job->acc[thread], job->segs[thread]);
+    for (uint64_t i = first; i < last && !cancelled(job->r); ++i) cache_photon(job, i, job->acc, job->segs[thread]);
 }
 
 /* Builds r->cache_single and r->cache_multiple (W/(m3 sr) per voxel, RGB). 0: built,
@@ -1804,7 +1808,7 @@ static int build_cache(FsRenderer *r) {
     int status = -1;
     job.source_cdf = (double *)malloc((size_t)job.n_sources * sizeof(double));
     job.source_rgb = (double *)malloc(3 * (size_t)job.n_sources * sizeof(double));
-    job.acc = (int64_t **)calloc((size_t)threads, sizeof(int64_t *));
+    job.acc = (volatile long long *)calloc(6 * n, sizeof(long long));
     job.segs = (FsCacheSeg **)calloc((size_t)threads, sizeof(FsCacheSeg *));
     float *single = (float *)calloc(3 * n, sizeof(float)), *multiple = (float *)calloc(3 * n, sizeof(float));
     if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple) goto done;
@@ -1835,12 +1839,13 @@ static int build_cache(FsRenderer *r) {
         double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
         for (int a = 0; a < 3; ++a) if (y > 0) ratio = fmax(ratio, r->emission[3 * v + a] / y);
     }
-    job.quantum = w_max * ratio * 4.0 * chord / (double)((int64_t)1 << FS_CACHE_BITS);
-    for (int t = 0; t < threads; ++t) {
-        job.acc[t] = (int64_t *)calloc(6 * n, sizeof(int64_t));
-        job.segs[t] = (FsCacheSeg *)malloc(job.max_segs * sizeof(FsCacheSeg));
-        if (!job.acc[t] || !job.segs[t]) goto done;
-    }
+    /* 2^bits quanta for the largest deposit, and room in 63 bits for 16 such deposits per
+     * photon in one voxel: fewer bits when the photons are many. */
+    int bits = 59 - (int)ceil(log2((double)job.photons + 1.0));
+    if (bits > FS_CACHE_BITS) bits = FS_CACHE_BITS;
+    job.quantum = w_max * ratio * 4.0 * chord / ldexp(1.0, bits);
+    for (int t = 0; t < threads; ++t)
+        if (!(job.segs[t] = (FsCacheSeg *)malloc(job.max_segs * sizeof(FsCacheSeg)))) goto done;
     int batches = (int)((job.photons + FS_CACHE_BATCH - 1) / FS_CACHE_BATCH);
     fs_parallel_for(batches, threads, cache_batch, &job);
     if (cancelled(r)) { status = 1; goto done; }
@@ -1850,9 +1855,7 @@ static int build_cache(FsRenderer *r) {
     const double k = job.quantum / (4.0 * FS_PI * volume);
     for (size_t v = 0; v < n; ++v) {
         for (int a = 0; a < 6; ++a) {
-            int64_t sum = 0;
-            for (int t = 0; t < threads; ++t) sum += job.acc[t][6 * v + a];
-            float value = (float)(k * (double)sum);
+            float value = (float)(k * (double)job.acc[6 * v + a]);
             if (a < 3) single[3 * v + a] = value; else multiple[3 * v + a - 3] = value;
         }
     }
@@ -1864,9 +1867,8 @@ keep:
 done:
     free(single);
     free(multiple);
-    for (int t = 0; t < threads && job.acc; ++t) free(job.acc[t]);
     for (int t = 0; t < threads && job.segs; ++t) free(job.segs[t]);
-    free(job.acc);
+    free((void *)job.acc);
     free(job.segs);
     free(job.source_cdf);
     free(job.source_rgb);
@@ -1959,7 +1961,7 @@ static void march_cached(const FsRenderer *r, const double o[3], const double di
             const float *j = emission + 3 * w.idx;
             for (int a = 0; a < 3; ++a) e[a] += T * I0 * j[a];
         }
-        if (sigma_s[w.idx] > 0.0f) {
+        if (lin && sigma_s[w.idx] > 0.0f) {
             const float I1 = x > 1e-2f ? (1.0f - ex * (1.0f + x)) / (st * st) : len * len * (0.5f - x / 3.0f);
             const float rx = ox + ft * dx - w.ix * hx, ry = oy + ft * dy - w.iy * hy, rz = oz + ft * dz - w.iz * hz;
             const float *row = lin + 12 * w.idx;
@@ -2097,7 +2099,7 @@ static void render_row(void *context, int row, int thread) {
 }
 
 static int renderer_pass(FsRenderer *r, int samples, const int32_t *per_pixel) {
-    if (r->s.mode == FS_MODE_CACHE && !r->cache_single) {
+    if (r->s.mode == FS_MODE_CACHE && r->s.single_scattering && !r->cache_single) {
         /* the first pass builds the lighting cache (cancel leaves it unbuilt) */
         double started = fs_seconds();
         int status = build_cache(r);
