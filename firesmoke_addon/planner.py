@@ -24,6 +24,9 @@ What the planner decides, in order:
   apart. Multiple scattering, when kept, is the reference estimator's (every order,
   unbiased): per sample it costs about what thesis-mode single scattering does, where
   the thesis's 5-direction gather costs hundreds of times more;
+- with the lighting cache (`mode = "cache"`): every order from the cache, its error
+  measured on the pilot against the reference estimator's (that pilot's noise included, so
+  an upper bound), and the whole grid (photons bring light from anywhere);
 - lamps: their shadow rays only when a lamp exists and something scatters;
 - light selection (thesis mode): as the settings say (the default, importance, has the least
   noise per time: docs/accuracy.md);
@@ -353,6 +356,18 @@ class Planner:
                 decisions.append(Decision("multiple scattering", "on (reference estimator, every order)",
                                           f"the reference estimator was asked for; its share is RMS {ms_err:.2f}",
                                           0.0))
+            elif settings["mode"] == "cache":
+                # The lighting cache holds every order for the cost of one build: its error is
+                # its resolution's bias, measured here against the reference pilot (an upper
+                # bound: the pilot's own noise is in the difference).
+                c = Marcher(scene, pilot, **settings)
+                c.render(PILOT_SAMPLES, samples_per_pass=PILOT_SAMPLES)
+                cache_err = images.rms_255(c.image(), full, exposure)
+                spent += cache_err
+                decisions.append(Decision("scattering", "lighting cache, every order",
+                                          f"scattered light read from a per-frame cache (no scattering noise); the "
+                                          f"pilot puts it within RMS {cache_err:.2f} of the reference, that pilot's "
+                                          f"noise included", cache_err))
             elif ms_err + spent <= half:
                 settings["ms_directions"] = 0
                 spent += ms_err
@@ -367,7 +382,9 @@ class Planner:
                                           f"leaving it out would cost RMS {ms_err:.2f}; the reference estimator "
                                           "gathers every order unbiased, far faster than the thesis's directions",
                                           0.0))
-            if settings["mode"] != "reference" and ss_err + spent <= half:
+            if settings["mode"] == "cache":
+                pass  # the cache is every order or nothing: single_scattering stays as asked
+            elif settings["mode"] != "reference" and ss_err + spent <= half:
                 settings["single_scattering"] = False
                 spent += ss_err
                 decisions.append(Decision("single scattering", "off", f"the pilot measures its share at RMS "
@@ -375,7 +392,8 @@ class Planner:
             else:
                 decisions.append(Decision("single scattering", "on", f"its share is RMS {ss_err:.2f}", 0.0))
         reference = settings["mode"] == "reference"
-        if reference:
+        cached = settings["mode"] == "cache"
+        if reference or cached:
             settings["ms_directions"] = 0
         elif settings["single_scattering"] and scatters and lit:
             step = float(min(scene.grid.spacing_m))
@@ -384,12 +402,12 @@ class Planner:
                                       "crosses gets an in-scattering sample on average (unbiased for any step; the "
                                       "samples set the noise, and per second of rendering half a voxel is no "
                                       "better)", 0.0))
-        if not reference:
+        if not reference and not cached:
             decisions.append(Decision("light selection", settings["light_selection"],
                                       "least noise per second on the benchmarks (docs/accuracy.md)", 0.0))
 
         # The sub-volume the camera can see, with every fire light.
-        if has_lamps or reference or settings["ms_directions"] > 0:
+        if has_lamps or reference or cached or settings["ms_directions"] > 0:
             decisions.append(Decision("sub-volume", "whole grid", "lamps or multiple scattering may bring light "
                                       "from anywhere", 0.0))
         else:

@@ -230,3 +230,19 @@ def test_smoke_behind_an_opaque_wall_is_cropped_away_and_a_door_lets_it_back():
     door[8, 8, 8] = 0.0
     sc.solid = door
     assert visible_box(sc, CAMERA) is None or visible_box(sc, CAMERA)[1].stop > 12
+
+
+@pytest.mark.parametrize("preset", ["preview", "final"])
+def test_the_lighting_cache_is_planned_with_its_measured_error(preset, tiny_case):
+    """With mode "cache" the planner keeps every order in the cache, states the error the
+    pilot measures against the reference estimator, keeps the whole grid, and the planned
+    render stays within the budget against the image with every effect (1.5x, as above)."""
+    sc, cam, ref = tiny_case
+    plan = Planner().plan(sc, cam, {"mode": "cache"}, budget=preset)
+    scattering = decided(plan, "scattering")
+    assert scattering.decision == "lighting cache, every order" and scattering.estimated_error > 0
+    assert plan.settings["mode"] == "cache" and decided(plan, "sub-volume").decision == "whole grid"
+    m = Marcher(plan.scene, cam, **plan.settings)
+    m.render(plan.samples, samples_per_pass=plan.samples)
+    err = images.rms_255(m.image(), ref, images.auto_exposure(ref))
+    assert err <= 1.5 * PRESETS[preset], (err, [d.as_dict() for d in plan.decisions])

@@ -105,7 +105,9 @@ class Preview:
             self.scene, self.error = None, str(exc)
         camera = depsgraph.scene.camera
         self.camera_problem = unsupported_camera(camera) if camera is not None else None
-        self.settings = dict(props.marcher_settings(), mode="thesis")
+        # The preview renders with the lighting cache when the scene asks for it (built once
+        # per frame and edit, then passes at the emission-absorption cost); else in thesis mode.
+        self.settings = dict(props.marcher_settings(), mode="cache" if props.mode == "cache" else "thesis")
         self.samples = props.samples
         self.generation += 1
 
