@@ -144,6 +144,9 @@ def cancel_mid_render(smv, out_dir):
 
     scene = imported_scene(smv, 3.0, 24)
     scene.firesmoke.samples_per_pass = 1
+    # Thesis mode: its passes here are shorter than the core's 0.05 s cancel poll, so the
+    # checks count passes (the cache mode's first pass, its build, is polled inside too).
+    scene.firesmoke.mode = "thesis"
     checks = []
     plain = engine_render.Marcher
 

@@ -22,13 +22,13 @@ from firesmoke_addon.scene import Lamp, scene_from_frame
 
 CAMERA = Camera((0.5, 1.6, 0.6), (0.5, 0.5, 0.5), 50.0, 16, 12)
 CONFIGS = {
-    "emission_absorption": {"single_scattering": False},
-    "thesis": {},
-    "thesis_lamps": {"lamps": True},
-    "thesis_ms": {"ms_directions": 3, "light_selection": "power", "placement": "sphere"},
+    "emission_absorption": {"mode": "thesis", "single_scattering": False},
+    "thesis": {"mode": "thesis"},
+    "thesis_lamps": {"mode": "thesis", "lamps": True},
+    "thesis_ms": {"mode": "thesis", "ms_directions": 3, "light_selection": "power", "placement": "sphere"},
     # one thread: the voxel cache keeps the first thread's double value for it and float for the
     # others, so with more threads the last bits depend on which thread fills a voxel first
-    "thesis_cache": {"voxel_cache": True, "ms_directions": 2, "threads": 1},
+    "thesis_cache": {"mode": "thesis", "voxel_cache": True, "ms_directions": 2, "threads": 1},
     "reference": {"mode": "reference"},
     "reference_lamps": {"mode": "reference", "lamps": True, "g": 0.5},
 }

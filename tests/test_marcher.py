@@ -123,8 +123,8 @@ def test_volume_placement_matches_the_transfer_equation_for_a_thick_flame(flame_
                      point_lights(emission, (0, 0, 0), (d,) * 3))
     camera = Camera((0.5, -1.5, 0.5), (0.5, 0.5, 0.5), 40.0, 24, 24)
 
-    def single(samples, **settings):
-        m = Marcher(sc, camera, **settings)
+    def single(samples, mode="thesis", **settings):
+        m = Marcher(sc, camera, mode=mode, **settings)
         m.render(samples, samples_per_pass=256)
         return m.image("single")[..., :3].sum()
 
@@ -171,20 +171,25 @@ def test_settings_whose_cost_explodes_are_warned_before_the_render():
     from firesmoke_addon.marcher import COSTLY_WALKS_PER_STEP, cost_warning
 
     assert cost_warning({}) is None
-    assert cost_warning({"ms_directions": 5, "ms_depth": 2}) is None  # the thesis's own
+    assert cost_warning({"ms_directions": 5, "ms_depth": 2, "mode": "thesis"}) is None  # the thesis's own
     assert cost_warning({"ms_directions": 64, "ms_depth": 16, "mode": "reference"}) is None
-    said = cost_warning({"ms_directions": 64, "ms_depth": 16})
+    assert cost_warning({"ms_directions": 64, "ms_depth": 16, "mode": "cache"}) is None  # the cache ignores them
+    said = cost_warning({"ms_directions": 64, "ms_depth": 16, "mode": "thesis"})
     assert said and "ms_directions 64" in said and "minutes" in said
-    assert cost_warning({"lights_per_step": COSTLY_WALKS_PER_STEP + 1})
+    assert cost_warning({"lights_per_step": COSTLY_WALKS_PER_STEP + 1, "mode": "thesis"})
 
 
 COSTLIEST = {
-    "multiple scattering": {"ms_directions": 4096, "ms_depth": 16, "gradient_adaptive": True,
+    "multiple scattering": {"mode": "thesis", "ms_directions": 4096, "ms_depth": 16, "gradient_adaptive": True,
                             "adaptive_kw_m3": 1e-6, "adaptive_max": 4096, "step_m": 1e-6},
-    "lights per step": {"lights_per_step": 1 << 20, "light_selection": "monte_carlo", "step_m": 1e-6},
-    "every light": {"light_selection": "all", "ms_directions": 4096, "ms_depth": 16, "step_m": 1e-6},
-    "voxel cache": {"voxel_cache": True, "ms_directions": 4096, "ms_depth": 16, "lights_per_step": 1 << 20},
+    "lights per step": {"mode": "thesis", "lights_per_step": 1 << 20, "light_selection": "monte_carlo",
+                        "step_m": 1e-6},
+    "every light": {"mode": "thesis", "light_selection": "all", "ms_directions": 4096, "ms_depth": 16,
+                    "step_m": 1e-6},
+    "voxel cache": {"mode": "thesis", "voxel_cache": True, "ms_directions": 4096, "ms_depth": 16,
+                    "lights_per_step": 1 << 20},
     "reference": {"mode": "reference", "max_depth": 100000},
+    "lighting cache": {"mode": "cache", "cache_photons": 1 << 30, "max_depth": 100000},
 }
 
 

@@ -25,7 +25,9 @@ def camera(width=1, height=1, position=(0.5, 0.5, -1.0), forward=(0.0, 0.0, 1.0)
 
 
 def render(sigma_t, samples=4, layer="combined", cam=None, **kw):
-    settings = kw.pop("settings", {})
+    # The estimators these tests check are the thesis's unless a test names another mode
+    # (the core's default is the lighting cache, tests/test_cache.py).
+    settings = {"mode": 0, **kw.pop("settings", {})}
     handle = core.create(sigma_t, camera=cam or camera(), settings=settings, **kw)
     core.render_pass(handle, samples)
     c = cam or camera()
@@ -184,7 +186,7 @@ def test_deterministic_across_threads_and_passes():
     cam = camera(9, 7, position=(0.5, 0.5, -1.0), fov=0.8)
     results = []
     for threads, passes in [(1, [8]), (2, [8]), (2, [1] * 8), (2, [3, 5])]:
-        handle = core.create(st, camera=cam, settings={"threads": threads, "seed": 9, "ms_directions": 2}, **kw)
+        handle = core.create(st, camera=cam, settings={"mode": 0, "threads": threads, "seed": 9, "ms_directions": 2}, **kw)
         for p in passes:
             core.render_pass(handle, p)
         out = np.zeros((7, 9, 4), np.float32)
@@ -192,7 +194,7 @@ def test_deterministic_across_threads_and_passes():
         results.append(out)
     for other in results[1:]:
         np.testing.assert_array_equal(other, results[0])
-    handle = core.create(st, camera=cam, settings={"seed": 10, "ms_directions": 2}, **kw)
+    handle = core.create(st, camera=cam, settings={"mode": 0, "seed": 10, "ms_directions": 2}, **kw)
     core.render_pass(handle, 8)
     other_seed = np.zeros((7, 9, 4), np.float32)
     core.read(handle, 0, other_seed)
@@ -345,7 +347,7 @@ def test_an_image_beyond_float32_is_an_error_naming_the_layer():
     """Inputs at the 1e20 limit times the largest legal light_scale (1e30): the mean
     overflows float32, and reading it raises instead of handing out Inf pixels."""
     lights = np.array([[0.5, 0.5, 0.5, 1e20, 1e20, 1e20, 0.05]], np.float32)
-    settings = {"light_scale": 1e30, "light_selection": 2}
+    settings = {"mode": 0, "light_scale": 1e30, "light_selection": 2}
     handle = core.create(np.full(SLAB, 1.0, np.float32), sigma_s=np.full(SLAB, 0.5, np.float32), lights=lights,
                          spacing=SPACING, camera=camera(), settings=settings)
     core.render_pass(handle, 1)
@@ -353,7 +355,7 @@ def test_an_image_beyond_float32_is_an_error_naming_the_layer():
     with pytest.raises(OverflowError, match=r"the combined layer overflowed float32 at pixel \(row \d+"):
         core.read(handle, 0, out)
     tame = core.create(np.full(SLAB, 1.0, np.float32), sigma_s=np.full(SLAB, 0.5, np.float32), lights=lights,
-                       spacing=SPACING, camera=camera(), settings={"light_selection": 2})
+                       spacing=SPACING, camera=camera(), settings={"mode": 0, "light_selection": 2})
     core.render_pass(tame, 1)
     core.read(tame, 0, out)
     assert np.isfinite(out).all() and out[..., 0].max() > 1e10

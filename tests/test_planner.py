@@ -19,6 +19,7 @@ from firesmoke_addon.scene import Lamp, RenderScene
 N = (16, 16, 16)
 GRID = GridSpec((0.0, 0.0, 0.0), (1 / 16,) * 3, N)
 CAMERA = Camera((0.5, -1.5, 0.5), (0.5, 0.5, 0.5), 40.0, 24, 24)
+THESIS = {"mode": "thesis"}  # the decisions these tests check are the thesis mode's
 
 
 def scene(sigma_t=2.0, albedo=0.3, fire=True, lamps=()):
@@ -71,7 +72,7 @@ def test_albedo_zero_turns_scattering_off_exactly():
 
 
 def test_optically_thin_smoke_needs_no_multiple_scattering():
-    plan = Planner().plan(scene(sigma_t=0.05), CAMERA, budget="final")
+    plan = Planner().plan(scene(sigma_t=0.05), CAMERA, THESIS, budget="final")
     assert decided(plan, "multiple scattering").decision == "off"
     assert decided(plan, "multiple scattering").estimated_error < 0.5
 
@@ -79,7 +80,7 @@ def test_optically_thin_smoke_needs_no_multiple_scattering():
 def test_thick_bright_scattering_smoke_keeps_multiple_scattering():
     """Optical depth 40 across the box, albedo 0.95, fire inside: most light reaching the
     camera has scattered more than once."""
-    plan = Planner().plan(scene(sigma_t=40.0, albedo=0.95), CAMERA, budget="final")
+    plan = Planner().plan(scene(sigma_t=40.0, albedo=0.95), CAMERA, THESIS, budget="final")
     assert decided(plan, "multiple scattering").decision.startswith("on")
     assert plan.settings["mode"] == "reference"  # every order, unbiased
     assert decided(plan, "sub-volume").decision == "whole grid"
@@ -103,7 +104,7 @@ def test_smoke_in_a_corner_outside_the_view_is_cropped_away():
     narrow = Camera((0.5, -1.5, 0.3), (0.5, 0.5, 0.3), 10.0, 24, 24)  # ...is outside this narrow view
     box = visible_box(sc, narrow)
     assert box is not None and box[2].stop <= 12
-    plan = Planner().plan(sc, narrow, budget="final")
+    plan = Planner().plan(sc, narrow, THESIS, budget="final")
     assert decided(plan, "sub-volume").decision.startswith("cropped")
     full = Marcher(sc, narrow, single_scattering=False)
     full.render(2)
@@ -189,11 +190,11 @@ def test_a_time_budget_caps_the_samples_and_states_the_noise_left():
 
 
 def test_the_step_is_one_voxel_and_absent_without_scattering():
-    plan = Planner().plan(scene(sigma_t=0.05), CAMERA, {"step_m": 0.3}, budget="final")
+    plan = Planner().plan(scene(sigma_t=0.05), CAMERA, {**THESIS, "step_m": 0.3}, budget="final")
     assert plan.settings.get("mode", "thesis") == "thesis"
     assert plan.settings["step_m"] == pytest.approx(1 / 16)
     assert decided(plan, "step").estimated_error == 0.0
-    cold = Planner().plan(scene(fire=False), CAMERA, budget="final")
+    cold = Planner().plan(scene(fire=False), CAMERA, THESIS, budget="final")
     assert all(d.effect != "step" for d in cold.decisions)
 
 

@@ -113,7 +113,7 @@ CAMERA = Camera((0.5, -1.2, 0.5), (0.5, 0.5, 0.5), 45.0, 10, 8)
 def test_the_cores_defaults_are_the_tables():
     """fs_settings_default (used when a setting is left out) sets what the table exports:
     an image with no settings is bit for bit the image with every default spelled out,
-    while a different light selection or placement (the old core defaults) changes it."""
+    while another mode or photon count changes it."""
     scene = _scene()
 
     def image(settings):
@@ -134,7 +134,7 @@ def test_the_cores_defaults_are_the_tables():
     implicit = image({})
     np.testing.assert_array_equal(implicit, image(core.defaults()))
     assert implicit[..., :3].max() > 0
-    for other in ({"light_selection": "monte_carlo"}, {"placement": "point"}):
+    for other in ({"mode": "thesis"}, {"cache_photons": 1000}):
         assert not np.array_equal(implicit, image(other)), other
     assert Marcher(scene, CAMERA).settings == core.defaults()
 
@@ -469,7 +469,7 @@ def test_the_scanner_finds_what_it_should():
     """The scanner on the copies the table replaced (marcher.py's SETTINGS, properties.py's
     LIMITS, the planner's setdefault) and on code that only uses the table."""
     bad = """
-SETTINGS = {"mode": "thesis", "step_m": 0.05, "light_selection": "importance"}
+SETTINGS = {"mode": "cache", "step_m": 0.05, "light_selection": "importance"}
 LIMITS = {"ms_directions": (0, 64), "step_m": (1e-4, 10.0)}
 settings.setdefault("light_selection", "importance")
 steps = settings.get("ms_directions", 0)

@@ -168,9 +168,10 @@ class _Job:
             engine.update_result(self.result)
             engine.update_progress(done / total)
             elapsed = time.perf_counter() - started
-            left = elapsed / done * (total - done)
-            engine.update_stats("", f"FIRESMOKE | sample {done}/{total} | {elapsed:.1f} s, about {left:.0f} s "
-                                    f"left | {len(render_scene.lights)} fire lights{plan_text}")
+            # none done yet: a pass cancelled before any pixel finished (or the cache's build)
+            left = f"about {elapsed / done * (total - done):.0f} s left" if done else "cancelled"
+            engine.update_stats("", f"FIRESMOKE | sample {done}/{total} | {elapsed:.1f} s, {left} | "
+                                    f"{len(render_scene.lights)} fire lights{plan_text}")
             if progress_listener is not None:
                 progress_listener(done, total)
 

@@ -69,7 +69,7 @@ static const FsSettingItem COMBINE_ITEMS[] = {
  * (what every user of the library and Blender had; the core alone said Monte-Carlo and
  * point). */
 static const FsSettingSpec SETTINGS[] = {
-    {FIELD(mode), FS_SETTING_ENUM, {FS_MODE_THESIS}, 0, 0, "",
+    {FIELD(mode), FS_SETTING_ENUM, {FS_MODE_CACHE}, 0, 0, "",
      "Thesis: ray marching with fire voxels as point lights (fast). Reference: unbiased solution of the same "
      "transfer equation (slow, converges to the truth). Cache: the scattered light traced once per frame, read by "
      "every camera ray (fast, no scattering noise)",
