@@ -89,7 +89,8 @@ class Bench:
             label += f" ({camera.width}x{camera.height})"
         # The same render under another sweep's name (the defaults appear in several
         # sweeps) is not run again: its record is copied, with what it is the same as.
-        key = (id(scene or self.scene), samples, half, emission_spp, tuple(sorted({**SETTINGS, **settings}.items())))
+        key = (id(scene or self.scene), samples, half, emission_spp,
+               tuple(sorted({**SETTINGS, "mode": "thesis", **settings}.items())))
         if key in self.done:
             first, img = self.done[key]
             record = {**first, "sweep": sweep, "label": label, "same_run_as": f"{first['sweep']}: {first['label']}"}
@@ -99,6 +100,7 @@ class Bench:
             print(f"  {sweep:16s} {label:44s} the same run as {record['same_run_as']}", flush=True)
             return record
         t = time.perf_counter()
+        settings = {"mode": "thesis", **settings}  # the sweeps are the thesis's unless they name another mode
         m = Marcher(scene or self.scene, camera, **settings)
         m.render(samples, samples_per_pass=samples)
         img = m.image()
@@ -230,6 +232,13 @@ def sweeps(bench: Bench, quick: bool) -> None:
     bench.run("emission", "emission off (thesis)", 15, emission=False)
     bench.run("reference estimator", "reference, 16 spp", 16, mode="reference")
     bench.run("reference estimator", "reference, 64 spp", 64, mode="reference")
+    # The lighting cache (the default): its photons set the cache's noise, the samples the
+    # pixel footprint's; the rest is its resolution's bias (docs/theory.md).
+    for photons in (1 << 14, 1 << 16, 1 << 18, 1 << 20):
+        bench.run("lighting cache", f"cache, {photons} photons, 16 spp", 16, mode="cache", cache_photons=photons,
+                  keep=photons == 1 << 18)
+    for spp in (4, 64):
+        bench.run("lighting cache", f"cache, {1 << 16} photons, {spp} spp", spp, mode="cache", cache_photons=1 << 16)
 
 
 def model_variants(frame, camera, base_image, exposure) -> list[dict]:
@@ -448,7 +457,7 @@ def main() -> int:
     rte = reference(scene, camera, ref_spp, args.reference_rms,
                     ref_spp if args.quick else max(ref_spp, args.reference_max_spp),
                     pilot_spp=args.pilot_spp, mode="reference")
-    thesis = reference(scene, camera, thesis_spp, pilot_spp=args.thesis_pilot_spp, step_m=0.025)
+    thesis = reference(scene, camera, thesis_spp, pilot_spp=args.thesis_pilot_spp, mode="thesis", step_m=0.025)
     for name, ref in (("RTE reference", rte), ("thesis-model reference", thesis)):
         print(f"{name}: {ref['samples']:.0f} spp (mean; {ref['samples_range'][0]}-{ref['samples_range'][1]}) "
               f"in {ref['seconds']:.0f} s, noise {100 * ref['noise_rel_l2']:.2f}% rel L2, RMS {ref['noise_rms_255']:.2f}")
@@ -778,10 +787,19 @@ def what_to_use_when(result: dict) -> list[str]:
     fast = [r for r in ours if r["seconds"] < 0.5 and r.get("size", result["size"]) == result["size"]]
     fast_best = min(fast, key=lambda r: r["rel_l2"]) if fast else None
     thesis64 = find("samples", "64 spp")
+    cache = find("lighting cache", f"cache, {1 << 18} photons, 16 spp")
+    cache_fast = find("lighting cache", f"cache, {1 << 16} photons, 16 spp")
     lines = ["## What to use when", ""]
+    if cache:
+        lines.append(f"- **Final frames and previews (the default)**: the lighting cache, {1 << 18} photons, 16 spp: "
+                     f"{cache['seconds']:.2f} s with its build, {100 * cache['rel_l2']:.1f}% from the RTE reference"
+                     + (f"; {1 << 16} photons: {cache_fast['seconds']:.2f} s, {100 * cache_fast['rel_l2']:.1f}%"
+                        if cache_fast else "")
+                     + ". No Monte-Carlo noise from scattering; what is left is its resolution's bias "
+                     "(docs/theory.md, \"Lighting cache\").")
     if default and mc:
-        lines.append(f"- **Final frames (the defaults)**: importance light selection, volume placement, single "
-                     f"scattering, 15 spp: {default['seconds']:.2f} s, {100 * default['rel_l2']:.1f}% from the RTE "
+        lines.append(f"- **Thesis mode** (importance light selection, volume placement, single "
+                     f"scattering, 15 spp): {default['seconds']:.2f} s, {100 * default['rel_l2']:.1f}% from the RTE "
                      f"reference ({100 * default['rel_l2_vs_thesis_model']:.1f}% from the thesis-model reference). "
                      f"The thesis's uniform pick costs {mc['seconds']:.2f} s for {100 * mc['rel_l2']:.0f}%.")
     if fast_best:
@@ -815,7 +833,9 @@ def what_to_use_when(result: dict) -> list[str]:
                       f"{100 * shares['single']['light']:.0f}% is scattered once and "
                       f"{100 * shares['multiple']['light']:.0f}% more than once. Thesis mode leaves the "
                       "last out unless its multiple scattering is on, which costs tens of seconds (the scattering "
-                      "table), and single scattering's noise at the samples that fit in 0.5 s is the rest.")
+                      "table), and single scattering's noise at the samples that fit in 0.5 s is the rest; the "
+                      "lighting cache holds every order without noise, and its bias (phi linear in each voxel) "
+                      "is what remains.")
     lines.append("")
     return lines
 

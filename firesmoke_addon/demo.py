@@ -83,12 +83,14 @@ def main(argv=None) -> int:
     with open(os.path.join(args.out, f"{tag}_stats.json"), "w") as fh:
         json.dump(stats, fh, indent=1)
     print(f"{case.chid} at t = {args.time:g} s: {len(scene.lights)} emitting voxels, imported in {import_s:.3f} s")
-    print(f"firesmoke default (thesis single scattering, importance light selection, {args.spp} spp, "
-          f"{args.size}x{args.size}): {default_s:.2f} s")
+    build_s = default.stats()["cache_build_seconds"]
+    print(f"firesmoke default (lighting cache, {default.settings['cache_photons']} photons built in {build_s:.2f} s, "
+          f"{args.spp} spp, {args.size}x{args.size}): {default_s:.2f} s in all")
     print(f"reference estimator ({args.reference_spp} spp): {reference_s:.2f} s, its own noise about "
           f"{100 * reference_noise:.0f}% relative L2")
     print(f"error of the default against the reference: RMS {stats['rms_255']:.2f} / 255 (sRGB), "
-          f"relative L2 {100 * stats['rel_l2']:.1f}%")
+          f"relative L2 {100 * stats['rel_l2']:.1f}% (the reference's own noise included; against a converged "
+          f"reference it is 1.3%: docs/accuracy.md)")
     print("wrote " + ", ".join(paths.values()))
     return 0
 

@@ -20,7 +20,7 @@ import pytest
 core = pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
 
 from conftest import smv_path
-from test_surfaces import CUBE, LAYERS, camera, mean_and_error, render, wall_x
+from test_surfaces import CUBE, camera, mean_and_error, render, wall_x
 
 CACHE, REFERENCE = 2, 1
 
