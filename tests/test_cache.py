@@ -171,3 +171,11 @@ def test_cancel_stops_the_cache_build_at_once(tiny):
     assert m.render(1, cancel=cancel) == 0
     assert time.perf_counter() - said_yes[0] < 0.1
     assert not m.image()[..., :3].any()
+
+
+def test_the_cache_reads_nearest_cells_and_says_so_for_trilinear(tiny):
+    from firesmoke_addon.marcher import Marcher
+
+    scene, cam = tiny
+    with pytest.raises(ValueError, match="lighting cache reads the grids as FDS's cells"):
+        Marcher(scene, cam, mode="cache", interpolation="trilinear")

@@ -49,6 +49,7 @@ UI = {
     "max_depth": Ui("Max Path Bounces", (1, 256)),
     "seed": Ui("Seed", (0, 1000)),
     "threads": Ui("Threads", (0, 64)),
+    "interpolation": Ui("Interpolation"),
     "voxel_cache": Ui("Voxel Cache"),
     "cache_photons": Ui("Cache Photons", (1 << 14, 1 << 22)),
 }
