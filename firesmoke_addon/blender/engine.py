@@ -115,6 +115,7 @@ def setting_applies(props, name: str) -> bool:
     return {
         "max_depth": props.mode in ("reference", "cache"),
         "cache_photons": props.mode == "cache",
+        "interpolation": props.mode != "cache",  # the cache reads nearest cells
         "ms_depth": multiple, "combine": multiple, "direction_g": multiple, "gradient_rotation": multiple,
         "gradient_adaptive": multiple, "adaptive_kw_m3": multiple and props.gradient_adaptive,
         "adaptive_max": multiple and props.gradient_adaptive,
@@ -156,7 +157,7 @@ class FIRESMOKE_PT_fire_lights(_FiresmokePanel, bpy.types.Panel):
 
 class FIRESMOKE_PT_medium(_FiresmokePanel, bpy.types.Panel):
     bl_label = "Medium"
-    settings = ("medium_model", "albedo", "g", "density_to_extinction")
+    settings = ("medium_model", "albedo", "g", "density_to_extinction", "interpolation")
 
 
 class FIRESMOKE_PT_film(_FiresmokePanel, bpy.types.Panel):
