@@ -10,7 +10,7 @@ NATIVE := $(VENV)/.native-built
 SAMPLE := tests/data/fds/room_fire_small/room_fire_small.smv
 OUT    := out
 
-.PHONY: demo test bench bench-accuracy bench-scale clean native sanitize test-py313 venv313 pictures
+.PHONY: demo test bench bench-accuracy bench-cache bench-scale clean native sanitize test-py313 venv313 pictures
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -73,6 +73,7 @@ bench: $(STAMP) $(NATIVE)
 	$(PY) bench/bench_import.py
 	$(PY) bench/bench_speed.py
 	$(PY) bench/bench_accuracy.py
+	$(PY) bench/bench_cache.py
 	$(PY) bench/bench_planner.py
 
 # The accuracy report alone (docs/accuracy.md, bench/results/accuracy.json).
@@ -93,3 +94,7 @@ pictures: $(STAMP) $(NATIVE)
 
 clean:
 	rm -rf $(OUT) .pytest_cache native/build dist $(NATIVE)
+
+# The lighting cache's time against error on the demo's view (docs/cache.md, bench/results/cache.json).
+bench-cache: $(STAMP) $(NATIVE)
+	$(PY) bench/bench_cache.py

@@ -236,7 +236,7 @@ def sweeps(bench: Bench, quick: bool) -> None:
     # pixel footprint's; the rest is its resolution's bias (docs/theory.md).
     for photons in (1 << 14, 1 << 16, 1 << 18, 1 << 20):
         bench.run("lighting cache", f"cache, {photons} photons, 16 spp", 16, mode="cache", cache_photons=photons,
-                  keep=photons == 1 << 18)
+                  keep=photons == 1 << 16)
     for spp in (4, 64):
         bench.run("lighting cache", f"cache, {1 << 16} photons, {spp} spp", spp, mode="cache", cache_photons=1 << 16)
 
@@ -787,13 +787,13 @@ def what_to_use_when(result: dict) -> list[str]:
     fast = [r for r in ours if r["seconds"] < 0.5 and r.get("size", result["size"]) == result["size"]]
     fast_best = min(fast, key=lambda r: r["rel_l2"]) if fast else None
     thesis64 = find("samples", "64 spp")
-    cache = find("lighting cache", f"cache, {1 << 18} photons, 16 spp")
-    cache_fast = find("lighting cache", f"cache, {1 << 16} photons, 16 spp")
+    cache = find("lighting cache", f"cache, {1 << 16} photons, 16 spp")
+    cache_fast = find("lighting cache", f"cache, {1 << 14} photons, 16 spp")
     lines = ["## What to use when", ""]
     if cache:
-        lines.append(f"- **Final frames and previews (the default)**: the lighting cache, {1 << 18} photons, 16 spp: "
+        lines.append(f"- **Final frames and previews (the default)**: the lighting cache, {1 << 16} photons, 16 spp: "
                      f"{cache['seconds']:.2f} s with its build, {100 * cache['rel_l2']:.1f}% from the RTE reference"
-                     + (f"; {1 << 16} photons: {cache_fast['seconds']:.2f} s, {100 * cache_fast['rel_l2']:.1f}%"
+                     + (f"; {1 << 14} photons: {cache_fast['seconds']:.2f} s, {100 * cache_fast['rel_l2']:.1f}%"
                         if cache_fast else "")
                      + ". No Monte-Carlo noise from scattering; what is left is its resolution's bias "
                      "(docs/theory.md, \"Lighting cache\").")

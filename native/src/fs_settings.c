@@ -125,7 +125,7 @@ static const FsSettingSpec SETTINGS[] = {
      COMBINE_ITEMS},
     {FIELD(max_depth), FS_SETTING_INT, {64}, 1, 100000, "",
      "Reference and cache modes: longest light path (scattering events)", NULL},
-    {FIELD(cache_photons), FS_SETTING_INT, {1 << 18}, 1, 1 << 30, "",
+    {FIELD(cache_photons), FS_SETTING_INT, {1 << 16}, 1, 1 << 30, "",
      "Cache mode: photons traced from the fire, lamps and world to build the lighting cache (more: less noise in "
      "the cache, a longer build)",
      NULL},
