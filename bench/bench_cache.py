@@ -139,6 +139,11 @@ def write_report(records, ea, thesis, default, noise, reference_spp) -> None:
     ax.axvline(0.5, color="grey", lw=0.5)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    from matplotlib.ticker import FormatStrFormatter
+
+    for axis in (ax.xaxis, ax.yaxis):  # plain numbers on the log axes, not powers of ten
+        axis.set_major_formatter(FormatStrFormatter("%g"))
+        axis.set_minor_formatter(FormatStrFormatter("%g"))
     ax.set_xlabel("seconds (2 cores), build included")
     ax.set_ylabel("relative L2 from the RTE reference (%)")
     ax.legend(fontsize=7)
