@@ -116,12 +116,33 @@ def main() -> int:
             run(f"lighting cache, {photons} photons, {spp} spp", spp, mode="cache", cache_photons=photons)
     default = next(r for r in records if r["method"] == f"lighting cache, {core.defaults()['cache_photons']} "
                                                          f"photons, 16 spp")
+    # The viewport: a 100x100 preview builds the cache once per frame and edit, then each
+    # pass costs what emission and absorption do.
+    preview = Camera(width=100, height=100, **DEFAULT_CAMERA)
+    m = Marcher(scene, preview, mode="cache")
+    m.render(1)
+    passes = []
+    for _ in range(5):
+        t = time.perf_counter()
+        m.render(1)
+        passes.append(time.perf_counter() - t)
+    viewport = {"scene": records[0]["scene"], "method": "viewport pass, 100x100, 1 spp, after the build",
+                "settings": {"samples": 1, "mode": "cache"}, "seconds": min(passes),
+                "build_seconds": m.stats()["cache_build_seconds"], "rms_255": None, "rel_l2": None}
+    records.append(viewport)
+    print(f"  {viewport['method']:44s} {1000 * viewport['seconds']:7.1f} ms (build {viewport['build_seconds']:.2f} s)")
     os.makedirs(RESULTS, exist_ok=True)
     with open(os.path.join(RESULTS, "cache.json"), "w") as fh:
         json.dump({"machine": machine(), "date": time.strftime("%Y-%m-%d"), "reference_spp": args.reference_spp,
                    "reference_noise_rel_l2": noise, "runs": records}, fh, indent=1)
     write_report(records, ea, thesis, default, noise, args.reference_spp)
     return 0
+
+
+def viewport_line(records) -> str:
+    v = next(r for r in records if r["method"].startswith("viewport"))
+    return (f"{v['build_seconds']:.2f} s a preview pass takes {1000 * v['seconds']:.0f} ms (target 50 ms; "
+            "best of five)")
 
 
 def write_report(records, ea, thesis, default, noise, reference_spp) -> None:
@@ -161,6 +182,8 @@ def write_report(records, ea, thesis, default, noise, reference_spp) -> None:
              "![time against error](images/cache_pareto.png)", "",
              "| method | seconds | build s | rel L2 | RMS 0-255 | seconds / baseline |", "|---|---|---|---|---|---|"]
     for r in records:
+        if r["rel_l2"] is None:
+            continue
         lines.append(f"| {r['method']} | {r['seconds']:.2f} | {r['build_seconds']:.2f} | {100 * r['rel_l2']:.2f}% | "
                      f"{r['rms_255']:.2f} | {r['seconds'] / ea['seconds']:.1f}x |")
     lines += ["",
@@ -173,10 +196,13 @@ def write_report(records, ea, thesis, default, noise, reference_spp) -> None:
                f"{best_fast['seconds']:.2f} s. " if best_fast else "No cache run fits in 0.5 s here. ")
               + f"The least error: {best['method']}, {100 * best['rel_l2']:.2f}% in {best['seconds']:.2f} s.",
               "",
+              f"The viewport (100x100): after a build of {viewport_line(records)}.",
+              "",
               "The issue's targets: 1% in under 0.5 s "
               + ("met" if best_fast and best_fast["rel_l2"] <= 0.01 else "not met")
               + "; 0.3% in under 5 s "
-              + ("met" if any(r["rel_l2"] <= 0.003 and r["seconds"] <= 5 for r in records) else "not met")
+              + ("met" if any(r["rel_l2"] is not None and r["rel_l2"] <= 0.003 and r["seconds"] <= 5 for r in records)
+                 else "not met")
               + ". More photons stop helping past about 2^16: what is left is the cache's resolution bias "
               "(phi linear inside each voxel, docs/theory.md \"Lighting cache\"), and more samples only sharpen the "
               "pixel footprint (the flame's edges). The camera inside the hot layer (the speed benchmark's) has no "
