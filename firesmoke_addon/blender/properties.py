@@ -51,6 +51,7 @@ UI = {
     "threads": Ui("Threads", (0, 64)),
     "interpolation": Ui("Interpolation"),
     "voxel_cache": Ui("Voxel Cache"),
+    "cache_photons": Ui("Cache Photons", (1 << 14, 1 << 22)),
 }
 
 

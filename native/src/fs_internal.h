@@ -8,6 +8,7 @@
  *   fs_lights.c     lamps, fire lights, the importance mixture (light sampling)
  *   fs_thesis.c     the thesis estimators (Shin 2013, Chapter 3)
  *   fs_reference.c  the unbiased reference estimator (collision and light sampling)
+ *   fs_cache.c      the lighting cache: photons into a fluence per voxel, read by camera rays
  *   fs_render.c     the renderer's life cycle, camera rays and passes
  */
 #ifndef FS_INTERNAL_H
@@ -74,6 +75,8 @@ struct FsRenderer {
     uint64_t samples;        /* the fewest of them */
     FsStats stats;
     volatile long cancel;    /* fs_renderer_cancel: while set, a pass's threads stop (fs_cancelled) */
+    float *cache_single, *cache_multiple; /* cache mode: phi / (4 pi) per voxel, W/(m2 sr) RGB, by order */
+    float *cache_lin;        /* cache mode: S and its slopes per voxel (fs_cache_linearise), read by camera rays */
 };
 
 typedef struct {
@@ -256,6 +259,10 @@ void fs_shade_surface_thesis(const FsRenderer *r, FsSampler *sp, const double p[
                              const double dir[3], int tri, double out[3]);
 void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
                      double t_max, FsMarch *out);
+/* fs_cache.c: the lighting cache. Build: 0, 1 cancelled (nothing kept), -1 out of memory. */
+int fs_build_cache(FsRenderer *r);
+int fs_cache_linearise(FsRenderer *r);
+void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, FsMarch *out);
 /* fs_reference.c */
 void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
                         FsMarch *out);

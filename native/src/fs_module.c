@@ -725,11 +725,11 @@ static PyObject *py_stats(PyObject *self, PyObject *args) {
     Handle *h = get_handle(cap);
     if (!h) return NULL;
     FsStats s = fs_renderer_stats(h->renderer);
-    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K}", "samples", (unsigned long long)s.samples,
+    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K,s:d}", "samples", (unsigned long long)s.samples,
                          "negative_sigma_s", (unsigned long long)s.negative_sigma_s, "empty_bricks",
                          (unsigned long long)s.empty_bricks, "total_bricks", (unsigned long long)s.total_bricks,
                          "cache_lookups", (unsigned long long)s.cache_lookups, "cache_hits",
-                         (unsigned long long)s.cache_hits);
+                         (unsigned long long)s.cache_hits, "cache_build_seconds", s.cache_build_seconds);
 }
 
 static PyObject *py_sample_hg(PyObject *self, PyObject *args) {

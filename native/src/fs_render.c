@@ -71,7 +71,10 @@ static void render_row(void *context, int row, int thread) {
             } else {
                 int tri = -1;
                 const double t_surf = r->bvh ? surface_distance(r, o, dir, &tri) : DBL_MAX;
-                fs_march_thesis(r, &sp, o, dir, 0, t_surf, &m);
+                if (r->s.mode == FS_MODE_CACHE)
+                    fs_march_cached(r, o, dir, t_surf, &m);
+                else
+                    fs_march_thesis(r, &sp, o, dir, 0, t_surf, &m);
                 if (tri >= 0 && !m.blocked) {
                     /* Eq. S.1: the medium up to the surface, then its light times the
                      * transmittance to it; behind it nothing (transmittance 0, alpha 1). */
@@ -124,6 +127,14 @@ static void render_row(void *context, int row, int thread) {
 }
 
 static int renderer_pass(FsRenderer *r, int samples, const int32_t *per_pixel) {
+    if (r->s.mode == FS_MODE_CACHE && r->s.single_scattering && !r->cache_lin) {
+        /* the first pass builds the lighting cache (cancel leaves it unbuilt) */
+        double started = fs_seconds();
+        int status = fs_build_cache(r);
+        if (status == 0 && fs_cache_linearise(r)) status = -1;
+        r->stats.cache_build_seconds = fs_seconds() - started;
+        if (status != 0) return 1;
+    }
     FsPassJob job = {r, samples, per_pixel};
     int threads = r->s.threads > 0 ? r->s.threads : fs_cpu_count();
     fs_parallel_for(r->cam.height, threads, render_row, &job);
@@ -201,6 +212,9 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->emit_cdf);
     free((void *)r->cache_state);
     free(r->cache_value);
+    free(r->cache_single);
+    free(r->cache_multiple);
+    free(r->cache_lin);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r->pixel_samples);
     free(r->pixel_seconds);
@@ -220,6 +234,9 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         return NULL;
     }
     if (!(set->step_m > 0) || !isfinite(set->step_m)) FAIL("step_m must be > 0");
+    if (set->mode == FS_MODE_CACHE && set->interpolation != FS_INTERP_NEAREST)
+        FAIL("the lighting cache reads the grids as FDS's cells (interpolation nearest); trilinear needs the "
+             "thesis or reference mode");
     if (cam->width < 1 || cam->height < 1) FAIL("image size must be at least 1x1");
     if (!(cam->fov_y > 0 && cam->fov_y < 3.1)) FAIL("fov_y must be in (0, 3.1) radians");
     const size_t n = r->grid.n_voxels;
@@ -287,7 +304,9 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     if (!r->pixel_samples || !r->pixel_seconds) FAIL("out of memory for the image");
     /* Tables the in-scattering samples use: none when nothing scatters light. */
     /* Surfaces are lit by the fire lights whatever the medium settings. */
-    const int scatters = r->n_lights > 0 && (r->s.single_scattering || r->s.ms_directions > 0 || r->bvh);
+    /* (The lighting cache scatters by its photons: only its surfaces need the tables.) */
+    const int scatters = r->n_lights > 0 && (r->s.mode == FS_MODE_CACHE ? r->bvh != NULL
+                                             : r->s.single_scattering || r->s.ms_directions > 0 || r->bvh);
     if (scatters && fs_build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
     /* The reference mode uses the importance table's per-cell light for its collisions. */
     const int wants_table = (scatters && r->s.light_selection == FS_SELECT_IMPORTANCE) ||

@@ -24,6 +24,9 @@ _Static_assert(sizeof(int) == sizeof(uint32_t), "seed is written as an int");
 static const FsSettingItem MODE_ITEMS[] = {
     {"thesis", FS_MODE_THESIS, "Ray marching with fire voxels as point lights (Shin 2013): fast, slightly biased"},
     {"reference", FS_MODE_REFERENCE, "Unbiased solution of the same transfer equation: slow, converges to the truth"},
+    {"cache", FS_MODE_CACHE,
+     "Scattered light traced once per frame from the emitters into a lighting cache that every camera ray reads: "
+     "no scattering noise, biased by the voxel size"},
     {NULL, 0, NULL},
 };
 
@@ -72,9 +75,10 @@ static const FsSettingItem COMBINE_ITEMS[] = {
  * (what every user of the library and Blender had; the core alone said Monte-Carlo and
  * point). */
 static const FsSettingSpec SETTINGS[] = {
-    {FIELD(mode), FS_SETTING_ENUM, {FS_MODE_THESIS}, 0, 0, "",
+    {FIELD(mode), FS_SETTING_ENUM, {FS_MODE_CACHE}, 0, 0, "",
      "Thesis: ray marching with fire voxels as point lights (fast). Reference: unbiased solution of the same "
-     "transfer equation (slow, converges to the truth)",
+     "transfer equation (slow, converges to the truth). Cache: the scattered light traced once per frame, read by "
+     "every camera ray (fast, no scattering noise)",
      MODE_ITEMS},
     {FIELD(step_m), FS_SETTING_FLOAT, {0.05}, 1e-6, 1e6, "m",
      "Distance between in-scattering samples along a ray (m); smaller is less noisy and slower", NULL},
@@ -120,7 +124,11 @@ static const FsSettingSpec SETTINGS[] = {
      "How multiple-scattering directions are combined: unbiased importance weights, or the thesis's Eq. 3.20",
      COMBINE_ITEMS},
     {FIELD(max_depth), FS_SETTING_INT, {64}, 1, 100000, "",
-     "Reference mode: longest light path (scattering events)", NULL},
+     "Reference and cache modes: longest light path (scattering events)", NULL},
+    {FIELD(cache_photons), FS_SETTING_INT, {1 << 16}, 1, 1 << 30, "",
+     "Cache mode: photons traced from the fire, lamps and world to build the lighting cache (more: less noise in "
+     "the cache, a longer build)",
+     NULL},
     {FIELD(background), FS_SETTING_VEC3, {0.0, 0.0, 0.0}, 0.0, 1e20, "W/(m2 sr)",
      "Radiance of the world behind the smoke (W/(m2 sr))", NULL},
     {FIELD(voxel_cache), FS_SETTING_BOOL, {0}, 0, 1, "",
