@@ -24,6 +24,7 @@ CHOICES = {
     "placement": {"point": 0, "sphere": 1, "voxel": 2, "volume": 3},
     "falloff": {"inverse_square": 0, "thesis": 1},
     "combine": {"unbiased": 0, "thesis": 1},
+    "interpolation": {"nearest": 0, "trilinear": 1},
 }
 SETTINGS = {
     "mode": "thesis", "step_m": 0.05, "emission": True, "single_scattering": True,
@@ -31,7 +32,7 @@ SETTINGS = {
     "falloff": "inverse_square", "ms_directions": 0, "ms_depth": 2, "g": 0.0, "direction_g": 0.0,
     "gradient_rotation": False, "gradient_adaptive": False, "adaptive_kw_m3": 100.0, "adaptive_max": 10,
     "combine": "unbiased", "max_depth": 64, "background": (0.0, 0.0, 0.0), "seed": 1, "threads": 0,
-    "voxel_cache": False,
+    "voxel_cache": False, "interpolation": "nearest",
 }
 
 # Each setting's user documentation: Blender shows it as the property's tooltip.
@@ -68,6 +69,9 @@ DESCRIPTIONS = {
     "threads": "Render threads (0 = one per CPU)",
     "voxel_cache": "Compute in-scattering once per voxel and reuse it (thesis 4.1.1): much faster with multiple "
                    "scattering, but blocky",
+    "interpolation": "How smoke and fire vary inside an FDS cell: each cell's own value (nearest: the simulation's "
+                     "cells as they are, 10 cm cubes in the image) or interpolated between cell centres (trilinear, "
+                     "as Cycles, Mitsuba and PBRT do)",
 }
 
 
@@ -91,6 +95,8 @@ CHOICE_DESCRIPTIONS = {
                 "thesis": "The thesis's exp(-T) / distance"},
     "combine": {"unbiased": "Multiple-scattering directions weighted by unbiased importance weights (default)",
                 "thesis": "The thesis's Eq. 3.20"},
+    "interpolation": {"nearest": "Each FDS cell's value, constant over the cell (the simulation's own cells)",
+                      "trilinear": "Interpolated between the cell centres: smooth smoke, as Cycles, Mitsuba and PBRT"},
 }
 
 

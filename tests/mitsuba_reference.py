@@ -2,7 +2,8 @@
 
 Mitsuba 3.9's media do not emit, so this is a small integrator of its own on Mitsuba's
 camera, film, sampler and ray tracing, through the same voxel grids (nearest-voxel
-lookups, as the native core), with a majorant sigma_bar = max sigma_t:
+lookups, as the native core's nearest mode, or Mitsuba's gridvolume with its trilinear
+filter, as its trilinear mode), with a majorant sigma_bar = max sigma_t:
 - emission: along each path segment, tentative collisions at rate sigma_bar; at each one
   the source j / sigma_bar times the ratio-tracking transmittance (the running product of
   1 - sigma_t / sigma_bar over the earlier ones), an unbiased estimate of the integral
@@ -98,6 +99,21 @@ def _register(mitsuba) -> None:
             self.emission = [mi.Float(np.ascontiguousarray(grids["emission"][..., a]).ravel()) for a in range(3)]
             self.majorant = float(max(grids["sigma_t"].max(), 1e-6))
             self.g = float(grids["g"])
+            self.trilinear = grids.get("interpolation", "nearest") == "trilinear"
+            if self.trilinear:
+                # Mitsuba's own trilinear grid filter (gridvolume: values at the cell
+                # centres, clamped to the edge values beyond the outer ones), one volume per
+                # field; its data is indexed [z][y][x], ours [x][y][z].
+                box = mi.ScalarTransform4f().translate(list(map(float, grids["lo"]))).scale(
+                    list(map(float, np.asarray(grids["hi"]) - np.asarray(grids["lo"]))))
+
+                def volume(field):
+                    data = np.ascontiguousarray(np.transpose(field, (2, 1, 0)), np.float32)[..., None]
+                    return mi.load_dict({"type": "gridvolume", "grid": mi.VolumeGrid(data), "filter_type": "trilinear",
+                                         "to_world": box})
+
+                self.volumes = [volume(grids["sigma_t"]), volume(grids["sigma_s"])] + [
+                    volume(grids["emission"][..., a]) for a in range(3)]
 
         def voxel(self, p):
             """The flat C-order [i, j, k] index of p's voxel (nearest, as the native core)."""
@@ -106,6 +122,27 @@ def _register(mitsuba) -> None:
             j = dr.clip(mi.Int32(dr.floor(q.y)), 0, self.n[1] - 1)
             k = dr.clip(mi.Int32(dr.floor(q.z)), 0, self.n[2] - 1)
             return mi.UInt32((i * self.n[1] + j) * self.n[2] + k)
+
+        def fields(self, p, which, active):
+            """The fields named in `which` ("t", "s", "e") at p: the voxel's values, or
+            Mitsuba's trilinear interpolation of them."""
+            out = []
+            if self.trilinear:
+                it = dr.zeros(mi.Interaction3f)
+                it.p = p
+                for name in which:
+                    if name == "e":
+                        out.append(mi.Color3f(*(self.volumes[2 + a].eval_1(it, active) for a in range(3))))
+                    else:
+                        out.append(self.volumes[0 if name == "t" else 1].eval_1(it, active))
+                return out
+            v = self.voxel(p)
+            for name in which:
+                if name == "e":
+                    out.append(mi.Color3f(*(dr.gather(mi.Float, self.emission[a], v, active) for a in range(3))))
+                else:
+                    out.append(dr.gather(mi.Float, self.sigma_t if name == "t" else self.sigma_s, v, active))
+            return out
 
         def segment_end(self, scene, ray, active):
             """Where the medium ends along ray: the grid's far face or the first solid."""
@@ -137,12 +174,9 @@ def _register(mitsuba) -> None:
                 while tracking:
                     s += -dr.log(1.0 - sampler.next_1d(tracking)) / self.majorant
                     tracking &= s < t_end
-                    v = self.voxel(ray(s))
-                    e = mi.Color3f(dr.gather(mi.Float, self.emission[0], v, tracking),
-                                   dr.gather(mi.Float, self.emission[1], v, tracking),
-                                   dr.gather(mi.Float, self.emission[2], v, tracking))
+                    e, st = self.fields(ray(s), "et", tracking)
                     L[tracking] += tr * e / self.majorant
-                    tr[tracking] *= 1.0 - dr.gather(mi.Float, self.sigma_t, v, tracking) / self.majorant
+                    tr[tracking] *= 1.0 - st / self.majorant
                     tracking &= tr > 0.0
                 # The next real collision by delta tracking (fresh random numbers).
                 s = mi.Float(t)
@@ -151,16 +185,14 @@ def _register(mitsuba) -> None:
                 while searching:
                     s += -dr.log(1.0 - sampler.next_1d(searching)) / self.majorant
                     searching &= s < t_end
-                    st = dr.gather(mi.Float, self.sigma_t, self.voxel(ray(s)), searching)
+                    st = self.fields(ray(s), "t", searching)[0]
                     real = searching & (sampler.next_1d(searching) * self.majorant < st)
                     collided |= real
                     searching &= ~real
                 active &= collided
                 # Scatter with probability sigma_s / sigma_t (analog), else absorbed.
                 p = ray(s)
-                v = self.voxel(p)
-                st = dr.gather(mi.Float, self.sigma_t, v, active)
-                ss = dr.gather(mi.Float, self.sigma_s, v, active)
+                st, ss = self.fields(p, "ts", active)
                 active &= sampler.next_1d(active) * st < ss
                 depth[active] += 1
                 active &= depth < self.max_depth
@@ -215,9 +247,12 @@ def solid_mesh(solid: np.ndarray, lo, spacing) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(verts), np.concatenate(faces)
 
 
-def render(scene, camera, spp: int, seed: int = 0, g: float = 0.0, max_depth: int = 256) -> np.ndarray:
+def render(scene, camera, spp: int, seed: int = 0, g: float = 0.0, max_depth: int = 256,
+           interpolation: str = "nearest") -> np.ndarray:
     """Linear radiance (height, width, 3) of a firesmoke RenderScene through a
-    firesmoke Camera, in Mitsuba with the delta-tracking integrator above."""
+    firesmoke Camera, in Mitsuba with the delta-tracking integrator above; `interpolation`
+    "nearest" (each voxel's value, as the core's nearest mode) or "trilinear" (Mitsuba's
+    gridvolume with its trilinear filter; solid voxels hold nothing, as in the core)."""
     mi = _mitsuba()
     if scene.lamps:
         raise ValueError("the Mitsuba check has no lamps; it renders the fire's own light")
@@ -247,14 +282,21 @@ def render(scene, camera, spp: int, seed: int = 0, g: float = 0.0, max_depth: in
         objects["solids"] = mesh
     mscene = mi.load_dict(objects)
     integrator = mscene.integrator()
-    integrator.setup({"lo": lo, "hi": lo + shape * spacing, "spacing": spacing, "shape": shape,
-                      "sigma_t": scene.sigma_t.astype(np.float32), "sigma_s": np.maximum(scene.sigma_s, 0).astype(
-                          np.float32), "emission": emission.astype(np.float32), "g": g})
+    sigma_t = np.maximum(scene.sigma_t, 0).astype(np.float32)
+    sigma_s = np.clip(scene.sigma_s, 0, sigma_t).astype(np.float32)
+    emission = np.maximum(emission, 0).astype(np.float32)
+    if interpolation == "trilinear" and scene.solid is not None:
+        # the core's trilinear medium: nothing in a solid voxel, whose faces are the mesh
+        inside = scene.solid >= 0.5
+        sigma_t, sigma_s, emission = (np.where(inside[..., None] if a.ndim == 4 else inside, 0, a).astype(np.float32)
+                                      for a in (sigma_t, sigma_s, emission))
+    integrator.setup({"lo": lo, "hi": lo + shape * spacing, "spacing": spacing, "shape": shape, "sigma_t": sigma_t,
+                      "sigma_s": sigma_s, "emission": emission, "g": g, "interpolation": interpolation})
     img = mi.render(mscene, spp=spp, seed=seed)
     return np.asarray(img, np.float32)[..., :3]
 
 
-def compare(scene, camera, ours_spp: int, mitsuba_spp: int, max_depth: int = 64) -> dict:
+def compare(scene, camera, ours_spp: int, mitsuba_spp: int, max_depth: int = 64, interpolation: str = "nearest") -> dict:
     """firesmoke's reference estimator and Mitsuba on the same scene, each as two
     independent halves: their means (linear RGB), the noise of each mean (half the
     halves' relative L2 difference) and the seconds each took."""
@@ -263,10 +305,11 @@ def compare(scene, camera, ours_spp: int, mitsuba_spp: int, max_depth: int = 64)
 
     t = time.perf_counter()
     o = [h[..., :3] for h in render_halves(scene, camera, ours_spp, mode="reference", max_depth=max_depth,
-                                           samples_per_pass=256)]
+                                           samples_per_pass=256, interpolation=interpolation)]
     ours_s = time.perf_counter() - t
     t = time.perf_counter()
-    m = [render(scene, camera, mitsuba_spp // 2, seed=seed, max_depth=max_depth) for seed in (1, 2)]
+    m = [render(scene, camera, mitsuba_spp // 2, seed=seed, max_depth=max_depth, interpolation=interpolation)
+         for seed in (1, 2)]
     mitsuba_s = time.perf_counter() - t
     return {"ours": 0.5 * (o[0] + o[1]), "ours_noise": 0.5 * images.relative_l2(o[0], o[1]), "ours_seconds": ours_s,
             "mitsuba": 0.5 * (m[0] + m[1]), "mitsuba_noise": 0.5 * images.relative_l2(m[0], m[1]),

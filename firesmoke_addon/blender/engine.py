@@ -155,7 +155,7 @@ class FIRESMOKE_PT_fire_lights(_FiresmokePanel, bpy.types.Panel):
 
 class FIRESMOKE_PT_medium(_FiresmokePanel, bpy.types.Panel):
     bl_label = "Medium"
-    settings = ("medium_model", "albedo", "g", "density_to_extinction")
+    settings = ("medium_model", "albedo", "g", "density_to_extinction", "interpolation")
 
 
 class FIRESMOKE_PT_film(_FiresmokePanel, bpy.types.Panel):

@@ -53,6 +53,7 @@ UI = {
     "seed": Ui("Seed", (0, 1000)),
     "threads": Ui("Threads", (0, 64)),
     "voxel_cache": Ui("Voxel Cache"),
+    "interpolation": Ui("Interpolation"),
 }
 
 

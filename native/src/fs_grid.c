@@ -129,7 +129,7 @@ FS_ALWAYS_INLINE double grid_transmittance_k(const FsGrid *g, const double o[3],
     while (fs_walk_next_k(g, o, dir, &w, &s, sh, skip)) {
         if (s.v == FS_NO_VOXEL) continue;
         if (fs_cell_solid_sh(g, s.v, sh)) return 0.0;
-        tau += fs_segment_tau_sh(g, s.v, o, dir, s.ta, s.tb - s.ta, sh);
+        tau += fs_segment_tau_sh(g, &s, o, dir, s.ta, s.tb - s.ta, sh);
         if (tau > FS_TAU_MAX) return 0.0;
     }
     return exp(-tau);

@@ -66,11 +66,13 @@ typedef struct FsGrid {
     uint64_t empty_bricks;
 } FsGrid;
 
-/* One segment of a ray: ray parameters [ta, tb] (m along a unit direction) and the cell (or
- * FS_NO_VOXEL for empty space, where nothing is). */
+/* One segment of a ray: ray parameters [ta, tb] (m along a unit direction), the cell (or
+ * FS_NO_VOXEL for empty space, where nothing is) and the walk cell (in trilinear mode the
+ * half cell, which names the interpolation cell: fs_seg_trilinear). */
 typedef struct {
     double ta, tb;
     size_t v;
+    int c[3];
 } FsSeg;
 
 static inline size_t vindex(const FsGrid *g, int i, int j, int k) {
@@ -262,6 +264,9 @@ FS_ALWAYS_INLINE int fs_walk_next_k(const FsGrid *g, const double o[3], const do
     s->ta = w->t;
     s->tb = exit;
     s->v = w->idx;
+    s->c[0] = w->ix;
+    s->c[1] = w->iy;
+    s->c[2] = w->iz;
     w->t = exit;
     if (exit >= w->tend) {
         w->done = 1;
@@ -307,71 +312,125 @@ static inline int fs_cell_solid(const FsGrid *g, size_t v) {
 }
 
 /* ---------------------------------------------------------------- values along a segment */
-/* Trilinear interpolation of a per-cell field f (stride floats per cell, component c) at p,
- * from the values at the cell centres, clamped to the edge values beyond the outer ones. */
-static inline double fs_grid_trilinear(const FsGrid *g, const float *f, int stride, int c, const double p[3]) {
+/* The trilinear blend of the eight values v[4i + 2j + k] (i, j, k the corners along x, y, z)
+ * with weights w. */
+static inline double fs_trilerp(const double v[8], const double w[3]) {
+    double c00 = v[0] + (v[1] - v[0]) * w[2], c01 = v[2] + (v[3] - v[2]) * w[2];
+    double c10 = v[4] + (v[5] - v[4]) * w[2], c11 = v[6] + (v[7] - v[6]) * w[2];
+    double c0 = c00 + (c01 - c00) * w[1], c1 = c10 + (c11 - c10) * w[1];
+    return c0 + (c1 - c0) * w[0];
+}
+
+/* Trilinear interpolation of a per-cell field f (stride floats per cell, component comp) at
+ * p within segment s: the segment's half cell lies in one interpolation cell, between the
+ * centres c0 and c0 + 1 on each axis with c0 = (c + 1) / 2 - 1 for half cell c (clamped to
+ * the grid: beyond the outer centres the edge value), so no search is needed. */
+static inline double fs_seg_trilinear(const FsGrid *g, const float *f, int stride, int comp, const FsSeg *s,
+                                      const double p[3]) {
     int i0[3], i1[3];
-    double w1[3];
+    double w[3];
     for (int a = 0; a < 3; ++a) {
-        double x = (p[a] - g->lo[a]) * g->inv_d[a] - 0.5;
-        double fl = floor(x);
-        int k = (int)fl;
-        w1[a] = x - fl;
-        i0[a] = k < 0 ? 0 : k >= g->n[a] ? g->n[a] - 1 : k;
-        i1[a] = k + 1 < 0 ? 0 : k + 1 >= g->n[a] ? g->n[a] - 1 : k + 1;
+        int c0 = (s->c[a] + 1) / 2 - 1;
+        double x = (p[a] - g->lo[a]) * g->inv_d[a] - 0.5 - c0;
+        w[a] = x < 0.0 ? 0.0 : x > 1.0 ? 1.0 : x;
+        i0[a] = c0 < 0 ? 0 : c0;
+        i1[a] = c0 + 1 >= g->n[a] ? g->n[a] - 1 : c0 + 1;
     }
-#define FS_AT(I, J, K) ((double)f[vindex(g, I[0], J[1], K[2]) * (size_t)stride + (size_t)c])
-    double c00 = FS_AT(i0, i0, i0) * (1 - w1[2]) + FS_AT(i0, i0, i1) * w1[2];
-    double c01 = FS_AT(i0, i1, i0) * (1 - w1[2]) + FS_AT(i0, i1, i1) * w1[2];
-    double c10 = FS_AT(i1, i0, i0) * (1 - w1[2]) + FS_AT(i1, i0, i1) * w1[2];
-    double c11 = FS_AT(i1, i1, i0) * (1 - w1[2]) + FS_AT(i1, i1, i1) * w1[2];
+#define FS_AT(I, J, K) ((double)f[vindex(g, I[0], J[1], K[2]) * (size_t)stride + (size_t)comp])
+    double c00 = FS_AT(i0, i0, i0) * (1 - w[2]) + FS_AT(i0, i0, i1) * w[2];
+    double c01 = FS_AT(i0, i1, i0) * (1 - w[2]) + FS_AT(i0, i1, i1) * w[2];
+    double c10 = FS_AT(i1, i0, i0) * (1 - w[2]) + FS_AT(i1, i0, i1) * w[2];
+    double c11 = FS_AT(i1, i1, i0) * (1 - w[2]) + FS_AT(i1, i1, i1) * w[2];
 #undef FS_AT
-    double c0 = c00 * (1 - w1[1]) + c01 * w1[1], c1 = c10 * (1 - w1[1]) + c11 * w1[1];
-    return c0 * (1 - w1[0]) + c1 * w1[0];
+    double c0 = c00 * (1 - w[1]) + c01 * w[1], c1 = c10 * (1 - w[1]) + c11 * w[1];
+    return c0 * (1 - w[0]) + c1 * w[0];
 }
 
-/* A field's value at o + t dir in cell v: the cell's own (nearest) or interpolated. */
-static inline double fs_grid_value(const FsGrid *g, const float *f, int stride, int c, size_t v, const double o[3],
-                                   const double dir[3], double t) {
-    if (g->interpolation != FS_INTERP_TRILINEAR) return (double)f[v * (size_t)stride + (size_t)c];
+/* The same for an RGB field (three floats per cell), the weights found once. */
+static inline void fs_seg_trilinear_rgb(const FsGrid *g, const float *f, const FsSeg *s, const double p[3],
+                                        double out[3]) {
+    double w[3];
+    size_t base = 0;
+    long off[3];
+    for (int a = 0; a < 3; ++a) {
+        int c0 = (s->c[a] + 1) / 2 - 1;
+        double x = (p[a] - g->lo[a]) * g->inv_d[a] - 0.5 - c0;
+        w[a] = x < 0.0 ? 0.0 : x > 1.0 ? 1.0 : x;
+        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= g->n[a] ? g->n[a] - 1 : c0 + 1;
+        long stride = a == 0 ? (long)g->n[1] * g->n[2] : a == 1 ? (long)g->n[2] : 1;
+        base += (size_t)i0 * (size_t)stride;
+        off[a] = (long)(i1 - i0) * stride;
+    }
+    for (int comp = 0; comp < 3; ++comp) {
+        double v[8];
+        for (int c = 0; c < 8; ++c)
+            v[c] = f[3 * (size_t)((long)base + ((c >> 2) & 1) * off[0] + ((c >> 1) & 1) * off[1] + (c & 1) * off[2]) +
+                     (size_t)comp];
+        out[comp] = fs_trilerp(v, w);
+    }
+}
+
+/* A field's value at o + t dir within segment s: the cell's own (nearest) or interpolated. */
+static inline double fs_seg_value(const FsGrid *g, const float *f, int stride, int comp, const FsSeg *s,
+                                  const double o[3], const double dir[3], double t) {
+    if (g->interpolation != FS_INTERP_TRILINEAR) return (double)f[s->v * (size_t)stride + (size_t)comp];
     double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
-    return fs_grid_trilinear(g, f, stride, c, p);
+    return fs_seg_trilinear(g, f, stride, comp, s, p);
 }
 
-/* Eq. M.2: the optical depth of sigma_t over [ta, ta + len] within one segment: sigma_t len
+/* Eq. M.2: the optical depth of sigma_t over [ta, ta + len] within segment s: sigma_t len
  * in nearest mode; in trilinear mode Simpson's rule, exact for the cubic that the
  * trilinear field is along a ray within one interpolation cell. */
-FS_ALWAYS_INLINE double fs_segment_tau_sh(const FsGrid *g, size_t v, const double o[3], const double dir[3],
+/* The trilinear optical depth: the eight centres loaded once, the weights at both ends
+ * (linear in t, so the middle's are their mean). */
+static inline double fs_segment_tau_trilinear(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3],
+                                              double ta, double len) {
+    double v[8], wa[3], wb[3], wm[3];
+    long off[3];
+    size_t base = 0;
+    const double tb = ta + len;
+    for (int a = 0; a < 3; ++a) {
+        int c0 = (s->c[a] + 1) / 2 - 1;
+        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= g->n[a] ? g->n[a] - 1 : c0 + 1;
+        long stride = a == 0 ? (long)g->n[1] * g->n[2] : a == 1 ? (long)g->n[2] : 1;
+        base += (size_t)i0 * (size_t)stride;
+        off[a] = (long)(i1 - i0) * stride;
+        double x0 = g->lo[a] + (c0 + 0.5) * g->d[a];
+        double xa = (o[a] + ta * dir[a] - x0) * g->inv_d[a], xb = (o[a] + tb * dir[a] - x0) * g->inv_d[a];
+        wa[a] = xa < 0.0 ? 0.0 : xa > 1.0 ? 1.0 : xa;
+        wb[a] = xb < 0.0 ? 0.0 : xb > 1.0 ? 1.0 : xb;
+        wm[a] = 0.5 * (wa[a] + wb[a]);
+    }
+    for (int c = 0; c < 8; ++c)
+        v[c] = g->sigma_t[(size_t)((long)base + ((c >> 2) & 1) * off[0] + ((c >> 1) & 1) * off[1] + (c & 1) * off[2])];
+    return len * (fs_trilerp(v, wa) + 4.0 * fs_trilerp(v, wm) + fs_trilerp(v, wb)) / 6.0;
+}
+
+FS_ALWAYS_INLINE double fs_segment_tau_sh(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3],
                                           double ta, double len, const int trilinear) {
-    if (!trilinear) return (double)g->sigma_t[v] * len;
-    double fa = fs_grid_value(g, g->sigma_t, 1, 0, v, o, dir, ta);
-    double fm = fs_grid_value(g, g->sigma_t, 1, 0, v, o, dir, ta + 0.5 * len);
-    double fb = fs_grid_value(g, g->sigma_t, 1, 0, v, o, dir, ta + len);
-    return len * (fa + 4.0 * fm + fb) / 6.0;
+    if (!trilinear) return (double)g->sigma_t[s->v] * len;
+    return fs_segment_tau_trilinear(g, s, o, dir, ta, len);
 }
 
-static inline double fs_segment_tau(const FsGrid *g, size_t v, const double o[3], const double dir[3], double ta,
+static inline double fs_segment_tau(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3], double ta,
                                     double len) {
-    return fs_segment_tau_sh(g, v, o, dir, ta, len, g->interpolation == FS_INTERP_TRILINEAR);
+    return fs_segment_tau_sh(g, s, o, dir, ta, len, g->interpolation == FS_INTERP_TRILINEAR);
 }
 
-/* The majorant of sigma_t over a segment of cell v: its value in nearest mode; in
- * trilinear mode the largest of the eight centres the segment's interpolation cell spans
- * (the interpolation is a convex combination of them). */
-static inline double fs_segment_majorant(const FsGrid *g, size_t v, const double o[3], const double dir[3], double ta,
-                                         double tb) {
-    if (g->interpolation != FS_INTERP_TRILINEAR) return g->sigma_t[v];
-    double t = 0.5 * (ta + tb), m = 0.0;
-    int i0[3];
-    for (int a = 0; a < 3; ++a) i0[a] = (int)floor((o[a] + t * dir[a] - g->lo[a]) * g->inv_d[a] - 0.5);
+/* The majorant of sigma_t over segment s: its cell's value in nearest mode; in trilinear
+ * mode the largest of the eight centres its interpolation cell spans (the interpolation is
+ * a convex combination of them). */
+static inline double fs_segment_majorant(const FsGrid *g, const FsSeg *s) {
+    if (g->interpolation != FS_INTERP_TRILINEAR) return g->sigma_t[s->v];
+    double m = 0.0;
     for (int c = 0; c < 8; ++c) {
         int ijk[3];
         for (int a = 0; a < 3; ++a) {
-            int k = i0[a] + ((c >> a) & 1);
+            int k = (s->c[a] + 1) / 2 - 1 + ((c >> a) & 1);
             ijk[a] = k < 0 ? 0 : k >= g->n[a] ? g->n[a] - 1 : k;
         }
-        double s = g->sigma_t[vindex(g, ijk[0], ijk[1], ijk[2])];
-        if (s > m) m = s;
+        double x = g->sigma_t[vindex(g, ijk[0], ijk[1], ijk[2])];
+        if (x > m) m = x;
     }
     return m;
 }
@@ -383,12 +442,12 @@ static inline double fs_segment_majorant(const FsGrid *g, size_t v, const double
  * the segment's mean extinction tau / len with u in [0, 1) (inversion), weighted by
  * T(ta, t) j(t) / pdf(t): unbiased for u uniform, and exact whatever u when sigma_t and j
  * are constant on the segment. */
-FS_ALWAYS_INLINE void fs_segment_emission_sh(const FsGrid *g, size_t v, const double o[3], const double dir[3],
+FS_ALWAYS_INLINE void fs_segment_emission_sh(const FsGrid *g, const FsSeg *sg, const double o[3], const double dir[3],
                                              double ta, double len, double tau, double u, double T_in, double out[3],
                                              const int trilinear) {
     if (!trilinear) {
-        const float *j = g->emission + 3 * v;
-        double w = transmittance_integral(g->sigma_t[v], len);
+        const float *j = g->emission + 3 * sg->v;
+        double w = transmittance_integral(g->sigma_t[sg->v], len);
         for (int a = 0; a < 3; ++a) out[a] = T_in * w * j[a];
         return;
     }
@@ -396,23 +455,26 @@ FS_ALWAYS_INLINE void fs_segment_emission_sh(const FsGrid *g, size_t v, const do
     if (!(len > 0.0)) return;
     double s, pdf; /* distance from ta, and its density */
     if (tau > 1e-6) {
-        double mean = tau / len;
-        s = -log1p(-u * -expm1(-tau)) / mean;
+        /* s = -log(1 - u q) / mean with q = 1 - e^{-tau}, so e^{-mean s} = 1 - u q */
+        double mean = tau / len, q = -expm1(-tau), e_s = 1.0 - u * q;
+        s = -log1p(-u * q) / mean;
         if (s > len) s = len;
-        pdf = mean * exp(-mean * s) / -expm1(-tau);
+        pdf = mean * e_s / q;
     } else {
         s = u * len;
         pdf = 1.0 / len;
     }
-    double t = ta + s;
-    double T = exp(-fs_segment_tau(g, v, o, dir, ta, s));
+    double t = ta + s, j[3];
+    double T = exp(-fs_segment_tau_sh(g, sg, o, dir, ta, s, 1));
     double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
-    for (int a = 0; a < 3; ++a) out[a] = T_in * T * fs_grid_trilinear(g, g->emission, 3, a, p) / pdf;
+    fs_seg_trilinear_rgb(g, g->emission, sg, p, j);
+    const double w = T_in * T / pdf;
+    for (int a = 0; a < 3; ++a) out[a] = w * j[a];
 }
 
-static inline void fs_segment_emission(const FsGrid *g, size_t v, const double o[3], const double dir[3], double ta,
-                                       double len, double tau, double u, double T_in, double out[3]) {
-    fs_segment_emission_sh(g, v, o, dir, ta, len, tau, u, T_in, out, g->interpolation == FS_INTERP_TRILINEAR);
+static inline void fs_segment_emission(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3],
+                                       double ta, double len, double tau, double u, double T_in, double out[3]) {
+    fs_segment_emission_sh(g, s, o, dir, ta, len, tau, u, T_in, out, g->interpolation == FS_INTERP_TRILINEAR);
 }
 
 /* ---------------------------------------------------------------- fs_grid.c */

@@ -92,7 +92,7 @@ typedef struct {
  * transmittance to it. */
 typedef struct FsSegment {
     double ta, len, tau, st, ss, T_in;
-    size_t v;
+    FsSeg seg; /* the walker's segment it is part of */
     double light;  /* the cell's estimate of the light arriving there */
     double weight; /* the segment's share of the guided density: light sigma_s \int T */
 } FsSegment;

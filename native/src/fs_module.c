@@ -175,7 +175,7 @@ static const char *SETTING_KEYS[] = {
     "mode", "step_m", "emission", "single_scattering", "light_selection", "lights_per_step", "light_scale",
     "placement", "falloff", "ms_directions", "ms_depth", "g", "direction_g", "gradient_rotation",
     "gradient_adaptive", "adaptive_kw_m3", "adaptive_max", "combine", "max_depth", "background", "seed",
-    "threads", "voxel_cache", NULL};
+    "threads", "voxel_cache", "interpolation", NULL};
 
 static int parse_settings(PyObject *d, FsSettings *s) {
     fs_settings_default(s);
@@ -210,7 +210,7 @@ static int parse_settings(PyObject *d, FsSettings *s) {
         dict_int(d, "adaptive_max", &s->adaptive_max, 1, 4096) || dict_int(d, "combine", &s->combine, 0, 1) ||
         dict_int(d, "max_depth", &s->max_depth, 1, 100000) || dict_vec3(d, "background", s->background, 0) ||
         dict_int(d, "seed", &seed, 0, 0x7fffffff) || dict_int(d, "threads", &s->threads, 0, 1024) ||
-        dict_int(d, "voxel_cache", &s->voxel_cache, 0, 1))
+        dict_int(d, "voxel_cache", &s->voxel_cache, 0, 1) || dict_int(d, "interpolation", &s->interpolation, 0, 1))
         return -1;
     s->seed = (uint32_t)seed;
     for (int a = 0; a < 3; ++a)

@@ -49,14 +49,16 @@ static void emission_line(const FsRenderer *r, FsSampler *sp, const FsMixture *c
         if (v != FS_NO_VOXEL) {
             if (fs_cell_solid(g, seg.v)) blocked = 1;
             if (r->emit_pdf[v] > 0) *pdf += fs_nee_pmf(r, c, v) / volume * (tb * tb * tb - ta * ta * ta) / 3.0;
+            const double tau = blocked ? 0.0 : fs_segment_tau(g, &seg, o, dir, ta, tb - ta);
             if (!blocked && g->emits[v]) {
                 double tb_seen = tb < t_surf ? tb : t_surf; /* up to the surface */
                 double es[3];
-                fs_segment_emission(g, v, o, dir, ta, tb_seen - ta, fs_segment_tau(g, v, o, dir, ta, tb_seen - ta),
+                fs_segment_emission(g, &seg, o, dir, ta, tb_seen - ta,
+                                    tb_seen < tb ? fs_segment_tau(g, &seg, o, dir, ta, tb_seen - ta) : tau,
                                     emission_u(g, sp), T, es);
                 for (int a = 0; a < 3; ++a) e[a] += es[a];
             }
-            if (!blocked) T *= exp(-fs_segment_tau(g, v, o, dir, ta, tb - ta));
+            if (!blocked) T *= exp(-tau);
         }
         if (tb >= t_surf) blocked = 1;
     }
@@ -85,11 +87,11 @@ static double invert_tau(const FsGrid *g, const FsSegment *sg, const double o[3]
     double lo = 0.0, hi = sg->len, s = sg->st > 0 ? x / sg->st : 0.5 * sg->len;
     for (int it = 0; it < 60; ++it) {
         if (!(s > lo && s < hi)) s = 0.5 * (lo + hi);
-        double f = fs_segment_tau(g, sg->v, o, dir, sg->ta, s) - x;
+        double f = fs_segment_tau(g, &sg->seg, o, dir, sg->ta, s) - x;
         if (f > 0) hi = s;
         else lo = s;
         if (hi - lo <= 1e-12 * sg->len) break;
-        double df = fs_grid_value(g, g->sigma_t, 1, 0, sg->v, o, dir, sg->ta + s);
+        double df = fs_seg_value(g, g->sigma_t, 1, 0, &sg->seg, o, dir, sg->ta + s);
         s = df > 0 ? s - f / df : 0.5 * (lo + hi);
     }
     return 0.5 * (lo + hi);
@@ -136,11 +138,11 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
         const int reaches_surface = !blocked && tb >= t_surf;
         if (reaches_surface) len = t_surf > ta ? t_surf - ta : 0.0;
         if (T > 0.0 && v != FS_NO_VOXEL) {
-            const double tau = fs_segment_tau(g, v, o, dir, ta, len);
+            const double tau = fs_segment_tau(g, &seg, o, dir, ta, len);
             if (s->emission && g->emission && g->emits[v]) {
                 /* Eq. R.2: the integral of T j over the segment (exact, or one sample of it) */
                 double es[3];
-                fs_segment_emission(g, v, o, dir, ta, len, tau, emission_u(g, sp), T, es);
+                fs_segment_emission(g, &seg, o, dir, ta, len, tau, emission_u(g, sp), T, es);
                 for (int a = 0; a < 3; ++a) f->e[a] += es[a];
             }
             if (tau > 0 && !(reaches_surface && len <= 0.0)) { /* nothing to collide with past it */
@@ -148,10 +150,10 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
                     FsSegment *sg = &sp->segments[n_seg++];
                     sg->ta = ta;
                     sg->len = len;
-                    sg->v = v;
+                    sg->seg = seg;
                     sg->tau = tau;
                     sg->st = nearest ? (double)g->sigma_t[v] : tau / len; /* the mean in trilinear mode */
-                    double ss = nearest ? g->sigma_s[v] : fs_grid_value(g, g->sigma_s, 1, 0, v, o, dir, ta + 0.5 * len);
+                    double ss = nearest ? g->sigma_s[v] : fs_seg_value(g, g->sigma_s, 1, 0, &seg, o, dir, ta + 0.5 * len);
                     sg->ss = ss > 0 ? ss : 0.0;
                     sg->T_in = T;
                     sg->light = 0.0;
@@ -160,7 +162,8 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
                                       (int)(v % g->n[2])};
                         sg->light = importance_row(r, ijk)[r->n_lights - 1];
                     }
-                    sg->weight = sg->light * sg->ss * T * transmittance_integral(sg->st, len);
+                    /* (no table, no light: the guided part has nothing to go by) */
+                    sg->weight = sg->light > 0 ? sg->light * sg->ss * T * transmittance_integral(sg->st, len) : 0.0;
                     guided_total += sg->weight;
                 } else {
                     overflow = 1;
@@ -226,10 +229,10 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
             st_c = sg->st;
             ss_c = sg->ss;
         } else {
-            Tc = sg->T_in * exp(-fs_segment_tau(g, sg->v, o, dir, sg->ta, t_local));
+            Tc = sg->T_in * exp(-fs_segment_tau(g, &sg->seg, o, dir, sg->ta, t_local));
             T_guide = sg->T_in * exp(-sg->st * t_local);
-            st_c = fs_grid_value(g, g->sigma_t, 1, 0, sg->v, o, dir, sg->ta + t_local);
-            ss_c = fs_grid_value(g, g->sigma_s, 1, 0, sg->v, o, dir, sg->ta + t_local);
+            st_c = fs_seg_value(g, g->sigma_t, 1, 0, &sg->seg, o, dir, sg->ta + t_local);
+            ss_c = fs_seg_value(g, g->sigma_s, 1, 0, &sg->seg, o, dir, sg->ta + t_local);
         }
         double pdf = (1.0 - share_guided) * st_c * Tc;
         if (share_guided > 0) pdf += share_guided * sg->light * sg->ss * T_guide / guided_total;

@@ -145,11 +145,11 @@ FS_ALWAYS_INLINE int march_emission_absorption_k(const FsGrid *g, const double o
             tau_acc = INFINITY;
             break;
         }
-        const double len = seg.tb - seg.ta, tau = fs_segment_tau_sh(g, seg.v, o, dir, seg.ta, len, sh);
+        const double len = seg.tb - seg.ta, tau = fs_segment_tau_sh(g, &seg, o, dir, seg.ta, len, sh);
         if (emit && g->emits[seg.v]) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray (Eq. M.3). */
             double e[3];
-            fs_segment_emission_sh(g, seg.v, o, dir, seg.ta, len, tau, u, (double)expf((float)-tau_acc), e, sh);
+            fs_segment_emission_sh(g, &seg, o, dir, seg.ta, len, tau, u, (double)expf((float)-tau_acc), e, sh);
             e0 += e[0];
             e1 += e[1];
             e2 += e[2];
@@ -233,11 +233,11 @@ void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], cons
         }
         const size_t v = seg.v;
         const double ta = seg.ta, tb = seg.tb;
-        const double len = tb - ta, tau = fs_segment_tau(g, v, o, dir, ta, len);
+        const double len = tb - ta, tau = fs_segment_tau(g, &seg, o, dir, ta, len);
         if (emit && g->emits[v]) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray (Eq. M.3). */
             double e[3];
-            fs_segment_emission(g, v, o, dir, ta, len, tau, offset, (double)expf((float)-tau_acc), e);
+            fs_segment_emission(g, &seg, o, dir, ta, len, tau, offset, (double)expf((float)-tau_acc), e);
             for (int a = 0; a < 3; ++a) out->emission[a] += e[a];
         }
         /* something may scatter here: the cell's sigma_s, or in trilinear mode any extinction */
@@ -250,9 +250,9 @@ void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], cons
                 if (t < ta) continue;
                 k_next = k + 1;
                 double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
-                const double ss = fs_grid_value(g, g->sigma_s, 1, 0, v, o, dir, t);
+                const double ss = fs_seg_value(g, g->sigma_s, 1, 0, &seg, o, dir, t);
                 if (!(ss > 0)) continue;
-                double t_here = (double)expf((float)-(tau_acc + fs_segment_tau(g, v, o, dir, ta, t - ta)));
+                double t_here = (double)expf((float)-(tau_acc + fs_segment_tau(g, &seg, o, dir, ta, t - ta)));
                 if (t_here < FS_RR_T && !(r->near_fire && r->near_fire[v])) {
                     /* Russian roulette on in-scattering behind thick smoke (unbiased): the
                      * shadow rays are evaluated with probability t_here / FS_RR_T. */
