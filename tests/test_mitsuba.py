@@ -29,9 +29,9 @@ from firesmoke_addon.marcher import Camera
 from firesmoke_addon.scene import scene_from_frame
 
 
-def both(scene, camera, ours_spp, mitsuba_spp, max_depth=64):
+def both(scene, camera, ours_spp, mitsuba_spp, max_depth=64, interpolation="nearest"):
     """Each renderer's mean of two halves and its noise (rel L2)."""
-    c = mitsuba_reference.compare(scene, camera, ours_spp, mitsuba_spp, max_depth)
+    c = mitsuba_reference.compare(scene, camera, ours_spp, mitsuba_spp, max_depth, interpolation=interpolation)
     return c["ours"], c["ours_noise"], c["mitsuba"], c["mitsuba_noise"]
 
 
@@ -42,6 +42,23 @@ def test_full_transport_on_the_tiny_case():
     position, target = framing_camera(case, 4.0)
     camera = Camera(tuple(position), tuple(target), fov_y_deg=40.0, width=32, height=32)
     ours, ours_noise, mitsuba, mitsuba_noise = both(scene, camera, 1024, 8192)
+    combined = np.hypot(ours_noise, mitsuba_noise)
+    assert combined < 0.03
+    assert images.relative_l2(ours, mitsuba) < 3 * combined
+    red = ours[..., 0].sum() / mitsuba[..., 0].sum()
+    assert abs(red - 1) < 0.02
+
+
+def test_full_transport_on_the_tiny_case_trilinear():
+    """The same in trilinear mode: the reference estimator (exact optical depth of the
+    interpolated medium, free flight by its exact inversion, one-sample emission per
+    segment) against Mitsuba's own trilinear grid filter (gridvolume) under its delta and
+    ratio tracking."""
+    case = open_case(smv_path("tiny_burner"))
+    scene = scene_from_frame(case.read(4.0))
+    position, target = framing_camera(case, 4.0)
+    camera = Camera(tuple(position), tuple(target), fov_y_deg=40.0, width=32, height=32)
+    ours, ours_noise, mitsuba, mitsuba_noise = both(scene, camera, 1024, 8192, interpolation="trilinear")
     combined = np.hypot(ours_noise, mitsuba_noise)
     assert combined < 0.03
     assert images.relative_l2(ours, mitsuba) < 3 * combined

@@ -160,6 +160,15 @@ int fs_segments_blocked(int nx, int ny, int nz, const float min_corner[3], const
                         const float origin[3], const float *points, size_t n_points, uint8_t *blocked, char *err,
                         size_t err_len);
 
+/* The optical depth through the grid walker (what shadow rays see, without the cut-off):
+ * for each of n rays (origin x y z, unit direction x y z: 6 floats each, m), the integral of
+ * sigma_t (nx*ny*nz floats, values at cell centres) along the whole ray in the given
+ * interpolation (FS_INTERP_*), INFINITY if it meets a solid (>= 0.5, or solid NULL). Returns
+ * 0, or -1 with err written. For tests of the walker and the interpolation. */
+int fs_optical_depths(int nx, int ny, int nz, const float min_corner[3], const float spacing[3], const float *sigma_t,
+                      const float *solid, int interpolation, const float *rays, size_t n_rays, double *tau, char *err,
+                      size_t err_len);
+
 /* Samplers, exposed for their statistical tests. */
 void fs_sample_hg(float g, float u, float v, float out[3]);
 float fs_hg_pdf(float g, float cos_theta);

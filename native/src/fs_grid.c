@@ -211,3 +211,38 @@ int fs_segments_blocked(int nx, int ny, int nz, const float min_corner[3], const
     fs_grid_free(&g);
     return 0;
 }
+
+int fs_optical_depths(int nx, int ny, int nz, const float min_corner[3], const float spacing[3], const float *sigma_t,
+                      const float *solid, int interpolation, const float *rays, size_t n_rays, double *tau, char *err,
+                      size_t err_len) {
+    FsSceneDesc sc;
+    memset(&sc, 0, sizeof(sc));
+    sc.nx = nx;
+    sc.ny = ny;
+    sc.nz = nz;
+    for (int a = 0; a < 3; ++a) {
+        sc.min_corner[a] = min_corner[a];
+        sc.spacing[a] = spacing[a];
+    }
+    sc.sigma_t = sigma_t;
+    sc.solid = solid;
+    FsGrid g;
+    uint64_t clamped = 0;
+    if (fs_grid_build(&g, &sc, interpolation, &clamped, err, err_len)) return -1;
+    for (size_t i = 0; i < n_rays; ++i) {
+        const float *r = rays + 6 * i;
+        double o[3] = {r[0], r[1], r[2]}, d[3] = {r[3], r[4], r[5]}, t0, t1;
+        tau[i] = 0.0;
+        if (!box_hit(g.lo, g.hi, o, d, &t0, &t1) || !(t1 > t0)) continue;
+        FsWalk w;
+        FsSeg s;
+        fs_walk_begin(&g, o, d, t0, t1, &w);
+        while (fs_walk_next(&g, o, d, &w, &s)) {
+            if (s.v == FS_NO_VOXEL) continue;
+            if (fs_cell_solid(&g, s.v)) { tau[i] = INFINITY; break; }
+            tau[i] += fs_segment_tau(&g, &s, o, d, s.ta, s.tb - s.ta);
+        }
+    }
+    fs_grid_free(&g);
+    return 0;
+}

@@ -9,16 +9,20 @@
  *                        to the edge values beyond the outer centres (as PBRT's grid medium,
  *                        Mitsuba's gridvolume and Cycles); solid cells stay whole cells.
  *
- * The walker (FsWalk, fs_walk_begin / fs_walk_next) turns a ray into segments, each with
- * a bound of sigma_t over it (its majorant), as pbrt-v4's majorant iterators do (Section
- * 11.4): an 8^3 brick with nothing in it is one segment of majorant 0 (empty space skipped
- * hierarchically, bricks then cells), every other cell one segment. In trilinear mode the
+ * The walker (FsWalk, fs_walk_begin / fs_walk_next) turns a ray into segments over which
+ * the medium is known in closed form, as pbrt-v4's majorant iterators hand out segments
+ * with a bound (Section 11.4): an 8^3 brick with nothing in it is one segment of majorant 0
+ * (empty space skipped hierarchically, bricks then cells), every other cell one segment
+ * whose sigma_t is its bound and its value at once in nearest mode. In trilinear mode the
  * cells walked are half cells (the cells and the interpolation cells between the centres
  * cut each other there), so over every segment the field is one trilinear polynomial:
  * cubic along the ray, its optical depth integrated exactly by Simpson's rule (Eq. M.2 of
- * docs/theory.md). Camera rays, shadow rays, the reference estimator's free flight and the
- * planner's visibility test all use this walker. 3D-DDA after Amanatides & Woo (1987);
- * the boundary guard (start a hair inside, never step backwards) after NanoVDB's HDDA.
+ * docs/theory.md). The estimators therefore need no null collisions: transmittance and
+ * free flight are exact in both modes (a majorant, the largest of a segment's eight
+ * centres, would only be needed for delta tracking). Camera rays, shadow rays, the
+ * reference estimator's free flight and the planner's visibility test all use this walker.
+ * 3D-DDA after Amanatides & Woo (1987); the boundary guard (start a hair inside, end a hair
+ * short, never step backwards) after NanoVDB's HDDA.
  */
 #ifndef FS_GRID_H
 #define FS_GRID_H
@@ -415,24 +419,6 @@ FS_ALWAYS_INLINE double fs_segment_tau_sh(const FsGrid *g, const FsSeg *s, const
 static inline double fs_segment_tau(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3], double ta,
                                     double len) {
     return fs_segment_tau_sh(g, s, o, dir, ta, len, g->interpolation == FS_INTERP_TRILINEAR);
-}
-
-/* The majorant of sigma_t over segment s: its cell's value in nearest mode; in trilinear
- * mode the largest of the eight centres its interpolation cell spans (the interpolation is
- * a convex combination of them). */
-static inline double fs_segment_majorant(const FsGrid *g, const FsSeg *s) {
-    if (g->interpolation != FS_INTERP_TRILINEAR) return g->sigma_t[s->v];
-    double m = 0.0;
-    for (int c = 0; c < 8; ++c) {
-        int ijk[3];
-        for (int a = 0; a < 3; ++a) {
-            int k = (s->c[a] + 1) / 2 - 1 + ((c >> a) & 1);
-            ijk[a] = k < 0 ? 0 : k >= g->n[a] ? g->n[a] - 1 : k;
-        }
-        double x = g->sigma_t[vindex(g, ijk[0], ijk[1], ijk[2])];
-        if (x > m) m = x;
-    }
-    return m;
 }
 
 /* Eq. M.3: the emission a segment sends to its start, \int T(ta, t) j(t) dt over [ta, ta + len]

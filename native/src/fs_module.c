@@ -720,6 +720,61 @@ done:
     return result;
 }
 
+static PyObject *py_optical_depths(PyObject *self, PyObject *args, PyObject *kwargs) {
+    (void)self;
+    static char *kw[] = {"sigma_t", "min_corner", "spacing", "rays", "interpolation", "solid", NULL};
+    PyObject *o_st, *o_corner, *o_spacing, *o_rays, *o_solid = NULL;
+    int interpolation = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOO|iO", kw, &o_st, &o_corner, &o_spacing, &o_rays, &interpolation,
+                                     &o_solid))
+        return NULL;
+    Buf st = {0}, rays = {0}, solid = {0};
+    PyObject *result = NULL, *geometry = NULL;
+    float corner[3], spacing[3];
+    Py_ssize_t ray_shape[2] = {-1, 6};
+    if (get_array(o_st, "sigma_t", 'f', 3, NULL, &st, 0) || get_array(o_rays, "rays", 'f', 2, ray_shape, &rays, 0))
+        goto done;
+    if (!st.held || !rays.held) {
+        PyErr_SetString(PyExc_TypeError, "sigma_t and rays are required");
+        goto done;
+    }
+    if (st.view.shape[0] < 1 || st.view.shape[1] < 1 || st.view.shape[2] < 1 ||
+        st.view.shape[0] * st.view.shape[1] > MAX_VOXELS / st.view.shape[2]) {
+        PyErr_SetString(PyExc_ValueError, "sigma_t's shape must be >= 1 on every axis and hold at most 2^31 voxels");
+        goto done;
+    }
+    Py_ssize_t shape[3] = {st.view.shape[0], st.view.shape[1], st.view.shape[2]};
+    if (get_array(o_solid, "solid", 'f', 3, shape, &solid, 0)) goto done;
+    if (interpolation < 0 || interpolation > 1) {
+        PyErr_Format(PyExc_ValueError, "interpolation = %d is outside [0, 1]", interpolation);
+        goto done;
+    }
+    if (!(geometry = PyDict_New())) goto done;
+    PyDict_SetItemString(geometry, "min_corner", o_corner);
+    PyDict_SetItemString(geometry, "spacing", o_spacing);
+    if (dict_vec3(geometry, "min_corner", corner, 1) || dict_vec3(geometry, "spacing", spacing, 1)) goto done;
+    Py_ssize_t n = rays.view.shape[0];
+    if (!(result = PyBytes_FromStringAndSize(NULL, n * (Py_ssize_t)sizeof(double)))) goto done;
+    char err[256] = "";
+    int status;
+    Py_BEGIN_ALLOW_THREADS
+    status = fs_optical_depths((int)shape[0], (int)shape[1], (int)shape[2], corner, spacing,
+                               (const float *)st.view.buf, solid.held ? (const float *)solid.view.buf : NULL,
+                               interpolation, (const float *)rays.view.buf, (size_t)n,
+                               (double *)(void *)PyBytes_AsString(result), err, sizeof(err));
+    Py_END_ALLOW_THREADS
+    if (status) {
+        PyErr_SetString(PyExc_ValueError, err);
+        Py_CLEAR(result);
+    }
+done:
+    Py_XDECREF(geometry);
+    buf_release(&st);
+    buf_release(&rays);
+    buf_release(&solid);
+    return result;
+}
+
 static PyObject *py_layers(PyObject *self, PyObject *args) {
     (void)self;
     (void)args;
@@ -738,6 +793,9 @@ static PyObject *py_layers(PyObject *self, PyObject *args) {
 
 static PyMethodDef METHODS[] = {
     {"layers", py_layers, METH_NOARGS, "layers() -> the output layers' names, in the order read() numbers them"},
+    {"optical_depths", (PyCFunction)(void (*)(void))py_optical_depths, METH_VARARGS | METH_KEYWORDS,
+     "optical_depths(sigma_t, min_corner, spacing, rays, interpolation=0, solid=None) -> bytes of float64: per ray "
+     "(n, 6) float32 (origin, unit direction), the optical depth along it through the grid walker"},
     {"segments_blocked", (PyCFunction)(void (*)(void))py_segments_blocked, METH_VARARGS | METH_KEYWORDS,
      "segments_blocked(solid, min_corner, spacing, origin, points) -> bytes: per point (n, 3) float32, 1 if the "
      "segment from origin to it crosses a solid cell other than its own (the grid walker)"},
