@@ -161,6 +161,8 @@ def _crosscheck_volume(scene, samples_folder: str | None, upsample: int):
     render_scene, matrix, source = sync.render_scene(depsgraph, props, with_object=True)
     surfaces = [o for o in scene.objects if o.type in sync.SURFACE_TYPES and not o.hide_render
                 and o.get(ROLE) not in sync.NOT_SURFACES]
+    if getattr(props, "interpolation", "nearest") == "trilinear":
+        upsample = 1  # FIRESMOKE interpolates the cell centres as Cycles does: give Cycles the cells themselves
     grids = cycles_grids(render_scene, upsample)  # no solid voxels: sync gives the scene's meshes instead
     if bpy.app.version < (5, 0, 0):
         # Blender 4 samples a VDB voxel half a voxel above its OpenVDB position (fixed in

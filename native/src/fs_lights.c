@@ -161,8 +161,9 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
                     else if (w[a] < 0) s = fmin(s, (lo - p[a]) / w[a]);
                 }
                 if (!(s > 0 && s < INFINITY)) return;
-                /* the voxel's light leaving it along w: Eq. M.3 per unit j, with the voxel's
-                 * own extinction (the fire light is its voxel, in either interpolation) */
+                /* the voxel's light leaving it along w: Eq. M.3 per unit j with the voxel's
+                 * own extinction. BIASED in trilinear mode: the fire light is its voxel
+                 * (the thesis's light model), so its own extinction stays the cell's. */
                 double line = transmittance_integral(r->grid.sigma_t[lv], s);
                 double scale = weight * 4.0 * FS_PI * response(g, dir, normal, w) * line /
                                (r->grid.d[0] * r->grid.d[1] * r->grid.d[2]);

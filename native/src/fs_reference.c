@@ -196,7 +196,7 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
     size_t k = 0;
     double t_local = 0.0;
     if (guided) {
-        /* a segment by its share of the guided integral, then t by exp(-st s) within it
+        /* Eq. R.4: a segment by its share of the guided integral, then t by exp(-st s) within it
          * (the segment's own extinction, or its mean in trilinear mode) */
         double target = fs_rng_float(&sp->rng) * guided_total, acc = 0.0;
         for (k = 0; k + 1 < n_seg; ++k) {
@@ -209,7 +209,7 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
         if (t_local > sg->len) t_local = sg->len;
         f->collided = sg->light * sg->ss > 0;
     } else {
-        /* free flight: the optical depth -log(1 - u) along the recorded segments */
+        /* Eq. R.3, free flight: the optical depth -log(1 - u) along the recorded segments */
         double tau_target = -log(1.0 - (double)fs_rng_float(&sp->rng));
         for (k = 0; k < n_seg; ++k) {
             double tau = sp->segments[k].tau;
@@ -236,7 +236,7 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
         }
         double pdf = (1.0 - share_guided) * st_c * Tc;
         if (share_guided > 0) pdf += share_guided * sg->light * sg->ss * T_guide / guided_total;
-        f->collision_weight = pdf > 0 ? Tc * ss_c / pdf : 0.0;
+        f->collision_weight = pdf > 0 ? Tc * ss_c / pdf : 0.0; /* Eq. R.5 */
         f->tc = sg->ta + t_local;
     }
 }
@@ -279,11 +279,13 @@ static void sample_light(const FsRenderer *r, FsSampler *sp, const double p[3], 
     double le[3], pdf;
     emission_line(r, sp, mix, p, wi, le, &pdf);
     if (!(pdf > 0)) return;
-    double wgt = beta * f * power_heuristic(pdf, f) / pdf;
+    double wgt = beta * f * power_heuristic(pdf, f) / pdf; /* Eq. R.7, the next-event side */
     for (int a = 0; a < 3; ++a) next[a] += normal ? wgt * tint[a] * rho[a] * le[a] : wgt * le[a] * tint[a];
 }
 
 /* ---------------------------------------------------------------- the path */
+/* Eq. R.1, one path from the camera: each segment's emission, then a collision (light
+ * sampling there and a phase-sampled continuation), a surface vertex, or escape. */
 void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
                         FsMarch *out) {
     memset(out, 0, sizeof(*out));
