@@ -58,8 +58,9 @@ static const FsSettingItem FALLOFF_ITEMS[] = {
 };
 
 static const FsSettingItem INTERPOLATION_ITEMS[] = {
-    {"nearest", FS_INTERP_NEAREST, "Each FDS cell's value over the whole cell, as FDS writes it"},
-    {"trilinear", FS_INTERP_TRILINEAR, "Values at cell centres, interpolated between them (Cycles, Mitsuba, PBRT)"},
+    {"nearest", FS_INTERP_NEAREST, "Each FDS cell's value, constant over the cell (the simulation's own cells)"},
+    {"trilinear", FS_INTERP_TRILINEAR,
+     "Interpolated between the cell centres: smooth smoke, as Cycles, Mitsuba and PBRT"},
     {NULL, 0, NULL},
 };
 
@@ -138,7 +139,10 @@ static const FsSettingSpec SETTINGS[] = {
     {FIELD(seed), FS_SETTING_INT, {1}, 0, 0x7fffffff, "", "Random seed; the same seed gives the same image", NULL},
     {FIELD(threads), FS_SETTING_INT, {0}, 0, 1024, "", "Render threads (0 = one per CPU)", NULL},
     {FIELD(interpolation), FS_SETTING_ENUM, {FS_INTERP_NEAREST}, 0, 0, "",
-     "How the grids are read between cell centres", INTERPOLATION_ITEMS},
+     "How smoke and fire vary inside an FDS cell: each cell's own value (nearest: the simulation's cells as they "
+     "are, 10 cm cubes in the image) or interpolated between cell centres (trilinear, as Cycles, Mitsuba and PBRT "
+     "do)",
+     INTERPOLATION_ITEMS},
 };
 
 #define N_SETTINGS ((int)(sizeof(SETTINGS) / sizeof(SETTINGS[0])))
