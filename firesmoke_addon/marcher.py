@@ -32,7 +32,7 @@ SETTINGS = {
     "falloff": "inverse_square", "ms_directions": 0, "ms_depth": 2, "g": 0.0, "direction_g": 0.0,
     "gradient_rotation": False, "gradient_adaptive": False, "adaptive_kw_m3": 100.0, "adaptive_max": 10,
     "combine": "unbiased", "max_depth": 64, "background": (0.0, 0.0, 0.0), "seed": 1, "threads": 0,
-    "voxel_cache": False, "interpolation": "nearest",
+    "voxel_cache": False, "interpolation": "trilinear",
 }
 
 # Each setting's user documentation: Blender shows it as the property's tooltip.

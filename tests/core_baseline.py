@@ -89,7 +89,7 @@ def render_all(only: str | None = None) -> dict[str, np.ndarray]:
                 continue
             config = dict(config)
             scene.lamps = LAMPS if config.pop("lamps", False) else []
-            m = Marcher(scene, camera, **config)
+            m = Marcher(scene, camera, **{"interpolation": "nearest", **config})
             m.render(SAMPLES, samples_per_pass=2)
             images[key] = np.stack([m.image(layer) for layer in layers()])
     return images

@@ -42,7 +42,7 @@ def render_all() -> dict[str, np.ndarray]:
     for name, config in CONFIGS.items():
         config = dict(config)
         scene.lamps = LAMPS if config.pop("lamps", False) else []
-        m = Marcher(scene, CAMERA, **config)
+        m = Marcher(scene, CAMERA, **{"interpolation": "nearest", **config})  # as recorded
         m.render(3, samples_per_pass=3)
         images[name] = np.stack([m.image(layer) for layer in ("combined", "transmittance", "emission", "single",
                                                                "multiple")])

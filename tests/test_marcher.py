@@ -103,7 +103,12 @@ def test_volume_placement_matches_the_transfer_equation_for_a_thick_flame(flame_
     emission through the voxels as the transfer equation has it. A point light at each
     voxel centre sees only the centre's transmittance and gives about half the light
     (Jensen's inequality), which this test also shows. 5% covers both renders' noise
-    (about 1% each here) and the near-field cap left for neighbouring voxels."""
+    (about 1% each here) and the near-field cap left for neighbouring voxels. In nearest
+    interpolation: the fire lights are voxels, and this flame's voxels are the medium's; in
+    trilinear mode the medium around so thick and small a flame is smoothed while its lights
+    stay voxels, and the thesis falls 16-21% short here (docs/theory.md, "Choosing the
+    interpolation"; on room_fire_small the thesis is as close to the reference as in
+    nearest mode)."""
     from firesmoke_addon.fds.grid import GridSpec
     from firesmoke_addon.optics.fire import point_lights
     from firesmoke_addon.scene import RenderScene
@@ -121,7 +126,7 @@ def test_volume_placement_matches_the_transfer_equation_for_a_thick_flame(flame_
     camera = Camera((0.5, -1.5, 0.5), (0.5, 0.5, 0.5), 40.0, 24, 24)
 
     def single(samples, **settings):
-        m = Marcher(sc, camera, **settings)
+        m = Marcher(sc, camera, interpolation="nearest", **settings)
         m.render(samples, samples_per_pass=256)
         return m.image("single")[..., :3].sum()
 
