@@ -7,7 +7,8 @@ an earlier commit's native/). Each configuration is timed alternately with that 
 with the installed one, in fresh processes, best of --repeat, on one thread and in CPU
 seconds (less moved by other processes on a shared machine than wall time), on room_fire_small at t = 12 s
 (200x200, the camera inside the hot layer as bench_speed.py, and 100x100 from outside the
-room as the demo), and printed as the ratio new / baseline (below 1: faster)."""
+room as the demo), in nearest interpolation (the baseline's only medium), and printed as
+the ratio new / baseline (below 1: faster)."""
 
 from __future__ import annotations
 
@@ -34,8 +35,13 @@ import json, sys, time
 sys.path.insert(0, {root!r})
 from firesmoke_addon.demo import IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
+from firesmoke_addon import marcher
 from firesmoke_addon.marcher import Camera, Marcher
 from firesmoke_addon.scene import scene_from_frame
+if {baseline!r}:
+    marcher.SETTINGS.pop("interpolation", None)  # an older core knows no such setting: its medium is nearest
+else:
+    marcher.SETTINGS["interpolation"] = "nearest"  # the same medium as the baseline's
 scene = scene_from_frame(open_case({smv!r}).read(12.0))
 cams = {{"inside": Camera(width=200, height=200, **IN_SMOKE_CAMERA),
         "outside": Camera((1.5, 3.0, 0.35), (1.5, 0.45, 0.6), 60.0, 100, 100)}}
@@ -51,7 +57,7 @@ def timed(baseline: str | None, camera: str, settings: dict, spp: int) -> float:
     env = dict(os.environ)
     if baseline:
         env["PYTHONPATH"] = os.path.abspath(baseline)
-    code = CHILD.format(root=ROOT, smv=smv, camera=camera, settings=settings, spp=spp)
+    code = CHILD.format(root=ROOT, smv=smv, camera=camera, settings=settings, spp=spp, baseline=bool(baseline))
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])
 

@@ -299,6 +299,18 @@ FS_ALWAYS_INLINE int fs_walk_next(const FsGrid *g, const double o[3], const doub
     return w->shift ? fs_walk_next_k(g, o, dir, w, s, 1, 1) : fs_walk_next_k(g, o, dir, w, s, 0, 1);
 }
 
+/* Four out-of-line copies NAME_00 .. NAME_11 of the inline void function NAME_k, one for each
+ * case of the grid (sh, skip), and the call of the right one. */
+#define FS_UNPAREN(...) __VA_ARGS__
+#define FS_GRID_CASES(NAME, PARAMS, ARGS)                                               \
+    FS_NOINLINE void NAME##_00 PARAMS { NAME##_k(FS_UNPAREN ARGS, 0, 0); }              \
+    FS_NOINLINE void NAME##_01 PARAMS { NAME##_k(FS_UNPAREN ARGS, 0, 1); }              \
+    FS_NOINLINE void NAME##_10 PARAMS { NAME##_k(FS_UNPAREN ARGS, 1, 0); }              \
+    FS_NOINLINE void NAME##_11 PARAMS { NAME##_k(FS_UNPAREN ARGS, 1, 1); }
+#define FS_GRID_CALL(g, NAME, ARGS)                                                     \
+    ((g)->interpolation == FS_INTERP_TRILINEAR ? ((g)->empty_bricks ? NAME##_11 ARGS : NAME##_10 ARGS) \
+                                               : ((g)->empty_bricks ? NAME##_01 ARGS : NAME##_00 ARGS))
+
 /* Calls F(..., sh, skip) with both as constants, for the grid's case. */
 #define FS_GRID_DISPATCH(g, F, ...)                                                          \
     ((g)->interpolation == FS_INTERP_TRILINEAR ? ((g)->empty_bricks ? F(__VA_ARGS__, 1, 1) : F(__VA_ARGS__, 1, 0)) \

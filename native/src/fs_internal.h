@@ -219,7 +219,8 @@ typedef struct {
 
 /* The hit point o + t dir of a ray on triangle tri, pushed off the surface to the side
  * the ray came from, and the normal on that side. */
-static inline void surface_point(const FsRenderer *r, const double o[3], const double dir[3], double t, int tri, double p[3],
+static inline void surface_point(const FsRenderer *r, const double o[3], const double dir[3], double t, int tri,
+                                 double p[3],
                           double n[3]) {
     fs_bvh_normal(r->bvh, tri, dir, n);
     for (int a = 0; a < 3; ++a) p[a] = o[a] + t * dir[a];

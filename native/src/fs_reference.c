@@ -27,8 +27,9 @@ static inline double emission_u(const FsGrid *g, FsSampler *sp) {
  * for emitting cells crossed at distances [ta, tb], the sum of pdf_volume(v) (tb^3 - ta^3) / 3
  * (a point uniform in a cell chosen by power, seen from o). Emission stops at a solid or a
  * surface; the pdf runs on to the grid's edge. */
-static void emission_line(const FsRenderer *r, FsSampler *sp, const FsMixture *c, const double o[3],
-                          const double dir[3], double e[3], double *pdf) {
+FS_ALWAYS_INLINE void emission_line_k(const FsRenderer *r, FsSampler *sp, const FsMixture *c, const double o[3],
+                                      const double dir[3], double e[3], double *pdf,
+                                      const int sh, const int skip) {
     const FsGrid *g = &r->grid;
     e[0] = e[1] = e[2] = 0.0;
     *pdf = 0.0;
@@ -43,7 +44,7 @@ static void emission_line(const FsRenderer *r, FsSampler *sp, const FsMixture *c
     fs_walk_begin(g, o, dir, t0, t1, &w);
     double T = 1.0;
     int blocked = t_surf <= t0;
-    while (fs_walk_next(g, o, dir, &w, &seg)) {
+    while (fs_walk_next_k(g, o, dir, &w, &seg, sh, skip)) {
         const size_t v = seg.v;
         const double ta = seg.ta, tb = seg.tb;
         if (v != FS_NO_VOXEL) {
@@ -62,6 +63,14 @@ static void emission_line(const FsRenderer *r, FsSampler *sp, const FsMixture *c
         }
         if (tb >= t_surf) blocked = 1;
     }
+}
+
+FS_GRID_CASES(emission_line, (const FsRenderer *r, FsSampler *sp, const FsMixture *c, const double o[3],
+                          const double dir[3], double e[3], double *pdf), (r, sp, c, o, dir, e, pdf))
+
+static void emission_line(const FsRenderer *r, FsSampler *sp, const FsMixture *c, const double o[3],
+                          const double dir[3], double e[3], double *pdf) {
+    FS_GRID_CALL(&r->grid, emission_line, (r, sp, c, o, dir, e, pdf));
 }
 
 /* ---------------------------------------------------------------- collision sampling */
@@ -99,8 +108,9 @@ static double invert_tau(const FsGrid *g, const FsSegment *sg, const double o[3]
 
 /* One walk along o + t dir up to the first surface at t_surf: the emission reaching o,
  * and a collision (or none), Eqs. R.2-R.5. */
-static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], double t_surf,
-                             int mis, const FsMixture *origin_nee, FsFlight *f) {
+FS_ALWAYS_INLINE void sample_collision_k(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3],
+                                         double t_surf, int mis, const FsMixture *origin_nee, FsFlight *f,
+                                         const int sh, const int skip) {
     const FsGrid *g = &r->grid;
     const FsSettings *s = &r->s;
     memset(f, 0, sizeof(*f));
@@ -118,7 +128,7 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
     double T = 1.0, guided_total = 0.0;
     size_t n_seg = 0;
     int blocked = 0, overflow = 0;
-    while (fs_walk_next(g, o, dir, &w, &seg)) {
+    while (fs_walk_next_k(g, o, dir, &w, &seg, sh, skip)) {
         const size_t v = seg.v;
         const double ta = seg.ta, tb = seg.tb;
         if (mis && v != FS_NO_VOXEL && r->emit_pdf[v] > 0)
@@ -153,7 +163,8 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
                     sg->seg = seg;
                     sg->tau = tau;
                     sg->st = nearest ? (double)g->sigma_t[v] : tau / len; /* the mean in trilinear mode */
-                    double ss = nearest ? g->sigma_s[v] : fs_seg_value(g, g->sigma_s, 1, 0, &seg, o, dir, ta + 0.5 * len);
+                    double ss = nearest ? g->sigma_s[v]
+                                        : fs_seg_value(g, g->sigma_s, 1, 0, &seg, o, dir, ta + 0.5 * len);
                     sg->ss = ss > 0 ? ss : 0.0;
                     sg->T_in = T;
                     sg->light = 0.0;
@@ -239,6 +250,15 @@ static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[
         f->collision_weight = pdf > 0 ? Tc * ss_c / pdf : 0.0; /* Eq. R.5 */
         f->tc = sg->ta + t_local;
     }
+}
+
+FS_GRID_CASES(sample_collision, (const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3],
+                             double t_surf, int mis, const FsMixture *origin_nee, FsFlight *f),
+              (r, sp, o, dir, t_surf, mis, origin_nee, f))
+
+static void sample_collision(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3],
+                             double t_surf, int mis, const FsMixture *origin_nee, FsFlight *f) {
+    FS_GRID_CALL(&r->grid, sample_collision, (r, sp, o, dir, t_surf, mis, origin_nee, f));
 }
 
 /* ---------------------------------------------------------------- light sampling */

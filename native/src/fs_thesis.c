@@ -12,7 +12,8 @@
  * centre and reused. Computed from every fire light (with Monte-Carlo selection) or the
  * voxel's light (index grid), so the cost is paid once per voxel and the stored value
  * has no noise. BIASED: constant over the voxel and, for g != 0, the phase function's
- * dependence on the view direction is dropped (the cache holds the isotropic average). The value is computed from a sampler keyed by the voxel, so it is
+ * dependence on the view direction is dropped (the cache holds the isotropic average). The
+ * value is computed from a sampler keyed by the voxel, so it is
  * the same whichever thread computes it first: images stay deterministic. */
 static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, double out[3]) {
     sp->cache_lookups++;
@@ -28,7 +29,8 @@ static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, doubl
     local.light_counter = local.place_counter = 0;
     local.light_rotation = fs_rng_float(&local.rng);
     local.cache_lookups = local.cache_hits = 0;
-    int ijk[3] = {(int)(v / ((size_t)r->grid.n[1] * r->grid.n[2])), (int)((v / r->grid.n[2]) % r->grid.n[1]), (int)(v % r->grid.n[2])};
+    int ijk[3] = {(int)(v / ((size_t)r->grid.n[1] * r->grid.n[2])), (int)((v / r->grid.n[2]) % r->grid.n[1]),
+                  (int)(v % r->grid.n[2])};
     double centre[3], any_dir[3] = {0, 0, 1};
     for (int a = 0; a < 3; ++a) centre[a] = r->grid.lo[a] + (ijk[a] + 0.5) * r->grid.d[a];
     int selection = r->s.light_selection == FS_SELECT_INDEX_GRID ? FS_SELECT_INDEX_GRID : FS_SELECT_ALL;
@@ -194,8 +196,9 @@ FS_EA_CASE(1, 1)
  * scattering point through the point lights, so emission along a secondary ray is not
  * counted a second time. The medium is integrated over [0, t_max] of the ray (t_max: the
  * first surface, or DBL_MAX). */
-void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
-                     double t_max, FsMarch *out) {
+FS_ALWAYS_INLINE void fs_march_thesis_k(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3],
+                                        int depth, double t_max, FsMarch *out,
+                                        const int sh, const int skip) {
     memset(out, 0, sizeof(*out));
     out->transmittance = 1.0;
     const FsGrid *g = &r->grid;
@@ -224,7 +227,7 @@ void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], cons
     FsWalk w;
     FsSeg seg;
     fs_walk_begin(g, o, dir, t0, t1, &w);
-    while (fs_walk_next(g, o, dir, &w, &seg)) {
+    while (fs_walk_next_k(g, o, dir, &w, &seg, sh, skip)) {
         if (seg.v == FS_NO_VOXEL) continue; /* empty space: nothing emits, absorbs or scatters */
         if (fs_cell_solid(g, seg.v)) {
             out->blocked = 1;
@@ -284,5 +287,13 @@ void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], cons
         if (tau_acc > FS_TAU_MAX) break;
     }
     out->transmittance = tau_acc > FS_TAU_MAX ? 0.0 : exp(-tau_acc);
+}
+
+FS_GRID_CASES(fs_march_thesis, (const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
+                     double t_max, FsMarch *out), (r, sp, o, dir, depth, t_max, out))
+
+void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
+                     double t_max, FsMarch *out) {
+    FS_GRID_CALL(&r->grid, fs_march_thesis, (r, sp, o, dir, depth, t_max, out));
 }
 
