@@ -90,7 +90,7 @@ def main(argv=None) -> int:
           f"{100 * reference_noise:.0f}% relative L2")
     print(f"error of the default against the reference: RMS {stats['rms_255']:.2f} / 255 (sRGB), "
           f"relative L2 {100 * stats['rel_l2']:.1f}% (the reference's own noise included; against a converged "
-          f"reference it is about 1.3%: docs/cache.md)")
+          "reference: docs/cache.md, make bench-cache)")
     print("wrote " + ", ".join(paths.values()))
     return 0
 
