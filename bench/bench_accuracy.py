@@ -804,7 +804,7 @@ def what_to_use_when(result: dict) -> list[str]:
                      f"The thesis's uniform pick costs {mc['seconds']:.2f} s for {100 * mc['rel_l2']:.0f}%.")
     if fast_best:
         lines.append(f"- **Previews under 0.5 s**: {fast_best['label']} ({fast_best['sweep']}) gives "
-                     f"{100 * fast_best['rel_l2']:.0f}% against the RTE reference in {fast_best['seconds']:.2f} s.")
+                     f"{100 * fast_best['rel_l2']:.1f}% against the RTE reference in {fast_best['seconds']:.2f} s.")
     ss = find("scattering", "single scattering (100x100)")
     if ms and ss:
         lines.append(f"- **The thesis's multiple scattering** (5 directions, {ms['method']['samples']} spp, 100x100) "
@@ -814,7 +814,7 @@ def what_to_use_when(result: dict) -> list[str]:
                      "its own noise hides most of the light it adds.")
     if ref64:
         line = (f"- **When it must be right**: the reference estimator, 64 spp in {ref64['seconds']:.1f} s, "
-                f"{100 * ref64['rel_l2']:.1f}% from the {result['references']['rte']['samples']}-spp RTE reference")
+                f"{100 * ref64['rel_l2']:.1f}% from the {result['references']['rte']['samples']:.0f}-spp RTE reference")
         if thesis64:
             line += (f"; thesis mode at 64 spp takes {thesis64['seconds']:.1f} s for {100 * thesis64['rel_l2']:.1f}%. "
                      "From a few seconds up, on this view, the reference estimator is the faster way to a given "
