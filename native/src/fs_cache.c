@@ -56,13 +56,6 @@ typedef struct {
 
 static inline double lum3(const double c[3]) { return 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]; }
 
-/* A cosine-distributed direction about the unit normal n. */
-static void cosine_direction(FsRng *rng, const double n[3], double out[3]) {
-    double u = fs_rng_float(rng), phi = 2.0 * FS_PI * fs_rng_float(rng), rad = sqrt(u);
-    float local[3] = {(float)(rad * cos(phi)), (float)(rad * sin(phi)), (float)sqrt(1.0 - u)};
-    to_world(local, n, out);
-}
-
 static void sample_sphere(FsRng *rng, double w[3]) {
     double z = 1.0 - 2.0 * fs_rng_float(rng), phi = 2.0 * FS_PI * fs_rng_float(rng);
     double s = sqrt(fmax(0.0, 1.0 - z * z));
@@ -352,7 +345,6 @@ done:
 }
 
 static inline double minmod(double a, double b) { return a * b <= 0 ? 0.0 : fabs(a) < fabs(b) ? a : b; }
-static inline double lumf(const float *c) { return 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]; }
 
 /* After the build: per voxel that scatters, for the single and the multiple orders, S =
  * sigma_s phi / (4 pi) (RGB) at the centre and the relative slope of its luminance per
@@ -376,12 +368,12 @@ int fs_cache_linearise(FsRenderer *r) {
                 for (int f = 0; f < 2; ++f) {
                     const float *phi = fields[f];
                     float *row = lin + 12 * v + 6 * f;
-                    double here = lumf(phi + 3 * v);
+                    double here = fs_luminance(phi + 3 * v);
                     for (int c = 0; c < 3; ++c) row[c] = (float)(ss * phi[3 * v + c]);
                     for (int a = 0; a < 3; ++a) {
                         double slope = 0.0;
                         if (here > 0 && ijk[a] > 0 && ijk[a] < r->grid.n[a] - 1) {
-                            double up = lumf(phi + 3 * (v + stride[a])), down = lumf(phi + 3 * (v - stride[a]));
+                            double up = fs_luminance(phi + 3 * (v + stride[a])), down = fs_luminance(phi + 3 * (v - stride[a]));
                             slope = minmod(up - here, here - down) * r->grid.inv_d[a] / here;
                         }
                         row[3 + a] = (float)slope;

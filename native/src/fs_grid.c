@@ -182,9 +182,10 @@ void fs_grid_segments_blocked(const FsGrid *g, const double origin[3], const dou
     }
 }
 
-int fs_segments_blocked(int nx, int ny, int nz, const float min_corner[3], const float spacing[3], const float *solid,
-                        const float origin[3], const float *points, size_t n_points, uint8_t *blocked, char *err,
-                        size_t err_len) {
+/* A grid of its own for the binding's walker queries (visibility, optical depths): the
+ * given extinction (or none) and solid cells, nothing else. */
+static int grid_of(FsGrid *g, int nx, int ny, int nz, const float min_corner[3], const float spacing[3],
+                   const float *sigma_t, const float *solid, int interpolation, char *err, size_t err_len) {
     FsSceneDesc sc;
     memset(&sc, 0, sizeof(sc));
     sc.nx = nx;
@@ -194,10 +195,17 @@ int fs_segments_blocked(int nx, int ny, int nz, const float min_corner[3], const
         sc.min_corner[a] = min_corner[a];
         sc.spacing[a] = spacing[a];
     }
+    sc.sigma_t = sigma_t;
     sc.solid = solid;
-    FsGrid g;
     uint64_t clamped = 0;
-    if (fs_grid_build(&g, &sc, FS_INTERP_NEAREST, &clamped, err, err_len)) return -1;
+    return fs_grid_build(g, &sc, interpolation, &clamped, err, err_len);
+}
+
+int fs_segments_blocked(int nx, int ny, int nz, const float min_corner[3], const float spacing[3], const float *solid,
+                        const float origin[3], const float *points, size_t n_points, uint8_t *blocked, char *err,
+                        size_t err_len) {
+    FsGrid g;
+    if (grid_of(&g, nx, ny, nz, min_corner, spacing, NULL, solid, FS_INTERP_NEAREST, err, err_len)) return -1;
     double *p = (double *)malloc((n_points ? n_points : 1) * 3 * sizeof(double));
     if (!p) {
         snprintf(err, err_len, "out of memory for %zu points", n_points);
@@ -215,20 +223,8 @@ int fs_segments_blocked(int nx, int ny, int nz, const float min_corner[3], const
 int fs_optical_depths(int nx, int ny, int nz, const float min_corner[3], const float spacing[3], const float *sigma_t,
                       const float *solid, int interpolation, const float *rays, size_t n_rays, double *tau, char *err,
                       size_t err_len) {
-    FsSceneDesc sc;
-    memset(&sc, 0, sizeof(sc));
-    sc.nx = nx;
-    sc.ny = ny;
-    sc.nz = nz;
-    for (int a = 0; a < 3; ++a) {
-        sc.min_corner[a] = min_corner[a];
-        sc.spacing[a] = spacing[a];
-    }
-    sc.sigma_t = sigma_t;
-    sc.solid = solid;
     FsGrid g;
-    uint64_t clamped = 0;
-    if (fs_grid_build(&g, &sc, interpolation, &clamped, err, err_len)) return -1;
+    if (grid_of(&g, nx, ny, nz, min_corner, spacing, sigma_t, solid, interpolation, err, err_len)) return -1;
     for (size_t i = 0; i < n_rays; ++i) {
         const float *r = rays + 6 * i;
         double o[3] = {r[0], r[1], r[2]}, d[3] = {r[3], r[4], r[5]}, t0, t1;

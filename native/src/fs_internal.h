@@ -159,11 +159,13 @@ static inline double surface_distance(const FsRenderer *r, const double o[3], co
 
 /* A direction about n with density cos / pi (Malley's method: a uniform point in the
  * unit disc lifted to the hemisphere). */
-static inline void sample_cosine(FsSampler *sp, const double n[3], double out[3]) {
-    double u = fs_rng_float(&sp->rng), phi = 2.0 * FS_PI * fs_rng_float(&sp->rng), rad = sqrt(u);
+static inline void cosine_direction(FsRng *rng, const double n[3], double out[3]) {
+    double u = fs_rng_float(rng), phi = 2.0 * FS_PI * fs_rng_float(rng), rad = sqrt(u);
     float local[3] = {(float)(rad * cos(phi)), (float)(rad * sin(phi)), (float)sqrt(1.0 - u)};
     to_world(local, n, out);
 }
+
+static inline void sample_cosine(FsSampler *sp, const double n[3], double out[3]) { cosine_direction(&sp->rng, n, out); }
 
 /* What a point does with light arriving from wi (pointing to the light): in the medium
  * the phase function towards -dir; on a surface with the normal n (facing the viewer)
