@@ -26,7 +26,9 @@ What the planner decides, in order:
   the thesis's 5-direction gather costs hundreds of times more;
 - with the lighting cache (`mode = "cache"`): every order from the cache, its error
   measured on the pilot against the reference estimator's (that pilot's noise included, so
-  an upper bound), and the whole grid (photons bring light from anywhere);
+  an upper bound), and the whole grid (photons bring light from anywhere); where that error
+  is more than half the budget, the cache corrected by the reference estimator instead
+  (`mode = "cache_unbiased"`: the reference's mean, less noise per second than it);
 - lamps: their shadow rays only when a lamp exists and something scatters;
 - light selection (thesis mode): as the settings say (the default, importance, has the least
   noise per time: docs/accuracy.md);
@@ -63,6 +65,9 @@ from .marcher import Camera, Marcher
 from .scene import RenderScene
 
 PRESETS = {"preview": 8.0, "final": 2.0, "reference": 0.5}
+# The modes whose mean is the transfer equation's solution (the reference estimator, alone
+# or with the lighting cache as its control variate): only their samples set their error.
+UNBIASED_MODES = ("reference", "cache_unbiased")
 PILOT_PIXELS = 48 * 48
 PILOT_SAMPLES = 4
 NOISE_SAMPLES = (4, 16)  # the noise is measured at both: its fall-off with samples is fitted, not assumed
@@ -115,6 +120,33 @@ def budget_rms(budget) -> float:
     if not (math.isfinite(value) and 0.0 <= value <= 255.0):
         raise ValueError(f"error budget {budget!r}: an RMS between 0 and 255")
     return value
+
+
+def _cache_error(scene, pilot: Camera, settings: dict, exposure: float) -> tuple[float, float]:
+    """(error, noise): RMS (on 255) of the lighting cache's error against the transfer
+    equation on the pilot view, an upper bound, and the noise of that measure in it. The
+    error is measured as the cache corrected by the reference estimator (mode cache_unbiased) less
+    the cache alone. With the same seed both read the same cache (the one the render will
+    use) at the same pixel positions, so their difference is the correction alone, whose
+    mean is the cache's error and whose noise is far below the reference's; two halves of
+    the samples (the second pass draws new streams from the same cache) give that noise.
+    The bound is what the planner goes by: with few pilot samples the noise can hide a bias
+    as large as itself (sqrt(error^2 - noise^2) is the bias's estimate)."""
+    pair = [Marcher(scene, pilot, **{**settings, "mode": mode}) for mode in ("cache", "cache_unbiased")]
+    half = max(1, PILOT_SAMPLES // 2)
+    first = []
+    for m in pair:
+        m.render(half, samples_per_pass=half)
+        first.append(m.image())
+        m.render(half, samples_per_pass=half)
+    both = [m.image() for m in pair]
+    second = [2.0 * b - a for a, b in zip(first, both)]
+    # In 8-bit sRGB (the budget's measure), about the cache's image: the error of the mean
+    # difference, and the noise of that mean (half the halves' difference).
+    base = both[0]
+    error = images.rms_255(both[1], base, exposure)
+    noise = 0.5 * images.rms_255(base + first[1] - first[0], base + second[1] - second[0], exposure)
+    return error, noise
 
 
 def _pilot_camera(camera: Camera) -> Camera:
@@ -333,22 +365,30 @@ class Planner:
             exposure = images.auto_exposure(full)
             ms_err = images.rms_255(no_ms, full, exposure)
             ss_err = images.rms_255(no_ss, no_ms, exposure)
-            if settings["mode"] == "reference":
-                decisions.append(Decision("multiple scattering", "on (reference estimator, every order)",
-                                          f"the reference estimator was asked for; its share is RMS {ms_err:.2f}",
+            if settings["mode"] in UNBIASED_MODES:
+                decisions.append(Decision("multiple scattering", f"on ({settings['mode']} estimator, every order)",
+                                          f"an unbiased estimator was asked for; its share is RMS {ms_err:.2f}",
                                           0.0))
             elif settings["mode"] == "cache":
                 # The lighting cache holds every order for the cost of one build: its error is
                 # its resolution's bias, measured here against the reference pilot (an upper
                 # bound: the pilot's own noise is in the difference).
-                c = Marcher(scene, pilot, **settings)
-                c.render(PILOT_SAMPLES, samples_per_pass=PILOT_SAMPLES)
-                cache_err = images.rms_255(c.image(), full, exposure)
-                spent += cache_err
-                decisions.append(Decision("scattering", "lighting cache, every order",
-                                          f"scattered light read from a per-frame cache (no scattering noise); the "
-                                          f"pilot puts it within RMS {cache_err:.2f} of the reference, that pilot's "
-                                          f"noise included", cache_err))
+                cache_err, cache_noise = _cache_error(scene, pilot, settings, exposure)
+                if cache_err <= half:
+                    spent += cache_err
+                    decisions.append(Decision("scattering", "lighting cache, every order",
+                                              f"scattered light read from a per-frame cache (no scattering noise); "
+                                              f"the pilot puts it within RMS {cache_err:.2f} of the reference (its own "
+                                              f"noise, RMS {cache_noise:.2f}, included)", cache_err))
+                else:
+                    # Too biased for this budget: the cache corrected by the reference estimator
+                    # converges to the reference, with less noise per second than the reference
+                    # alone (docs/cache.md), so it is the faster way to a tight budget.
+                    settings["mode"] = "cache_unbiased"
+                    decisions.append(Decision("scattering", "lighting cache corrected to the reference (unbiased)",
+                                              f"the pilot puts the cache alone RMS {cache_err:.2f} from the "
+                                              f"reference, more than half the budget ({half:.2f}): its control-variate "
+                                              "mode removes that bias", 0.0))
             elif ms_err + spent <= half:
                 settings["ms_directions"] = 0
                 spent += ms_err
@@ -365,14 +405,14 @@ class Planner:
                                           0.0))
             if settings["mode"] == "cache":
                 pass  # the cache is every order or nothing: single_scattering stays as asked
-            elif settings["mode"] != "reference" and ss_err + spent <= half:
+            elif settings["mode"] not in UNBIASED_MODES and ss_err + spent <= half:
                 settings["single_scattering"] = False
                 spent += ss_err
                 decisions.append(Decision("single scattering", "off", f"the pilot measures its share at RMS "
                                           f"{ss_err:.2f}, within the budget", ss_err))
             else:
                 decisions.append(Decision("single scattering", "on", f"its share is RMS {ss_err:.2f}", 0.0))
-        reference = settings["mode"] == "reference"
+        reference = settings["mode"] in UNBIASED_MODES
         cached = settings["mode"] == "cache"
         if reference or cached:
             settings["ms_directions"] = 0

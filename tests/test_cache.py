@@ -1,5 +1,6 @@
 """The lighting cache (mode "cache", docs/theory.md "Lighting cache"): photons traced from
-every emitter into a fluence per voxel, read by camera rays without Monte-Carlo noise.
+every emitter into a fluence per voxel, read by camera rays without Monte-Carlo noise; and
+the cache as a control variate of the reference estimator (mode "cache_unbiased", Eq. C.4).
 
 Checked against an analytic answer (an infinite emitting, scattering medium), against the
 reference estimator (an independent, unbiased solution of the same transfer equation) on
@@ -179,3 +180,61 @@ def test_the_cache_reads_nearest_cells_and_says_so_for_trilinear(tiny):
     scene, cam = tiny
     with pytest.raises(ValueError, match="lighting cache reads the grids as FDS's cells"):
         Marcher(scene, cam, mode="cache", interpolation="trilinear")
+
+
+def layer_sums(scene, cam, mode, spp, seeds, **settings):
+    """Per layer: (mean over seeds, its standard error) of the image's sum."""
+    from firesmoke_addon.marcher import Marcher
+
+    sums = {layer: [] for layer in ("combined", "single", "multiple", "surface")}
+    for seed in seeds:
+        m = Marcher(scene, cam, mode=mode, seed=seed, **settings)
+        m.render(spp, samples_per_pass=spp)
+        for layer, values in sums.items():
+            values.append(float(m.image(layer)[..., :3].sum(dtype=np.float64)))
+    return {layer: mean_and_error(values) for layer, values in sums.items()}
+
+
+def assert_same_mean(a, b):
+    """Layer by layer within 4 combined standard errors (independent seeds), no allowance."""
+    for layer, (x, ex) in a.items():
+        y, ey = b[layer]
+        assert abs(x - y) <= 4 * math.hypot(ex, ey) + 1e-9 * abs(y), (layer, x, ex, y, ey)
+
+
+@pytest.mark.parametrize("photons", [1 << 16, 1 << 6])
+def test_the_control_variate_keeps_the_reference_mean_on_a_real_fire(tiny, photons):
+    """Mode "cache_unbiased" on tiny_burner at 4 s: its mean is the reference estimator's,
+    layer by layer, with the default cache and with a cache of 64 photons (far from the
+    light: an unbiased control variate must not care how good it is), and its noise is
+    lower than the reference's at the same samples with the default cache (measured 3x
+    lower variance of the combined image)."""
+    scene, cam = tiny
+    reference = layer_sums(scene, cam, "reference", 64, range(1, 9))
+    corrected = layer_sums(scene, cam, "cache_unbiased", 64, range(11, 19), cache_photons=photons)
+    assert_same_mean(corrected, reference)
+    if photons == 1 << 16:
+        assert corrected["combined"][1] < 0.8 * reference["combined"][1]
+
+
+def test_the_control_variate_keeps_the_reference_mean_on_the_sample_case():
+    """room_fire_small at 12 s (the demo's frame) from the demo's camera at 24x24, with the
+    room's walls and obstructions as surfaces, as the importer makes them: the same check,
+    with the surfaces' layer (light the cache does not hold: the path's own estimate)."""
+    from firesmoke_addon.demo import DEFAULT_CAMERA
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.fds.boundary import boundary_walls
+    from firesmoke_addon.importer import obstruction_boxes
+    from firesmoke_addon.marcher import Camera
+    from firesmoke_addon.scene import box_surfaces, scene_from_frame
+
+    case = open_case(smv_path("room_fire_small"))
+    scene = scene_from_frame(case.read(12.0))
+    scene.solid = None
+    walls = [w.bounds_m() for w in boundary_walls(case.index)]
+    scene.surfaces = box_surfaces(obstruction_boxes(case) + walls, albedo=(0.5, 0.5, 0.5))
+    cam = Camera(width=24, height=24, **DEFAULT_CAMERA)
+    reference = layer_sums(scene, cam, "reference", 32, range(1, 7))
+    corrected = layer_sums(scene, cam, "cache_unbiased", 32, range(11, 17))
+    assert_same_mean(corrected, reference)
+    assert corrected["surface"][0] > 0

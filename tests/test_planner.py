@@ -247,3 +247,18 @@ def test_the_lighting_cache_is_planned_with_its_measured_error(preset, tiny_case
     m.render(plan.samples, samples_per_pass=plan.samples)
     err = images.rms_255(m.image(), ref, images.auto_exposure(ref))
     assert err <= 1.5 * PRESETS[preset], (err, [d.as_dict() for d in plan.decisions])
+
+
+def test_a_cache_too_biased_for_the_budget_is_corrected_to_the_reference(tiny_case):
+    """A cache of 64 photons is far from the light; the pilot measures that, and the planner
+    switches to the cache corrected by the reference estimator (unbiased), whose planned
+    render meets the budget (1.5x, as above)."""
+    sc, cam, ref = tiny_case
+    plan = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": 64}, budget="final")
+    scattering = decided(plan, "scattering")
+    assert scattering.decision.startswith("lighting cache corrected"), scattering.as_dict()
+    assert plan.settings["mode"] == "cache_unbiased"
+    m = Marcher(plan.scene, cam, **plan.settings)
+    m.render(plan.samples, samples_per_pass=plan.samples)
+    err = images.rms_255(m.image(), ref, images.auto_exposure(ref))
+    assert err <= 1.5 * PRESETS["final"], (err, [d.as_dict() for d in plan.decisions])

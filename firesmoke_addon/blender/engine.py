@@ -113,9 +113,9 @@ def setting_applies(props, name: str) -> bool:
     does not is drawn greyed out, as Cycles does)."""
     multiple = props.ms_directions > 0
     return {
-        "max_depth": props.mode in ("reference", "cache"),
-        "cache_photons": props.mode == "cache",
-        "interpolation": props.mode != "cache",  # the cache reads nearest cells
+        "max_depth": props.mode in ("reference", "cache", "cache_unbiased"),
+        "cache_photons": props.mode in ("cache", "cache_unbiased"),
+        "interpolation": props.mode not in ("cache", "cache_unbiased"),  # the cache reads nearest cells
         "ms_depth": multiple, "combine": multiple, "direction_g": multiple, "gradient_rotation": multiple,
         "gradient_adaptive": multiple, "adaptive_kw_m3": multiple and props.gradient_adaptive,
         "adaptive_max": multiple and props.gradient_adaptive,

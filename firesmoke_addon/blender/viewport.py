@@ -107,7 +107,7 @@ class Preview:
         self.camera_problem = unsupported_camera(camera) if camera is not None else None
         # The preview renders with the lighting cache when the scene asks for it (built once
         # per frame and edit, then passes at the emission-absorption cost); else in thesis mode.
-        self.settings = dict(props.marcher_settings(), mode="cache" if props.mode == "cache" else "thesis")
+        self.settings = dict(props.marcher_settings(), mode="cache" if props.mode in ("cache", "cache_unbiased") else "thesis")
         self.samples = props.samples
         self.generation += 1
 

@@ -14,6 +14,10 @@
  *                      same medium and volumetric emission: exact free-flight sampling
  *                      through the piecewise-constant grid, analytic emission along
  *                      every path segment, scattering to any depth.
+ *   FS_MODE_CACHE      the scattered light from a per-frame lighting cache of photons,
+ *                      read by camera rays: no scattering noise, biased by the voxels.
+ *   FS_MODE_CACHE_UNBIASED  the reference estimator with the cache as a control variate:
+ *                      the reference's mean, less of its noise.
  */
 #ifndef FIRESMOKE_H
 #define FIRESMOKE_H
@@ -25,7 +29,7 @@
 extern "C" {
 #endif
 
-enum { FS_MODE_THESIS = 0, FS_MODE_REFERENCE = 1, FS_MODE_CACHE = 2 };
+enum { FS_MODE_THESIS = 0, FS_MODE_REFERENCE = 1, FS_MODE_CACHE = 2, FS_MODE_CACHE_UNBIASED = 3 };
 enum { FS_SELECT_MONTE_CARLO = 0, FS_SELECT_INDEX_GRID = 1, FS_SELECT_ALL = 2, FS_SELECT_POWER = 3,
        FS_SELECT_IMPORTANCE = 4 };
 enum { FS_PLACE_POINT = 0, FS_PLACE_SPHERE = 1, FS_PLACE_VOXEL = 2, FS_PLACE_VOLUME = 3 };

@@ -381,7 +381,32 @@ int fs_cache_linearise(FsRenderer *r) {
                 }
             }
     r->cache_lin = lin;
+    /* the camera rays and the control variate read only the rows */
+    free(r->cache_single);
+    free(r->cache_multiple);
+    r->cache_single = r->cache_multiple = NULL;
     return 0;
+}
+
+/* The cached phi / (4 pi) (W/(m2 sr), RGB, single and multiple orders) at p in cell v, the
+ * function the camera march integrates (S / sigma_s, linear about the cell's centre); 0
+ * where nothing scatters. The control variate of mode "cache_unbiased" subtracts it at a
+ * collision (docs/theory.md, Eq. C.4). */
+void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double single[3], double multiple[3]) {
+    const FsGrid *g = &r->grid;
+    for (int a = 0; a < 3; ++a) single[a] = multiple[a] = 0.0;
+    const double ss = g->sigma_s[v];
+    if (!r->cache_lin || !(ss > 0)) return;
+    const int ijk[3] = {(int)(v / ((size_t)g->n[1] * g->n[2])), (int)((v / g->n[2]) % g->n[1]), (int)(v % g->n[2])};
+    double rel[3];
+    for (int a = 0; a < 3; ++a) rel[a] = p[a] - (g->lo[a] + (ijk[a] + 0.5) * g->d[a]);
+    const float *row = r->cache_lin + 12 * v;
+    const double f1 = 1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2];
+    const double f2 = 1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2];
+    for (int c = 0; c < 3; ++c) {
+        single[c] = f1 * row[c] / ss;
+        multiple[c] = f2 * row[6 + c] / ss;
+    }
 }
 
 /* A camera ray in cache mode: the emission j and the cached in-scattering S (single and
@@ -390,12 +415,12 @@ int fs_cache_linearise(FsRenderer *r) {
  * slopes): from the entry point S(s) = A + B s, and \int_0^len e^{-st s} (A + B s) ds =
  * A I0 + B I1 with I0 = (1 - e^{-x}) / st, I1 = (1 - e^{-x} (1 + x)) / st^2, x = st len. */
 FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], const double dir[3], double t0,
-                                     double t1, FsMarch *out, const int skip) {
+                                     double t1, int with_emission, FsMarch *out, const int skip) {
     const FsGrid *g = &r->grid;
     FsWalk w;
     FsSeg seg;
     fs_walk_begin(g, o, dir, t0, t1, &w);
-    const float *sigma_s = g->sigma_s, *emission = r->s.emission ? g->emission : NULL;
+    const float *sigma_s = g->sigma_s, *emission = with_emission && r->s.emission ? g->emission : NULL;
     const float *lin = r->cache_lin;
     double tau = 0.0, T = 1.0, e[3] = {0, 0, 0}, s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
     for (;;) {
@@ -445,15 +470,16 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
 /* One copy with empty-brick skipping and one without, each out of line (the walker keeps
  * its registers). */
 FS_NOINLINE void march_cached_skip(const FsRenderer *r, const double o[3], const double dir[3], double t0, double t1,
-                                   FsMarch *out) {
-    march_cached_k(r, o, dir, t0, t1, out, 1);
+                                   int with_emission, FsMarch *out) {
+    march_cached_k(r, o, dir, t0, t1, with_emission, out, 1);
 }
 FS_NOINLINE void march_cached_dense(const FsRenderer *r, const double o[3], const double dir[3], double t0, double t1,
-                                    FsMarch *out) {
-    march_cached_k(r, o, dir, t0, t1, out, 0);
+                                    int with_emission, FsMarch *out) {
+    march_cached_k(r, o, dir, t0, t1, with_emission, out, 0);
 }
 
-void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, FsMarch *out) {
+void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, int with_emission,
+                     FsMarch *out) {
     memset(out, 0, sizeof(*out));
     out->transmittance = 1.0;
     double t0, t1;
@@ -461,6 +487,6 @@ void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3]
     if (t0 < 0) t0 = 0;
     if (t1 > t_max) t1 = t_max;
     if (t1 <= t0) return;
-    if (r->grid.empty_bricks) march_cached_skip(r, o, dir, t0, t1, out);
-    else march_cached_dense(r, o, dir, t0, t1, out);
+    if (r->grid.empty_bricks) march_cached_skip(r, o, dir, t0, t1, with_emission, out);
+    else march_cached_dense(r, o, dir, t0, t1, with_emission, out);
 }

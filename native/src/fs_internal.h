@@ -265,7 +265,9 @@ void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], cons
 /* fs_cache.c: the lighting cache. Build: 0, 1 cancelled (nothing kept), -1 out of memory. */
 int fs_build_cache(FsRenderer *r);
 int fs_cache_linearise(FsRenderer *r);
-void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, FsMarch *out);
+void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, int with_emission,
+                     FsMarch *out);
+void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double single[3], double multiple[3]);
 /* fs_reference.c */
 void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
                         FsMarch *out);

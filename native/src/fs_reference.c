@@ -9,12 +9,20 @@
  * - light sampling (sample_light, pbrt's SampleLd): next-event estimation towards the
  *   lamps and the emitting cells, weighted by the power heuristic (Eqs. R.6, R.7);
  * - the path (fs_trace_reference): vertices in the medium (phase-function continuation),
- *   on surfaces (Lambertian, Eq. S.5), Russian roulette on weak paths.
+ *   on surfaces (Lambertian, Eq. S.5), Russian roulette on weak paths;
+ * - in mode "cache_unbiased", the lighting cache as a control variate (Eq. C.4): each
+ *   segment adds the cache's in-scattering integrated along it and subtracts the cache's
+ *   value where the segment collides, which has mean zero, so the mean stays the
+ *   reference's while the scattered light's noise is only the cache's error's.
  * In trilinear mode every part stays unbiased: the optical depth is exact (Eq. M.2), free
  * flight is sampled by inverting it exactly, and emission along a segment by one sample of
  * Eq. M.3.
  */
 #include "fs_internal.h"
+
+/* Mode "cache_unbiased": the share of paths that go on correcting the cache past their
+ * second collision (their weight 1 / share). Less: cheaper samples with more noise. */
+#define FS_CV_CONTINUE 0.5
 
 /* The random number trilinear mode's emission estimate uses (none in nearest mode, whose
  * integral is exact, so its random streams stay those of before). */
@@ -83,6 +91,7 @@ typedef struct {
     int blocked;            /* a solid or the surface ends the segment */
     int collided;           /* the path collides in the medium at tc ... */
     double tc;
+    size_t vc;               /* the cell of the collision */
     double collision_weight; /* ... with weight T sigma_s / pdf (Eq. R.5) */
     double escape_share;     /* share of the guided sampling, which never escapes */
 } FsFlight;
@@ -249,6 +258,7 @@ FS_ALWAYS_INLINE void sample_collision_k(const FsRenderer *r, FsSampler *sp, con
         if (share_guided > 0) pdf += share_guided * sg->light * sg->ss * T_guide / guided_total;
         f->collision_weight = pdf > 0 ? Tc * ss_c / pdf : 0.0; /* Eq. R.5 */
         f->tc = sg->ta + t_local;
+        f->vc = sg->seg.v;
     }
 }
 
@@ -319,6 +329,7 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
     double phase_pdf = -1.0; /* pdf of the direction of this segment (< 0: the camera ray) */
     const FsSettings *s = &r->s;
     const int nee = s->emission && r->n_emit > 0;
+    const int cv = s->mode == FS_MODE_CACHE_UNBIASED && r->cache_lin != NULL;
     FsMixture origin_nee; /* the NEE mixture at this segment's origin (the last scattering point) */
     memset(&origin_nee, 0, sizeof(origin_nee));
     for (int depth = 0; !fs_cancelled(r); ++depth) {
@@ -335,6 +346,20 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
         sample_collision(r, sp, o, dir, t_surf, mis, &origin_nee, &f);
         double weight = mis ? power_heuristic(phase_pdf, f.nee_pdf) : 1.0;
         for (int a = 0; a < 3; ++a) layer[a] += beta * weight * f.e[a] * tint[a];
+        /* The orders the in-scattered light along this segment belongs to: at the camera
+         * ray single (the cache's first order) and multiple, further on multiple. */
+        double *scatter_once = surface_path ? out->surface : depth == 0 ? out->single : out->multiple;
+        double *scatter_more = surface_path ? out->surface : out->multiple;
+        if (cv && depth + 1 < s->max_depth) {
+            /* Eq. C.4, the control variate's known part: the cache's in-scattering along the
+             * segment up to the surface, exactly against the transmittance (Eq. C.3). */
+            FsMarch mc;
+            fs_march_cached(r, o, dir, t_surf, 0, &mc);
+            for (int a = 0; a < 3; ++a) {
+                scatter_once[a] += beta * tint[a] * mc.single[a];
+                scatter_more[a] += beta * tint[a] * mc.multiple[a];
+            }
+        }
         double T_surf = f.T_surf;
         int blocked = f.blocked;
         if (tri >= 0 && T_surf < 0.0) T_surf = blocked ? 0.0 : f.T; /* the surface lies beyond the grid */
@@ -385,6 +410,23 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
         double p[3] = {o[0] + f.tc * dir[0], o[1] + f.tc * dir[1], o[2] + f.tc * dir[2]};
         beta *= f.collision_weight;
         if (beta <= 0.0 || depth + 1 >= s->max_depth) break;
+        if (cv) {
+            /* Past the camera ray's collision what follows is a correction to the cache's
+             * prediction, small on average: roulette (unbiased) keeps a share of it. */
+            if (depth >= 1) {
+                if (fs_rng_float(&sp->rng) >= FS_CV_CONTINUE) break;
+                beta /= FS_CV_CONTINUE;
+            }
+            /* Eq. C.4, the control variate's sampled part: the cache's value where the
+             * segment collided, with the collision's weight; what the path estimates next
+             * (light sampling and the continuation) is the true value it replaces. */
+            double p1[3], p2[3];
+            fs_cache_phi_at(r, f.vc, p, p1, p2);
+            for (int a = 0; a < 3; ++a) {
+                scatter_once[a] -= beta * tint[a] * p1[a];
+                scatter_more[a] -= beta * tint[a] * p2[a];
+            }
+        }
         sample_light(r, sp, p, dir, NULL, NULL, beta, tint, nee, &origin_nee,
                      surface_path ? out->surface : depth == 0 ? out->single : out->multiple);
         if (beta < FS_RR_BETA) {

@@ -32,8 +32,8 @@ static void render_row(void *context, int row, int thread) {
     /* A ray crosses at most nx + ny + nz cells (twice as many half cells in trilinear mode). */
     const int shift = r->grid.interpolation == FS_INTERP_TRILINEAR ? 1 : 0;
     size_t max_segments = (((size_t)r->grid.n[0] + r->grid.n[1] + r->grid.n[2]) << shift) + 4;
-    FsSegment *segments = r->s.mode == FS_MODE_REFERENCE ? (FsSegment *)malloc(max_segments * sizeof(FsSegment))
-                                                        : NULL;
+    const int path_traced = r->s.mode == FS_MODE_REFERENCE || r->s.mode == FS_MODE_CACHE_UNBIASED;
+    FsSegment *segments = path_traced ? (FsSegment *)malloc(max_segments * sizeof(FsSegment)) : NULL;
     for (int x = 0; x < c->width; ++x) {
         if (fs_cancelled(r)) break; /* cancelled: this pixel and the rest keep what they had */
         uint32_t pixel = (uint32_t)(row * c->width + x);
@@ -66,13 +66,13 @@ static void render_row(void *context, int row, int thread) {
             for (int a = 0; a < 3; ++a) dir[a] = r->fwd[a] + sx * r->right[a] + sy * r->up[a];
             normalize3(dir);
             FsMarch m;
-            if (r->s.mode == FS_MODE_REFERENCE) {
+            if (path_traced) {
                 fs_trace_reference(r, &sp, o, dir, &m);
             } else {
                 int tri = -1;
                 const double t_surf = r->bvh ? surface_distance(r, o, dir, &tri) : DBL_MAX;
                 if (r->s.mode == FS_MODE_CACHE)
-                    fs_march_cached(r, o, dir, t_surf, &m);
+                    fs_march_cached(r, o, dir, t_surf, 1, &m);
                 else
                     fs_march_thesis(r, &sp, o, dir, 0, t_surf, &m);
                 if (tri >= 0 && !m.blocked) {
@@ -127,7 +127,8 @@ static void render_row(void *context, int row, int thread) {
 }
 
 static int renderer_pass(FsRenderer *r, int samples, const int32_t *per_pixel) {
-    if (r->s.mode == FS_MODE_CACHE && r->s.single_scattering && !r->cache_lin) {
+    if ((r->s.mode == FS_MODE_CACHE || r->s.mode == FS_MODE_CACHE_UNBIASED) && r->s.single_scattering &&
+        !r->cache_lin) {
         /* the first pass builds the lighting cache (cancel leaves it unbuilt) */
         double started = fs_seconds();
         int status = fs_build_cache(r);
@@ -234,7 +235,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         return NULL;
     }
     if (!(set->step_m > 0) || !isfinite(set->step_m)) FAIL("step_m must be > 0");
-    if (set->mode == FS_MODE_CACHE && set->interpolation != FS_INTERP_NEAREST)
+    if ((set->mode == FS_MODE_CACHE || set->mode == FS_MODE_CACHE_UNBIASED) && set->interpolation != FS_INTERP_NEAREST)
         FAIL("the lighting cache reads the grids as FDS's cells (interpolation nearest); trilinear needs the "
              "thesis or reference mode");
     if (cam->width < 1 || cam->height < 1) FAIL("image size must be at least 1x1");
@@ -310,7 +311,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     if (scatters && fs_build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
     /* The reference mode uses the importance table's per-cell light for its collisions. */
     const int wants_table = (scatters && r->s.light_selection == FS_SELECT_IMPORTANCE) ||
-                            (r->s.mode == FS_MODE_REFERENCE && r->n_lights > 0);
+                            ((r->s.mode == FS_MODE_REFERENCE || r->s.mode == FS_MODE_CACHE_UNBIASED) && r->n_lights > 0);
     if (wants_table && fs_build_importance(r, err, err_len)) {
         fs_renderer_destroy(r);
         return NULL;

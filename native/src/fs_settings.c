@@ -27,6 +27,9 @@ static const FsSettingItem MODE_ITEMS[] = {
     {"cache", FS_MODE_CACHE,
      "Scattered light traced once per frame from the emitters into a lighting cache that every camera ray reads: "
      "no scattering noise, biased by the voxel size"},
+    {"cache_unbiased", FS_MODE_CACHE_UNBIASED,
+     "The reference estimator corrected against the lighting cache (a control variate): the reference's mean, "
+     "converging faster"},
     {NULL, 0, NULL},
 };
 
