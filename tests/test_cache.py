@@ -174,12 +174,25 @@ def test_cancel_stops_the_cache_build_at_once(tiny):
     assert not m.image()[..., :3].any()
 
 
-def test_the_cache_reads_nearest_cells_and_says_so_for_trilinear(tiny):
+def test_the_cache_on_a_trilinear_medium_matches_the_trilinear_reference(tiny):
+    """tiny_burner with interpolation trilinear: the photons fly through the interpolated
+    medium (and leave the fire from each cell's trilinear basis function), the camera rays
+    integrate it by Gauss-Legendre on each half cell; layer by layer against the reference
+    estimator in the same mode (measured 0.7% and 0.5% apart; allowances as in nearest)."""
     from firesmoke_addon.marcher import Marcher
 
     scene, cam = tiny
-    with pytest.raises(ValueError, match="lighting cache reads the grids as FDS's cells"):
-        Marcher(scene, cam, mode="cache", interpolation="trilinear")
+    ref = [Marcher(scene, cam, mode="reference", interpolation="trilinear", seed=s) for s in (1, 2)]
+    for m in ref:
+        m.render(256, samples_per_pass=64)
+    cached = Marcher(scene, cam, mode="cache", interpolation="trilinear", cache_photons=1 << 18)
+    cached.render(16, samples_per_pass=16)
+    for layer, allowance in (("single", 0.03), ("multiple", 0.05), ("emission", 0.01)):
+        r = sum(m.image(layer)[..., :3].sum() for m in ref) / 2
+        assert abs(cached.image(layer)[..., :3].sum() / r - 1) < allowance, layer
+    nearest = Marcher(scene, cam, mode="cache", cache_photons=1 << 18)
+    nearest.render(16, samples_per_pass=16)
+    assert not np.allclose(nearest.image(), cached.image(), rtol=1e-3)  # the mode changes the picture
 
 
 def layer_sums(scene, cam, mode, spp, seeds, **settings):
@@ -202,16 +215,20 @@ def assert_same_mean(a, b):
         assert abs(x - y) <= 4 * math.hypot(ex, ey) + 1e-9 * abs(y), (layer, x, ex, y, ey)
 
 
-@pytest.mark.parametrize("photons", [1 << 16, 1 << 6])
-def test_the_control_variate_keeps_the_reference_mean_on_a_real_fire(tiny, photons):
+@pytest.mark.parametrize("photons, interpolation", [(1 << 16, "nearest"), (1 << 6, "nearest"),
+                                                   (1 << 16, "trilinear")])
+def test_the_control_variate_keeps_the_reference_mean_on_a_real_fire(tiny, photons, interpolation):
     """Mode "cache_unbiased" on tiny_burner at 4 s: its mean is the reference estimator's,
-    layer by layer, with the default cache and with a cache of 64 photons (far from the
-    light: an unbiased control variate must not care how good it is), and its noise is
-    lower than the reference's at the same samples with the default cache (measured 3x
-    lower variance of the combined image)."""
+    layer by layer, with the default cache, with a cache of 64 photons (far from the
+    light: an unbiased control variate must not care how good it is) and in a trilinear
+    medium (where the known part is integrated by quadrature: its error would show here),
+    and its noise is lower than the reference's at the same samples with the default
+    cache (measured 3x lower variance of the combined image)."""
     scene, cam = tiny
-    reference = layer_sums(scene, cam, "reference", 64, range(1, 9))
-    corrected = layer_sums(scene, cam, "cache_unbiased", 64, range(11, 19), cache_photons=photons)
+    spp = 64 if interpolation == "nearest" else 16
+    reference = layer_sums(scene, cam, "reference", spp, range(1, 9), interpolation=interpolation)
+    corrected = layer_sums(scene, cam, "cache_unbiased", spp, range(11, 19), cache_photons=photons,
+                           interpolation=interpolation)
     assert_same_mean(corrected, reference)
     if photons == 1 << 16:
         assert corrected["combined"][1] < 0.8 * reference["combined"][1]

@@ -88,7 +88,7 @@ def test_every_setting_by_name(scene):
     assert {spec.name for spec in enums} >= {"light_selection", "placement", "falloff", "combine", "mode"}
     for spec in enums:
         for value in spec.item_names:
-            # thesis mode, where every enum changes something (the cache reads nearest cells only)
+            # thesis mode, where every enum changes something
             m = Marcher(scene, CAMERA, **{"mode": "thesis", spec.name: value, "ms_directions": 1})
             m.render(1)
             assert np.all(np.isfinite(m.image()))

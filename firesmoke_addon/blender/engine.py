@@ -115,7 +115,6 @@ def setting_applies(props, name: str) -> bool:
     return {
         "max_depth": props.mode in ("reference", "cache", "cache_unbiased"),
         "cache_photons": props.mode in ("cache", "cache_unbiased"),
-        "interpolation": props.mode not in ("cache", "cache_unbiased"),  # the cache reads nearest cells
         "ms_depth": multiple, "combine": multiple, "direction_g": multiple, "gradient_rotation": multiple,
         "gradient_adaptive": multiple, "adaptive_kw_m3": multiple and props.gradient_adaptive,
         "adaptive_max": multiple and props.gradient_adaptive,

@@ -37,7 +37,7 @@
 #define FS_CACHE_RR 0.1       /* Russian roulette below this share of the photon's first weight */
 
 typedef struct {
-    size_t v;
+    FsSeg seg; /* the walker's segment (a cell, or a half cell in trilinear mode) */
     double t_in, len, tau_in, tau;
 } FsCacheSeg;
 
@@ -112,6 +112,20 @@ static inline void cache_deposit(volatile long long *acc, size_t v, int order, c
     }
 }
 
+/* A coordinate along axis a of a point emitted by cell c: uniform in the cell (nearest),
+ * or from the cell's trilinear basis function, the tent of half-width d about its centre
+ * (the sum of two uniforms), whose part beyond an outer centre is the clamped edge value:
+ * uniform between that centre and the grid's face (the same mass, d / 2). Exact: the
+ * trilinear emission field is the sum of each cell's j times its basis function. */
+static double emission_point(const FsGrid *g, int c, int a, FsRng *rng) {
+    const double lo = g->lo[a], d = g->d[a];
+    if (g->interpolation != FS_INTERP_TRILINEAR) return lo + (c + fs_rng_float(rng)) * d;
+    double x = fs_rng_float(rng) + fs_rng_float(rng) - 1.0; /* the tent on [-1, 1] */
+    if (c == 0 && x < 0.0) x = -0.5 * fs_rng_float(rng);
+    if (c == g->n[a] - 1 && x > 0.0) x = 0.5 * fs_rng_float(rng);
+    return lo + (c + 0.5 + x) * d;
+}
+
 /* One photon: its source, then flights until it leaves, is absorbed or dies by roulette. */
 static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long long *acc, FsCacheSeg *segs) {
     const FsRenderer *r = job->r;
@@ -134,7 +148,7 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
         int k = (int)(v % (size_t)r->grid.n[2]), j = (int)((v / (size_t)r->grid.n[2]) % (size_t)r->grid.n[1]),
             i = (int)(v / ((size_t)r->grid.n[1] * r->grid.n[2]));
         int ijk[3] = {i, j, k};
-        for (int a = 0; a < 3; ++a) o[a] = r->grid.lo[a] + (ijk[a] + fs_rng_float(&rng)) * r->grid.d[a];
+        for (int a = 0; a < 3; ++a) o[a] = emission_point(&r->grid, ijk[a], a, &rng);
         sample_sphere(&rng, dir);
         /* weight: this voxel's 4 pi j V over (photons x pmf of the fire x pmf of the voxel) */
         double fire_lum = r->emit_cdf[r->n_emit - 1];
@@ -198,13 +212,16 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                     if (seg.v == FS_NO_VOXEL) continue; /* an empty brick: nothing there scatters */
                     const size_t v = seg.v;
                     if (fs_cell_solid(&r->grid, v)) { absorbed = 1; break; }
-                    double st = r->grid.sigma_t[v], len = seg.tb - seg.ta;
+                    const double len = seg.tb - seg.ta, tau_seg = fs_segment_tau(&r->grid, &seg, o, dir, seg.ta, len);
                     /* Eq. C.2: the expected track length in this voxel (also where nothing
-                     * scatters: the fluence is smooth there and camera rays interpolate it) */
-                    cache_deposit(acc, v, order > 0, w, exp(-tau) * transmittance_integral(st, len), job->quantum);
-                    if (st > 0) {
-                        segs[n_seg++] = (FsCacheSeg){v, seg.ta, len, tau, st * len};
-                        tau += st * len;
+                     * scatters: the fluence is smooth there and camera rays interpolate it).
+                     * BIASED in trilinear mode: the half cell's mean extinction (second order
+                     * in its variation across a half cell). */
+                    cache_deposit(acc, v, order > 0, w, exp(-tau) * transmittance_integral(tau_seg / len, len),
+                                  job->quantum);
+                    if (tau_seg > 0) {
+                        segs[n_seg++] = (FsCacheSeg){seg, seg.ta, len, tau, tau_seg};
+                        tau += tau_seg;
                         if (tau > FS_TAU_MAX) break;
                     }
                 }
@@ -219,9 +236,13 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
             size_t k = 0;
             while (k + 1 < n_seg && segs[k].tau_in + segs[k].tau < tau_c) ++k;
             const FsCacheSeg *sg = &segs[k];
-            double st = r->grid.sigma_t[sg->v];
+            /* the point, by the segment's mean extinction (exact in nearest mode) */
+            double st = r->grid.interpolation == FS_INTERP_TRILINEAR ? sg->tau / sg->len : r->grid.sigma_t[sg->seg.v];
             double t = sg->t_in + fmin(fmax((tau_c - sg->tau_in) / st, 0.0), sg->len);
-            double albedo = st > 0 ? r->grid.sigma_s[sg->v] / st : 0.0;
+            double st_here = fs_seg_value(&r->grid, r->grid.sigma_t, 1, 0, &sg->seg, o, dir, t);
+            double albedo = st_here > 0 ? fs_seg_value(&r->grid, r->grid.sigma_s, 1, 0, &sg->seg, o, dir, t) / st_here
+                                        : 0.0;
+            if (albedo > 1.0) albedo = 1.0;
             if (!(albedo > 0)) return;
             for (int a = 0; a < 3; ++a) { o[a] += t * dir[a]; w[a] *= albedo; }
             float local[3];
@@ -266,7 +287,8 @@ int fs_build_cache(FsRenderer *r) {
     memset(&job, 0, sizeof(job));
     job.r = r;
     job.photons = (uint64_t)r->s.cache_photons;
-    job.max_segs = (size_t)r->grid.n[0] + r->grid.n[1] + r->grid.n[2] + 4;
+    /* a flight crosses at most nx + ny + nz cells (twice as many half cells in trilinear mode) */
+    job.max_segs = (((size_t)r->grid.n[0] + r->grid.n[1] + r->grid.n[2]) << (r->grid.interpolation == FS_INTERP_TRILINEAR)) + 4;
     job.n_sources = r->n_lamps + 2;
     double diag2 = 0.0;
     for (int a = 0; a < 3; ++a) {
@@ -346,14 +368,16 @@ done:
 
 static inline double minmod(double a, double b) { return a * b <= 0 ? 0.0 : fabs(a) < fabs(b) ? a : b; }
 
-/* After the build: per voxel that scatters, for the single and the multiple orders, S =
- * sigma_s phi / (4 pi) (RGB) at the centre and the relative slope of its luminance per
- * metre, the minmod of the one-sided differences: a limited, mean-preserving linear
- * reconstruction, flat at a peak or a trough, so never below zero inside the voxel
- * (|slope| <= 2 / h). BIASED: the colour is constant over a voxel. 12 floats per voxel;
- * the camera rays read nothing else. */
+/* After the build: per voxel, for the single and the multiple orders, phi / (4 pi) (RGB)
+ * at the centre and the relative slope of its luminance per metre, the minmod of the
+ * one-sided differences: a limited, mean-preserving linear reconstruction, flat at a peak
+ * or a trough, so never below zero inside the voxel (|slope| <= 2 / h). BIASED: the colour
+ * is constant over a voxel. 12 floats per voxel; the camera rays read nothing else, and
+ * S = sigma_s phi / (4 pi) is formed where they read it (sigma_s the cell's, or
+ * interpolated in trilinear mode). In nearest mode only voxels that scatter are read. */
 int fs_cache_linearise(FsRenderer *r) {
     const size_t n = r->grid.n_voxels;
+    const int every_cell = r->grid.interpolation == FS_INTERP_TRILINEAR;
     float *lin = (float *)calloc(12 * n, sizeof(float));
     if (!lin) return -1;
     const long stride[3] = {(long)r->grid.n[1] * r->grid.n[2], r->grid.n[2], 1};
@@ -361,15 +385,14 @@ int fs_cache_linearise(FsRenderer *r) {
         for (int j = 0; j < r->grid.n[1]; ++j)
             for (int k = 0; k < r->grid.n[2]; ++k) {
                 size_t v = vindex(&r->grid, i, j, k);
-                const double ss = r->grid.sigma_s[v];
-                if (!(ss > 0)) continue;
+                if (!every_cell && !(r->grid.sigma_s[v] > 0)) continue;
                 int ijk[3] = {i, j, k};
                 const float *fields[2] = {r->cache_single, r->cache_multiple};
                 for (int f = 0; f < 2; ++f) {
                     const float *phi = fields[f];
                     float *row = lin + 12 * v + 6 * f;
                     double here = fs_luminance(phi + 3 * v);
-                    for (int c = 0; c < 3; ++c) row[c] = (float)(ss * phi[3 * v + c]);
+                    for (int c = 0; c < 3; ++c) row[c] = phi[3 * v + c];
                     for (int a = 0; a < 3; ++a) {
                         double slope = 0.0;
                         if (here > 0 && ijk[a] > 0 && ijk[a] < r->grid.n[a] - 1) {
@@ -389,14 +412,13 @@ int fs_cache_linearise(FsRenderer *r) {
 }
 
 /* The cached phi / (4 pi) (W/(m2 sr), RGB, single and multiple orders) at p in cell v, the
- * function the camera march integrates (S / sigma_s, linear about the cell's centre); 0
- * where nothing scatters. The control variate of mode "cache_unbiased" subtracts it at a
- * collision (docs/theory.md, Eq. C.4). */
+ * function the camera march integrates against sigma_s T (linear about the cell's centre).
+ * The control variate of mode "cache_unbiased" subtracts it at a collision (docs/theory.md,
+ * Eq. C.4). */
 void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double single[3], double multiple[3]) {
     const FsGrid *g = &r->grid;
     for (int a = 0; a < 3; ++a) single[a] = multiple[a] = 0.0;
-    const double ss = g->sigma_s[v];
-    if (!r->cache_lin || !(ss > 0)) return;
+    if (!r->cache_lin) return;
     const int ijk[3] = {(int)(v / ((size_t)g->n[1] * g->n[2])), (int)((v / g->n[2]) % g->n[1]), (int)(v % g->n[2])};
     double rel[3];
     for (int a = 0; a < 3; ++a) rel[a] = p[a] - (g->lo[a] + (ijk[a] + 0.5) * g->d[a]);
@@ -404,8 +426,8 @@ void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double si
     const double f1 = 1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2];
     const double f2 = 1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2];
     for (int c = 0; c < 3; ++c) {
-        single[c] = f1 * row[c] / ss;
-        multiple[c] = f2 * row[6 + c] / ss;
+        single[c] = f1 * row[c];
+        multiple[c] = f2 * row[6 + c];
     }
 }
 
@@ -445,10 +467,11 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
             const double ry = o[1] + seg.ta * dir[1] - (g->lo[1] + (cj + 0.5) * g->d[1]);
             const double rz = o[2] + seg.ta * dir[2] - (g->lo[2] + (ck + 0.5) * g->d[2]);
             const float *row = lin + 12 * v;
-            /* S(s) = S (1 + g.(rel + s dir)): A = S (1 + g.rel), B = S g.dir */
-            const double a1 = T * (I0 * (1.0 + row[3] * rx + row[4] * ry + row[5] * rz) +
+            /* S(s) = S (1 + g.(rel + s dir)) with S = sigma_s phi / (4 pi): A = S (1 + g.rel), B = S g.dir */
+            const double Ts = T * sigma_s[v];
+            const double a1 = Ts * (I0 * (1.0 + row[3] * rx + row[4] * ry + row[5] * rz) +
                                    I1 * (row[3] * dir[0] + row[4] * dir[1] + row[5] * dir[2]));
-            const double a2 = T * (I0 * (1.0 + row[9] * rx + row[10] * ry + row[11] * rz) +
+            const double a2 = Ts * (I0 * (1.0 + row[9] * rx + row[10] * ry + row[11] * rz) +
                                    I1 * (row[9] * dir[0] + row[10] * dir[1] + row[11] * dir[2]));
             for (int c = 0; c < 3; ++c) {
                 s1[c] += a1 * row[c];
@@ -457,6 +480,106 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
         }
         tau += x;
         T *= ex;
+        if (tau > FS_TAU_MAX) break;
+    }
+    for (int a = 0; a < 3; ++a) {
+        out->emission[a] = e[a];
+        out->single[a] = s1[a];
+        out->multiple[a] = s2[a];
+    }
+    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
+}
+
+/* The same in trilinear mode, over the walker's half cells, where T, sigma_s and j vary
+ * along the segment (tau cubic, Eq. M.2): the integrals of T (j + sigma_s phi / (4 pi))
+ * by 4-point Gauss-Legendre on each half cell (error far below the cache's own, and the
+ * same function the control variate evaluates at collisions, so its mean stays zero to
+ * that error), the optical depth at each node exact. */
+#define FS_GL_N 2
+static const double FS_GL_X[FS_GL_N] = {-0.5773502691896258, 0.5773502691896258};
+static const double FS_GL_W[FS_GL_N] = {1.0, 1.0};
+
+/* The eight centres of the interpolation cell of half-cell segment sg, for a field with
+ * `stride` floats per cell (component comp), and the trilinear weights at o + ta dir and
+ * o + (ta + len) dir: within a half cell the weights are linear in t (the clamped region
+ * beyond the outer centres included), so every value along the segment is a blend of
+ * these eight with weights wa + (wb - wa) s / len. */
+static void segment_corners(const FsGrid *g, const FsSeg *sg, const double o[3], const double dir[3], double ta,
+                            double len, size_t corner[8], double wa[3], double wb[3]) {
+    size_t base = 0;
+    long off[3];
+    for (int a = 0; a < 3; ++a) {
+        int c0 = (sg->c[a] + 1) / 2 - 1;
+        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= g->n[a] ? g->n[a] - 1 : c0 + 1;
+        long stride = a == 0 ? (long)g->n[1] * g->n[2] : a == 1 ? (long)g->n[2] : 1;
+        base += (size_t)i0 * (size_t)stride;
+        off[a] = (long)(i1 - i0) * stride;
+        double x0 = g->lo[a] + (c0 + 0.5) * g->d[a];
+        double xa = (o[a] + ta * dir[a] - x0) * g->inv_d[a], xb = (o[a] + (ta + len) * dir[a] - x0) * g->inv_d[a];
+        wa[a] = xa < 0.0 ? 0.0 : xa > 1.0 ? 1.0 : xa;
+        wb[a] = xb < 0.0 ? 0.0 : xb > 1.0 ? 1.0 : xb;
+    }
+    for (int c = 0; c < 8; ++c)
+        corner[c] = (size_t)((long)base + ((c >> 2) & 1) * off[0] + ((c >> 1) & 1) * off[1] + (c & 1) * off[2]);
+}
+
+static inline double blend_at(const double v[8], const double wa[3], const double wb[3], double f) {
+    const double w[3] = {wa[0] + (wb[0] - wa[0]) * f, wa[1] + (wb[1] - wa[1]) * f, wa[2] + (wb[2] - wa[2]) * f};
+    return fs_trilerp(v, w);
+}
+
+FS_NOINLINE void march_cached_trilinear(const FsRenderer *r, const double o[3], const double dir[3], double t0,
+                                        double t1, int with_emission, FsMarch *out) {
+    const FsGrid *g = &r->grid;
+    FsWalk w;
+    FsSeg seg;
+    fs_walk_begin(g, o, dir, t0, t1, &w);
+    const float *emission = with_emission && r->s.emission ? g->emission : NULL;
+    double tau = 0.0, e[3] = {0, 0, 0}, s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
+    while (fs_walk_next(g, o, dir, &w, &seg)) {
+        if (seg.v == FS_NO_VOXEL) continue;
+        const size_t v = seg.v;
+        if (fs_cell_solid(g, v)) {
+            out->blocked = 1;
+            tau = INFINITY;
+            break;
+        }
+        const double len = seg.tb - seg.ta;
+        size_t corner[8];
+        double wa[3], wb[3], st8[8], ss8[8], j8[3][8];
+        segment_corners(g, &seg, o, dir, seg.ta, len, corner, wa, wb);
+        for (int c = 0; c < 8; ++c) { st8[c] = g->sigma_t[corner[c]]; ss8[c] = g->sigma_s[corner[c]]; }
+        const int emits = emission && g->emits[v];
+        if (emits)
+            for (int c = 0; c < 8; ++c)
+                for (int a = 0; a < 3; ++a) j8[a][c] = emission[3 * corner[c] + a];
+        const float *row = r->cache_lin + 12 * v;
+        /* the cell's centre, for the cache's linear phi */
+        double centre[3];
+        for (int a = 0; a < 3; ++a) centre[a] = g->lo[a] + ((seg.c[a] >> 1) + 0.5) * g->d[a];
+        const double st0 = fs_trilerp(st8, wa);
+        int scatters = 0;
+        for (int c = 0; c < 8; ++c) scatters |= ss8[c] > 0;
+        for (int q = 0; q < FS_GL_N && (emits || scatters); ++q) {
+            const double f = 0.5 * (1.0 + FS_GL_X[q]), s_q = f * len, t = seg.ta + s_q;
+            /* Eq. M.2 over [0, s_q]: Simpson's rule, exact for the cubic */
+            const double tau_q = s_q * (st0 + 4.0 * blend_at(st8, wa, wb, 0.5 * f) + blend_at(st8, wa, wb, f)) / 6.0;
+            const double wT = 0.5 * len * FS_GL_W[q] * exp(-tau - tau_q);
+            if (emits)
+                for (int a = 0; a < 3; ++a) e[a] += wT * blend_at(j8[a], wa, wb, f);
+            const double ss = blend_at(ss8, wa, wb, f);
+            if (ss > 0) {
+                const double rel[3] = {o[0] + t * dir[0] - centre[0], o[1] + t * dir[1] - centre[1],
+                                       o[2] + t * dir[2] - centre[2]};
+                const double f1 = wT * ss * (1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2]);
+                const double f2 = wT * ss * (1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2]);
+                for (int c = 0; c < 3; ++c) {
+                    s1[c] += f1 * row[c];
+                    s2[c] += f2 * row[6 + c];
+                }
+            }
+        }
+        tau += len * (st0 + 4.0 * blend_at(st8, wa, wb, 0.5) + fs_trilerp(st8, wb)) / 6.0;
         if (tau > FS_TAU_MAX) break;
     }
     for (int a = 0; a < 3; ++a) {
@@ -487,6 +610,7 @@ void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3]
     if (t0 < 0) t0 = 0;
     if (t1 > t_max) t1 = t_max;
     if (t1 <= t0) return;
-    if (r->grid.empty_bricks) march_cached_skip(r, o, dir, t0, t1, with_emission, out);
+    if (r->grid.interpolation == FS_INTERP_TRILINEAR) march_cached_trilinear(r, o, dir, t0, t1, with_emission, out);
+    else if (r->grid.empty_bricks) march_cached_skip(r, o, dir, t0, t1, with_emission, out);
     else march_cached_dense(r, o, dir, t0, t1, with_emission, out);
 }

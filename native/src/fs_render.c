@@ -235,9 +235,6 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         return NULL;
     }
     if (!(set->step_m > 0) || !isfinite(set->step_m)) FAIL("step_m must be > 0");
-    if ((set->mode == FS_MODE_CACHE || set->mode == FS_MODE_CACHE_UNBIASED) && set->interpolation != FS_INTERP_NEAREST)
-        FAIL("the lighting cache reads the grids as FDS's cells (interpolation nearest); trilinear needs the "
-             "thesis or reference mode");
     if (cam->width < 1 || cam->height < 1) FAIL("image size must be at least 1x1");
     if (!(cam->fov_y > 0 && cam->fov_y < 3.1)) FAIL("fov_y must be in (0, 3.1) radians");
     const size_t n = r->grid.n_voxels;
