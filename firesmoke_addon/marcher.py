@@ -114,6 +114,14 @@ class Marcher:
             triangles=surfaces.triangles if surfaces else None, triangle_albedo=surfaces.albedo if surfaces else None)
         self.samples = 0
 
+    def set_camera(self, camera: Camera) -> None:
+        """Start the image again from `camera`, keeping what does not depend on it (the
+        lighting cache, the light tables, the surfaces' BVH): an orbiting viewport or a
+        camera moving over one frame builds them once."""
+        self._core.set_camera(self._handle, camera.as_dict())
+        self.camera = camera
+        self.samples = 0
+
     def render(self, samples: int, samples_per_pass: int = 1, progress=None, cancel=None) -> int:
         """Add `samples` camera samples per pixel in passes; between passes call
         progress(done, total) and stop early if cancel() is true. cancel() is also asked

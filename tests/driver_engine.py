@@ -241,7 +241,7 @@ def viewport_thread(smv):
     background process has not; the job does not): request() returns while the job's
     first pass is held back, the job's passes run on another thread, it stops at the
     scene's samples, a moved view or a changed setting replaces it (the old one
-    cancelled), an orthographic view is refused with a message. Also: looking through
+    cancelled; a moved view takes over its renderer and lighting cache), an orthographic view is refused with a message. Also: looking through
     the scene camera, it renders the final render's camera."""
     from mathutils import Matrix
 
@@ -298,6 +298,8 @@ def viewport_thread(smv):
             "image_max": float(image[..., :3].max()), "samples": samples, "same_job_again": same_job_again,
             "first_cancelled": first.cancelled.is_set(), "second_samples": second.latest()[1],
             "third_samples": third.latest()[1], "second_cancelled": second.cancelled.is_set(),
+            "moved_view_kept_the_renderer": second.marcher is first.marcher,
+            "changed_setting_made_a_new_one": third.marcher is not second.marcher,
             "ortho_job": preview.job is not None, "ortho_error": preview.error}
 
 

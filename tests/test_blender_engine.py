@@ -181,7 +181,8 @@ def test_cameras_the_pinhole_cannot_render_are_refused():
 def test_viewport_preview_renders_on_a_worker_thread():
     """The preview's job runs its passes off the main thread (request() came back while
     the job's first pass was held), reaches the scene's samples, and is replaced (the old
-    one cancelled) when the view moves or a setting changes; an orthographic view is
+    one cancelled) when the view moves (keeping its renderer, so the lighting cache is not
+    built again) or a setting changes; an orthographic view is
     refused with a message. Looking through the scene camera, it renders the final
     render's camera."""
     info = run("viewport_thread", smv_path("tiny_burner"))
@@ -193,6 +194,7 @@ def test_viewport_preview_renders_on_a_worker_thread():
     assert info["image_shape"] == [120, 160, 4] and info["image_max"] > 0 and info["samples"] == 3
     assert info["same_job_again"] and info["first_cancelled"]
     assert info["second_samples"] == 3 and info["second_cancelled"] and info["third_samples"] == 5
+    assert info["moved_view_kept_the_renderer"] and info["changed_setting_made_a_new_one"]
     assert not info["ortho_job"] and "perspective" in info["ortho_error"]
 
 

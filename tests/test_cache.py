@@ -255,3 +255,28 @@ def test_the_control_variate_keeps_the_reference_mean_on_the_sample_case():
     corrected = layer_sums(scene, cam, "cache_unbiased", 32, range(11, 17))
     assert_same_mean(corrected, reference)
     assert corrected["surface"][0] > 0
+
+
+def test_a_new_camera_keeps_the_cache(tiny):
+    """set_camera starts the image again from another view without building the cache
+    again (its build time is not measured a second time), and gives the same bits as a
+    renderer made for that view (the same photons, the same camera streams), at the same
+    size and at another."""
+    from firesmoke_addon.marcher import Camera, Marcher
+
+    scene, cam = tiny
+    m = Marcher(scene, cam, mode="cache")
+    m.render(2)
+    built = m.stats()["cache_build_seconds"]
+    for other in (Camera(cam.position, cam.look_at, 35.0, 24, 24), Camera(cam.look_at, cam.position, 50.0, 16, 20)):
+        m.set_camera(other)
+        assert m.samples == 0 and not m.image().any()
+        m.render(2)
+        fresh = Marcher(scene, other, mode="cache")
+        fresh.render(2)
+        np.testing.assert_array_equal(m.image(), fresh.image())
+        assert m.stats()["cache_build_seconds"] == built
+    with pytest.raises(ValueError, match="fov_y"):
+        m.set_camera(Camera(cam.position, cam.look_at, 179.0, 8, 8))
+    m.render(1)  # still the last good camera
+    assert m.image().shape == (20, 16, 4)

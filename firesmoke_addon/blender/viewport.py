@@ -46,19 +46,32 @@ def camera_from_view(view_matrix: Matrix, window_matrix: Matrix, to_local: Matri
 class PreviewJob(threading.Thread):
     """Progressive samples of one view on a worker thread; `latest()` is its newest image."""
 
-    def __init__(self, scene, camera: Camera, settings: dict, samples: int, on_image=None):
+    def __init__(self, scene, camera: Camera, settings: dict, samples: int, on_image=None, earlier=None):
         super().__init__(name="firesmoke preview", daemon=True)
         self.scene, self.camera, self.settings, self.target = scene, camera, settings, samples
         self.on_image = on_image
         self.cancelled = threading.Event()
         self.lock = threading.Lock()
         self.image, self.samples, self.version, self.error = None, 0, 0, None
+        # The job of the same scene and settings before this view: its renderer (and its
+        # lighting cache) is taken over once that job has stopped, instead of built again.
+        self.earlier = earlier
+        self.marcher = None
 
     def run(self) -> None:
         try:
-            marcher = Marcher(self.scene, self.camera, **self.settings)
+            marcher = None
+            if self.earlier is not None:
+                self.earlier.join()  # cancelled: returns within a pass's cancel latency
+                marcher, self.earlier = self.earlier.marcher, None
+            if marcher is not None:
+                marcher.set_camera(self.camera)
+            else:
+                marcher = Marcher(self.scene, self.camera, **self.settings)
+            self.marcher = marcher
             while marcher.samples < self.target and not self.cancelled.is_set():
-                marcher.render(1)  # the core releases the GIL: the UI goes on meanwhile
+                # the core releases the GIL: the UI goes on meanwhile; a new view stops the pass
+                marcher.render(1, cancel=self.cancelled.is_set)
                 image = marcher.image()
                 with self.lock:
                     self.image, self.samples, self.version = image, marcher.samples, self.version + 1
@@ -89,6 +102,7 @@ class Preview:
         self.camera_problem = None  # why the scene camera cannot be previewed, if it cannot
         self.generation = 0         # bumped by every update: a job of an older one is stale
         self.job: PreviewJob | None = None
+        self.job_generation = -1
         self.key = None
         self.error = None
         self.drawn_version = -1
@@ -106,7 +120,8 @@ class Preview:
         camera = depsgraph.scene.camera
         self.camera_problem = unsupported_camera(camera) if camera is not None else None
         # The preview renders with the lighting cache when the scene asks for it (built once
-        # per frame and edit, then passes at the emission-absorption cost); else in thesis mode.
+        # per frame and edit, kept while the view moves, then passes at the emission-absorption
+        # cost); else in thesis mode.
         self.settings = dict(props.marcher_settings(), mode="cache" if props.mode in ("cache", "cache_unbiased") else "thesis")
         self.samples = props.samples
         self.generation += 1
@@ -133,10 +148,14 @@ class Preview:
             self.stop()
             self.error = str(exc)
             return
+        # Only the view changed (same scene, settings and edit generation): the new job
+        # takes over the old one's renderer, so the lighting cache is not built again.
+        earlier = self.job if self.job is not None and self.job_generation == self.generation else None
         self.stop()
         self.error = None
         self.key = key
-        self.job = PreviewJob(self.scene, camera, self.settings, self.samples)
+        self.job_generation = self.generation
+        self.job = PreviewJob(self.scene, camera, self.settings, self.samples, earlier=earlier)
         self.job.start()
         self._watch()
 

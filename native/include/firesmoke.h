@@ -148,6 +148,11 @@ typedef struct FsStats {
 FsRenderer *fs_renderer_create(const FsSceneDesc *scene, const FsCamera *camera,
                                const FsSettings *settings, char *err, size_t err_len);
 void fs_renderer_destroy(FsRenderer *r);
+/* A new camera for the same scene: the image starts again from no samples, and what does
+ * not depend on the camera is kept (the lighting cache, the light tables, the BVH), so
+ * an orbiting viewport or a moving camera over one frame builds them once. 0, or -1 with
+ * err written (the renderer is unchanged). Not while a pass runs. */
+int fs_renderer_set_camera(FsRenderer *r, const FsCamera *camera, char *err, size_t err_len);
 /* Adds `samples` camera samples to every pixel. Thread-safe to call from any one thread.
  * Returns 1 if a cancel request stopped it (the pixels not reached keep what they had;
  * each pixel gets all of its samples or none), else 0. */

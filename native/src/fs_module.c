@@ -637,6 +637,28 @@ static PyObject *py_render_pass(PyObject *self, PyObject *args) {
     return run_pass(h, samples, NULL, cancel);
 }
 
+static PyObject *py_set_camera(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *cap, *o_cam;
+    if (!PyArg_ParseTuple(args, "OO", &cap, &o_cam)) return NULL;
+    Handle *h = get_handle(cap);
+    if (!h) return NULL;
+    if (h->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "this renderer is rendering a pass in another thread");
+        return NULL;
+    }
+    FsCamera camera;
+    if (parse_camera(o_cam, &camera)) return NULL;
+    char err[256] = "";
+    if (fs_renderer_set_camera(h->renderer, &camera, err, sizeof(err))) {
+        PyErr_SetString(strstr(err, "out of memory") ? PyExc_MemoryError : PyExc_ValueError, err);
+        return NULL;
+    }
+    h->width = camera.width;
+    h->height = camera.height;
+    Py_RETURN_NONE;
+}
+
 static PyObject *py_render_pixels(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap, *counts, *cancel = NULL;
@@ -1087,6 +1109,8 @@ static PyMethodDef METHODS[] = {
     {"render_pass", py_render_pass, METH_VARARGS,
      "render_pass(handle, samples, cancel=None) -> the fewest samples any pixel has; cancel() is asked every "
      "0.05 s while the pass runs and a true answer stops it (each pixel keeps all its samples or none)"},
+    {"set_camera", py_set_camera, METH_VARARGS,
+     "set_camera(handle, camera) starts the image again from a new camera, keeping the lighting cache and tables"},
     {"render_pixels", py_render_pixels, METH_VARARGS,
      "render_pixels(handle, samples_per_pixel (H, W) int32, cancel=None) -> the fewest samples any pixel has"},
     {"read", py_read, METH_VARARGS, "read(handle, layer, out) copies a layer's mean into out (H, W, 4) float32"},

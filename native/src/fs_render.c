@@ -222,6 +222,52 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r);
 }
 
+int fs_renderer_set_camera(FsRenderer *r, const FsCamera *cam, char *err, size_t err_len) {
+    if (cam->width < 1 || cam->height < 1) { snprintf(err, err_len, "image size must be at least 1x1"); return -1; }
+    if (!(cam->fov_y > 0 && cam->fov_y < 3.1)) { snprintf(err, err_len, "fov_y must be in (0, 3.1) radians"); return -1; }
+    /* Camera basis: forward, right = forward x up, up = right x forward. */
+    double fwd[3], up[3], right[3];
+    for (int a = 0; a < 3; ++a) { fwd[a] = cam->forward[a]; up[a] = cam->up[a]; }
+    normalize3(fwd);
+    if (dot3(fwd, fwd) < 0.5) { snprintf(err, err_len, "camera forward vector is zero"); return -1; }
+    cross3(fwd, up, right);
+    if (dot3(right, right) < 1e-12) { snprintf(err, err_len, "camera up vector is parallel to forward"); return -1; }
+    normalize3(right);
+    cross3(right, fwd, up);
+    const size_t npix = 4 * (size_t)cam->width * cam->height;
+    if (!r->pixel_samples || cam->width != r->cam.width || cam->height != r->cam.height) {
+        double *accum[FS_LAYER_COUNT] = {NULL};
+        uint32_t *samples = (uint32_t *)calloc(npix / 4, sizeof(uint32_t));
+        double *seconds = (double *)calloc(npix / 4, sizeof(double));
+        int ok = samples && seconds;
+        for (int l = 0; l < FS_LAYER_COUNT && ok; ++l) ok = (accum[l] = (double *)malloc(npix * sizeof(double))) != NULL;
+        if (!ok) {
+            for (int l = 0; l < FS_LAYER_COUNT; ++l) free(accum[l]);
+            free(samples);
+            free(seconds);
+            snprintf(err, err_len, "out of memory for the image");
+            return -1;
+        }
+        for (int l = 0; l < FS_LAYER_COUNT; ++l) { free(r->accum[l]); r->accum[l] = accum[l]; }
+        free(r->pixel_samples);
+        free(r->pixel_seconds);
+        r->pixel_samples = samples;
+        r->pixel_seconds = seconds;
+    } else {
+        memset(r->pixel_samples, 0, npix / 4 * sizeof(uint32_t));
+        memset(r->pixel_seconds, 0, npix / 4 * sizeof(double));
+    }
+    /* Written rather than left to calloc's lazy zero pages: the first pass would otherwise
+     * pay a page fault (and, with threads, a TLB shootdown) per 4 KiB. */
+    for (int l = 0; l < FS_LAYER_COUNT; ++l) memset(r->accum[l], 0, npix * sizeof(double));
+    r->cam = *cam;
+    for (int a = 0; a < 3; ++a) { r->fwd[a] = fwd[a]; r->up[a] = up[a]; r->right[a] = right[a]; }
+    r->tan_half = tan(0.5 * cam->fov_y);
+    r->samples = 0;
+    r->stats.samples = 0;
+    return 0;
+}
+
 #define FAIL(...) do { snprintf(err, err_len, __VA_ARGS__); fs_renderer_destroy(r); return NULL; } while (0)
 
 FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const FsSettings *set, char *err,
@@ -235,8 +281,6 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         return NULL;
     }
     if (!(set->step_m > 0) || !isfinite(set->step_m)) FAIL("step_m must be > 0");
-    if (cam->width < 1 || cam->height < 1) FAIL("image size must be at least 1x1");
-    if (!(cam->fov_y > 0 && cam->fov_y < 3.1)) FAIL("fov_y must be in (0, 3.1) radians");
     const size_t n = r->grid.n_voxels;
     for (size_t v = 0; v < n; ++v) r->any_scattering |= r->grid.sigma_s[v] > 0;
     if (sc->gradient && !(r->gradient = (float *)copy_array(sc->gradient, 3 * n * sizeof(float)))) FAIL("out of memory");
@@ -281,25 +325,10 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     }
     if (fs_build_emitters(r)) FAIL("out of memory for the emitting voxels");
     r->stats.empty_bricks = r->grid.empty_bricks;
-    /* Camera basis: forward, right = forward x up, up = right x forward. */
-    for (int a = 0; a < 3; ++a) { r->fwd[a] = cam->forward[a]; r->up[a] = cam->up[a]; }
-    normalize3(r->fwd);
-    if (dot3(r->fwd, r->fwd) < 0.5) FAIL("camera forward vector is zero");
-    cross3(r->fwd, r->up, r->right);
-    if (dot3(r->right, r->right) < 1e-12) FAIL("camera up vector is parallel to forward");
-    normalize3(r->right);
-    cross3(r->right, r->fwd, r->up);
-    r->tan_half = tan(0.5 * cam->fov_y);
-    size_t npix = 4 * (size_t)cam->width * cam->height;
-    for (int l = 0; l < FS_LAYER_COUNT; ++l) {
-        if (!(r->accum[l] = (double *)malloc(npix * sizeof(double)))) FAIL("out of memory for the image");
-        /* Written here rather than left to calloc's lazy zero pages: the first pass would
-         * otherwise pay a page fault (and, with threads, a TLB shootdown) per 4 KiB. */
-        memset(r->accum[l], 0, npix * sizeof(double));
+    if (fs_renderer_set_camera(r, cam, err, err_len)) {
+        fs_renderer_destroy(r);
+        return NULL;
     }
-    r->pixel_samples = (uint32_t *)calloc(npix / 4, sizeof(uint32_t));
-    r->pixel_seconds = (double *)calloc(npix / 4, sizeof(double));
-    if (!r->pixel_samples || !r->pixel_seconds) FAIL("out of memory for the image");
     /* Tables the in-scattering samples use: none when nothing scatters light. */
     /* Surfaces are lit by the fire lights whatever the medium settings. */
     /* (The lighting cache scatters by its photons: only its surfaces need the tables.) */
