@@ -8,6 +8,8 @@ on first use. Grids are float32 C-order [i, j, k] = [x, y, z] at cell centres on
 
 from __future__ import annotations
 
+import hashlib
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -119,6 +121,21 @@ class RenderScene:
         if not self.lamps:
             return None
         return np.stack([lamp.row() for lamp in self.lamps])
+
+    def digest(self) -> str:
+        """A fingerprint of everything the core reads from this scene (grids, lights,
+        lamps, surfaces): equal digests render the same, so a renderer made for one can
+        take a new camera (Marcher.set_camera) instead of building its tables and
+        lighting cache again, e.g. for animation frames that show the same FDS frame."""
+        h = hashlib.blake2b(digest_size=16)
+        h.update(repr((tuple(self.grid.min_corner_m), tuple(self.grid.spacing_m), tuple(self.grid.shape))).encode())
+        arrays = [self.sigma_t, self.sigma_s, self.emission, self.solid, self.hrrpuv_kw_m3, self.lights,
+                  self.lamp_array()]
+        if self.surfaces is not None:
+            arrays += [self.surfaces.triangles, self.surfaces.albedo]
+        for a in arrays:
+            h.update(b"-" if a is None else repr((a.dtype.str, a.shape)).encode() + np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()
 
 
 def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = None, medium_model: str = "soot",

@@ -303,6 +303,29 @@ def viewport_thread(smv):
             "ortho_job": preview.job is not None, "ortho_error": preview.error}
 
 
+def camera_moves_over_one_frame(smv, out_dir):
+    """Two final renders of one FDS frame in cache mode, the camera moved between them: the
+    second takes over the first's renderer (its lighting cache), and its image equals a
+    render from a renderer made anew for that camera."""
+    from mathutils import Matrix
+
+    from firesmoke_addon.blender import render
+    from firesmoke_addon.blender.cycles import render_exr
+
+    scene = imported_scene(smv, 3.0, 16)
+    scene.firesmoke.samples = 2
+    scene.firesmoke.error_budget = "off"
+    render_exr(scene, os.path.join(out_dir, "first.exr"))
+    first = next(iter(render._kept.values()))
+    scene.camera.matrix_world = Matrix.Translation((0.05, 0.0, 0.0)) @ scene.camera.matrix_world
+    moved = render_exr(scene, os.path.join(out_dir, "moved.exr"))
+    kept = next(iter(render._kept.values())) is first
+    render._kept.clear()
+    fresh = render_exr(scene, os.path.join(out_dir, "fresh.exr"))
+    return {"kept": kept, "mode": scene.firesmoke.mode, "same_image": bool(np.array_equal(moved, fresh)),
+            "image_max": float(moved[..., :3].max())}
+
+
 def denoise(smv, out_dir):
     """Final renders of tiny_burner at 2 spp with Denoise off, on, and off again, and one
     at 256 spp as the reference; the compositor's nodes after each switch."""

@@ -198,6 +198,15 @@ def test_viewport_preview_renders_on_a_worker_thread():
     assert not info["ortho_job"] and "perspective" in info["ortho_error"]
 
 
+def test_a_camera_moving_over_one_frame_keeps_the_renderer(tmp_path):
+    """Animation frames that show the same FDS frame (nearest frames at a higher frame rate,
+    a moving camera) reuse the last final render's renderer and lighting cache, with the
+    same image as a renderer made anew."""
+    info = run("camera_moves_over_one_frame", smv_path("tiny_burner"), tmp_path)
+    assert info["mode"] == "cache" and info["kept"] and info["image_max"] > 0
+    assert info["same_image"]
+
+
 @pytest.mark.parametrize("bad, says, code", [(("--background", "nan,0,0"), "--background", 2),
                                              (("--width", "20000"), "width", 1)])
 def test_headless_failure_is_one_clear_line(tmp_path, bad, says, code):

@@ -26,6 +26,25 @@ planner = Planner()
 progress_listener = None
 
 
+# The renderer of the last final render and what it was made from. The next frame of the
+# same scene and settings (an animation whose frames show one FDS frame, a camera moving
+# over it) takes it with its new camera, keeping its lighting cache and tables: the same
+# bits as a new renderer, without building them again.
+_kept: dict = {}
+
+
+def _renderer(render_scene, camera, settings: dict) -> Marcher:
+    key = (render_scene.digest(), tuple(sorted((k, repr(v)) for k, v in settings.items())))
+    marcher = _kept.get(key)
+    if marcher is not None:
+        marcher.set_camera(camera)
+        return marcher
+    _kept.clear()  # one renderer kept, not one per frame
+    marcher = Marcher(render_scene, camera, **settings)
+    _kept[key] = marcher
+    return marcher
+
+
 class RenderRefused(Exception):
     """A scene the engine cannot render as asked; the message says what to change."""
 
@@ -145,7 +164,7 @@ class _Job:
             plan = planner.plan(render_scene, camera, settings, props.budget(), props.time_budget_s or None,
                                 samples=samples)
             render_scene, settings, samples = plan.scene, plan.settings, plan.samples
-        marcher = Marcher(render_scene, camera, **settings)
+        marcher = _renderer(render_scene, camera, settings)
         last_render["fire_light_voxels"] = len(render_scene.lights)
         last_render["plan"] = [d.as_dict() for d in plan.decisions] if plan else []
         last_render["samples"] = samples
