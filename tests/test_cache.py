@@ -280,3 +280,36 @@ def test_a_new_camera_keeps_the_cache(tiny):
         m.set_camera(Camera(cam.position, cam.look_at, 179.0, 8, 8))
     m.render(1)  # still the last good camera
     assert m.image().shape == (20, 16, 4)
+
+
+def test_surfaces_lit_by_the_photons_match_the_reference_on_the_sample_case():
+    """room_fire_small at 12 s with its walls and obstructions as surfaces, the demo's
+    camera at 32x32: in cache mode the surfaces' light is the photons' (Eq. C.5), every
+    order and noise-free. Against the reference estimator the surfaces' layer is measured
+    18% bright (the first-moment reconstruction near the flame; 30% allowed) and the whole
+    image 3% off (5% allowed, the reference's own noise included); thesis-style shading,
+    which the cache replaced, was 28% dark with fireflies (16% off)."""
+    from firesmoke_addon.demo import DEFAULT_CAMERA
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.fds.boundary import boundary_walls
+    from firesmoke_addon.images import relative_l2
+    from firesmoke_addon.importer import obstruction_boxes
+    from firesmoke_addon.marcher import Camera, Marcher
+    from firesmoke_addon.scene import box_surfaces, scene_from_frame
+
+    case = open_case(smv_path("room_fire_small"))
+    scene = scene_from_frame(case.read(12.0))
+    scene.solid = None
+    walls = [w.bounds_m() for w in boundary_walls(case.index)]
+    scene.surfaces = box_surfaces(obstruction_boxes(case) + walls, albedo=(0.5, 0.5, 0.5))
+    cam = Camera(width=32, height=32, **DEFAULT_CAMERA)
+    ref = Marcher(scene, cam, mode="reference")
+    ref.render(256, samples_per_pass=64)
+    cached = Marcher(scene, cam, mode="cache")
+    cached.render(16, samples_per_pass=16)
+    ratio = cached.image("surface")[..., :3].sum() / ref.image("surface")[..., :3].sum()
+    assert 0.8 < ratio < 1.3, ratio
+    assert relative_l2(cached.image(), ref.image()) < 0.05
+    black = Marcher(scene, cam, mode="cache", single_scattering=False)  # no cache: the thesis's shading
+    black.render(1)
+    assert black.image("surface")[..., :3].sum() > 0

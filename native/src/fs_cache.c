@@ -35,6 +35,7 @@
 #define FS_CACHE_BATCH 1024   /* photons per work item */
 #define FS_CACHE_BITS 40      /* fixed point: the largest possible deposit is at most 2^40 quanta */
 #define FS_CACHE_RR 0.1       /* Russian roulette below this share of the photon's first weight */
+#define FS_CACHE_SUMS 9       /* per voxel: phi single RGB, phi multiple RGB, the flux vector of the luminance */
 
 typedef struct {
     FsSeg seg; /* the walker's segment (a cell, or a half cell in trilinear mode) */
@@ -43,7 +44,8 @@ typedef struct {
 
 typedef struct {
     FsRenderer *r;
-    volatile long long *acc;  /* 6 per voxel (single RGB, multiple RGB) in quanta, added atomically */
+    volatile long long *acc;  /* FS_CACHE_SUMS per voxel (single RGB, multiple RGB, the luminance's flux
+                               * vector) in quanta, added atomically */
     FsCacheSeg **segs;        /* per thread: one flight's voxels */
     size_t max_segs;
     double quantum;           /* W m per quantum */
@@ -103,12 +105,18 @@ static double cache_source_power(const FsCacheJob *job, int s, double rgb_out[3]
 }
 
 /* Integer additions commute, so the threads' atomic adds give the same sum in any order. */
-static inline void cache_deposit(volatile long long *acc, size_t v, int order, const double w[3], double track,
-                                 double quantum) {
-    volatile long long *cell = acc + 6 * v + (order ? 3 : 0);
+static inline void cache_deposit(volatile long long *acc, size_t v, int order, const double w[3], const double dir[3],
+                                 double track, double quantum) {
+    volatile long long *cell = acc + FS_CACHE_SUMS * v;
     for (int a = 0; a < 3; ++a) {
         long long q = llround(w[a] * track / quantum);
-        if (q) fs_atomic_add64(cell + a, q);
+        if (q) fs_atomic_add64(cell + (order ? 3 : 0) + a, q);
+    }
+    /* the net flux F = \int L w dw (of the luminance), every order: the surfaces' irradiance */
+    const double l = lum3(w) * track / quantum;
+    for (int a = 0; a < 3; ++a) {
+        long long q = llround(l * dir[a]);
+        if (q) fs_atomic_add64(cell + 6 + a, q);
     }
 }
 
@@ -217,7 +225,7 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                      * scatters: the fluence is smooth there and camera rays interpolate it).
                      * BIASED in trilinear mode: the half cell's mean extinction (second order
                      * in its variation across a half cell). */
-                    cache_deposit(acc, v, order > 0, w, exp(-tau) * transmittance_integral(tau_seg / len, len),
+                    cache_deposit(acc, v, order > 0, w, dir, exp(-tau) * transmittance_integral(tau_seg / len, len),
                                   job->quantum);
                     if (tau_seg > 0) {
                         segs[n_seg++] = (FsCacheSeg){seg, seg.ta, len, tau, tau_seg};
@@ -299,10 +307,11 @@ int fs_build_cache(FsRenderer *r) {
     int status = -1;
     job.source_cdf = (double *)malloc((size_t)job.n_sources * sizeof(double));
     job.source_rgb = (double *)malloc(3 * (size_t)job.n_sources * sizeof(double));
-    job.acc = (volatile long long *)calloc(6 * n, sizeof(long long));
+    job.acc = (volatile long long *)calloc(FS_CACHE_SUMS * n, sizeof(long long));
     job.segs = (FsCacheSeg **)calloc((size_t)threads, sizeof(FsCacheSeg *));
     float *single = (float *)calloc(3 * n, sizeof(float)), *multiple = (float *)calloc(3 * n, sizeof(float));
-    if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple) goto done;
+    float *flux = (float *)calloc(3 * n, sizeof(float));
+    if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple || !flux) goto done;
     double total = 0.0, largest = 0.0, rgb[3];
     for (int s = 0; s < job.n_sources; ++s) {
         double p = cache_source_power(&job, s, rgb);
@@ -345,19 +354,23 @@ int fs_build_cache(FsRenderer *r) {
     const double volume = r->grid.d[0] * r->grid.d[1] * r->grid.d[2];
     const double k = job.quantum / (4.0 * FS_PI * volume);
     for (size_t v = 0; v < n; ++v) {
-        for (int a = 0; a < 6; ++a) {
-            float value = (float)(k * (double)job.acc[6 * v + a]);
-            if (a < 3) single[3 * v + a] = value; else multiple[3 * v + a - 3] = value;
+        for (int a = 0; a < FS_CACHE_SUMS; ++a) {
+            float value = (float)(k * (double)job.acc[FS_CACHE_SUMS * v + a]);
+            if (a < 3) single[3 * v + a] = value;
+            else if (a < 6) multiple[3 * v + a - 3] = value;
+            else flux[3 * v + a - 6] = value;
         }
     }
 keep:
     r->cache_single = single;
     r->cache_multiple = multiple;
-    single = multiple = NULL;
+    r->cache_flux = flux;
+    single = multiple = flux = NULL;
     status = 0;
 done:
     free(single);
     free(multiple);
+    free(flux);
     for (int t = 0; t < threads && job.segs; ++t) free(job.segs[t]);
     free((void *)job.acc);
     free(job.segs);
@@ -488,6 +501,62 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
         out->multiple[a] = s2[a];
     }
     out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
+}
+
+/* A surface's reflected radiance in cache mode (Eq. S.2) from the photons: the incident
+ * irradiance on a surface of normal n (facing the camera) by the P1 (first-moment)
+ * reconstruction of the radiance in the medium cell in front of it,
+ *   E = phi / 4 - F . n / 2   (Eq. C.5),
+ * with phi the cell's fluence (every order, linear in the cell) and F its net flux (the
+ * photons' tracks times their directions), so L_r = rho E / pi = rho (phi/4pi) (1 - 2 F.n
+ * / phi) with the colour of phi. Every light the photons carry (fire, lamps, world, other
+ * surfaces) and no Monte-Carlo noise. BIASED: the cells' light, linear in angle (exact for
+ * an isotropic field and for light crossing a cell evenly; a beam straight onto the
+ * surface reads 3/4 of it), clamped to [0, 4] phi/4pi (at most a collimated beam), and
+ * blended between the cells' centres. */
+void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const double n[3], int tri, double out[3]) {
+    const FsGrid *g = &r->grid;
+    out[0] = out[1] = out[2] = 0.0;
+    if (!r->cache_lin || !r->cache_flux) return;
+    /* half a cell in front of the surface: the light that reaches it */
+    const double h = 0.5 * fmin(g->d[0], fmin(g->d[1], g->d[2]));
+    double q[3], w[3];
+    int c0[3];
+    for (int a = 0; a < 3; ++a) {
+        q[a] = p[a] + h * n[a];
+        if (q[a] < g->lo[a] || q[a] > g->hi[a]) return; /* outside the grid: no photon's light there */
+        double x = (q[a] - g->lo[a]) * g->inv_d[a] - 0.5;
+        c0[a] = (int)floor(x);
+        w[a] = x - c0[a];
+    }
+    /* The irradiance of each of the eight cells about q, blended trilinearly so that the
+     * cells do not show on the surface; cells without light (behind the surface, where no
+     * photon goes, or solid) are left out of the blend and the weights renormalised. */
+    double e[3] = {0, 0, 0}, wsum = 0.0;
+    for (int c = 0; c < 8; ++c) {
+        int ijk[3] = {c0[0] + ((c >> 2) & 1), c0[1] + ((c >> 1) & 1), c0[2] + (c & 1)};
+        double wc = 1.0;
+        for (int a = 0; a < 3; ++a) {
+            if (ijk[a] < 0) ijk[a] = 0;
+            if (ijk[a] >= g->n[a]) ijk[a] = g->n[a] - 1;
+            wc *= ((c >> (2 - a)) & 1) ? w[a] : 1.0 - w[a];
+        }
+        if (!(wc > 0)) continue;
+        const size_t v = vindex(g, ijk[0], ijk[1], ijk[2]);
+        if (fs_cell_solid(g, v)) continue;
+        const float *row = r->cache_lin + 12 * v;
+        const double phi[3] = {(double)row[0] + row[6], (double)row[1] + row[7], (double)row[2] + row[8]};
+        const double lum = lum3(phi);
+        if (!(lum > 0)) continue;
+        const float *F = r->cache_flux + 3 * v;
+        double factor = 1.0 - 2.0 * (F[0] * n[0] + F[1] * n[1] + F[2] * n[2]) / lum;
+        factor = factor < 0.0 ? 0.0 : factor > 4.0 ? 4.0 : factor;
+        for (int a = 0; a < 3; ++a) e[a] += wc * phi[a] * factor;
+        wsum += wc;
+    }
+    if (!(wsum > 0)) return;
+    const float *rho = r->albedo + 3 * (size_t)tri;
+    for (int a = 0; a < 3; ++a) out[a] = rho[a] * e[a] / wsum;
 }
 
 /* The same in trilinear mode, over the walker's half cells, where T, sigma_s and j vary

@@ -76,7 +76,8 @@ struct FsRenderer {
     FsStats stats;
     volatile long cancel;    /* fs_renderer_cancel: while set, a pass's threads stop (fs_cancelled) */
     float *cache_single, *cache_multiple; /* cache mode: phi / (4 pi) per voxel, W/(m2 sr) RGB, by order */
-    float *cache_lin;        /* cache mode: S and its slopes per voxel (fs_cache_linearise), read by camera rays */
+    float *cache_lin;        /* cache mode: phi/4pi and its slopes per voxel (fs_cache_linearise), read by camera rays */
+    float *cache_flux;       /* cache mode: the net flux / 4pi of the luminance per voxel, for surfaces (Eq. C.5) */
 };
 
 typedef struct {
@@ -267,6 +268,7 @@ int fs_build_cache(FsRenderer *r);
 int fs_cache_linearise(FsRenderer *r);
 void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, int with_emission,
                      FsMarch *out);
+void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const double n[3], int tri, double out[3]);
 void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double single[3], double multiple[3]);
 /* fs_reference.c */
 void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],

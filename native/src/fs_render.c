@@ -83,7 +83,10 @@ static void render_row(void *context, int row, int thread) {
                     if (m.transmittance > 0.0) {
                         double p[3], n[3], ls[3];
                         surface_point(r, o, dir, t_surf, tri, p, n);
-                        fs_shade_surface_thesis(r, &sp, p, n, dir, tri, ls);
+                        if (r->s.mode == FS_MODE_CACHE && r->cache_flux)
+                            fs_shade_surface_cached(r, p, n, tri, ls); /* the photons' light (Eq. C.5) */
+                        else
+                            fs_shade_surface_thesis(r, &sp, p, n, dir, tri, ls);
                         for (int a = 0; a < 3; ++a) m.surface[a] = m.transmittance * ls[a];
                     }
                     m.blocked = 1;
@@ -216,6 +219,7 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->cache_single);
     free(r->cache_multiple);
     free(r->cache_lin);
+    free(r->cache_flux);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r->pixel_samples);
     free(r->pixel_seconds);
@@ -331,8 +335,9 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     }
     /* Tables the in-scattering samples use: none when nothing scatters light. */
     /* Surfaces are lit by the fire lights whatever the medium settings. */
-    /* (The lighting cache scatters by its photons: only its surfaces need the tables.) */
-    const int scatters = r->n_lights > 0 && (r->s.mode == FS_MODE_CACHE ? r->bvh != NULL
+    /* (The lighting cache scatters and lights its surfaces by its photons: it needs the
+     * tables only for surfaces without a cache, single scattering off.) */
+    const int scatters = r->n_lights > 0 && (r->s.mode == FS_MODE_CACHE ? r->bvh != NULL && !r->s.single_scattering
                                              : r->s.single_scattering || r->s.ms_directions > 0 || r->bvh);
     if (scatters && fs_build_near_fire(r)) FAIL("out of memory for the fire-light neighbourhood map");
     /* The reference mode uses the importance table's per-cell light for its collisions. */
