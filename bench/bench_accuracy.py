@@ -38,11 +38,11 @@ sys.path.insert(0, HERE)
 
 from machine import machine
 
-from firesmoke_addon import images
 from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import SETTINGS, Camera, Marcher
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.render import images
+from firesmoke_addon.render.marcher import SETTINGS, Camera, Marcher
+from firesmoke_addon.render.scene import scene_from_frame
 
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 DATA = os.path.join(ROOT, "tests", "data", "fds")
@@ -356,7 +356,7 @@ def mitsuba_checks(frame, quick: bool) -> list[dict]:
     as two halves (noise of the mean = half their relative difference)."""
     import mitsuba_reference
 
-    from firesmoke_addon.importer import framing_camera
+    from firesmoke_addon.pipeline.importer import framing_camera
 
     tiny_case = open_case(os.path.join(DATA, "tiny_burner", "tiny_burner.smv"))
     position, target = framing_camera(tiny_case, 4.0)

@@ -32,11 +32,12 @@ sys.path.insert(0, HERE)
 
 from machine import machine
 
-from firesmoke_addon import core, images
+from firesmoke_addon import core
 from firesmoke_addon.demo import DEFAULT_CAMERA
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import Camera, Marcher
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.render import images
+from firesmoke_addon.render.marcher import Camera, Marcher
+from firesmoke_addon.render.scene import scene_from_frame
 
 CASE = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
 TIME_S = 12.0

@@ -35,9 +35,9 @@ import json, sys, time
 sys.path.insert(0, {root!r})
 from firesmoke_addon.demo import IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
-from firesmoke_addon import marcher
-from firesmoke_addon.marcher import Camera, Marcher
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.render import marcher
+from firesmoke_addon.render.marcher import Camera, Marcher
+from firesmoke_addon.render.scene import scene_from_frame
 if {baseline!r}:
     marcher.SETTINGS.pop("interpolation", None)  # an older core knows no such setting: its medium is nearest
 else:

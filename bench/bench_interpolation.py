@@ -27,10 +27,10 @@ sys.path.insert(0, HERE)
 
 from machine import machine
 
-from firesmoke_addon import images
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import Camera, Marcher, render_halves
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.render import images
+from firesmoke_addon.render.marcher import Camera, Marcher, render_halves
+from firesmoke_addon.render.scene import scene_from_frame
 
 SMV = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
 CAMERA = Camera((1.5, 3.0, 0.35), (1.5, 0.45, 0.6), 60.0, 100, 100)

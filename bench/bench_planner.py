@@ -24,13 +24,13 @@ sys.path.insert(0, HERE)
 
 from machine import machine
 
-from firesmoke_addon import images
 from firesmoke_addon.demo import DEFAULT_CAMERA
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.importer import framing_camera
-from firesmoke_addon.marcher import Camera, Marcher, render_halves
-from firesmoke_addon.planner import PRESETS, Planner
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.pipeline.importer import framing_camera
+from firesmoke_addon.render import images
+from firesmoke_addon.render.marcher import Camera, Marcher, render_halves
+from firesmoke_addon.render.planner import PRESETS, Planner
+from firesmoke_addon.render.scene import scene_from_frame
 
 SHARED = os.path.join(ROOT, "..", "shared", "fds_cases")
 SHIPPED = os.path.join(ROOT, "tests", "data", "fds")

@@ -49,10 +49,10 @@ CHILD = textwrap.dedent(
     sys.path.insert(0, {root!r})
     import numpy as np
     from firesmoke_addon.fds import open_case
-    from firesmoke_addon.vdb import import_openvdb
-    from firesmoke_addon.marcher import Camera, Marcher, native
-    from firesmoke_addon.scene import scene_from_frame
-    import_openvdb(); native()
+    from firesmoke_addon.render.vdb import import_openvdb
+    from firesmoke_addon.render.marcher import Camera, Marcher  # and with it the native core (core.py)
+    from firesmoke_addon.render.scene import scene_from_frame
+    import_openvdb()
     step, smv, t = sys.argv[1], sys.argv[2], float(sys.argv[3])
     out = {{}}
     if step == "raw":

@@ -120,7 +120,7 @@ def flamenco(work: str) -> dict:
     import numpy as np
     import test_flamenco as tf
 
-    from firesmoke_addon.sequence import read_exr
+    from firesmoke_addon.pipeline.sequence import read_exr
 
     tmp = Path(work)
     case_job = tf.compile_job(tmp, "firesmoke_case.js", tf.CASE)

@@ -33,8 +33,8 @@ from machine import machine
 
 from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import Camera, Marcher
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.render.marcher import Camera, Marcher
+from firesmoke_addon.render.scene import scene_from_frame
 
 THESIS_S = {"single scattering": 471.9, "multiple scattering, 5 directions": 44046.4,
             "multiple scattering, 10 directions": 75247.7, "multiple scattering, 15 directions": 113934.9,

@@ -22,12 +22,12 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from firesmoke_addon import images
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.fds.boundary import boundary_walls
-from firesmoke_addon.importer import obstruction_boxes
-from firesmoke_addon.marcher import Camera, Marcher
-from firesmoke_addon.scene import box_surfaces, scene_from_frame
+from firesmoke_addon.pipeline.importer import obstruction_boxes
+from firesmoke_addon.render import images
+from firesmoke_addon.render.marcher import Camera, Marcher
+from firesmoke_addon.render.scene import box_surfaces, scene_from_frame
 
 CASE = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
 CAMERA = Camera((1.5, 3.9, 0.35), (1.5, 0.45, 0.6), 60.0, 200, 200)

@@ -24,7 +24,7 @@ import bpy
 import numpy as np
 
 import firesmoke_addon
-from firesmoke_addon.images import read_multilayer_exr, to_srgb8, write_png
+from firesmoke_addon.render.images import read_multilayer_exr, to_srgb8, write_png
 
 CASES = {"room_fire_small": "tests/data/fds/room_fire_small/room_fire_small.smv",
          "tiny_burner": "tests/data/fds/tiny_burner/tiny_burner.smv"}
@@ -65,7 +65,7 @@ def render(scene, engine: str, path: str) -> float:
 def pass_strip(scene, folder: str, out: str) -> list[str]:
     """FIRESMOKE's passes of the scene's frame side by side (each exposed for itself: the
     light passes at the scene's exposure, transmittance 0..1, depth near to far)."""
-    from firesmoke_addon.blender.render import enable_all_passes
+    from firesmoke_addon.blender.final import enable_all_passes
 
     enable_all_passes(bpy.context.view_layer)
     settings = scene.render.image_settings

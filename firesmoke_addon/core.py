@@ -5,28 +5,28 @@ layers, and the fields of the rows of fire lights and lamps it reads.
 The core holds the one table (native/src/fs_settings.c); everything in Python derives
 from this module: marcher.py's defaults and checks, scene.py's rows, the Blender
 properties (blender/properties.py), the headless command's --set (blender/cli.py) and
-docs/settings.md (docs/make_settings_table.py). The native module is imported on first
-use, so the FDS readers work without it.
+docs/settings.md (docs/make_settings_table.py).
+
+The compiled module is imported here, once, with a plain import, and every caller of the
+core takes it from here (`from ..core import _core`: render/marcher.py, render/planner.py),
+so a missing build is one clear error. The FDS readers (fds/) do not import this module and
+work without it.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib
 from dataclasses import dataclass
 
+try:
+    from firesmoke_native import _core
+except ImportError as exc:
+    raise ImportError(
+        "the firesmoke native core is not installed: run `make test` or `make demo` once "
+        "(they build native/ into the venv)"
+    ) from exc
+
 BOOL_WORDS = {"1": True, "true": True, "yes": True, "on": True, "0": False, "false": False, "no": False, "off": False}
-
-
-def native():
-    """The compiled module firesmoke_native._core."""
-    try:
-        return importlib.import_module("firesmoke_native._core")
-    except ImportError as exc:
-        raise ImportError(
-            "the firesmoke native core is not installed: run `make test` or `make demo` once "
-            "(they build native/ into the venv)"
-        ) from exc
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ def settings() -> dict[str, Setting]:
             row["description"],
             _items(row["items"]),
         )
-        for row in native().settings()
+        for row in _core.settings()
     }
 
 
@@ -134,7 +134,7 @@ def defaults() -> dict:
 def check(values: dict) -> None:
     """Raise what the core would for these settings (KeyError for an unknown name,
     TypeError for a wrong kind, ValueError outside the range or the items); else None."""
-    native().check_settings(values)
+    _core.check_settings(values)
 
 
 @dataclass(frozen=True)
@@ -149,13 +149,13 @@ class Layer:
 @functools.cache
 def layers() -> tuple[str, ...]:
     """The output layers' names, in the order the core numbers them."""
-    return tuple(native().layers())
+    return tuple(_core.layers())
 
 
 @functools.cache
 def layer_table() -> tuple[Layer, ...]:
     """The output layers with their units and descriptions, in the core's order."""
-    return tuple(Layer(r["name"], r["unit"], r["description"]) for r in native().layer_table())
+    return tuple(Layer(r["name"], r["unit"], r["description"]) for r in _core.layer_table())
 
 
 def _fields(rows) -> dict[str, Field]:
@@ -168,13 +168,13 @@ def _fields(rows) -> dict[str, Field]:
 @functools.cache
 def light_fields() -> dict[str, Field]:
     """The fields of a fire-light row (position, rgb, radius), by name."""
-    return _fields(native().light_fields())
+    return _fields(_core.light_fields())
 
 
 @functools.cache
 def lamp_fields() -> dict[str, Field]:
     """The fields of a lamp row (type, position, direction, rgb, cos_outer, cos_inner), by name."""
-    return _fields(native().lamp_fields())
+    return _fields(_core.lamp_fields())
 
 
 def row_floats(fields: dict[str, Field]) -> int:

@@ -18,11 +18,11 @@ import time
 
 import numpy as np
 
-from . import images
 from .fds import open_case
-from .marcher import Camera, Marcher, render_halves
-from .scene import scene_from_frame
-from .vdb import write_frame
+from .render import images
+from .render.marcher import Camera, Marcher, render_halves
+from .render.scene import scene_from_frame
+from .render.vdb import write_frame
 
 SAMPLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests", "data", "fds",
                       "room_fire_small", "room_fire_small.smv")

@@ -139,7 +139,7 @@ def cancel_mid_render(smv, out_dir):
     which Blender answers from the keyboard and a background process cannot press) is
     made to answer yes from the fourth check on, by wrapping it where the engine hands it
     to the marcher; then the same scene rendered with three samples."""
-    import firesmoke_addon.blender.render as engine_render
+    from firesmoke_addon.blender import final
     from firesmoke_addon.blender.cycles import render_exr
 
     scene = imported_scene(smv, 3.0, 24)
@@ -148,7 +148,7 @@ def cancel_mid_render(smv, out_dir):
     # checks count passes (the cache mode's first pass, its build, is polled inside too).
     scene.firesmoke.mode = "thesis"
     checks = []
-    plain = engine_render.Marcher
+    plain = final.Marcher
 
     class EscAfterThreePasses(plain):
         def render(self, samples, samples_per_pass=1, progress=None, cancel=None):
@@ -158,11 +158,11 @@ def cancel_mid_render(smv, out_dir):
 
             return super().render(samples, samples_per_pass, progress, esc)
 
-    engine_render.Marcher = EscAfterThreePasses
+    final.Marcher = EscAfterThreePasses
     scene.firesmoke.samples = 8
     cancelled = render_exr(scene, os.path.join(out_dir, "cancelled.exr"))
-    done = engine_render.last_render["samples_done"]
-    engine_render.Marcher = plain
+    done = final.last_render["samples_done"]
+    final.Marcher = plain
     scene.firesmoke.samples = 3
     three = render_exr(scene, os.path.join(out_dir, "three.exr"))
     np.save(os.path.join(out_dir, "cancelled.npy"), cancelled)

@@ -21,9 +21,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from conftest import smv_path
 
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.importer import obstruction_boxes
-from firesmoke_addon.marcher import Camera, Marcher, layers
-from firesmoke_addon.scene import Lamp, box_surfaces, scene_from_frame
+from firesmoke_addon.pipeline.importer import obstruction_boxes
+from firesmoke_addon.render.marcher import Camera, Marcher, layers
+from firesmoke_addon.render.scene import Lamp, box_surfaces, scene_from_frame
 
 LAMPS = [
     Lamp("point", (0.3, 0.2, 0.1), (0.2, 1.2, 1.0)),

@@ -87,7 +87,7 @@ def panels(smv):
     """Poll Blender's panels and FIRESMOKE's own with the engine set; draw FIRESMOKE's
     settings panels into a recording layout; look at the settings' RNA; unregister."""
     from firesmoke_addon.blender import engine
-    from firesmoke_addon.passes import passes
+    from firesmoke_addon.render.passes import passes
 
     scene = imported_scene(smv, 3.0, 16)
     bpy.ops.object.light_add(type="POINT")
@@ -146,7 +146,7 @@ def panels(smv):
 
 
 def _read_multilayer(path):
-    from firesmoke_addon.images import read_multilayer_exr
+    from firesmoke_addon.render.images import read_multilayer_exr
 
     return read_multilayer_exr(path)
 
@@ -155,7 +155,7 @@ def passes_render(smv, out_dir, background):
     """A FIRESMOKE render with every pass on, written as a multilayer EXR, with an opaque
     and with a transparent film; each pass saved as out_dir/{opaque,transparent}_NAME.npy."""
     scene = imported_scene(smv, 3.0, 24)
-    from firesmoke_addon.blender.render import enable_all_passes
+    from firesmoke_addon.blender.final import enable_all_passes
 
     enable_all_passes(bpy.context.view_layer)
     scene.firesmoke.samples = 3
@@ -305,7 +305,7 @@ def denoise(smv, out_dir):
     """Final renders of tiny_burner at 2 spp with Denoise off, on, and off again, and one
     at 256 spp as the reference; the compositor's nodes after each switch."""
     from firesmoke_addon.blender.cycles import render_exr
-    from firesmoke_addon.blender.render import DENOISE_NODE, _compositor_tree
+    from firesmoke_addon.blender.final import DENOISE_NODE, _compositor_tree
 
     scene = imported_scene(smv, 4.0, 48)
     scene.firesmoke.single_scattering = True

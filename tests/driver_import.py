@@ -58,7 +58,7 @@ def png_stats(pixels: np.ndarray, path: str, exposure_ev: float = 0.0) -> dict:
     """What a person looks at in an image shown at the scene's exposure: its mean and peak
     display value in plain sRGB (written as PNG to look at), and the share of pixels at or
     over the white of Blender's default view transform, AgX (clipped)."""
-    from firesmoke_addon import images
+    from firesmoke_addon.render import images
 
     scale = 2.0 ** exposure_ev
     srgb = images.to_srgb8(pixels[..., :3], scale) / 255.0
@@ -301,7 +301,7 @@ def import_options(smv, multimesh_smv):
     out["mesh2"] = import_case(multimesh_smv, time_start=3.0, time_end=3.0, mesh=2)
     (volume,) = [o for o in bpy.data.objects if o.type == "VOLUME"]
     volume.data.grids.load()
-    from firesmoke_addon.vdb import read_vdb
+    from firesmoke_addon.render.vdb import read_vdb
 
     grids, _ = read_vdb(bpy.path.abspath(volume.data.filepath))
     out["mesh2_shape"] = list(grids["density"][0].shape)

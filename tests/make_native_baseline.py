@@ -17,8 +17,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from conftest import smv_path
 
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import Camera, Marcher
-from firesmoke_addon.scene import Lamp, scene_from_frame
+from firesmoke_addon.render.marcher import Camera, Marcher
+from firesmoke_addon.render.scene import Lamp, scene_from_frame
 
 CAMERA = Camera((0.5, 1.6, 0.6), (0.5, 0.5, 0.5), 50.0, 16, 12)
 CONFIGS = {

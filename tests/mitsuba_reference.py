@@ -300,8 +300,8 @@ def compare(scene, camera, ours_spp: int, mitsuba_spp: int, max_depth: int = 64,
     """firesmoke's reference estimator and Mitsuba on the same scene, each as two
     independent halves: their means (linear RGB), the noise of each mean (half the
     halves' relative L2 difference) and the seconds each took."""
-    from firesmoke_addon import images
-    from firesmoke_addon.marcher import render_halves
+    from firesmoke_addon.render import images
+    from firesmoke_addon.render.marcher import render_halves
 
     t = time.perf_counter()
     o = [h[..., :3] for h in render_halves(scene, camera, ours_spp, mode="reference", max_depth=max_depth,

@@ -123,7 +123,7 @@ def test_cycles_crosscheck_on_the_tiny_case(tmp_path):
     assert info["engine_after"] == "FIRESMOKE" and not any("Cycles" in n for n in info["objects_after"])
     scales = info["scales"]
     assert scales["cycles1"] > 1e3 and scales["cycles10"] == pytest.approx(10 * scales["cycles1"], rel=1e-6)
-    from firesmoke_addon.crosscheck import compare
+    from firesmoke_addon.render.crosscheck import compare
 
     fs, c1, c2, c10 = (np.load(tmp_path / f"{n}.npy") for n in ("firesmoke", "cycles1", "cycles2", "cycles10"))
     mean = 0.5 * (c1 + c2)

@@ -17,8 +17,8 @@ from conftest import ROOT, run_scenario, smv_path
 pytest.importorskip("bpy", reason="the bpy wheel is installed by `make test`")
 DRIVER = os.path.join(ROOT, "tests", "driver_engine.py")
 
-from firesmoke_addon.marcher import CHOICES, LAYERS
-from firesmoke_addon.passes import PASS_TABLE, layers_without_pass, pass_pixels, passes
+from firesmoke_addon.render.marcher import CHOICES, LAYERS
+from firesmoke_addon.render.passes import PASS_TABLE, layers_without_pass, pass_pixels, passes
 
 
 def run(*args, timeout=300, env=None):

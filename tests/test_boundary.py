@@ -50,9 +50,14 @@ def test_the_import_camera_sees_the_fire(name, time_s):
     import numpy as np
 
     from firesmoke_addon.fds import open_case
-    from firesmoke_addon.importer import IMPORT_CAMERA_FOV_DEG, _segment_blocked, import_camera, obstruction_boxes
-    from firesmoke_addon.marcher import Camera, Marcher
-    from firesmoke_addon.scene import scene_from_frame
+    from firesmoke_addon.pipeline.importer import (
+        IMPORT_CAMERA_FOV_DEG,
+        _segment_blocked,
+        import_camera,
+        obstruction_boxes,
+    )
+    from firesmoke_addon.render.marcher import Camera, Marcher
+    from firesmoke_addon.render.scene import scene_from_frame
 
     case = open_case(smv_path(name))
     position, target = import_camera(case, time_s)

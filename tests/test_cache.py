@@ -109,9 +109,9 @@ def test_smoke_lit_by_a_wall_matches_the_reference():
 @pytest.fixture(scope="module")
 def tiny():
     from firesmoke_addon.fds import open_case
-    from firesmoke_addon.importer import framing_camera
-    from firesmoke_addon.marcher import Camera
-    from firesmoke_addon.scene import scene_from_frame
+    from firesmoke_addon.pipeline.importer import framing_camera
+    from firesmoke_addon.render.marcher import Camera
+    from firesmoke_addon.render.scene import scene_from_frame
 
     case = open_case(smv_path("tiny_burner"))
     position, target = framing_camera(case, 4.0)
@@ -122,8 +122,8 @@ def test_a_real_fire_matches_the_reference(tiny):
     """tiny_burner at 4 s (FDS6 output), the framing camera: the cache's scattered light
     against the reference estimator's, layer by layer (measured 0.9% and 1.2% apart, the
     reference's own noise 0.2%), and the whole image within 2% relative L2."""
-    from firesmoke_addon.images import relative_l2
-    from firesmoke_addon.marcher import Marcher
+    from firesmoke_addon.render.images import relative_l2
+    from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     ref = [Marcher(scene, cam, mode="reference", seed=s) for s in (1, 2)]
@@ -140,7 +140,7 @@ def test_a_real_fire_matches_the_reference(tiny):
 
 
 def test_the_cache_is_the_same_bits_for_any_thread_count(tiny):
-    from firesmoke_addon.marcher import Marcher
+    from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     images = []
@@ -156,7 +156,7 @@ def test_the_cache_is_the_same_bits_for_any_thread_count(tiny):
 def test_cancel_stops_the_cache_build_at_once(tiny):
     """2^30 photons (minutes): cancelled 0.2 s in, the pass returns within 0.1 s with no
     samples, the cache is not kept, and the next pass builds it afresh."""
-    from firesmoke_addon.marcher import Marcher
+    from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     m = Marcher(scene, cam, mode="cache", cache_photons=1 << 30)
@@ -174,7 +174,7 @@ def test_cancel_stops_the_cache_build_at_once(tiny):
 
 
 def test_the_cache_reads_nearest_cells_and_says_so_for_trilinear(tiny):
-    from firesmoke_addon.marcher import Marcher
+    from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     with pytest.raises(ValueError, match="lighting cache reads the grids as FDS's cells"):

@@ -1,4 +1,4 @@
-"""The case exposure (firesmoke_addon/exposure.py): the axis views against the analytic
+"""The case exposure (firesmoke_addon/render/exposure.py): the axis views against the analytic
 emission-absorption slab, the EV rule, and one exposure for a whole case."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from conftest import smv_path
 
-from firesmoke_addon import exposure
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.fds.grid import GridSpec
-from firesmoke_addon.scene import RenderScene
+from firesmoke_addon.render import exposure
+from firesmoke_addon.render.scene import RenderScene
 
 
 def slab_scene(j_rgb, sigma_per_m, n=10, spacing_m=0.1) -> RenderScene:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, smv_path
 
-from firesmoke_addon.sequence import read_exr
+from firesmoke_addon.pipeline.sequence import read_exr
 
 NODE = shutil.which("node")
 pytestmark = pytest.mark.skipif(NODE is None, reason="the job compiler test needs node")

@@ -13,9 +13,9 @@ import pytest
 from conftest import smv_path
 
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import Camera, Marcher
 from firesmoke_addon.optics import fire
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.render.marcher import Camera, Marcher
+from firesmoke_addon.render.scene import scene_from_frame
 
 # Frames whose radiant power is below this share of the run's peak are the ignition, where
 # the flame's first voxels change the view geometry more than its power (and nothing of the

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from conftest import smv_path
 
-from firesmoke_addon import importer
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.scene import scene_from_frame
-from firesmoke_addon.vdb import EMISSION_GRID_W_PER_UNIT, read_vdb
+from firesmoke_addon.pipeline import importer
+from firesmoke_addon.render.scene import scene_from_frame
+from firesmoke_addon.render.vdb import EMISSION_GRID_W_PER_UNIT, read_vdb
 
 
 def test_schedule_clamps_times_outside_the_run():

@@ -11,8 +11,8 @@ from conftest import smv_path
 
 from firesmoke_addon import core
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.marcher import SETTINGS, Camera, Marcher
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.render.marcher import SETTINGS, Camera, Marcher
+from firesmoke_addon.render.scene import scene_from_frame
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +115,7 @@ def test_volume_placement_matches_the_transfer_equation_for_a_thick_flame(flame_
     nearest mode)."""
     from firesmoke_addon.fds.grid import GridSpec
     from firesmoke_addon.optics.fire import point_lights
-    from firesmoke_addon.scene import RenderScene
+    from firesmoke_addon.render.scene import RenderScene
 
     n, d = (16, 16, 16), 1 / 16
     flame = (slice(7, 9),) * 3
@@ -174,7 +174,7 @@ def test_settings_whose_cost_explodes_are_warned_before_the_render():
     """ms_directions^ms_depth shadow-ray walks per step: 64 directions at depth 16 (inside
     the UI's limits) ran for minutes; the defaults, single scattering and the reference
     estimator (which gathers every order by paths) say nothing."""
-    from firesmoke_addon.marcher import COSTLY_WALKS_PER_STEP, cost_warning
+    from firesmoke_addon.render.marcher import COSTLY_WALKS_PER_STEP, cost_warning
 
     assert cost_warning({}) is None
     assert cost_warning({"ms_directions": 5, "ms_depth": 2, "mode": "thesis"}) is None  # the thesis's own

@@ -21,12 +21,12 @@ reason = mitsuba_reference.available()
 pytestmark = pytest.mark.skipif(reason is not None, reason=reason or "")
 pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
 
-from firesmoke_addon import images
 from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
-from firesmoke_addon.importer import framing_camera
-from firesmoke_addon.marcher import Camera
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.pipeline.importer import framing_camera
+from firesmoke_addon.render import images
+from firesmoke_addon.render.marcher import Camera
+from firesmoke_addon.render.scene import scene_from_frame
 
 
 def both(scene, camera, ours_spp, mitsuba_spp, max_depth=64, interpolation="nearest"):

@@ -10,11 +10,11 @@ pytest.importorskip("firesmoke_native._core", reason="the native core is built b
 
 from conftest import smv_path
 
-from firesmoke_addon import images
 from firesmoke_addon.fds.grid import GridSpec
-from firesmoke_addon.marcher import Camera, Marcher
-from firesmoke_addon.planner import PRESETS, Planner, budget_rms, crop, visible_box
-from firesmoke_addon.scene import Lamp, RenderScene
+from firesmoke_addon.render import images
+from firesmoke_addon.render.marcher import Camera, Marcher
+from firesmoke_addon.render.planner import PRESETS, Planner, budget_rms, crop, visible_box
+from firesmoke_addon.render.scene import Lamp, RenderScene
 
 N = (16, 16, 16)
 GRID = GridSpec((0.0, 0.0, 0.0), (1 / 16,) * 3, N)
@@ -149,7 +149,7 @@ def tiny_case():
     estimator, every scattering order, 2048 spp: its own noise is RMS 0.1, well under
     the budgets)."""
     from firesmoke_addon.fds import open_case
-    from firesmoke_addon.scene import scene_from_frame
+    from firesmoke_addon.render.scene import scene_from_frame
 
     sc = scene_from_frame(open_case(smv_path("tiny_burner")).read(3.0))
     cam = Camera((0.5, -1.2, 0.6), (0.5, 0.5, 0.5), 50.0, 32, 32)
@@ -201,7 +201,7 @@ def test_the_step_is_one_voxel_and_absent_without_scattering():
 def test_the_noise_model_inverts_and_never_goes_below_the_pilot():
     """samples_for and noise_at are inverses along the fitted fall-off; below the pilot's
     least samples the fit is not measured, so it asks for no fewer."""
-    from firesmoke_addon.planner import NOISE_SAMPLES, NoiseModel
+    from firesmoke_addon.render.planner import NOISE_SAMPLES, NoiseModel
 
     heavy = NoiseModel(noise=8.0, falloff=0.25, setup_s=0.0, seconds_per_sample_pixel=1e-6)
     assert heavy.samples_for(heavy.noise_at(3000)) == pytest.approx(3000)

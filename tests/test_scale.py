@@ -82,7 +82,7 @@ def test_export_writes_the_blocks_as_sparse_trees_on_one_transform(far, tmp_path
     """`fds export` of the far-apart case: one VDB whose grids hold only the blocks' voxels
     (OpenVDB's sparsity), at their place on the lattice; read_vdb gives the box around the
     smoke and fire, values and world positions equal to the sparse frame's."""
-    from firesmoke_addon.vdb import RENDER_GRIDS, active_box, import_openvdb, read_vdb
+    from firesmoke_addon.render.vdb import RENDER_GRIDS, active_box, import_openvdb, read_vdb
 
     t = far.times_s["slice"][1]
     proc = subprocess.run(
@@ -120,7 +120,7 @@ def test_export_writes_the_blocks_as_sparse_trees_on_one_transform(far, tmp_path
 
 
 def test_the_importer_reads_every_block(far, tmp_path):
-    from firesmoke_addon.importer import export_sequence
+    from firesmoke_addon.pipeline.importer import export_sequence
 
     case = open_case(far.smv)
     sequence = export_sequence(
@@ -170,7 +170,7 @@ def test_a_case_over_the_limit_fails_before_allocating(tiled, far, monkeypatch, 
         env={**os.environ, "FIRESMOKE_MEMORY_GB": "0.2"},
     )
     assert proc.returncode == 0, proc.stderr
-    from firesmoke_addon.vdb import read_vdb
+    from firesmoke_addon.render.vdb import read_vdb
 
     (path,) = out.glob("*.vdb")
     with pytest.raises(ValueError, match=r"box around the smoke and fire of its 2 blocks.*voxels.*over the limit"):

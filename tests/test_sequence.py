@@ -1,4 +1,4 @@
-"""Sequences from the headless command (firesmoke_addon/sequence.py): frame ranges and
+"""Sequences from the headless command (firesmoke_addon/pipeline/sequence.py): frame ranges and
 names, resuming after a kill, atomic frames, and a Dask LocalCluster of two workers
 giving the serial run's bits, also after one worker is killed mid-run.
 
@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, smv_path
 
-from firesmoke_addon.sequence import SequenceError, frame_name, log_name, parse_frames
+from firesmoke_addon.pipeline.sequence import SequenceError, frame_name, log_name, parse_frames
 
 FRAMES = "1:3"  # tiny_burner's output frames nearest 1 s to nearest 3 s: 9 frames
 SIZE = ["--width", "64", "--height", "48", "--spp", "16"]
@@ -230,10 +230,10 @@ def test_workers_need_no_bpy(tmp_path, serial):
     command's where the job is the same (here: another camera, so only the mechanics)."""
     distributed = pytest.importorskip("distributed")
     from firesmoke_addon.fds import open_case
-    from firesmoke_addon.importer import import_camera
-    from firesmoke_addon.marcher import SETTINGS, Camera
-    from firesmoke_addon.sequence import SequenceJob, read_exr
-    from firesmoke_addon.sequence import run as run_sequence
+    from firesmoke_addon.pipeline.importer import import_camera
+    from firesmoke_addon.pipeline.sequence import SequenceJob, read_exr
+    from firesmoke_addon.pipeline.sequence import run as run_sequence
+    from firesmoke_addon.render.marcher import SETTINGS, Camera
 
     case = open_case(smv_path("tiny_burner"))
     position, target = import_camera(case, 2.0)
@@ -265,11 +265,11 @@ def test_png_frames_go_through_blender_colour_management(tmp_path):
     from PIL import Image
 
     from firesmoke_addon.fds import open_case
-    from firesmoke_addon.images import to_srgb8
-    from firesmoke_addon.importer import import_camera
-    from firesmoke_addon.marcher import SETTINGS, Camera
-    from firesmoke_addon.sequence import SequenceJob, ViewSettings, display_rgb
-    from firesmoke_addon.sequence import run as run_sequence
+    from firesmoke_addon.pipeline.importer import import_camera
+    from firesmoke_addon.pipeline.sequence import SequenceJob, ViewSettings, display_rgb
+    from firesmoke_addon.pipeline.sequence import run as run_sequence
+    from firesmoke_addon.render.images import to_srgb8
+    from firesmoke_addon.render.marcher import SETTINGS, Camera
 
     position, target = import_camera(open_case(smv_path("tiny_burner")), 2.0)
     camera = Camera(position, target, 50.0, 24, 16)

@@ -23,8 +23,8 @@ from conftest import ROOT, run_scenario, smv_path
 _core = pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
 
 from firesmoke_addon import core
-from firesmoke_addon.marcher import Camera, Marcher
-from firesmoke_addon.scene import Lamp, RenderScene
+from firesmoke_addon.render.marcher import Camera, Marcher
+from firesmoke_addon.render.scene import Lamp, RenderScene
 
 SPECS = core.settings()
 NUMERIC = [s for s in SPECS.values() if s.kind in ("int", "float", "vec3")]
@@ -491,8 +491,9 @@ multiple = props.ms_directions > 0
 
 # The FDS readers' `interpolation` is between a case's frames in time (nearest or linear),
 # not the render setting of the same word (between cell centres in space): not a copy.
-TIME_INTERPOLATION = {os.path.join("firesmoke_addon", "fds", "case.py"), os.path.join("firesmoke_addon", "importer.py"),
-                      os.path.join("firesmoke_addon", "vdb.py")}
+TIME_INTERPOLATION = {os.path.join("firesmoke_addon", "fds", "case.py"),
+                      os.path.join("firesmoke_addon", "pipeline", "importer.py"),
+                      os.path.join("firesmoke_addon", "render", "vdb.py")}
 
 
 @pytest.mark.parametrize("path", SCANNED, ids=lambda p: os.path.relpath(p, ROOT))

@@ -174,8 +174,8 @@ def test_a_surface_in_front_of_the_flame_hides_it():
     emission, no smoke light, alpha 1; with the sheet 1 m further (behind the case) the
     flame is back."""
     from firesmoke_addon.fds import open_case
-    from firesmoke_addon.marcher import Camera, Marcher
-    from firesmoke_addon.scene import Surfaces, scene_from_frame
+    from firesmoke_addon.render.marcher import Camera, Marcher
+    from firesmoke_addon.render.scene import Surfaces, scene_from_frame
 
     scene = scene_from_frame(open_case(smv_path("tiny_burner")).read(3.0))
     cam = Camera((0.5, 1.6, 0.6), (0.5, 0.5, 0.5), 50.0, 12, 10)
@@ -419,7 +419,7 @@ def test_bad_triangle_arrays_are_rejected(triangles, albedo, error, message):
 
 
 def test_surfaces_record_checks_its_shapes():
-    from firesmoke_addon.scene import Surfaces, box_surfaces
+    from firesmoke_addon.render.scene import Surfaces, box_surfaces
 
     with pytest.raises(ValueError, match=r"shape \(n, 3, 3\)"):
         Surfaces(np.zeros((2, 3)), np.zeros((2, 3)))
@@ -432,7 +432,7 @@ def test_surfaces_record_checks_its_shapes():
 def test_box_surfaces_close_the_box():
     """12 triangles per box, covering its 6 faces: the area is the box's surface area and
     every edge is shared by exactly two triangles (a closed surface)."""
-    from firesmoke_addon.scene import box_surfaces
+    from firesmoke_addon.render.scene import box_surfaces
 
     s = box_surfaces([(0, 1, 0, 2, 0, 3), (5, 6, 5, 6, 5, 6)], albedo=[(0.1, 0.2, 0.3), (0.4, 0.5, 0.6)])
     assert s.triangles.shape == (24, 3, 3) and s.albedo.shape == (24, 3)
@@ -467,7 +467,7 @@ def test_without_triangles_images_are_those_before_surfaces():
 
 
 def test_marcher_layers_come_from_the_core():
-    from firesmoke_addon import marcher
+    from firesmoke_addon.render import marcher
 
     assert marcher.LAYERS == core.layers() == ("combined", "transmittance", "emission", "single", "multiple",
                                                "surface", "depth")

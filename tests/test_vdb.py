@@ -13,7 +13,7 @@ from conftest import ROOT, smv_path
 
 from firesmoke_addon.fds import open_case
 
-vdb_module = pytest.importorskip("firesmoke_addon.vdb")
+vdb_module = pytest.importorskip("firesmoke_addon.render.vdb")
 try:
     vdb_module.import_openvdb()
 except ImportError as exc:  # pragma: no cover - the README's set-up installs it
@@ -37,7 +37,7 @@ def test_round_trip(tmp_path, name, time_s):
     np.testing.assert_array_equal(grids["solid"][0], frame.solid)
     # The derived emission: the renderer's own source term for this frame, in kW/(m3 sr)
     # (one float32 division: within 1 ulp).
-    from firesmoke_addon.scene import scene_from_frame
+    from firesmoke_addon.render.scene import scene_from_frame
 
     np.testing.assert_allclose(grids["emission"][0] * vdb_module.EMISSION_GRID_W_PER_UNIT,
                                scene_from_frame(frame).emission, rtol=2e-7, atol=0)

@@ -36,12 +36,12 @@ import bpy
 import numpy as np
 
 from .. import core, register
-from ..exposure import case_reference_radiance, exposure_ev
 from ..fds import open_case
 from ..fds.summary import timeline
 from ..files import output_folder
-from ..marcher import cost_warning
-from . import render as engine_render
+from ..render.exposure import case_reference_radiance, exposure_ev
+from ..render.marcher import cost_warning
+from . import final
 from .cycles import compare_engines, cycles_scene, render_exr
 from .operators import DEFAULT_SUN_IRRADIANCE_W_M2
 
@@ -136,18 +136,18 @@ def _render(call, *args, label: str = "FIRESMOKE"):
     FIRESMOKE passes on a progress bar, and the engine's reported error raised as
     RenderFailed."""
     progress = _Progress(label)
-    engine_render.progress_listener = progress
+    final.progress_listener = progress
     try:
         with _blender_quiet():
             try:
                 result = call(*args)
             except RuntimeError as exc:  # Blender turns an ERROR report into an exception
-                raise RenderFailed(engine_render.last_render.get("error") or str(exc).strip()) from None
+                raise RenderFailed(final.last_render.get("error") or str(exc).strip()) from None
     finally:
-        engine_render.progress_listener = None
+        final.progress_listener = None
         progress.close()
-    if engine_render.last_render.get("error"):
-        raise RenderFailed(engine_render.last_render["error"])
+    if final.last_render.get("error"):
+        raise RenderFailed(final.last_render["error"])
     return result
 
 
@@ -317,7 +317,7 @@ def _sequence_frames(args):
     options a sequence takes; args.time becomes the time of the run's strongest fire, which
     the import's camera aims at (sequence.aim_time: one camera for any range of the case).
     None without."""
-    from ..sequence import SequenceError, aim_time, frame_name, parse_frames
+    from ..pipeline.sequence import SequenceError, aim_time, frame_name, parse_frames
 
     sequence_only = [name for name in ("fps", "scheduler") if getattr(args, name) is not None]
     if args.frames is None:
@@ -350,12 +350,12 @@ def _sequence(args, scene, frames, warnings) -> int:
     surfaces, world, settings, exposure), each frame's volume read from the case by the
     workers (sequence.py, no bpy there)."""
     from ..files import OutputError
-    from ..sequence import SequenceError, SequenceJob, ViewSettings, run
+    from ..pipeline.sequence import SequenceError, SequenceJob, ViewSettings, run
     from . import sync
 
     depsgraph = bpy.context.evaluated_depsgraph_get()
     props = scene.firesmoke
-    problem = engine_render.unsupported_camera(scene.camera)
+    problem = final.unsupported_camera(scene.camera)
     if problem:
         raise SystemExit(problem)
     warnings = list(warnings)
@@ -482,7 +482,7 @@ def _main(argv, cache: str) -> int:
     scene.render.resolution_percentage = 100
     scene.firesmoke.samples = args.spp
     if args.budget is not None:
-        from ..planner import PRESETS, budget_rms
+        from ..render.planner import PRESETS, budget_rms
 
         try:
             rms = budget_rms(args.budget)
@@ -534,7 +534,7 @@ def _main(argv, cache: str) -> int:
             np.save(out, pixels)
         else:
             _write_png(out, pixels, scene)
-    from .render import last_render
+    from .final import last_render
 
     lights = last_render.get("fire_light_voxels", 0)
     stats = {"smv": os.path.abspath(args.smv), "time_s": args.time, "image": out, "engine": args.engine,

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..crosscheck import EMISSION_CHANNELS, cycles_grids, write_cycles_vdb
 from ..fds.grid import GridSpec
+from ..render.crosscheck import EMISSION_CHANNELS, cycles_grids, write_cycles_vdb
 from . import sync
 
 ROLE = "firesmoke_role"  # custom property marking objects the cross-check made
@@ -367,8 +367,8 @@ def compare_engines(scene, folder: str, cycles_samples: int = 64, name: str = "f
     the linear images as EXR; return times, RMS (0-255 sRGB), relative L2 and `warnings`
     (both images black; what the two engines do not see alike). The scene is left as it
     was (cycles_scene restores it)."""
-    from .. import images
-    from ..crosscheck import compare
+    from ..render import images
+    from ..render.crosscheck import compare
 
     os.makedirs(folder, exist_ok=True)
     warnings = scene_differences(scene)

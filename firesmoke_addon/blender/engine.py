@@ -1,11 +1,11 @@
-"""The FIRESMOKE render engine: a thin shell whose callbacks call render.py (final renders)
+"""The FIRESMOKE render engine: a thin shell whose callbacks call final.py (final renders)
 and viewport.py (the viewport preview), its panels in Render and View Layer Properties,
 and the list of Blender's own panels that apply to it (BLENDER_PANELS)."""
 
 import bpy
 
-from ..passes import passes
-from . import render, viewport
+from ..render.passes import passes
+from . import final, viewport
 
 # Blender's own panels that show settings FIRESMOKE uses, by name; register() adds
 # "FIRESMOKE" to their COMPAT_ENGINES (the way custom engines join built-in panels) and
@@ -67,10 +67,10 @@ class FiresmokeRenderEngine(bpy.types.RenderEngine):
             preview.stop()
 
     def render(self, depsgraph):
-        render.render_final(self, depsgraph)
+        final.render_final(self, depsgraph)
 
     def update_render_passes(self, scene=None, renderlayer=None):
-        for spec in render.enabled_passes(renderlayer):
+        for spec in final.enabled_passes(renderlayer):
             self.register_pass(scene, renderlayer, spec.name, len(spec.channels), spec.channels, spec.kind)
 
     def view_update(self, context, depsgraph):
@@ -192,7 +192,7 @@ class FIRESMOKE_PT_planner_report(_FiresmokePanel, bpy.types.Panel):
     bl_parent_id = "FIRESMOKE_PT_planner"
 
     def draw(self, context):
-        plan = render.last_render.get("plan")
+        plan = final.last_render.get("plan")
         if not plan:
             self.layout.label(text="Set an Error Budget and render to see the planner's choices")
             return

@@ -11,9 +11,9 @@ import time
 import bpy
 import numpy as np
 
-from ..marcher import Marcher, cost_warning
-from ..passes import pass_pixels, passes
-from ..planner import Planner
+from ..render.marcher import Marcher, cost_warning
+from ..render.passes import pass_pixels, passes
+from ..render.planner import Planner
 from . import sync
 
 # What the last final render used, for the headless command's --json stats and the

@@ -30,11 +30,11 @@ from bpy.app.handlers import persistent
 from bpy_extras.io_utils import ImportHelper
 from mathutils import Vector
 
-from ..exposure import case_reference_radiance, exposure_ev
 from ..fds import FdsFormatError, open_case
 from ..fds.boundary import boundary_walls
 from ..fds.case import FIELDS
-from ..importer import (
+from ..optics.medium import SOOT_ALBEDO
+from ..pipeline.importer import (
     IMPORT_CAMERA_FOV_DEG,
     export_sequence,
     import_camera,
@@ -43,8 +43,8 @@ from ..importer import (
     srgb_to_linear,
     unique_cache_folder,
 )
-from ..optics.medium import SOOT_ALBEDO
-from ..vdb import EMISSION_GRID_W_PER_UNIT
+from ..render.exposure import case_reference_radiance, exposure_ev
+from ..render.vdb import EMISSION_GRID_W_PER_UNIT
 
 ROLE = "firesmoke_role"
 DEFAULT_SUN_IRRADIANCE_W_M2 = 5.0  # the default light's strength (a sun's strength is its irradiance)

@@ -11,7 +11,7 @@ import bpy
 from .. import core
 from ..optics.fire import RADIATIVE_FRACTION
 from ..optics.medium import SOOT_ALBEDO
-from ..passes import passes
+from ..render.passes import passes
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,7 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
 
 
 def _denoise_changed(settings):
-    from .render import set_denoise
+    from .final import set_denoise
 
     set_denoise(settings.id_data, settings.denoise)
 

@@ -21,9 +21,9 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from ..fds.grid import GridSpec
-from ..marcher import Camera
-from ..scene import Lamp, RenderScene, Surfaces, scene_from_fields
-from ..vdb import read_vdb
+from ..render.marcher import Camera
+from ..render.scene import Lamp, RenderScene, Surfaces, scene_from_fields
+from ..render.vdb import read_vdb
 
 FIELD_OF_GRID = {"density": "soot_kg_m3", "temperature": "temperature_k", "hrrpuv": "hrrpuv_kw_m3",
                  "absorption": "absorption_per_m", "extinction": "extinction_per_m"}

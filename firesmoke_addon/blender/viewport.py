@@ -19,9 +19,9 @@ import threading
 import numpy as np
 from mathutils import Matrix
 
-from ..marcher import Camera, Marcher
+from ..render.marcher import Camera, Marcher
 from . import sync
-from .render import unsupported_camera
+from .final import unsupported_camera
 
 PREVIEW_PIXELS = 160 * 120
 REDRAW_INTERVAL_S = 0.1  # how often the main thread looks for a new image of the job

@@ -83,7 +83,7 @@ def _run(args) -> int:
         summary = strict_json(summarise(case, args.source, peaks=not args.no_peaks))
         print(json.dumps(summary, indent=1, allow_nan=False) if args.json else format_text(summary))
         return 0
-    from ..vdb import write_frame  # OpenVDB is only needed to export
+    from ..render.vdb import write_frame  # OpenVDB is only needed to export
 
     keys = [k.strip() for k in args.quantities.split(",") if k.strip()]
     unknown = [k for k in keys if k not in FIELDS]

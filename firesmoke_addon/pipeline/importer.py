@@ -10,12 +10,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import core
-from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS, FdsCase
-from .fds.summary import timeline
-from .files import safe_name
-from .scene import scene_from_fields
-from .vdb import write_frame
+from .. import core
+from ..fds.case import AMBIENT_TEMPERATURE_K, FIELDS, FdsCase
+from ..fds.summary import timeline
+from ..files import safe_name
+from ..render.scene import scene_from_fields
+from ..render.vdb import write_frame
 
 INTERPOLATIONS = ("nearest", "linear")
 # The grids a render needs whatever the artist picks: the medium (extinction) and the fire
@@ -307,7 +307,7 @@ def import_camera(case: FdsCase, time_s: float) -> tuple[tuple[float, float, flo
     wall and low (a sixth of the room's height up, under the hot layer a fire makes); where
     that side is open it stands outside, far enough back (1.6 times the flame's size
     over the tangent of half the field of view) to show the whole flame."""
-    from .fds.boundary import boundary_walls
+    from ..fds.boundary import boundary_walls
 
     g, target, burning = _fire_centre(case, time_s)
     lo, hi = np.array(g.min_corner_m, float), np.array(g.max_corner_m, float)

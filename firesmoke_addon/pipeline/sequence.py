@@ -50,11 +50,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS
-from .files import OutputError, atomic_output, output_folder
-from .marcher import Camera, Marcher
-from .passes import pass_pixels, passes
-from .scene import Lamp, Surfaces, scene_from_fields
+from ..fds.case import AMBIENT_TEMPERATURE_K, FIELDS
+from ..files import OutputError, atomic_output, output_folder
+from ..render.marcher import Camera, Marcher
+from ..render.passes import pass_pixels, passes
+from ..render.scene import Lamp, Surfaces, scene_from_fields
 
 IMAGE_TYPES = (".exr", ".png", ".npy")
 # What the Blender import writes into each VDB and the FIRESMOKE engine reads back
@@ -259,7 +259,7 @@ def aim_time(case, source: str = "auto", max_frames: int = AIM_FRAMES) -> float:
     evenly over the whole run, as the importer aims at its strongest frame. From the whole
     run, not the frames asked for, so every range or chunk of a case (Flamenco's tasks) gets
     the same camera; the run's first time when nothing burns."""
-    from .fds.summary import timeline
+    from ..fds.summary import timeline
 
     times = np.asarray(timeline(case, source), np.float64)
     if times.size == 0:
@@ -281,7 +281,7 @@ _CASES: dict = {}
 
 def _case(smv: str):
     """The worker's opened case (its files memory-mapped once per process)."""
-    from .fds import open_case
+    from ..fds import open_case
 
     if smv not in _CASES:
         _CASES[smv] = open_case(smv)
@@ -316,7 +316,7 @@ def render_image(job: SequenceJob, time_s: float) -> tuple[np.ndarray, dict]:
     read = time.perf_counter()
     settings, samples, decisions = dict(job.settings), job.samples, []
     if job.budget is not None:
-        from .planner import Planner
+        from ..render.planner import Planner
 
         plan = Planner().plan(scene, job.camera, settings, job.budget)  # afresh: the same plan on any worker
         scene, settings, samples = plan.scene, plan.settings, plan.samples
@@ -371,7 +371,7 @@ def render_frame(job: SequenceJob, number: int, time_s: float) -> dict:
 
 def _bpy_site_packages() -> None:
     """Put the bpy wheel's own site-packages (OpenImageIO, PyOpenColorIO) on sys.path."""
-    from .vdb import import_openvdb
+    from ..render.vdb import import_openvdb
 
     with contextlib.suppress(ImportError):
         import_openvdb()
@@ -384,7 +384,7 @@ def write_image(path: str, pixels: np.ndarray, kind: str, view: ViewSettings) ->
             np.save(fh, pixels)
         return
     if kind == ".png":
-        from .images import write_png
+        from ..render.images import write_png
 
         write_png(path, display_rgb(pixels, view) * 255.0)
         return

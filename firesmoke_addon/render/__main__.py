@@ -10,7 +10,7 @@ if __name__ == "__main__":
     import traceback
 
     try:
-        from .blender.cli import main
+        from ..blender.cli import main
 
         code = main()
     except SystemExit as exc:

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..fds.grid import GridSpec
 from . import images
-from .fds.grid import GridSpec
 from .scene import RenderScene
 
 SOLID_SIGMA_A_PER_M = 1000.0  # 1/m; across a 0.1 m voxel an optical depth of 100

@@ -32,7 +32,7 @@ import math
 
 import numpy as np
 
-from .fds.case import FdsCase
+from ..fds.case import FdsCase
 from .scene import RenderScene, scene_from_frame
 
 KEY = 4.0               # scene-linear value the reference radiance maps to

@@ -7,7 +7,7 @@
 Every setting is the core's (core.settings(): name, default, range, description, enum
 items; the table in docs/settings.md, the meaning in docs/theory.md) and is passed to it
 by name; the core checks ranges and raises ValueError, never crashes. The native module
-is imported on first use, so the rest of firesmoke works without it.
+is core.py's one plain import (`_core`).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import core
-from .core import native
+from .. import core
+from ..core import _core
 from .scene import RenderScene
 
 # Above this many shadow-ray walks per camera-ray step the thesis estimators take minutes
@@ -50,7 +50,7 @@ def layers() -> tuple[str, ...]:
 
 
 def __getattr__(name: str):
-    # Read from the core on first use, so importing this module needs no core. SETTINGS:
+    # Read from the core's tables on first use. SETTINGS:
     # the defaults by name; CHOICES: each enum setting's item names and values.
     if name == "LAYERS":
         return layers()
@@ -103,7 +103,7 @@ class Marcher:
         needs_gradient = self.settings["gradient_rotation"] or self.settings["gradient_adaptive"]
         surfaces = scene.surfaces if scene.surfaces is not None and len(scene.surfaces) else None
         self.camera = camera
-        self._core = native()
+        self._core = _core
         self._handle = self._core.create(
             scene.sigma_t, sigma_s=scene.sigma_s, emission=scene.emission, solid=scene.solid,
             gradient=scene.gradient() if needs_gradient else None, light_index=light_index,
@@ -197,7 +197,7 @@ _PLACEMENT = None
 def _placement():
     global _PLACEMENT
     if _PLACEMENT is None:
-        from .optics.fire import voxel_placement
+        from ..optics.fire import voxel_placement
 
         _PLACEMENT = voxel_placement()
     return _PLACEMENT

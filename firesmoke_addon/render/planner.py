@@ -57,8 +57,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import core, images
-from .fds.grid import GridSpec
+from .. import core
+from ..core import _core
+from ..fds.grid import GridSpec
+from . import images
 from .marcher import Camera, Marcher
 from .scene import RenderScene
 
@@ -177,10 +179,8 @@ def _blocked(scene: RenderScene, origin, points: np.ndarray) -> np.ndarray:
     solid voxel (other than the point's own): the native core's grid walker, the one that
     camera and shadow rays take, so a segment only grazing a solid along a face or an edge
     (a crossing of zero length) counts as open, which keeps more."""
-    from .marcher import native
-
     g = scene.grid
-    out = native().segments_blocked(np.ascontiguousarray(scene.solid, np.float32), tuple(g.min_corner_m),
+    out = _core.segments_blocked(np.ascontiguousarray(scene.solid, np.float32), tuple(g.min_corner_m),
                                     tuple(g.spacing_m), tuple(map(float, origin)),
                                     np.ascontiguousarray(points, np.float32).reshape(-1, 3))
     return np.frombuffer(out, np.uint8).astype(bool)

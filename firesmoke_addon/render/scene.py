@@ -2,8 +2,8 @@
 
 No bpy here: the Blender shell, the command line and the benchmarks all build a
 `RenderScene` the same way and hand it to `marcher.Marcher`. Of the native core only
-the layout of its fire-light and lamp rows is read (core.light_fields, core.lamp_fields),
-on first use. Grids are float32 C-order [i, j, k] = [x, y, z] at cell centres on `GridSpec`.
+the layout of its fire-light and lamp rows is read (core.light_fields, core.lamp_fields).
+Grids are float32 C-order [i, j, k] = [x, y, z] at cell centres on `GridSpec`.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import core
-from .fds.case import Frame
-from .fds.grid import GridSpec
-from .optics import fire, medium
+from .. import core
+from ..fds.case import Frame
+from ..fds.grid import GridSpec
+from ..optics import fire, medium
 
 
 @dataclass

@@ -30,8 +30,8 @@ from collections import defaultdict
 
 import numpy as np
 
-from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS, SparseFrame
-from .files import atomic_output
+from ..fds.case import AMBIENT_TEMPERATURE_K, FIELDS, SparseFrame
+from ..files import atomic_output
 
 EMISSION_GRID_W_PER_UNIT = 1000.0  # the emission grid holds j in kW/(m3 sr): W/(m3 sr) per grid unit
 GRID_NAMES = {field: (grid, units) for field, grid, units in FIELDS.values()}
@@ -225,7 +225,7 @@ def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None)
 
 
 def _check_box(path, shape, metadata) -> None:
-    from .fds.smv import BYTES_PER_CELL, memory_limit_bytes
+    from ..fds.smv import BYTES_PER_CELL, memory_limit_bytes
 
     cells = float(np.prod(shape, dtype=np.float64))
     limit = memory_limit_bytes()
