@@ -12,21 +12,20 @@ base colour, and the volume's `solid` grid is not used (the obstruction mesh rep
 hiding or moving that mesh changes FIRESMOKE's image as it changes Cycles'); the world's
 colour is the environment's radiance, and the lamps are the scene's lamps. What cannot be
 rendered exactly is approximated and named in a warning.
-"""
 
-import math
+This module only reads Blender's data; what Blender's values mean to the core (the
+volume's grids as fields, camera conventions, lamp units, mesh triangles) is the
+library's, tested without bpy: render/vdb.py read_scene_fields, render/from_blender.py.
+"""
 
 import bpy
 import numpy as np
-from mathutils import Matrix, Vector
+from mathutils import Matrix
 
-from ..fds.grid import GridSpec
+from ..render import from_blender
 from ..render.marcher import Camera
 from ..render.scene import Lamp, RenderScene, Surfaces, scene_from_fields
-from ..render.vdb import read_vdb
-
-FIELD_OF_GRID = {"density": "soot_kg_m3", "temperature": "temperature_k", "hrrpuv": "hrrpuv_kw_m3",
-                 "absorption": "absorption_per_m", "extinction": "extinction_per_m"}
+from ..render.vdb import read_scene_fields
 
 
 class SyncError(RuntimeError):
@@ -41,15 +40,6 @@ def volume_file(obj) -> str:
     return bpy.path.abspath(path)
 
 
-def grid_spec(world_from_index: np.ndarray, shape) -> GridSpec:
-    m = np.asarray(world_from_index)
-    if np.abs(m[:3, :3] - np.diag(np.diag(m[:3, :3]))).max() > 1e-9 * np.abs(m[:3, :3]).max():
-        raise SyncError("the volume's grid transform is not axis-aligned; firesmoke needs axis-aligned voxels")
-    spacing = tuple(float(v) for v in np.diag(m)[:3])
-    corner = tuple(float(m[a, 3] - 0.5 * spacing[a]) for a in range(3))
-    return GridSpec(corner, spacing, tuple(int(n) for n in shape))
-
-
 def render_scene(depsgraph, props, with_object: bool = False):
     """The scene of the first volume object and that object's world matrix (and, with
     `with_object`, the object). Volumes the Cycles cross-check made are not FDS volumes."""
@@ -58,19 +48,9 @@ def render_scene(depsgraph, props, with_object: bool = False):
     if not volumes:
         raise SyncError("no visible Volume object to render (File > Import > FDS Simulation makes one)")
     obj = volumes[0]
-    path = volume_file(obj)
-    grids, _ = read_vdb(path)
-    fields = {FIELD_OF_GRID[name]: values for name, (values, _) in grids.items() if name in FIELD_OF_GRID}
-    if "density" not in grids and "extinction" not in grids:
-        raise SyncError(f"{path}: the volume has neither a density nor an extinction grid")
-    shape = next(iter(grids.values()))[0].shape
-    transform = (grids.get("extinction") or grids.get("density"))[1]
-    if "extinction_per_m" not in fields:
-        fields["extinction_per_m"] = (fields["soot_kg_m3"] * np.float32(props.density_to_extinction)).astype(np.float32)
-    fields.setdefault("temperature_k", np.full(shape, 293.15, np.float32))
-    fields.setdefault("hrrpuv_kw_m3", np.zeros(shape, np.float32))
+    fields, grid = read_scene_fields(volume_file(obj), props.density_to_extinction)
     # The solids are the scene's meshes (surfaces()), not the volume's solid voxels.
-    scene = scene_from_fields(fields, grid_spec(transform, shape), None, **fire_model(depsgraph, props))
+    scene = scene_from_fields(fields, grid, None, **fire_model(depsgraph, props))
     if with_object:
         return scene, obj.matrix_world.copy(), obj.original
     return scene, obj.matrix_world.copy()
@@ -95,14 +75,6 @@ def fire_lights_multiplier(depsgraph) -> float:
     return 0.0 if exists else 1.0
 
 
-def pinhole(m: Matrix, fov_y: float, width: int, height: int) -> Camera:
-    """A camera whose frame (Blender's: looking along -z, +y up) is m, vertical fov_y (rad)."""
-    position = m.translation
-    forward = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
-    up = (m.to_3x3() @ Vector((0.0, 1.0, 0.0))).normalized()
-    return Camera(tuple(position), tuple(position + forward), math.degrees(fov_y), width, height, tuple(up))
-
-
 def lit_scene(depsgraph, props, warnings: list | None = None) -> tuple[RenderScene, Matrix]:
     """The first volume's scene with the scene's lamps and surfaces, and the matrix taking
     world space to the volume's local frame (where the core renders). What is approximated
@@ -120,45 +92,28 @@ def camera(depsgraph, to_local: Matrix, width: int, height: int) -> Camera:
     cam = scene.camera
     if cam is None:
         raise SyncError("the scene has no camera")
-    data = cam.data
-    aspect = width / height
-    # Blender's angle is across the sensor's fitted side; the core wants the vertical one.
-    if data.sensor_fit == "VERTICAL" or (data.sensor_fit == "AUTO" and height > width):
-        fov_y = data.angle
-    else:
-        fov_y = 2.0 * math.atan(math.tan(data.angle / 2.0) / aspect)
-    return pinhole(to_local @ cam.matrix_world, fov_y, width, height)
+    fov_y = from_blender.vertical_fov(cam.data.angle, cam.data.sensor_fit, width, height)
+    return from_blender.pinhole(np.array(to_local @ cam.matrix_world), fov_y, width, height)
 
 
 def lamps(depsgraph, to_local: Matrix, warnings: list | None = None) -> list[Lamp]:
-    """Blender's lamps. Point/spot power P (W) is an intensity of P/(4 pi) W/sr (as Cycles);
-    a sun's strength is its irradiance (W/m2); an area lamp of power P is a one-sided point
-    emitter of intensity P/pi cos(theta) at its centre (BIASED within a few sizes of it)."""
+    """Blender's lamps as the core's (from_blender.lamp_of_light: Blender's units)."""
     warnings = [] if warnings is None else warnings
     out = []
     for obj in depsgraph.objects:
         if obj.type != "LIGHT":
             continue
         light = obj.data
-        m = to_local @ obj.matrix_world
-        direction = tuple((m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized())
-        colour = tuple(light.color)
-        if light.type == "SUN":
-            out.append(Lamp("sun", tuple(c * light.energy for c in colour), direction=direction))
-        elif light.type in ("POINT", "SPOT"):
-            rgb = tuple(c * light.energy / (4.0 * math.pi) for c in colour)
-            if light.type == "SPOT":
-                out.append(Lamp("spot", rgb, tuple(m.translation), direction, light.spot_size, light.spot_blend))
-            else:
-                out.append(Lamp("point", rgb, tuple(m.translation)))
-        elif light.type == "AREA":
-            rgb = tuple(c * light.energy / math.pi for c in colour)
-            out.append(Lamp("area", rgb, tuple(m.translation), direction))
+        lamp = from_blender.lamp_of_light(light.type, light.energy, light.color, np.array(to_local @ obj.matrix_world),
+                                          getattr(light, "spot_size", 0.0), getattr(light, "spot_blend", 0.0))
+        if lamp is None:
+            warnings.append(f"lamp '{obj.name}' of type {light.type} is not supported by FIRESMOKE and is ignored")
+            continue
+        out.append(lamp)
+        if light.type == "AREA":
             size = max(light.size, light.size_y if light.shape in ("RECTANGLE", "ELLIPSE") else 0.0)
             warnings.append(f"area lamp '{obj.name}' ({size:g} m) is rendered as a point at its centre with a "
                             f"cosine falloff: exact a few sizes away, too bright and sharp-shadowed closer")
-        else:
-            warnings.append(f"lamp '{obj.name}' of type {light.type} is not supported by FIRESMOKE and is ignored")
     return out
 
 
@@ -166,8 +121,6 @@ def lamps(depsgraph, to_local: Matrix, warnings: list | None = None) -> list[Lam
 # (the fire's own light comes from the emission grid) and the Cycles cross-check's objects.
 NOT_SURFACES = {"fire_lights", "cycles"}
 SURFACE_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
-# A mesh with no material renders as a 0.8 grey diffuse surface in Cycles and EEVEE.
-DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
 
 
 def material_albedo(material, warnings: list) -> tuple[float, float, float]:
@@ -175,24 +128,24 @@ def material_albedo(material, warnings: list) -> tuple[float, float, float]:
     of a Diffuse BSDF) when that input is a plain colour; else its viewport colour, with a
     warning."""
     if material is None:
-        return DEFAULT_ALBEDO
+        return from_blender.DEFAULT_ALBEDO
     if getattr(material, "use_nodes", True) and material.node_tree is not None:
         for node in material.node_tree.nodes:
             if node.type in ("BSDF_PRINCIPLED", "BSDF_DIFFUSE"):
                 socket = node.inputs["Base Color" if node.type == "BSDF_PRINCIPLED" else "Color"]
                 if not socket.is_linked:
-                    return tuple(float(min(max(c, 0.0), 1.0)) for c in socket.default_value[:3])
+                    return from_blender.clamped_albedo(socket.default_value)
                 break
         warnings.append(f"material '{material.name}': FIRESMOKE shades it as a diffuse surface of its viewport "
                         f"colour (a textured or non-diffuse colour is not read)")
-    return tuple(float(min(max(c, 0.0), 1.0)) for c in material.diffuse_color[:3])
+    return from_blender.clamped_albedo(material.diffuse_color)
 
 
 def surfaces(depsgraph, to_local: Matrix, warnings: list | None = None) -> Surfaces | None:
     """Every visible mesh (and curve, text... as Blender tessellates them) as triangles in
     the volume's frame, float32 (n, 3, 3), with each triangle's albedo, (n, 3)."""
     warnings = [] if warnings is None else warnings
-    triangles, albedo = [], []
+    meshes = []
     for instance in depsgraph.object_instances:
         obj = instance.object
         if obj.type not in SURFACE_TYPES or obj.get("firesmoke_role") in NOT_SURFACES:
@@ -209,17 +162,12 @@ def surfaces(depsgraph, to_local: Matrix, warnings: list | None = None) -> Surfa
             mesh.loop_triangles.foreach_get("vertices", corners)
             material_index = np.empty(count, np.int32)
             mesh.loop_triangles.foreach_get("material_index", material_index)
-            m = np.array(to_local @ instance.matrix_world, np.float64)
-            points = co.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
-            triangles.append(points[corners.reshape(-1, 3)].astype(np.float32))
-            slots = [material_albedo(slot.material, warnings) for slot in obj.material_slots] or [DEFAULT_ALBEDO]
-            table = np.array(slots, np.float32)
-            albedo.append(table[np.clip(material_index, 0, len(table) - 1)])
+            slots = [material_albedo(slot.material, warnings) for slot in obj.material_slots]
+            meshes.append(from_blender.Mesh(co.reshape(-1, 3), corners.reshape(-1, 3), material_index,
+                                            np.array(to_local @ instance.matrix_world, np.float64), slots))
         finally:
             obj.to_mesh_clear()
-    if not triangles:
-        return None
-    return Surfaces(np.ascontiguousarray(np.concatenate(triangles)), np.ascontiguousarray(np.concatenate(albedo)))
+    return from_blender.surfaces_of_meshes(meshes)
 
 
 def world_background(scene, warnings: list | None = None) -> tuple[float, float, float]:

@@ -19,6 +19,7 @@ import threading
 import numpy as np
 from mathutils import Matrix
 
+from ..render.from_blender import pinhole
 from ..render.marcher import Camera, Marcher
 from . import sync
 from .final import unsupported_camera
@@ -40,7 +41,7 @@ def camera_from_view(view_matrix: Matrix, window_matrix: Matrix, to_local: Matri
                          "View > Perspective/Orthographic, or Numpad 5")
     # window_matrix[1][1] = 1 / tan(fov_y / 2) for a symmetric perspective projection.
     fov_y = 2.0 * math.atan(1.0 / window_matrix[1][1])
-    return sync.pinhole(to_local @ view_matrix.inverted(), fov_y, width, height)
+    return pinhole(np.array(to_local @ view_matrix.inverted()), fov_y, width, height)
 
 
 class PreviewJob(threading.Thread):

@@ -43,6 +43,18 @@ class GridSpec:
             m[a, 3] = self.min_corner_m[a] + 0.5 * self.spacing_m[a]
         return m
 
+    @classmethod
+    def from_world_from_index(cls, world_from_index: np.ndarray, shape) -> GridSpec:
+        """The grid of `shape` cells whose world_from_index() is this matrix (an OpenVDB
+        grid's transform); ValueError when it rotates or shears, as the core's voxels are
+        axis-aligned."""
+        m = np.asarray(world_from_index)
+        if np.abs(m[:3, :3] - np.diag(np.diag(m[:3, :3]))).max() > 1e-9 * np.abs(m[:3, :3]).max():
+            raise ValueError("the grid transform is not axis-aligned; firesmoke needs axis-aligned voxels")
+        spacing = tuple(float(v) for v in np.diag(m)[:3])
+        corner = tuple(float(m[a, 3] - 0.5 * spacing[a]) for a in range(3))
+        return cls(corner, spacing, tuple(int(n) for n in shape))
+
 
 def overlap_matrix(target_nodes: np.ndarray, source_nodes: np.ndarray) -> np.ndarray:
     """W[a, b] = |target cell a intersect source cell b| / |target cell a|.

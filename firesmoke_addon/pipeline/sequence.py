@@ -50,17 +50,17 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..fds.case import AMBIENT_TEMPERATURE_K, FIELDS
+from ..fds.case import FIELDS
 from ..files import OutputError, atomic_output, output_folder
 from ..render.marcher import Camera, Marcher
 from ..render.passes import pass_pixels, passes
-from ..render.scene import Lamp, Surfaces, scene_from_fields
+from ..render.scene import Lamp, Surfaces, scene_from_fields, with_ambient_fields
 
 IMAGE_TYPES = (".exr", ".png", ".npy")
 # What the Blender import writes into each VDB and the FIRESMOKE engine reads back
-# (blender/sync.py FIELD_OF_GRID): the same fields, so a frame here is the frame there.
+# (render/vdb.py read_scene_fields): the same fields, so a frame here is the frame there.
 READ_QUANTITIES = sorted(set(FIELDS) | {"extinction", "temperature", "hrrpuv", "soot_density", "absorption"})
-SCENE_FIELDS = ("soot_kg_m3", "temperature_k", "hrrpuv_kw_m3", "absorption_per_m", "extinction_per_m")
+SCENE_FIELDS = tuple(field for field, _grid, _units in FIELDS.values())
 # Settings that change how fast a frame renders, not its pixels: left out of the job's key.
 NOT_IN_KEY = {"threads", "samples_per_pass"}
 MAX_FRAMES = 1_000_000
@@ -298,8 +298,7 @@ def frame_scene(job: SequenceJob, time_s: float):
         raise SequenceError(
             f"{case.path}: neither soot density nor extinction can be read at t = {time_s:g} s; nothing to render"
         )
-    fields.setdefault("temperature_k", np.full(frame.grid.shape, AMBIENT_TEMPERATURE_K, np.float32))
-    fields.setdefault("hrrpuv_kw_m3", np.zeros(frame.grid.shape, np.float32))
+    with_ambient_fields(fields, frame.grid.shape)
     # The solids are the job's surfaces (the scene's meshes), not the grid's solid cells, as in Blender.
     scene = scene_from_fields(fields, frame.grid, None, **job.scene_options)
     scene.lamps = list(job.lamps)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import core
-from ..fds.case import Frame
+from ..fds.case import AMBIENT_TEMPERATURE_K, Frame
 from ..fds.grid import GridSpec
 from ..optics import fire, medium
 
@@ -148,6 +148,15 @@ def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = N
     lights = fire.point_lights(emission, grid.min_corner_m, grid.spacing_m)
     return RenderScene(grid, sigma_t, sigma_s, emission, None if solid is None else solid.astype(np.float32),
                        np.asarray(fields["hrrpuv_kw_m3"], np.float32), lights)
+
+
+def with_ambient_fields(fields: dict, shape) -> dict:
+    """`fields`, given what a volume from elsewhere may lack: the ambient temperature
+    (fds.case.AMBIENT_TEMPERATURE_K) where it has no temperature, no heat release where it
+    has no HRRPUV (both float32 of `shape`). Changes and returns `fields`."""
+    fields.setdefault("temperature_k", np.full(shape, AMBIENT_TEMPERATURE_K, np.float32))
+    fields.setdefault("hrrpuv_kw_m3", np.zeros(shape, np.float32))
+    return fields
 
 
 def scene_from_frame(frame: Frame, **options) -> RenderScene:

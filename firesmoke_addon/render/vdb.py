@@ -31,10 +31,12 @@ from collections import defaultdict
 import numpy as np
 
 from ..fds.case import AMBIENT_TEMPERATURE_K, FIELDS, SparseFrame
+from ..fds.grid import GridSpec
 from ..files import atomic_output
 
 EMISSION_GRID_W_PER_UNIT = 1000.0  # the emission grid holds j in kW/(m3 sr): W/(m3 sr) per grid unit
 GRID_NAMES = {field: (grid, units) for field, grid, units in FIELDS.values()}
+FIELD_OF_GRID = {grid: field for field, (grid, _) in GRID_NAMES.items()}
 _openvdb = None
 
 
@@ -222,6 +224,30 @@ def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None)
         m[:3, 3] = origin
         out[grid.name] = (values, m)
     return out, dict(metadata)
+
+
+def read_scene_fields(path: str | os.PathLike, density_to_extinction: float) -> tuple[dict, GridSpec]:
+    """The fields a render scene is built from (scene.scene_from_fields) and their grid, read
+    from a `.vdb` as a Blender volume shows it (read_vdb: a sparse file as the box around
+    what renders): every grid FIELDS names, under its field name; where the file has no
+    extinction grid, the soot density times `density_to_extinction` (m2/kg); where it has no
+    temperature or HRRPUV (a volume from elsewhere), scene.with_ambient_fields. ValueError
+    names the file when it has neither density nor extinction, or voxels not axis-aligned."""
+    from .scene import with_ambient_fields
+
+    grids, _ = read_vdb(path)
+    fields = {FIELD_OF_GRID[name]: values for name, (values, _) in grids.items() if name in FIELD_OF_GRID}
+    if "density" not in grids and "extinction" not in grids:
+        raise ValueError(f"{os.fspath(path)}: the volume has neither a density nor an extinction grid")
+    shape = next(iter(grids.values()))[0].shape
+    transform = (grids.get("extinction") or grids.get("density"))[1]
+    if "extinction_per_m" not in fields:
+        fields["extinction_per_m"] = (fields["soot_kg_m3"] * np.float32(density_to_extinction)).astype(np.float32)
+    try:
+        grid = GridSpec.from_world_from_index(transform, shape)
+    except ValueError as exc:
+        raise ValueError(f"{os.fspath(path)}: {exc}") from None
+    return with_ambient_fields(fields, shape), grid
 
 
 def _check_box(path, shape, metadata) -> None:
