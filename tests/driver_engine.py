@@ -343,6 +343,47 @@ def extension_enabled(zip_path, smv, out):
             "preferences_after": still_enabled}
 
 
+def sync_baseline(smv):
+    """blender/sync.py on the scene tests/data/sync_baseline was recorded from (its "how"):
+    the grid, the camera at four sensor fits, the lamps and the surfaces it hands the core."""
+    from mathutils import Euler, Matrix
+
+    from firesmoke_addon.blender import sync
+
+    scene = imported_scene(smv, 12.0, 16)
+    case = next(o for o in scene.objects if o.get("firesmoke_role") == "case")
+    case.matrix_world = Matrix.Translation((0.7, -1.3, 0.25)) @ Euler((0.0, 0.0, 0.6)).to_matrix().to_4x4()
+    for kind, location, rotation, energy, colour in [
+            ("POINT", (2.0, 1.0, 2.2), (0.0, 0.0, 0.0), 150.0, (1.0, 0.9, 0.8)),
+            ("SPOT", (0.5, 3.0, 2.0), (0.9, 0.2, -0.4), 300.0, (0.7, 0.8, 1.0)),
+            ("SUN", (0.0, 0.0, 5.0), (0.3, -0.5, 1.1), 3.0, (1.0, 1.0, 0.95)),
+            ("AREA", (1.5, 2.0, 2.3), (0.2, 0.1, 0.0), 80.0, (0.9, 1.0, 1.0))]:
+        data = bpy.data.lights.new(kind.lower(), kind)
+        data.energy, data.color = energy, colour
+        if kind == "SPOT":
+            data.spot_size, data.spot_blend = 0.8, 0.3
+        if kind == "AREA":
+            data.shape, data.size, data.size_y = "RECTANGLE", 0.4, 0.7
+        obj = bpy.data.objects.new(kind.lower(), data)
+        obj.location, obj.rotation_euler = location, rotation
+        scene.collection.objects.link(obj)
+    scene.firesmoke.density_to_extinction = 8700.0
+    warnings = []
+    lit, to_local = sync.lit_scene(bpy.context.evaluated_depsgraph_get(), scene.firesmoke, warnings)
+    cameras = []
+    for width, height, fit in [(64, 48, "AUTO"), (48, 64, "AUTO"), (64, 48, "VERTICAL"), (64, 48, "HORIZONTAL")]:
+        scene.camera.data.sensor_fit = fit
+        c = sync.camera(bpy.context.evaluated_depsgraph_get(), to_local, width, height)
+        cameras.append({"position": list(c.position), "look_at": list(c.look_at), "up": list(c.up),
+                        "fov_y_deg": c.fov_y_deg})
+    g = lit.grid
+    return {"grid": {"min_corner_m": list(g.min_corner_m), "spacing_m": list(g.spacing_m), "shape": list(g.shape)},
+            "cameras": cameras, "lamps": [{k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(lamp).items()}
+                                          for lamp in lit.lamps],
+            "triangles": lit.surfaces.triangles.tolist(), "albedo": lit.surfaces.albedo.tolist(),
+            "warnings": warnings}
+
+
 if __name__ == "__main__":
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from scenario import main

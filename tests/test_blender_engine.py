@@ -267,3 +267,31 @@ def test_a_missing_volume_file_is_one_error_and_blender_goes_on(tmp_path):
     assert info["error"].startswith("FIRESMOKE: ") and "tiny_burner_0001.vdb" in info["error"]
     assert info["error"] in info["raised"]
     assert info["after"] is None and info["samples_after"] == 1
+
+
+def test_sync_hands_the_library_what_it_handed_before():
+    """blender/sync.py reads Blender's data and the library (render/from_blender.py,
+    render/vdb.py) says what it means: on the scene tests/data/sync_baseline was recorded
+    from before that split, the same grid, cameras, lamps and surfaces (directions within
+    mathutils' float32 rounding, the rest bit for bit; tests/test_from_blender.py)."""
+    import json
+
+    with open(os.path.join(ROOT, "tests", "data", "sync_baseline", "room_fire_small_t12.json")) as fh:
+        before = json.load(fh)
+    baseline = np.load(os.path.join(ROOT, "tests", "data", "sync_baseline", "room_fire_small_t12.npz"))
+    now = run("sync_baseline", smv_path("room_fire_small"))
+    assert now["grid"] == {k: before["grid"][k] for k in ("min_corner_m", "spacing_m", "shape")}
+    for cam, old in zip(now["cameras"], before["cameras"], strict=True):
+        assert cam["fov_y_deg"] == old["fov_y_deg"]
+        for key in ("position", "look_at", "up"):
+            np.testing.assert_allclose(cam[key], old[key], rtol=0, atol=1e-6)
+    assert sorted(lamp["kind"] for lamp in now["lamps"]) == sorted(lamp["lamp"]["kind"] for lamp in before["lamps"])
+    for lamp in now["lamps"]:
+        (old,) = [light["lamp"] for light in before["lamps"] if light["lamp"]["kind"] == lamp["kind"]]
+        assert (lamp["rgb"], lamp["spot_angle_rad"], lamp["spot_blend"]) == (
+            old["rgb"], old["spot_angle_rad"], old["spot_blend"])
+        np.testing.assert_allclose(lamp["position"], old["position"], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(lamp["direction"], old["direction"], rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(np.float32(now["triangles"]), baseline["triangles"])
+    np.testing.assert_array_equal(np.float32(now["albedo"]), baseline["albedo"])
+    assert now["warnings"] == before["lamp_warnings"]
