@@ -185,7 +185,7 @@ def passes_render(smv, out_dir, background):
 def camera_refusals(smv):
     """A final render and the viewport preview through the camera, for an orthographic
     camera, a lens shift and depth of field: the engine's error and the preview's."""
-    from firesmoke_addon.blender import render, viewport
+    from firesmoke_addon.blender import final, viewport
 
     scene = imported_scene(smv, 3.0, 16)
     scene.firesmoke.samples = 1
@@ -200,7 +200,7 @@ def camera_refusals(smv):
             bpy.ops.render.render()
         except RuntimeError as exc:
             raised = str(exc)
-        final = render.last_render.get("error")
+        error = final.last_render.get("error")
         preview = viewport.Preview()
         preview.update(bpy.context.evaluated_depsgraph_get())
         region = SimpleNamespace(width=64, height=48)
@@ -208,7 +208,7 @@ def camera_refusals(smv):
                                window_matrix=scene.camera.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(),
                                                                              x=64, y=48))
         preview.request(region, data)
-        out[case] = {"final": final, "raised": raised, "preview": preview.error, "job": preview.job is not None}
+        out[case] = {"final": error, "raised": raised, "preview": preview.error, "job": preview.job is not None}
         preview.stop()
     return out
 
@@ -217,7 +217,7 @@ def missing_volume_file(smv, out_dir):
     """A final render whose volume's .vdb file has gone (moved cache folder): what the
     engine reports, whether Blender's operator raised it, and that Blender goes on (a
     second render after the file is back)."""
-    from firesmoke_addon.blender import render
+    from firesmoke_addon.blender import final
 
     scene = imported_scene(smv, 3.0, 16)
     scene.firesmoke.samples = 1
@@ -229,11 +229,11 @@ def missing_volume_file(smv, out_dir):
         bpy.ops.render.render()
     except RuntimeError as exc:
         raised = str(exc)
-    error = render.last_render.get("error")
+    error = final.last_render.get("error")
     volume.filepath = saved
     bpy.ops.render.render()
-    return {"error": error, "raised": raised, "after": render.last_render.get("error"),
-            "samples_after": render.last_render.get("samples_done")}
+    return {"error": error, "raised": raised, "after": final.last_render.get("error"),
+            "samples_after": final.last_render.get("samples_done")}
 
 
 def viewport_thread(smv):
