@@ -87,7 +87,7 @@ def panels(smv):
     """Poll Blender's panels and FIRESMOKE's own with the engine set; draw FIRESMOKE's
     settings panels into a recording layout; look at the settings' RNA; unregister."""
     from firesmoke_addon.blender import engine
-    from firesmoke_addon.passes import passes
+    from firesmoke_addon.render.passes import passes
 
     scene = imported_scene(smv, 3.0, 16)
     bpy.ops.object.light_add(type="POINT")
@@ -146,7 +146,7 @@ def panels(smv):
 
 
 def _read_multilayer(path):
-    from firesmoke_addon.images import read_multilayer_exr
+    from firesmoke_addon.render.images import read_multilayer_exr
 
     return read_multilayer_exr(path)
 
@@ -155,7 +155,7 @@ def passes_render(smv, out_dir, background):
     """A FIRESMOKE render with every pass on, written as a multilayer EXR, with an opaque
     and with a transparent film; each pass saved as out_dir/{opaque,transparent}_NAME.npy."""
     scene = imported_scene(smv, 3.0, 24)
-    from firesmoke_addon.blender.render import enable_all_passes
+    from firesmoke_addon.blender.final import enable_all_passes
 
     enable_all_passes(bpy.context.view_layer)
     scene.firesmoke.samples = 3
@@ -185,7 +185,7 @@ def passes_render(smv, out_dir, background):
 def camera_refusals(smv):
     """A final render and the viewport preview through the camera, for an orthographic
     camera, a lens shift and depth of field: the engine's error and the preview's."""
-    from firesmoke_addon.blender import render, viewport
+    from firesmoke_addon.blender import final, viewport
 
     scene = imported_scene(smv, 3.0, 16)
     scene.firesmoke.samples = 1
@@ -200,7 +200,7 @@ def camera_refusals(smv):
             bpy.ops.render.render()
         except RuntimeError as exc:
             raised = str(exc)
-        final = render.last_render.get("error")
+        error = final.last_render.get("error")
         preview = viewport.Preview()
         preview.update(bpy.context.evaluated_depsgraph_get())
         region = SimpleNamespace(width=64, height=48)
@@ -208,7 +208,7 @@ def camera_refusals(smv):
                                window_matrix=scene.camera.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(),
                                                                              x=64, y=48))
         preview.request(region, data)
-        out[case] = {"final": final, "raised": raised, "preview": preview.error, "job": preview.job is not None}
+        out[case] = {"final": error, "raised": raised, "preview": preview.error, "job": preview.job is not None}
         preview.stop()
     return out
 
@@ -217,7 +217,7 @@ def missing_volume_file(smv, out_dir):
     """A final render whose volume's .vdb file has gone (moved cache folder): what the
     engine reports, whether Blender's operator raised it, and that Blender goes on (a
     second render after the file is back)."""
-    from firesmoke_addon.blender import render
+    from firesmoke_addon.blender import final
 
     scene = imported_scene(smv, 3.0, 16)
     scene.firesmoke.samples = 1
@@ -229,11 +229,11 @@ def missing_volume_file(smv, out_dir):
         bpy.ops.render.render()
     except RuntimeError as exc:
         raised = str(exc)
-    error = render.last_render.get("error")
+    error = final.last_render.get("error")
     volume.filepath = saved
     bpy.ops.render.render()
-    return {"error": error, "raised": raised, "after": render.last_render.get("error"),
-            "samples_after": render.last_render.get("samples_done")}
+    return {"error": error, "raised": raised, "after": final.last_render.get("error"),
+            "samples_after": final.last_render.get("samples_done")}
 
 
 def viewport_thread(smv):
@@ -309,7 +309,7 @@ def camera_moves_over_one_frame(smv, out_dir):
     render from a renderer made anew for that camera."""
     from mathutils import Matrix
 
-    from firesmoke_addon.blender import render
+    from firesmoke_addon.blender import final as render
     from firesmoke_addon.blender.cycles import render_exr
 
     scene = imported_scene(smv, 3.0, 16)
@@ -330,7 +330,7 @@ def denoise(smv, out_dir):
     """Final renders of tiny_burner at 2 spp with Denoise off, on, and off again, and one
     at 256 spp as the reference; the compositor's nodes after each switch."""
     from firesmoke_addon.blender.cycles import render_exr
-    from firesmoke_addon.blender.render import DENOISE_NODE, _compositor_tree
+    from firesmoke_addon.blender.final import DENOISE_NODE, _compositor_tree
 
     scene = imported_scene(smv, 4.0, 48)
     scene.firesmoke.single_scattering = True
@@ -366,6 +366,47 @@ def extension_enabled(zip_path, smv, out):
     still_enabled = [a.module for a in bpy.context.preferences.addons if a.module.endswith("firesmoke")]
     return {"install": sorted(result), "enabled": enabled, "registered_before": registered, "codes": codes,
             "preferences_after": still_enabled}
+
+
+def sync_baseline(smv):
+    """blender/sync.py on the scene tests/data/sync_baseline was recorded from (its "how"):
+    the grid, the camera at four sensor fits, the lamps and the surfaces it hands the core."""
+    from mathutils import Euler, Matrix
+
+    from firesmoke_addon.blender import sync
+
+    scene = imported_scene(smv, 12.0, 16)
+    case = next(o for o in scene.objects if o.get("firesmoke_role") == "case")
+    case.matrix_world = Matrix.Translation((0.7, -1.3, 0.25)) @ Euler((0.0, 0.0, 0.6)).to_matrix().to_4x4()
+    for kind, location, rotation, energy, colour in [
+            ("POINT", (2.0, 1.0, 2.2), (0.0, 0.0, 0.0), 150.0, (1.0, 0.9, 0.8)),
+            ("SPOT", (0.5, 3.0, 2.0), (0.9, 0.2, -0.4), 300.0, (0.7, 0.8, 1.0)),
+            ("SUN", (0.0, 0.0, 5.0), (0.3, -0.5, 1.1), 3.0, (1.0, 1.0, 0.95)),
+            ("AREA", (1.5, 2.0, 2.3), (0.2, 0.1, 0.0), 80.0, (0.9, 1.0, 1.0))]:
+        data = bpy.data.lights.new(kind.lower(), kind)
+        data.energy, data.color = energy, colour
+        if kind == "SPOT":
+            data.spot_size, data.spot_blend = 0.8, 0.3
+        if kind == "AREA":
+            data.shape, data.size, data.size_y = "RECTANGLE", 0.4, 0.7
+        obj = bpy.data.objects.new(kind.lower(), data)
+        obj.location, obj.rotation_euler = location, rotation
+        scene.collection.objects.link(obj)
+    scene.firesmoke.density_to_extinction = 8700.0
+    warnings = []
+    lit, to_local = sync.lit_scene(bpy.context.evaluated_depsgraph_get(), scene.firesmoke, warnings)
+    cameras = []
+    for width, height, fit in [(64, 48, "AUTO"), (48, 64, "AUTO"), (64, 48, "VERTICAL"), (64, 48, "HORIZONTAL")]:
+        scene.camera.data.sensor_fit = fit
+        c = sync.camera(bpy.context.evaluated_depsgraph_get(), to_local, width, height)
+        cameras.append({"position": list(c.position), "look_at": list(c.look_at), "up": list(c.up),
+                        "fov_y_deg": c.fov_y_deg})
+    g = lit.grid
+    return {"grid": {"min_corner_m": list(g.min_corner_m), "spacing_m": list(g.spacing_m), "shape": list(g.shape)},
+            "cameras": cameras, "lamps": [{k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(lamp).items()}
+                                          for lamp in lit.lamps],
+            "triangles": lit.surfaces.triangles.tolist(), "albedo": lit.surfaces.albedo.tolist(),
+            "warnings": warnings}
 
 
 if __name__ == "__main__":

@@ -110,9 +110,9 @@ def test_smoke_lit_by_a_wall_matches_the_reference():
 @pytest.fixture(scope="module")
 def tiny():
     from firesmoke_addon.fds import open_case
-    from firesmoke_addon.importer import framing_camera
-    from firesmoke_addon.marcher import Camera
-    from firesmoke_addon.scene import scene_from_frame
+    from firesmoke_addon.pipeline.importer import framing_camera
+    from firesmoke_addon.render.marcher import Camera
+    from firesmoke_addon.render.scene import scene_from_frame
 
     case = open_case(smv_path("tiny_burner"))
     position, target = framing_camera(case, 4.0)
@@ -123,8 +123,8 @@ def test_a_real_fire_matches_the_reference(tiny):
     """tiny_burner at 4 s (FDS6 output), the framing camera: the cache's scattered light
     against the reference estimator's, layer by layer (measured 0.9% and 1.2% apart, the
     reference's own noise 0.2%), and the whole image within 2% relative L2."""
-    from firesmoke_addon.images import relative_l2
-    from firesmoke_addon.marcher import Marcher
+    from firesmoke_addon.render.images import relative_l2
+    from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     ref = [Marcher(scene, cam, mode="reference", seed=s) for s in (1, 2)]
@@ -141,7 +141,7 @@ def test_a_real_fire_matches_the_reference(tiny):
 
 
 def test_the_cache_is_the_same_bits_for_any_thread_count(tiny):
-    from firesmoke_addon.marcher import Marcher
+    from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     images = []
@@ -157,7 +157,7 @@ def test_the_cache_is_the_same_bits_for_any_thread_count(tiny):
 def test_cancel_stops_the_cache_build_at_once(tiny):
     """2^30 photons (minutes): cancelled 0.2 s in, the pass returns within 0.1 s with no
     samples, the cache is not kept, and the next pass builds it afresh."""
-    from firesmoke_addon.marcher import Marcher
+    from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     m = Marcher(scene, cam, mode="cache", cache_photons=1 << 30)
@@ -179,7 +179,7 @@ def test_the_cache_on_a_trilinear_medium_matches_the_trilinear_reference(tiny):
     medium (and leave the fire from each cell's trilinear basis function), the camera rays
     integrate it by Gauss-Legendre on each half cell; layer by layer against the reference
     estimator in the same mode (measured 0.7% and 0.5% apart; allowances as in nearest)."""
-    from firesmoke_addon.marcher import Marcher
+    from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     ref = [Marcher(scene, cam, mode="reference", interpolation="trilinear", seed=s) for s in (1, 2)]
@@ -197,7 +197,7 @@ def test_the_cache_on_a_trilinear_medium_matches_the_trilinear_reference(tiny):
 
 def layer_sums(scene, cam, mode, spp, seeds, **settings):
     """Per layer: (mean over seeds, its standard error) of the image's sum."""
-    from firesmoke_addon.marcher import Marcher
+    from firesmoke_addon.render.marcher import Marcher
 
     sums = {layer: [] for layer in ("combined", "single", "multiple", "surface")}
     for seed in seeds:
@@ -241,9 +241,9 @@ def test_the_control_variate_keeps_the_reference_mean_on_the_sample_case():
     from firesmoke_addon.demo import DEFAULT_CAMERA
     from firesmoke_addon.fds import open_case
     from firesmoke_addon.fds.boundary import boundary_walls
-    from firesmoke_addon.importer import obstruction_boxes
-    from firesmoke_addon.marcher import Camera
-    from firesmoke_addon.scene import box_surfaces, scene_from_frame
+    from firesmoke_addon.pipeline.importer import obstruction_boxes
+    from firesmoke_addon.render.marcher import Camera
+    from firesmoke_addon.render.scene import box_surfaces, scene_from_frame
 
     case = open_case(smv_path("room_fire_small"))
     scene = scene_from_frame(case.read(12.0))
@@ -262,7 +262,7 @@ def test_a_new_camera_keeps_the_cache(tiny):
     again (its build time is not measured a second time), and gives the same bits as a
     renderer made for that view (the same photons, the same camera streams), at the same
     size and at another."""
-    from firesmoke_addon.marcher import Camera, Marcher
+    from firesmoke_addon.render.marcher import Camera, Marcher
 
     scene, cam = tiny
     m = Marcher(scene, cam, mode="cache")
@@ -292,10 +292,10 @@ def test_surfaces_lit_by_the_photons_match_the_reference_on_the_sample_case():
     from firesmoke_addon.demo import DEFAULT_CAMERA
     from firesmoke_addon.fds import open_case
     from firesmoke_addon.fds.boundary import boundary_walls
-    from firesmoke_addon.images import relative_l2
-    from firesmoke_addon.importer import obstruction_boxes
-    from firesmoke_addon.marcher import Camera, Marcher
-    from firesmoke_addon.scene import box_surfaces, scene_from_frame
+    from firesmoke_addon.render.images import relative_l2
+    from firesmoke_addon.pipeline.importer import obstruction_boxes
+    from firesmoke_addon.render.marcher import Camera, Marcher
+    from firesmoke_addon.render.scene import box_surfaces, scene_from_frame
 
     case = open_case(smv_path("room_fire_small"))
     scene = scene_from_frame(case.read(12.0))

@@ -2,8 +2,8 @@
 
 No bpy here: the Blender shell, the command line and the benchmarks all build a
 `RenderScene` the same way and hand it to `marcher.Marcher`. Of the native core only
-the layout of its fire-light and lamp rows is read (core.light_fields, core.lamp_fields),
-on first use. Grids are float32 C-order [i, j, k] = [x, y, z] at cell centres on `GridSpec`.
+the layout of its fire-light and lamp rows is read (core.light_fields, core.lamp_fields).
+Grids are float32 C-order [i, j, k] = [x, y, z] at cell centres on `GridSpec`.
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import core
-from .fds.case import Frame
-from .fds.grid import GridSpec
-from .optics import fire, medium
+from .. import core
+from ..fds.case import AMBIENT_TEMPERATURE_K, Frame
+from ..fds.grid import GridSpec
+from ..optics import fire, medium
 
 
 @dataclass
@@ -165,6 +165,15 @@ def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = N
     lights = fire.point_lights(emission, grid.min_corner_m, grid.spacing_m)
     return RenderScene(grid, sigma_t, sigma_s, emission, None if solid is None else solid.astype(np.float32),
                        np.asarray(fields["hrrpuv_kw_m3"], np.float32), lights)
+
+
+def with_ambient_fields(fields: dict, shape) -> dict:
+    """`fields`, given what a volume from elsewhere may lack: the ambient temperature
+    (fds.case.AMBIENT_TEMPERATURE_K) where it has no temperature, no heat release where it
+    has no HRRPUV (both float32 of `shape`). Changes and returns `fields`."""
+    fields.setdefault("temperature_k", np.full(shape, AMBIENT_TEMPERATURE_K, np.float32))
+    fields.setdefault("hrrpuv_kw_m3", np.zeros(shape, np.float32))
+    return fields
 
 
 def scene_from_frame(frame: Frame, **options) -> RenderScene:

@@ -50,17 +50,17 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS
-from .files import OutputError, atomic_output, output_folder
-from .marcher import Camera, Marcher
-from .passes import pass_pixels, passes
-from .scene import Lamp, Surfaces, scene_from_fields
+from ..fds.case import FIELDS
+from ..files import OutputError, atomic_output, output_folder
+from ..render.marcher import Camera, Marcher
+from ..render.passes import pass_pixels, passes
+from ..render.scene import Lamp, Surfaces, scene_from_fields, with_ambient_fields
 
 IMAGE_TYPES = (".exr", ".png", ".npy")
 # What the Blender import writes into each VDB and the FIRESMOKE engine reads back
-# (blender/sync.py FIELD_OF_GRID): the same fields, so a frame here is the frame there.
+# (render/vdb.py read_scene_fields): the same fields, so a frame here is the frame there.
 READ_QUANTITIES = sorted(set(FIELDS) | {"extinction", "temperature", "hrrpuv", "soot_density", "absorption"})
-SCENE_FIELDS = ("soot_kg_m3", "temperature_k", "hrrpuv_kw_m3", "absorption_per_m", "extinction_per_m")
+SCENE_FIELDS = tuple(field for field, _grid, _units in FIELDS.values())
 # Settings that change how fast a frame renders, not its pixels: left out of the job's key.
 NOT_IN_KEY = {"threads", "samples_per_pass"}
 MAX_FRAMES = 1_000_000
@@ -259,7 +259,7 @@ def aim_time(case, source: str = "auto", max_frames: int = AIM_FRAMES) -> float:
     evenly over the whole run, as the importer aims at its strongest frame. From the whole
     run, not the frames asked for, so every range or chunk of a case (Flamenco's tasks) gets
     the same camera; the run's first time when nothing burns."""
-    from .fds.summary import timeline
+    from ..fds.summary import timeline
 
     times = np.asarray(timeline(case, source), np.float64)
     if times.size == 0:
@@ -281,7 +281,7 @@ _CASES: dict = {}
 
 def _case(smv: str):
     """The worker's opened case (its files memory-mapped once per process)."""
-    from .fds import open_case
+    from ..fds import open_case
 
     if smv not in _CASES:
         _CASES[smv] = open_case(smv)
@@ -298,8 +298,7 @@ def frame_scene(job: SequenceJob, time_s: float):
         raise SequenceError(
             f"{case.path}: neither soot density nor extinction can be read at t = {time_s:g} s; nothing to render"
         )
-    fields.setdefault("temperature_k", np.full(frame.grid.shape, AMBIENT_TEMPERATURE_K, np.float32))
-    fields.setdefault("hrrpuv_kw_m3", np.zeros(frame.grid.shape, np.float32))
+    with_ambient_fields(fields, frame.grid.shape)
     # The solids are the job's surfaces (the scene's meshes), not the grid's solid cells, as in Blender.
     scene = scene_from_fields(fields, frame.grid, None, **job.scene_options)
     scene.lamps = list(job.lamps)
@@ -316,7 +315,7 @@ def render_image(job: SequenceJob, time_s: float) -> tuple[np.ndarray, dict]:
     read = time.perf_counter()
     settings, samples, decisions = dict(job.settings), job.samples, []
     if job.budget is not None:
-        from .planner import Planner
+        from ..render.planner import Planner
 
         plan = Planner().plan(scene, job.camera, settings, job.budget)  # afresh: the same plan on any worker
         scene, settings, samples = plan.scene, plan.settings, plan.samples
@@ -371,7 +370,7 @@ def render_frame(job: SequenceJob, number: int, time_s: float) -> dict:
 
 def _bpy_site_packages() -> None:
     """Put the bpy wheel's own site-packages (OpenImageIO, PyOpenColorIO) on sys.path."""
-    from .vdb import import_openvdb
+    from ..render.vdb import import_openvdb
 
     with contextlib.suppress(ImportError):
         import_openvdb()
@@ -384,7 +383,7 @@ def write_image(path: str, pixels: np.ndarray, kind: str, view: ViewSettings) ->
             np.save(fh, pixels)
         return
     if kind == ".png":
-        from .images import write_png
+        from ..render.images import write_png
 
         write_png(path, display_rgb(pixels, view) * 255.0)
         return
