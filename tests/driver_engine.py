@@ -334,6 +334,9 @@ def denoise(smv, out_dir):
 
     scene = imported_scene(smv, 4.0, 48)
     scene.firesmoke.single_scattering = True
+    # The thesis estimator: at 2 spp its scattered light is noisy, which is what the
+    # denoiser is for (the default cache's is not: its 2 spp differ from 256 by the edges).
+    scene.firesmoke.mode = "thesis"
     images, nodes = {}, {}
     for label, samples, on in (("noisy", 2, False), ("denoised", 2, True), ("off_again", 2, False),
                                ("reference", 256, False)):

@@ -252,7 +252,8 @@ def test_headless_with_the_extension_installed_and_enabled(tmp_path, extension_z
 
 def test_denoise_through_blenders_compositor(tmp_path):
     """Film > Denoise puts Blender's Denoise node after Render Layers (and only then):
-    the 2-spp render comes out closer to a 256-spp reference (measured: relative RMS 0.30
+    the 2-spp render (thesis mode, whose scattered light is noisy at 2 spp; the default
+    cache's is not) comes out closer to a 256-spp reference (measured: relative RMS 0.30
     noisy, 0.24 denoised on this 48x48 frame; 0.85x leaves room for another OIDN build
     while a node that does nothing fails), and turned off again the node is gone and the
     render is the noisy one pixel for pixel (renders are deterministic)."""
