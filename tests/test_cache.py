@@ -195,6 +195,22 @@ def test_the_cache_on_a_trilinear_medium_matches_the_trilinear_reference(tiny):
     assert not np.allclose(nearest.image(), cached.image(), rtol=1e-3)  # the mode changes the picture
 
 
+def room_with_surfaces():
+    """room_fire_small at 12 s with its walls and obstructions as surfaces, as the importer
+    makes them (the grid's solid cells left to the meshes)."""
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.fds.boundary import boundary_walls
+    from firesmoke_addon.pipeline.importer import obstruction_boxes
+    from firesmoke_addon.render.scene import box_surfaces, scene_from_frame
+
+    case = open_case(smv_path("room_fire_small"))
+    scene = scene_from_frame(case.read(12.0))
+    scene.solid = None
+    walls = [w.bounds_m() for w in boundary_walls(case.index)]
+    scene.surfaces = box_surfaces(obstruction_boxes(case) + walls, albedo=(0.5, 0.5, 0.5))
+    return scene
+
+
 def layer_sums(scene, cam, mode, spp, seeds, **settings):
     """Per layer: (mean over seeds, its standard error) of the image's sum."""
     from firesmoke_addon.render.marcher import Marcher
@@ -239,17 +255,9 @@ def test_the_control_variate_keeps_the_reference_mean_on_the_sample_case():
     room's walls and obstructions as surfaces, as the importer makes them: the same check,
     with the surfaces' layer (light the cache does not hold: the path's own estimate)."""
     from firesmoke_addon.demo import DEFAULT_CAMERA
-    from firesmoke_addon.fds import open_case
-    from firesmoke_addon.fds.boundary import boundary_walls
-    from firesmoke_addon.pipeline.importer import obstruction_boxes
     from firesmoke_addon.render.marcher import Camera
-    from firesmoke_addon.render.scene import box_surfaces, scene_from_frame
 
-    case = open_case(smv_path("room_fire_small"))
-    scene = scene_from_frame(case.read(12.0))
-    scene.solid = None
-    walls = [w.bounds_m() for w in boundary_walls(case.index)]
-    scene.surfaces = box_surfaces(obstruction_boxes(case) + walls, albedo=(0.5, 0.5, 0.5))
+    scene = room_with_surfaces()
     cam = Camera(width=24, height=24, **DEFAULT_CAMERA)
     reference = layer_sums(scene, cam, "reference", 32, range(1, 7))
     corrected = layer_sums(scene, cam, "cache_unbiased", 32, range(11, 17))
@@ -290,18 +298,10 @@ def test_surfaces_lit_by_the_photons_match_the_reference_on_the_sample_case():
     image 3% off (5% allowed, the reference's own noise included); thesis-style shading,
     which the cache replaced, was 28% dark with fireflies (16% off)."""
     from firesmoke_addon.demo import DEFAULT_CAMERA
-    from firesmoke_addon.fds import open_case
-    from firesmoke_addon.fds.boundary import boundary_walls
     from firesmoke_addon.render.images import relative_l2
-    from firesmoke_addon.pipeline.importer import obstruction_boxes
     from firesmoke_addon.render.marcher import Camera, Marcher
-    from firesmoke_addon.render.scene import box_surfaces, scene_from_frame
 
-    case = open_case(smv_path("room_fire_small"))
-    scene = scene_from_frame(case.read(12.0))
-    scene.solid = None
-    walls = [w.bounds_m() for w in boundary_walls(case.index)]
-    scene.surfaces = box_surfaces(obstruction_boxes(case) + walls, albedo=(0.5, 0.5, 0.5))
+    scene = room_with_surfaces()
     cam = Camera(width=32, height=32, **DEFAULT_CAMERA)
     ref = Marcher(scene, cam, mode="reference")
     ref.render(256, samples_per_pass=64)

@@ -9,7 +9,6 @@ Grids are float32 C-order [i, j, k] = [x, y, z] at cell centres on `GridSpec`.
 from __future__ import annotations
 
 import hashlib
-
 from dataclasses import dataclass, field
 
 import numpy as np

@@ -444,6 +444,17 @@ void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double si
     }
 }
 
+/* What a cached march hands back: its three integrals and the transmittance (0 past the
+ * optical-depth cut-off or a solid, whose tau is infinite). */
+static inline void march_result(const double e[3], const double s1[3], const double s2[3], double tau, FsMarch *out) {
+    for (int a = 0; a < 3; ++a) {
+        out->emission[a] = e[a];
+        out->single[a] = s1[a];
+        out->multiple[a] = s2[a];
+    }
+    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
+}
+
 /* A camera ray in cache mode: the emission j and the cached in-scattering S (single and
  * multiple orders) integrated exactly voxel by voxel against the transmittance (Eq. C.3),
  * in the emission-absorption walker. S is linear in each voxel about its mean (limited
@@ -495,12 +506,7 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
         T *= ex;
         if (tau > FS_TAU_MAX) break;
     }
-    for (int a = 0; a < 3; ++a) {
-        out->emission[a] = e[a];
-        out->single[a] = s1[a];
-        out->multiple[a] = s2[a];
-    }
-    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
+    march_result(e, s1, s2, tau, out);
 }
 
 /* A surface's reflected radiance in cache mode (Eq. S.2) from the photons: the incident
@@ -651,12 +657,7 @@ FS_NOINLINE void march_cached_trilinear(const FsRenderer *r, const double o[3], 
         tau += len * (st0 + 4.0 * blend_at(st8, wa, wb, 0.5) + fs_trilerp(st8, wb)) / 6.0;
         if (tau > FS_TAU_MAX) break;
     }
-    for (int a = 0; a < 3; ++a) {
-        out->emission[a] = e[a];
-        out->single[a] = s1[a];
-        out->multiple[a] = s2[a];
-    }
-    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
+    march_result(e, s1, s2, tau, out);
 }
 
 /* One copy with empty-brick skipping and one without, each out of line (the walker keeps
