@@ -294,7 +294,7 @@ def test_surfaces_lit_by_the_photons_match_the_reference_on_the_sample_case():
     """room_fire_small at 12 s with its walls and obstructions as surfaces, the demo's
     camera at 32x32: in cache mode the surfaces' light is the photons' (Eq. C.5), every
     order and noise-free. Against the reference estimator the surfaces' layer is measured
-    18% bright (the first-moment reconstruction near the flame; 30% allowed) and the whole
+    16% bright (the first-moment reconstruction near the flame; 30% allowed) and the whole
     image 3% off (5% allowed, the reference's own noise included); thesis-style shading,
     which the cache replaced, was 28% dark with fireflies (16% off)."""
     from firesmoke_addon.demo import DEFAULT_CAMERA

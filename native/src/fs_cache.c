@@ -381,6 +381,24 @@ done:
 
 static inline double minmod(double a, double b) { return a * b <= 0 ? 0.0 : fabs(a) < fabs(b) ? a : b; }
 
+/* The light the surfaces read (Eq. C.5): per cell the fluence phi / 4pi of every order
+ * (RGB) and the net flux / 4pi of the luminance; 0 in solid cells. */
+static int cache_surface_light(FsRenderer *r) {
+    const FsGrid *g = &r->grid;
+    const size_t n = g->n_voxels;
+    float *out = (float *)calloc(6 * n, sizeof(float));
+    if (!out) return -1;
+    for (size_t v = 0; v < n; ++v) {
+        if (fs_cell_solid(g, v)) continue;
+        for (int c = 0; c < 3; ++c) {
+            out[6 * v + c] = r->cache_single[3 * v + c] + r->cache_multiple[3 * v + c];
+            out[6 * v + 3 + c] = r->cache_flux[3 * v + c];
+        }
+    }
+    r->cache_surface = out;
+    return 0;
+}
+
 /* After the build: per voxel, for the single and the multiple orders, phi / (4 pi) (RGB)
  * at the centre and the relative slope of its luminance per metre, the minmod of the
  * one-sided differences: a limited, mean-preserving linear reconstruction, flat at a peak
@@ -417,10 +435,12 @@ int fs_cache_linearise(FsRenderer *r) {
                 }
             }
     r->cache_lin = lin;
-    /* the camera rays and the control variate read only the rows */
+    if (r->bvh && cache_surface_light(r)) return -1;
+    /* the camera rays, the control variate and the surfaces read only the rows and that */
     free(r->cache_single);
     free(r->cache_multiple);
-    r->cache_single = r->cache_multiple = NULL;
+    free(r->cache_flux);
+    r->cache_single = r->cache_multiple = r->cache_flux = NULL;
     return 0;
 }
 
@@ -519,26 +539,21 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
  * surfaces) and no Monte-Carlo noise. BIASED: the cells' light, linear in angle (exact for
  * an isotropic field and for light crossing a cell evenly; a beam straight onto the
  * surface reads 3/4 of it), clamped to [0, 4] phi/4pi (at most a collimated beam), and
- * blended between the cells' centres. */
-void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const double n[3], int tri, double out[3]) {
+ * blended between the cells' centres and over a cell along the surface. */
+/* The irradiance factor phi (1 - 2 F.n / phi) (RGB) at q, blended trilinearly between
+ * the eight cells' centres about it, cells without light (behind the surface, where no
+ * photon goes, or solid) left out and the weights renormalised; the weight found. */
+static double surface_light_at(const FsRenderer *r, const double q[3], const double n[3], double e[3]) {
     const FsGrid *g = &r->grid;
-    out[0] = out[1] = out[2] = 0.0;
-    if (!r->cache_lin || !r->cache_flux) return;
-    /* half a cell in front of the surface: the light that reaches it */
-    const double h = 0.5 * fmin(g->d[0], fmin(g->d[1], g->d[2]));
-    double q[3], w[3];
+    double w[3];
     int c0[3];
     for (int a = 0; a < 3; ++a) {
-        q[a] = p[a] + h * n[a];
-        if (q[a] < g->lo[a] || q[a] > g->hi[a]) return; /* outside the grid: no photon's light there */
         double x = (q[a] - g->lo[a]) * g->inv_d[a] - 0.5;
         c0[a] = (int)floor(x);
         w[a] = x - c0[a];
     }
-    /* The irradiance of each of the eight cells about q, blended trilinearly so that the
-     * cells do not show on the surface; cells without light (behind the surface, where no
-     * photon goes, or solid) are left out of the blend and the weights renormalised. */
-    double e[3] = {0, 0, 0}, wsum = 0.0;
+    double wsum = 0.0;
+    e[0] = e[1] = e[2] = 0.0;
     for (int c = 0; c < 8; ++c) {
         int ijk[3] = {c0[0] + ((c >> 2) & 1), c0[1] + ((c >> 1) & 1), c0[2] + (c & 1)};
         double wc = 1.0;
@@ -548,18 +563,46 @@ void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const doubl
             wc *= ((c >> (2 - a)) & 1) ? w[a] : 1.0 - w[a];
         }
         if (!(wc > 0)) continue;
-        const size_t v = vindex(g, ijk[0], ijk[1], ijk[2]);
-        if (fs_cell_solid(g, v)) continue;
-        const float *row = r->cache_lin + 12 * v;
-        const double phi[3] = {(double)row[0] + row[6], (double)row[1] + row[7], (double)row[2] + row[8]};
+        const float *light = r->cache_surface + 6 * vindex(g, ijk[0], ijk[1], ijk[2]);
+        const double phi[3] = {light[0], light[1], light[2]};
         const double lum = lum3(phi);
         if (!(lum > 0)) continue;
-        const float *F = r->cache_flux + 3 * v;
-        double factor = 1.0 - 2.0 * (F[0] * n[0] + F[1] * n[1] + F[2] * n[2]) / lum;
+        double factor = 1.0 - 2.0 * (light[3] * n[0] + light[4] * n[1] + light[5] * n[2]) / lum;
         factor = factor < 0.0 ? 0.0 : factor > 4.0 ? 4.0 : factor;
         for (int a = 0; a < 3; ++a) e[a] += wc * phi[a] * factor;
         wsum += wc;
     }
+    return wsum;
+}
+
+void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const double n[3], int tri, double out[3]) {
+    const FsGrid *g = &r->grid;
+    out[0] = out[1] = out[2] = 0.0;
+    if (!r->cache_surface) return;
+    /* Half a cell in front of the surface (the light that reaches it), averaged over the
+     * surface's plane with a tent of a cell's half-width on a 3x3 lattice: a surface shows
+     * its cells' light directly, not integrated along a ray as the smoke's, so the photons'
+     * noise would show there as blotches of a cell's size. Only along the surface: deeper
+     * cells hold the room's light, not the wall's. */
+    const double h = fmin(g->d[0], fmin(g->d[1], g->d[2]));
+    double t1[3], t2[3];
+    basis_from(n, t1, t2);
+    double e[3] = {0, 0, 0}, wsum = 0.0;
+    for (int i = -1; i <= 1; ++i)
+        for (int j = -1; j <= 1; ++j) {
+            double q[3], eq[3];
+            int inside = 1;
+            for (int a = 0; a < 3; ++a) {
+                q[a] = p[a] + 0.5 * h * n[a] + h * (i * t1[a] + j * t2[a]);
+                inside &= q[a] >= g->lo[a] && q[a] <= g->hi[a];
+            }
+            if (!inside) continue; /* outside the grid: no photon's light there */
+            const double tent = (i ? 1.0 : 2.0) * (j ? 1.0 : 2.0);
+            const double wq = surface_light_at(r, q, n, eq);
+            if (!(wq > 0)) continue;
+            for (int a = 0; a < 3; ++a) e[a] += tent * eq[a] / wq;
+            wsum += tent;
+        }
     if (!(wsum > 0)) return;
     const float *rho = r->albedo + 3 * (size_t)tri;
     for (int a = 0; a < 3; ++a) out[a] = rho[a] * e[a] / wsum;

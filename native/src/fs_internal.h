@@ -77,7 +77,8 @@ struct FsRenderer {
     volatile long cancel;    /* fs_renderer_cancel: while set, a pass's threads stop (fs_cancelled) */
     float *cache_single, *cache_multiple; /* cache mode: phi / (4 pi) per voxel, W/(m2 sr) RGB, by order */
     float *cache_lin;        /* cache mode: phi/4pi and its slopes per voxel (fs_cache_linearise), read by camera rays */
-    float *cache_flux;       /* cache mode: the net flux / 4pi of the luminance per voxel, for surfaces (Eq. C.5) */
+    float *cache_flux;       /* cache mode, while building: the net flux / 4pi of the luminance per voxel */
+    float *cache_surface;    /* cache mode: phi / 4pi (RGB) and the flux / 4pi per voxel, smoothed, for surfaces (Eq. C.5) */
 };
 
 typedef struct {

@@ -83,7 +83,7 @@ static void render_row(void *context, int row, int thread) {
                     if (m.transmittance > 0.0) {
                         double p[3], n[3], ls[3];
                         surface_point(r, o, dir, t_surf, tri, p, n);
-                        if (r->s.mode == FS_MODE_CACHE && r->cache_flux)
+                        if (r->s.mode == FS_MODE_CACHE && r->cache_surface)
                             fs_shade_surface_cached(r, p, n, tri, ls); /* the photons' light (Eq. C.5) */
                         else
                             fs_shade_surface_thesis(r, &sp, p, n, dir, tri, ls);
@@ -220,6 +220,7 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->cache_multiple);
     free(r->cache_lin);
     free(r->cache_flux);
+    free(r->cache_surface);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r->pixel_samples);
     free(r->pixel_seconds);
