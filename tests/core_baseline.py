@@ -33,7 +33,8 @@ LAMPS = [
 ]
 # Every setting combination the native tests exercise (light_selection x placement, single
 # and multiple scattering and their options, the voxel cache, the reference estimator,
-# emission-absorption, lamps, the world light).
+# emission-absorption, the lighting cache, lamps, the world light), in nearest mode and the
+# main ones in trilinear mode.
 CONFIGS = {
     "emission_absorption": {"single_scattering": False},
     "emission_absorption_noemit": {"single_scattering": False, "emission": False},
@@ -66,6 +67,16 @@ CONFIGS = {
     "reference_lamps": {"mode": "reference", "lamps": True, "g": 0.5},
     "reference_world": {"mode": "reference", "background": (0.2, 0.3, 0.4), "max_depth": 5},
     "reference_noemission": {"mode": "reference", "emission": False, "lamps": True},
+    "cache": {"mode": "cache"},
+    "cache_lamps_world": {"mode": "cache", "lamps": True, "background": (0.2, 0.3, 0.4), "cache_photons": 4096},
+    # trilinear interpolation (the lighting cache reads FDS's cells: nearest only)
+    "trilinear_emission_absorption": {"interpolation": "trilinear", "single_scattering": False},
+    "trilinear_thesis_default": {"interpolation": "trilinear"},
+    "trilinear_thesis_ms": {"interpolation": "trilinear", "ms_directions": 2, "light_selection": "importance"},
+    "trilinear_thesis_power_volume": {"interpolation": "trilinear", "light_selection": "power", "placement": "volume"},
+    "trilinear_reference": {"interpolation": "trilinear", "mode": "reference"},
+    "trilinear_reference_lamps_world": {"interpolation": "trilinear", "mode": "reference", "lamps": True,
+                                        "background": (0.2, 0.3, 0.4)},
 }
 SCENES = {
     # name: (case, time s, camera, configs), the room seen from outside it (as the demo)
@@ -89,7 +100,8 @@ def render_all(only: str | None = None) -> dict[str, np.ndarray]:
                 continue
             config = dict(config)
             scene.lamps = LAMPS if config.pop("lamps", False) else []
-            m = Marcher(scene, camera, **{"interpolation": "nearest", **config})
+            # the thesis estimators unless the config names a mode (the core's default mode is the cache)
+            m = Marcher(scene, camera, **{"mode": "thesis", "interpolation": "nearest", **config})
             m.render(SAMPLES, samples_per_pass=2)
             images[key] = np.stack([m.image(layer) for layer in layers()])
     return images

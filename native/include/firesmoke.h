@@ -2,8 +2,10 @@
  *
  * Plain data in, plain data out: dense float32 grids in C order indexed [i][j][k]
  * (x slowest, z fastest), values at cell centres, on a regular grid given by its
- * minimum corner and per-axis spacing (metres). No Python, no Blender here; the
- * CPython binding (fs_module.c) validates every input before it reaches this API.
+ * minimum corner and per-axis spacing (metres); or several such grids, disjoint blocks of
+ * one lattice (FsBlockDesc), so that empty space between them costs nothing. No Python,
+ * no Blender here; the CPython binding (fs_module.c) validates every input before it
+ * reaches this API.
  *
  * Integrators (docs/theory.md):
  *   FS_MODE_THESIS     ray marching with fixed steps, fire voxels as point lights:
@@ -104,9 +106,24 @@ typedef struct FsCamera {
     int width, height;
 } FsCamera;
 
+/* One block of a scene's cells (FsSceneDesc.blocks): a dense box of n[0] x n[1] x n[2]
+ * cells whose cell (0, 0, 0) is the lattice's cell `offset` (its corner at min_corner +
+ * offset * spacing), with its per-cell arrays in C order as FsSceneDesc's (any may be NULL;
+ * blocks without emission or solid have none there). Blocks must not share cells. */
+typedef struct FsBlockDesc {
+    int offset[3];
+    int n[3];
+    const float *sigma_t, *sigma_s, *emission, *solid, *gradient;
+    const int32_t *light_index;
+} FsBlockDesc;
+
 typedef struct FsSceneDesc {
     int nx, ny, nz;
     float min_corner[3], spacing[3];
+    /* The cells as blocks on the lattice (min_corner, spacing): n_blocks > 0 and the per-cell
+     * arrays below NULL; or n_blocks 0 and one grid of nx x ny x nz cells at min_corner. */
+    const FsBlockDesc *blocks;
+    int n_blocks;
     const float *sigma_t;     /* extinction, 1/m */
     const float *sigma_s;     /* scattering, 1/m (negative values clamped to 0, counted) */
     const float *emission;    /* j, W/(m3 sr), RGB interleaved: nx*ny*nz*3, or NULL */
@@ -137,6 +154,11 @@ typedef struct FsStats {
     uint64_t cache_lookups;        /* voxel cache: in-scattering requests, and those served */
     uint64_t cache_hits;
     double cache_build_seconds;    /* cache mode: the lighting cache's build (0 until built) */
+    uint64_t grid_blocks;          /* the blocks the cells are held in (1: one dense grid) */
+    uint64_t grid_cells;           /* cells held (the blocks'), and the bytes the core holds for them: */
+    uint64_t grid_bytes;           /* the medium, its brick tables and every per-cell table of the lights and
+                                    * caches allocated so far (the lighting cache's build adds 48 a cell while
+                                    * it runs) */
 } FsStats;
 
 /* Returns NULL and writes a message into err (err_len bytes) on failure. The scene's

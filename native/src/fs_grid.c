@@ -14,107 +14,229 @@ void fs_grid_free(FsGrid *g) {
     free(g->emission);
     free(g->emits);
     free(g->solid);
-    free(g->brick_active);
+    for (int k = 0; k < g->n_blocks && g->blocks; ++k) free(g->blocks[k].brick_active);
+    free(g->blocks);
     memset(g, 0, sizeof(*g));
 }
 
-/* Marks the bricks that hold anything: extinction, emission or a solid cell, in the brick
- * or, in trilinear mode, in a cell next to it (whose value the interpolation spreads half a
- * cell into the brick). */
-static void mark_bricks(FsGrid *g) {
+/* The scene's cells as blocks: its own, or the one block of a plain grid (in *one). */
+static const FsBlockDesc *scene_blocks(const FsSceneDesc *sc, FsBlockDesc *one, int *count) {
+    if (sc->n_blocks > 0) {
+        *count = sc->n_blocks;
+        return sc->blocks;
+    }
+    memset(one, 0, sizeof(*one));
+    one->n[0] = sc->nx;
+    one->n[1] = sc->ny;
+    one->n[2] = sc->nz;
+    one->sigma_t = sc->sigma_t;
+    one->sigma_s = sc->sigma_s;
+    one->emission = sc->emission;
+    one->solid = sc->solid;
+    one->gradient = sc->gradient;
+    one->light_index = sc->light_index;
+    *count = 1;
+    return one;
+}
+
+/* Marks block b's bricks that hold anything: extinction, emission or a solid cell, in the
+ * brick or, in trilinear mode, in a cell of the block next to it (whose value the
+ * interpolation spreads half a cell into the brick). */
+static void mark_bricks(FsGrid *g, FsBlock *b) {
     const int reach = g->interpolation == FS_INTERP_TRILINEAR ? 1 : 0;
-    for (int i = 0; i < g->n[0]; ++i)
-        for (int j = 0; j < g->n[1]; ++j)
-            for (int k = 0; k < g->n[2]; ++k) {
-                size_t v = vindex(g, i, j, k);
+    for (int i = 0; i < b->n[0]; ++i)
+        for (int j = 0; j < b->n[1]; ++j)
+            for (int k = 0; k < b->n[2]; ++k) {
+                size_t v = fs_block_index(b, i, j, k);
                 int active = g->sigma_t[v] > 0 || (g->solid && g->solid[v]) || (g->emits && g->emits[v]);
                 if (!active) continue;
                 for (int bi = (i - reach) >> FS_BRICK_LOG2; bi <= (i + reach) >> FS_BRICK_LOG2; ++bi)
                     for (int bj = (j - reach) >> FS_BRICK_LOG2; bj <= (j + reach) >> FS_BRICK_LOG2; ++bj)
                         for (int bk = (k - reach) >> FS_BRICK_LOG2; bk <= (k + reach) >> FS_BRICK_LOG2; ++bk)
-                            if (bi >= 0 && bj >= 0 && bk >= 0 && bi < g->nb[0] && bj < g->nb[1] && bk < g->nb[2])
-                                g->brick_active[((size_t)bi * g->nb[1] + bj) * g->nb[2] + bk] = 1;
+                            if (bi >= 0 && bj >= 0 && bk >= 0 && bi < b->nb[0] && bj < b->nb[1] && bk < b->nb[2])
+                                b->brick_active[((size_t)bi * b->nb[1] + bj) * b->nb[2] + bk] = 1;
             }
+}
+
+/* j may be nonzero in a cell of block b when it or one of its 26 neighbours in the block
+ * emits (trilinear mode); own is scratch of the block's cells. */
+static void spread_emits(FsGrid *g, const FsBlock *b, uint8_t *own) {
+    memcpy(own, g->emits + b->base, b->n_voxels);
+    for (int i = 0; i < b->n[0]; ++i)
+        for (int j = 0; j < b->n[1]; ++j)
+            for (int k = 0; k < b->n[2]; ++k) {
+                if (!own[fs_block_index(b, i, j, k) - b->base]) continue;
+                for (int x = i - 1; x <= i + 1; ++x)
+                    for (int y = j - 1; y <= j + 1; ++y)
+                        for (int z = k - 1; z <= k + 1; ++z)
+                            if (x >= 0 && y >= 0 && z >= 0 && x < b->n[0] && y < b->n[1] && z < b->n[2])
+                                g->emits[fs_block_index(b, x, y, z)] = 1;
+            }
+}
+
+/* The blocks' boxes on the lattice: sizes >= 1, offsets >= 0, all within FS_MAX_LATTICE
+ * cells, no two sharing a cell. 0, or -1 with err written. */
+#define FS_MAX_LATTICE (1 << 28) /* cells per axis: twice that many half cells still fit an int */
+static int check_blocks(const FsBlockDesc *bd, int n_blocks, int named, char *err, size_t err_len) {
+    for (int k = 0; k < n_blocks; ++k)
+        for (int a = 0; a < 3; ++a) {
+            if (bd[k].n[a] < 1) {
+                if (named) snprintf(err, err_len, "block %d: grid dimension %d is %d, must be >= 1", k, a, bd[k].n[a]);
+                else snprintf(err, err_len, "grid dimension %d is %d, must be >= 1", a, bd[k].n[a]);
+                return -1;
+            }
+            if (bd[k].offset[a] < 0 || bd[k].n[a] > FS_MAX_LATTICE || bd[k].offset[a] > FS_MAX_LATTICE - bd[k].n[a]) {
+                snprintf(err, err_len, "block %d: offset %d and size %d on axis %d must be >= 0 and end within %d cells",
+                         k, bd[k].offset[a], bd[k].n[a], a, FS_MAX_LATTICE);
+                return -1;
+            }
+        }
+    for (int k = 0; k < n_blocks; ++k)
+        for (int m = k + 1; m < n_blocks; ++m) {
+            int overlap = 1;
+            for (int a = 0; a < 3; ++a)
+                overlap &= bd[k].offset[a] < bd[m].offset[a] + bd[m].n[a] && bd[m].offset[a] < bd[k].offset[a] + bd[k].n[a];
+            if (overlap) {
+                snprintf(err, err_len, "blocks %d and %d overlap (blocks must not share cells)", k, m);
+                return -1;
+            }
+        }
+    return 0;
 }
 
 int fs_grid_build(FsGrid *g, const FsSceneDesc *sc, int interpolation, uint64_t *negative_sigma_s, char *err,
                   size_t err_len) {
     memset(g, 0, sizeof(*g));
-    int dims[3] = {sc->nx, sc->ny, sc->nz};
     g->interpolation = interpolation;
+    FsBlockDesc one;
+    int n_blocks;
+    const FsBlockDesc *bd = scene_blocks(sc, &one, &n_blocks);
+    if (sc->n_blocks < 0 || (sc->n_blocks > 0 && !sc->blocks)) {
+        snprintf(err, err_len, "n_blocks is %d without blocks", sc->n_blocks);
+        return -1;
+    }
+    if (sc->n_blocks > 0 && (sc->sigma_t || sc->sigma_s || sc->emission || sc->solid || sc->gradient ||
+                             sc->light_index)) {
+        snprintf(err, err_len, "the cells come either as one grid or as blocks, not both");
+        return -1;
+    }
+    if (check_blocks(bd, n_blocks, sc->n_blocks > 0, err, err_len)) return -1;
     for (int a = 0; a < 3; ++a) {
-        if (dims[a] < 1) { snprintf(err, err_len, "grid dimension %d is %d, must be >= 1", a, dims[a]); return -1; }
         if (!(sc->spacing[a] > 0) || !isfinite(sc->spacing[a]) || !isfinite(sc->min_corner[a])) {
             snprintf(err, err_len, "grid spacing and corner must be finite, spacing > 0");
             return -1;
         }
-        g->n[a] = dims[a];
         g->lo[a] = sc->min_corner[a];
         g->d[a] = sc->spacing[a];
-        g->hi[a] = g->lo[a] + g->d[a] * g->n[a];
         g->inv_d[a] = 1.0 / g->d[a];
     }
-    size_t n = (size_t)g->n[0] * g->n[1] * g->n[2];
+    size_t n = 0;
+    int any_emission = 0, any_solid = 0;
+    for (int k = 0; k < n_blocks; ++k) {
+        size_t cells = (size_t)bd[k].n[0] * bd[k].n[1] * bd[k].n[2];
+        if (n + cells < n) { snprintf(err, err_len, "the blocks hold too many cells"); return -1; }
+        n += cells;
+        any_emission |= bd[k].emission != NULL;
+        any_solid |= bd[k].solid != NULL;
+        for (int a = 0; a < 3; ++a)
+            if (bd[k].offset[a] + bd[k].n[a] > g->n[a]) g->n[a] = bd[k].offset[a] + bd[k].n[a];
+    }
+    for (int a = 0; a < 3; ++a) g->hi[a] = g->lo[a] + g->d[a] * g->n[a];
     g->n_voxels = n;
-    g->sigma_t = (float *)malloc(n * sizeof(float));
-    g->sigma_s = (float *)malloc(n * sizeof(float));
-    if (!g->sigma_t || !g->sigma_s) goto oom;
-    for (size_t v = 0; v < n; ++v) {
-        float st = sc->sigma_t ? sc->sigma_t[v] : 0.0f;
-        st = st > 0 ? st : 0.0f;
-        float ss = sc->sigma_s ? sc->sigma_s[v] : 0.0f;
-        if (ss < 0) { ss = 0; ++*negative_sigma_s; } /* FDS extinction < absorption */
-        if (ss > st) ss = st; /* albedo at most 1 */
-        g->sigma_t[v] = st;
-        g->sigma_s[v] = ss;
-    }
-    if (sc->emission) {
-        if (!(g->emission = (float *)malloc(3 * n * sizeof(float)))) goto oom;
-        for (size_t v = 0; v < 3 * n; ++v) g->emission[v] = sc->emission[v] > 0 ? sc->emission[v] : 0.0f;
-        if (!(g->emits = (uint8_t *)malloc(n))) goto oom;
-        for (size_t v = 0; v < n; ++v)
-            g->emits[v] = g->emission[3 * v] > 0 || g->emission[3 * v + 1] > 0 || g->emission[3 * v + 2] > 0;
-    }
-    if (sc->solid) {
-        if (!(g->solid = (uint8_t *)malloc(n))) goto oom;
-        for (size_t v = 0; v < n; ++v) {
-            g->solid[v] = sc->solid[v] >= 0.5f;
-            if (!g->solid[v]) continue;
-            /* Nothing in a solid: the interpolation next to it sees clear gas there, and in
-             * nearest mode the extinction marks it for the hot loops. */
-            g->sigma_t[v] = interpolation == FS_INTERP_TRILINEAR ? 0.0f : FS_SIGMA_SOLID;
-            g->sigma_s[v] = 0.0f;
-            if (g->emission && interpolation == FS_INTERP_TRILINEAR)
-                g->emission[3 * v] = g->emission[3 * v + 1] = g->emission[3 * v + 2] = 0.0f;
+    g->n_blocks = n_blocks;
+    g->blocks = (FsBlock *)calloc((size_t)n_blocks, sizeof(FsBlock));
+    g->sigma_t = (float *)malloc((n ? n : 1) * sizeof(float));
+    g->sigma_s = (float *)malloc((n ? n : 1) * sizeof(float));
+    if (!g->blocks || !g->sigma_t || !g->sigma_s) goto oom;
+    if (any_emission && !(g->emission = (float *)calloc(3 * n, sizeof(float)))) goto oom;
+    if (any_emission && !(g->emits = (uint8_t *)calloc(n, 1))) goto oom;
+    if (any_solid && !(g->solid = (uint8_t *)calloc(n, 1))) goto oom;
+    size_t base = 0, largest = 0;
+    for (int k = 0; k < n_blocks; ++k) {
+        FsBlock *b = &g->blocks[k];
+        const FsBlockDesc *d = &bd[k];
+        for (int a = 0; a < 3; ++a) {
+            b->n[a] = d->n[a];
+            b->offset[a] = d->offset[a];
+            b->lo[a] = g->lo[a] + d->offset[a] * g->d[a];
+            b->hi[a] = b->lo[a] + g->d[a] * b->n[a];
+        }
+        b->base = base;
+        b->n_voxels = (size_t)b->n[0] * b->n[1] * b->n[2];
+        base += b->n_voxels;
+        if (b->n_voxels > largest) largest = b->n_voxels;
+        float *st_out = g->sigma_t + b->base, *ss_out = g->sigma_s + b->base;
+        for (size_t v = 0; v < b->n_voxels; ++v) {
+            float st = d->sigma_t ? d->sigma_t[v] : 0.0f;
+            st = st > 0 ? st : 0.0f;
+            float ss = d->sigma_s ? d->sigma_s[v] : 0.0f;
+            if (ss < 0) { ss = 0; ++*negative_sigma_s; } /* FDS extinction < absorption */
+            if (ss > st) ss = st; /* albedo at most 1 */
+            st_out[v] = st;
+            ss_out[v] = ss;
+        }
+        if (d->emission) {
+            float *em = g->emission + 3 * b->base;
+            uint8_t *emits = g->emits + b->base;
+            for (size_t v = 0; v < 3 * b->n_voxels; ++v) em[v] = d->emission[v] > 0 ? d->emission[v] : 0.0f;
+            for (size_t v = 0; v < b->n_voxels; ++v) emits[v] = em[3 * v] > 0 || em[3 * v + 1] > 0 || em[3 * v + 2] > 0;
+        }
+        if (d->solid) {
+            for (size_t v = 0; v < b->n_voxels; ++v) {
+                size_t gv = b->base + v;
+                g->solid[gv] = d->solid[v] >= 0.5f;
+                if (!g->solid[gv]) continue;
+                /* Nothing in a solid: the interpolation next to it sees clear gas there, and in
+                 * nearest mode the extinction marks it for the hot loops. */
+                g->sigma_t[gv] = interpolation == FS_INTERP_TRILINEAR ? 0.0f : FS_SIGMA_SOLID;
+                g->sigma_s[gv] = 0.0f;
+                if (g->emission && interpolation == FS_INTERP_TRILINEAR)
+                    g->emission[3 * gv] = g->emission[3 * gv + 1] = g->emission[3 * gv + 2] = 0.0f;
+            }
         }
     }
     if (g->emits && interpolation == FS_INTERP_TRILINEAR) {
-        /* j may be nonzero in a cell when it or one of its 26 neighbours emits */
-        uint8_t *own = (uint8_t *)malloc(n);
+        uint8_t *own = (uint8_t *)malloc(largest ? largest : 1);
         if (!own) goto oom;
-        memcpy(own, g->emits, n);
-        for (int i = 0; i < g->n[0]; ++i)
-            for (int j = 0; j < g->n[1]; ++j)
-                for (int k = 0; k < g->n[2]; ++k) {
-                    if (!own[vindex(g, i, j, k)]) continue;
-                    for (int a = i - 1; a <= i + 1; ++a)
-                        for (int b = j - 1; b <= j + 1; ++b)
-                            for (int c = k - 1; c <= k + 1; ++c)
-                                if (a >= 0 && b >= 0 && c >= 0 && a < g->n[0] && b < g->n[1] && c < g->n[2])
-                                    g->emits[vindex(g, a, b, c)] = 1;
-                }
+        for (int k = 0; k < n_blocks; ++k) spread_emits(g, &g->blocks[k], own);
         free(own);
     }
-    for (int a = 0; a < 3; ++a) g->nb[a] = (g->n[a] + FS_BRICK - 1) / FS_BRICK;
-    size_t nbricks = (size_t)g->nb[0] * g->nb[1] * g->nb[2];
-    if (!(g->brick_active = (uint8_t *)calloc(nbricks, 1))) goto oom;
-    mark_bricks(g);
-    for (size_t b = 0; b < nbricks; ++b) g->empty_bricks += !g->brick_active[b];
+    g->bytes = n * (2 * sizeof(float) + (g->emission ? 3 * sizeof(float) + 1 : 0) + (g->solid ? 1 : 0)) +
+               (size_t)n_blocks * sizeof(FsBlock);
+    for (int k = 0; k < n_blocks; ++k) {
+        FsBlock *b = &g->blocks[k];
+        for (int a = 0; a < 3; ++a) b->nb[a] = (b->n[a] + FS_BRICK - 1) / FS_BRICK;
+        size_t nbricks = (size_t)b->nb[0] * b->nb[1] * b->nb[2];
+        if (!(b->brick_active = (uint8_t *)calloc(nbricks, 1))) goto oom;
+        mark_bricks(g, b);
+        for (size_t i = 0; i < nbricks; ++i) b->empty_bricks += !b->brick_active[i];
+        g->empty_bricks += b->empty_bricks;
+        g->total_bricks += nbricks;
+        g->bytes += nbricks;
+    }
     return 0;
 oom:
     snprintf(err, err_len, "out of memory for %zu voxels", n);
     fs_grid_free(g);
     return -1;
+}
+
+void *fs_grid_gather(const FsGrid *g, const FsSceneDesc *sc, size_t field, size_t cell_bytes, int fill, int *oom) {
+    FsBlockDesc one;
+    int n_blocks, any = 0;
+    const FsBlockDesc *bd = scene_blocks(sc, &one, &n_blocks);
+    *oom = 0;
+    for (int k = 0; k < n_blocks; ++k) any |= *(const void *const *)((const char *)&bd[k] + field) != NULL;
+    if (!any || !g->n_voxels) return NULL;
+    char *out = (char *)malloc(g->n_voxels * cell_bytes);
+    if (!out) { *oom = 1; return NULL; }
+    for (int k = 0; k < n_blocks; ++k) {
+        const void *src = *(const void *const *)((const char *)&bd[k] + field);
+        char *dst = out + g->blocks[k].base * cell_bytes;
+        if (src) memcpy(dst, src, g->blocks[k].n_voxels * cell_bytes);
+        else memset(dst, fill, g->blocks[k].n_voxels * cell_bytes);
+    }
+    return out;
 }
 
 /* Transmittance from o along dir over distance dist through the grid (Algorithm 5 line 3,
@@ -169,7 +291,7 @@ void fs_grid_segments_blocked(const FsGrid *g, const double origin[3], const dou
         size_t own = FS_NO_VOXEL;
         int inside = 1, ijk[3];
         for (int a = 0; a < 3; ++a) inside &= q[a] >= g->lo[a] && q[a] < g->hi[a];
-        if (inside) own = voxel_at(g, q, ijk);
+        if (inside) own = fs_voxel_in_block(g, q, ijk);
         double t0, t1;
         if (!box_hit(g->lo, g->hi, origin, dir, &t0, &t1) || t0 >= len) continue;
         if (t1 > len) t1 = len;

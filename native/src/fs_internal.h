@@ -50,8 +50,8 @@ struct FsRenderer {
     int n_lights;
     double *light_cdf; /* cumulative luminance of the lights, for FS_SELECT_POWER */
     int32_t *light_of_voxel; /* FS_SELECT_IMPORTANCE: the light in each voxel, -1 none */
-    float *imp_cdf;          /* FS_SELECT_IMPORTANCE: per cell of FS_IMP^3 voxels, cumulative importance */
-    int ni[3];               /* importance cells per axis (0: no table, too big) */
+    float *imp_cdf;          /* FS_SELECT_IMPORTANCE: per cell of FS_IMP^3 voxels (FsBlock.ni), cumulative
+                              * importance; NULL: no table (too big) */
     uint8_t *near_fire;      /* 1 within FS_NEAR_FIRE voxels of a fire light: no Russian roulette there */
     float *placement;
     int n_placement;
@@ -193,10 +193,13 @@ static inline double power_heuristic(double pa, double pb) {
 /* Luminance Y of linear sRGB (Rec. 709): the one measure of a light's power. */
 static inline double fs_luminance(const float rgb[3]) { return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]; }
 
-/* The importance table's row (cumulative over the lights) of the cell holding voxel ijk. */
+/* The importance table's row (cumulative over the lights) of the cell holding lattice cell
+ * ijk (which a block holds): each block has cells of its own, from its cell (0, 0, 0). */
 static inline const float *importance_row(const FsRenderer *r, const int ijk[3]) {
-    size_t cell = ((size_t)((ijk[0] >> FS_IMP_LOG2) * r->ni[1] + (ijk[1] >> FS_IMP_LOG2)) * r->ni[2] +
-                   (ijk[2] >> FS_IMP_LOG2));
+    const FsBlock *b = fs_block_of_cell(&r->grid, ijk);
+    const int i = ijk[0] - b->offset[0], j = ijk[1] - b->offset[1], k = ijk[2] - b->offset[2];
+    size_t cell = b->imp_base + ((size_t)((i >> FS_IMP_LOG2) * b->ni[1] + (j >> FS_IMP_LOG2)) * b->ni[2] +
+                                 (k >> FS_IMP_LOG2));
     return r->imp_cdf + cell * (size_t)r->n_lights;
 }
 

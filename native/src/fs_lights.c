@@ -54,14 +54,15 @@ void fs_lamps_inscatter(const FsRenderer *r, const double p[3], const double dir
     }
 }
 
-/* The voxel of fire light l: 1 and *v (and ijk) when the light lies in the grid. */
+/* The voxel of fire light l: 1 and *v (and its lattice ijk) when the light lies in the
+ * grid (in one of its blocks). */
 int fs_light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]) {
     const float *L = r->lights + 7 * (size_t)l;
     double p[3] = {L[0], L[1], L[2]};
     for (int a = 0; a < 3; ++a)
         if (!(p[a] >= r->grid.lo[a] && p[a] <= r->grid.hi[a])) return 0;
-    *v = voxel_at(&r->grid, p, ijk);
-    return 1;
+    *v = fs_voxel_in_block(&r->grid, p, ijk);
+    return *v != FS_NO_VOXEL;
 }
 
 
@@ -230,9 +231,10 @@ void fs_mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c) {
         for (int di = -1; di <= 1; ++di)
             for (int dj = -1; dj <= 1; ++dj)
                 for (int dk = -1; dk <= 1; ++dk) {
-                    int i = c->ijk[0] + di, j = c->ijk[1] + dj, k = c->ijk[2] + dk;
-                    if (i < 0 || j < 0 || k < 0 || i >= r->grid.n[0] || j >= r->grid.n[1] || k >= r->grid.n[2]) continue;
-                    int l = r->light_of_voxel[vindex(&r->grid, i, j, k)];
+                    int nijk[3] = {c->ijk[0] + di, c->ijk[1] + dj, c->ijk[2] + dk};
+                    size_t nv = fs_cell_index(&r->grid, nijk);
+                    if (nv == FS_NO_VOXEL) continue;
+                    int l = r->light_of_voxel[nv];
                     if (l < 0) continue;
                     const float *L = r->lights + 7 * (size_t)l;
                     double w[3] = {L[0] - p[0], L[1] - p[1], L[2] - p[2]};
@@ -307,12 +309,15 @@ typedef struct { FsRenderer *r; } FsImpJob;
 static void importance_cell(void *context, int cell, int thread) {
     (void)thread;
     FsRenderer *r = ((FsImpJob *)context)->r;
-    int ci = cell / (r->ni[1] * r->ni[2]), cj = (cell / r->ni[2]) % r->ni[1], ck = cell % r->ni[2];
+    const FsBlock *b = r->grid.blocks; /* the block holding the cell: the last that starts at or before it */
+    while (b + 1 < r->grid.blocks + r->grid.n_blocks && b[1].imp_base <= (size_t)cell) ++b;
+    const int local = (int)((size_t)cell - b->imp_base);
+    int ci = local / (b->ni[1] * b->ni[2]), cj = (local / b->ni[2]) % b->ni[1], ck = local % b->ni[2];
     int c0[3] = {ci * FS_IMP, cj * FS_IMP, ck * FS_IMP};
     double centre[3], h2 = 0.0;
     for (int a = 0; a < 3; ++a) {
-        int c1 = c0[a] + FS_IMP < r->grid.n[a] ? c0[a] + FS_IMP : r->grid.n[a];
-        centre[a] = r->grid.lo[a] + 0.5 * (c0[a] + c1) * r->grid.d[a];
+        int c1 = c0[a] + FS_IMP < b->n[a] ? c0[a] + FS_IMP : b->n[a];
+        centre[a] = b->lo[a] + 0.5 * (c0[a] + c1) * r->grid.d[a];
         double half = 0.5 * (c1 - c0[a]) * r->grid.d[a];
         h2 += half * half;
     }
@@ -341,7 +346,7 @@ static void importance_cell(void *context, int cell, int thread) {
     }
 }
 
-/* near_fire: the voxels within FS_NEAR_FIRE (per axis) of a fire light's voxel. */
+/* near_fire: the voxels within FS_NEAR_FIRE lattice cells (per axis) of a fire light's voxel. */
 int fs_build_near_fire(FsRenderer *r) {
     if (!(r->near_fire = (uint8_t *)calloc(r->grid.n_voxels, 1))) return -1;
     for (int l = 0; l < r->n_lights; ++l) {
@@ -350,9 +355,11 @@ int fs_build_near_fire(FsRenderer *r) {
         if (!fs_light_voxel(r, l, &v, ijk)) continue;
         for (int i = ijk[0] - FS_NEAR_FIRE; i <= ijk[0] + FS_NEAR_FIRE; ++i)
             for (int j = ijk[1] - FS_NEAR_FIRE; j <= ijk[1] + FS_NEAR_FIRE; ++j)
-                for (int k = ijk[2] - FS_NEAR_FIRE; k <= ijk[2] + FS_NEAR_FIRE; ++k)
-                    if (i >= 0 && j >= 0 && k >= 0 && i < r->grid.n[0] && j < r->grid.n[1] && k < r->grid.n[2])
-                        r->near_fire[vindex(&r->grid, i, j, k)] = 1;
+                for (int k = ijk[2] - FS_NEAR_FIRE; k <= ijk[2] + FS_NEAR_FIRE; ++k) {
+                    int nijk[3] = {i, j, k};
+                    size_t nv = fs_cell_index(&r->grid, nijk);
+                    if (nv != FS_NO_VOXEL) r->near_fire[nv] = 1;
+                }
     }
     return 0;
 }
@@ -369,10 +376,16 @@ int fs_build_importance(FsRenderer *r, char *err, size_t err_len) {
         int ijk[3];
         if (fs_light_voxel(r, l, &v, ijk)) r->light_of_voxel[v] = l;
     }
-    size_t cells = 1;
-    for (int a = 0; a < 3; ++a) {
-        r->ni[a] = (r->grid.n[a] + FS_IMP - 1) / FS_IMP;
-        cells *= (size_t)r->ni[a];
+    size_t cells = 0; /* each block's own cells of FS_IMP^3 voxels, one block after the other */
+    for (int k = 0; k < r->grid.n_blocks; ++k) {
+        FsBlock *b = &r->grid.blocks[k];
+        b->imp_base = cells;
+        size_t block_cells = 1;
+        for (int a = 0; a < 3; ++a) {
+            b->ni[a] = (b->n[a] + FS_IMP - 1) / FS_IMP;
+            block_cells *= (size_t)b->ni[a];
+        }
+        cells += block_cells;
     }
     /* BIASED: none; a table too big to keep is left out (the near and power parts remain). */
     if (cells * (size_t)r->n_lights > FS_IMP_MAX_ENTRIES) return 0;

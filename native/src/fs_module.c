@@ -355,42 +355,203 @@ static Handle *get_handle(PyObject *obj) {
     return h;
 }
 
+/* ------------------------------------------------------------------ the cells */
+/* The scene's per-cell arrays: one grid (each keyword an array), or blocks (each keyword a
+ * list with an array, or None, per block, and block_offsets the blocks' places on the
+ * lattice). */
+enum { CELL_SIGMA_T, CELL_SIGMA_S, CELL_EMISSION, CELL_SOLID, CELL_GRADIENT, CELL_LIGHT_INDEX, CELL_FIELDS };
+static const char *const CELL_NAMES[CELL_FIELDS] = {"sigma_t", "sigma_s", "emission", "solid", "gradient",
+                                                    "light_index"};
+
+typedef struct {
+    int listed;          /* the cells came as blocks */
+    int n_blocks;
+    Buf *bufs;           /* n_blocks x CELL_FIELDS */
+    FsBlockDesc *blocks; /* n_blocks */
+    Py_ssize_t shape[3]; /* one grid: its shape */
+} Cells;
+
+static void cells_release(Cells *c) {
+    for (int i = 0; c->bufs && i < c->n_blocks * CELL_FIELDS; ++i) buf_release(&c->bufs[i]);
+    PyMem_Free(c->bufs);
+    PyMem_Free(c->blocks);
+    c->bufs = NULL;
+    c->blocks = NULL;
+}
+
+/* Block k's (or the grid's) arrays: sigma_t first (its shape sets the others'), then each
+ * other field of the shape, with 3 values a cell for emission and gradient. */
+static int get_block(PyObject *const objs[CELL_FIELDS], int k, int listed, Buf *bufs, FsBlockDesc *d) {
+    char name[CELL_FIELDS][48];
+    for (int f = 0; f < CELL_FIELDS; ++f) {
+        if (listed) snprintf(name[f], sizeof(name[f]), "%s[%d]", CELL_NAMES[f], k);
+        else snprintf(name[f], sizeof(name[f]), "%s", CELL_NAMES[f]);
+    }
+    if (!objs[CELL_SIGMA_T] || objs[CELL_SIGMA_T] == Py_None) {
+        PyErr_Format(PyExc_TypeError, "%s is required", name[CELL_SIGMA_T]);
+        return -1;
+    }
+    if (get_array(objs[CELL_SIGMA_T], name[CELL_SIGMA_T], 'f', 3, NULL, &bufs[CELL_SIGMA_T], 0)) return -1;
+    const Py_ssize_t *sh = bufs[CELL_SIGMA_T].view.shape;
+    Py_ssize_t shape[4] = {sh[0], sh[1], sh[2], 3};
+    if (shape[0] < 1 || shape[1] < 1 || shape[2] < 1 || shape[0] * shape[1] > MAX_VOXELS / shape[2]) {
+        PyErr_Format(PyExc_ValueError, "%s shape (%zd, %zd, %zd) must be >= 1 and hold at most 2^31 voxels",
+                     name[CELL_SIGMA_T], shape[0], shape[1], shape[2]);
+        return -1;
+    }
+    if (get_array(objs[CELL_SIGMA_S], name[CELL_SIGMA_S], 'f', 3, shape, &bufs[CELL_SIGMA_S], 0) ||
+        get_array(objs[CELL_EMISSION], name[CELL_EMISSION], 'f', 4, shape, &bufs[CELL_EMISSION], 0) ||
+        get_array(objs[CELL_SOLID], name[CELL_SOLID], 'f', 3, shape, &bufs[CELL_SOLID], 0) ||
+        get_array(objs[CELL_GRADIENT], name[CELL_GRADIENT], 'f', 4, shape, &bufs[CELL_GRADIENT], 0) ||
+        get_array(objs[CELL_LIGHT_INDEX], name[CELL_LIGHT_INDEX], 'i', 3, shape, &bufs[CELL_LIGHT_INDEX], 0))
+        return -1;
+    for (int a = 0; a < 3; ++a) d->n[a] = (int)shape[a];
+#define FS_CELLS(F) (bufs[F].held ? bufs[F].view.buf : NULL)
+    d->sigma_t = (const float *)FS_CELLS(CELL_SIGMA_T);
+    d->sigma_s = (const float *)FS_CELLS(CELL_SIGMA_S);
+    d->emission = (const float *)FS_CELLS(CELL_EMISSION);
+    d->solid = (const float *)FS_CELLS(CELL_SOLID);
+    d->gradient = (const float *)FS_CELLS(CELL_GRADIENT);
+    d->light_index = (const int32_t *)FS_CELLS(CELL_LIGHT_INDEX);
+#undef FS_CELLS
+    return 0;
+}
+
+/* The blocks' offsets: n triples of integers >= 0 (their cell (0, 0, 0) on the lattice). */
+static int get_offsets(PyObject *o_offsets, Cells *c) {
+    int ok = o_offsets && o_offsets != Py_None && PySequence_Check(o_offsets) &&
+             PySequence_Size(o_offsets) == c->n_blocks;
+    if (!ok) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_ValueError, "block_offsets must be a sequence of %d (i, j, k) lattice cells, one per block",
+                     c->n_blocks);
+        return -1;
+    }
+    for (int k = 0; k < c->n_blocks; ++k) {
+        PyObject *row = PySequence_GetItem(o_offsets, k);
+        ok = row && PySequence_Check(row) && PySequence_Size(row) == 3;
+        for (int a = 0; ok && a < 3; ++a) {
+            PyObject *item = PySequence_GetItem(row, a);
+            long x = item ? PyLong_AsLong(item) : -1;
+            Py_XDECREF(item);
+            ok = !(x == -1 && PyErr_Occurred()) && x >= 0 && x <= INT32_MAX;
+            if (ok) c->blocks[k].offset[a] = (int)x;
+        }
+        Py_XDECREF(row);
+        if (!ok) {
+            PyErr_Clear();
+            PyErr_Format(PyExc_ValueError, "block_offsets[%d] must be three integers >= 0 (a lattice cell)", k);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* The scene's cells into c (and sc): the arrays checked, and with blocks their offsets;
+ * the core checks that the blocks do not overlap. */
+static int get_cells(PyObject *const objs[CELL_FIELDS], PyObject *o_offsets, Cells *c, FsSceneDesc *sc) {
+    memset(c, 0, sizeof(*c));
+    c->listed = objs[CELL_SIGMA_T] && (PyList_Check(objs[CELL_SIGMA_T]) || PyTuple_Check(objs[CELL_SIGMA_T]));
+    Py_ssize_t n = c->listed ? PySequence_Size(objs[CELL_SIGMA_T]) : 1;
+    if (n < 1 || n > 1 << 20) {
+        PyErr_Format(PyExc_ValueError, "sigma_t holds %zd blocks, expected 1 to %d", n, 1 << 20);
+        return -1;
+    }
+    if (!c->listed && o_offsets && o_offsets != Py_None) {
+        PyErr_SetString(PyExc_ValueError, "block_offsets needs the cells as blocks (sigma_t a list of arrays)");
+        return -1;
+    }
+    c->n_blocks = (int)n;
+    c->bufs = (Buf *)PyMem_Calloc((size_t)n * CELL_FIELDS, sizeof(Buf));
+    c->blocks = (FsBlockDesc *)PyMem_Calloc((size_t)n, sizeof(FsBlockDesc));
+    if (!c->bufs || !c->blocks) { PyErr_NoMemory(); return -1; }
+    if (!c->listed) {
+        if (get_block(objs, 0, 0, c->bufs, &c->blocks[0])) return -1;
+        const FsBlockDesc *d = &c->blocks[0];
+        for (int a = 0; a < 3; ++a) c->shape[a] = d->n[a];
+        sc->nx = d->n[0];
+        sc->ny = d->n[1];
+        sc->nz = d->n[2];
+        sc->sigma_t = d->sigma_t;
+        sc->sigma_s = d->sigma_s;
+        sc->emission = d->emission;
+        sc->solid = d->solid;
+        sc->gradient = d->gradient;
+        sc->light_index = d->light_index;
+        return 0;
+    }
+    for (int f = 1; f < CELL_FIELDS; ++f) {
+        PyObject *o = objs[f];
+        if (o && o != Py_None && (!(PyList_Check(o) || PyTuple_Check(o)) || PySequence_Size(o) != n)) {
+            PyErr_Format(PyExc_ValueError, "with the cells as blocks, %s must be None or a list of %zd arrays (or "
+                         "None), one per block", CELL_NAMES[f], n);
+            return -1;
+        }
+    }
+    Py_ssize_t total = 0;
+    for (int k = 0; k < c->n_blocks; ++k) {
+        PyObject *items[CELL_FIELDS];
+        for (int f = 0; f < CELL_FIELDS; ++f)
+            items[f] = objs[f] && objs[f] != Py_None ? PySequence_GetItem(objs[f], k) : NULL;
+        int status = get_block(items, k, 1, c->bufs + (size_t)k * CELL_FIELDS, &c->blocks[k]);
+        for (int f = 0; f < CELL_FIELDS; ++f) Py_XDECREF(items[f]);
+        if (status) return -1;
+        Py_ssize_t cells = (Py_ssize_t)c->blocks[k].n[0] * c->blocks[k].n[1] * c->blocks[k].n[2];
+        if (cells > MAX_VOXELS - total) {
+            PyErr_SetString(PyExc_ValueError, "the blocks hold more than 2^31 voxels");
+            return -1;
+        }
+        total += cells;
+    }
+    if (get_offsets(o_offsets, c)) return -1;
+    sc->blocks = c->blocks;
+    sc->n_blocks = c->n_blocks;
+    return 0;
+}
+
+/* Every light_index entry is -1 or a light's number. */
+static int check_light_index(const Cells *c, Py_ssize_t n_lights) {
+    for (int k = 0; k < c->n_blocks; ++k) {
+        const Buf *b = &c->bufs[(size_t)k * CELL_FIELDS + CELL_LIGHT_INDEX];
+        if (!b->held) continue;
+        const int32_t *idx = (const int32_t *)b->view.buf;
+        for (Py_ssize_t i = 0; i < b->view.len / 4; ++i)
+            if (idx[i] < -1 || idx[i] >= n_lights) {
+                if (c->listed)
+                    PyErr_Format(PyExc_ValueError, "light_index[%d][%zd] = %d is not -1 or a light number below %zd", k,
+                                 i, (int)idx[i], n_lights);
+                else
+                    PyErr_Format(PyExc_ValueError, "light_index[%zd] = %d is not -1 or a light number below %zd", i,
+                                 (int)idx[i], n_lights);
+                return -1;
+            }
+    }
+    return 0;
+}
+
 static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
     (void)self;
     static char *kw[] = {"sigma_t", "sigma_s", "emission", "solid", "gradient", "light_index", "lights",
                          "placement", "lamps", "min_corner", "spacing", "camera", "settings", "triangles",
-                         "triangle_albedo", NULL};
+                         "triangle_albedo", "block_offsets", NULL};
     PyObject *o_st, *o_ss = NULL, *o_em = NULL, *o_solid = NULL, *o_grad = NULL, *o_li = NULL, *o_lights = NULL,
                     *o_place = NULL, *o_lamps = NULL, *o_corner = NULL, *o_spacing = NULL, *o_cam = NULL,
-                    *o_set = NULL, *o_tris = NULL, *o_albedo = NULL;
-    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "O|OOOOOOOOOOOOOO", kw, &o_st, &o_ss, &o_em, &o_solid, &o_grad,
+                    *o_set = NULL, *o_tris = NULL, *o_albedo = NULL, *o_offsets = NULL;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "O|OOOOOOOOOOOOOOO", kw, &o_st, &o_ss, &o_em, &o_solid, &o_grad,
                                      &o_li, &o_lights, &o_place, &o_lamps, &o_corner, &o_spacing, &o_cam, &o_set,
-                                     &o_tris, &o_albedo))
+                                     &o_tris, &o_albedo, &o_offsets))
         return NULL;
-    Buf st = {0}, ss = {0}, em = {0}, solid = {0}, grad = {0}, li = {0}, lights = {0}, place = {0}, lamps = {0},
-        tris = {0}, albedo = {0};
+    Buf lights = {0}, place = {0}, lamps = {0}, tris = {0}, albedo = {0};
+    Cells cells;
+    memset(&cells, 0, sizeof(cells));
     FsLamp *lamp_array = NULL;
     PyObject *result = NULL;
     FsSettings settings;
     FsCamera camera;
     FsSceneDesc scene;
     memset(&scene, 0, sizeof(scene));
-    if (!o_st || o_st == Py_None) {
-        PyErr_SetString(PyExc_TypeError, "sigma_t is required");
-        goto done;
-    }
-    if (get_array(o_st, "sigma_t", 'f', 3, NULL, &st, 0)) goto done;
-    Py_ssize_t shape[4] = {st.view.shape[0], st.view.shape[1], st.view.shape[2], 3};
-    if (shape[0] < 1 || shape[1] < 1 || shape[2] < 1 || shape[0] * shape[1] > MAX_VOXELS / shape[2]) {
-        PyErr_Format(PyExc_ValueError, "sigma_t shape (%zd, %zd, %zd) must be >= 1 and hold at most 2^31 voxels",
-                     shape[0], shape[1], shape[2]);
-        goto done;
-    }
-    if (get_array(o_ss, "sigma_s", 'f', 3, shape, &ss, 0) || get_array(o_em, "emission", 'f', 4, shape, &em, 0) ||
-        get_array(o_solid, "solid", 'f', 3, shape, &solid, 0) ||
-        get_array(o_grad, "gradient", 'f', 4, shape, &grad, 0) ||
-        get_array(o_li, "light_index", 'i', 3, shape, &li, 0))
-        goto done;
+    PyObject *const cell_objs[CELL_FIELDS] = {o_st, o_ss, o_em, o_solid, o_grad, o_li};
+    if (get_cells(cell_objs, o_offsets, &cells, &scene)) goto done;
     Py_ssize_t light_shape[2] = {-1, FS_LIGHT_FLOATS}, place_shape[2] = {-1, 3}, lamp_shape[2] = {-1, FS_LAMP_FLOATS};
     if (get_array(o_lights, "lights", 'f', 2, light_shape, &lights, 0) ||
         get_array(o_place, "placement", 'f', 2, place_shape, &place, 0) ||
@@ -442,15 +603,7 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
         PyErr_Format(PyExc_ValueError, "%zd lights is more than %d", n_lights, MAX_LIGHTS);
         goto done;
     }
-    if (li.held) {
-        const int32_t *idx = (const int32_t *)li.view.buf;
-        for (Py_ssize_t i = 0; i < li.view.len / 4; ++i)
-            if (idx[i] < -1 || idx[i] >= n_lights) {
-                PyErr_Format(PyExc_ValueError, "light_index[%zd] = %d is not -1 or a light number below %zd", i,
-                             (int)idx[i], n_lights);
-                goto done;
-            }
-    }
+    if (check_light_index(&cells, n_lights)) goto done;
     if (lights.held) {
         const float *L = (const float *)lights.view.buf;
         for (Py_ssize_t i = 0; i < n_lights; ++i) {
@@ -504,15 +657,6 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
             }
         }
     }
-    scene.nx = (int)shape[0];
-    scene.ny = (int)shape[1];
-    scene.nz = (int)shape[2];
-    scene.sigma_t = (const float *)st.view.buf;
-    scene.sigma_s = ss.held ? (const float *)ss.view.buf : NULL;
-    scene.emission = em.held ? (const float *)em.view.buf : NULL;
-    scene.solid = solid.held ? (const float *)solid.view.buf : NULL;
-    scene.gradient = grad.held ? (const float *)grad.view.buf : NULL;
-    scene.light_index = li.held ? (const int32_t *)li.view.buf : NULL;
     scene.lights = lights.held ? (const float *)lights.view.buf : NULL;
     scene.n_lights = (int)n_lights;
     scene.placement = place.held ? (const float *)place.view.buf : NULL;
@@ -547,8 +691,8 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
         PyMem_Free(h);
     }
 done:
-    buf_release(&st); buf_release(&ss); buf_release(&em); buf_release(&solid); buf_release(&grad);
-    buf_release(&li); buf_release(&lights); buf_release(&place); buf_release(&lamps);
+    cells_release(&cells);
+    buf_release(&lights); buf_release(&place); buf_release(&lamps);
     buf_release(&tris); buf_release(&albedo);
     PyMem_Free(lamp_array);
     return result;
@@ -725,11 +869,13 @@ static PyObject *py_stats(PyObject *self, PyObject *args) {
     Handle *h = get_handle(cap);
     if (!h) return NULL;
     FsStats s = fs_renderer_stats(h->renderer);
-    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K,s:d}", "samples", (unsigned long long)s.samples,
+    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K,s:d,s:K,s:K,s:K}", "samples", (unsigned long long)s.samples,
                          "negative_sigma_s", (unsigned long long)s.negative_sigma_s, "empty_bricks",
                          (unsigned long long)s.empty_bricks, "total_bricks", (unsigned long long)s.total_bricks,
                          "cache_lookups", (unsigned long long)s.cache_lookups, "cache_hits",
-                         (unsigned long long)s.cache_hits, "cache_build_seconds", s.cache_build_seconds);
+                         (unsigned long long)s.cache_hits, "cache_build_seconds", s.cache_build_seconds,
+                         "grid_blocks", (unsigned long long)s.grid_blocks, "grid_cells",
+                         (unsigned long long)s.grid_cells, "grid_bytes", (unsigned long long)s.grid_bytes);
 }
 
 static PyObject *py_sample_hg(PyObject *self, PyObject *args) {
@@ -1083,7 +1229,9 @@ static PyMethodDef METHODS[] = {
     {"create", (PyCFunction)(void (*)(void))py_create, METH_VARARGS | METH_KEYWORDS,
      "create(sigma_t, sigma_s=None, emission=None, solid=None, gradient=None, light_index=None, lights=None, "
      "placement=None, lamps=None, min_corner=(0,0,0), spacing=(1,1,1), camera={...}, settings={...}, "
-     "triangles=None (n, 3, 3) float32 m, triangle_albedo=None (n, 3) float32 in [0, 1]) -> handle"},
+     "triangles=None (n, 3, 3) float32 m, triangle_albedo=None (n, 3) float32 in [0, 1], block_offsets=None) -> "
+     "handle. The cells as blocks: sigma_t a list of 3-D arrays and each other per-cell keyword None or a list "
+     "(an array or None per block), block_offsets each block's cell (0, 0, 0) on the lattice at min_corner"},
     {"render_pass", py_render_pass, METH_VARARGS,
      "render_pass(handle, samples, cancel=None) -> the fewest samples any pixel has; cancel() is asked every "
      "0.05 s while the pass runs and a true answer stops it (each pixel keeps all its samples or none)"},

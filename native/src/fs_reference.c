@@ -169,8 +169,8 @@ FS_ALWAYS_INLINE void sample_collision_k(const FsRenderer *r, FsSampler *sp, con
                     sg->T_in = T;
                     sg->light = 0.0;
                     if (r->imp_cdf && sg->ss > 0) {
-                        int ijk[3] = {(int)(v / ((size_t)g->n[1] * g->n[2])), (int)((v / g->n[2]) % g->n[1]),
-                                      (int)(v % g->n[2])};
+                        int ijk[3];
+                        fs_cell_coords(g, v, ijk);
                         sg->light = importance_row(r, ijk)[r->n_lights - 1];
                     }
                     /* (no table, no light: the guided part has nothing to go by) */
@@ -285,7 +285,8 @@ static void sample_light(const FsRenderer *r, FsSampler *sp, const double p[3], 
     /* A pick of a light outside the grid or of a cell that does not emit adds nothing; the
      * directions' pdf counts emitting cells only, so it stays exact. */
     if (ev == (size_t)-1 || !(r->emit_pdf[ev] > 0)) return;
-    int ijk[3] = {(int)(ev / ((size_t)g->n[1] * g->n[2])), (int)((ev / g->n[2]) % g->n[1]), (int)(ev % g->n[2])};
+    int ijk[3];
+    fs_cell_coords(g, ev, ijk);
     double wi[3];
     for (int a = 0; a < 3; ++a) {
         double y = g->lo[a] + (ijk[a] + fs_rng_float(&sp->rng)) * g->d[a];

@@ -29,8 +29,8 @@ static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, doubl
     local.light_counter = local.place_counter = 0;
     local.light_rotation = fs_rng_float(&local.rng);
     local.cache_lookups = local.cache_hits = 0;
-    int ijk[3] = {(int)(v / ((size_t)r->grid.n[1] * r->grid.n[2])), (int)((v / r->grid.n[2]) % r->grid.n[1]),
-                  (int)(v % r->grid.n[2])};
+    int ijk[3];
+    fs_cell_coords(&r->grid, v, ijk);
     double centre[3], any_dir[3] = {0, 0, 1};
     for (int a = 0; a < 3; ++a) centre[a] = r->grid.lo[a] + (ijk[a] + 0.5) * r->grid.d[a];
     int selection = r->s.light_selection == FS_SELECT_INDEX_GRID ? FS_SELECT_INDEX_GRID : FS_SELECT_ALL;
