@@ -131,9 +131,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
         size_t e = cdf_search(r->emit_cdf, r->n_emit, ue / r->emit_cdf[r->n_emit - 1]);
         size_t v = r->emit_voxel[e];
         double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
-        int k = (int)(v % (size_t)r->grid.n[2]), j = (int)((v / (size_t)r->grid.n[2]) % (size_t)r->grid.n[1]),
-            i = (int)(v / ((size_t)r->grid.n[1] * r->grid.n[2]));
-        int ijk[3] = {i, j, k};
+        int ijk[3];
+        fs_cell_coords(&r->grid, v, ijk);
         for (int a = 0; a < 3; ++a) o[a] = r->grid.lo[a] + (ijk[a] + fs_rng_float(&rng)) * r->grid.d[a];
         sample_sphere(&rng, dir);
         /* weight: this voxel's 4 pi j V over (photons x pmf of the fire x pmf of the voxel) */
@@ -356,11 +355,13 @@ int fs_cache_linearise(FsRenderer *r) {
     const size_t n = r->grid.n_voxels;
     float *lin = (float *)calloc(12 * n, sizeof(float));
     if (!lin) return -1;
-    const long stride[3] = {(long)r->grid.n[1] * r->grid.n[2], r->grid.n[2], 1};
-    for (int i = 0; i < r->grid.n[0]; ++i)
-        for (int j = 0; j < r->grid.n[1]; ++j)
-            for (int k = 0; k < r->grid.n[2]; ++k) {
-                size_t v = vindex(&r->grid, i, j, k);
+    for (int blk = 0; blk < r->grid.n_blocks; ++blk) { /* each block's cells: slopes within the block */
+    const FsBlock *b = &r->grid.blocks[blk];
+    const long stride[3] = {(long)b->n[1] * b->n[2], b->n[2], 1};
+    for (int i = 0; i < b->n[0]; ++i)
+        for (int j = 0; j < b->n[1]; ++j)
+            for (int k = 0; k < b->n[2]; ++k) {
+                size_t v = fs_block_index(b, i, j, k);
                 const double ss = r->grid.sigma_s[v];
                 if (!(ss > 0)) continue;
                 int ijk[3] = {i, j, k};
@@ -372,7 +373,7 @@ int fs_cache_linearise(FsRenderer *r) {
                     for (int c = 0; c < 3; ++c) row[c] = (float)(ss * phi[3 * v + c]);
                     for (int a = 0; a < 3; ++a) {
                         double slope = 0.0;
-                        if (here > 0 && ijk[a] > 0 && ijk[a] < r->grid.n[a] - 1) {
+                        if (here > 0 && ijk[a] > 0 && ijk[a] < b->n[a] - 1) {
                             double up = fs_luminance(phi + 3 * (v + stride[a])), down = fs_luminance(phi + 3 * (v - stride[a]));
                             slope = minmod(up - here, here - down) * r->grid.inv_d[a] / here;
                         }
@@ -380,6 +381,7 @@ int fs_cache_linearise(FsRenderer *r) {
                     }
                 }
             }
+    }
     r->cache_lin = lin;
     return 0;
 }
@@ -416,9 +418,9 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
         if (lin && sigma_s[v] > 0.0f) {
             const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) / (st * st) : len * len * (0.5 - x / 3.0);
             /* the entry point from the cell's centre */
-            const double rx = o[0] + seg.ta * dir[0] - (g->lo[0] + (ci + 0.5) * g->d[0]);
-            const double ry = o[1] + seg.ta * dir[1] - (g->lo[1] + (cj + 0.5) * g->d[1]);
-            const double rz = o[2] + seg.ta * dir[2] - (g->lo[2] + (ck + 0.5) * g->d[2]);
+            const double rx = o[0] + seg.ta * dir[0] - (seg.b->lo[0] + (ci + 0.5) * g->d[0]);
+            const double ry = o[1] + seg.ta * dir[1] - (seg.b->lo[1] + (cj + 0.5) * g->d[1]);
+            const double rz = o[2] + seg.ta * dir[2] - (seg.b->lo[2] + (ck + 0.5) * g->d[2]);
             const float *row = lin + 12 * v;
             /* S(s) = S (1 + g.(rel + s dir)): A = S (1 + g.rel), B = S g.dir */
             const double a1 = T * (I0 * (1.0 + row[3] * rx + row[4] * ry + row[5] * rz) +

@@ -183,7 +183,39 @@ void fs_renderer_read_seconds(const FsRenderer *r, float *out) {
     for (size_t p = 0; p < n; ++p) out[p] = (float)r->pixel_seconds[p];
 }
 
-FsStats fs_renderer_stats(const FsRenderer *r) { return r->stats; }
+/* The bytes the renderer holds for the grid's cells: the medium and every per-cell table. */
+static uint64_t grid_bytes(const FsRenderer *r) {
+    const size_t n = r->grid.n_voxels;
+    uint64_t bytes = r->grid.bytes;
+#define FS_HELD(p, per_cell) (bytes += (p) ? (uint64_t)n * (per_cell) : 0)
+    FS_HELD(r->gradient, 3 * sizeof(float));
+    FS_HELD(r->light_index, sizeof(int32_t));
+    FS_HELD(r->light_of_voxel, sizeof(int32_t));
+    FS_HELD(r->near_fire, 1);
+    FS_HELD(r->emit_pdf, sizeof(float));
+    FS_HELD(r->cache_state, sizeof(long));
+    FS_HELD(r->cache_value, 3 * sizeof(float));
+    FS_HELD(r->cache_single, 3 * sizeof(float));
+    FS_HELD(r->cache_multiple, 3 * sizeof(float));
+    FS_HELD(r->cache_lin, 12 * sizeof(float));
+#undef FS_HELD
+    bytes += (uint64_t)r->n_emit * (sizeof(size_t) + sizeof(double)); /* the emitting voxels' list */
+    if (r->imp_cdf) {
+        size_t cells = 0;
+        for (int k = 0; k < r->grid.n_blocks; ++k)
+            cells += (size_t)r->grid.blocks[k].ni[0] * r->grid.blocks[k].ni[1] * r->grid.blocks[k].ni[2];
+        bytes += (uint64_t)cells * (size_t)r->n_lights * sizeof(float);
+    }
+    return bytes;
+}
+
+FsStats fs_renderer_stats(const FsRenderer *r) {
+    FsStats s = r->stats;
+    s.grid_blocks = (uint64_t)r->grid.n_blocks;
+    s.grid_cells = (uint64_t)r->grid.n_voxels;
+    s.grid_bytes = grid_bytes(r);
+    return s;
+}
 
 /* ---------------------------------------------------------------- creation */
 static void *copy_array(const void *src, size_t bytes) {
@@ -241,9 +273,12 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
     if (!(cam->fov_y > 0 && cam->fov_y < 3.1)) FAIL("fov_y must be in (0, 3.1) radians");
     const size_t n = r->grid.n_voxels;
     for (size_t v = 0; v < n; ++v) r->any_scattering |= r->grid.sigma_s[v] > 0;
-    if (sc->gradient && !(r->gradient = (float *)copy_array(sc->gradient, 3 * n * sizeof(float)))) FAIL("out of memory");
-    if (sc->light_index && !(r->light_index = (int32_t *)copy_array(sc->light_index, n * sizeof(int32_t))))
-        FAIL("out of memory");
+    int oom = 0; /* per-cell inputs in the grid's storage order (one grid: a copy) */
+    r->gradient = (float *)fs_grid_gather(&r->grid, sc, offsetof(FsBlockDesc, gradient), 3 * sizeof(float), 0, &oom);
+    if (oom) FAIL("out of memory");
+    r->light_index = (int32_t *)fs_grid_gather(&r->grid, sc, offsetof(FsBlockDesc, light_index), sizeof(int32_t), 0xff,
+                                               &oom);
+    if (oom) FAIL("out of memory");
     r->n_lights = sc->n_lights;
     if (sc->n_lights > 0 && !(r->lights = (float *)copy_array(sc->lights, 7 * (size_t)sc->n_lights * sizeof(float))))
         FAIL("out of memory for %d lights", sc->n_lights);
@@ -274,8 +309,7 @@ FsRenderer *fs_renderer_create(const FsSceneDesc *sc, const FsCamera *cam, const
         if (!r->albedo || !r->bvh) FAIL("out of memory for %d triangles", sc->n_triangles);
     }
     r->world = set->background[0] > 0 || set->background[1] > 0 || set->background[2] > 0;
-    const size_t nbricks = (size_t)r->grid.nb[0] * r->grid.nb[1] * r->grid.nb[2];
-    r->stats.total_bricks = nbricks;
+    r->stats.total_bricks = r->grid.total_bricks;
     if (set->voxel_cache) {
         r->cache_state = (volatile long *)calloc(n, sizeof(long));
         r->cache_value = (float *)calloc(3 * n, sizeof(float));
