@@ -64,6 +64,9 @@ def cycles_grids(scene: RenderScene, upsample: int = 2) -> CyclesGrids:
     none (blender/sync.py: the solids are the scene's meshes, which Cycles renders as
     surfaces; as opaque voxels, Cycles' trilinear interpolation spreads their absorption
     into the fluid voxels next to them, the flame on a couch's seat)."""
+    if not isinstance(scene, RenderScene):
+        raise TypeError(f"the Cycles cross-check takes one dense grid; this scene's cells are {len(scene.blocks)} "
+                        "blocks far apart (a BlockScene)")
     if not 1 <= int(upsample) <= 8:
         raise ValueError(f"upsample {upsample} must be 1..8")
     n = int(upsample)

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import core
 from .core import native
-from .scene import RenderScene
+from .scene import BlockScene, RenderScene
 
 # Above this many shadow-ray walks per camera-ray step the thesis estimators take minutes
 # per pass on the sample cases (64 directions at depth 3: 262144); a warning says so first.
@@ -88,7 +88,7 @@ class Camera:
 
 
 class Marcher:
-    def __init__(self, scene: RenderScene, camera: Camera, **settings):
+    def __init__(self, scene: RenderScene | BlockScene, camera: Camera, **settings):
         specs = core.settings()
         unknown = set(settings) - set(specs)
         if unknown:
@@ -99,18 +99,16 @@ class Marcher:
             if specs[name].kind == "enum" and value not in specs[name].item_names:
                 raise ValueError(f"{name} = {value!r} is not one of {', '.join(specs[name].item_names)}")
         selection = self.settings["light_selection"]
-        light_index = scene.light_index(selection) if selection in ("closest", "strongest") else None
+        light_rule = selection if selection in ("closest", "strongest") else None
         needs_gradient = self.settings["gradient_rotation"] or self.settings["gradient_adaptive"]
         surfaces = scene.surfaces if scene.surfaces is not None and len(scene.surfaces) else None
         self.camera = camera
         self._core = native()
         self._handle = self._core.create(
-            scene.sigma_t, sigma_s=scene.sigma_s, emission=scene.emission, solid=scene.solid,
-            gradient=scene.gradient() if needs_gradient else None, light_index=light_index,
+            **scene.core_cells(light_rule, needs_gradient),  # one dense grid, or a BlockScene's blocks
             lights=scene.lights if len(scene.lights) else None,
             placement=_placement() if self.settings["placement"] == "voxel" else None,
-            lamps=scene.lamp_array(), min_corner=scene.grid.min_corner_m, spacing=scene.grid.spacing_m,
-            camera=camera.as_dict(), settings=self.settings,
+            lamps=scene.lamp_array(), camera=camera.as_dict(), settings=self.settings,
             triangles=surfaces.triangles if surfaces else None, triangle_albedo=surfaces.albedo if surfaces else None)
         self.samples = 0
 

@@ -276,6 +276,9 @@ class Planner:
         for without the planner, which a budget of 0 (nothing dropped, nothing chosen)
         renders as they are and which it needs."""
         started = time.perf_counter()
+        if not isinstance(scene, RenderScene):
+            raise TypeError(f"the effect planner takes one dense grid; this scene's cells are {len(scene.blocks)} "
+                            "blocks far apart (a BlockScene): render it without an error budget")
         budget = budget_rms(budget)
         if max_seconds is not None and not (math.isfinite(max_seconds) and max_seconds >= 0):
             raise ValueError(f"time budget {max_seconds!r} must be a number of seconds >= 0")

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import core
-from .fds.case import Frame
+from .fds.case import OCCUPIED_FIELDS, Frame, SparseFrame
 from .fds.grid import GridSpec
 from .optics import fire, medium
 
@@ -120,6 +120,70 @@ class RenderScene:
             return None
         return np.stack([lamp.row() for lamp in self.lamps])
 
+    @property
+    def cells(self) -> int:
+        return int(np.prod(self.grid.shape, dtype=np.int64))
+
+    def core_cells(self, light_rule: str | None = None, gradient: bool = False) -> dict:
+        """The native core's create() keywords for the cells: one dense grid at the grid's
+        corner; the per-voxel light of the index-grid `light_rule` and the HRRPUV gradient
+        only when asked for."""
+        return {"sigma_t": self.sigma_t, "sigma_s": self.sigma_s, "emission": self.emission, "solid": self.solid,
+                "gradient": self.gradient() if gradient else None,
+                "light_index": self.light_index(light_rule) if light_rule else None,
+                "min_corner": self.grid.min_corner_m, "spacing": self.grid.spacing_m}
+
+
+@dataclass
+class BlockScene:
+    """A render scene whose cells are disjoint blocks of one lattice, so the empty space
+    between fires far apart costs nothing (the core holds it so: native/src/fs_grid.h). Each
+    block is a RenderScene on its own box of `lattice` (its grid's corner at the lattice's
+    corner + offset x spacing), without lights of its own: `lights` are every block's, and
+    the lamps and surfaces are the scene's. Each block renders as it would alone (the
+    interpolation stops at its faces); light goes from block to block."""
+
+    lattice: GridSpec  # the blocks' lattice: its corner and spacing (its shape: the box around the blocks)
+    blocks: list[RenderScene]
+    offsets: list[tuple[int, int, int]]
+    lights: np.ndarray = field(default_factory=fire.no_lights)
+    lamps: list[Lamp] = field(default_factory=list)
+    surfaces: Surfaces | None = None
+    _index_grids: dict = field(default_factory=dict)
+
+    @property
+    def grid(self) -> GridSpec:
+        return self.lattice
+
+    @property
+    def cells(self) -> int:
+        """The cells held (the blocks'), against the lattice box's product."""
+        return sum(b.cells for b in self.blocks)
+
+    def light_index(self, rule: str) -> list[np.ndarray]:
+        """Per block, each voxel's light (a number into `lights`) by the index-grid rule."""
+        if rule not in self._index_grids:
+            self._index_grids[rule] = [fire.light_index_grid(self.lights, b.grid.shape, b.grid.min_corner_m,
+                                                             b.grid.spacing_m, rule) for b in self.blocks]
+        return self._index_grids[rule]
+
+    def lamp_array(self) -> np.ndarray | None:
+        return RenderScene.lamp_array(self)
+
+    def core_cells(self, light_rule: str | None = None, gradient: bool = False) -> dict:
+        """The native core's create() keywords for the cells: a list per field, one entry a
+        block, and the blocks' offsets on the lattice at its corner."""
+        def each(values):
+            values = list(values)
+            return None if all(v is None for v in values) else values
+
+        return {"sigma_t": [b.sigma_t for b in self.blocks], "sigma_s": each(b.sigma_s for b in self.blocks),
+                "emission": each(b.emission for b in self.blocks), "solid": each(b.solid for b in self.blocks),
+                "gradient": each(b.gradient() for b in self.blocks) if gradient else None,
+                "light_index": self.light_index(light_rule) if light_rule else None,
+                "block_offsets": [tuple(map(int, o)) for o in self.offsets],
+                "min_corner": self.lattice.min_corner_m, "spacing": self.lattice.spacing_m}
+
 
 def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = None, medium_model: str = "soot",
                       albedo: float = medium.SOOT_ALBEDO, power: str = "hrrpuv", colour: str = "locus",
@@ -153,3 +217,66 @@ def scene_from_fields(fields: dict, grid: GridSpec, solid: np.ndarray | None = N
 def scene_from_frame(frame: Frame, **options) -> RenderScene:
     """The render scene of one FDS frame (options as for scene_from_fields)."""
     return scene_from_fields(frame.fields, frame.grid, frame.solid, **options)
+
+
+def occupied_slices(fields: dict) -> tuple[slice, slice, slice] | None:
+    """The index box around the cells where the medium or the fire is not 0 (the fields of
+    fds.case.OCCUPIED_FIELDS that `fields` has), None where there is none."""
+    mask = None
+    for name in OCCUPIED_FIELDS:
+        if name in fields:
+            nonzero = np.asarray(fields[name]) != 0
+            mask = nonzero if mask is None else np.logical_or(mask, nonzero, out=mask)
+    if mask is None or not mask.any():
+        return None
+    axes = [np.flatnonzero(mask.any(axis=tuple(x for x in range(3) if x != a))) for a in range(3)]
+    return tuple(slice(int(i[0]), int(i[-1]) + 1) for i in axes)
+
+
+def scene_from_blocks(lattice: GridSpec, blocks, **options) -> RenderScene | BlockScene:
+    """A scene of blocks on `lattice`: `blocks` (offset on the lattice, fields, solid or None)
+    each cropped to its smoke and fire (occupied_slices; a block without any is left out)
+    and made a scene of its own (options as for scene_from_fields), in a BlockScene; one
+    left: its RenderScene; none: the first block's (nothing to see)."""
+    kept = []
+    for offset, fields, solid in blocks:
+        box = occupied_slices(fields)
+        if box is None:
+            continue
+        if any(b.start != 0 or b.stop != n for b, n in zip(box, next(iter(fields.values())).shape)):
+            fields = {name: np.ascontiguousarray(values[box]) for name, values in fields.items()}
+            solid = None if solid is None else np.ascontiguousarray(solid[box])
+            offset = tuple(int(offset[a]) + box[a].start for a in range(3))
+        kept.append((tuple(int(v) for v in offset), fields, solid))
+    if not kept:
+        kept = [tuple(blocks[0])]
+
+    def build(offset, fields, solid) -> RenderScene:
+        shape = next(iter(fields.values())).shape[:3]
+        corner = tuple(lattice.min_corner_m[a] + lattice.spacing_m[a] * offset[a] for a in range(3))
+        return scene_from_fields(fields, GridSpec(corner, lattice.spacing_m, shape), solid, **options)
+
+    scenes = [build(*block) for block in kept]
+    if len(scenes) == 1:
+        return scenes[0]
+    lights = np.concatenate([b.lights for b in scenes])
+    for b in scenes:
+        b.lights = fire.no_lights()
+    return BlockScene(lattice, scenes, [offset for offset, _, _ in kept], lights)
+
+
+def scene_from_sparse(frame: SparseFrame, solid: bool = True, fields=None, **options) -> RenderScene | BlockScene:
+    """The render scene of a sparse frame (FdsCase.read_sparse) without the space between
+    its blocks. One block (a case whose meshes touch): the plain RenderScene of it, as a
+    dense read renders. Several: scene_from_blocks (each cropped to its smoke and fire).
+    `solid`: the blocks' solid cells (or none, where surfaces stand for the obstructions);
+    `fields(block)`: the fields to build a block from (default its own); options as for
+    scene_from_fields."""
+    def values(block: Frame) -> dict:
+        return block.fields if fields is None else fields(block)
+
+    if len(frame.blocks) == 1:
+        block = frame.blocks[0]
+        return scene_from_fields(values(block), block.grid, block.solid if solid else None, **options)
+    return scene_from_blocks(frame.lattice, [(b.offset, values(b), b.solid if solid else None) for b in frame.blocks],
+                             **options)

@@ -54,7 +54,7 @@ from .fds.case import AMBIENT_TEMPERATURE_K, FIELDS
 from .files import OutputError, atomic_output, output_folder
 from .marcher import Camera, Marcher
 from .passes import pass_pixels, passes
-from .scene import Lamp, Surfaces, scene_from_fields
+from .scene import Lamp, Surfaces, scene_from_sparse
 
 IMAGE_TYPES = (".exr", ".png", ".npy")
 # What the Blender import writes into each VDB and the FIRESMOKE engine reads back
@@ -292,16 +292,21 @@ def frame_scene(job: SequenceJob, time_s: float):
     """The render scene of the FDS frame nearest `time_s` (the importer's nearest frame), with
     the job's lamps and surfaces; and the FDS time it shows."""
     case = _case(job.smv)
-    frame = case.read(time_s, READ_QUANTITIES, interpolation="nearest", source=job.source)
-    fields = {k: v for k, v in frame.fields.items() if k in SCENE_FIELDS}
-    if "extinction_per_m" not in fields:
-        raise SequenceError(
-            f"{case.path}: neither soot density nor extinction can be read at t = {time_s:g} s; nothing to render"
-        )
-    fields.setdefault("temperature_k", np.full(frame.grid.shape, AMBIENT_TEMPERATURE_K, np.float32))
-    fields.setdefault("hrrpuv_kw_m3", np.zeros(frame.grid.shape, np.float32))
+    # Sparse: meshes far apart are blocks of their own (a case whose meshes touch is one, its dense grid).
+    frame = case.read_sparse(time_s, READ_QUANTITIES, interpolation="nearest", source=job.source)
+
+    def fields(block):
+        values = {k: v for k, v in block.fields.items() if k in SCENE_FIELDS}
+        if "extinction_per_m" not in values:
+            raise SequenceError(
+                f"{case.path}: neither soot density nor extinction can be read at t = {time_s:g} s; nothing to render"
+            )
+        values.setdefault("temperature_k", np.full(block.grid.shape, AMBIENT_TEMPERATURE_K, np.float32))
+        values.setdefault("hrrpuv_kw_m3", np.zeros(block.grid.shape, np.float32))
+        return values
+
     # The solids are the job's surfaces (the scene's meshes), not the grid's solid cells, as in Blender.
-    scene = scene_from_fields(fields, frame.grid, None, **job.scene_options)
+    scene = scene_from_sparse(frame, solid=False, fields=fields, **job.scene_options)
     scene.lamps = list(job.lamps)
     if job.surfaces is not None:
         scene.surfaces = Surfaces(*job.surfaces)

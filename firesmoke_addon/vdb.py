@@ -208,33 +208,71 @@ def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None)
             dims = tuple(int(h) + 1 for h in hi)
         else:
             dims = tuple(shape)
-        if isinstance(grid.background, (tuple, list)):  # a vector grid
-            values = np.zeros((*dims, 3), dtype=np.float32)
-        else:
-            values = np.full(dims, grid.background, dtype=np.float32)
-        grid.copyToArray(values, tuple(int(v) for v in corner))
-        m = np.eye(4)
-        origin = np.array(grid.transform.indexToWorld(tuple(float(v) for v in corner)))
-        for a in range(3):
-            unit = [float(v) for v in corner]
-            unit[a] += 1
-            m[:3, a] = np.array(grid.transform.indexToWorld(tuple(unit))) - origin
-        m[:3, 3] = origin
-        out[grid.name] = (values, m)
+        out[grid.name] = (_dense(grid, corner, dims), _world_from_index(grid, corner))
     return out, dict(metadata)
 
 
+def _dense(grid, corner, dims) -> np.ndarray:
+    """The grid's values over the voxel box at `corner` of size `dims` (background elsewhere)."""
+    if isinstance(grid.background, (tuple, list)):  # a vector grid
+        values = np.zeros((*dims, 3), dtype=np.float32)
+    else:
+        values = np.full(dims, grid.background, dtype=np.float32)
+    grid.copyToArray(values, tuple(int(v) for v in corner))
+    return values
+
+
+def _world_from_index(grid, corner) -> np.ndarray:
+    """The 4x4 matrix from voxel indices counted from `corner` to world space."""
+    m = np.eye(4)
+    origin = np.array(grid.transform.indexToWorld(tuple(float(v) for v in corner)))
+    for a in range(3):
+        unit = [float(v) for v in corner]
+        unit[a] += 1
+        m[:3, a] = np.array(grid.transform.indexToWorld(tuple(unit))) - origin
+    m[:3, 3] = origin
+    return m
+
+
+def read_vdb_blocks(path: str | os.PathLike) -> tuple[list[tuple[tuple[int, int, int], dict]], np.ndarray] | None:
+    """A sparse firesmoke `.vdb` (the blocks of a case whose meshes stand far apart, written
+    by write_frame from a SparseFrame) as its blocks: [(the block's first voxel on the
+    lattice, {grid name: array over the block's box})], and the lattice's world_from_index
+    (4x4, from voxel (0, 0, 0)). None for any other file (one dense grid: read_vdb). The
+    blocks' voxels, not the box around them, are what is allocated; they are checked against
+    the memory limit first."""
+    vdb = import_openvdb()
+    metadata = vdb.readMetadata(os.fspath(path))
+    if "blocks" not in metadata:
+        return None
+    boxes = json.loads(metadata["blocks"])
+    if len(boxes) < 2:
+        return None
+    held = sum(int(np.prod(s, dtype=np.int64)) for _, s in boxes)
+    _check_cells(path, held, f"its {len(boxes)} blocks hold {held:.3g} voxels")
+    grids, _ = vdb.readAll(os.fspath(path))
+    if not grids:
+        return None
+    blocks = [(tuple(int(v) for v in offset), {grid.name: _dense(grid, offset, tuple(shape)) for grid in grids})
+              for offset, shape in boxes]
+    return blocks, _world_from_index(grids[0], (0, 0, 0))
+
+
 def _check_box(path, shape, metadata) -> None:
+    blocks = json.loads(metadata["blocks"])
+    held = sum(int(np.prod(s, dtype=np.int64)) for _, s in blocks)
+    _check_cells(path, float(np.prod(shape, dtype=np.float64)),
+                 f"the box around the smoke and fire of its {len(blocks)} blocks ({' x '.join(map(str, shape))} = "
+                 f"{float(np.prod(shape, dtype=np.float64)):.3g} voxels)",
+                 f"; the blocks hold {held:.3g} voxels, which read_vdb_blocks reads alone (docs/scale.md)")
+
+
+def _check_cells(path, cells: float, what: str, tail: str = "") -> None:
+    """ValueError naming the file when `cells` voxels would need more than the memory limit."""
     from .fds.smv import BYTES_PER_CELL, memory_limit_bytes
 
-    cells = float(np.prod(shape, dtype=np.float64))
     limit = memory_limit_bytes()
     if cells * BYTES_PER_CELL > limit:
-        blocks = json.loads(metadata["blocks"])
-        held = sum(int(np.prod(s, dtype=np.int64)) for _, s in blocks)
         raise ValueError(
-            f"{os.fspath(path)}: the box around the smoke and fire of its {len(blocks)} blocks "
-            f"({' x '.join(map(str, shape))} = {cells:.3g} voxels) needs about "
-            f"{cells * BYTES_PER_CELL / 2**30:.1f} GiB "
-            f"to render, over the limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it); the blocks "
-            f"hold {held:.3g} voxels, which a bricked render core would need (docs/scale.md)")
+            f"{os.fspath(path)}: {what} needs about {cells * BYTES_PER_CELL / 2**30:.1f} GiB to render, over the "
+            f"limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it){tail}")

@@ -22,8 +22,8 @@ from mathutils import Matrix, Vector
 
 from ..fds.grid import GridSpec
 from ..marcher import Camera
-from ..scene import Lamp, RenderScene, Surfaces, scene_from_fields
-from ..vdb import read_vdb
+from ..scene import Lamp, RenderScene, Surfaces, scene_from_blocks, scene_from_fields
+from ..vdb import read_vdb, read_vdb_blocks
 
 FIELD_OF_GRID = {"density": "soot_kg_m3", "temperature": "temperature_k", "hrrpuv": "hrrpuv_kw_m3",
                  "absorption": "absorption_per_m", "extinction": "extinction_per_m"}
@@ -59,21 +59,37 @@ def render_scene(depsgraph, props, with_object: bool = False):
         raise SyncError("no visible Volume object to render (File > Import > FDS Simulation makes one)")
     obj = volumes[0]
     path = volume_file(obj)
-    grids, _ = read_vdb(path)
-    fields = {FIELD_OF_GRID[name]: values for name, (values, _) in grids.items() if name in FIELD_OF_GRID}
+    # The solids are the scene's meshes (surfaces()), not the volume's solid voxels.
+    sparse = read_vdb_blocks(path)  # fires far apart: the file's blocks, without the space between them
+    if sparse is not None:
+        blocks, lattice_transform = sparse
+        lattice_shape = tuple(max(o[a] + next(iter(g.values())).shape[a] for o, g in blocks) for a in range(3))
+        scene = scene_from_blocks(grid_spec(lattice_transform, lattice_shape),
+                                  [(offset, volume_fields(path, grids, props), None) for offset, grids in blocks],
+                                  **fire_model(depsgraph, props))
+    else:
+        grids, _ = read_vdb(path)
+        fields = volume_fields(path, {name: values for name, (values, _) in grids.items()}, props)
+        transform = (grids.get("extinction") or grids.get("density"))[1]
+        scene = scene_from_fields(fields, grid_spec(transform, fields["extinction_per_m"].shape), None,
+                                  **fire_model(depsgraph, props))
+    if with_object:
+        return scene, obj.matrix_world.copy(), obj.original
+    return scene, obj.matrix_world.copy()
+
+
+def volume_fields(path: str, grids: dict, props) -> dict:
+    """The fields of a volume's grids ({grid name: array}): extinction from the density where
+    the file has none, ambient temperature and no fire where it lacks them."""
+    fields = {FIELD_OF_GRID[name]: values for name, values in grids.items() if name in FIELD_OF_GRID}
     if "density" not in grids and "extinction" not in grids:
         raise SyncError(f"{path}: the volume has neither a density nor an extinction grid")
-    shape = next(iter(grids.values()))[0].shape
-    transform = (grids.get("extinction") or grids.get("density"))[1]
+    shape = next(iter(grids.values())).shape[:3]
     if "extinction_per_m" not in fields:
         fields["extinction_per_m"] = (fields["soot_kg_m3"] * np.float32(props.density_to_extinction)).astype(np.float32)
     fields.setdefault("temperature_k", np.full(shape, 293.15, np.float32))
     fields.setdefault("hrrpuv_kw_m3", np.zeros(shape, np.float32))
-    # The solids are the scene's meshes (surfaces()), not the volume's solid voxels.
-    scene = scene_from_fields(fields, grid_spec(transform, shape), None, **fire_model(depsgraph, props))
-    if with_object:
-        return scene, obj.matrix_world.copy(), obj.original
-    return scene, obj.matrix_world.copy()
+    return fields
 
 
 def fire_model(depsgraph, props) -> dict:

@@ -239,6 +239,10 @@ class Frame:
         return int(sum(a.nbytes for a in self.fields.values()) + self.solid.nbytes + self.inside.nbytes)
 
 
+# The fields where anything a render sees is not 0: the medium (smoke) and the fire.
+OCCUPIED_FIELDS = ("extinction_per_m", "soot_kg_m3", "hrrpuv_kw_m3")
+
+
 @dataclass
 class SparseFrame:
     """One time of a case as blocks on its lattice (`FdsCase.read_sparse`): each block a
@@ -273,9 +277,10 @@ class SparseFrame:
     def derived(self) -> dict[str, str]:
         return dict(self.blocks[0].derived) if self.blocks else {}
 
-    def occupied_box(self, field_names=("extinction_per_m", "soot_kg_m3", "hrrpuv_kw_m3")):
+    def occupied_box(self, field_names=None):
         """The lattice box (lo, hi) around the cells where any of the fields is not 0 (smoke or
         fire): outside it a render sees nothing. None if the frame is empty."""
+        field_names = OCCUPIED_FIELDS if field_names is None else field_names
         lo, hi = None, None
         for b in self.blocks:
             mask = None
