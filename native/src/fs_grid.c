@@ -141,6 +141,15 @@ int fs_grid_build(FsGrid *g, const FsSceneDesc *sc, int interpolation, uint64_t 
         for (int a = 0; a < 3; ++a)
             if (bd[k].offset[a] + bd[k].n[a] > g->n[a]) g->n[a] = bd[k].offset[a] + bd[k].n[a];
     }
+    if (n_blocks == 1) { /* one block is the grid: its corner the lattice's (fs_seg_cells, fs_voxel_at) */
+        one = bd[0];
+        for (int a = 0; a < 3; ++a) {
+            g->lo[a] += one.offset[a] * g->d[a];
+            g->n[a] = one.n[a];
+            one.offset[a] = 0;
+        }
+        bd = &one;
+    }
     for (int a = 0; a < 3; ++a) g->hi[a] = g->lo[a] + g->d[a] * g->n[a];
     g->n_voxels = n;
     g->n_blocks = n_blocks;
@@ -214,6 +223,7 @@ int fs_grid_build(FsGrid *g, const FsSceneDesc *sc, int interpolation, uint64_t 
         g->total_bricks += nbricks;
         g->bytes += nbricks;
     }
+    g->skip_empty = g->empty_bricks > 0 || n_blocks > 1;
     return 0;
 oom:
     snprintf(err, err_len, "out of memory for %zu voxels", n);
@@ -251,7 +261,7 @@ FS_ALWAYS_INLINE double grid_transmittance_k(const FsGrid *g, const double o[3],
     while (fs_walk_next_k(g, o, dir, &w, &s, sh, skip)) {
         if (s.v == FS_NO_VOXEL) continue;
         if (fs_cell_solid_sh(g, s.v, sh)) return 0.0;
-        tau += fs_segment_tau_sh(g, &s, o, dir, s.ta, s.tb - s.ta, sh);
+        tau += fs_segment_tau_sh(g, &s, o, dir, s.ta, s.tb - s.ta, sh, skip);
         if (tau > FS_TAU_MAX) return 0.0;
     }
     return exp(-tau);

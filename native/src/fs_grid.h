@@ -109,6 +109,7 @@ typedef struct FsGrid {
     int n_blocks;
     FsBlock *blocks;
     uint64_t empty_bricks, total_bricks; /* over all blocks */
+    int skip_empty;                      /* a walk may meet empty space: empty bricks, or the gaps between blocks */
     uint64_t bytes;                      /* what the grid holds (its arrays and brick tables) */
 } FsGrid;
 
@@ -148,6 +149,12 @@ static inline size_t fs_cell_index(const FsGrid *g, const int ijk[3]) {
 
 /* The lattice cell of stored cell v (< n_voxels), and its block. */
 static inline const FsBlock *fs_cell_coords(const FsGrid *g, size_t v, int ijk[3]) {
+    if (g->n_blocks == 1) { /* the grid (offset 0) */
+        ijk[0] = (int)(v / ((size_t)g->n[1] * g->n[2]));
+        ijk[1] = (int)((v / g->n[2]) % g->n[1]);
+        ijk[2] = (int)(v % g->n[2]);
+        return g->blocks;
+    }
     int lo = 0, hi = g->n_blocks - 1; /* the last block whose base is at most v */
     while (lo < hi) {
         int mid = (lo + hi + 1) / 2;
@@ -162,16 +169,24 @@ static inline const FsBlock *fs_cell_coords(const FsGrid *g, size_t v, int ijk[3
     return b;
 }
 
-/* Cell containing p (lattice ijk and storage index), clamped to the block holding it or,
- * where none does, to the nearest block (one block: clamped to the grid; callers stay
- * inside the box). */
-static inline size_t voxel_at(const FsGrid *g, const double p[3], int ijk[3]) {
+/* Cell containing p (lattice ijk and storage index) and its block (*block, if not NULL),
+ * clamped to the block holding it or, where none does, to the nearest block (one block:
+ * clamped to the grid; callers stay inside the box). */
+static inline size_t fs_voxel_at(const FsGrid *g, const double p[3], int ijk[3], const FsBlock **block) {
+    if (g->n_blocks == 1) { /* the grid: offset 0, the lattice's size; floor is truncation from 0 up */
+        if (block) *block = &g->blocks[0];
+        for (int a = 0; a < 3; ++a) {
+            double x = (p[a] - g->lo[a]) * g->inv_d[a];
+            ijk[a] = x >= 0.0 ? (x < (double)g->n[a] ? (int)x : g->n[a] - 1) : 0; /* NaN: 0 */
+        }
+        return ((size_t)ijk[0] * (size_t)g->n[1] + (size_t)ijk[1]) * (size_t)g->n[2] + (size_t)ijk[2];
+    }
     for (int a = 0; a < 3; ++a) {
         double x = floor((p[a] - g->lo[a]) * g->inv_d[a]);
         ijk[a] = !(x >= -1.0) ? -1 : x > (double)g->n[a] ? g->n[a] : (int)x; /* in int's range (NaN: -1) */
     }
     const FsBlock *best = &g->blocks[0];
-    if (g->n_blocks > 1) {
+    {
         double best_d2 = DBL_MAX;
         for (int k = 0; k < g->n_blocks; ++k) {
             const FsBlock *b = &g->blocks[k];
@@ -184,6 +199,7 @@ static inline size_t voxel_at(const FsGrid *g, const double p[3], int ijk[3]) {
             if (d2 < best_d2) { best_d2 = d2; best = b; }
         }
     }
+    if (block) *block = best;
     for (int a = 0; a < 3; ++a) {
         int c = ijk[a] - best->offset[a];
         c = c < 0 ? 0 : c >= best->n[a] ? best->n[a] - 1 : c;
@@ -191,6 +207,8 @@ static inline size_t voxel_at(const FsGrid *g, const double p[3], int ijk[3]) {
     }
     return fs_block_index(best, ijk[0] - best->offset[0], ijk[1] - best->offset[1], ijk[2] - best->offset[2]);
 }
+
+static inline size_t voxel_at(const FsGrid *g, const double p[3], int ijk[3]) { return fs_voxel_at(g, p, ijk, NULL); }
 
 /* voxel_at, or with several blocks FS_NO_VOXEL where p lies in none of their (closed) boxes;
  * one block: callers test the grid's box themselves, as before. */
@@ -421,11 +439,13 @@ FS_ALWAYS_INLINE void fs_walk_skip_brick(const FsGrid *g, const double o[3], con
 }
 
 /* The next segment, 0 when the ray has left [t0, t1] or the grid. sh is w->shift and skip
- * whether the grid has empty bricks: constants where the hot loops are specialised for
- * each case (fs_walk_next below asks), so that what does not apply folds away. */
+ * whether a walk may meet empty space (g->skip_empty: empty bricks, or several blocks):
+ * constants where the hot loops are specialised for each case (fs_walk_next below asks),
+ * so that what does not apply folds away (one dense block without empty bricks walks as
+ * the dense grid always did). */
 FS_ALWAYS_INLINE int fs_walk_next_k(const FsGrid *g, const double o[3], const double dir[3], FsWalk *w, FsSeg *s,
                                     const int sh, const int skip) {
-    if (w->done) return g->n_blocks > 1 && fs_walk_to_next_block(g, o, dir, w, s);
+    if (w->done) return skip && g->n_blocks > 1 && fs_walk_to_next_block(g, o, dir, w, s);
     if (skip && w->in_empty) {
         fs_walk_skip_brick(g, o, dir, w, s);
         return 1;
@@ -488,13 +508,13 @@ FS_ALWAYS_INLINE int fs_walk_next(const FsGrid *g, const double o[3], const doub
     FS_NOINLINE void NAME##_10 PARAMS { NAME##_k(FS_UNPAREN ARGS, 1, 0); }              \
     FS_NOINLINE void NAME##_11 PARAMS { NAME##_k(FS_UNPAREN ARGS, 1, 1); }
 #define FS_GRID_CALL(g, NAME, ARGS)                                                     \
-    ((g)->interpolation == FS_INTERP_TRILINEAR ? ((g)->empty_bricks ? NAME##_11 ARGS : NAME##_10 ARGS) \
-                                               : ((g)->empty_bricks ? NAME##_01 ARGS : NAME##_00 ARGS))
+    ((g)->interpolation == FS_INTERP_TRILINEAR ? ((g)->skip_empty ? NAME##_11 ARGS : NAME##_10 ARGS) \
+                                               : ((g)->skip_empty ? NAME##_01 ARGS : NAME##_00 ARGS))
 
 /* Calls F(..., sh, skip) with both as constants, for the grid's case. */
 #define FS_GRID_DISPATCH(g, F, ...)                                                          \
-    ((g)->interpolation == FS_INTERP_TRILINEAR ? ((g)->empty_bricks ? F(__VA_ARGS__, 1, 1) : F(__VA_ARGS__, 1, 0)) \
-                                               : ((g)->empty_bricks ? F(__VA_ARGS__, 0, 1) : F(__VA_ARGS__, 0, 0)))
+    ((g)->interpolation == FS_INTERP_TRILINEAR ? ((g)->skip_empty ? F(__VA_ARGS__, 1, 1) : F(__VA_ARGS__, 1, 0)) \
+                                               : ((g)->skip_empty ? F(__VA_ARGS__, 0, 1) : F(__VA_ARGS__, 0, 0)))
 
 /* Whether cell v is solid (nearest mode keeps FS_SIGMA_SOLID in sigma_t, so the one load
  * that the optical depth needs also answers this). */
@@ -517,23 +537,50 @@ static inline double fs_trilerp(const double v[8], const double w[3]) {
     return c0 + (c1 - c0) * w[0];
 }
 
+/* Where a segment's cells lie: its block's corner, sizes and first storage index. `blocks`
+ * says whether the grid may hold several blocks; with one (normalised to offset 0 by
+ * fs_grid_build) the block is the grid, whose own corner and sizes the hot loops
+ * specialised for it read as they always did, without going through the segment. */
+typedef struct {
+    const double *lo;
+    const int *n;
+    size_t base;
+} FsCells;
+
+FS_ALWAYS_INLINE FsCells fs_seg_cells(const FsGrid *g, const FsSeg *s, const int blocks) {
+    FsCells c;
+    if (!blocks) {
+        c.lo = g->lo;
+        c.n = g->n;
+        c.base = 0;
+    } else {
+        c.lo = s->b->lo;
+        c.n = s->b->n;
+        c.base = s->b->base;
+    }
+    return c;
+}
+
 /* Trilinear interpolation of a per-cell field f (stride floats per cell, component comp) at
  * p within segment s: the segment's half cell lies in one interpolation cell, between the
  * centres c0 and c0 + 1 on each axis with c0 = (c + 1) / 2 - 1 for half cell c (clamped to
  * the segment's block: beyond its outer centres the edge value), so no search is needed. */
 static inline double fs_seg_trilinear(const FsGrid *g, const float *f, int stride, int comp, const FsSeg *s,
                                       const double p[3]) {
-    const FsBlock *b = s->b;
+    const FsCells b = fs_seg_cells(g, s, g->n_blocks > 1);
     int i0[3], i1[3];
     double w[3];
     for (int a = 0; a < 3; ++a) {
         int c0 = (s->c[a] + 1) / 2 - 1;
-        double x = (p[a] - b->lo[a]) * g->inv_d[a] - 0.5 - c0;
+        double x = (p[a] - b.lo[a]) * g->inv_d[a] - 0.5 - c0;
         w[a] = x < 0.0 ? 0.0 : x > 1.0 ? 1.0 : x;
         i0[a] = c0 < 0 ? 0 : c0;
-        i1[a] = c0 + 1 >= b->n[a] ? b->n[a] - 1 : c0 + 1;
+        i1[a] = c0 + 1 >= b.n[a] ? b.n[a] - 1 : c0 + 1;
     }
-#define FS_AT(I, J, K) ((double)f[fs_block_index(b, I[0], J[1], K[2]) * (size_t)stride + (size_t)comp])
+#define FS_AT(I, J, K)                                                                                              \
+    ((double)f[(b.base + ((size_t)I[0] * (size_t)b.n[1] + (size_t)J[1]) * (size_t)b.n[2] + (size_t)K[2]) *            \
+                   (size_t)stride +                                                                                  \
+               (size_t)comp])
     double c00 = FS_AT(i0, i0, i0) * (1 - w[2]) + FS_AT(i0, i0, i1) * w[2];
     double c01 = FS_AT(i0, i1, i0) * (1 - w[2]) + FS_AT(i0, i1, i1) * w[2];
     double c10 = FS_AT(i1, i0, i0) * (1 - w[2]) + FS_AT(i1, i0, i1) * w[2];
@@ -544,18 +591,18 @@ static inline double fs_seg_trilinear(const FsGrid *g, const float *f, int strid
 }
 
 /* The same for an RGB field (three floats per cell), the weights found once. */
-static inline void fs_seg_trilinear_rgb(const FsGrid *g, const float *f, const FsSeg *s, const double p[3],
-                                        double out[3]) {
-    const FsBlock *b = s->b;
+FS_ALWAYS_INLINE void fs_seg_trilinear_rgb_k(const FsGrid *g, const float *f, const FsSeg *s, const double p[3],
+                                             double out[3], const int blocks) {
+    const FsCells b = fs_seg_cells(g, s, blocks);
     double w[3];
-    size_t base = b->base;
+    size_t base = b.base;
     long off[3];
     for (int a = 0; a < 3; ++a) {
         int c0 = (s->c[a] + 1) / 2 - 1;
-        double x = (p[a] - b->lo[a]) * g->inv_d[a] - 0.5 - c0;
+        double x = (p[a] - b.lo[a]) * g->inv_d[a] - 0.5 - c0;
         w[a] = x < 0.0 ? 0.0 : x > 1.0 ? 1.0 : x;
-        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= b->n[a] ? b->n[a] - 1 : c0 + 1;
-        long stride = a == 0 ? (long)b->n[1] * b->n[2] : a == 1 ? (long)b->n[2] : 1;
+        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= b.n[a] ? b.n[a] - 1 : c0 + 1;
+        long stride = a == 0 ? (long)b.n[1] * b.n[2] : a == 1 ? (long)b.n[2] : 1;
         base += (size_t)i0 * (size_t)stride;
         off[a] = (long)(i1 - i0) * stride;
     }
@@ -581,20 +628,20 @@ static inline double fs_seg_value(const FsGrid *g, const float *f, int stride, i
  * trilinear field is along a ray within one interpolation cell. */
 /* The trilinear optical depth: the eight centres loaded once, the weights at both ends
  * (linear in t, so the middle's are their mean). */
-static inline double fs_segment_tau_trilinear(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3],
-                                              double ta, double len) {
-    const FsBlock *b = s->b;
+FS_ALWAYS_INLINE double fs_segment_tau_trilinear(const FsGrid *g, const FsSeg *s, const double o[3],
+                                                 const double dir[3], double ta, double len, const int blocks) {
+    const FsCells b = fs_seg_cells(g, s, blocks);
     double v[8], wa[3], wb[3], wm[3];
     long off[3];
-    size_t base = b->base;
+    size_t base = b.base;
     const double tb = ta + len;
     for (int a = 0; a < 3; ++a) {
         int c0 = (s->c[a] + 1) / 2 - 1;
-        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= b->n[a] ? b->n[a] - 1 : c0 + 1;
-        long stride = a == 0 ? (long)b->n[1] * b->n[2] : a == 1 ? (long)b->n[2] : 1;
+        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= b.n[a] ? b.n[a] - 1 : c0 + 1;
+        long stride = a == 0 ? (long)b.n[1] * b.n[2] : a == 1 ? (long)b.n[2] : 1;
         base += (size_t)i0 * (size_t)stride;
         off[a] = (long)(i1 - i0) * stride;
-        double x0 = b->lo[a] + (c0 + 0.5) * g->d[a];
+        double x0 = b.lo[a] + (c0 + 0.5) * g->d[a];
         double xa = (o[a] + ta * dir[a] - x0) * g->inv_d[a], xb = (o[a] + tb * dir[a] - x0) * g->inv_d[a];
         wa[a] = xa < 0.0 ? 0.0 : xa > 1.0 ? 1.0 : xa;
         wb[a] = xb < 0.0 ? 0.0 : xb > 1.0 ? 1.0 : xb;
@@ -605,15 +652,17 @@ static inline double fs_segment_tau_trilinear(const FsGrid *g, const FsSeg *s, c
     return len * (fs_trilerp(v, wa) + 4.0 * fs_trilerp(v, wm) + fs_trilerp(v, wb)) / 6.0;
 }
 
+/* trilinear and blocks (whether the grid may hold several blocks: the walk's skip) as
+ * constants where the hot loops are specialised. */
 FS_ALWAYS_INLINE double fs_segment_tau_sh(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3],
-                                          double ta, double len, const int trilinear) {
+                                          double ta, double len, const int trilinear, const int blocks) {
     if (!trilinear) return (double)g->sigma_t[s->v] * len;
-    return fs_segment_tau_trilinear(g, s, o, dir, ta, len);
+    return fs_segment_tau_trilinear(g, s, o, dir, ta, len, blocks);
 }
 
 static inline double fs_segment_tau(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3], double ta,
                                     double len) {
-    return fs_segment_tau_sh(g, s, o, dir, ta, len, g->interpolation == FS_INTERP_TRILINEAR);
+    return fs_segment_tau_sh(g, s, o, dir, ta, len, g->interpolation == FS_INTERP_TRILINEAR, g->n_blocks > 1);
 }
 
 /* Eq. M.3: the emission a segment sends to its start, \int T(ta, t) j(t) dt over [ta, ta + len]
@@ -625,7 +674,7 @@ static inline double fs_segment_tau(const FsGrid *g, const FsSeg *s, const doubl
  * are constant on the segment. */
 FS_ALWAYS_INLINE void fs_segment_emission_sh(const FsGrid *g, const FsSeg *sg, const double o[3], const double dir[3],
                                              double ta, double len, double tau, double u, double T_in, double out[3],
-                                             const int trilinear) {
+                                             const int trilinear, const int blocks) {
     if (!trilinear) {
         const float *j = g->emission + 3 * sg->v;
         double w = transmittance_integral(g->sigma_t[sg->v], len);
@@ -646,16 +695,17 @@ FS_ALWAYS_INLINE void fs_segment_emission_sh(const FsGrid *g, const FsSeg *sg, c
         pdf = 1.0 / len;
     }
     double t = ta + s, j[3];
-    double T = exp(-fs_segment_tau_sh(g, sg, o, dir, ta, s, 1));
+    double T = exp(-fs_segment_tau_sh(g, sg, o, dir, ta, s, 1, blocks));
     double p[3] = {o[0] + t * dir[0], o[1] + t * dir[1], o[2] + t * dir[2]};
-    fs_seg_trilinear_rgb(g, g->emission, sg, p, j);
+    fs_seg_trilinear_rgb_k(g, g->emission, sg, p, j, blocks);
     const double w = T_in * T / pdf;
     for (int a = 0; a < 3; ++a) out[a] = w * j[a];
 }
 
 static inline void fs_segment_emission(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3],
                                        double ta, double len, double tau, double u, double T_in, double out[3]) {
-    fs_segment_emission_sh(g, s, o, dir, ta, len, tau, u, T_in, out, g->interpolation == FS_INTERP_TRILINEAR);
+    fs_segment_emission_sh(g, s, o, dir, ta, len, tau, u, T_in, out, g->interpolation == FS_INTERP_TRILINEAR,
+                           g->n_blocks > 1);
 }
 
 /* ---------------------------------------------------------------- fs_grid.c */

@@ -194,18 +194,22 @@ static inline double power_heuristic(double pa, double pb) {
 static inline double fs_luminance(const float rgb[3]) { return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]; }
 
 /* The importance table's row (cumulative over the lights) of the cell holding lattice cell
- * ijk (which a block holds): each block has cells of its own, from its cell (0, 0, 0). */
-static inline const float *importance_row(const FsRenderer *r, const int ijk[3]) {
-    const FsBlock *b = fs_block_of_cell(&r->grid, ijk);
+ * ijk of block b: each block has cells of its own, from its cell (0, 0, 0). */
+static inline const float *importance_row_in(const FsRenderer *r, const FsBlock *b, const int ijk[3]) {
     const int i = ijk[0] - b->offset[0], j = ijk[1] - b->offset[1], k = ijk[2] - b->offset[2];
     size_t cell = b->imp_base + ((size_t)((i >> FS_IMP_LOG2) * b->ni[1] + (j >> FS_IMP_LOG2)) * b->ni[2] +
                                  (k >> FS_IMP_LOG2));
     return r->imp_cdf + cell * (size_t)r->n_lights;
 }
 
+/* The same for lattice cell ijk, which a block holds. */
+static inline const float *importance_row(const FsRenderer *r, const int ijk[3]) {
+    return importance_row_in(r, fs_block_of_cell(&r->grid, ijk), ijk);
+}
+
 /* The mixture at one point: its near lights, its cell's table row, and the shares. */
 typedef struct {
-    int ijk[3];
+    int ijk[3];              /* the point's lattice cell */
     int n_near, near_id[27];
     double near_w[27], near_total;
     const float *cdf;

@@ -221,19 +221,35 @@ static void fire_light(const FsRenderer *r, FsSampler *sp, int index, const doub
  * The returned pmf is the mixture's, so the 1 / pmf weight is exact. */
 
 void fs_mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c) {
-    voxel_at(&r->grid, p, c->ijk);
+    const FsBlock *b; /* the point's block: its neighbours there without a search */
+    fs_voxel_at(&r->grid, p, c->ijk, &b);
     c->n_near = 0;
     c->near_total = 0.0;
     c->cdf = NULL;
     c->cell_total = 0.0;
     if (r->light_of_voxel) {
-        /* near part: lights in the 3^3 voxels around p, by power / capped distance^2 */
+        /* near part: lights in the 3^3 voxels around p, by power / capped distance^2 (the
+         * block's sizes in locals: c's stores below could otherwise alias them) */
+        const int n0 = b->n[0], n1 = b->n[1], n2 = b->n[2];
+        const int ci = c->ijk[0] - b->offset[0], cj = c->ijk[1] - b->offset[1], ck = c->ijk[2] - b->offset[2];
+        const size_t base = b->base;
+        int n_near = 0;
+        double near_total = 0.0;
         for (int di = -1; di <= 1; ++di)
-            for (int dj = -1; dj <= 1; ++dj)
+            for (int dj = -1; dj <= 1; ++dj) {
+                const int i = ci + di, j = cj + dj;
+                const int in_ij = (unsigned)i < (unsigned)n0 && (unsigned)j < (unsigned)n1;
+                const size_t row = in_ij ? base + ((size_t)i * (size_t)n1 + (size_t)j) * (size_t)n2 : 0;
                 for (int dk = -1; dk <= 1; ++dk) {
-                    int nijk[3] = {c->ijk[0] + di, c->ijk[1] + dj, c->ijk[2] + dk};
-                    size_t nv = fs_cell_index(&r->grid, nijk);
-                    if (nv == FS_NO_VOXEL) continue;
+                    const int k = ck + dk;
+                    size_t nv;
+                    if (in_ij && (unsigned)k < (unsigned)n2) {
+                        nv = row + (size_t)k;
+                    } else {
+                        /* beyond the point's block: another block's cell, or none */
+                        int nijk[3] = {c->ijk[0] + di, c->ijk[1] + dj, c->ijk[2] + dk};
+                        if (r->grid.n_blocks == 1 || (nv = fs_cell_index(&r->grid, nijk)) == FS_NO_VOXEL) continue;
+                    }
                     int l = r->light_of_voxel[nv];
                     if (l < 0) continue;
                     const float *L = r->lights + 7 * (size_t)l;
@@ -241,13 +257,16 @@ void fs_mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c) {
                     double d2 = dot3(w, w), d2_min = L[6] > 0 ? (double)L[6] * L[6] / 3.0 : 1e-12;
                     double wt = fs_luminance(L + 3) / (d2 > d2_min ? d2 : d2_min);
                     if (!(wt > 0)) continue;
-                    c->near_id[c->n_near] = l;
-                    c->near_w[c->n_near++] = wt;
-                    c->near_total += wt;
+                    c->near_id[n_near] = l;
+                    c->near_w[n_near++] = wt;
+                    near_total += wt;
                 }
+            }
+        c->n_near = n_near;
+        c->near_total = near_total;
     }
     if (r->imp_cdf) {
-        c->cdf = importance_row(r, c->ijk);
+        c->cdf = importance_row_in(r, b, c->ijk);
         c->cell_total = c->cdf[r->n_lights - 1];
     }
     c->share_near = c->near_total > 0 ? FS_IMP_NEAR : 0.0;

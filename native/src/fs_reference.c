@@ -170,8 +170,8 @@ FS_ALWAYS_INLINE void sample_collision_k(const FsRenderer *r, FsSampler *sp, con
                     sg->light = 0.0;
                     if (r->imp_cdf && sg->ss > 0) {
                         int ijk[3];
-                        fs_cell_coords(g, v, ijk);
-                        sg->light = importance_row(r, ijk)[r->n_lights - 1];
+                        const FsBlock *b = fs_cell_coords(g, v, ijk);
+                        sg->light = importance_row_in(r, b, ijk)[r->n_lights - 1];
                     }
                     /* (no table, no light: the guided part has nothing to go by) */
                     sg->weight = sg->light > 0 ? sg->light * sg->ss * T * transmittance_integral(sg->st, len) : 0.0;

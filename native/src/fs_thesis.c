@@ -147,11 +147,11 @@ FS_ALWAYS_INLINE int march_emission_absorption_k(const FsGrid *g, const double o
             tau_acc = INFINITY;
             break;
         }
-        const double len = seg.tb - seg.ta, tau = fs_segment_tau_sh(g, &seg, o, dir, seg.ta, len, sh);
+        const double len = seg.tb - seg.ta, tau = fs_segment_tau_sh(g, &seg, o, dir, seg.ta, len, sh, skip);
         if (emit && g->emits[seg.v]) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray (Eq. M.3). */
             double e[3];
-            fs_segment_emission_sh(g, &seg, o, dir, seg.ta, len, tau, u, (double)expf((float)-tau_acc), e, sh);
+            fs_segment_emission_sh(g, &seg, o, dir, seg.ta, len, tau, u, (double)expf((float)-tau_acc), e, sh, skip);
             e0 += e[0];
             e1 += e[1];
             e2 += e[2];
