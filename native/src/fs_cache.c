@@ -463,6 +463,6 @@ void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3]
     if (t0 < 0) t0 = 0;
     if (t1 > t_max) t1 = t_max;
     if (t1 <= t0) return;
-    if (r->grid.empty_bricks) march_cached_skip(r, o, dir, t0, t1, out);
+    if (r->grid.skip_empty) march_cached_skip(r, o, dir, t0, t1, out);
     else march_cached_dense(r, o, dir, t0, t1, out);
 }
