@@ -51,7 +51,7 @@ CHILD = textwrap.dedent(
     from firesmoke_addon.fds import open_case
     from firesmoke_addon.vdb import import_openvdb
     from firesmoke_addon.marcher import Camera, Marcher, native
-    from firesmoke_addon.scene import scene_from_frame
+    from firesmoke_addon.scene import scene_from_sparse
     import_openvdb(); native()
     step, smv, t = sys.argv[1], sys.argv[2], float(sys.argv[3])
     out = {{}}
@@ -83,11 +83,12 @@ CHILD = textwrap.dedent(
         if step == "render":
             try:
                 started = time.perf_counter()
-                dense = frame.to_dense()
-                scene = scene_from_frame(dense)
-                del dense, frame
+                box = frame.occupied_box()  # what one dense grid around the smoke and fire would be
+                out["box_cells"] = float(np.prod(box[1] - box[0], dtype=np.float64)) if box is not None else 0.0
+                scene = scene_from_sparse(frame)  # one block: its grid; several: the blocks, no space between
+                del frame
                 out["scene_s"] = time.perf_counter() - started
-                out["render_cells"] = int(np.prod(scene.grid.shape))
+                out["render_cells"] = int(scene.cells)
                 g = scene.grid
                 centre = [0.5 * (a + b) for a, b in zip(g.min_corner_m, g.max_corner_m)]
                 size = [b - a for a, b in zip(g.min_corner_m, g.max_corner_m)]
@@ -100,6 +101,7 @@ CHILD = textwrap.dedent(
                 marcher.render({samples})
                 out["render_s"] = time.perf_counter() - started
                 out["mean_radiance"] = float(marcher.image()[..., :3].mean())
+                out["core"] = {{k: marcher.stats()[k] for k in ("grid_blocks", "grid_cells", "grid_bytes")}}
             except Exception as exc:  # a refusal over the limit: its message is the result
                 out["refused"] = str(exc)
     print("RESULT " + json.dumps(out))
@@ -200,6 +202,12 @@ def per_cell(step: dict | None, rest: int, cells: int) -> float | None:
     return (step["peak_rss_bytes"] - rest) / cells
 
 
+def core_per_cell(render: dict) -> float | None:
+    """The core's own bytes a cell it holds (stats grid_bytes / grid_cells)."""
+    core = render.get("core")
+    return core["grid_bytes"] / core["grid_cells"] if core and core.get("grid_cells") else None
+
+
 def _f(value, spec: str, missing: str = "-") -> str:
     return missing if value is None else format(value, spec)
 
@@ -220,13 +228,16 @@ def report(rows: list[dict], rest: int, skipped: list[str], where: str) -> str:
         "`FdsCase.read_sparse` in a fresh process, the faster of two runs (it includes the first touch of the "
         "output's memory and the grid's masks, made once per case); raw read: the same frame's bytes with "
         "np.fromfile (the baseline, same run); export: "
-        "`fds export --time 12` (read, emission, VDB written); render: read, the dense render grid "
-        f"(`SparseFrame.to_dense`), the scene, the core, {RENDER_SAMPLES} samples at {RENDER_PIXELS}x"
-        f"{RENDER_PIXELS} pixels."
+        "`fds export --time 12` (read, emission, VDB written); render: read, the scene "
+        "(`scene.scene_from_sparse`: one block renders as its dense grid, several as blocks without the space "
+        f"between them), the core, {RENDER_SAMPLES} samples at {RENDER_PIXELS}x{RENDER_PIXELS} pixels in the "
+        "default mode (the lighting cache); core: the blocks it holds the cells in and its own count of the bytes "
+        "it holds for them (`grid_bytes`: the medium, the brick tables, the lights' and the cache's per-cell "
+        "tables; C allocations, which no Python tool sees)."
     )
     header = (
         "| case | meshes | cells | read s | read / raw read | read MiB | read / frame's arrays | export s "
-        "| export B/cell | render cells | scene + core s | render s | render B/cell |"
+        "| export B/cell | render cells | scene + core s | render s | render B/cell | core blocks | core B/cell |"
     )
     lines = [intro, "", header, "|" + "---|" * header.count(" | ") + "---|"]
     for r in rows:
@@ -252,6 +263,8 @@ def report(rows: list[dict], rest: int, skipped: list[str], where: str) -> str:
             _f(setup, ".1f"),
             _f(render.get("render_s"), ".2f"),
             _f(per_cell(render, rest, render.get("render_cells", 0)), ".0f"),
+            _f(render.get("core", {}).get("grid_blocks"), "d"),
+            _f(core_per_cell(render), ".0f"),
         ]
         lines.append("| " + " | ".join(cols) + " |")
     lines.append("")
@@ -307,15 +320,22 @@ def report(rows: list[dict], rest: int, skipped: list[str], where: str) -> str:
             f"about {lattice * 96 / GiB:.0f} GiB at 96 bytes a cell. Read and export cost the blocks' cells "
             "only (the VDB holds them as sparse trees on one transform)."
         )
-        refused = r.get("render", {}).get("refused")
+        render = r.get("render", {})
+        refused, core = render.get("refused"), render.get("core")
         if refused:
-            cells = read["cells"]
-            per = render_b or 80.0
+            lines.append(f'Its render is refused: "{refused.split(": ", 1)[-1]}"')
+        elif core:
+            per = core["grid_bytes"] / core["grid_cells"]
+            box = render.get("box_cells", 0.0)
             lines.append(
-                f'Its render is refused before allocating: "{refused.split(": ", 1)[-1]}" The core '
-                "takes one dense grid (native/, not changed here); a bricked or sparse core holding only "
-                f"the blocks would need about {cells * per / 2**20:.0f} MiB for this frame ({per:.0f} "
-                f"bytes a cell), against {lattice * per / GiB:.0f} GiB for the dense box."
+                f"It renders from its blocks: the core holds {core['grid_blocks']} blocks of {core['grid_cells']:.3g} "
+                f"cells (each cropped to its smoke and fire) in {core['grid_bytes'] / 2**20:.0f} MiB ({per:.0f} bytes "
+                f"a cell, its own count), where one dense grid around the smoke and fire (what it took before, "
+                f"refused then over the limit) would be {box:.3g} cells, {box * per / GiB:.1f} GiB at the same bytes a "
+                f"cell ({box / core['grid_cells']:.0f}x). The whole render process peaked at "
+                f"{(render['peak_rss_bytes'] - rest) / 2**20:.0f} MiB over the process at rest; scene and core "
+                f"{render.get('scene_s', 0) + render.get('core_setup_s', 0):.1f} s, {RENDER_SAMPLES} samples "
+                f"{render.get('render_s', 0):.2f} s."
             )
         lines.append("")
     for r in rows:

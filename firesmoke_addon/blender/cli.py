@@ -541,7 +541,7 @@ def _main(argv, cache: str) -> int:
              "width": args.width, "height": args.height, "spp": args.spp, "import_s": imported - started,
              "render_s": rendered - imported, "fire_light_voxels": lights, "emission_scale": scale,
              "plan": last_render.get("plan", []), "samples_rendered": last_render.get("samples", args.spp),
-             "warnings": last_render.get("warnings", []),
+             "warnings": last_render.get("warnings", []), "core": last_render.get("core", {}),
              "settings": {name: (list(v) if isinstance(v, tuple) else v)
                           for name, v in scene.firesmoke.marcher_settings().items() if name in core.settings()}}
     print(f"imported in {stats['import_s']:.2f} s, rendered {args.width}x{args.height} at {args.spp} spp in "

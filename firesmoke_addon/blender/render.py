@@ -177,6 +177,8 @@ class _Job:
 
         done = marcher.render(samples, props.samples_per_pass, progress=show, cancel=engine.test_break)
         last_render["samples_done"] = done
+        stats = marcher.stats()  # the blocks the core held the cells in, and its bytes for them
+        last_render["core"] = {k: stats[k] for k in ("grid_blocks", "grid_cells", "grid_bytes")}
         if done == 0:
             self.end_black()
             return

@@ -298,11 +298,12 @@ class SparseFrame:
         return None if lo is None else (lo, hi)
 
     def to_dense(self, box=None) -> Frame:
-        """One dense Frame over a lattice box (lo, hi), by default `occupied_box()`: what the
-        render core, which takes one dense grid, is given. The blocks' values are copied in,
+        """One dense Frame over a lattice box (lo, hi), by default `occupied_box()`, for what
+        takes one dense grid (the planner, the Cycles cross-check; the render core takes the
+        blocks themselves: scene.scene_from_sparse). The blocks' values are copied in,
         ambient temperature and 0 elsewhere. The box's cells are checked against the memory
-        limit first (fires far apart make it large: the error names what a bricked core
-        would hold instead). A box that is one whole block returns that block itself."""
+        limit first (fires far apart make it large: the error names the blocks' cells). A
+        box that is one whole block returns that block itself."""
         if box is None:
             box = self.occupied_box()
         if box is None:  # nothing burns or smokes: the first block as it is
@@ -320,7 +321,7 @@ class SparseFrame:
                 f"one dense render grid around the smoke and fire of {len(self.blocks)} blocks "
                 f"({' x '.join(map(str, shape))} = {cells:.3g} cells) needs about {cells * BYTES_PER_CELL / 2**30:.1f} "
                 f"GiB, over the limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it); the blocks hold "
-                f"{self.cells:.3g} cells, what a bricked render core would hold (docs/scale.md)")
+                f"{self.cells:.3g} cells, which the render core takes as blocks (scene.scene_from_sparse)")
         corner = tuple(self.lattice.min_corner_m[a] + self.lattice.spacing_m[a] * int(lo[a]) for a in range(3))
         grid = GridSpec(corner, self.lattice.spacing_m, shape)
         names = set().union(*(b.fields for b in self.blocks))
