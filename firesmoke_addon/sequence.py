@@ -338,6 +338,7 @@ def render_image(job: SequenceJob, time_s: float) -> tuple[np.ndarray, dict]:
         "samples": int(done),
         "plan": decisions,
         "fire_light_voxels": len(scene.lights),
+        "core": {k: marcher.stats()[k] for k in ("grid_blocks", "grid_cells", "grid_bytes")},
         "read_s": read - started,
         "render_s": finished - read,
     }

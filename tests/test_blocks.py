@@ -10,7 +10,7 @@ one lattice, the space between them not held.
   from its blocks; where the groups do not see each other, each view equals its group
   rendered alone as a dense grid: bit for bit where no light is sampled from the other group
   (emission, the closest-light selection), within the noise where it is (the other group's
-  light is 1/400 of the own one's at 20 m: far below the noise of these renders).
+  light is about 1/1000 of the own one's at 20 m: far below the noise of these renders).
 - The core's memory (its own count, stats()["grid_bytes"]) is the blocks', against the box
   around them that a dense grid needs.
 - Bad blocks are Python exceptions that say what is wrong.
@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 from conftest import smv_path
 
+from firesmoke_addon import core
 from firesmoke_addon.fds import open_case
 from firesmoke_addon.fds import synth as sy
 from firesmoke_addon.fds.grid import GridSpec
@@ -47,9 +48,14 @@ def _blocks_of(scene: RenderScene, boxes) -> BlockScene:
     for lo, hi in boxes:
         sl = tuple(slice(a, b) for a, b in zip(lo, hi))
         corner = tuple(scene.grid.min_corner_m[a] + SPACING * lo[a] for a in range(3))
-        blocks.append(RenderScene(GridSpec(corner, scene.grid.spacing_m, tuple(b - a for a, b in zip(lo, hi))),
-                                  np.ascontiguousarray(scene.sigma_t[sl]), np.ascontiguousarray(scene.sigma_s[sl]),
-                                  None if scene.emission is None else np.ascontiguousarray(scene.emission[sl])))
+        blocks.append(
+            RenderScene(
+                GridSpec(corner, scene.grid.spacing_m, tuple(b - a for a, b in zip(lo, hi))),
+                np.ascontiguousarray(scene.sigma_t[sl]),
+                np.ascontiguousarray(scene.sigma_s[sl]),
+                None if scene.emission is None else np.ascontiguousarray(scene.emission[sl]),
+            )
+        )
     return BlockScene(scene.grid, blocks, [tuple(lo) for lo, _ in boxes], scene.lights)
 
 
@@ -89,15 +95,17 @@ def test_blocks_that_tile_a_grid_render_as_the_grid():
 @pytest.mark.parametrize("interpolation", ["nearest", "trilinear"])
 def test_the_walker_crosses_blocks_in_order(interpolation):
     """Two blocks 3 m apart along x, a camera beyond the first looking through both (and
-    past them, and into the space between): each pixel's transmittance is the product of
+    past them at the edges): each pixel's transmittance is the product of
     its transmittance through each block alone, the same rays (one sample, the same seed)."""
     a, b = _random_scene((8, 8, 8), 2, emission=False), _random_scene((6, 8, 8), 3, emission=False)
     offsets = [(0, 0, 0), (32, 0, 0)]
-    both = BlockScene(GridSpec((0.0, 0.0, 0.0), (SPACING,) * 3, (38, 8, 8)),
-                      [a, RenderScene(GridSpec((32 * SPACING, 0, 0), (SPACING,) * 3, (6, 8, 8)), b.sigma_t,
-                                      b.sigma_s)], offsets)
+    both = BlockScene(
+        GridSpec((0.0, 0.0, 0.0), (SPACING,) * 3, (38, 8, 8)),
+        [a, RenderScene(GridSpec((32 * SPACING, 0, 0), (SPACING,) * 3, (6, 8, 8)), b.sigma_t, b.sigma_s)],
+        offsets,
+    )
     far_b = BlockScene(both.lattice, [both.blocks[1]], [offsets[1]])
-    camera = Camera((-2.0, 0.5, 0.55), (5.0, 0.5, 0.45), 12.0, 24, 16)
+    camera = Camera((-2.0, 0.5, 0.55), (5.0, 0.5, 0.45), 8.0, 24, 16)
     settings = {"interpolation": interpolation, "emission": False}
     t_both = _render(both, camera, 1, **settings).image("transmittance")[..., 0]
     t_a = _render(a, camera, 1, **settings).image("transmittance")[..., 0]
@@ -112,7 +120,7 @@ def far(tmp_path_factory):
     their length; its spacing (0.0625 m) is binary, so the blocks' corners are exact."""
     case = sy.synthesise(smv_path("tiny_burner"), tmp_path_factory.mktemp("far"), 2 * 6144, (2, 1, 1), 20.0, [2, 3])
     frame = open_case(case.smv).read_sparse(case.times_s["slice"][1])
-    return frame, scene_from_sparse(frame)
+    return frame, scene_from_sparse(frame), case
 
 
 def _alone(scene: BlockScene, k: int) -> RenderScene:
@@ -141,7 +149,7 @@ EXACT = {
 @pytest.mark.parametrize("interpolation", ["nearest", "trilinear"])
 @pytest.mark.parametrize("config", list(EXACT))
 def test_each_view_of_a_far_apart_case_is_its_group_alone(far, config, interpolation):
-    _, scene = far
+    _, scene, _ = far
     assert isinstance(scene, BlockScene) and len(scene.blocks) == 2
     for k in range(2):
         camera = _view(scene.blocks[k])
@@ -155,17 +163,26 @@ def test_each_view_of_a_far_apart_case_is_its_group_alone(far, config, interpola
 @pytest.mark.parametrize("mode", ["thesis", "reference", "cache"])
 def test_scattering_views_of_a_far_apart_case_match_their_group_within_noise(far, mode):
     """With the lights of both groups to pick from (importance selection, next-event
-    estimation, photons from both fires) the noise differs, the mean does not: the view's
-    mean radiance against its group alone, within four times the noise of the difference
-    of two renders of the group alone with different seeds."""
-    _, scene = far
+    estimation, photons from both fires) the noise differs, the mean does not. The scattered
+    light (single + multiple layers) of the view against its group alone: for two renders of
+    one mean, E|X - Y|^2 is twice the variance (independent seeds), and less for the same
+    seed (both draw the same camera samples), so a bias as large as the noise shows as a
+    difference past twice that of two seeds of the group alone; and the mean within four
+    times the two seeds' difference."""
+    _, scene, _ = far
     for k in range(2):
         camera = _view(scene.blocks[k])
         settings = {"mode": mode, "single_scattering": True, "cache_photons": 1 << 14}
-        means = [float(_render(s, camera, 8, seed=seed, **settings).image()[..., :3].mean())
-                 for s, seed in ((scene, 1), (_alone(scene, k), 1), (_alone(scene, k), 2))]
-        noise = abs(means[1] - means[2]) + 1e-3 * means[1]
-        assert abs(means[0] - means[1]) <= 4 * noise, (k, means)
+
+        def scattered(s, seed, camera=camera, settings=settings):
+            m = _render(s, camera, 8, seed=seed, **settings)
+            return (m.image("single") + m.image("multiple"))[..., :3].astype(np.float64)
+
+        both, alone, other = scattered(scene, 1), scattered(_alone(scene, k), 1), scattered(_alone(scene, k), 2)
+        assert alone.mean() > 1.0  # the fire lights its smoke
+        spread = np.linalg.norm(alone - other)
+        assert np.linalg.norm(both - alone) <= 2.0 * spread, (k, np.linalg.norm(both - alone), spread)
+        assert abs(both.mean() - alone.mean()) <= 4.0 * abs(alone.mean() - other.mean()) + 1e-3 * alone.mean()
 
 
 def test_the_core_holds_the_blocks_not_the_box_around_them(far):
@@ -173,7 +190,7 @@ def test_the_core_holds_the_blocks_not_the_box_around_them(far):
     the two blocks' bytes are those of each rendered alone, added; the dense box around
     both (SparseFrame.to_dense, what the core took before) costs as many bytes a cell, for
     the 13.7 times the cells."""
-    frame, scene = far
+    frame, scene, _ = far
     camera = _view(scene.blocks[0])
     settings = {"single_scattering": False}
     blocked = _render(scene, camera, 1, **settings).stats()
@@ -188,32 +205,71 @@ def test_the_core_holds_the_blocks_not_the_box_around_them(far):
     assert per_cell[0] == pytest.approx(per_cell[1], rel=0.02), per_cell
 
 
+def test_a_sequence_renders_a_far_apart_case_from_its_blocks(far, tmp_path):
+    """The headless sequence's frame (no bpy: sequence.frame_scene reads it sparse): the two
+    blocks, without solid cells (the job's surfaces stand for them), rendered from the side
+    of both: each half of the image holds one fire, and the frame's stats name the blocks."""
+    from firesmoke_addon.sequence import SequenceJob, frame_scene, render_image
+
+    _, _, case = far
+    t = case.times_s["slice"][1]
+    mid = 0.5 * (case.meshes[0].nodes_m[0][0] + case.meshes[1].nodes_m[0][-1])
+    camera = Camera((mid, -60.0, 0.5), (mid, 0.5, 0.5), 20.0, 96, 24)
+    settings = {**core.defaults(), "mode": "thesis"}
+    job = SequenceJob(case.smv, str(tmp_path / "far_#.npy"), [(1, t)], camera, settings, samples=2)
+    scene, _ = frame_scene(job, t)
+    assert isinstance(scene, BlockScene) and [b.solid for b in scene.blocks] == [None, None]
+    pixels, stats = render_image(job, t)
+    light = pixels[..., :3].sum(axis=(0, 2))
+    assert light[:48].max() > 0 and light[48:].max() > 0
+    assert stats["core"]["grid_blocks"] == 2 and stats["core"]["grid_cells"] == scene.cells
+
+
 def _create(**cells):
     one = np.ones((2, 2, 2), np.float32)
-    kw = {"sigma_t": [one, one], "block_offsets": [(0, 0, 0), (4, 0, 0)],
-          "camera": {"position": (-1, 0.5, 0.5), "forward": (1, 0, 0), "up": (0, 0, 1), "fov_y": 0.5,
-                     "width": 2, "height": 2}, **cells}
+    kw = {
+        "sigma_t": [one, one],
+        "block_offsets": [(0, 0, 0), (4, 0, 0)],
+        "camera": {
+            "position": (-1, 0.5, 0.5),
+            "forward": (1, 0, 0),
+            "up": (0, 0, 1),
+            "fov_y": 0.5,
+            "width": 2,
+            "height": 2,
+        },
+        **cells,
+    }
     return native().create(**kw)
 
 
-@pytest.mark.parametrize("cells, error, match", [
-    ({"block_offsets": [(0, 0, 0), (1, 1, 1)]}, ValueError, r"blocks 0 and 1 overlap"),
-    ({"block_offsets": [(0, 0, 0), (-1, 0, 0)]}, ValueError, r"block_offsets\[1\] must be three integers >= 0"),
-    ({"block_offsets": [(0, 0, 0)]}, ValueError, r"block_offsets must be a sequence of 2"),
-    ({"block_offsets": None}, ValueError, r"block_offsets must be a sequence of 2"),
-    ({"block_offsets": [(0, 0, 0), (2**28, 0, 0)]}, ValueError, r"block 1: offset .* must be >= 0 and end within"),
-    ({"sigma_t": []}, ValueError, r"sigma_t holds 0 blocks"),
-    ({"sigma_s": [np.ones((2, 2, 2), np.float32)]}, ValueError, r"sigma_s must be None or a list of 2 arrays"),
-    ({"sigma_s": [None, np.ones((2, 2, 3), np.float32)]}, ValueError, r"sigma_s\[1\] has size 3 on axis 2"),
-    ({"emission": [None, np.ones((2, 2, 2), np.float32)]}, ValueError, r"emission\[1\] must have 4 dimensions"),
-    ({"sigma_t": [np.ones((2, 2, 2), np.float32), np.full((2, 2, 2), np.nan, np.float32)]}, ValueError,
-     r"sigma_t\[1\] holds a non-finite value"),
-    ({"sigma_t": [np.ones((2, 2, 2), np.float32), None]}, TypeError, r"sigma_t\[1\] is required"),
-    ({"sigma_t": [np.ones((2, 2, 2), np.float64)] * 2}, TypeError, r"sigma_t\[0\] must have dtype float32"),
-    ({"light_index": [None, np.full((2, 2, 2), 3, np.int32)]}, ValueError,
-     r"light_index\[1\]\[0\] = 3 is not -1 or a light number"),
-    ({"sigma_t": np.ones((2, 2, 2), np.float32)}, ValueError, r"block_offsets needs the cells as blocks"),
-])
+@pytest.mark.parametrize(
+    "cells, error, match",
+    [
+        ({"block_offsets": [(0, 0, 0), (1, 1, 1)]}, ValueError, r"blocks 0 and 1 overlap"),
+        ({"block_offsets": [(0, 0, 0), (-1, 0, 0)]}, ValueError, r"block_offsets\[1\] must be three integers >= 0"),
+        ({"block_offsets": [(0, 0, 0)]}, ValueError, r"block_offsets must be a sequence of 2"),
+        ({"block_offsets": None}, ValueError, r"block_offsets must be a sequence of 2"),
+        ({"block_offsets": [(0, 0, 0), (2**28, 0, 0)]}, ValueError, r"block 1: offset .* must be >= 0 and end within"),
+        ({"sigma_t": []}, ValueError, r"sigma_t holds 0 blocks"),
+        ({"sigma_s": [np.ones((2, 2, 2), np.float32)]}, ValueError, r"sigma_s must be None or a list of 2 arrays"),
+        ({"sigma_s": [None, np.ones((2, 2, 3), np.float32)]}, ValueError, r"sigma_s\[1\] has size 3 on axis 2"),
+        ({"emission": [None, np.ones((2, 2, 2), np.float32)]}, ValueError, r"emission\[1\] must have 4 dimensions"),
+        (
+            {"sigma_t": [np.ones((2, 2, 2), np.float32), np.full((2, 2, 2), np.nan, np.float32)]},
+            ValueError,
+            r"sigma_t\[1\] holds a non-finite value",
+        ),
+        ({"sigma_t": [np.ones((2, 2, 2), np.float32), None]}, TypeError, r"sigma_t\[1\] is required"),
+        ({"sigma_t": [np.ones((2, 2, 2), np.float64)] * 2}, TypeError, r"sigma_t\[0\] must have dtype float32"),
+        (
+            {"light_index": [None, np.full((2, 2, 2), 3, np.int32)]},
+            ValueError,
+            r"light_index\[1\]\[0\] = 3 is not -1 or a light number",
+        ),
+        ({"sigma_t": np.ones((2, 2, 2), np.float32)}, ValueError, r"block_offsets needs the cells as blocks"),
+    ],
+)
 def test_bad_blocks_are_exceptions(cells, error, match):
     with pytest.raises(error, match=match):
         _create(**cells)

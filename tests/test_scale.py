@@ -198,11 +198,13 @@ def test_the_render_grid_is_the_box_around_smoke_and_fire(far):
 
 def test_blender_renders_both_fires_of_a_sparse_case(far, tmp_path):
     """The whole path in Blender (bpy wheel): the importer writes the two blocks 20 m apart
-    into sparse VDB files, Blender loads them, FIRESMOKE reads the box around both fires
-    (vdb.read_vdb) and renders it; seen from the side, both fires shine, one in each half
-    (unequally: the tiles hold the source's fire at different times)."""
+    into sparse VDB files, Blender loads them, FIRESMOKE reads the two blocks (vdb.read_vdb_blocks,
+    not the box around them) and the core renders them as two blocks; seen from the side,
+    both fires shine, one in each half (unequally: the tiles hold the source's fire at
+    different times)."""
     pytest.importorskip("bpy")
     out = tmp_path / "far.npy"
+    stats = tmp_path / "far.json"
     mid = 0.5 * (far.meshes[0].nodes_m[0][0] + far.meshes[1].nodes_m[0][-1])
     proc = subprocess.run(
         [
@@ -226,6 +228,8 @@ def test_blender_renders_both_fires_of_a_sparse_case(far, tmp_path):
             f"{mid},-60,0.5",
             "--look-at",
             f"{mid},0.5,0.5",
+            "--json",
+            str(stats),
         ],
         capture_output=True,
         text=True,
@@ -236,3 +240,6 @@ def test_blender_renders_both_fires_of_a_sparse_case(far, tmp_path):
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     light = np.load(out)[..., :3].sum(axis=(0, 2))
     assert light[:48].max() > 0 and light[48:].max() > 0
+    core = json.loads(stats.read_text())["core"]
+    lattice = open_case(far.smv).global_grid()
+    assert core["grid_blocks"] == 2 and core["grid_cells"] <= far.cells < np.prod(lattice.shape) / 10
