@@ -24,8 +24,8 @@ from mathutils import Matrix
 
 from ..render import from_blender
 from ..render.marcher import Camera
-from ..render.scene import Lamp, RenderScene, Surfaces, scene_from_fields
-from ..render.vdb import read_scene_fields
+from ..render.scene import Lamp, RenderScene, Surfaces, scene_from_blocks, scene_from_fields
+from ..render.vdb import read_scene_blocks, read_scene_fields
 
 
 class SyncError(RuntimeError):
@@ -48,9 +48,16 @@ def render_scene(depsgraph, props, with_object: bool = False):
     if not volumes:
         raise SyncError("no visible Volume object to render (File > Import > FDS Simulation makes one)")
     obj = volumes[0]
-    fields, grid = read_scene_fields(volume_file(obj), props.density_to_extinction)
+    path = volume_file(obj)
     # The solids are the scene's meshes (surfaces()), not the volume's solid voxels.
-    scene = scene_from_fields(fields, grid, None, **fire_model(depsgraph, props))
+    sparse = read_scene_blocks(path, props.density_to_extinction)  # fires far apart: the blocks alone
+    if sparse is not None:
+        lattice, blocks = sparse
+        scene = scene_from_blocks(lattice, [(offset, fields, None) for offset, fields in blocks],
+                                  **fire_model(depsgraph, props))
+    else:
+        fields, grid = read_scene_fields(path, props.density_to_extinction)
+        scene = scene_from_fields(fields, grid, None, **fire_model(depsgraph, props))
     if with_object:
         return scene, obj.matrix_world.copy(), obj.original
     return scene, obj.matrix_world.copy()

@@ -239,6 +239,10 @@ class Frame:
         return int(sum(a.nbytes for a in self.fields.values()) + self.solid.nbytes + self.inside.nbytes)
 
 
+# The fields where anything a render sees is not 0: the medium (smoke) and the fire.
+OCCUPIED_FIELDS = ("extinction_per_m", "soot_kg_m3", "hrrpuv_kw_m3")
+
+
 @dataclass
 class SparseFrame:
     """One time of a case as blocks on its lattice (`FdsCase.read_sparse`): each block a
@@ -273,9 +277,10 @@ class SparseFrame:
     def derived(self) -> dict[str, str]:
         return dict(self.blocks[0].derived) if self.blocks else {}
 
-    def occupied_box(self, field_names=("extinction_per_m", "soot_kg_m3", "hrrpuv_kw_m3")):
+    def occupied_box(self, field_names=None):
         """The lattice box (lo, hi) around the cells where any of the fields is not 0 (smoke or
         fire): outside it a render sees nothing. None if the frame is empty."""
+        field_names = OCCUPIED_FIELDS if field_names is None else field_names
         lo, hi = None, None
         for b in self.blocks:
             mask = None
@@ -293,11 +298,12 @@ class SparseFrame:
         return None if lo is None else (lo, hi)
 
     def to_dense(self, box=None) -> Frame:
-        """One dense Frame over a lattice box (lo, hi), by default `occupied_box()`: what the
-        render core, which takes one dense grid, is given. The blocks' values are copied in,
+        """One dense Frame over a lattice box (lo, hi), by default `occupied_box()`, for what
+        takes one dense grid (the planner, the Cycles cross-check; the render core takes the
+        blocks themselves: scene.scene_from_sparse). The blocks' values are copied in,
         ambient temperature and 0 elsewhere. The box's cells are checked against the memory
-        limit first (fires far apart make it large: the error names what a bricked core
-        would hold instead). A box that is one whole block returns that block itself."""
+        limit first (fires far apart make it large: the error names the blocks' cells). A
+        box that is one whole block returns that block itself."""
         if box is None:
             box = self.occupied_box()
         if box is None:  # nothing burns or smokes: the first block as it is
@@ -315,7 +321,7 @@ class SparseFrame:
                 f"one dense render grid around the smoke and fire of {len(self.blocks)} blocks "
                 f"({' x '.join(map(str, shape))} = {cells:.3g} cells) needs about {cells * BYTES_PER_CELL / 2**30:.1f} "
                 f"GiB, over the limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it); the blocks hold "
-                f"{self.cells:.3g} cells, what a bricked render core would hold (docs/scale.md)")
+                f"{self.cells:.3g} cells, which the render core takes as blocks (scene.scene_from_sparse)")
         corner = tuple(self.lattice.min_corner_m[a] + self.lattice.spacing_m[a] * int(lo[a]) for a in range(3))
         grid = GridSpec(corner, self.lattice.spacing_m, shape)
         names = set().union(*(b.fields for b in self.blocks))

@@ -210,20 +210,31 @@ def read_vdb(path: str | os.PathLike, shape: tuple[int, int, int] | None = None)
             dims = tuple(int(h) + 1 for h in hi)
         else:
             dims = tuple(shape)
-        if isinstance(grid.background, (tuple, list)):  # a vector grid
-            values = np.zeros((*dims, 3), dtype=np.float32)
-        else:
-            values = np.full(dims, grid.background, dtype=np.float32)
-        grid.copyToArray(values, tuple(int(v) for v in corner))
-        m = np.eye(4)
-        origin = np.array(grid.transform.indexToWorld(tuple(float(v) for v in corner)))
-        for a in range(3):
-            unit = [float(v) for v in corner]
-            unit[a] += 1
-            m[:3, a] = np.array(grid.transform.indexToWorld(tuple(unit))) - origin
-        m[:3, 3] = origin
-        out[grid.name] = (values, m)
+        out[grid.name] = (_dense(grid, corner, dims), _world_from_index(grid, corner))
     return out, dict(metadata)
+
+
+def _scene_fields(path, grids: dict, density_to_extinction: float) -> dict:
+    """The fields of a volume's grids ({grid name: array}) under their field names: the
+    extinction from the density where the file has none, what a volume from elsewhere lacks
+    from scene.with_ambient_fields. ValueError names the file when it has neither density
+    nor extinction."""
+    from .scene import with_ambient_fields
+
+    fields = {FIELD_OF_GRID[name]: values for name, values in grids.items() if name in FIELD_OF_GRID}
+    if "density" not in grids and "extinction" not in grids:
+        raise ValueError(f"{os.fspath(path)}: the volume has neither a density nor an extinction grid")
+    shape = next(iter(grids.values())).shape[:3]
+    if "extinction_per_m" not in fields:
+        fields["extinction_per_m"] = (fields["soot_kg_m3"] * np.float32(density_to_extinction)).astype(np.float32)
+    return with_ambient_fields(fields, shape)
+
+
+def _grid_of(path, transform, shape) -> GridSpec:
+    try:
+        return GridSpec.from_world_from_index(transform, shape)
+    except ValueError as exc:
+        raise ValueError(f"{os.fspath(path)}: {exc}") from None
 
 
 def read_scene_fields(path: str | os.PathLike, density_to_extinction: float) -> tuple[dict, GridSpec]:
@@ -233,34 +244,86 @@ def read_scene_fields(path: str | os.PathLike, density_to_extinction: float) -> 
     extinction grid, the soot density times `density_to_extinction` (m2/kg); where it has no
     temperature or HRRPUV (a volume from elsewhere), scene.with_ambient_fields. ValueError
     names the file when it has neither density nor extinction, or voxels not axis-aligned."""
-    from .scene import with_ambient_fields
-
     grids, _ = read_vdb(path)
-    fields = {FIELD_OF_GRID[name]: values for name, (values, _) in grids.items() if name in FIELD_OF_GRID}
-    if "density" not in grids and "extinction" not in grids:
-        raise ValueError(f"{os.fspath(path)}: the volume has neither a density nor an extinction grid")
-    shape = next(iter(grids.values()))[0].shape
+    fields = _scene_fields(path, {name: values for name, (values, _) in grids.items()}, density_to_extinction)
     transform = (grids.get("extinction") or grids.get("density"))[1]
-    if "extinction_per_m" not in fields:
-        fields["extinction_per_m"] = (fields["soot_kg_m3"] * np.float32(density_to_extinction)).astype(np.float32)
-    try:
-        grid = GridSpec.from_world_from_index(transform, shape)
-    except ValueError as exc:
-        raise ValueError(f"{os.fspath(path)}: {exc}") from None
-    return with_ambient_fields(fields, shape), grid
+    return fields, _grid_of(path, transform, fields["extinction_per_m"].shape)
+
+
+def read_scene_blocks(path: str | os.PathLike, density_to_extinction: float):
+    """A sparse firesmoke `.vdb` (fires far apart, read_vdb_blocks) as (the lattice's
+    GridSpec, [(block offset on the lattice, its fields as read_scene_fields gives them)]),
+    for scene.scene_from_blocks; None for any other file (read_scene_fields)."""
+    sparse = read_vdb_blocks(path)
+    if sparse is None:
+        return None
+    blocks, lattice_transform = sparse
+    parts = [(offset, _scene_fields(path, grids, density_to_extinction)) for offset, grids in blocks]
+    shape = tuple(max(o[a] + f["extinction_per_m"].shape[a] for o, f in parts) for a in range(3))
+    return _grid_of(path, lattice_transform, shape), parts
+
+
+def _dense(grid, corner, dims) -> np.ndarray:
+    """The grid's values over the voxel box at `corner` of size `dims` (background elsewhere)."""
+    if isinstance(grid.background, (tuple, list)):  # a vector grid
+        values = np.zeros((*dims, 3), dtype=np.float32)
+    else:
+        values = np.full(dims, grid.background, dtype=np.float32)
+    grid.copyToArray(values, tuple(int(v) for v in corner))
+    return values
+
+
+def _world_from_index(grid, corner) -> np.ndarray:
+    """The 4x4 matrix from voxel indices counted from `corner` to world space."""
+    m = np.eye(4)
+    origin = np.array(grid.transform.indexToWorld(tuple(float(v) for v in corner)))
+    for a in range(3):
+        unit = [float(v) for v in corner]
+        unit[a] += 1
+        m[:3, a] = np.array(grid.transform.indexToWorld(tuple(unit))) - origin
+    m[:3, 3] = origin
+    return m
+
+
+def read_vdb_blocks(path: str | os.PathLike) -> tuple[list[tuple[tuple[int, int, int], dict]], np.ndarray] | None:
+    """A sparse firesmoke `.vdb` (the blocks of a case whose meshes stand far apart, written
+    by write_frame from a SparseFrame) as its blocks: [(the block's first voxel on the
+    lattice, {grid name: array over the block's box})], and the lattice's world_from_index
+    (4x4, from voxel (0, 0, 0)). None for any other file (one dense grid: read_vdb). The
+    blocks' voxels, not the box around them, are what is allocated; they are checked against
+    the memory limit first."""
+    vdb = import_openvdb()
+    metadata = vdb.readMetadata(os.fspath(path))
+    if "blocks" not in metadata:
+        return None
+    boxes = json.loads(metadata["blocks"])
+    if len(boxes) < 2:
+        return None
+    held = sum(int(np.prod(s, dtype=np.int64)) for _, s in boxes)
+    _check_cells(path, held, f"its {len(boxes)} blocks hold {held:.3g} voxels")
+    grids, _ = vdb.readAll(os.fspath(path))
+    if not grids:
+        return None
+    blocks = [(tuple(int(v) for v in offset), {grid.name: _dense(grid, offset, tuple(shape)) for grid in grids})
+              for offset, shape in boxes]
+    return blocks, _world_from_index(grids[0], (0, 0, 0))
 
 
 def _check_box(path, shape, metadata) -> None:
+    blocks = json.loads(metadata["blocks"])
+    held = sum(int(np.prod(s, dtype=np.int64)) for _, s in blocks)
+    _check_cells(path, float(np.prod(shape, dtype=np.float64)),
+                 f"the box around the smoke and fire of its {len(blocks)} blocks ({' x '.join(map(str, shape))} = "
+                 f"{float(np.prod(shape, dtype=np.float64)):.3g} voxels)",
+                 f"; the blocks hold {held:.3g} voxels, which read_vdb_blocks reads alone (docs/scale.md)")
+
+
+def _check_cells(path, cells: float, what: str, tail: str = "") -> None:
+    """ValueError naming the file when `cells` voxels would need more than the memory limit."""
     from ..fds.smv import BYTES_PER_CELL, memory_limit_bytes
 
-    cells = float(np.prod(shape, dtype=np.float64))
     limit = memory_limit_bytes()
     if cells * BYTES_PER_CELL > limit:
-        blocks = json.loads(metadata["blocks"])
-        held = sum(int(np.prod(s, dtype=np.int64)) for _, s in blocks)
         raise ValueError(
-            f"{os.fspath(path)}: the box around the smoke and fire of its {len(blocks)} blocks "
-            f"({' x '.join(map(str, shape))} = {cells:.3g} voxels) needs about "
-            f"{cells * BYTES_PER_CELL / 2**30:.1f} GiB "
-            f"to render, over the limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it); the blocks "
-            f"hold {held:.3g} voxels, which a bricked render core would need (docs/scale.md)")
+            f"{os.fspath(path)}: {what} needs about {cells * BYTES_PER_CELL / 2**30:.1f} GiB to render, over the "
+            f"limit of {limit / 2**30:.1f} GiB (FIRESMOKE_MEMORY_GB raises it){tail}")

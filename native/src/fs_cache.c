@@ -122,15 +122,16 @@ static inline void cache_deposit(volatile long long *acc, size_t v, int order, c
 
 /* A coordinate along axis a of a point emitted by cell c: uniform in the cell (nearest),
  * or from the cell's trilinear basis function, the tent of half-width d about its centre
- * (the sum of two uniforms), whose part beyond an outer centre is the clamped edge value:
+ * (the sum of two uniforms), whose part beyond an outer centre of its block is the clamped edge value:
  * uniform between that centre and the grid's face (the same mass, d / 2). Exact: the
  * trilinear emission field is the sum of each cell's j times its basis function. */
-static double emission_point(const FsGrid *g, int c, int a, FsRng *rng) {
+static double emission_point(const FsGrid *g, const FsBlock *b, int c, int a, FsRng *rng) {
     const double lo = g->lo[a], d = g->d[a];
     if (g->interpolation != FS_INTERP_TRILINEAR) return lo + (c + fs_rng_float(rng)) * d;
     double x = fs_rng_float(rng) + fs_rng_float(rng) - 1.0; /* the tent on [-1, 1] */
-    if (c == 0 && x < 0.0) x = -0.5 * fs_rng_float(rng);
-    if (c == g->n[a] - 1 && x > 0.0) x = 0.5 * fs_rng_float(rng);
+    /* the clamped edges are the cell's block's (the interpolation stays within a block) */
+    if (c == b->offset[a] && x < 0.0) x = -0.5 * fs_rng_float(rng);
+    if (c == b->offset[a] + b->n[a] - 1 && x > 0.0) x = 0.5 * fs_rng_float(rng);
     return lo + (c + 0.5 + x) * d;
 }
 
@@ -153,10 +154,9 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
         size_t e = cdf_search(r->emit_cdf, r->n_emit, ue / r->emit_cdf[r->n_emit - 1]);
         size_t v = r->emit_voxel[e];
         double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
-        int k = (int)(v % (size_t)r->grid.n[2]), j = (int)((v / (size_t)r->grid.n[2]) % (size_t)r->grid.n[1]),
-            i = (int)(v / ((size_t)r->grid.n[1] * r->grid.n[2]));
-        int ijk[3] = {i, j, k};
-        for (int a = 0; a < 3; ++a) o[a] = emission_point(&r->grid, ijk[a], a, &rng);
+        int ijk[3];
+        const FsBlock *blk = fs_cell_coords(&r->grid, v, ijk);
+        for (int a = 0; a < 3; ++a) o[a] = emission_point(&r->grid, blk, ijk[a], a, &rng);
         sample_sphere(&rng, dir);
         /* weight: this voxel's 4 pi j V over (photons x pmf of the fire x pmf of the voxel) */
         double fire_lum = r->emit_cdf[r->n_emit - 1];
@@ -411,11 +411,13 @@ int fs_cache_linearise(FsRenderer *r) {
     const int every_cell = r->grid.interpolation == FS_INTERP_TRILINEAR;
     float *lin = (float *)calloc(12 * n, sizeof(float));
     if (!lin) return -1;
-    const long stride[3] = {(long)r->grid.n[1] * r->grid.n[2], r->grid.n[2], 1};
-    for (int i = 0; i < r->grid.n[0]; ++i)
-        for (int j = 0; j < r->grid.n[1]; ++j)
-            for (int k = 0; k < r->grid.n[2]; ++k) {
-                size_t v = vindex(&r->grid, i, j, k);
+    for (int blk = 0; blk < r->grid.n_blocks; ++blk) { /* each block's cells: slopes within the block */
+    const FsBlock *b = &r->grid.blocks[blk];
+    const long stride[3] = {(long)b->n[1] * b->n[2], b->n[2], 1};
+    for (int i = 0; i < b->n[0]; ++i)
+        for (int j = 0; j < b->n[1]; ++j)
+            for (int k = 0; k < b->n[2]; ++k) {
+                size_t v = fs_block_index(b, i, j, k);
                 if (!every_cell && !(r->grid.sigma_s[v] > 0)) continue;
                 int ijk[3] = {i, j, k};
                 const float *fields[2] = {r->cache_single, r->cache_multiple};
@@ -426,7 +428,7 @@ int fs_cache_linearise(FsRenderer *r) {
                     for (int c = 0; c < 3; ++c) row[c] = phi[3 * v + c];
                     for (int a = 0; a < 3; ++a) {
                         double slope = 0.0;
-                        if (here > 0 && ijk[a] > 0 && ijk[a] < r->grid.n[a] - 1) {
+                        if (here > 0 && ijk[a] > 0 && ijk[a] < b->n[a] - 1) {
                             double up = fs_luminance(phi + 3 * (v + stride[a])), down = fs_luminance(phi + 3 * (v - stride[a]));
                             slope = minmod(up - here, here - down) * r->grid.inv_d[a] / here;
                         }
@@ -434,6 +436,7 @@ int fs_cache_linearise(FsRenderer *r) {
                     }
                 }
             }
+    }
     r->cache_lin = lin;
     if (r->bvh && cache_surface_light(r)) return -1;
     /* the camera rays, the control variate and the surfaces read only the rows and that */
@@ -452,7 +455,8 @@ void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double si
     const FsGrid *g = &r->grid;
     for (int a = 0; a < 3; ++a) single[a] = multiple[a] = 0.0;
     if (!r->cache_lin) return;
-    const int ijk[3] = {(int)(v / ((size_t)g->n[1] * g->n[2])), (int)((v / g->n[2]) % g->n[1]), (int)(v % g->n[2])};
+    int ijk[3];
+    fs_cell_coords(g, v, ijk);
     double rel[3];
     for (int a = 0; a < 3; ++a) rel[a] = p[a] - (g->lo[a] + (ijk[a] + 0.5) * g->d[a]);
     const float *row = r->cache_lin + 12 * v;
@@ -507,9 +511,9 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
         if (lin && sigma_s[v] > 0.0f) {
             const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) / (st * st) : len * len * (0.5 - x / 3.0);
             /* the entry point from the cell's centre */
-            const double rx = o[0] + seg.ta * dir[0] - (g->lo[0] + (ci + 0.5) * g->d[0]);
-            const double ry = o[1] + seg.ta * dir[1] - (g->lo[1] + (cj + 0.5) * g->d[1]);
-            const double rz = o[2] + seg.ta * dir[2] - (g->lo[2] + (ck + 0.5) * g->d[2]);
+            const double rx = o[0] + seg.ta * dir[0] - (seg.b->lo[0] + (ci + 0.5) * g->d[0]);
+            const double ry = o[1] + seg.ta * dir[1] - (seg.b->lo[1] + (cj + 0.5) * g->d[1]);
+            const double rz = o[2] + seg.ta * dir[2] - (seg.b->lo[2] + (ck + 0.5) * g->d[2]);
             const float *row = lin + 12 * v;
             /* S(s) = S (1 + g.(rel + s dir)) with S = sigma_s phi / (4 pi): A = S (1 + g.rel), B = S g.dir */
             const double Ts = T * sigma_s[v];
@@ -563,7 +567,9 @@ static double surface_light_at(const FsRenderer *r, const double q[3], const dou
             wc *= ((c >> (2 - a)) & 1) ? w[a] : 1.0 - w[a];
         }
         if (!(wc > 0)) continue;
-        const float *light = r->cache_surface + 6 * vindex(g, ijk[0], ijk[1], ijk[2]);
+        const size_t v = fs_cell_index(g, ijk);
+        if (v == FS_NO_VOXEL) continue; /* between blocks: no cell, no light */
+        const float *light = r->cache_surface + 6 * v;
         const double phi[3] = {light[0], light[1], light[2]};
         const double lum = lum3(phi);
         if (!(lum > 0)) continue;
@@ -624,15 +630,16 @@ static const double FS_GL_W[FS_GL_N] = {1.0, 1.0};
  * these eight with weights wa + (wb - wa) s / len. */
 static void segment_corners(const FsGrid *g, const FsSeg *sg, const double o[3], const double dir[3], double ta,
                             double len, size_t corner[8], double wa[3], double wb[3]) {
-    size_t base = 0;
+    const FsCells b = fs_seg_cells(g, sg, g->n_blocks > 1); /* the segment's block */
+    size_t base = b.base;
     long off[3];
     for (int a = 0; a < 3; ++a) {
         int c0 = (sg->c[a] + 1) / 2 - 1;
-        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= g->n[a] ? g->n[a] - 1 : c0 + 1;
-        long stride = a == 0 ? (long)g->n[1] * g->n[2] : a == 1 ? (long)g->n[2] : 1;
+        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= b.n[a] ? b.n[a] - 1 : c0 + 1;
+        long stride = a == 0 ? (long)b.n[1] * b.n[2] : a == 1 ? (long)b.n[2] : 1;
         base += (size_t)i0 * (size_t)stride;
         off[a] = (long)(i1 - i0) * stride;
-        double x0 = g->lo[a] + (c0 + 0.5) * g->d[a];
+        double x0 = b.lo[a] + (c0 + 0.5) * g->d[a];
         double xa = (o[a] + ta * dir[a] - x0) * g->inv_d[a], xb = (o[a] + (ta + len) * dir[a] - x0) * g->inv_d[a];
         wa[a] = xa < 0.0 ? 0.0 : xa > 1.0 ? 1.0 : xa;
         wb[a] = xb < 0.0 ? 0.0 : xb > 1.0 ? 1.0 : xb;
@@ -674,7 +681,8 @@ FS_NOINLINE void march_cached_trilinear(const FsRenderer *r, const double o[3], 
         const float *row = r->cache_lin + 12 * v;
         /* the cell's centre, for the cache's linear phi */
         double centre[3];
-        for (int a = 0; a < 3; ++a) centre[a] = g->lo[a] + ((seg.c[a] >> 1) + 0.5) * g->d[a];
+        const FsCells cells = fs_seg_cells(g, &seg, g->n_blocks > 1);
+        for (int a = 0; a < 3; ++a) centre[a] = cells.lo[a] + ((seg.c[a] >> 1) + 0.5) * g->d[a];
         const double st0 = fs_trilerp(st8, wa);
         int scatters = 0;
         for (int c = 0; c < 8; ++c) scatters |= ss8[c] > 0;
@@ -724,6 +732,6 @@ void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3]
     if (t1 > t_max) t1 = t_max;
     if (t1 <= t0) return;
     if (r->grid.interpolation == FS_INTERP_TRILINEAR) march_cached_trilinear(r, o, dir, t0, t1, with_emission, out);
-    else if (r->grid.empty_bricks) march_cached_skip(r, o, dir, t0, t1, with_emission, out);
+    else if (r->grid.skip_empty) march_cached_skip(r, o, dir, t0, t1, with_emission, out);
     else march_cached_dense(r, o, dir, t0, t1, with_emission, out);
 }

@@ -29,8 +29,8 @@ static void inscatter_cached(const FsRenderer *r, FsSampler *sp, size_t v, doubl
     local.light_counter = local.place_counter = 0;
     local.light_rotation = fs_rng_float(&local.rng);
     local.cache_lookups = local.cache_hits = 0;
-    int ijk[3] = {(int)(v / ((size_t)r->grid.n[1] * r->grid.n[2])), (int)((v / r->grid.n[2]) % r->grid.n[1]),
-                  (int)(v % r->grid.n[2])};
+    int ijk[3];
+    fs_cell_coords(&r->grid, v, ijk);
     double centre[3], any_dir[3] = {0, 0, 1};
     for (int a = 0; a < 3; ++a) centre[a] = r->grid.lo[a] + (ijk[a] + 0.5) * r->grid.d[a];
     int selection = r->s.light_selection == FS_SELECT_INDEX_GRID ? FS_SELECT_INDEX_GRID : FS_SELECT_ALL;
@@ -147,11 +147,11 @@ FS_ALWAYS_INLINE int march_emission_absorption_k(const FsGrid *g, const double o
             tau_acc = INFINITY;
             break;
         }
-        const double len = seg.tb - seg.ta, tau = fs_segment_tau_sh(g, &seg, o, dir, seg.ta, len, sh);
+        const double len = seg.tb - seg.ta, tau = fs_segment_tau_sh(g, &seg, o, dir, seg.ta, len, sh, skip);
         if (emit && g->emits[seg.v]) {
             /* Eq. 3.5, L_e: the emission source j along the camera ray (Eq. M.3). */
             double e[3];
-            fs_segment_emission_sh(g, &seg, o, dir, seg.ta, len, tau, u, (double)expf((float)-tau_acc), e, sh);
+            fs_segment_emission_sh(g, &seg, o, dir, seg.ta, len, tau, u, (double)expf((float)-tau_acc), e, sh, skip);
             e0 += e[0];
             e1 += e[1];
             e2 += e[2];
