@@ -163,6 +163,7 @@ def cancel_mid_render(smv, out_dir):
     cancelled = render_exr(scene, os.path.join(out_dir, "cancelled.exr"))
     done = final.last_render["samples_done"]
     final.Marcher = plain
+    final._kept.clear()  # the kept renderer is the wrapped one: a plain one for the reference
     scene.firesmoke.samples = 3
     three = render_exr(scene, os.path.join(out_dir, "three.exr"))
     np.save(os.path.join(out_dir, "cancelled.npy"), cancelled)
