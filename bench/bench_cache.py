@@ -1,27 +1,60 @@
-"""The lighting cache's time against its error (issue 16), on the view the artist sees.
+"""The lighting cache's time against its error (issue 16), on five views, beside Mitsuba 3,
+Cycles and the reference estimator, and what the cache costs as the grid grows.
 
-Run: `make bench-cache` (or `.venv/bin/python bench/bench_cache.py [--reference-spp N] [--fresh]`).
-Scene: room_fire_small at t = 12 s, 200x200, the demo's camera (DEFAULT_CAMERA, under the
-hot layer). Every render is measured against a converged RTE reference: the reference
-estimator at --reference-spp samples (default 2048) as two independent halves, whose
-difference gives its own noise. The reference is kept in bench/results/cache_reference.npz
-with what it was made from (case, time, camera, size, samples, the core's settings table),
-and made again when any of that changes or with --fresh (about 5 minutes on 2 cores).
+Run: `make bench-cache` (about 20 minutes on 2 cores, once the references are saved), or
+    .venv/bin/python bench/bench_cache.py [--quick] [--views demo,in_smoke] [--methods cache,mitsuba]
+                                          [--no-scale | --scale-only] [--report-only]
+`--quick` (or FIRESMOKE_BENCH_QUICK=1) checks the machinery in about two minutes: a quarter
+of the pixels, two points per method, throwaway references of 64 samples, small grids.
 
-Timed in the same run, from creating the renderer to the last pass (the cache's build
-included): the lighting cache over photons and samples, the thesis defaults (15 spp) and
-emission-absorption alone (the cheapest image, the baseline the cache adds its build and
-its in-scattering to). Writes bench/results/cache.json (one record per run: scene, method,
-seconds, rms_255, rel_l2) and docs/cache.md with a plot of time against error.
+The views (VIEWS): room_fire_small at t = 12 s from the demo's camera (under the hot
+layer) and from the speed benchmark's camera (inside it, demo.IN_SMOKE_CAMERA); room_fire
+(the same room, output every 0.5 s; read from ../shared/fds_cases when it is there, else
+those views are skipped and the report says so) at t = 5 s (the fire growing), 15 s
+(burning steadily) and 20 s (the end, the room full of smoke), from the demo's camera.
+
+The methods (METHODS, one line each; a new line puts a method on every view's curve and in
+every table): emission and absorption alone (the baseline every ratio is against), the
+thesis defaults, the lighting cache over photons and samples, the reference estimator,
+Mitsuba 3 (tests/mitsuba_reference.py, an independent integrator) and Cycles (Blender
+5.3 from .venv313 when `make venv313` made it, else this venv's bpy), each over samples.
+
+Errors are relative L2 against a converged RTE reference per view and medium: the
+reference estimator at many samples, as two independent halves whose difference gives
+its own noise (printed; errors are also given less that noise, sqrt(e^2 - n^2), since
+the two add in squares). References are saved in bench/results/cache_reference_<view>_
+<interpolation>.npz (float16 RGB, with the samples, the noise and a fingerprint of the
+scene's arrays and the settings the reference reads) and computed only by
+`make bench-cache-references` (`--references`: hours for the in-smoke view; resumable,
+each round is saved in build/bench/); a view whose reference is missing or stale is
+skipped with a message. A change to the reference estimator's code needs `--fresh`.
+
+Time to reach 1% and 3%: on each method's Pareto front (its runs that no other run of it
+beats in both time and error), interpolated in log-log between the runs around the
+target; past its last run only by the fit e^2 = a^2 + c / t (a bias floor plus noise
+falling as one over time) to the front, and never where the floor a is above the target.
+A target is measured at a view only when the reference's noise is at most half of it.
+
+Scale: the cache's build time and peak memory at 64k, 1M and 10M cells (room_fire_small's
+frame resampled to finer grids by nearest cells, fds/synth.cell_map) and the same fire
+padded with empty space, each in a child process of its own (peak resident memory over
+the process before the build, /proc/self/status VmHWM after clearing it).
+
+Writes bench/results/cache.json (one record per run: view, scene, method, seconds,
+rms_255, rel_l2, ...) and docs/cache.md with docs/images/cache_pareto.png.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import itertools
 import json
 import os
+import subprocess
 import sys
 import time
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -29,189 +62,903 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 from machine import machine
 
+# Everything this benchmark takes from the library, in one place (the modules are moving
+# into subpackages: this block is the one edit).
 from firesmoke_addon import core, images
-from firesmoke_addon.demo import DEFAULT_CAMERA
+from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
 from firesmoke_addon.fds import open_case
+from firesmoke_addon.fds.grid import GridSpec
+from firesmoke_addon.fds.synth import cell_map
+from firesmoke_addon.files import atomic_output
 from firesmoke_addon.marcher import Camera, Marcher
-from firesmoke_addon.scene import scene_from_frame
+from firesmoke_addon.scene import scene_from_fields, scene_from_frame
 
-CASE = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
-TIME_S = 12.0
-SIZE = 200
 RESULTS = os.path.join(HERE, "results")
-REFERENCE = os.path.join(RESULTS, "cache_reference.npz")
+WORK = os.path.join(ROOT, "build", "bench")
+DOCS = os.path.join(ROOT, "docs")
+SMALL_CASE = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
+SHARED_CASES = os.environ.get("FIRESMOKE_FDS_CASES", os.path.join(ROOT, "..", "shared", "fds_cases"))
+ROOM_CASE = os.path.join(SHARED_CASES, "room_fire", "room_fire.smv")
+TARGETS = (0.01, 0.03)          # relative L2 targets of the time-to-error tables
+RESOLVED_SHARE = 0.5            # a target is measured where the reference's noise is at most this share of it
+QUICK = bool(os.environ.get("FIRESMOKE_BENCH_QUICK"))
+
+
+@dataclass(frozen=True)
+class View:
+    """One scene and camera. The reference is rendered until its noise (relative L2 of
+    the mean) is at most `reference_noise` or it has `reference_max_spp` samples."""
+
+    key: str
+    label: str
+    case: str
+    time_s: float
+    camera: dict
+    size: int
+    reference_noise: float = 0.0025
+    reference_max_spp: int = 8192
+    viewport: bool = False      # also time the viewport's 100x100 pass after the build
+
+    def camera_for(self, size: int | None = None) -> Camera:
+        return Camera(width=size or self.size, height=size or self.size, **self.camera)
+
+
+VIEWS = [
+    View("demo", "room_fire_small t = 12 s, demo camera", SMALL_CASE, 12.0, DEFAULT_CAMERA, 200, viewport=True),
+    # Inside the hot layer the reference estimator's noise is rare bright paths (light that
+    # left the smoke, met the flame's light in the clear lower layer and came back): it falls
+    # slower than 1 / sqrt(samples) until about 2000 samples, 11% there. At 100x100 its
+    # samples cost a quarter (the relative error does not depend on the pixel count).
+    View("in_smoke", "room_fire_small t = 12 s, in the hot layer", SMALL_CASE, 12.0, IN_SMOKE_CAMERA, 100,
+         reference_noise=0.005, reference_max_spp=131072),
+    View("room_t5", "room_fire t = 5 s (growing), demo camera", ROOM_CASE, 5.0, DEFAULT_CAMERA, 200),
+    View("room_t15", "room_fire t = 15 s (steady), demo camera", ROOM_CASE, 15.0, DEFAULT_CAMERA, 200),
+    View("room_t20", "room_fire t = 20 s (smoke-filled), demo camera", ROOM_CASE, 20.0, DEFAULT_CAMERA, 200),
+]
+
+
+def points(**axes) -> tuple[dict, ...]:
+    """Every combination of the axes' values, the last axis fastest: points(cache_photons=(a, b),
+    samples=(4, 16)) is (a, 4), (a, 16), (b, 4), (b, 16)."""
+    names = list(axes)
+    return tuple(dict(zip(names, values)) for values in itertools.product(*(axes[n] for n in names)))
+
+
+@dataclass(frozen=True)
+class Method:
+    """One way to render a view: `engine` "firesmoke" (the core, `settings` by name),
+    "mitsuba" or "cycles" (each point as two halves, its own noise measured); `sweep` the
+    runs, each its samples per pixel and any settings that vary; the best of `repeat`."""
+
+    key: str
+    label: str
+    engine: str
+    settings: dict = field(default_factory=dict)
+    sweep: tuple[dict, ...] = ()
+    repeat: int = 1
+
+    @property
+    def interpolation(self) -> str:
+        """The medium the method renders, which its reference must share."""
+        return self.settings.get("interpolation", core.defaults()["interpolation"])
+
+
 PHOTONS = (1 << 14, 1 << 16, 1 << 18, 1 << 20)
-SAMPLES = (4, 16, 64)
+# The methods, one line each. The lead's control-variate mode and the cache's trilinear
+# support are one line each, e.g.:
+#   Method("cache_cv", "lighting cache, control variate", "firesmoke", {"mode": "cache_cv"}, points(samples=(4, 16, 64)), 3),
+#   Method("cache_tri", "lighting cache, trilinear", "firesmoke", {"mode": "cache", "interpolation": "trilinear"},
+#          points(samples=(4, 16, 64)), 3),
+METHODS = [
+    Method("ea", "emission and absorption alone (baseline)", "firesmoke", {"mode": "thesis", "single_scattering": False},
+           points(samples=(16,)), 3),
+    Method("thesis", "thesis defaults", "firesmoke", {"mode": "thesis"}, points(samples=(15,))),
+    Method("cache", "lighting cache", "firesmoke", {"mode": "cache"}, points(cache_photons=PHOTONS, samples=(4, 16, 64)),
+           3),
+    Method("reference", "reference estimator", "firesmoke", {"mode": "reference"}, points(samples=(16, 64, 256))),
+    Method("mitsuba", "Mitsuba 3", "mitsuba", {}, points(samples=(64, 256, 1024))),
+    Method("cycles", "Cycles", "cycles", {}, points(samples=(16, 64, 256))),
+]
+BASELINE = "ea"   # every view's "seconds / baseline" is against this method's first run
+CACHE = "cache"   # the method the ratios are about
+# What a point's setting reads as in a run's name.
+POINT_WORDS = {"samples": "{} spp", "cache_photons": "{} photons"}
 
 
-def fingerprint(spp: int) -> str:
-    """What the reference depends on: change any of it and it is rendered again."""
-    table = {name: (spec.default, spec.min, spec.max) for name, spec in core.settings().items()}
-    return json.dumps({"case": os.path.relpath(CASE, ROOT), "time_s": TIME_S, "camera": DEFAULT_CAMERA, "size": SIZE,
-                       "spp": spp, "settings": table}, sort_keys=True, default=str)
+def run_label(method: Method, point: dict) -> str:
+    words = [POINT_WORDS.get(name, name + " {}").format(value) for name, value in point.items()]
+    return ", ".join([method.label, *words])
 
 
-def rte_reference(scene, camera, spp: int, fresh: bool) -> tuple[np.ndarray, float]:
-    """(image, its noise as rel L2 of the mean): two halves of the reference estimator."""
-    key = fingerprint(spp)
-    if not fresh and os.path.exists(REFERENCE):
-        saved = np.load(REFERENCE)
-        if str(saved["fingerprint"]) == key:
-            return saved["image"], float(saved["noise_rel_l2"])
-    print(f"rendering the RTE reference ({spp} spp, two halves)...", flush=True)
-    halves = []
-    for seed in (1001, 2002):
-        m = Marcher(scene, camera, mode="reference", seed=seed)
-        m.render(spp // 2, samples_per_pass=32)
-        halves.append(m.image())
+def quick_method(method: Method) -> Method:
+    """The quick check's version: the first two points, once."""
+    return replace(method, sweep=method.sweep[:2], repeat=1)
+
+
+# ---------------------------------------------------------------------------------- scenes
+
+_SCENES: dict = {}
+
+
+def view_scene(view: View):
+    """The view's render scene (read once per case and time)."""
+    key = (view.case, view.time_s)
+    if key not in _SCENES:
+        _SCENES[key] = scene_from_frame(open_case(view.case).read(view.time_s))
+    return _SCENES[key]
+
+
+def case_label(path: str) -> str:
+    """Where a case was read from, relative to the repository (../shared when it is outside)."""
+    return os.path.relpath(os.path.realpath(path), os.path.realpath(ROOT))
+
+
+# ------------------------------------------------------------------------------ references
+
+# The settings the reference estimator reads, besides its mode: a change in their defaults
+# makes the saved references stale (the others belong to the other modes).
+REFERENCE_READS = ("max_depth", "g", "interpolation", "emission", "background", "step_m")
+REFERENCE_ROUND_SPP = 128       # samples per half per round: each round is saved
+REFERENCE_SEEDS = (1001, 2002)  # half h, round k: seed REFERENCE_SEEDS[h] + 7919 k
+
+
+def scene_digest(scene) -> str:
+    """SHA-1 of the arrays the reference renders: a new importer or optics rule changes it."""
+    h = hashlib.sha1()
+    for array in (scene.sigma_t, scene.sigma_s, scene.emission, scene.solid):
+        if array is not None:
+            a = np.ascontiguousarray(array)
+            h.update(str((a.shape, a.dtype.str)).encode())
+            h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def reference_settings(interpolation: str) -> dict:
+    return {"mode": "reference", "interpolation": interpolation}
+
+
+def reference_fingerprint(view: View, scene, interpolation: str) -> str:
+    defaults = core.defaults()
+    return json.dumps({"case": case_label(view.case), "time_s": view.time_s, "camera": view.camera,
+                       "size": view.size, "scene_sha1": scene_digest(scene),
+                       "settings": {**{n: defaults.get(n) for n in REFERENCE_READS}, **reference_settings(interpolation)}},
+                      sort_keys=True, default=str)
+
+
+def reference_name(view: View, interpolation: str) -> str:
+    return f"cache_reference_{view.key}_{interpolation}.npz"
+
+
+def save_npz(folder: str, name: str, **arrays) -> None:
+    os.makedirs(folder, exist_ok=True)
+    with atomic_output(folder, name, overwrite=True) as temporary, open(temporary, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+
+
+def load_reference(view: View, scene, interpolation: str) -> dict | None:
+    """The saved reference if it was made from this view, scene and settings, else None."""
+    path = os.path.join(RESULTS, reference_name(view, interpolation))
+    if not os.path.exists(path):
+        return None
+    saved = np.load(path)
+    if str(saved["fingerprint"]) != reference_fingerprint(view, scene, interpolation):
+        return None
+    return {"image": saved["image"].astype(np.float32), "noise_rel_l2": float(saved["noise_rel_l2"]),
+            "samples": int(saved["samples"]), "seconds": float(saved["seconds"]), "date": str(saved["date"]),
+            "machine": str(saved["machine"]), "file": os.path.relpath(path, ROOT)}
+
+
+def render_reference(view: View, scene, interpolation: str, camera: Camera | None = None, noise: float | None = None,
+                     max_spp: int | None = None, round_spp: int = REFERENCE_ROUND_SPP, save: bool = True) -> dict:
+    """The reference estimator in rounds of `round_spp` samples per half (each round a new
+    renderer with its own seed), until the mean's noise is at most `noise` (after two rounds)
+    or it has `max_spp` samples. With `save`, every round goes to build/bench/ (a cut-off
+    run continues from there) and the result to bench/results/ as float16 RGB."""
+    camera = camera or view.camera_for()
+    noise = view.reference_noise if noise is None else noise
+    max_spp = view.reference_max_spp if max_spp is None else max_spp
+    fingerprint = reference_fingerprint(view, scene, interpolation)
+    partial = reference_name(view, interpolation).replace(".npz", ".partial.npz")
+    shape = (camera.height, camera.width, 3)
+    sums, rounds, seconds = np.zeros((2, *shape)), 0, 0.0
+    if save and os.path.exists(os.path.join(WORK, partial)):
+        saved = np.load(os.path.join(WORK, partial))
+        if str(saved["fingerprint"]) == fingerprint and int(saved["round_spp"]) == round_spp:
+            sums, rounds, seconds = saved["sums"], int(saved["rounds"]), float(saved["seconds"])
+            print(f"  {view.key}: continuing from {2 * rounds * round_spp} samples", flush=True)
+    settings = reference_settings(interpolation)
+    while True:
+        done = 2 * rounds * round_spp
+        if rounds >= 2:
+            halves = sums / (rounds * round_spp)
+            measured = 0.5 * images.relative_l2(halves[0], halves[1])
+            if measured <= noise or done >= max_spp:
+                break
+        started = time.perf_counter()
+        for h, seed in enumerate(REFERENCE_SEEDS):
+            m = Marcher(scene, camera, seed=seed + 7919 * rounds, **settings)
+            m.render(round_spp, samples_per_pass=32)
+            sums[h] += m.image()[..., :3] * round_spp
+        rounds += 1
+        seconds += time.perf_counter() - started
+        if save:
+            save_npz(WORK, partial, sums=sums, rounds=rounds, seconds=seconds, round_spp=round_spp,
+                     fingerprint=fingerprint)
+        if rounds >= 2:
+            halves = sums / (rounds * round_spp)
+            print(f"  {view.key} reference ({interpolation}): {2 * rounds * round_spp} spp, {seconds:.0f} s, noise "
+                  f"{100 * 0.5 * images.relative_l2(halves[0], halves[1]):.2f}%", flush=True)
     image = 0.5 * (halves[0] + halves[1])
-    noise = 0.5 * images.relative_l2(halves[0], halves[1])
-    os.makedirs(RESULTS, exist_ok=True)
-    np.savez_compressed(REFERENCE, image=image, noise_rel_l2=noise, fingerprint=key)
-    return image, noise
+    ref = {"image": image.astype(np.float32), "noise_rel_l2": measured, "samples": done, "seconds": seconds,
+           "date": time.strftime("%Y-%m-%d"), "machine": machine(),
+           "file": os.path.relpath(os.path.join(RESULTS, reference_name(view, interpolation)), ROOT)}
+    if save:
+        # float16 keeps 11 bits: 0.05% per pixel at most, about 0.03% relative L2
+        save_npz(RESULTS, reference_name(view, interpolation), image=image.astype(np.float16),
+                 noise_rel_l2=measured, samples=done, seconds=seconds, date=ref["date"], machine=ref["machine"],
+                 fingerprint=fingerprint)
+        os.remove(os.path.join(WORK, partial))
+        ref["image"] = image.astype(np.float16).astype(np.float32)  # what a later run loads
+    return ref
 
 
-def timed(scene, camera, spp: int, **settings) -> tuple[float, np.ndarray, dict]:
-    t = time.perf_counter()
+# ------------------------------------------------------------------------------- renderers
+
+
+def render_firesmoke(method: Method, point: dict, scene, camera: Camera) -> dict:
+    """One timed render, from creating the renderer to the last pass (the cache's build included)."""
+    settings = {**method.settings, **{k: v for k, v in point.items() if k != "samples"}}
+    started = time.perf_counter()
     m = Marcher(scene, camera, **settings)
-    m.render(spp, samples_per_pass=spp)
-    return time.perf_counter() - t, m.image(), m.stats()
+    m.render(point["samples"], samples_per_pass=point["samples"])
+    seconds = time.perf_counter() - started
+    return {"seconds": seconds, "image": m.image()[..., :3],
+            "build_seconds": m.stats().get("cache_build_seconds", 0.0)}
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--reference-spp", type=int, default=2048)
-    parser.add_argument("--fresh", action="store_true", help="render the reference again even if saved")
-    args = parser.parse_args()
-    case = open_case(CASE)
-    scene = scene_from_frame(case.read(TIME_S))
-    camera = Camera(width=SIZE, height=SIZE, **DEFAULT_CAMERA)
-    reference, noise = rte_reference(scene, camera, args.reference_spp, args.fresh)
-    exposure = images.auto_exposure(reference)
-    records = []
+_MITSUBA_WARM = []
 
-    def run(method: str, spp: int, repeat: int = 3, **settings) -> dict:
-        best = None
-        for _ in range(repeat):  # best of `repeat`: this 2-core VM's speed moves by tens of per cent
-            seconds, image, stats = timed(scene, camera, spp, **settings)
-            best = seconds if best is None else min(best, seconds)
-        record = {"scene": f"{case.chid} t={TIME_S:g} s {SIZE}x{SIZE} demo camera", "method": method,
-                  "settings": {"samples": spp, **settings}, "seconds": best,
-                  "build_seconds": stats.get("cache_build_seconds", 0.0),
-                  "rms_255": images.rms_255(image, reference, exposure),
-                  "rel_l2": images.relative_l2(image, reference)}
-        records.append(record)
-        print(f"  {method:44s} {best:7.2f} s  rel L2 {100 * record['rel_l2']:5.2f}%  RMS {record['rms_255']:5.2f}",
-              flush=True)
-        return record
 
-    print(f"machine: {machine()}; RTE reference {args.reference_spp} spp, its noise {100 * noise:.2f}% rel L2")
-    ea = run("emission and absorption alone (baseline)", 16, mode="thesis", single_scattering=False)
-    thesis = run("thesis defaults, 15 spp", 15, repeat=1, mode="thesis")
-    for photons in PHOTONS:
-        for spp in SAMPLES:
-            run(f"lighting cache, {photons} photons, {spp} spp", spp, mode="cache", cache_photons=photons)
-    default = next(r for r in records if r["method"] == f"lighting cache, {core.defaults()['cache_photons']} "
-                                                         f"photons, 16 spp")
-    # The viewport: a 100x100 preview builds the cache once per frame and edit, then each
-    # pass costs what emission and absorption do.
-    preview = Camera(width=100, height=100, **DEFAULT_CAMERA)
-    m = Marcher(scene, preview, mode="cache")
+def render_mitsuba(method: Method, point: dict, scene, camera: Camera) -> dict | None:
+    """Mitsuba 3 as two halves of half the samples (seeds 1, 2), after a JIT warm-up that is
+    not timed; None where Mitsuba cannot run here (the reason is printed once)."""
+    import mitsuba_reference
+
+    reason = mitsuba_reference.available()
+    if reason:
+        if not _MITSUBA_WARM:
+            print(f"  Mitsuba 3 skipped: {reason}")
+            _MITSUBA_WARM.append(False)
+        return None
+    interpolation = method.interpolation
+    if not _MITSUBA_WARM:
+        mitsuba_reference.render(scene, replace(camera, width=8, height=8), 4, interpolation=interpolation)
+        _MITSUBA_WARM.append(True)
+    started = time.perf_counter()
+    halves = [mitsuba_reference.render(scene, camera, max(1, point["samples"] // 2), seed=seed,
+                                       interpolation=interpolation) for seed in (1, 2)]
+    return {"seconds": time.perf_counter() - started, "image": 0.5 * (halves[0] + halves[1]),
+            "own_noise_rel_l2": 0.5 * images.relative_l2(halves[0], halves[1])}
+
+
+def cycles_python() -> tuple[str, str]:
+    """The Python that runs Cycles and its Blender version: .venv313's bpy 5.3 (null-
+    scattering volumes, unbiased, about 6x faster here) if `make venv313` made it, else ours."""
+    for python in (os.path.join(ROOT, ".venv313", "bin", "python"), sys.executable):
+        if os.path.exists(python):
+            probe = "import bpy, os, sys; print(bpy.app.version_string); sys.stdout.flush(); os._exit(0)"
+            out = subprocess.run([python, "-c", probe], capture_output=True, text=True, check=False).stdout
+            if out.strip():
+                return python, out.strip().splitlines()[-1]
+    return sys.executable, "?"
+
+
+_CYCLES: dict = {}
+
+
+def cycles_command(view: View, camera: Camera, samples: int, seed: int, settings: dict) -> tuple[float, np.ndarray] | None:
+    """One Cycles render by the headless command (`python -m firesmoke_addon.render --engine
+    cycles --surfaces black`: the library's scene, no walls and black obstructions, where the
+    import's grey walls and floor made the demo's view 12% brighter) in a process of its own:
+    the command's render time (the grids made into a Blender volume, Cycles' set-up and its
+    samples; Blender's start-up and the import not counted) and the image (linear RGB)."""
+    if "python" not in _CYCLES:
+        _CYCLES["python"], _CYCLES["blender"] = cycles_python()
+    os.makedirs(WORK, exist_ok=True)
+    npy, stats = (os.path.join(WORK, f"cycles_{view.key}_{seed}{ext}") for ext in (".npy", ".json"))
+    args = [_CYCLES["python"], "-m", "firesmoke_addon.render", view.case, "--time", str(view.time_s), "--out", npy,
+            "--json", stats, "--engine", "cycles", "--width", str(camera.width), "--height", str(camera.height),
+            "--spp", str(samples), "--camera", ",".join(map(str, view.camera["position"])),
+            "--look-at", ",".join(map(str, view.camera["look_at"])), "--fov", str(view.camera["fov_y_deg"]),
+            "--surfaces", "black", "--set", f"seed={seed}"]
+    for name, value in settings.items():
+        args += ["--set", f"{name}={value}"]
+    proc = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, check=False)
+    if proc.returncode != 0:
+        print(f"  Cycles failed ({view.key}, {samples} spp): {proc.stderr.strip()[-500:]}")
+        return None
+    with open(stats) as fh:
+        return json.load(fh)["render_s"], np.load(npy)[..., :3]
+
+
+def render_cycles(method: Method, point: dict, view: View, camera: Camera) -> dict | None:
+    """Cycles as two halves (seeds 1, 2). Its time is the sampling alone: a half of n
+    samples that took t(n) counts (t(n) - t(1)) n / (n - 1), with t(1) a 1-sample render of
+    the view (made once per view and size): a fixed set-up (the grids made into a Blender
+    volume, Cycles' scene) plus a time per sample, the set-up being what a scene already in
+    Blender would not spend."""
+    setup_key = (view.key, camera.width, json.dumps(method.settings, sort_keys=True))
+    if setup_key not in _CYCLES:
+        one = cycles_command(view, camera, 1, 3, method.settings)
+        if one is None:
+            return None
+        _CYCLES[setup_key] = one[0]
+    one_sample = _CYCLES[setup_key]
+    halves, seconds, sampling = [], 0.0, 0.0
+    n = max(1, point["samples"] // 2)
+    for seed in (1, 2):
+        run = cycles_command(view, camera, n, seed, method.settings)
+        if run is None:
+            return None
+        seconds += run[0]
+        sampling += max(run[0] - one_sample, 0.0) * n / max(n - 1, 1)
+        halves.append(run[1])
+    return {"seconds": max(sampling, 1e-3), "seconds_with_setup": seconds, "image": 0.5 * (halves[0] + halves[1]),
+            "own_noise_rel_l2": 0.5 * images.relative_l2(halves[0], halves[1]), "blender": _CYCLES["blender"]}
+
+
+def viewport_pass(scene, view: View) -> dict:
+    """The viewport: a 100x100 preview builds the cache once per frame and edit, then each
+    pass costs what emission and absorption do (best of five passes)."""
+    m = Marcher(scene, view.camera_for(100), mode="cache")
     m.render(1)
     passes = []
     for _ in range(5):
-        t = time.perf_counter()
+        started = time.perf_counter()
         m.render(1)
-        passes.append(time.perf_counter() - t)
-    viewport = {"scene": records[0]["scene"], "method": "viewport pass, 100x100, 1 spp, after the build",
-                "settings": {"samples": 1, "mode": "cache"}, "seconds": min(passes),
-                "build_seconds": m.stats()["cache_build_seconds"], "rms_255": None, "rel_l2": None}
-    records.append(viewport)
-    print(f"  {viewport['method']:44s} {1000 * viewport['seconds']:7.1f} ms (build {viewport['build_seconds']:.2f} s)")
-    os.makedirs(RESULTS, exist_ok=True)
-    with open(os.path.join(RESULTS, "cache.json"), "w") as fh:
-        json.dump({"machine": machine(), "date": time.strftime("%Y-%m-%d"), "reference_spp": args.reference_spp,
-                   "reference_noise_rel_l2": noise, "runs": records}, fh, indent=1)
-    write_report(records, ea, thesis, default, noise, args.reference_spp)
+        passes.append(time.perf_counter() - started)
+    return {"seconds": min(passes), "build_seconds": m.stats()["cache_build_seconds"]}
+
+
+# ------------------------------------------------------------------------------ one view
+
+
+def bench_view(view: View, methods: list[Method], size: int, quick: bool) -> dict:
+    """Every method's runs on one view, each against the reference of its medium."""
+    scene = view_scene(view)
+    camera = view.camera_for(size)
+    refs, records = {}, []
+    for interpolation in dict.fromkeys(m.interpolation for m in methods):
+        ref = None if quick else load_reference(view, scene, interpolation)
+        if ref is None and quick:  # a throwaway reference: checks the machinery, measures nothing
+            ref = render_reference(view, scene, interpolation, camera, noise=0.0, max_spp=64, round_spp=16,
+                                   save=False)
+        if ref is None:
+            print(f"  {view.key}: no reference for {interpolation} (make bench-cache-references); "
+                  f"its methods are skipped")
+            continue
+        refs[interpolation] = ref
+        print(f"  {view.key} reference ({interpolation}): {ref['samples']} spp, noise "
+              f"{100 * ref['noise_rel_l2']:.2f}% rel L2", flush=True)
+    for method in methods:
+        ref = refs.get(method.interpolation)
+        if ref is None:
+            continue
+        exposure = images.auto_exposure(ref["image"])
+        for point in method.sweep:
+            best = None
+            for _ in range(method.repeat):  # best of `repeat`: this 2-core VM's speed moves by tens of per cent
+                if method.engine == "firesmoke":
+                    run = render_firesmoke(method, point, scene, camera)
+                elif method.engine == "mitsuba":
+                    run = render_mitsuba(method, point, scene, camera)
+                else:
+                    run = render_cycles(method, point, view, camera)
+                if run is None:
+                    break
+                best = run if best is None or run["seconds"] < best["seconds"] else best
+            if best is None:
+                break
+            error = images.relative_l2(best["image"], ref["image"])
+            record = {"view": view.key, "scene": f"{view.label}, {camera.width}x{camera.height}",
+                      "method_key": method.key, "method": run_label(method, point), "engine": method.engine,
+                      "settings": {**method.settings, **point}, "interpolation": method.interpolation,
+                      "seconds": best["seconds"], "repeat": method.repeat,
+                      "build_seconds": best.get("build_seconds", 0.0),
+                      "rms_255": images.rms_255(best["image"], ref["image"], exposure), "rel_l2": error,
+                      "rel_l2_less_reference_noise": float(np.sqrt(max(error ** 2 - ref["noise_rel_l2"] ** 2, 0.0))),
+                      "own_noise_rel_l2": best.get("own_noise_rel_l2"),
+                      **{k: best[k] for k in ("seconds_with_setup", "blender") if k in best}}
+            records.append(record)
+            own = (f"  own noise {100 * record['own_noise_rel_l2']:5.2f}%" if record["own_noise_rel_l2"] is not None
+                   else "")
+            print(f"  {view.key:9s} {record['method']:48s} {best['seconds']:8.2f} s  rel L2 {100 * error:6.2f}%  "
+                  f"RMS {record['rms_255']:5.2f}{own}", flush=True)
+    viewport = viewport_pass(scene, view) if view.viewport and not quick else None
+    if viewport:
+        print(f"  {view.key:9s} viewport pass 100x100 after the build  {1000 * viewport['seconds']:.1f} ms "
+              f"(build {viewport['build_seconds']:.2f} s)")
+    return {"view": view.key, "label": view.label, "case": case_label(view.case), "time_s": view.time_s,
+            "camera": view.camera, "size": camera.width,
+            "references": {k: {n: v for n, v in r.items() if n != "image"} for k, r in refs.items()},
+            "records": records, "viewport": viewport}
+
+
+# ------------------------------------------------------------------------- time to error
+
+
+def pareto_front(records: list[dict], key: str) -> list[dict]:
+    """The runs no other run beats in both time and error, by increasing time."""
+    front = []
+    for r in sorted(records, key=lambda r: (r["seconds"], r[key])):
+        if not front or r[key] < front[-1][key]:
+            front.append(r)
+    return front
+
+
+def fit_floor(front: list[dict], key: str) -> tuple[float, float] | None:
+    """(a, c) of e^2 = a^2 + c / t fitted to the front in relative terms (each point's
+    squared error weighted by its inverse), a^2 >= 0; None below three runs."""
+    if len(front) < 3:
+        return None
+    t = np.array([r["seconds"] for r in front])
+    e2 = np.array([r[key] for r in front]) ** 2
+    w = 1.0 / np.maximum(e2, 1e-30)
+    design = np.stack([np.ones_like(t), 1.0 / t], axis=1) * w[:, None]
+    (a2, c), *_ = np.linalg.lstsq(design, e2 * w, rcond=None)
+    if a2 < 0:  # no floor: noise alone
+        a2, c = 0.0, float(np.sum(w * w * e2 / t) / np.sum(w * w / t ** 2))
+    if c <= 0:
+        return None
+    return float(np.sqrt(a2)), float(c)
+
+
+def time_to(records: list[dict], target: float, key: str) -> dict:
+    """When the method's front first reaches `target`: measured (a run at or under it,
+    interpolated in log-log from the run before), extrapolated by the fit, or never."""
+    front = pareto_front(records, key)
+    if not front:
+        return {"how": "no runs"}
+    for i, r in enumerate(front):
+        if r[key] <= target:
+            if i == 0 or r[key] <= 0:
+                return {"how": "measured", "seconds": r["seconds"]}
+            p = front[i - 1]
+            u = np.log(target / p[key]) / np.log(r[key] / p[key])
+            return {"how": "measured", "seconds": float(np.exp(np.log(p["seconds"]) + u * np.log(r["seconds"] /
+                                                                                                 p["seconds"])))}
+    fit = fit_floor(front, key)
+    best = front[-1]
+    if fit is None:
+        return {"how": "not reached", "best": best[key], "best_seconds": best["seconds"]}
+    a, c = fit
+    if a >= target:
+        return {"how": "never", "floor": a, "c": c, "best": best[key], "best_seconds": best["seconds"]}
+    return {"how": "extrapolated", "seconds": c / (target ** 2 - a ** 2), "floor": a, "c": c, "best": best[key],
+            "best_seconds": best["seconds"]}
+
+
+def time_to_error(view_result: dict, methods: list[Method]) -> dict:
+    """Per method and target: the time to reach it (time_to), or why not; with the
+    reference's noise too large for the target, "not resolved"."""
+    out = {}
+    for method in methods:
+        runs = [r for r in view_result["records"] if r["method_key"] == method.key]
+        ref = view_result["references"].get(method.interpolation)
+        if not runs or ref is None:
+            continue
+        out[method.key] = {}
+        for target in TARGETS:
+            if ref["noise_rel_l2"] > RESOLVED_SHARE * target:
+                out[method.key][f"{target:g}"] = {"how": "not resolved", "reference_noise": ref["noise_rel_l2"]}
+            else:
+                out[method.key][f"{target:g}"] = time_to(runs, target, "rel_l2_less_reference_noise")
+    return out
+
+
+def ratio(times: dict, other: str, target: float) -> dict:
+    """How many times faster the cache reaches `target` than `other` (t_other / t_cache)."""
+    a, b = times.get(CACHE, {}).get(f"{target:g}"), times.get(other, {}).get(f"{target:g}")
+    if not a or not b:
+        return {"ratio": None, "why": "not run"}
+    if "seconds" in a and "seconds" in b:
+        return {"ratio": b["seconds"] / a["seconds"], "how": f"{a['how']} / {b['how']}"}
+    return {"ratio": None, "why": f"cache {a['how']}, {other} {b['how']}"}
+
+
+# ----------------------------------------------------------------------------------- scale
+
+SCALE_CELLS = (64_000, 1_000_000, 10_000_000)
+SCALE_PADDED = (1_000_000, 2)   # the 1M grid, padded by this factor per axis with empty cells
+QUICK_SCALE_CELLS = (64_000, 256_000)
+QUICK_SCALE_PADDED = (64_000, 2)
+
+
+def resampled_scene(cells: int, pad: int = 1):
+    """room_fire_small at t = 12 s on a grid of about `cells` cells (each finer cell takes
+    the value of the source cell holding its centre: fds/synth.cell_map), then centred in
+    `pad` times as many cells along each axis of empty space (no smoke, no heat release,
+    ambient temperature)."""
+    frame = open_case(SMALL_CASE).read(12.0)
+    grid = frame.grid
+    factor = (cells / np.prod(grid.shape)) ** (1.0 / 3.0)
+    shape = tuple(max(1, int(round(n * factor))) for n in grid.shape)
+    index = np.ix_(*(cell_map(n, m) for n, m in zip(grid.shape, shape)))
+    fields = {name: np.ascontiguousarray(values[index]) for name, values in frame.fields.items()}
+    solid = np.ascontiguousarray(frame.solid[index])
+    spacing = tuple(span / m for span, m in zip(np.subtract(grid.max_corner_m, grid.min_corner_m), shape))
+    lo = tuple(grid.min_corner_m)
+    if pad > 1:
+        width = [((pad - 1) * m // 2, (pad - 1) * m - (pad - 1) * m // 2) for m in shape]
+        ambient = {"temperature_k": float(np.median(fields["temperature_k"][..., 0]))}  # the floor's air
+        fields = {name: np.pad(values, width, constant_values=ambient.get(name, 0.0)) for name, values in fields.items()}
+        solid = np.pad(solid, width)
+        lo = tuple(c - w[0] * d for c, w, d in zip(lo, width, spacing))
+        shape = solid.shape
+    return scene_from_fields(fields, GridSpec(lo, spacing, tuple(int(n) for n in shape)), solid)
+
+
+def _memory_kib(field_name: str) -> int:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(field_name + ":"):
+                return int(line.split()[1])
     return 0
 
 
-def viewport_line(records) -> str:
-    v = next(r for r in records if r["method"].startswith("viewport"))
-    return (f"{v['build_seconds']:.2f} s a preview pass takes {1000 * v['seconds']:.0f} ms (target 50 ms; "
-            "best of five)")
+def scale_child(cells: int, pad: int) -> dict:
+    """In a process of its own: the cache built once on the resampled grid (a 16x16 camera,
+    one sample: the build is nearly all of the pass), its time and the peak resident memory
+    it added over the process before the pass."""
+    scene = resampled_scene(cells, pad)
+    m = Marcher(scene, Camera(width=16, height=16, **DEFAULT_CAMERA), mode="cache")
+    before = _memory_kib("VmRSS")
+    with open("/proc/self/clear_refs", "w") as fh:  # the peak (VmHWM) starts again from here
+        fh.write("5")
+    started = time.perf_counter()
+    m.render(1)
+    seconds = time.perf_counter() - started
+    stats = m.stats()
+    return {"cells": int(np.prod(scene.grid.shape)), "shape": list(scene.grid.shape), "pad": pad,
+            "scattering_cells": int((scene.sigma_s > 0).sum()), "first_pass_seconds": seconds,
+            "build_seconds": stats["cache_build_seconds"], "photons": core.defaults()["cache_photons"],
+            "peak_extra_bytes": 1024 * (_memory_kib("VmHWM") - before),
+            "kept_extra_bytes": 1024 * (_memory_kib("VmRSS") - before)}
 
 
-def write_report(records, ea, thesis, default, noise, reference_spp) -> None:
+def scale(quick: bool) -> dict:
+    cells = QUICK_SCALE_CELLS if quick else SCALE_CELLS
+    padded_cells, pad = QUICK_SCALE_PADDED if quick else SCALE_PADDED
+    runs = []
+    for n, p in [(n, 1) for n in cells] + [(padded_cells, pad)]:
+        best = None
+        for _ in range(1 if quick else 3):  # best of three builds, each in a fresh process
+            proc = subprocess.run([sys.executable, os.path.abspath(__file__), "--scale-child", f"{n},{p}"],
+                                  capture_output=True, text=True, cwd=ROOT, check=False)
+            line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
+            if proc.returncode != 0 or not line:
+                print(f"  scale {n} cells x{p}: failed: {proc.stderr.strip()[-800:]}")
+                break
+            run = json.loads(line[-1][7:])
+            if best is None or run["build_seconds"] < best["build_seconds"]:
+                best = {**run, "peak_extra_bytes": max(run["peak_extra_bytes"], (best or run)["peak_extra_bytes"])}
+        if best is None:
+            continue
+        runs.append(best)
+        print(f"  scale {best['cells']:>10,} cells ({'x'.join(map(str, best['shape']))}{', padded' if p > 1 else ''}): "
+              f"build {best['build_seconds']:.2f} s, peak +{best['peak_extra_bytes'] / 2**20:.0f} MiB, kept "
+              f"+{best['kept_extra_bytes'] / 2**20:.0f} MiB", flush=True)
+    dense = [r for r in runs if r["pad"] == 1]
+    growth = None
+    if len(dense) >= 2:  # least squares: seconds = s0 + s1 cells, bytes = b0 + b1 cells
+        n = np.array([r["cells"] for r in dense], float)
+        A = np.stack([np.ones_like(n), n], axis=1)
+        s = np.linalg.lstsq(A, np.array([r["build_seconds"] for r in dense]), rcond=None)[0]
+        b = np.linalg.lstsq(A, np.array([r["peak_extra_bytes"] for r in dense], float), rcond=None)[0]
+        k = np.linalg.lstsq(A, np.array([r["kept_extra_bytes"] for r in dense], float), rcond=None)[0]
+        growth = {"seconds_fixed": s[0], "seconds_per_cell": s[1], "peak_bytes_fixed": b[0], "peak_bytes_per_cell": b[1],
+                  "kept_bytes_per_cell": k[1]}
+    empty = None
+    base = next((r for r in dense if r["cells"] == padded_cells or abs(r["cells"] / padded_cells - 1) < 0.01), None)
+    padded = next((r for r in runs if r["pad"] > 1), None)
+    if base and padded:
+        empty = {"cells_ratio": padded["cells"] / base["cells"], "seconds_ratio": padded["build_seconds"] /
+                 base["build_seconds"], "peak_bytes_ratio": padded["peak_extra_bytes"] / base["peak_extra_bytes"],
+                 "peak_bytes_per_empty_cell": (padded["peak_extra_bytes"] - base["peak_extra_bytes"]) /
+                 (padded["cells"] - base["cells"])}
+    return {"runs": runs, "growth": growth, "empty": empty}
+
+
+# ---------------------------------------------------------------------------------- report
+
+
+def plot(results: list[dict], methods: list[Method], picture: str) -> str:
+    """One figure, a panel per view: seconds against relative L2 (log-log), each method's
+    runs as points and its Pareto front as a line, the reference's noise dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for photons in PHOTONS:
-        runs = [r for r in records if r["method"].startswith(f"lighting cache, {photons} photons")]
-        ax.plot([r["seconds"] for r in runs], [100 * r["rel_l2"] for r in runs], "o-", label=f"cache, {photons} photons")
-    ax.plot([thesis["seconds"]], [100 * thesis["rel_l2"]], "s", label="thesis defaults, 15 spp")
-    ax.axhline(1.0, color="grey", lw=0.5)
-    ax.axvline(0.5, color="grey", lw=0.5)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
     from matplotlib.ticker import FormatStrFormatter
 
-    for axis in (ax.xaxis, ax.yaxis):  # plain numbers on the log axes, not powers of ten
-        axis.set_major_formatter(FormatStrFormatter("%g"))
-        axis.set_minor_formatter(FormatStrFormatter("%g"))
-    ax.set_xlabel("seconds (2 cores), build included")
-    ax.set_ylabel("relative L2 from the RTE reference (%)")
-    ax.legend(fontsize=7)
+    cols = min(3, len(results))
+    rows = -(-len(results) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.2 * rows), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax in axes.ravel()[len(results):]:
+        ax.axis("off")
+    for ax, result in zip(axes.ravel(), results):
+        for i, method in enumerate(methods):
+            runs = [r for r in result["records"] if r["method_key"] == method.key]
+            if not runs:
+                continue
+            colour = colours[i % len(colours)]
+            ax.scatter([r["seconds"] for r in runs], [100 * r["rel_l2"] for r in runs], s=14, color=colour, alpha=0.6)
+            front = pareto_front(runs, "rel_l2")
+            ax.plot([r["seconds"] for r in front], [100 * r["rel_l2"] for r in front], "-", color=colour,
+                    label=method.label)
+        for interpolation, ref in result["references"].items():
+            ax.axhline(100 * ref["noise_rel_l2"], color="black", ls="--", lw=0.7,
+                       label=f"reference's noise ({interpolation})")
+        for target in TARGETS:
+            ax.axhline(100 * target, color="grey", lw=0.5)
+        ax.axvline(0.5, color="grey", lw=0.5)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        for axis in (ax.xaxis, ax.yaxis):  # plain numbers on the log axes, not powers of ten
+            axis.set_major_formatter(FormatStrFormatter("%g"))
+        ax.set_title(f"{result['label']}, {result['size']}x{result['size']}", fontsize=9)
+        ax.set_xlabel("seconds (2 cores)")
+        ax.set_ylabel("relative L2 from the RTE reference (%)")
+        ax.legend(fontsize=6)
     fig.tight_layout()
-    picture = os.path.join(ROOT, "docs", "images", "cache_pareto.png")
-    fig.savefig(picture, dpi=110)
-    under = [r for r in records if r["seconds"] <= 0.5 and r["method"].startswith("lighting cache")]
-    best_fast = min(under, key=lambda r: r["rel_l2"]) if under else None
-    best = min((r for r in records if r["method"].startswith("lighting cache")), key=lambda r: r["rel_l2"])
+    os.makedirs(os.path.dirname(picture), exist_ok=True)
+    fig.savefig(picture, dpi=90)
+    plt.close(fig)
+    return picture
+
+
+def pct(x: float | None, digits: int = 2) -> str:
+    return "-" if x is None else f"{100 * x:.{digits}f}%"
+
+
+def when(t: dict) -> str:
+    """A time_to result in words."""
+    how = t.get("how")
+    if how == "measured":
+        return f"{t['seconds']:.2f} s"
+    if how == "extrapolated":
+        return f"~{t['seconds']:.3g} s (fit)"
+    if how == "never":
+        return f"never (floor {pct(t['floor'])})"
+    if how == "not reached":
+        return f"not reached ({pct(t['best'])} at {t['best_seconds']:.1f} s)"
+    if how == "not resolved":
+        return "not resolved"
+    return "-"
+
+
+def ratio_text(r: dict) -> str:
+    return f"{r['ratio']:.3g}x" if r.get("ratio") else "-"
+
+
+def write_report(result: dict, methods: list[Method]) -> None:
+    views = result["views"]
+    picture = plot(views, methods, os.path.join(DOCS, "images", "cache_pareto.png"))
     lines = ["# The lighting cache: time against error", "",
-             f"Written by `bench/bench_cache.py` (`make bench-cache`) on {time.strftime('%Y-%m-%d')}, on {machine()}.",
-             (f"Scene: room_fire_small at t = {TIME_S:g} s, {SIZE}x{SIZE}, the demo's camera. Errors against the "
-             f"reference estimator at {reference_spp} spp (its own noise {100 * noise:.2f}% relative L2). Times from "
-             "creating the renderer to the last pass, the cache's build included; best of three."), "",
-             "![time against error](images/cache_pareto.png)", "",
-             "| method | seconds | build s | rel L2 | RMS 0-255 | seconds / baseline |", "|---|---|---|---|---|---|"]
-    for r in records:
-        if r["rel_l2"] is None:
+             (f"Written by `bench/bench_cache.py` (`make bench-cache`) on {result['date']}, on {result['machine']}"
+              + (", in the quick check's settings (throwaway references: these numbers measure nothing)"
+                 if result["quick"] else "") + ". "
+              + "**This 2-core machine was shared with other jobs while it ran: the seconds are noisy (tens of per "
+              "cent) and to be taken again on a quiet machine; the errors are not affected.** "
+              "Times run from creating the renderer to its last pass (the cache's build included); the firesmoke "
+              "runs of the cache and the baseline are the best of three, the others run once. Mitsuba 3 and Cycles "
+              "render each point as two halves of half the samples (their own noise, printed), at the view's size; "
+              "Cycles' time is its command's render time (Blender's start-up and the import not counted). "
+              "Errors: relative L2 over the RGB pixels against the view's RTE reference (the reference estimator "
+              "at many samples, two independent halves; its noise is the halves' relative difference over 2)."),
+             "",
+             f"![time against error](images/{os.path.basename(picture)})", "", "## The views and their references",
+             "", "| view | case | size | reference spp | its noise (rel L2) | rendered in | file |",
+             "|---|---|---|---|---|---|---|"]
+    for v in views:
+        for interpolation, ref in v["references"].items():
+            lines.append(f"| {v['label']} ({interpolation}) | `{v['case']}` | {v['size']}x{v['size']} | "
+                         f"{ref['samples']} | {pct(ref['noise_rel_l2'])} | {ref['seconds'] / 60:.0f} min "
+                         f"({ref.get('date', '')}) | `{ref.get('file', '')}` |")
+    for skipped in result.get("skipped_views", []):
+        lines.append(f"| {skipped['label']} | `{skipped['case']}` | skipped: {skipped['why']} | | | | |")
+    lines += ["", ("A method's error holds the reference's own noise in squares (e^2 = e_true^2 + n^2), so the "
+                   "tables also give sqrt(e^2 - n^2). Inside the hot layer the reference estimator's noise is rare "
+                   "bright paths (light that left the thick smoke, met the flame's light in the clear lower layer "
+                   "and came back): there its noise falls slower than 1 / sqrt(samples) and a reference under 1% "
+                   "costs hours, so that view's 1% target is not resolved (a target counts at a view where the "
+                   f"reference's noise is at most {RESOLVED_SHARE:g} of it). The control-variate mode, once in, "
+                   "is the way to a converged reference there."), ""]
+    lines += ["## Time to reach 1% and 3%", "",
+              ("On each method's Pareto front, errors less the reference's noise: measured (interpolated in "
+               "log-log between the runs around the target), else '~' from the fit e^2 = a^2 + c / t to the front "
+               "(a: the floor the method tends to), 'never' where the floor is above the target, 'not reached' "
+               "below three runs."), "",
+              "| view | method | to 3% | to 1% | least error | fit: floor a, c |", "|---|---|---|---|---|---|"]
+    for v in views:
+        for key, per_target in result["time_to_error"][v["view"]].items():
+            method = next(m for m in methods if m.key == key)
+            runs = [r for r in v["records"] if r["method_key"] == key]
+            best = min(runs, key=lambda r: r["rel_l2"])
+            fits = [t for t in per_target.values() if "floor" in t]
+            fit = f"{pct(fits[0]['floor'])}, {fits[0]['c']:.3g}" if fits else "-"
+            lines.append(f"| {v['view']} | {method.label} | {when(per_target.get('0.03', {}))} | "
+                         f"{when(per_target.get('0.01', {}))} | {pct(best['rel_l2'])} in {best['seconds']:.2f} s | "
+                         f"{fit} |")
+    others = [m for m in methods if m.key in ("mitsuba", "cycles", "reference")]
+    lines += ["", "Ratios of the time to reach each target, the other method's over the cache's (how many times "
+              "faster the cache is; '-' where either does not reach it, and why):", "",
+              "| view | " + " | ".join(f"{m.label} / cache at {t:.0%}" for m in others for t in TARGETS) + " |",
+              "|---|" + "---|" * (len(others) * len(TARGETS))]
+    for v in views:
+        cells = []
+        for m in others:
+            for t in TARGETS:
+                r = result["ratios"][v["view"]].get(m.key, {}).get(f"{t:g}", {})
+                cells.append(ratio_text(r) if r.get("ratio") else f"- ({r.get('why', 'not run')})")
+        lines.append(f"| {v['view']} | " + " | ".join(cells) + " |")
+    for v in views:
+        base = next((r for r in v["records"] if r["method_key"] == BASELINE), None)
+        lines += ["", f"## {v['label']}, {v['size']}x{v['size']}", "",
+                  "| method | seconds | build s | rel L2 | less ref. noise | RMS 0-255 | own noise | seconds / baseline |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in v["records"]:
+            lines.append(f"| {r['method']} | {r['seconds']:.2f} | {r['build_seconds']:.2f} | {pct(r['rel_l2'])} | "
+                         f"{pct(r['rel_l2_less_reference_noise'])} | {r['rms_255']:.2f} | "
+                         f"{pct(r['own_noise_rel_l2'])} | "
+                         + (f"{r['seconds'] / base['seconds']:.1f}x |" if base else "- |"))
+        if v.get("viewport"):
+            vp = v["viewport"]
+            lines += ["", f"The viewport (100x100): after a build of {vp['build_seconds']:.2f} s a preview pass takes "
+                      f"{1000 * vp['seconds']:.0f} ms (target 50 ms; best of five)."]
+    lines += ["", "## Targets of issue 16", ""]
+    for v in views:
+        cache = [r for r in v["records"] if r["method_key"] == CACHE]
+        if not cache:
             continue
-        lines.append(f"| {r['method']} | {r['seconds']:.2f} | {r['build_seconds']:.2f} | {100 * r['rel_l2']:.2f}% | "
-                     f"{r['rms_255']:.2f} | {r['seconds'] / ea['seconds']:.1f}x |")
-    lines += ["",
-              (f"The default (the cache, {default['settings']['cache_photons']} photons, 16 spp) takes "
-              f"{default['seconds']:.2f} s for {100 * default['rel_l2']:.2f}%; the thesis defaults take "
-              f"{thesis['seconds']:.2f} s for {100 * thesis['rel_l2']:.1f}% "
-              f"({thesis['seconds'] / default['seconds']:.0f}x the time for "
-              f"{thesis['rel_l2'] / default['rel_l2']:.1f}x the error)."),
-              (f"Under 0.5 s the best is {best_fast['method']}: {100 * best_fast['rel_l2']:.2f}% in "
-               f"{best_fast['seconds']:.2f} s. " if best_fast else "No cache run fits in 0.5 s here. ")
-              + f"The least error: {best['method']}, {100 * best['rel_l2']:.2f}% in {best['seconds']:.2f} s.",
-              "",
-              f"The viewport (100x100): after a build of {viewport_line(records)}.",
-              "",
-              "The issue's targets: 1% in under 0.5 s "
-              + ("met" if best_fast and best_fast["rel_l2"] <= 0.01 else "not met")
-              + "; 0.3% in under 5 s "
-              + ("met" if any(r["rel_l2"] is not None and r["rel_l2"] <= 0.003 and r["seconds"] <= 5 for r in records)
-                 else "not met")
-              + ". More photons stop helping past about 2^16: what is left is the cache's resolution bias "
-              "(phi linear inside each voxel, docs/theory.md \"Lighting cache\"), and more samples only sharpen the "
-              "pixel footprint (the flame's edges). The camera inside the hot layer (the speed benchmark's) has no "
-              "converged reference to measure against (the reference estimator keeps 10% noise there at 2048 spp), "
-              "so it is not in this table.", ""]
-    with open(os.path.join(ROOT, "docs", "cache.md"), "w") as fh:
-        fh.write("\n".join(lines))
+        fast = [r for r in cache if r["seconds"] <= 0.5]
+        best_fast = min(fast, key=lambda r: r["rel_l2"]) if fast else None
+        under5 = [r for r in cache if r["seconds"] <= 5]
+        best5 = min(under5, key=lambda r: r["rel_l2"]) if under5 else None
+        lines.append(f"- {v['label']}: 1% in under 0.5 s "
+                     + ("met" if best_fast and best_fast["rel_l2"] <= 0.01 else "not met")
+                     + (f" (best under 0.5 s: {best_fast['method']}, {pct(best_fast['rel_l2'])})" if best_fast else
+                        " (no cache run under 0.5 s)")
+                     + "; 0.3% in under 5 s " + ("met" if best5 and best5["rel_l2"] <= 0.003 else "not met")
+                     + (f" (best under 5 s: {pct(best5['rel_l2'])})" if best5 else "") + ".")
+    lines += scale_report(result.get("scale"))
+    with atomic_output(DOCS, "cache.md", overwrite=True) as temporary, open(temporary, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
     print("wrote docs/cache.md, docs/images/cache_pareto.png, bench/results/cache.json")
 
 
+def scale_report(s: dict | None) -> list[str]:
+    if not s or not s.get("runs"):
+        return []
+    mib = 2 ** 20
+    lines = ["", "## Scale: the cache's build on finer grids", "",
+             (f"room_fire_small at t = 12 s resampled to finer grids (each cell the value of the source cell holding "
+              f"its centre), {s['runs'][0]['photons']} photons (the default), the build alone (its first pass on a "
+              "16x16 camera), best of three fresh processes. Memory: the peak resident memory the build added over "
+              "the process before it (VmHWM after clearing it), and what stays with the renderer afterwards."), "",
+             "| cells | grid | scattering cells | build s | peak memory added | kept afterwards |",
+             "|---|---|---|---|---|---|"]
+    for r in s["runs"]:
+        lines.append(f"| {r['cells']:,}{' (padded)' if r['pad'] > 1 else ''} | {'x'.join(map(str, r['shape']))} | "
+                     f"{r['scattering_cells']:,} | {r['build_seconds']:.2f} | {r['peak_extra_bytes'] / mib:.0f} MiB | "
+                     f"{r['kept_extra_bytes'] / mib:.0f} MiB |")
+    g, e = s.get("growth"), s.get("empty")
+    if g:
+        lines += ["", (f"Growth (least squares over the dense grids): build {g['seconds_fixed']:.2f} s + "
+                       f"{1e9 * g['seconds_per_cell']:.0f} ns per cell; peak memory {g['peak_bytes_fixed'] / mib:.0f} "
+                       f"MiB + {g['peak_bytes_per_cell']:.0f} bytes per cell, of which {g['kept_bytes_per_cell']:.0f} "
+                       "bytes per cell stay.")]
+    if e:
+        lines += ["", (f"Empty cells: the 1M-cell fire centred in {e['cells_ratio']:.1f} times as many cells of empty "
+                       f"space builds in {e['seconds_ratio']:.2f} times the time with {e['peak_bytes_ratio']:.2f} times "
+                       f"the peak memory ({e['peak_bytes_per_empty_cell']:.0f} bytes per empty cell)."
+                       + (" Empty cells cost nothing measurable in time (within this machine's noise)"
+                          if e["seconds_ratio"] < 1.15 else " Empty cells cost time")
+                       + (" nor in memory." if e["peak_bytes_ratio"] < 1.15 else
+                          ", and memory: the cache's arrays are dense, one entry per cell of the grid."))]
+    return lines
+
+
+# ------------------------------------------------------------------------------------ main
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", default=QUICK, help="check the machinery in a few minutes")
+    parser.add_argument("--views", help="comma-separated view keys (default: all)")
+    parser.add_argument("--methods", help="comma-separated method keys (default: all)")
+    parser.add_argument("--references", action="store_true",
+                        help="render the missing or stale references (hours) and save them; nothing else")
+    parser.add_argument("--fresh", action="store_true", help="with --references: render them again even if saved")
+    parser.add_argument("--no-scale", action="store_true", help="leave out the scale measurements")
+    parser.add_argument("--scale-only", action="store_true", help="only the scale measurements (merged into cache.json)")
+    parser.add_argument("--report-only", action="store_true", help="rewrite docs/cache.md from bench/results/cache.json")
+    parser.add_argument("--scale-child", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.scale_child:
+        cells, pad = (int(x) for x in args.scale_child.split(","))
+        print("RESULT " + json.dumps(scale_child(cells, pad)))
+        sys.stdout.flush()
+        os._exit(0)
+    views = [v for v in VIEWS if not args.views or v.key in args.views.split(",")]
+    methods = [m for m in METHODS if not args.methods or m.key in args.methods.split(",") or m.key == BASELINE]
+    if args.quick:
+        methods = [quick_method(m) for m in methods]
+    saved_path = os.path.join(RESULTS, "cache.json")
+    if args.report_only:
+        with open(saved_path) as fh:
+            write_report(json.load(fh), methods)
+        return 0
+    present = [v for v in views if os.path.exists(v.case)]
+    skipped = [{"view": v.key, "label": v.label, "case": case_label(v.case), "why": "case not found"}
+               for v in views if v not in present]
+    for s in skipped:
+        print(f"  {s['view']}: skipped, {s['case']} is not there")
+    print(f"machine: {machine()}")
+    if args.references:
+        for view in present:
+            scene = view_scene(view)
+            for interpolation in dict.fromkeys(m.interpolation for m in METHODS):
+                if args.fresh or load_reference(view, scene, interpolation) is None:
+                    print(f"rendering the reference of {view.key} ({interpolation})...", flush=True)
+                    render_reference(view, scene, interpolation)
+        return 0
+    started = time.perf_counter()
+    result = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "quick": args.quick, "views": [],
+              "skipped_views": skipped, "time_to_error": {}, "ratios": {}}
+    if not args.scale_only:
+        for view in present:
+            size = max(16, view.size // 4) if args.quick else view.size
+            print(f"{view.label}, {size}x{size}:", flush=True)
+            v = bench_view(view, methods, size, args.quick)
+            if not v["records"]:
+                result["skipped_views"].append({"view": view.key, "label": view.label, "case": v["case"],
+                                                "why": "no reference (make bench-cache-references)"})
+                continue
+            result["views"].append(v)
+            times = time_to_error(v, methods)
+            result["time_to_error"][view.key] = times
+            result["ratios"][view.key] = {m.key: {f"{t:g}": ratio(times, m.key, t) for t in TARGETS}
+                                          for m in methods if m.key != CACHE}
+    elif os.path.exists(saved_path):
+        with open(saved_path) as fh:
+            previous = json.load(fh)
+        result.update({k: previous[k] for k in ("views", "skipped_views", "time_to_error", "ratios") if k in previous})
+    if not args.no_scale:
+        print("scale:", flush=True)
+        result["scale"] = scale(args.quick)
+    result["seconds"] = time.perf_counter() - started
+    records = [r for v in result["views"] for r in v["records"]]
+    result["runs"] = records
+    os.makedirs(RESULTS, exist_ok=True)
+    if not args.quick:  # the quick check measures nothing worth keeping
+        with atomic_output(RESULTS, "cache.json", overwrite=True) as temporary, open(temporary, "w") as fh:
+            json.dump({k: v for k, v in result.items()}, fh, indent=1, default=float)
+        write_report(result, methods)
+    else:
+        if result["views"]:
+            plot(result["views"], methods, os.path.join(WORK, "cache_pareto_quick.png"))
+        print("quick check: nothing kept (its plot: build/bench/cache_pareto_quick.png)")
+    print(f"done in {result['seconds'] / 60:.1f} min")
+    return 0
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    sys.stdout.flush()
+    os._exit(code)  # skip teardown: Blender's openvdb binding reports spurious nanobind leaks

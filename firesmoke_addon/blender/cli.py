@@ -43,7 +43,7 @@ from ..files import output_folder
 from ..marcher import cost_warning
 from . import render as engine_render
 from .cycles import compare_engines, cycles_scene, render_exr
-from .operators import DEFAULT_SUN_IRRADIANCE_W_M2
+from .operators import DEFAULT_SUN_IRRADIANCE_W_M2, ROLE, surface_material
 
 
 class RenderFailed(Exception):
@@ -273,6 +273,18 @@ def _add_lamps(scene, suns: list[str], lamps: list[str]) -> None:
         scene.collection.objects.link(obj)
 
 
+def _black_surfaces(scene) -> None:
+    """The library's scene of a frame in Blender: the domain's walls not rendered, the
+    obstructions black (they only hide what is behind them, as opaque cells do)."""
+    black = surface_material("firesmoke black obstructions", (0.0, 0.0, 0.0))
+    for obj in scene.objects:
+        if obj.get(ROLE) == "walls":
+            obj.hide_render = True
+        elif obj.get(ROLE) == "obstructions":
+            obj.data.materials.clear()
+            obj.data.materials.append(black)
+
+
 def _place_camera(camera, position: str, look_at: str | None, fov_deg: float) -> None:
     """The scene camera at `position` looking at `look_at`, +z up, `fov_deg` vertical."""
     from mathutils import Vector
@@ -431,6 +443,10 @@ def _main(argv, cache: str) -> int:
                         help="add a sun of irradiance E (W/m2) from azimuth AZ and elevation EL (degrees)")
     parser.add_argument("--lamp", action="append", default=[], metavar="X,Y,Z,P",
                         help="add a point lamp of power P (W) at X,Y,Z (m)")
+    parser.add_argument("--surfaces", default="imported", choices=("imported", "black"),
+                        help="imported: the domain's walls and the obstructions in their colours, as the import "
+                             "makes them; black: no walls and black obstructions, the scene the library renders "
+                             "from a frame (scene_from_frame: opaque cells, an open domain), for benchmarks")
     parser.add_argument("--compare-cycles", type=int, metavar="SPP", default=0,
                         help="also render with Cycles at SPP samples from the same grids and write "
                              "IMAGE_cycles.png and IMAGE_difference.png; prints the RMS difference")
@@ -475,6 +491,8 @@ def _main(argv, cache: str) -> int:
                                                    0.0 if has_fire else DEFAULT_SUN_IRRADIANCE_W_M2)
     _set_world(scene, background)
     _add_lamps(scene, args.sun, args.lamp)
+    if args.surfaces == "black":
+        _black_surfaces(scene)
     if args.camera:
         _place_camera(scene.camera, args.camera, args.look_at, args.fov)
     scene.render.engine = "FIRESMOKE"
