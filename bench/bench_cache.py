@@ -83,8 +83,8 @@ DOCS = os.path.join(ROOT, "docs")
 SMALL_CASE = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
 SHARED_CASES = os.environ.get("FIRESMOKE_FDS_CASES", os.path.join(ROOT, "..", "shared", "fds_cases"))
 ROOM_CASE = os.path.join(SHARED_CASES, "room_fire", "room_fire.smv")
-TARGETS = (0.01, 0.03)          # relative L2 targets of the time-to-error tables
-RESOLVED_SHARE = 0.5            # a target is measured where the reference's noise is at most this share of it
+TARGETS = (0.01, 0.03)  # relative L2 targets of the time-to-error tables
+RESOLVED_SHARE = 0.5  # a target is measured where the reference's noise is at most this share of it
 QUICK = bool(os.environ.get("FIRESMOKE_BENCH_QUICK"))
 
 
@@ -101,7 +101,7 @@ class View:
     size: int
     reference_noise: float = 0.0025
     reference_max_spp: int = 8192
-    viewport: bool = False      # also time the viewport's 100x100 pass after the build
+    viewport: bool = False  # also time the viewport's 100x100 pass after the build
 
     def camera_for(self, size: int | None = None) -> Camera:
         return Camera(width=size or self.size, height=size or self.size, **self.camera)
@@ -113,8 +113,16 @@ VIEWS = [
     # left the smoke, met the flame's light in the clear lower layer and came back): it falls
     # slower than 1 / sqrt(samples) until about 2000 samples, 11% there. At 100x100 its
     # samples cost a quarter (the relative error does not depend on the pixel count).
-    View("in_smoke", "room_fire_small t = 12 s, in the hot layer", SMALL_CASE, 12.0, IN_SMOKE_CAMERA, 100,
-         reference_noise=0.005, reference_max_spp=131072),
+    View(
+        "in_smoke",
+        "room_fire_small t = 12 s, in the hot layer",
+        SMALL_CASE,
+        12.0,
+        IN_SMOKE_CAMERA,
+        100,
+        reference_noise=0.005,
+        reference_max_spp=131072,
+    ),
     View("room_t5", "room_fire t = 5 s (growing), demo camera", ROOM_CASE, 5.0, DEFAULT_CAMERA, 200),
     View("room_t15", "room_fire t = 15 s (steady), demo camera", ROOM_CASE, 15.0, DEFAULT_CAMERA, 200),
     View("room_t20", "room_fire t = 20 s (smoke-filled), demo camera", ROOM_CASE, 20.0, DEFAULT_CAMERA, 200),
@@ -154,17 +162,24 @@ PHOTONS = (1 << 14, 1 << 16, 1 << 18, 1 << 20)
 #   Method("cache_tri", "lighting cache, trilinear", "firesmoke", {"mode": "cache", "interpolation": "trilinear"},
 #          points(samples=(4, 16, 64)), 3),
 METHODS = [
-    Method("ea", "emission and absorption alone (baseline)", "firesmoke", {"mode": "thesis", "single_scattering": False},
-           points(samples=(16,)), 3),
+    Method(
+        "ea",
+        "emission and absorption alone (baseline)",
+        "firesmoke",
+        {"mode": "thesis", "single_scattering": False},
+        points(samples=(16,)),
+        3,
+    ),
     Method("thesis", "thesis defaults", "firesmoke", {"mode": "thesis"}, points(samples=(15,))),
-    Method("cache", "lighting cache", "firesmoke", {"mode": "cache"}, points(cache_photons=PHOTONS, samples=(4, 16, 64)),
-           3),
+    Method(
+        "cache", "lighting cache", "firesmoke", {"mode": "cache"}, points(cache_photons=PHOTONS, samples=(4, 16, 64)), 3
+    ),
     Method("reference", "reference estimator", "firesmoke", {"mode": "reference"}, points(samples=(16, 64, 256))),
     Method("mitsuba", "Mitsuba 3", "mitsuba", {}, points(samples=(64, 256, 1024))),
     Method("cycles", "Cycles", "cycles", {}, points(samples=(16, 64, 256))),
 ]
-BASELINE = "ea"   # every view's "seconds / baseline" is against this method's first run
-CACHE = "cache"   # the method the ratios are about
+BASELINE = "ea"  # every view's "seconds / baseline" is against this method's first run
+CACHE = "cache"  # the method the ratios are about
 # What a point's setting reads as in a run's name.
 POINT_WORDS = {"samples": "{} spp", "cache_photons": "{} photons"}
 
@@ -202,7 +217,7 @@ def case_label(path: str) -> str:
 # The settings the reference estimator reads, besides its mode: a change in their defaults
 # makes the saved references stale (the others belong to the other modes).
 REFERENCE_READS = ("max_depth", "g", "interpolation", "emission", "background", "step_m")
-REFERENCE_ROUND_SPP = 128       # samples per half per round: each round is saved
+REFERENCE_ROUND_SPP = 128  # samples per half per round: each round is saved
 REFERENCE_SEEDS = (1001, 2002)  # half h, round k: seed REFERENCE_SEEDS[h] + 7919 k
 
 
@@ -223,10 +238,18 @@ def reference_settings(interpolation: str) -> dict:
 
 def reference_fingerprint(view: View, scene, interpolation: str) -> str:
     defaults = core.defaults()
-    return json.dumps({"case": case_label(view.case), "time_s": view.time_s, "camera": view.camera,
-                       "size": view.size, "scene_sha1": scene_digest(scene),
-                       "settings": {**{n: defaults.get(n) for n in REFERENCE_READS}, **reference_settings(interpolation)}},
-                      sort_keys=True, default=str)
+    return json.dumps(
+        {
+            "case": case_label(view.case),
+            "time_s": view.time_s,
+            "camera": view.camera,
+            "size": view.size,
+            "scene_sha1": scene_digest(scene),
+            "settings": {**{n: defaults.get(n) for n in REFERENCE_READS}, **reference_settings(interpolation)},
+        },
+        sort_keys=True,
+        default=str,
+    )
 
 
 def reference_name(view: View, interpolation: str) -> str:
@@ -247,13 +270,27 @@ def load_reference(view: View, scene, interpolation: str) -> dict | None:
     saved = np.load(path)
     if str(saved["fingerprint"]) != reference_fingerprint(view, scene, interpolation):
         return None
-    return {"image": saved["image"].astype(np.float32), "noise_rel_l2": float(saved["noise_rel_l2"]),
-            "samples": int(saved["samples"]), "seconds": float(saved["seconds"]), "date": str(saved["date"]),
-            "machine": str(saved["machine"]), "file": os.path.relpath(path, ROOT)}
+    return {
+        "image": saved["image"].astype(np.float32),
+        "noise_rel_l2": float(saved["noise_rel_l2"]),
+        "samples": int(saved["samples"]),
+        "seconds": float(saved["seconds"]),
+        "date": str(saved["date"]),
+        "machine": str(saved["machine"]),
+        "file": os.path.relpath(path, ROOT),
+    }
 
 
-def render_reference(view: View, scene, interpolation: str, camera: Camera | None = None, noise: float | None = None,
-                     max_spp: int | None = None, round_spp: int = REFERENCE_ROUND_SPP, save: bool = True) -> dict:
+def render_reference(
+    view: View,
+    scene,
+    interpolation: str,
+    camera: Camera | None = None,
+    noise: float | None = None,
+    max_spp: int | None = None,
+    round_spp: int = REFERENCE_ROUND_SPP,
+    save: bool = True,
+) -> dict:
     """The reference estimator in rounds of `round_spp` samples per half (each round a new
     renderer with its own seed), until the mean's noise is at most `noise` (after two rounds)
     or it has `max_spp` samples. With `save`, every round goes to build/bench/ (a cut-off
@@ -286,21 +323,39 @@ def render_reference(view: View, scene, interpolation: str, camera: Camera | Non
         rounds += 1
         seconds += time.perf_counter() - started
         if save:
-            save_npz(WORK, partial, sums=sums, rounds=rounds, seconds=seconds, round_spp=round_spp,
-                     fingerprint=fingerprint)
+            save_npz(
+                WORK, partial, sums=sums, rounds=rounds, seconds=seconds, round_spp=round_spp, fingerprint=fingerprint
+            )
         if rounds >= 2:
             halves = sums / (rounds * round_spp)
-            print(f"  {view.key} reference ({interpolation}): {2 * rounds * round_spp} spp, {seconds:.0f} s, noise "
-                  f"{100 * 0.5 * images.relative_l2(halves[0], halves[1]):.2f}%", flush=True)
+            print(
+                f"  {view.key} reference ({interpolation}): {2 * rounds * round_spp} spp, {seconds:.0f} s, noise "
+                f"{100 * 0.5 * images.relative_l2(halves[0], halves[1]):.2f}%",
+                flush=True,
+            )
     image = 0.5 * (halves[0] + halves[1])
-    ref = {"image": image.astype(np.float32), "noise_rel_l2": measured, "samples": done, "seconds": seconds,
-           "date": time.strftime("%Y-%m-%d"), "machine": machine(),
-           "file": os.path.relpath(os.path.join(RESULTS, reference_name(view, interpolation)), ROOT)}
+    ref = {
+        "image": image.astype(np.float32),
+        "noise_rel_l2": measured,
+        "samples": done,
+        "seconds": seconds,
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": machine(),
+        "file": os.path.relpath(os.path.join(RESULTS, reference_name(view, interpolation)), ROOT),
+    }
     if save:
         # float16 keeps 11 bits: 0.05% per pixel at most, about 0.03% relative L2
-        save_npz(RESULTS, reference_name(view, interpolation), image=image.astype(np.float16),
-                 noise_rel_l2=measured, samples=done, seconds=seconds, date=ref["date"], machine=ref["machine"],
-                 fingerprint=fingerprint)
+        save_npz(
+            RESULTS,
+            reference_name(view, interpolation),
+            image=image.astype(np.float16),
+            noise_rel_l2=measured,
+            samples=done,
+            seconds=seconds,
+            date=ref["date"],
+            machine=ref["machine"],
+            fingerprint=fingerprint,
+        )
         os.remove(os.path.join(WORK, partial))
         ref["image"] = image.astype(np.float16).astype(np.float32)  # what a later run loads
     return ref
@@ -316,8 +371,7 @@ def render_firesmoke(method: Method, point: dict, scene, camera: Camera) -> dict
     m = Marcher(scene, camera, **settings)
     m.render(point["samples"], samples_per_pass=point["samples"])
     seconds = time.perf_counter() - started
-    return {"seconds": seconds, "image": m.image()[..., :3],
-            "build_seconds": m.stats().get("cache_build_seconds", 0.0)}
+    return {"seconds": seconds, "image": m.image()[..., :3], "build_seconds": m.stats().get("cache_build_seconds", 0.0)}
 
 
 _MITSUBA_WARM = []
@@ -339,10 +393,15 @@ def render_mitsuba(method: Method, point: dict, scene, camera: Camera) -> dict |
         mitsuba_reference.render(scene, replace(camera, width=8, height=8), 4, interpolation=interpolation)
         _MITSUBA_WARM.append(True)
     started = time.perf_counter()
-    halves = [mitsuba_reference.render(scene, camera, max(1, point["samples"] // 2), seed=seed,
-                                       interpolation=interpolation) for seed in (1, 2)]
-    return {"seconds": time.perf_counter() - started, "image": 0.5 * (halves[0] + halves[1]),
-            "own_noise_rel_l2": 0.5 * images.relative_l2(halves[0], halves[1])}
+    halves = [
+        mitsuba_reference.render(scene, camera, max(1, point["samples"] // 2), seed=seed, interpolation=interpolation)
+        for seed in (1, 2)
+    ]
+    return {
+        "seconds": time.perf_counter() - started,
+        "image": 0.5 * (halves[0] + halves[1]),
+        "own_noise_rel_l2": 0.5 * images.relative_l2(halves[0], halves[1]),
+    }
 
 
 def cycles_python() -> tuple[str, str]:
@@ -360,7 +419,9 @@ def cycles_python() -> tuple[str, str]:
 _CYCLES: dict = {}
 
 
-def cycles_command(view: View, camera: Camera, samples: int, seed: int, settings: dict) -> tuple[float, np.ndarray] | None:
+def cycles_command(
+    view: View, camera: Camera, samples: int, seed: int, settings: dict
+) -> tuple[float, np.ndarray] | None:
     """One Cycles render by the headless command (`python -m firesmoke_addon.render --engine
     cycles --surfaces black`: the library's scene, no walls and black obstructions, where the
     import's grey walls and floor made the demo's view 12% brighter) in a process of its own:
@@ -370,11 +431,36 @@ def cycles_command(view: View, camera: Camera, samples: int, seed: int, settings
         _CYCLES["python"], _CYCLES["blender"] = cycles_python()
     os.makedirs(WORK, exist_ok=True)
     npy, stats = (os.path.join(WORK, f"cycles_{view.key}_{seed}{ext}") for ext in (".npy", ".json"))
-    args = [_CYCLES["python"], "-m", "firesmoke_addon.render", view.case, "--time", str(view.time_s), "--out", npy,
-            "--json", stats, "--engine", "cycles", "--width", str(camera.width), "--height", str(camera.height),
-            "--spp", str(samples), "--camera", ",".join(map(str, view.camera["position"])),
-            "--look-at", ",".join(map(str, view.camera["look_at"])), "--fov", str(view.camera["fov_y_deg"]),
-            "--surfaces", "black", "--set", f"seed={seed}"]
+    args = [
+        _CYCLES["python"],
+        "-m",
+        "firesmoke_addon.render",
+        view.case,
+        "--time",
+        str(view.time_s),
+        "--out",
+        npy,
+        "--json",
+        stats,
+        "--engine",
+        "cycles",
+        "--width",
+        str(camera.width),
+        "--height",
+        str(camera.height),
+        "--spp",
+        str(samples),
+        "--camera",
+        ",".join(map(str, view.camera["position"])),
+        "--look-at",
+        ",".join(map(str, view.camera["look_at"])),
+        "--fov",
+        str(view.camera["fov_y_deg"]),
+        "--surfaces",
+        "black",
+        "--set",
+        f"seed={seed}",
+    ]
     for name, value in settings.items():
         args += ["--set", f"{name}={value}"]
     proc = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, check=False)
@@ -407,8 +493,13 @@ def render_cycles(method: Method, point: dict, view: View, camera: Camera) -> di
         seconds += run[0]
         sampling += max(run[0] - one_sample, 0.0) * n / max(n - 1, 1)
         halves.append(run[1])
-    return {"seconds": max(sampling, 1e-3), "seconds_with_setup": seconds, "image": 0.5 * (halves[0] + halves[1]),
-            "own_noise_rel_l2": 0.5 * images.relative_l2(halves[0], halves[1]), "blender": _CYCLES["blender"]}
+    return {
+        "seconds": max(sampling, 1e-3),
+        "seconds_with_setup": seconds,
+        "image": 0.5 * (halves[0] + halves[1]),
+        "own_noise_rel_l2": 0.5 * images.relative_l2(halves[0], halves[1]),
+        "blender": _CYCLES["blender"],
+    }
 
 
 def viewport_pass(scene, view: View) -> dict:
@@ -435,15 +526,18 @@ def bench_view(view: View, methods: list[Method], size: int, quick: bool) -> dic
     for interpolation in dict.fromkeys(m.interpolation for m in methods):
         ref = None if quick else load_reference(view, scene, interpolation)
         if ref is None and quick:  # a throwaway reference: checks the machinery, measures nothing
-            ref = render_reference(view, scene, interpolation, camera, noise=0.0, max_spp=64, round_spp=16,
-                                   save=False)
+            ref = render_reference(view, scene, interpolation, camera, noise=0.0, max_spp=64, round_spp=16, save=False)
         if ref is None:
-            print(f"  {view.key}: no reference for {interpolation} (make bench-cache-references); "
-                  f"its methods are skipped")
+            print(
+                f"  {view.key}: no reference for {interpolation} (make bench-cache-references); its methods are skipped"
+            )
             continue
         refs[interpolation] = ref
-        print(f"  {view.key} reference ({interpolation}): {ref['samples']} spp, noise "
-              f"{100 * ref['noise_rel_l2']:.2f}% rel L2", flush=True)
+        print(
+            f"  {view.key} reference ({interpolation}): {ref['samples']} spp, noise "
+            f"{100 * ref['noise_rel_l2']:.2f}% rel L2",
+            flush=True,
+        )
     for method in methods:
         ref = refs.get(method.interpolation)
         if ref is None:
@@ -464,28 +558,51 @@ def bench_view(view: View, methods: list[Method], size: int, quick: bool) -> dic
             if best is None:
                 break
             error = images.relative_l2(best["image"], ref["image"])
-            record = {"view": view.key, "scene": f"{view.label}, {camera.width}x{camera.height}",
-                      "method_key": method.key, "method": run_label(method, point), "engine": method.engine,
-                      "settings": {**method.settings, **point}, "interpolation": method.interpolation,
-                      "seconds": best["seconds"], "repeat": method.repeat,
-                      "build_seconds": best.get("build_seconds", 0.0),
-                      "rms_255": images.rms_255(best["image"], ref["image"], exposure), "rel_l2": error,
-                      "rel_l2_less_reference_noise": float(np.sqrt(max(error ** 2 - ref["noise_rel_l2"] ** 2, 0.0))),
-                      "own_noise_rel_l2": best.get("own_noise_rel_l2"),
-                      **{k: best[k] for k in ("seconds_with_setup", "blender") if k in best}}
+            record = {
+                "view": view.key,
+                "scene": f"{view.label}, {camera.width}x{camera.height}",
+                "method_key": method.key,
+                "method": run_label(method, point),
+                "engine": method.engine,
+                "settings": {**method.settings, **point},
+                "interpolation": method.interpolation,
+                "seconds": best["seconds"],
+                "repeat": method.repeat,
+                "build_seconds": best.get("build_seconds", 0.0),
+                "rms_255": images.rms_255(best["image"], ref["image"], exposure),
+                "rel_l2": error,
+                "rel_l2_less_reference_noise": float(np.sqrt(max(error**2 - ref["noise_rel_l2"] ** 2, 0.0))),
+                "own_noise_rel_l2": best.get("own_noise_rel_l2"),
+                **{k: best[k] for k in ("seconds_with_setup", "blender") if k in best},
+            }
             records.append(record)
-            own = (f"  own noise {100 * record['own_noise_rel_l2']:5.2f}%" if record["own_noise_rel_l2"] is not None
-                   else "")
-            print(f"  {view.key:9s} {record['method']:48s} {best['seconds']:8.2f} s  rel L2 {100 * error:6.2f}%  "
-                  f"RMS {record['rms_255']:5.2f}{own}", flush=True)
+            own = (
+                f"  own noise {100 * record['own_noise_rel_l2']:5.2f}%"
+                if record["own_noise_rel_l2"] is not None
+                else ""
+            )
+            print(
+                f"  {view.key:9s} {record['method']:48s} {best['seconds']:8.2f} s  rel L2 {100 * error:6.2f}%  "
+                f"RMS {record['rms_255']:5.2f}{own}",
+                flush=True,
+            )
     viewport = viewport_pass(scene, view) if view.viewport and not quick else None
     if viewport:
-        print(f"  {view.key:9s} viewport pass 100x100 after the build  {1000 * viewport['seconds']:.1f} ms "
-              f"(build {viewport['build_seconds']:.2f} s)")
-    return {"view": view.key, "label": view.label, "case": case_label(view.case), "time_s": view.time_s,
-            "camera": view.camera, "size": camera.width,
-            "references": {k: {n: v for n, v in r.items() if n != "image"} for k, r in refs.items()},
-            "records": records, "viewport": viewport}
+        print(
+            f"  {view.key:9s} viewport pass 100x100 after the build  {1000 * viewport['seconds']:.1f} ms "
+            f"(build {viewport['build_seconds']:.2f} s)"
+        )
+    return {
+        "view": view.key,
+        "label": view.label,
+        "case": case_label(view.case),
+        "time_s": view.time_s,
+        "camera": view.camera,
+        "size": camera.width,
+        "references": {k: {n: v for n, v in r.items() if n != "image"} for k, r in refs.items()},
+        "records": records,
+        "viewport": viewport,
+    }
 
 
 # ------------------------------------------------------------------------- time to error
@@ -511,26 +628,30 @@ def fit_floor(front: list[dict], key: str) -> tuple[float, float] | None:
     design = np.stack([np.ones_like(t), 1.0 / t], axis=1) * w[:, None]
     (a2, c), *_ = np.linalg.lstsq(design, e2 * w, rcond=None)
     if a2 < 0:  # no floor: noise alone
-        a2, c = 0.0, float(np.sum(w * w * e2 / t) / np.sum(w * w / t ** 2))
+        a2, c = 0.0, float(np.sum(w * w * e2 / t) / np.sum(w * w / t**2))
     if c <= 0:
         return None
     return float(np.sqrt(a2)), float(c)
 
 
 def time_to(records: list[dict], target: float, key: str) -> dict:
-    """When the method's front first reaches `target`: measured (a run at or under it,
-    interpolated in log-log from the run before), extrapolated by the fit, or never."""
+    """When the method's front first reaches `target`: "measured" (interpolated in log-log
+    between the run before it and the first run at or under it), "at most" (its fastest run
+    is already under it), "extrapolated" by the fit, "never" (the fit's floor is above it)
+    or "not reached" (no fit)."""
     front = pareto_front(records, key)
     if not front:
         return {"how": "no runs"}
     for i, r in enumerate(front):
         if r[key] <= target:
-            if i == 0 or r[key] <= 0:
-                return {"how": "measured", "seconds": r["seconds"]}
+            if i == 0:
+                return {"how": "at most", "seconds": r["seconds"]}
             p = front[i - 1]
+            if r[key] <= 0:
+                return {"how": "at most", "seconds": r["seconds"]}
             u = np.log(target / p[key]) / np.log(r[key] / p[key])
-            return {"how": "measured", "seconds": float(np.exp(np.log(p["seconds"]) + u * np.log(r["seconds"] /
-                                                                                                 p["seconds"])))}
+            seconds = np.exp(np.log(p["seconds"]) + u * np.log(r["seconds"] / p["seconds"]))
+            return {"how": "measured", "seconds": float(seconds)}
     fit = fit_floor(front, key)
     best = front[-1]
     if fit is None:
@@ -538,8 +659,14 @@ def time_to(records: list[dict], target: float, key: str) -> dict:
     a, c = fit
     if a >= target:
         return {"how": "never", "floor": a, "c": c, "best": best[key], "best_seconds": best["seconds"]}
-    return {"how": "extrapolated", "seconds": c / (target ** 2 - a ** 2), "floor": a, "c": c, "best": best[key],
-            "best_seconds": best["seconds"]}
+    return {
+        "how": "extrapolated",
+        "seconds": c / (target**2 - a**2),
+        "floor": a,
+        "c": c,
+        "best": best[key],
+        "best_seconds": best["seconds"],
+    }
 
 
 def time_to_error(view_result: dict, methods: list[Method]) -> dict:
@@ -561,19 +688,24 @@ def time_to_error(view_result: dict, methods: list[Method]) -> dict:
 
 
 def ratio(times: dict, other: str, target: float) -> dict:
-    """How many times faster the cache reaches `target` than `other` (t_other / t_cache)."""
+    """How many times faster the cache reaches `target` than `other` (t_other / t_cache);
+    "bound" says which way the ratio is only a bound (a time that is "at most")."""
     a, b = times.get(CACHE, {}).get(f"{target:g}"), times.get(other, {}).get(f"{target:g}")
     if not a or not b:
         return {"ratio": None, "why": "not run"}
-    if "seconds" in a and "seconds" in b:
-        return {"ratio": b["seconds"] / a["seconds"], "how": f"{a['how']} / {b['how']}"}
-    return {"ratio": None, "why": f"cache {a['how']}, {other} {b['how']}"}
+    if "seconds" not in a or "seconds" not in b:
+        return {"ratio": None, "why": f"cache {a['how']}, {other} {b['how']}"}
+    cache_bound, other_bound = a["how"] == "at most", b["how"] == "at most"
+    if cache_bound and other_bound:
+        return {"ratio": None, "why": "both under it at their fastest run"}
+    bound = "at least" if cache_bound else "at most" if other_bound else None
+    return {"ratio": b["seconds"] / a["seconds"], "bound": bound, "how": f"cache {a['how']}, {other} {b['how']}"}
 
 
 # ----------------------------------------------------------------------------------- scale
 
 SCALE_CELLS = (64_000, 1_000_000, 10_000_000)
-SCALE_PADDED = (1_000_000, 2)   # the 1M grid, padded by this factor per axis with empty cells
+SCALE_PADDED = (1_000_000, 2)  # the 1M grid, padded by this factor per axis with empty cells
 QUICK_SCALE_CELLS = (64_000, 256_000)
 QUICK_SCALE_PADDED = (64_000, 2)
 
@@ -595,7 +727,9 @@ def resampled_scene(cells: int, pad: int = 1):
     if pad > 1:
         width = [((pad - 1) * m // 2, (pad - 1) * m - (pad - 1) * m // 2) for m in shape]
         ambient = {"temperature_k": float(np.median(fields["temperature_k"][..., 0]))}  # the floor's air
-        fields = {name: np.pad(values, width, constant_values=ambient.get(name, 0.0)) for name, values in fields.items()}
+        fields = {
+            name: np.pad(values, width, constant_values=ambient.get(name, 0.0)) for name, values in fields.items()
+        }
         solid = np.pad(solid, width)
         lo = tuple(c - w[0] * d for c, w, d in zip(lo, width, spacing))
         shape = solid.shape
@@ -623,11 +757,17 @@ def scale_child(cells: int, pad: int) -> dict:
     m.render(1)
     seconds = time.perf_counter() - started
     stats = m.stats()
-    return {"cells": int(np.prod(scene.grid.shape)), "shape": list(scene.grid.shape), "pad": pad,
-            "scattering_cells": int((scene.sigma_s > 0).sum()), "first_pass_seconds": seconds,
-            "build_seconds": stats["cache_build_seconds"], "photons": core.defaults()["cache_photons"],
-            "peak_extra_bytes": 1024 * (_memory_kib("VmHWM") - before),
-            "kept_extra_bytes": 1024 * (_memory_kib("VmRSS") - before)}
+    return {
+        "cells": int(np.prod(scene.grid.shape)),
+        "shape": list(scene.grid.shape),
+        "pad": pad,
+        "scattering_cells": int((scene.sigma_s > 0).sum()),
+        "first_pass_seconds": seconds,
+        "build_seconds": stats["cache_build_seconds"],
+        "photons": core.defaults()["cache_photons"],
+        "peak_extra_bytes": 1024 * (_memory_kib("VmHWM") - before),
+        "kept_extra_bytes": 1024 * (_memory_kib("VmRSS") - before),
+    }
 
 
 def scale(quick: bool) -> dict:
@@ -637,8 +777,13 @@ def scale(quick: bool) -> dict:
     for n, p in [(n, 1) for n in cells] + [(padded_cells, pad)]:
         best = None
         for _ in range(1 if quick else 3):  # best of three builds, each in a fresh process
-            proc = subprocess.run([sys.executable, os.path.abspath(__file__), "--scale-child", f"{n},{p}"],
-                                  capture_output=True, text=True, cwd=ROOT, check=False)
+            proc = subprocess.run(
+                [sys.executable, os.path.abspath(__file__), "--scale-child", f"{n},{p}"],
+                capture_output=True,
+                text=True,
+                cwd=ROOT,
+                check=False,
+            )
             line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
             if proc.returncode != 0 or not line:
                 print(f"  scale {n} cells x{p}: failed: {proc.stderr.strip()[-800:]}")
@@ -649,9 +794,12 @@ def scale(quick: bool) -> dict:
         if best is None:
             continue
         runs.append(best)
-        print(f"  scale {best['cells']:>10,} cells ({'x'.join(map(str, best['shape']))}{', padded' if p > 1 else ''}): "
-              f"build {best['build_seconds']:.2f} s, peak +{best['peak_extra_bytes'] / 2**20:.0f} MiB, kept "
-              f"+{best['kept_extra_bytes'] / 2**20:.0f} MiB", flush=True)
+        print(
+            f"  scale {best['cells']:>10,} cells ({'x'.join(map(str, best['shape']))}{', padded' if p > 1 else ''}): "
+            f"build {best['build_seconds']:.2f} s, peak +{best['peak_extra_bytes'] / 2**20:.0f} MiB, kept "
+            f"+{best['kept_extra_bytes'] / 2**20:.0f} MiB",
+            flush=True,
+        )
     dense = [r for r in runs if r["pad"] == 1]
     growth = None
     if len(dense) >= 2:  # least squares: seconds = s0 + s1 cells, bytes = b0 + b1 cells
@@ -660,16 +808,24 @@ def scale(quick: bool) -> dict:
         s = np.linalg.lstsq(A, np.array([r["build_seconds"] for r in dense]), rcond=None)[0]
         b = np.linalg.lstsq(A, np.array([r["peak_extra_bytes"] for r in dense], float), rcond=None)[0]
         k = np.linalg.lstsq(A, np.array([r["kept_extra_bytes"] for r in dense], float), rcond=None)[0]
-        growth = {"seconds_fixed": s[0], "seconds_per_cell": s[1], "peak_bytes_fixed": b[0], "peak_bytes_per_cell": b[1],
-                  "kept_bytes_per_cell": k[1]}
+        growth = {
+            "seconds_fixed": s[0],
+            "seconds_per_cell": s[1],
+            "peak_bytes_fixed": b[0],
+            "peak_bytes_per_cell": b[1],
+            "kept_bytes_per_cell": k[1],
+        }
     empty = None
     base = next((r for r in dense if r["cells"] == padded_cells or abs(r["cells"] / padded_cells - 1) < 0.01), None)
     padded = next((r for r in runs if r["pad"] > 1), None)
     if base and padded:
-        empty = {"cells_ratio": padded["cells"] / base["cells"], "seconds_ratio": padded["build_seconds"] /
-                 base["build_seconds"], "peak_bytes_ratio": padded["peak_extra_bytes"] / base["peak_extra_bytes"],
-                 "peak_bytes_per_empty_cell": (padded["peak_extra_bytes"] - base["peak_extra_bytes"]) /
-                 (padded["cells"] - base["cells"])}
+        empty = {
+            "cells_ratio": padded["cells"] / base["cells"],
+            "seconds_ratio": padded["build_seconds"] / base["build_seconds"],
+            "peak_bytes_ratio": padded["peak_extra_bytes"] / base["peak_extra_bytes"],
+            "peak_bytes_per_empty_cell": (padded["peak_extra_bytes"] - base["peak_extra_bytes"])
+            / (padded["cells"] - base["cells"]),
+        }
     return {"runs": runs, "growth": growth, "empty": empty}
 
 
@@ -689,7 +845,7 @@ def plot(results: list[dict], methods: list[Method], picture: str) -> str:
     rows = -(-len(results) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.2 * rows), squeeze=False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for ax in axes.ravel()[len(results):]:
+    for ax in axes.ravel()[len(results) :]:
         ax.axis("off")
     for ax, result in zip(axes.ravel(), results):
         for i, method in enumerate(methods):
@@ -699,11 +855,13 @@ def plot(results: list[dict], methods: list[Method], picture: str) -> str:
             colour = colours[i % len(colours)]
             ax.scatter([r["seconds"] for r in runs], [100 * r["rel_l2"] for r in runs], s=14, color=colour, alpha=0.6)
             front = pareto_front(runs, "rel_l2")
-            ax.plot([r["seconds"] for r in front], [100 * r["rel_l2"] for r in front], "-", color=colour,
-                    label=method.label)
+            ax.plot(
+                [r["seconds"] for r in front], [100 * r["rel_l2"] for r in front], "-", color=colour, label=method.label
+            )
         for interpolation, ref in result["references"].items():
-            ax.axhline(100 * ref["noise_rel_l2"], color="black", ls="--", lw=0.7,
-                       label=f"reference's noise ({interpolation})")
+            ax.axhline(
+                100 * ref["noise_rel_l2"], color="black", ls="--", lw=0.7, label=f"reference's noise ({interpolation})"
+            )
         for target in TARGETS:
             ax.axhline(100 * target, color="grey", lw=0.5)
         ax.axvline(0.5, color="grey", lw=0.5)
@@ -731,6 +889,8 @@ def when(t: dict) -> str:
     how = t.get("how")
     if how == "measured":
         return f"{t['seconds']:.2f} s"
+    if how == "at most":
+        return f"<= {t['seconds']:.2f} s"
     if how == "extrapolated":
         return f"~{t['seconds']:.3g} s (fit)"
     if how == "never":
@@ -743,48 +903,81 @@ def when(t: dict) -> str:
 
 
 def ratio_text(r: dict) -> str:
-    return f"{r['ratio']:.3g}x" if r.get("ratio") else "-"
+    if not r.get("ratio"):
+        return f"- ({r.get('why', 'not run')})"
+    sign = {"at least": ">= ", "at most": "<= "}.get(r.get("bound"), "")
+    fit = " (fit)" if "extrapolated" in r.get("how", "") else ""
+    return f"{sign}{r['ratio']:.3g}x{fit}"
 
 
 def write_report(result: dict, methods: list[Method]) -> None:
     views = result["views"]
-    picture = plot(views, methods, os.path.join(DOCS, "images", "cache_pareto.png"))
-    lines = ["# The lighting cache: time against error", "",
-             (f"Written by `bench/bench_cache.py` (`make bench-cache`) on {result['date']}, on {result['machine']}"
-              + (", in the quick check's settings (throwaway references: these numbers measure nothing)"
-                 if result["quick"] else "") + ". "
-              + "**This 2-core machine was shared with other jobs while it ran: the seconds are noisy (tens of per "
-              "cent) and to be taken again on a quiet machine; the errors are not affected.** "
-              "Times run from creating the renderer to its last pass (the cache's build included); the firesmoke "
-              "runs of the cache and the baseline are the best of three, the others run once. Mitsuba 3 and Cycles "
-              "render each point as two halves of half the samples (their own noise, printed), at the view's size; "
-              "Cycles' time is its command's render time (Blender's start-up and the import not counted). "
-              "Errors: relative L2 over the RGB pixels against the view's RTE reference (the reference estimator "
-              "at many samples, two independent halves; its noise is the halves' relative difference over 2)."),
-             "",
-             f"![time against error](images/{os.path.basename(picture)})", "", "## The views and their references",
-             "", "| view | case | size | reference spp | its noise (rel L2) | rendered in | file |",
-             "|---|---|---|---|---|---|---|"]
+    picture = os.path.join(DOCS, "images", "cache_pareto.png")
+    if views:
+        plot(views, methods, picture)
+    lines = [
+        "# The lighting cache: time against error",
+        "",
+        (
+            f"Written by `bench/bench_cache.py` (`make bench-cache`) on {result['date']}, on {result['machine']}"
+            + (
+                ", in the quick check's settings (throwaway references: these numbers measure nothing)"
+                if result["quick"]
+                else ""
+            )
+            + ". "
+            + "**This 2-core machine was shared with other jobs while it ran: the seconds are noisy (tens of per "
+            "cent) and to be taken again on a quiet machine; the errors are not affected.** "
+            "Times run from creating the renderer to its last pass (the cache's build included); the firesmoke "
+            "runs of the cache and the baseline are the best of three, the others run once. Mitsuba 3 and Cycles "
+            "render each point as two halves of half the samples (their own noise, printed), at the view's size; "
+            "Cycles' time is its command's render time (Blender's start-up and the import not counted). "
+            "Errors: relative L2 over the RGB pixels against the view's RTE reference (the reference estimator "
+            "at many samples, two independent halves; its noise is the halves' relative difference over 2)."
+        ),
+        "",
+        f"![time against error](images/{os.path.basename(picture)})",
+        "",
+        "## The views and their references",
+        "",
+        "| view | case | size | reference spp | its noise (rel L2) | rendered in | file |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for v in views:
         for interpolation, ref in v["references"].items():
-            lines.append(f"| {v['label']} ({interpolation}) | `{v['case']}` | {v['size']}x{v['size']} | "
-                         f"{ref['samples']} | {pct(ref['noise_rel_l2'])} | {ref['seconds'] / 60:.0f} min "
-                         f"({ref.get('date', '')}) | `{ref.get('file', '')}` |")
+            lines.append(
+                f"| {v['label']} ({interpolation}) | `{v['case']}` | {v['size']}x{v['size']} | "
+                f"{ref['samples']} | {pct(ref['noise_rel_l2'])} | {ref['seconds'] / 60:.0f} min "
+                f"({ref.get('date', '')}) | `{ref.get('file', '')}` |"
+            )
     for skipped in result.get("skipped_views", []):
         lines.append(f"| {skipped['label']} | `{skipped['case']}` | skipped: {skipped['why']} | | | | |")
-    lines += ["", ("A method's error holds the reference's own noise in squares (e^2 = e_true^2 + n^2), so the "
-                   "tables also give sqrt(e^2 - n^2). Inside the hot layer the reference estimator's noise is rare "
-                   "bright paths (light that left the thick smoke, met the flame's light in the clear lower layer "
-                   "and came back): there its noise falls slower than 1 / sqrt(samples) and a reference under 1% "
-                   "costs hours, so that view's 1% target is not resolved (a target counts at a view where the "
-                   f"reference's noise is at most {RESOLVED_SHARE:g} of it). The control-variate mode, once in, "
-                   "is the way to a converged reference there."), ""]
-    lines += ["## Time to reach 1% and 3%", "",
-              ("On each method's Pareto front, errors less the reference's noise: measured (interpolated in "
-               "log-log between the runs around the target), else '~' from the fit e^2 = a^2 + c / t to the front "
-               "(a: the floor the method tends to), 'never' where the floor is above the target, 'not reached' "
-               "below three runs."), "",
-              "| view | method | to 3% | to 1% | least error | fit: floor a, c |", "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        (
+            "A method's error holds the reference's own noise in squares (e^2 = e_true^2 + n^2), so the "
+            "tables also give sqrt(e^2 - n^2). Inside the hot layer the reference estimator's noise is rare "
+            "bright paths (light that left the thick smoke, met the flame's light in the clear lower layer "
+            "and came back): there its noise falls slower than 1 / sqrt(samples) and a reference under 1% "
+            "costs hours, so that view's 1% target is not resolved (a target counts at a view where the "
+            f"reference's noise is at most {RESOLVED_SHARE:g} of it). The control-variate mode, once in, "
+            "is the way to a converged reference there."
+        ),
+        "",
+    ]
+    lines += [
+        "## Time to reach 1% and 3%",
+        "",
+        (
+            "On each method's Pareto front, errors less the reference's noise: measured (interpolated in "
+            "log-log between the runs around the target), else '~' from the fit e^2 = a^2 + c / t to the front "
+            "(a: the floor the method tends to), 'never' where the floor is above the target, 'not reached' "
+            "below three runs."
+        ),
+        "",
+        "| view | method | to 3% | to 1% | least error | fit: floor a, c |",
+        "|---|---|---|---|---|---|",
+    ]
     for v in views:
         for key, per_target in result["time_to_error"][v["view"]].items():
             method = next(m for m in methods if m.key == key)
@@ -792,35 +985,49 @@ def write_report(result: dict, methods: list[Method]) -> None:
             best = min(runs, key=lambda r: r["rel_l2"])
             fits = [t for t in per_target.values() if "floor" in t]
             fit = f"{pct(fits[0]['floor'])}, {fits[0]['c']:.3g}" if fits else "-"
-            lines.append(f"| {v['view']} | {method.label} | {when(per_target.get('0.03', {}))} | "
-                         f"{when(per_target.get('0.01', {}))} | {pct(best['rel_l2'])} in {best['seconds']:.2f} s | "
-                         f"{fit} |")
+            lines.append(
+                f"| {v['view']} | {method.label} | {when(per_target.get('0.03', {}))} | "
+                f"{when(per_target.get('0.01', {}))} | {pct(best['rel_l2'])} in {best['seconds']:.2f} s | "
+                f"{fit} |"
+            )
     others = [m for m in methods if m.key in ("mitsuba", "cycles", "reference")]
-    lines += ["", "Ratios of the time to reach each target, the other method's over the cache's (how many times "
-              "faster the cache is; '-' where either does not reach it, and why):", "",
-              "| view | " + " | ".join(f"{m.label} / cache at {t:.0%}" for m in others for t in TARGETS) + " |",
-              "|---|" + "---|" * (len(others) * len(TARGETS))]
+    lines += [
+        "",
+        "Ratios of the time to reach each target, the other method's over the cache's (how many times "
+        "faster the cache is; '-' where either does not reach it, and why):",
+        "",
+        "| view | " + " | ".join(f"{m.label} / cache at {t:.0%}" for m in others for t in TARGETS) + " |",
+        "|---|" + "---|" * (len(others) * len(TARGETS)),
+    ]
     for v in views:
         cells = []
         for m in others:
             for t in TARGETS:
                 r = result["ratios"][v["view"]].get(m.key, {}).get(f"{t:g}", {})
-                cells.append(ratio_text(r) if r.get("ratio") else f"- ({r.get('why', 'not run')})")
+                cells.append(ratio_text(r))
         lines.append(f"| {v['view']} | " + " | ".join(cells) + " |")
     for v in views:
         base = next((r for r in v["records"] if r["method_key"] == BASELINE), None)
-        lines += ["", f"## {v['label']}, {v['size']}x{v['size']}", "",
-                  "| method | seconds | build s | rel L2 | less ref. noise | RMS 0-255 | own noise | seconds / baseline |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"## {v['label']}, {v['size']}x{v['size']}",
+            "",
+            "| method | seconds | build s | rel L2 | less ref. noise | RMS 0-255 | own noise | seconds / baseline |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for r in v["records"]:
-            lines.append(f"| {r['method']} | {r['seconds']:.2f} | {r['build_seconds']:.2f} | {pct(r['rel_l2'])} | "
-                         f"{pct(r['rel_l2_less_reference_noise'])} | {r['rms_255']:.2f} | "
-                         f"{pct(r['own_noise_rel_l2'])} | "
-                         + (f"{r['seconds'] / base['seconds']:.1f}x |" if base else "- |"))
+            lines.append(
+                f"| {r['method']} | {r['seconds']:.2f} | {r['build_seconds']:.2f} | {pct(r['rel_l2'])} | "
+                f"{pct(r['rel_l2_less_reference_noise'])} | {r['rms_255']:.2f} | "
+                f"{pct(r['own_noise_rel_l2'])} | " + (f"{r['seconds'] / base['seconds']:.1f}x |" if base else "- |")
+            )
         if v.get("viewport"):
             vp = v["viewport"]
-            lines += ["", f"The viewport (100x100): after a build of {vp['build_seconds']:.2f} s a preview pass takes "
-                      f"{1000 * vp['seconds']:.0f} ms (target 50 ms; best of five)."]
+            lines += [
+                "",
+                f"The viewport (100x100): after a build of {vp['build_seconds']:.2f} s a preview pass takes "
+                f"{1000 * vp['seconds']:.0f} ms (target 50 ms; best of five).",
+            ]
     lines += ["", "## Targets of issue 16", ""]
     for v in views:
         cache = [r for r in v["records"] if r["method_key"] == CACHE]
@@ -830,12 +1037,19 @@ def write_report(result: dict, methods: list[Method]) -> None:
         best_fast = min(fast, key=lambda r: r["rel_l2"]) if fast else None
         under5 = [r for r in cache if r["seconds"] <= 5]
         best5 = min(under5, key=lambda r: r["rel_l2"]) if under5 else None
-        lines.append(f"- {v['label']}: 1% in under 0.5 s "
-                     + ("met" if best_fast and best_fast["rel_l2"] <= 0.01 else "not met")
-                     + (f" (best under 0.5 s: {best_fast['method']}, {pct(best_fast['rel_l2'])})" if best_fast else
-                        " (no cache run under 0.5 s)")
-                     + "; 0.3% in under 5 s " + ("met" if best5 and best5["rel_l2"] <= 0.003 else "not met")
-                     + (f" (best under 5 s: {pct(best5['rel_l2'])})" if best5 else "") + ".")
+        lines.append(
+            f"- {v['label']}: 1% in under 0.5 s "
+            + ("met" if best_fast and best_fast["rel_l2"] <= 0.01 else "not met")
+            + (
+                f" (best under 0.5 s: {best_fast['method']}, {pct(best_fast['rel_l2'])})"
+                if best_fast
+                else " (no cache run under 0.5 s)"
+            )
+            + "; 0.3% in under 5 s "
+            + ("met" if best5 and best5["rel_l2"] <= 0.003 else "not met")
+            + (f" (best under 5 s: {pct(best5['rel_l2'])})" if best5 else "")
+            + "."
+        )
     lines += scale_report(result.get("scale"))
     with atomic_output(DOCS, "cache.md", overwrite=True) as temporary, open(temporary, "w") as fh:
         fh.write("\n".join(lines) + "\n")
@@ -845,32 +1059,57 @@ def write_report(result: dict, methods: list[Method]) -> None:
 def scale_report(s: dict | None) -> list[str]:
     if not s or not s.get("runs"):
         return []
-    mib = 2 ** 20
-    lines = ["", "## Scale: the cache's build on finer grids", "",
-             (f"room_fire_small at t = 12 s resampled to finer grids (each cell the value of the source cell holding "
-              f"its centre), {s['runs'][0]['photons']} photons (the default), the build alone (its first pass on a "
-              "16x16 camera), best of three fresh processes. Memory: the peak resident memory the build added over "
-              "the process before it (VmHWM after clearing it), and what stays with the renderer afterwards."), "",
-             "| cells | grid | scattering cells | build s | peak memory added | kept afterwards |",
-             "|---|---|---|---|---|---|"]
+    mib = 2**20
+    lines = [
+        "",
+        "## Scale: the cache's build on finer grids",
+        "",
+        (
+            f"room_fire_small at t = 12 s resampled to finer grids (each cell the value of the source cell holding "
+            f"its centre), {s['runs'][0]['photons']} photons (the default), the build alone (its first pass on a "
+            "16x16 camera), best of three fresh processes. Memory: the peak resident memory the build added over "
+            "the process before it (VmHWM after clearing it), and what stays with the renderer afterwards."
+        ),
+        "",
+        "| cells | grid | scattering cells | build s | peak memory added | kept afterwards |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in s["runs"]:
-        lines.append(f"| {r['cells']:,}{' (padded)' if r['pad'] > 1 else ''} | {'x'.join(map(str, r['shape']))} | "
-                     f"{r['scattering_cells']:,} | {r['build_seconds']:.2f} | {r['peak_extra_bytes'] / mib:.0f} MiB | "
-                     f"{r['kept_extra_bytes'] / mib:.0f} MiB |")
+        lines.append(
+            f"| {r['cells']:,}{' (padded)' if r['pad'] > 1 else ''} | {'x'.join(map(str, r['shape']))} | "
+            f"{r['scattering_cells']:,} | {r['build_seconds']:.2f} | {r['peak_extra_bytes'] / mib:.0f} MiB | "
+            f"{r['kept_extra_bytes'] / mib:.0f} MiB |"
+        )
     g, e = s.get("growth"), s.get("empty")
     if g:
-        lines += ["", (f"Growth (least squares over the dense grids): build {g['seconds_fixed']:.2f} s + "
-                       f"{1e9 * g['seconds_per_cell']:.0f} ns per cell; peak memory {g['peak_bytes_fixed'] / mib:.0f} "
-                       f"MiB + {g['peak_bytes_per_cell']:.0f} bytes per cell, of which {g['kept_bytes_per_cell']:.0f} "
-                       "bytes per cell stay.")]
+        lines += [
+            "",
+            (
+                f"Growth (least squares over the dense grids): build {g['seconds_fixed']:.2f} s + "
+                f"{1e9 * g['seconds_per_cell']:.0f} ns per cell; peak memory {g['peak_bytes_fixed'] / mib:.0f} "
+                f"MiB + {g['peak_bytes_per_cell']:.0f} bytes per cell, of which {g['kept_bytes_per_cell']:.0f} "
+                "bytes per cell stay."
+            ),
+        ]
     if e:
-        lines += ["", (f"Empty cells: the 1M-cell fire centred in {e['cells_ratio']:.1f} times as many cells of empty "
-                       f"space builds in {e['seconds_ratio']:.2f} times the time with {e['peak_bytes_ratio']:.2f} times "
-                       f"the peak memory ({e['peak_bytes_per_empty_cell']:.0f} bytes per empty cell)."
-                       + (" Empty cells cost nothing measurable in time (within this machine's noise)"
-                          if e["seconds_ratio"] < 1.15 else " Empty cells cost time")
-                       + (" nor in memory." if e["peak_bytes_ratio"] < 1.15 else
-                          ", and memory: the cache's arrays are dense, one entry per cell of the grid."))]
+        lines += [
+            "",
+            (
+                f"Empty cells: the 1M-cell fire centred in {e['cells_ratio']:.1f} times as many cells of empty "
+                f"space builds in {e['seconds_ratio']:.2f} times the time with {e['peak_bytes_ratio']:.2f} times "
+                f"the peak memory ({e['peak_bytes_per_empty_cell']:.0f} bytes per empty cell)."
+                + (
+                    " Empty cells cost nothing measurable in time (within this machine's noise)"
+                    if e["seconds_ratio"] < 1.15
+                    else " Empty cells cost time"
+                )
+                + (
+                    " nor in memory."
+                    if e["peak_bytes_ratio"] < 1.15
+                    else ", and memory: the cache's arrays are dense, one entry per cell of the grid."
+                )
+            ),
+        ]
     return lines
 
 
@@ -882,12 +1121,19 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", default=QUICK, help="check the machinery in a few minutes")
     parser.add_argument("--views", help="comma-separated view keys (default: all)")
     parser.add_argument("--methods", help="comma-separated method keys (default: all)")
-    parser.add_argument("--references", action="store_true",
-                        help="render the missing or stale references (hours) and save them; nothing else")
+    parser.add_argument(
+        "--references",
+        action="store_true",
+        help="render the missing or stale references (hours) and save them; nothing else",
+    )
     parser.add_argument("--fresh", action="store_true", help="with --references: render them again even if saved")
     parser.add_argument("--no-scale", action="store_true", help="leave out the scale measurements")
-    parser.add_argument("--scale-only", action="store_true", help="only the scale measurements (merged into cache.json)")
-    parser.add_argument("--report-only", action="store_true", help="rewrite docs/cache.md from bench/results/cache.json")
+    parser.add_argument(
+        "--scale-only", action="store_true", help="only the scale measurements (merged into cache.json)"
+    )
+    parser.add_argument(
+        "--report-only", action="store_true", help="rewrite docs/cache.md from bench/results/cache.json"
+    )
     parser.add_argument("--scale-child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.scale_child:
@@ -905,8 +1151,11 @@ def main() -> int:
             write_report(json.load(fh), methods)
         return 0
     present = [v for v in views if os.path.exists(v.case)]
-    skipped = [{"view": v.key, "label": v.label, "case": case_label(v.case), "why": "case not found"}
-               for v in views if v not in present]
+    skipped = [
+        {"view": v.key, "label": v.label, "case": case_label(v.case), "why": "case not found"}
+        for v in views
+        if v not in present
+    ]
     for s in skipped:
         print(f"  {s['view']}: skipped, {s['case']} is not there")
     print(f"machine: {machine()}")
@@ -919,22 +1168,36 @@ def main() -> int:
                     render_reference(view, scene, interpolation)
         return 0
     started = time.perf_counter()
-    result = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "quick": args.quick, "views": [],
-              "skipped_views": skipped, "time_to_error": {}, "ratios": {}}
+    result = {
+        "machine": machine(),
+        "date": time.strftime("%Y-%m-%d"),
+        "quick": args.quick,
+        "views": [],
+        "skipped_views": skipped,
+        "time_to_error": {},
+        "ratios": {},
+    }
     if not args.scale_only:
         for view in present:
             size = max(16, view.size // 4) if args.quick else view.size
             print(f"{view.label}, {size}x{size}:", flush=True)
             v = bench_view(view, methods, size, args.quick)
             if not v["records"]:
-                result["skipped_views"].append({"view": view.key, "label": view.label, "case": v["case"],
-                                                "why": "no reference (make bench-cache-references)"})
+                result["skipped_views"].append(
+                    {
+                        "view": view.key,
+                        "label": view.label,
+                        "case": v["case"],
+                        "why": "no reference (make bench-cache-references)",
+                    }
+                )
                 continue
             result["views"].append(v)
             times = time_to_error(v, methods)
             result["time_to_error"][view.key] = times
-            result["ratios"][view.key] = {m.key: {f"{t:g}": ratio(times, m.key, t) for t in TARGETS}
-                                          for m in methods if m.key != CACHE}
+            result["ratios"][view.key] = {
+                m.key: {f"{t:g}": ratio(times, m.key, t) for t in TARGETS} for m in methods if m.key != CACHE
+            }
     elif os.path.exists(saved_path):
         with open(saved_path) as fh:
             previous = json.load(fh)
