@@ -111,15 +111,15 @@ VIEWS = [
     View("demo", "room_fire_small t = 12 s, demo camera", SMALL_CASE, 12.0, DEFAULT_CAMERA, 200, viewport=True),
     # Inside the hot layer the reference estimator's noise is rare bright paths (light that
     # left the smoke, met the flame's light in the clear lower layer and came back): it falls
-    # slower than 1 / sqrt(samples) until about 2000 samples, 11% there. At 100x100 its
-    # samples cost a quarter (the relative error does not depend on the pixel count).
+    # slower than 1 / sqrt(samples) until about 2000 samples, 11% there. At 64x64 its
+    # samples cost a tenth of 200x200's (the relative error hardly depends on the pixel count).
     View(
         "in_smoke",
         "room_fire_small t = 12 s, in the hot layer",
         SMALL_CASE,
         12.0,
         IN_SMOKE_CAMERA,
-        100,
+        64,
         reference_noise=0.005,
         reference_max_spp=131072,
     ),
