@@ -10,7 +10,7 @@ NATIVE := $(VENV)/.native-built
 SAMPLE := tests/data/fds/room_fire_small/room_fire_small.smv
 OUT    := out
 
-.PHONY: demo test bench bench-accuracy bench-cache bench-scale clean native sanitize test-py313 venv313 pictures
+.PHONY: demo test bench bench-accuracy bench-cache bench-cache-references bench-scale clean native sanitize test-py313 venv313 pictures
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -96,6 +96,17 @@ pictures: $(STAMP) $(NATIVE)
 clean:
 	rm -rf $(OUT) .pytest_cache native/build dist $(NATIVE)
 
-# The lighting cache's time against error on the demo's view (docs/cache.md, bench/results/cache.json).
+# The lighting cache's time against error on five views (room_fire_small from the demo's camera
+# and inside the hot layer, room_fire at 5, 15 and 20 s from ../shared/fds_cases when it is
+# there) beside the reference estimator, Mitsuba 3 and Cycles, and its build at 64k to 10M
+# cells (docs/cache.md, bench/results/cache.json): about 20 minutes on the 2-core machine.
+# It reads the saved references (bench/results/cache_reference_*.npz) and skips a view whose
+# reference is missing or stale; `make bench-cache-references` renders those (hours for the
+# view in the hot layer, resumable; never part of CI). QUICK=1: a two-minute check of the
+# machinery that keeps nothing.
 bench-cache: $(STAMP) $(NATIVE)
-	$(PY) bench/bench_cache.py
+	-$(MAKE) venv313
+	$(PY) bench/bench_cache.py $(if $(QUICK),--quick)
+
+bench-cache-references: $(STAMP) $(NATIVE)
+	$(PY) bench/bench_cache.py --references

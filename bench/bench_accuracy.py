@@ -301,6 +301,7 @@ def cycles_run(smv: str, spp: int, size: int, seed: int, python: str) -> dict | 
     t = time.perf_counter()
     proc = subprocess.run([python, "-m", "firesmoke_addon.render", smv, "--time", "12", "--out", npy,
                            "--engine", "cycles", "--width", str(size), "--height", str(size), "--spp", str(spp),
+                           "--surfaces", "black",  # the library's scene: no walls, black obstructions
                            "--set", f"seed={seed}", "--camera", ",".join(map(str, cam["position"])), "--look-at",
                            ",".join(map(str, cam["look_at"])), "--fov", str(cam["fov_y_deg"])],
                           capture_output=True, text=True, cwd=ROOT, check=False)

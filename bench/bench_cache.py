@@ -176,7 +176,7 @@ METHODS = [
     ),
     Method("reference", "reference estimator", "firesmoke", {"mode": "reference"}, points(samples=(16, 64, 256))),
     Method("mitsuba", "Mitsuba 3", "mitsuba", {}, points(samples=(64, 256, 1024))),
-    Method("cycles", "Cycles", "cycles", {}, points(samples=(16, 64, 256))),
+    Method("cycles", "Cycles", "cycles", {}, points(samples=(32, 128, 512))),
 ]
 BASELINE = "ea"  # every view's "seconds / baseline" is against this method's first run
 CACHE = "cache"  # the method the ratios are about
@@ -910,9 +910,10 @@ def ratio_text(r: dict) -> str:
     return f"{sign}{r['ratio']:.3g}x{fit}"
 
 
-def write_report(result: dict, methods: list[Method]) -> None:
+def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> None:
+    """docs/cache.md and its plot (in `folder` and folder/images)."""
     views = result["views"]
-    picture = os.path.join(DOCS, "images", "cache_pareto.png")
+    picture = os.path.join(folder, "images", "cache_pareto.png")
     if views:
         plot(views, methods, picture)
     lines = [
@@ -1051,9 +1052,10 @@ def write_report(result: dict, methods: list[Method]) -> None:
             + "."
         )
     lines += scale_report(result.get("scale"))
-    with atomic_output(DOCS, "cache.md", overwrite=True) as temporary, open(temporary, "w") as fh:
+    os.makedirs(folder, exist_ok=True)
+    with atomic_output(folder, "cache.md", overwrite=True) as temporary, open(temporary, "w") as fh:
         fh.write("\n".join(lines) + "\n")
-    print("wrote docs/cache.md, docs/images/cache_pareto.png, bench/results/cache.json")
+    print(f"wrote {os.path.relpath(folder, ROOT)}/cache.md and its plot")
 
 
 def scale_report(s: dict | None) -> list[str]:
@@ -1208,15 +1210,12 @@ def main() -> int:
     result["seconds"] = time.perf_counter() - started
     records = [r for v in result["views"] for r in v["records"]]
     result["runs"] = records
-    os.makedirs(RESULTS, exist_ok=True)
-    if not args.quick:  # the quick check measures nothing worth keeping
-        with atomic_output(RESULTS, "cache.json", overwrite=True) as temporary, open(temporary, "w") as fh:
-            json.dump({k: v for k, v in result.items()}, fh, indent=1, default=float)
-        write_report(result, methods)
-    else:
-        if result["views"]:
-            plot(result["views"], methods, os.path.join(WORK, "cache_pareto_quick.png"))
-        print("quick check: nothing kept (its plot: build/bench/cache_pareto_quick.png)")
+    # The quick check measures nothing worth keeping: its results go to build/bench/quick/.
+    folder = os.path.join(WORK, "quick") if args.quick else RESULTS
+    os.makedirs(folder, exist_ok=True)
+    with atomic_output(folder, "cache.json", overwrite=True) as temporary, open(temporary, "w") as fh:
+        json.dump(result, fh, indent=1, default=float)
+    write_report(result, methods, os.path.join(WORK, "quick") if args.quick else DOCS)
     print(f"done in {result['seconds'] / 60:.1f} min")
     return 0
 
