@@ -718,7 +718,7 @@ def resampled_scene(cells: int, pad: int = 1):
     frame = open_case(SMALL_CASE).read(12.0)
     grid = frame.grid
     factor = (cells / np.prod(grid.shape)) ** (1.0 / 3.0)
-    shape = tuple(max(1, int(round(n * factor))) for n in grid.shape)
+    shape = tuple(max(1, round(n * factor)) for n in grid.shape)
     index = np.ix_(*(cell_map(n, m) for n, m in zip(grid.shape, shape)))
     fields = {name: np.ascontiguousarray(values[index]) for name, values in frame.fields.items()}
     solid = np.ascontiguousarray(frame.solid[index])
@@ -994,8 +994,10 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
     others = [m for m in methods if m.key in ("mitsuba", "cycles", "reference")]
     lines += [
         "",
-        "Ratios of the time to reach each target, the other method's over the cache's (how many times "
-        "faster the cache is; '-' where either does not reach it, and why):",
+        (
+            "Ratios of the time to reach each target, the other method's over the cache's (how many times "
+            "faster the cache is; '-' where either does not reach it, and why):"
+        ),
         "",
         "| view | " + " | ".join(f"{m.label} / cache at {t:.0%}" for m in others for t in TARGETS) + " |",
         "|---|" + "---|" * (len(others) * len(TARGETS)),
@@ -1026,8 +1028,10 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             vp = v["viewport"]
             lines += [
                 "",
-                f"The viewport (100x100): after a build of {vp['build_seconds']:.2f} s a preview pass takes "
-                f"{1000 * vp['seconds']:.0f} ms (target 50 ms; best of five).",
+                (
+                    f"The viewport (100x100): after a build of {vp['build_seconds']:.2f} s a preview pass takes "
+                    f"{1000 * vp['seconds']:.0f} ms (target 50 ms; best of five)."
+                ),
             ]
     lines += ["", "## Targets of issue 16", ""]
     for v in views:
@@ -1179,34 +1183,46 @@ def main() -> int:
         "time_to_error": {},
         "ratios": {},
     }
+    selected = set() if args.scale_only else {v.key for v in views}
     if not args.scale_only:
         for view in present:
             size = max(16, view.size // 4) if args.quick else view.size
             print(f"{view.label}, {size}x{size}:", flush=True)
             v = bench_view(view, methods, size, args.quick)
             if not v["records"]:
-                result["skipped_views"].append(
-                    {
-                        "view": view.key,
-                        "label": view.label,
-                        "case": v["case"],
-                        "why": "no reference (make bench-cache-references)",
-                    }
-                )
+                why = "no reference (make bench-cache-references)"
+                result["skipped_views"].append({"view": view.key, "label": view.label, "case": v["case"], "why": why})
                 continue
+            v.update({"date": result["date"], "machine": result["machine"]})
             result["views"].append(v)
             times = time_to_error(v, methods)
             result["time_to_error"][view.key] = times
             result["ratios"][view.key] = {
                 m.key: {f"{t:g}": ratio(times, m.key, t) for t in TARGETS} for m in methods if m.key != CACHE
             }
-    elif os.path.exists(saved_path):
+    # The views not selected this time (--views, --scale-only) keep their last results, and
+    # the scale its last with --no-scale.
+    previous = {}
+    if os.path.exists(saved_path) and not args.quick:
         with open(saved_path) as fh:
             previous = json.load(fh)
-        result.update({k: previous[k] for k in ("views", "skipped_views", "time_to_error", "ratios") if k in previous})
+    order = [v.key for v in VIEWS]
+    for v in previous.get("views", []):
+        if v["view"] not in selected and v["view"] in order:
+            result["views"].append(v)
+            for name in ("time_to_error", "ratios"):
+                result[name][v["view"]] = previous[name][v["view"]]
+    result["views"].sort(key=lambda v: order.index(v["view"]))
+    result["skipped_views"] += [
+        s
+        for s in previous.get("skipped_views", [])
+        if s["view"] not in selected and s["view"] not in {v["view"] for v in result["views"]}
+    ]
     if not args.no_scale:
         print("scale:", flush=True)
         result["scale"] = scale(args.quick)
+    elif "scale" in previous:
+        result["scale"] = previous["scale"]
     result["seconds"] = time.perf_counter() - started
     records = [r for v in result["views"] for r in v["records"]]
     result["runs"] = records
