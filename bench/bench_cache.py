@@ -180,6 +180,7 @@ METHODS = [
 ]
 BASELINE = "ea"  # every view's "seconds / baseline" is against this method's first run
 CACHE = "cache"  # the method the ratios are about
+RATIO_AGAINST = ("reference", "mitsuba", "cycles")  # the methods the cache's time to a target is compared with
 # What a point's setting reads as in a run's name.
 POINT_WORDS = {"samples": "{} spp", "cache_photons": "{} photons"}
 
@@ -991,7 +992,7 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
                 f"{when(per_target.get('0.01', {}))} | {pct(best['rel_l2'])} in {best['seconds']:.2f} s | "
                 f"{fit} |"
             )
-    others = [m for m in methods if m.key in ("mitsuba", "cycles", "reference")]
+    others = [m for m in methods if m.key in RATIO_AGAINST]
     lines += [
         "",
         (
@@ -1056,6 +1057,21 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             + "."
         )
     lines += scale_report(result.get("scale"))
+    lines += [
+        "",
+        "## Adding a method",
+        "",
+        (
+            "`METHODS` in `bench/bench_cache.py` is the list of methods, one line each: a line such as "
+            '`Method("cache_cv", "lighting cache, control variate", "firesmoke", {"mode": "cache_cv"}, '
+            "points(samples=(4, 16, 64)), 3)` (key, label, engine, the core's settings, the runs, best of 3) puts "
+            "it on every view's curve and in every table. A method whose settings say "
+            '`"interpolation": "trilinear"` is measured against trilinear references, which '
+            "`make bench-cache-references` renders once (the view in the hot layer takes hours). The ratios compare "
+            f'`CACHE` ("{CACHE}") with `RATIO_AGAINST` ({", ".join(RATIO_AGAINST)}); `--views` and `--methods` '
+            "take a subset (the views not taken keep their last results)."
+        ),
+    ]
     os.makedirs(folder, exist_ok=True)
     with atomic_output(folder, "cache.md", overwrite=True) as temporary, open(temporary, "w") as fh:
         fh.write("\n".join(lines) + "\n")
