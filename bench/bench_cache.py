@@ -172,9 +172,14 @@ METHODS = [
     ),
     Method("thesis", "thesis defaults", "firesmoke", {"mode": "thesis"}, points(samples=(15,))),
     Method(
-        "cache", "lighting cache", "firesmoke", {"mode": "cache"}, points(cache_photons=PHOTONS, samples=(4, 16, 64)), 3
+        "cache",
+        "lighting cache",
+        "firesmoke",
+        {"mode": "cache"},
+        points(cache_photons=PHOTONS, samples=(1, 4, 16, 64)),
+        3,
     ),
-    Method("reference", "reference estimator", "firesmoke", {"mode": "reference"}, points(samples=(16, 64, 256))),
+    Method("reference", "reference estimator", "firesmoke", {"mode": "reference"}, points(samples=(4, 16, 64, 256))),
     Method("mitsuba", "Mitsuba 3", "mitsuba", {}, points(samples=(64, 256, 1024))),
     Method("cycles", "Cycles", "cycles", {}, points(samples=(32, 128, 512))),
 ]
@@ -833,9 +838,10 @@ def scale(quick: bool) -> dict:
 # ---------------------------------------------------------------------------------- report
 
 
-def plot(results: list[dict], methods: list[Method], picture: str) -> str:
+def plot(results: list[dict], methods: list[Method], picture: str, times: dict | None = None) -> str:
     """One figure, a panel per view: seconds against relative L2 (log-log), each method's
-    runs as points and its Pareto front as a line, the reference's noise dashed."""
+    runs as points and its Pareto front as a line, the reference's noise dashed, and where a
+    time to 1% is extrapolated (`times`: time_to_error per view), the fit dotted up to it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -857,8 +863,18 @@ def plot(results: list[dict], methods: list[Method], picture: str) -> str:
             ax.scatter([r["seconds"] for r in runs], [100 * r["rel_l2"] for r in runs], s=14, color=colour, alpha=0.6)
             front = pareto_front(runs, "rel_l2")
             ax.plot(
-                [r["seconds"] for r in front], [100 * r["rel_l2"] for r in front], "-", color=colour, label=method.label
+                [r["seconds"] for r in front],
+                [100 * r["rel_l2"] for r in front],
+                "-",
+                color=colour,
+                label=method.label,
             )
+            fit = (times or {}).get(result["view"], {}).get(method.key, {}).get(f"{min(TARGETS):g}", {})
+            if fit.get("how") == "extrapolated":  # e = sqrt(a^2 + c / t), from the last run to the target
+                t = np.geomspace(front[-1]["seconds"], fit["seconds"], 32)
+                ref_noise = result["references"][method.interpolation]["noise_rel_l2"]
+                # the fit is of the errors less the reference's noise: drawn with it added back
+                ax.plot(t, 100 * np.sqrt(fit["floor"] ** 2 + fit["c"] / t + ref_noise**2), ":", color=colour)
         for interpolation, ref in result["references"].items():
             ax.axhline(
                 100 * ref["noise_rel_l2"], color="black", ls="--", lw=0.7, label=f"reference's noise ({interpolation})"
@@ -916,7 +932,7 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
     views = result["views"]
     picture = os.path.join(folder, "images", "cache_pareto.png")
     if views:
-        plot(views, methods, picture)
+        plot(views, methods, picture, result.get("time_to_error"))
     lines = [
         "# The lighting cache: time against error",
         "",
@@ -1025,6 +1041,22 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
                 f"{pct(r['rel_l2_less_reference_noise'])} | {r['rms_255']:.2f} | "
                 f"{pct(r['own_noise_rel_l2'])} | " + (f"{r['seconds'] / base['seconds']:.1f}x |" if base else "- |")
             )
+        for method in methods:  # what of an engine's error is neither its noise nor the reference's
+            own = [r for r in v["records"] if r["method_key"] == method.key and r["own_noise_rel_l2"] is not None]
+            if not own:
+                continue
+            last = max(own, key=lambda r: r["settings"]["samples"])
+            ref_noise = v["references"][last["interpolation"]]["noise_rel_l2"]
+            rest = np.sqrt(max(last["rel_l2"] ** 2 - last["own_noise_rel_l2"] ** 2 - ref_noise**2, 0.0))
+            lines += [
+                "",
+                (
+                    f"{last['method']}: {pct(last['rel_l2'])} from the reference, its own noise "
+                    f"{pct(last['own_noise_rel_l2'])} and the reference's {pct(ref_noise)}, so about {pct(rest)} is "
+                    "neither (a difference of model or a bias; none is expected of Mitsuba, whose medium is the "
+                    "core's, while Cycles reads the voxels repeated 4x4x4 and interpolated)."
+                ),
+            ]
         if v.get("viewport"):
             vp = v["viewport"]
             lines += [
