@@ -623,11 +623,16 @@ def pareto_front(records: list[dict], key: str) -> list[dict]:
     return front
 
 
+FIT_RUNS = 3  # the fit is of the front's last (slowest, most accurate) runs: the tail it extrapolates
+
+
 def fit_floor(front: list[dict], key: str) -> tuple[float, float] | None:
-    """(a, c) of e^2 = a^2 + c / t fitted to the front in relative terms (each point's
-    squared error weighted by its inverse), a^2 >= 0; None below three runs."""
-    if len(front) < 3:
+    """(a, c) of e^2 = a^2 + c / t fitted to the front's last FIT_RUNS runs in relative
+    terms (each point's squared error weighted by its inverse), a^2 >= 0; None below
+    FIT_RUNS runs."""
+    if len(front) < FIT_RUNS:
         return None
+    front = front[-FIT_RUNS:]
     t = np.array([r["seconds"] for r in front])
     e2 = np.array([r[key] for r in front]) ** 2
     w = 1.0 / np.maximum(e2, 1e-30)
@@ -665,6 +670,8 @@ def time_to(records: list[dict], target: float, key: str) -> dict:
     a, c = fit
     if a >= target:
         return {"how": "never", "floor": a, "c": c, "best": best[key], "best_seconds": best["seconds"]}
+    if c / (target**2 - a**2) <= best["seconds"]:  # the fit passes under the last run, which is above the target
+        return {"how": "not reached", "best": best[key], "best_seconds": best["seconds"], "floor": a, "c": c}
     return {
         "how": "extrapolated",
         "seconds": c / (target**2 - a**2),
@@ -691,6 +698,18 @@ def time_to_error(view_result: dict, methods: list[Method]) -> dict:
             else:
                 out[method.key][f"{target:g}"] = time_to(runs, target, "rel_l2_less_reference_noise")
     return out
+
+
+def derive(result: dict) -> None:
+    """Each view's times to the targets and the cache's ratios, from its runs (made again
+    whenever the report is, so a change of these rules needs no new run)."""
+    result["time_to_error"], result["ratios"] = {}, {}
+    for v in result["views"]:
+        times = time_to_error(v, METHODS)
+        result["time_to_error"][v["view"]] = times
+        result["ratios"][v["view"]] = {
+            m.key: {f"{t:g}": ratio(times, m.key, t) for t in TARGETS} for m in METHODS if m.key != CACHE
+        }
 
 
 def ratio(times: dict, other: str, target: float) -> dict:
@@ -1202,7 +1221,9 @@ def main() -> int:
     saved_path = os.path.join(RESULTS, "cache.json")
     if args.report_only:
         with open(saved_path) as fh:
-            write_report(json.load(fh), methods)
+            result = json.load(fh)
+        derive(result)
+        write_report(result, METHODS)
         return 0
     present = [v for v in views if os.path.exists(v.case)]
     skipped = [
@@ -1243,11 +1264,6 @@ def main() -> int:
                 continue
             v.update({"date": result["date"], "machine": result["machine"]})
             result["views"].append(v)
-            times = time_to_error(v, methods)
-            result["time_to_error"][view.key] = times
-            result["ratios"][view.key] = {
-                m.key: {f"{t:g}": ratio(times, m.key, t) for t in TARGETS} for m in methods if m.key != CACHE
-            }
     # The views not selected this time (--views, --scale-only) keep their last results, and
     # the scale its last with --no-scale.
     previous = {}
@@ -1258,8 +1274,6 @@ def main() -> int:
     for v in previous.get("views", []):
         if v["view"] not in selected and v["view"] in order:
             result["views"].append(v)
-            for name in ("time_to_error", "ratios"):
-                result[name][v["view"]] = previous[name][v["view"]]
     result["views"].sort(key=lambda v: order.index(v["view"]))
     result["skipped_views"] += [
         s
@@ -1271,6 +1285,7 @@ def main() -> int:
         result["scale"] = scale(args.quick)
     elif "scale" in previous:
         result["scale"] = previous["scale"]
+    derive(result)
     result["seconds"] = time.perf_counter() - started
     records = [r for v in result["views"] for r in v["records"]]
     result["runs"] = records
@@ -1279,7 +1294,7 @@ def main() -> int:
     os.makedirs(folder, exist_ok=True)
     with atomic_output(folder, "cache.json", overwrite=True) as temporary, open(temporary, "w") as fh:
         json.dump(result, fh, indent=1, default=float)
-    write_report(result, methods, os.path.join(WORK, "quick") if args.quick else DOCS)
+    write_report(result, METHODS, os.path.join(WORK, "quick") if args.quick else DOCS)
     print(f"done in {result['seconds'] / 60:.1f} min")
     return 0
 

@@ -52,6 +52,14 @@ def test_fit_recovers_the_floor_and_extrapolates(bench):
     assert never["how"] == "never" and never["floor"] == pytest.approx(a, rel=1e-9)
 
 
+def test_fit_is_of_the_fronts_last_runs(bench):
+    a, c = 0.01, 4e-3
+    tail = [(t, np.sqrt(a * a + c / t)) for t in (10.0, 20.0, 40.0)]
+    law = runs([(0.5, 0.2), (1.0, 0.1), *tail])  # the fast runs off the law do not move the fit
+    assert bench.fit_floor(law, "rel_l2") == pytest.approx((a, c), rel=1e-9)
+    assert bench.time_to(law, 0.012, "rel_l2")["seconds"] == pytest.approx(c / (0.012**2 - a * a), rel=1e-9)
+
+
 def test_ratio_says_when_it_is_only_a_bound(bench):
     times = {
         "cache": {"0.01": {"how": "at most", "seconds": 0.2}},
