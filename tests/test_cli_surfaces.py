@@ -60,6 +60,7 @@ def headless(smv: str, out: str, surfaces: str) -> np.ndarray:
     return np.load(out)[..., :3]
 
 
+@pytest.mark.slow
 def test_black_surfaces_render_the_library_scene(tmp_path):
     smv = smv_path("room_fire_small")
     library = Marcher(scene_from_frame(open_case(smv).read(12.0)), Camera(width=SIZE, height=SIZE, **DEFAULT_CAMERA))
