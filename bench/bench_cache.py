@@ -1159,9 +1159,12 @@ def scale_report(s: dict | None) -> list[str]:
             "",
             (
                 f"Growth (least squares over the dense grids): build {g['seconds_fixed']:.2f} s + "
-                f"{1e9 * g['seconds_per_cell']:.0f} ns per cell; peak memory {g['peak_bytes_fixed'] / mib:.0f} "
-                f"MiB + {g['peak_bytes_per_cell']:.0f} bytes per cell, of which {g['kept_bytes_per_cell']:.0f} "
-                "bytes per cell stay."
+                f"{1e9 * g['seconds_per_cell']:.0f} ns per cell; peak memory {g['peak_bytes_per_cell']:.0f} bytes "
+                f"per cell (+ {max(g['peak_bytes_fixed'], 0.0) / mib:.1f} MiB), of which "
+                f"{g['kept_bytes_per_cell']:.0f} bytes per cell stay with the renderer (the fluence of both orders, "
+                "RGB, in every cell, and the in-scattering and its slopes in every scattering cell: 24 + 48 bytes; "
+                "the photons' 64-bit sums, 48 bytes per cell, are freed before the slopes are made and touch only "
+                "the cells the photons reach)."
             ),
         ]
     if e:
