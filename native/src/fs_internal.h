@@ -8,7 +8,8 @@
  *   fs_lights.c     lamps, fire lights, the importance mixture (light sampling)
  *   fs_thesis.c     the thesis estimators (Shin 2013, Chapter 3)
  *   fs_reference.c  the unbiased reference estimator (collision and light sampling)
- *   fs_cache.c      the lighting cache: photons into a fluence per voxel, read by camera rays
+ *   fs_cache.c      the lighting cache: photons into a fluence per voxel
+ *   fs_cache_read.c what camera rays, the control variate and surfaces read from it
  *   fs_render.c     the renderer's life cycle, camera rays and passes
  */
 #ifndef FS_INTERNAL_H
@@ -194,6 +195,7 @@ static inline double power_heuristic(double pa, double pb) {
 
 /* Luminance Y of linear sRGB (Rec. 709): the one measure of a light's power. */
 static inline double fs_luminance(const float rgb[3]) { return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]; }
+static inline double fs_luminance_rgb(const double rgb[3]) { return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]; }
 
 /* The importance table's row (cumulative over the lights) of the cell holding lattice cell
  * ijk of block b: each block has cells of its own, from its cell (0, 0, 0). */
@@ -271,7 +273,7 @@ void fs_shade_surface_thesis(const FsRenderer *r, FsSampler *sp, const double p[
                              const double dir[3], int tri, double out[3]);
 void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
                      double t_max, FsMarch *out);
-/* fs_cache.c: the lighting cache. Build: 0, 1 cancelled (nothing kept), -1 out of memory. */
+/* fs_cache.c, fs_cache_read.c: the lighting cache. Build: 0, 1 cancelled (nothing kept), -1 out of memory. */
 int fs_build_cache(FsRenderer *r);
 int fs_cache_linearise(FsRenderer *r);
 void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, int with_emission,

@@ -1,0 +1,369 @@
+/* Reading the lighting cache (mode "cache", docs/theory.md "Lighting cache", Eqs. C.3-C.5):
+ * after fs_cache.c's photons, the fluence per voxel becomes the rows the camera rays read
+ * (phi linear in each voxel, limited slopes: fs_cache_linearise), the camera march of
+ * j + sigma_s phi / 4pi in both interpolation modes (fs_march_cached, Eq. C.3), the value
+ * at a point for the control variate of mode "cache_unbiased" (fs_cache_phi_at, Eq. C.4),
+ * and the surfaces' irradiance from the photons' flux (fs_shade_surface_cached, Eq. C.5).
+ *
+ * References: the limited linear reconstruction inside a cell (van Leer 1979); the P1
+ * (first-moment) reconstruction of the radiance (Eq. C.5) as in the diffusion
+ * approximation.
+ */
+#include "fs_internal.h"
+
+static inline double minmod(double a, double b) { return a * b <= 0 ? 0.0 : fabs(a) < fabs(b) ? a : b; }
+
+/* The light the surfaces read (Eq. C.5): per cell the fluence phi / 4pi of every order
+ * (RGB) and the net flux / 4pi of the luminance; 0 in solid cells. */
+static int cache_surface_light(FsRenderer *r) {
+    const FsGrid *g = &r->grid;
+    const size_t n = g->n_voxels;
+    float *out = (float *)calloc(6 * n, sizeof(float));
+    if (!out) return -1;
+    for (size_t v = 0; v < n; ++v) {
+        if (fs_cell_solid(g, v)) continue;
+        for (int c = 0; c < 3; ++c) {
+            out[6 * v + c] = r->cache_single[3 * v + c] + r->cache_multiple[3 * v + c];
+            out[6 * v + 3 + c] = r->cache_flux[3 * v + c];
+        }
+    }
+    r->cache_surface = out;
+    return 0;
+}
+
+/* After the build: per voxel, for the single and the multiple orders, phi / (4 pi) (RGB)
+ * at the centre and the relative slope of its luminance per metre, the minmod of the
+ * one-sided differences: a limited, mean-preserving linear reconstruction, flat at a peak
+ * or a trough, so never below zero inside the voxel (|slope| <= 2 / h). BIASED: the colour
+ * is constant over a voxel. 12 floats per voxel; the camera rays read nothing else, and
+ * S = sigma_s phi / (4 pi) is formed where they read it (sigma_s the cell's, or
+ * interpolated in trilinear mode). In nearest mode only voxels that scatter are read. */
+int fs_cache_linearise(FsRenderer *r) {
+    const size_t n = r->grid.n_voxels;
+    const int every_cell = r->grid.interpolation == FS_INTERP_TRILINEAR;
+    float *lin = (float *)calloc(12 * n, sizeof(float));
+    if (!lin) return -1;
+    for (int blk = 0; blk < r->grid.n_blocks; ++blk) { /* each block's cells: slopes within the block */
+    const FsBlock *b = &r->grid.blocks[blk];
+    const long stride[3] = {(long)b->n[1] * b->n[2], b->n[2], 1};
+    for (int i = 0; i < b->n[0]; ++i)
+        for (int j = 0; j < b->n[1]; ++j)
+            for (int k = 0; k < b->n[2]; ++k) {
+                size_t v = fs_block_index(b, i, j, k);
+                if (!every_cell && !(r->grid.sigma_s[v] > 0)) continue;
+                int ijk[3] = {i, j, k};
+                const float *fields[2] = {r->cache_single, r->cache_multiple};
+                for (int f = 0; f < 2; ++f) {
+                    const float *phi = fields[f];
+                    float *row = lin + 12 * v + 6 * f;
+                    double here = fs_luminance(phi + 3 * v);
+                    for (int c = 0; c < 3; ++c) row[c] = phi[3 * v + c];
+                    for (int a = 0; a < 3; ++a) {
+                        double slope = 0.0;
+                        if (here > 0 && ijk[a] > 0 && ijk[a] < b->n[a] - 1) {
+                            double up = fs_luminance(phi + 3 * (v + stride[a])), down = fs_luminance(phi + 3 * (v - stride[a]));
+                            slope = minmod(up - here, here - down) * r->grid.inv_d[a] / here;
+                        }
+                        row[3 + a] = (float)slope;
+                    }
+                }
+            }
+    }
+    r->cache_lin = lin;
+    if (r->bvh && cache_surface_light(r)) return -1;
+    /* the camera rays, the control variate and the surfaces read only the rows and that */
+    free(r->cache_single);
+    free(r->cache_multiple);
+    free(r->cache_flux);
+    r->cache_single = r->cache_multiple = r->cache_flux = NULL;
+    return 0;
+}
+
+/* The cached phi / (4 pi) (W/(m2 sr), RGB, single and multiple orders) at p in cell v, the
+ * function the camera march integrates against sigma_s T (linear about the cell's centre).
+ * The control variate of mode "cache_unbiased" subtracts it at a collision (docs/theory.md,
+ * Eq. C.4). */
+void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double single[3], double multiple[3]) {
+    const FsGrid *g = &r->grid;
+    for (int a = 0; a < 3; ++a) single[a] = multiple[a] = 0.0;
+    if (!r->cache_lin) return;
+    int ijk[3];
+    fs_cell_coords(g, v, ijk);
+    double rel[3];
+    for (int a = 0; a < 3; ++a) rel[a] = p[a] - (g->lo[a] + (ijk[a] + 0.5) * g->d[a]);
+    const float *row = r->cache_lin + 12 * v;
+    const double f1 = 1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2];
+    const double f2 = 1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2];
+    for (int c = 0; c < 3; ++c) {
+        single[c] = f1 * row[c];
+        multiple[c] = f2 * row[6 + c];
+    }
+}
+
+/* What a cached march hands back: its three integrals and the transmittance (0 past the
+ * optical-depth cut-off or a solid, whose tau is infinite). */
+static inline void march_result(const double e[3], const double s1[3], const double s2[3], double tau, FsMarch *out) {
+    for (int a = 0; a < 3; ++a) {
+        out->emission[a] = e[a];
+        out->single[a] = s1[a];
+        out->multiple[a] = s2[a];
+    }
+    out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
+}
+
+/* A camera ray in cache mode: the emission j and the cached in-scattering S (single and
+ * multiple orders) integrated exactly voxel by voxel against the transmittance (Eq. C.3),
+ * in the emission-absorption walker. S is linear in each voxel about its mean (limited
+ * slopes): from the entry point S(s) = A + B s, and \int_0^len e^{-st s} (A + B s) ds =
+ * A I0 + B I1 with I0 = (1 - e^{-x}) / st, I1 = (1 - e^{-x} (1 + x)) / st^2, x = st len. */
+FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], const double dir[3], double t0,
+                                     double t1, int with_emission, FsMarch *out, const int skip) {
+    const FsGrid *g = &r->grid;
+    FsWalk w;
+    FsSeg seg;
+    fs_walk_begin(g, o, dir, t0, t1, &w);
+    const float *sigma_s = g->sigma_s, *emission = with_emission && r->s.emission ? g->emission : NULL;
+    const float *lin = r->cache_lin;
+    double tau = 0.0, T = 1.0, e[3] = {0, 0, 0}, s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
+    for (;;) {
+        const int ci = w.ix, cj = w.iy, ck = w.iz; /* the cell the next segment is in (nearest: walk cells) */
+        if (!fs_walk_next_k(g, o, dir, &w, &seg, 0, skip)) break;
+        if (seg.v == FS_NO_VOXEL) continue;
+        const size_t v = seg.v;
+        const double st = g->sigma_t[v];
+        if (st >= FS_SIGMA_SOLID) {
+            out->blocked = 1;
+            tau = INFINITY;
+            break;
+        }
+        const double len = seg.tb - seg.ta, x = st * len, ex = exp(-x);
+        const double I0 = transmittance_integral(st, len); /* the one segment-emission integral */
+        if (emission && g->emits[v])
+            for (int a = 0; a < 3; ++a) e[a] += T * I0 * emission[3 * v + a];
+        if (lin && sigma_s[v] > 0.0f) {
+            const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) / (st * st) : len * len * (0.5 - x / 3.0);
+            /* the entry point from the cell's centre */
+            const double rx = o[0] + seg.ta * dir[0] - (seg.b->lo[0] + (ci + 0.5) * g->d[0]);
+            const double ry = o[1] + seg.ta * dir[1] - (seg.b->lo[1] + (cj + 0.5) * g->d[1]);
+            const double rz = o[2] + seg.ta * dir[2] - (seg.b->lo[2] + (ck + 0.5) * g->d[2]);
+            const float *row = lin + 12 * v;
+            /* S(s) = S (1 + g.(rel + s dir)) with S = sigma_s phi / (4 pi): A = S (1 + g.rel), B = S g.dir */
+            const double Ts = T * sigma_s[v];
+            const double a1 = Ts * (I0 * (1.0 + row[3] * rx + row[4] * ry + row[5] * rz) +
+                                   I1 * (row[3] * dir[0] + row[4] * dir[1] + row[5] * dir[2]));
+            const double a2 = Ts * (I0 * (1.0 + row[9] * rx + row[10] * ry + row[11] * rz) +
+                                   I1 * (row[9] * dir[0] + row[10] * dir[1] + row[11] * dir[2]));
+            for (int c = 0; c < 3; ++c) {
+                s1[c] += a1 * row[c];
+                s2[c] += a2 * row[6 + c];
+            }
+        }
+        tau += x;
+        T *= ex;
+        if (tau > FS_TAU_MAX) break;
+    }
+    march_result(e, s1, s2, tau, out);
+}
+
+/* A surface's reflected radiance in cache mode (Eq. S.2) from the photons: the incident
+ * irradiance on a surface of normal n (facing the camera) by the P1 (first-moment)
+ * reconstruction of the radiance in the medium cell in front of it,
+ *   E = phi / 4 - F . n / 2   (Eq. C.5),
+ * with phi the cell's fluence (every order, linear in the cell) and F its net flux (the
+ * photons' tracks times their directions), so L_r = rho E / pi = rho (phi/4pi) (1 - 2 F.n
+ * / phi) with the colour of phi. Every light the photons carry (fire, lamps, world, other
+ * surfaces) and no Monte-Carlo noise. BIASED: the cells' light, linear in angle (exact for
+ * an isotropic field and for light crossing a cell evenly; a beam straight onto the
+ * surface reads 3/4 of it), clamped to [0, 4] phi/4pi (at most a collimated beam), and
+ * blended between the cells' centres and over a cell along the surface. */
+/* The irradiance factor phi (1 - 2 F.n / phi) (RGB) at q, blended trilinearly between
+ * the eight cells' centres about it, cells without light (behind the surface, where no
+ * photon goes, or solid) left out and the weights renormalised; the weight found. */
+static double surface_light_at(const FsRenderer *r, const double q[3], const double n[3], double e[3]) {
+    const FsGrid *g = &r->grid;
+    double w[3];
+    int c0[3];
+    for (int a = 0; a < 3; ++a) {
+        double x = (q[a] - g->lo[a]) * g->inv_d[a] - 0.5;
+        c0[a] = (int)floor(x);
+        w[a] = x - c0[a];
+    }
+    double wsum = 0.0;
+    e[0] = e[1] = e[2] = 0.0;
+    for (int c = 0; c < 8; ++c) {
+        int ijk[3] = {c0[0] + ((c >> 2) & 1), c0[1] + ((c >> 1) & 1), c0[2] + (c & 1)};
+        double wc = 1.0;
+        for (int a = 0; a < 3; ++a) {
+            if (ijk[a] < 0) ijk[a] = 0;
+            if (ijk[a] >= g->n[a]) ijk[a] = g->n[a] - 1;
+            wc *= ((c >> (2 - a)) & 1) ? w[a] : 1.0 - w[a];
+        }
+        if (!(wc > 0)) continue;
+        const size_t v = fs_cell_index(g, ijk);
+        if (v == FS_NO_VOXEL) continue; /* between blocks: no cell, no light */
+        const float *light = r->cache_surface + 6 * v;
+        const double phi[3] = {light[0], light[1], light[2]};
+        const double lum = fs_luminance_rgb(phi);
+        if (!(lum > 0)) continue;
+        double factor = 1.0 - 2.0 * (light[3] * n[0] + light[4] * n[1] + light[5] * n[2]) / lum;
+        factor = factor < 0.0 ? 0.0 : factor > 4.0 ? 4.0 : factor;
+        for (int a = 0; a < 3; ++a) e[a] += wc * phi[a] * factor;
+        wsum += wc;
+    }
+    return wsum;
+}
+
+void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const double n[3], int tri, double out[3]) {
+    const FsGrid *g = &r->grid;
+    out[0] = out[1] = out[2] = 0.0;
+    if (!r->cache_surface) return;
+    /* Half a cell in front of the surface (the light that reaches it), averaged over the
+     * surface's plane with a tent of a cell's half-width on a 3x3 lattice: a surface shows
+     * its cells' light directly, not integrated along a ray as the smoke's, so the photons'
+     * noise would show there as blotches of a cell's size. Only along the surface: deeper
+     * cells hold the room's light, not the wall's. */
+    const double h = fmin(g->d[0], fmin(g->d[1], g->d[2]));
+    double t1[3], t2[3];
+    basis_from(n, t1, t2);
+    double e[3] = {0, 0, 0}, wsum = 0.0;
+    for (int i = -1; i <= 1; ++i)
+        for (int j = -1; j <= 1; ++j) {
+            double q[3], eq[3];
+            int inside = 1;
+            for (int a = 0; a < 3; ++a) {
+                q[a] = p[a] + 0.5 * h * n[a] + h * (i * t1[a] + j * t2[a]);
+                inside &= q[a] >= g->lo[a] && q[a] <= g->hi[a];
+            }
+            if (!inside) continue; /* outside the grid: no photon's light there */
+            const double tent = (i ? 1.0 : 2.0) * (j ? 1.0 : 2.0);
+            const double wq = surface_light_at(r, q, n, eq);
+            if (!(wq > 0)) continue;
+            for (int a = 0; a < 3; ++a) e[a] += tent * eq[a] / wq;
+            wsum += tent;
+        }
+    if (!(wsum > 0)) return;
+    const float *rho = r->albedo + 3 * (size_t)tri;
+    for (int a = 0; a < 3; ++a) out[a] = rho[a] * e[a] / wsum;
+}
+
+/* The same in trilinear mode, over the walker's half cells, where T, sigma_s and j vary
+ * along the segment (tau cubic, Eq. M.2): the integrals of T (j + sigma_s phi / (4 pi))
+ * by 4-point Gauss-Legendre on each half cell (error far below the cache's own, and the
+ * same function the control variate evaluates at collisions, so its mean stays zero to
+ * that error), the optical depth at each node exact. */
+#define FS_GL_N 2
+static const double FS_GL_X[FS_GL_N] = {-0.5773502691896258, 0.5773502691896258};
+static const double FS_GL_W[FS_GL_N] = {1.0, 1.0};
+
+/* The eight centres of the interpolation cell of half-cell segment sg, for a field with
+ * `stride` floats per cell (component comp), and the trilinear weights at o + ta dir and
+ * o + (ta + len) dir: within a half cell the weights are linear in t (the clamped region
+ * beyond the outer centres included), so every value along the segment is a blend of
+ * these eight with weights wa + (wb - wa) s / len. */
+static void segment_corners(const FsGrid *g, const FsSeg *sg, const double o[3], const double dir[3], double ta,
+                            double len, size_t corner[8], double wa[3], double wb[3]) {
+    const FsCells b = fs_seg_cells(g, sg, g->n_blocks > 1); /* the segment's block */
+    size_t base = b.base;
+    long off[3];
+    for (int a = 0; a < 3; ++a) {
+        int c0 = (sg->c[a] + 1) / 2 - 1;
+        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= b.n[a] ? b.n[a] - 1 : c0 + 1;
+        long stride = a == 0 ? (long)b.n[1] * b.n[2] : a == 1 ? (long)b.n[2] : 1;
+        base += (size_t)i0 * (size_t)stride;
+        off[a] = (long)(i1 - i0) * stride;
+        double x0 = b.lo[a] + (c0 + 0.5) * g->d[a];
+        double xa = (o[a] + ta * dir[a] - x0) * g->inv_d[a], xb = (o[a] + (ta + len) * dir[a] - x0) * g->inv_d[a];
+        wa[a] = xa < 0.0 ? 0.0 : xa > 1.0 ? 1.0 : xa;
+        wb[a] = xb < 0.0 ? 0.0 : xb > 1.0 ? 1.0 : xb;
+    }
+    for (int c = 0; c < 8; ++c)
+        corner[c] = (size_t)((long)base + ((c >> 2) & 1) * off[0] + ((c >> 1) & 1) * off[1] + (c & 1) * off[2]);
+}
+
+static inline double blend_at(const double v[8], const double wa[3], const double wb[3], double f) {
+    const double w[3] = {wa[0] + (wb[0] - wa[0]) * f, wa[1] + (wb[1] - wa[1]) * f, wa[2] + (wb[2] - wa[2]) * f};
+    return fs_trilerp(v, w);
+}
+
+FS_NOINLINE void march_cached_trilinear(const FsRenderer *r, const double o[3], const double dir[3], double t0,
+                                        double t1, int with_emission, FsMarch *out) {
+    const FsGrid *g = &r->grid;
+    FsWalk w;
+    FsSeg seg;
+    fs_walk_begin(g, o, dir, t0, t1, &w);
+    const float *emission = with_emission && r->s.emission ? g->emission : NULL;
+    double tau = 0.0, e[3] = {0, 0, 0}, s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
+    while (fs_walk_next(g, o, dir, &w, &seg)) {
+        if (seg.v == FS_NO_VOXEL) continue;
+        const size_t v = seg.v;
+        if (fs_cell_solid(g, v)) {
+            out->blocked = 1;
+            tau = INFINITY;
+            break;
+        }
+        const double len = seg.tb - seg.ta;
+        size_t corner[8];
+        double wa[3], wb[3], st8[8], ss8[8], j8[3][8];
+        segment_corners(g, &seg, o, dir, seg.ta, len, corner, wa, wb);
+        for (int c = 0; c < 8; ++c) { st8[c] = g->sigma_t[corner[c]]; ss8[c] = g->sigma_s[corner[c]]; }
+        const int emits = emission && g->emits[v];
+        if (emits)
+            for (int c = 0; c < 8; ++c)
+                for (int a = 0; a < 3; ++a) j8[a][c] = emission[3 * corner[c] + a];
+        const float *row = r->cache_lin + 12 * v;
+        /* the cell's centre, for the cache's linear phi */
+        double centre[3];
+        const FsCells cells = fs_seg_cells(g, &seg, g->n_blocks > 1);
+        for (int a = 0; a < 3; ++a) centre[a] = cells.lo[a] + ((seg.c[a] >> 1) + 0.5) * g->d[a];
+        const double st0 = fs_trilerp(st8, wa);
+        int scatters = 0;
+        for (int c = 0; c < 8; ++c) scatters |= ss8[c] > 0;
+        for (int q = 0; q < FS_GL_N && (emits || scatters); ++q) {
+            const double f = 0.5 * (1.0 + FS_GL_X[q]), s_q = f * len, t = seg.ta + s_q;
+            /* Eq. M.2 over [0, s_q]: Simpson's rule, exact for the cubic */
+            const double tau_q = s_q * (st0 + 4.0 * blend_at(st8, wa, wb, 0.5 * f) + blend_at(st8, wa, wb, f)) / 6.0;
+            const double wT = 0.5 * len * FS_GL_W[q] * exp(-tau - tau_q);
+            if (emits)
+                for (int a = 0; a < 3; ++a) e[a] += wT * blend_at(j8[a], wa, wb, f);
+            const double ss = blend_at(ss8, wa, wb, f);
+            if (ss > 0) {
+                const double rel[3] = {o[0] + t * dir[0] - centre[0], o[1] + t * dir[1] - centre[1],
+                                       o[2] + t * dir[2] - centre[2]};
+                const double f1 = wT * ss * (1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2]);
+                const double f2 = wT * ss * (1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2]);
+                for (int c = 0; c < 3; ++c) {
+                    s1[c] += f1 * row[c];
+                    s2[c] += f2 * row[6 + c];
+                }
+            }
+        }
+        tau += len * (st0 + 4.0 * blend_at(st8, wa, wb, 0.5) + fs_trilerp(st8, wb)) / 6.0;
+        if (tau > FS_TAU_MAX) break;
+    }
+    march_result(e, s1, s2, tau, out);
+}
+
+/* One copy with empty-brick skipping and one without, each out of line (the walker keeps
+ * its registers). */
+FS_NOINLINE void march_cached_skip(const FsRenderer *r, const double o[3], const double dir[3], double t0, double t1,
+                                   int with_emission, FsMarch *out) {
+    march_cached_k(r, o, dir, t0, t1, with_emission, out, 1);
+}
+FS_NOINLINE void march_cached_dense(const FsRenderer *r, const double o[3], const double dir[3], double t0, double t1,
+                                    int with_emission, FsMarch *out) {
+    march_cached_k(r, o, dir, t0, t1, with_emission, out, 0);
+}
+
+void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, int with_emission,
+                     FsMarch *out) {
+    memset(out, 0, sizeof(*out));
+    out->transmittance = 1.0;
+    double t0, t1;
+    if (!box_hit(r->grid.lo, r->grid.hi, o, dir, &t0, &t1)) return;
+    if (t0 < 0) t0 = 0;
+    if (t1 > t_max) t1 = t_max;
+    if (t1 <= t0) return;
+    if (r->grid.interpolation == FS_INTERP_TRILINEAR) march_cached_trilinear(r, o, dir, t0, t1, with_emission, out);
+    else if (r->grid.skip_empty) march_cached_skip(r, o, dir, t0, t1, with_emission, out);
+    else march_cached_dense(r, o, dir, t0, t1, with_emission, out);
+}
