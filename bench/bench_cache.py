@@ -152,7 +152,7 @@ class Method:
     @property
     def interpolation(self) -> str:
         """The medium the method renders, which its reference must share."""
-        return self.settings.get("interpolation", core.defaults()["interpolation"])
+        return {**core.defaults(), **self.settings}["interpolation"]
 
 
 PHOTONS = (1 << 14, 1 << 16, 1 << 18, 1 << 20)
