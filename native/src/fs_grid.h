@@ -59,6 +59,7 @@
 #include <math.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <string.h>
 
 #include "firesmoke.h"
 
@@ -361,24 +362,45 @@ FS_NOINLINE FsBlockHit fs_next_block(const FsGrid *g, const double o[3], const d
 }
 
 /* The walk of o + t dir over [t0, t1] (inside the grid's box, t0 < t1 or nothing): one
- * block's walk, or, with several, the first block's walk is started by fs_walk_next. */
+ * block's walk, or, with several, the first block's walk is started by fs_walk_next. The
+ * first block's walk is begun either way (with several, only to be replaced): one path for
+ * the compiler, so the loops specialised for one block keep their state in registers
+ * (with a branch here their trilinear walk took 4% more instructions). */
 static inline void fs_walk_begin(const FsGrid *g, const double o[3], const double dir[3], double t0, double t1,
                                  FsWalk *w) {
     w->t_first = t0;
     w->t_last = t1;
-    if (g->n_blocks == 1) {
-        w->block = 0;
-        w->block_t = t0;
-        fs_walk_begin_block(g, &g->blocks[0], o, dir, t0, t1, w);
-        return;
+    w->block = 0;
+    w->block_t = t0;
+    fs_walk_begin_block(g, &g->blocks[0], o, dir, t0, t1, w);
+    if (g->n_blocks > 1) { /* the next call finds the first block the ray enters */
+        w->block = -1;
+        w->block_t = -DBL_MAX;
+        w->t = t0;
+        w->in_empty = 0;
+        w->done = 1;
     }
-    w->shift = g->interpolation == FS_INTERP_TRILINEAR ? 1 : 0;
-    w->blk = &g->blocks[0];
-    w->block = -1;
-    w->block_t = -DBL_MAX;
-    w->t = t0;
-    w->in_empty = 0;
-    w->done = 1;
+}
+
+/* The walk of the next block the ray enters after block `after` (entered at after_t), from
+ * where the walk is (t_now) on: *found 0 when none is left, else *start where the ray
+ * enters it. Out of line and by value, so the loops that inline the walker carry only a
+ * call for it (their walk stays in registers: its address is never taken). */
+FS_NOINLINE FsWalk fs_walk_of_next_block(const FsGrid *g, const double o[3], const double dir[3], int after,
+                                         double after_t, double t_now, double t_first, double t_last, double *start,
+                                         int *found) {
+    FsWalk w;
+    memset(&w, 0, sizeof(w));
+    FsBlockHit h = fs_next_block(g, o, dir, after, after_t, t_first, t_last);
+    *found = h.block >= 0;
+    if (!*found) return w;
+    *start = h.ta > t_now ? h.ta : t_now; /* never backwards */
+    w.t_first = t_first;
+    w.t_last = t_last;
+    w.block = h.block;
+    w.block_t = h.ta;
+    fs_walk_begin_block(g, &g->blocks[h.block], o, dir, *start, h.tb, &w);
+    return w;
 }
 
 /* Past the end of a block's walk, with several blocks: the segment without a cell from
@@ -387,15 +409,14 @@ static inline void fs_walk_begin(const FsGrid *g, const double o[3], const doubl
  * block, so a caller may read it before asking for the segment. */
 FS_ALWAYS_INLINE int fs_walk_to_next_block(const FsGrid *g, const double o[3], const double dir[3], FsWalk *w,
                                            FsSeg *s) {
-    FsBlockHit h = fs_next_block(g, o, dir, w->block, w->block_t, w->t_first, w->t_last);
-    if (h.block < 0) return 0;
-    double start = h.ta > w->t ? h.ta : w->t; /* never backwards */
+    double start = 0.0;
+    int found = 0;
+    FsWalk next = fs_walk_of_next_block(g, o, dir, w->block, w->block_t, w->t, w->t_first, w->t_last, &start, &found);
+    if (!found) return 0;
     s->ta = w->t;
     s->tb = start;
     s->v = FS_NO_VOXEL;
-    w->block = h.block;
-    w->block_t = h.ta;
-    fs_walk_begin_block(g, &g->blocks[h.block], o, dir, start, h.tb, w);
+    *w = next;
     return 1;
 }
 
@@ -591,8 +612,8 @@ static inline double fs_seg_trilinear(const FsGrid *g, const float *f, int strid
 }
 
 /* The same for an RGB field (three floats per cell), the weights found once. */
-FS_ALWAYS_INLINE void fs_seg_trilinear_rgb_k(const FsGrid *g, const float *f, const FsSeg *s, const double p[3],
-                                             double out[3], const int blocks) {
+static inline void fs_seg_trilinear_rgb_k(const FsGrid *g, const float *f, const FsSeg *s, const double p[3],
+                                          double out[3], const int blocks) {
     const FsCells b = fs_seg_cells(g, s, blocks);
     double w[3];
     size_t base = b.base;
@@ -628,8 +649,8 @@ static inline double fs_seg_value(const FsGrid *g, const float *f, int stride, i
  * trilinear field is along a ray within one interpolation cell. */
 /* The trilinear optical depth: the eight centres loaded once, the weights at both ends
  * (linear in t, so the middle's are their mean). */
-FS_ALWAYS_INLINE double fs_segment_tau_trilinear(const FsGrid *g, const FsSeg *s, const double o[3],
-                                                 const double dir[3], double ta, double len, const int blocks) {
+static inline double fs_segment_tau_trilinear(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3],
+                                              double ta, double len, const int blocks) {
     const FsCells b = fs_seg_cells(g, s, blocks);
     double v[8], wa[3], wb[3], wm[3];
     long off[3];
@@ -672,15 +693,9 @@ static inline double fs_segment_tau(const FsGrid *g, const FsSeg *s, const doubl
  * the segment's mean extinction tau / len with u in [0, 1) (inversion), weighted by
  * T(ta, t) j(t) / pdf(t): unbiased for u uniform, and exact whatever u when sigma_t and j
  * are constant on the segment. */
-FS_ALWAYS_INLINE void fs_segment_emission_sh(const FsGrid *g, const FsSeg *sg, const double o[3], const double dir[3],
-                                             double ta, double len, double tau, double u, double T_in, double out[3],
-                                             const int trilinear, const int blocks) {
-    if (!trilinear) {
-        const float *j = g->emission + 3 * sg->v;
-        double w = transmittance_integral(g->sigma_t[sg->v], len);
-        for (int a = 0; a < 3; ++a) out[a] = T_in * w * j[a];
-        return;
-    }
+static inline void fs_segment_emission_trilinear(const FsGrid *g, const FsSeg *sg, const double o[3],
+                                                 const double dir[3], double ta, double len, double tau, double u,
+                                                 double T_in, double out[3], const int blocks) {
     out[0] = out[1] = out[2] = 0.0;
     if (!(len > 0.0)) return;
     double s, pdf; /* distance from ta, and its density */
@@ -702,7 +717,20 @@ FS_ALWAYS_INLINE void fs_segment_emission_sh(const FsGrid *g, const FsSeg *sg, c
     for (int a = 0; a < 3; ++a) out[a] = w * j[a];
 }
 
-static inline void fs_segment_emission(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3],
+/* The nearest case inline at every caller, the trilinear one where the compiler sees fit. */
+FS_ALWAYS_INLINE void fs_segment_emission_sh(const FsGrid *g, const FsSeg *sg, const double o[3], const double dir[3],
+                                             double ta, double len, double tau, double u, double T_in, double out[3],
+                                             const int trilinear, const int blocks) {
+    if (!trilinear) {
+        const float *j = g->emission + 3 * sg->v;
+        double w = transmittance_integral(g->sigma_t[sg->v], len);
+        for (int a = 0; a < 3; ++a) out[a] = T_in * w * j[a];
+        return;
+    }
+    fs_segment_emission_trilinear(g, sg, o, dir, ta, len, tau, u, T_in, out, blocks);
+}
+
+FS_ALWAYS_INLINE void fs_segment_emission(const FsGrid *g, const FsSeg *s, const double o[3], const double dir[3],
                                        double ta, double len, double tau, double u, double T_in, double out[3]) {
     fs_segment_emission_sh(g, s, o, dir, ta, len, tau, u, T_in, out, g->interpolation == FS_INTERP_TRILINEAR,
                            g->n_blocks > 1);
