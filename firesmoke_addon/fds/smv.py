@@ -47,9 +47,10 @@ DEFAULT_MASS_EXTINCTION_M2_KG = 8700.0
 # The largest mesh side believed (m): FDS domains are buildings and city blocks, not 1e308 m.
 MAX_EXTENT_M = 1e6
 # Memory for one frame, per cell read: the five float32 fields, the solid and occupancy
-# masks, the render scene's coefficients, its RGB emission and the core's copies (measured
-# peak on room_fire_small: about 90 bytes a cell over the process at rest; docs/scale.md).
-BYTES_PER_CELL = 96
+# masks, the render scene's coefficients, its RGB emission, the core's copies and the
+# lighting cache's rows (the default mode; measured peak of a render 125-131 bytes a cell
+# at 1e6-1e8 cells over the process at rest, docs/scale.md): a margin over that.
+BYTES_PER_CELL = 136
 
 
 def memory_limit_bytes() -> int:
