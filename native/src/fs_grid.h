@@ -16,8 +16,10 @@
  * index per brick) would put an indirection into every step of the walker and into every
  * one of trilinear interpolation's eight lookups, on dense cases too (or two layouts, one
  * for each); blocks keep the walker's inner loop, its strides and the interpolation exactly
- * those of the dense grid, so dense images keep their bits and speed, and a ray pays for
- * the blocks only where it passes from one block to the next. What they do not save is
+ * those of the dense grid, so dense images keep their bits and speed (the hot loops are
+ * specialised for one block without empty bricks, g->skip_empty 0, where no block
+ * transition is compiled in and the grid's own corner and sizes are read), and a ray pays
+ * for the blocks only where it passes from one block to the next. What they do not save is
  * empty space inside a block (the box of a group of touching meshes; the library crops
  * each block to its smoke and fire first, scene.scene_from_sparse), and a ray finds its
  * blocks by testing every block's box (fine for the tens of groups of a study; thousands
@@ -521,7 +523,8 @@ FS_ALWAYS_INLINE int fs_walk_next(const FsGrid *g, const double o[3], const doub
 }
 
 /* Four out-of-line copies NAME_00 .. NAME_11 of the inline void function NAME_k, one for each
- * case of the grid (sh, skip), and the call of the right one. */
+ * case of the grid (sh, skip: skip_empty, empty bricks or several blocks), and the call of
+ * the right one. */
 #define FS_UNPAREN(...) __VA_ARGS__
 #define FS_GRID_CASES(NAME, PARAMS, ARGS)                                               \
     FS_NOINLINE void NAME##_00 PARAMS { NAME##_k(FS_UNPAREN ARGS, 0, 0); }              \
