@@ -153,12 +153,9 @@ static int dict_int(PyObject *d, const char *key, int *out, long lo, long hi) {
     return 0;
 }
 
-static int dict_vec3(PyObject *d, const char *key, float out[3], int required) {
-    PyObject *v = d ? PyDict_GetItemString(d, key) : NULL;
-    if (!v) {
-        if (required) PyErr_Format(PyExc_KeyError, "%s is required", key);
-        return required ? -1 : 0;
-    }
+/* Three finite numbers (magnitude at most INPUT_LIMIT) from the sequence v, named key in
+ * the error. */
+static int vec3_value(PyObject *v, const char *key, float out[3]) {
     PyObject *seq = PySequence_Fast(v, "");
     if (!seq) {
         PyErr_Clear();
@@ -184,6 +181,25 @@ static int dict_vec3(PyObject *d, const char *key, float out[3], int required) {
     }
     Py_DECREF(seq);
     return status;
+}
+
+/* A 3D grid of at least one cell per axis and at most MAX_VOXELS cells, named in the error. */
+static int check_grid_shape(const Py_ssize_t *shape, const char *name) {
+    if (shape[0] < 1 || shape[1] < 1 || shape[2] < 1 || shape[0] * shape[1] > MAX_VOXELS / shape[2]) {
+        PyErr_Format(PyExc_ValueError, "%s shape (%zd, %zd, %zd) must be >= 1 and hold at most 2^31 voxels", name,
+                     shape[0], shape[1], shape[2]);
+        return -1;
+    }
+    return 0;
+}
+
+static int dict_vec3(PyObject *d, const char *key, float out[3], int required) {
+    PyObject *v = d ? PyDict_GetItemString(d, key) : NULL;
+    if (!v) {
+        if (required) PyErr_Format(PyExc_KeyError, "%s is required", key);
+        return required ? -1 : 0;
+    }
+    return vec3_value(v, key, out);
 }
 
 /* ------------------------------------------------------------------ settings (fs_settings.c's table) */
@@ -394,11 +410,7 @@ static int get_block(PyObject *const objs[CELL_FIELDS], int k, int listed, Buf *
     if (get_array(objs[CELL_SIGMA_T], name[CELL_SIGMA_T], 'f', 3, NULL, &bufs[CELL_SIGMA_T], 0)) return -1;
     const Py_ssize_t *sh = bufs[CELL_SIGMA_T].view.shape;
     Py_ssize_t shape[4] = {sh[0], sh[1], sh[2], 3};
-    if (shape[0] < 1 || shape[1] < 1 || shape[2] < 1 || shape[0] * shape[1] > MAX_VOXELS / shape[2]) {
-        PyErr_Format(PyExc_ValueError, "%s shape (%zd, %zd, %zd) must be >= 1 and hold at most 2^31 voxels",
-                     name[CELL_SIGMA_T], shape[0], shape[1], shape[2]);
-        return -1;
-    }
+    if (check_grid_shape(shape, name[CELL_SIGMA_T])) return -1;
     if (get_array(objs[CELL_SIGMA_S], name[CELL_SIGMA_S], 'f', 3, shape, &bufs[CELL_SIGMA_S], 0) ||
         get_array(objs[CELL_EMISSION], name[CELL_EMISSION], 'f', 4, shape, &bufs[CELL_EMISSION], 0) ||
         get_array(objs[CELL_SOLID], name[CELL_SOLID], 'f', 3, shape, &bufs[CELL_SOLID], 0) ||
@@ -584,15 +596,11 @@ static PyObject *py_create(PyObject *self, PyObject *args, PyObject *kwargs) {
             }
     }
     if (parse_settings(o_set, &settings) || parse_camera(o_cam, &camera)) goto done;
-    PyObject *geometry = PyDict_New();
-    if (!geometry) goto done;
-    if (o_corner) PyDict_SetItemString(geometry, "min_corner", o_corner);
-    if (o_spacing) PyDict_SetItemString(geometry, "spacing", o_spacing);
     float one[3] = {1, 1, 1};
     memcpy(scene.spacing, one, sizeof(one));
-    int bad = dict_vec3(geometry, "min_corner", scene.min_corner, 0) || dict_vec3(geometry, "spacing", scene.spacing, 0);
-    Py_DECREF(geometry);
-    if (bad) goto done;
+    if ((o_corner && vec3_value(o_corner, "min_corner", scene.min_corner)) ||
+        (o_spacing && vec3_value(o_spacing, "spacing", scene.spacing)))
+        goto done;
     for (int a = 0; a < 3; ++a)
         if (!(scene.spacing[a] > 0)) {
             PyErr_SetString(PyExc_ValueError, "spacing must be > 0 on every axis");
@@ -1112,7 +1120,7 @@ static PyObject *py_segments_blocked(PyObject *self, PyObject *args, PyObject *k
                                      &o_points))
         return NULL;
     Buf solid = {0}, points = {0};
-    PyObject *result = NULL, *geometry = NULL;
+    PyObject *result = NULL;
     float corner[3], spacing[3], origin[3];
     Py_ssize_t point_shape[2] = {-1, 3};
     if (get_array(o_solid, "solid", 'f', 3, NULL, &solid, 0) ||
@@ -1122,17 +1130,8 @@ static PyObject *py_segments_blocked(PyObject *self, PyObject *args, PyObject *k
         PyErr_SetString(PyExc_TypeError, "solid and points are required");
         goto done;
     }
-    if (solid.view.shape[0] < 1 || solid.view.shape[1] < 1 || solid.view.shape[2] < 1 ||
-        solid.view.shape[0] * solid.view.shape[1] > MAX_VOXELS / solid.view.shape[2]) {
-        PyErr_SetString(PyExc_ValueError, "solid's shape must be >= 1 on every axis and hold at most 2^31 voxels");
-        goto done;
-    }
-    if (!(geometry = PyDict_New())) goto done;
-    PyDict_SetItemString(geometry, "min_corner", o_corner);
-    PyDict_SetItemString(geometry, "spacing", o_spacing);
-    PyDict_SetItemString(geometry, "origin", o_origin);
-    if (dict_vec3(geometry, "min_corner", corner, 1) || dict_vec3(geometry, "spacing", spacing, 1) ||
-        dict_vec3(geometry, "origin", origin, 1))
+    if (check_grid_shape(solid.view.shape, "solid") || vec3_value(o_corner, "min_corner", corner) ||
+        vec3_value(o_spacing, "spacing", spacing) || vec3_value(o_origin, "origin", origin))
         goto done;
     Py_ssize_t n = points.view.shape[0];
     if (!(result = PyBytes_FromStringAndSize(NULL, n))) goto done;
@@ -1148,7 +1147,6 @@ static PyObject *py_segments_blocked(PyObject *self, PyObject *args, PyObject *k
         Py_CLEAR(result);
     }
 done:
-    Py_XDECREF(geometry);
     buf_release(&solid);
     buf_release(&points);
     return result;
@@ -1163,7 +1161,7 @@ static PyObject *py_optical_depths(PyObject *self, PyObject *args, PyObject *kwa
                                      &o_solid))
         return NULL;
     Buf st = {0}, rays = {0}, solid = {0};
-    PyObject *result = NULL, *geometry = NULL;
+    PyObject *result = NULL;
     float corner[3], spacing[3];
     Py_ssize_t ray_shape[2] = {-1, 6};
     if (get_array(o_st, "sigma_t", 'f', 3, NULL, &st, 0) || get_array(o_rays, "rays", 'f', 2, ray_shape, &rays, 0))
@@ -1172,21 +1170,14 @@ static PyObject *py_optical_depths(PyObject *self, PyObject *args, PyObject *kwa
         PyErr_SetString(PyExc_TypeError, "sigma_t and rays are required");
         goto done;
     }
-    if (st.view.shape[0] < 1 || st.view.shape[1] < 1 || st.view.shape[2] < 1 ||
-        st.view.shape[0] * st.view.shape[1] > MAX_VOXELS / st.view.shape[2]) {
-        PyErr_SetString(PyExc_ValueError, "sigma_t's shape must be >= 1 on every axis and hold at most 2^31 voxels");
-        goto done;
-    }
+    if (check_grid_shape(st.view.shape, "sigma_t")) goto done;
     Py_ssize_t shape[3] = {st.view.shape[0], st.view.shape[1], st.view.shape[2]};
     if (get_array(o_solid, "solid", 'f', 3, shape, &solid, 0)) goto done;
     if (interpolation < 0 || interpolation > 1) {
         PyErr_Format(PyExc_ValueError, "interpolation = %d is outside [0, 1]", interpolation);
         goto done;
     }
-    if (!(geometry = PyDict_New())) goto done;
-    PyDict_SetItemString(geometry, "min_corner", o_corner);
-    PyDict_SetItemString(geometry, "spacing", o_spacing);
-    if (dict_vec3(geometry, "min_corner", corner, 1) || dict_vec3(geometry, "spacing", spacing, 1)) goto done;
+    if (vec3_value(o_corner, "min_corner", corner) || vec3_value(o_spacing, "spacing", spacing)) goto done;
     Py_ssize_t n = rays.view.shape[0];
     if (!(result = PyBytes_FromStringAndSize(NULL, n * (Py_ssize_t)sizeof(double)))) goto done;
     char err[256] = "";
@@ -1202,7 +1193,6 @@ static PyObject *py_optical_depths(PyObject *self, PyObject *args, PyObject *kwa
         Py_CLEAR(result);
     }
 done:
-    Py_XDECREF(geometry);
     buf_release(&st);
     buf_release(&rays);
     buf_release(&solid);
