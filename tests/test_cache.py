@@ -154,6 +154,74 @@ def test_the_cache_is_the_same_bits_for_any_thread_count(tiny):
     assert not np.array_equal(images[0], images[3])  # another seed, other photons
 
 
+@pytest.fixture(scope="module")
+def sample_case():
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.render.scene import scene_from_frame
+
+    return scene_from_frame(open_case(smv_path("room_fire_small")).read(12.0))
+
+
+def _scattered_spread(scene, cam, seeds, **settings):
+    """The measured noise of the cache in the image: the RMS over pairs of seeds of their
+    scattered light's difference over sqrt(2), relative to the whole image (as the relative
+    L2 error), and the noise each build reported of itself."""
+    from firesmoke_addon.render.marcher import Marcher
+
+    images, reported = [], []
+    for seed in seeds:
+        m = Marcher(scene, cam, mode="cache", cache_noise=0.0, seed=seed, **settings)
+        m.render(64, samples_per_pass=64)
+        images.append((m.image("single")[..., :3] + m.image("multiple")[..., :3], m.image()[..., :3]))
+        reported.append(m.stats()["cache_noise"])
+    pairs = [(a, b) for i, a in enumerate(images) for b in images[i + 1:]]
+    measured = [np.sum((a[0] - b[0]) ** 2) / (0.5 * np.sum(a[1] ** 2 + b[1] ** 2)) / 2 for a, b in pairs]
+    return math.sqrt(np.mean(measured)), float(np.mean(reported))
+
+
+@pytest.mark.parametrize("photons", [1 << 14, 1 << 16])
+def test_the_cache_measures_its_own_noise_in_the_image(sample_case, photons):
+    """The sample case from the demo's camera: the noise a build reports of itself (the
+    march of its two halves' difference) against the noise measured between five builds
+    of other seeds. Measured here 1.10% against 1.27% (2^14 photons) and 0.63% against
+    0.63% (2^16); one build's report varies by about 30% from seed to seed, so their mean
+    is held within 35%. A report off by its factor (the halves' variance is the whole
+    cache's, not half or twice it) fails."""
+    from firesmoke_addon.demo import DEFAULT_CAMERA
+    from firesmoke_addon.render.marcher import Camera
+
+    measured, reported = _scattered_spread(sample_case, Camera(width=48, height=48, **DEFAULT_CAMERA), range(1, 6),
+                                           cache_photons=photons)
+    assert 0.002 < measured < 0.03
+    assert abs(reported / measured - 1) < 0.35, (reported, measured)
+
+
+def test_the_cache_grows_its_photons_until_its_noise_is_allowed(sample_case):
+    """Inside the hot layer (the speed benchmark's camera) 2^16 photons leave the cache 6-10%
+    noisy in the image (few reach the smoke beside the camera, which fills the view): at the
+    default cache_noise (1%) the build is done again from more photons, at most 16 x, and
+    the second build's noise is lower in proportion to 1 / sqrt(photons) (within 50%: one
+    build's report varies by about 30%). cache_noise 0 keeps the photons asked for; the
+    demo's view (0.6%) needs no more."""
+    from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
+    from firesmoke_addon.render.marcher import Camera, Marcher
+
+    def build(camera, **settings):
+        m = Marcher(sample_case, Camera(width=32, height=32, **camera), mode="cache", **settings)
+        m.render(1)
+        return m.stats()
+
+    fixed = build(IN_SMOKE_CAMERA, cache_noise=0.0)
+    assert fixed["cache_photons"] == 1 << 16 and fixed["cache_noise"] > 0.03
+    grown = build(IN_SMOKE_CAMERA)
+    assert 1 << 16 < grown["cache_photons"] <= 16 << 16
+    expected = fixed["cache_noise"] * math.sqrt((1 << 16) / grown["cache_photons"])
+    assert grown["cache_noise"] < 1.5 * expected and grown["cache_noise"] < fixed["cache_noise"] / 2
+    assert grown["cache_noise"] <= 0.01 or grown["cache_photons"] == 16 << 16
+    demo = build(DEFAULT_CAMERA)
+    assert demo["cache_photons"] == 1 << 16 and 0 < demo["cache_noise"] < 0.01
+
+
 def test_cancel_stops_the_cache_build_at_once(tiny):
     """2^30 photons (minutes): cancelled 0.2 s in, the pass returns within 0.1 s with no
     samples, the cache is not kept, and the next pass builds it afresh."""

@@ -115,6 +115,7 @@ def setting_applies(props, name: str) -> bool:
     return {
         "max_depth": props.mode in ("reference", "cache", "cache_unbiased"),
         "cache_photons": props.mode in ("cache", "cache_unbiased"),
+        "cache_noise": props.mode in ("cache", "cache_unbiased"),
         "ms_depth": multiple, "combine": multiple, "direction_g": multiple, "gradient_rotation": multiple,
         "gradient_adaptive": multiple, "adaptive_kw_m3": multiple and props.gradient_adaptive,
         "adaptive_max": multiple and props.gradient_adaptive,
@@ -127,7 +128,7 @@ def setting_applies(props, name: str) -> bool:
 
 class FIRESMOKE_PT_sampling(_FiresmokePanel, bpy.types.Panel):
     bl_label = "Sampling"
-    settings = ("mode", "samples", "samples_per_pass", "step_m", "cache_photons", "seed")
+    settings = ("mode", "samples", "samples_per_pass", "step_m", "cache_photons", "cache_noise", "seed")
 
 
 class FIRESMOKE_PT_light_paths(_FiresmokePanel, bpy.types.Panel):

@@ -52,6 +52,7 @@ UI = {
     "interpolation": Ui("Interpolation"),
     "voxel_cache": Ui("Voxel Cache"),
     "cache_photons": Ui("Cache Photons", (1 << 14, 1 << 22)),
+    "cache_noise": Ui("Cache Noise", (0.0, 0.1), "FACTOR"),
 }
 
 

@@ -98,6 +98,7 @@ typedef struct FsSettings {
     float background[3];      /* radiance of the environment (W/(m2 sr)) */
     int voxel_cache;          /* Section 4.1.1: reuse single scattering per voxel */
     int cache_photons;        /* FS_MODE_CACHE: photons traced to build the lighting cache */
+    float cache_noise;        /* FS_MODE_CACHE: the cache's noise in the image it allows before more photons */
     uint32_t seed;
     int threads;
     int interpolation;        /* FS_INTERP_* */
@@ -158,6 +159,9 @@ typedef struct FsStats {
     uint64_t cache_lookups;        /* voxel cache: in-scattering requests, and those served */
     uint64_t cache_hits;
     double cache_build_seconds;    /* cache mode: the lighting cache's build (0 until built) */
+    uint64_t cache_photons;        /* cache mode: the photons it was built from (cache_photons, or more to meet
+                                    * cache_noise) */
+    double cache_noise;            /* cache mode: its own noise in the image, relative (measured: see cache_noise) */
     uint64_t grid_blocks;          /* the blocks the cells are held in (1: one dense grid) */
     uint64_t grid_cells;           /* cells held (the blocks'), and the bytes the core holds for them: */
     uint64_t grid_bytes;           /* the medium, its brick tables and every per-cell table of the lights and

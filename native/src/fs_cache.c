@@ -35,7 +35,8 @@
 #define FS_CACHE_BATCH 1024   /* photons per work item */
 #define FS_CACHE_BITS 40      /* fixed point: the largest possible deposit is at most 2^40 quanta */
 #define FS_CACHE_RR 0.1       /* Russian roulette below this share of the photon's first weight */
-#define FS_CACHE_SUMS 9       /* per voxel: phi single RGB, phi multiple RGB, the flux vector of the luminance */
+#define FS_CACHE_SUMS 11      /* per voxel: phi single RGB, phi multiple RGB, the flux vector of the luminance, and
+                               * the luminance of phi single and multiple from the odd-numbered photons alone */
 
 typedef struct {
     FsSeg seg; /* the walker's segment (a cell, or a half cell in trilinear mode) */
@@ -105,7 +106,7 @@ static double cache_source_power(const FsCacheJob *job, int s, double rgb_out[3]
 
 /* Integer additions commute, so the threads' atomic adds give the same sum in any order. */
 static inline void cache_deposit(volatile long long *acc, size_t v, int order, const double w[3], const double dir[3],
-                                 double track, double quantum) {
+                                 double track, double quantum, int odd) {
     volatile long long *cell = acc + FS_CACHE_SUMS * v;
     for (int a = 0; a < 3; ++a) {
         long long q = llround(w[a] * track / quantum);
@@ -116,6 +117,12 @@ static inline void cache_deposit(volatile long long *acc, size_t v, int order, c
     for (int a = 0; a < 3; ++a) {
         long long q = llround(l * dir[a]);
         if (q) fs_atomic_add64(cell + 6 + a, q);
+    }
+    /* one half of the photons apart: the two halves' difference is the cache's own noise
+     * (fs_cache_noise_rows), measured rather than modelled */
+    if (odd) {
+        long long q = llround(l);
+        if (q) fs_atomic_add64(cell + 9 + (order ? 1 : 0), q);
     }
 }
 
@@ -225,7 +232,7 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                      * BIASED in trilinear mode: the half cell's mean extinction (second order
                      * in its variation across a half cell). */
                     cache_deposit(acc, v, order > 0, w, dir, exp(-tau) * transmittance_integral(tau_seg / len, len),
-                                  job->quantum);
+                                  job->quantum, (int)(index & 1));
                     if (tau_seg > 0) {
                         segs[n_seg++] = (FsCacheSeg){seg, seg.ta, len, tau, tau_seg};
                         tau += tau_seg;
@@ -285,15 +292,16 @@ static void cache_batch(void *context, int batch, int thread) {
     for (uint64_t i = first; i < last && !fs_cancelled(job->r); ++i) cache_photon(job, i, job->acc, job->segs[thread]);
 }
 
-/* Builds r->cache_single and r->cache_multiple (W/(m3 sr) per voxel, RGB). 0: built,
- * 1: cancelled (nothing kept), -1: out of memory. */
-int fs_build_cache(FsRenderer *r) {
+/* Builds r->cache_single and r->cache_multiple (W/(m3 sr) per voxel, RGB) from `photons`
+ * photons, and r->cache_half (per voxel the luminance of both orders from the odd-numbered
+ * photons alone, same units). 0: built, 1: cancelled (nothing kept), -1: out of memory. */
+int fs_build_cache(FsRenderer *r, uint64_t photons) {
     const size_t n = r->grid.n_voxels;
     int threads = r->s.threads > 0 ? r->s.threads : fs_cpu_count();
     FsCacheJob job;
     memset(&job, 0, sizeof(job));
     job.r = r;
-    job.photons = (uint64_t)r->s.cache_photons;
+    job.photons = photons;
     /* a flight crosses at most nx + ny + nz cells (twice as many half cells in trilinear mode) */
     job.max_segs = (((size_t)r->grid.n[0] + r->grid.n[1] + r->grid.n[2]) << (r->grid.interpolation == FS_INTERP_TRILINEAR)) + 4;
     job.n_sources = r->n_lamps + 2;
@@ -309,8 +317,9 @@ int fs_build_cache(FsRenderer *r) {
     job.acc = (volatile long long *)calloc(FS_CACHE_SUMS * n, sizeof(long long));
     job.segs = (FsCacheSeg **)calloc((size_t)threads, sizeof(FsCacheSeg *));
     float *single = (float *)calloc(3 * n, sizeof(float)), *multiple = (float *)calloc(3 * n, sizeof(float));
-    float *flux = (float *)calloc(3 * n, sizeof(float));
-    if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple || !flux) goto done;
+    float *flux = (float *)calloc(3 * n, sizeof(float)), *half = (float *)calloc(2 * n, sizeof(float));
+    if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple || !flux || !half)
+        goto done;
     double total = 0.0, largest = 0.0, rgb[3];
     for (int s = 0; s < job.n_sources; ++s) {
         double p = cache_source_power(&job, s, rgb);
@@ -357,19 +366,22 @@ int fs_build_cache(FsRenderer *r) {
             float value = (float)(k * (double)job.acc[FS_CACHE_SUMS * v + a]);
             if (a < 3) single[3 * v + a] = value;
             else if (a < 6) multiple[3 * v + a - 3] = value;
-            else flux[3 * v + a - 6] = value;
+            else if (a < 9) flux[3 * v + a - 6] = value;
+            else half[2 * v + a - 9] = value;
         }
     }
 keep:
     r->cache_single = single;
     r->cache_multiple = multiple;
     r->cache_flux = flux;
-    single = multiple = flux = NULL;
+    r->cache_half = half;
+    single = multiple = flux = half = NULL;
     status = 0;
 done:
     free(single);
     free(multiple);
     free(flux);
+    free(half);
     for (int t = 0; t < threads && job.segs; ++t) free(job.segs[t]);
     free((void *)job.acc);
     free(job.segs);

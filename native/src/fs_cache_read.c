@@ -79,6 +79,33 @@ int fs_cache_linearise(FsRenderer *r) {
     return 0;
 }
 
+/* The cache's own noise as a field camera rays can integrate: rows in cache_lin's layout
+ * whose first channel of each order is the luminance of the even-numbered photons' share
+ * of phi/4pi less the odd-numbered photons' share (sums of independent deposits of half
+ * the photons each: the difference's mean is zero and its variance the whole cache's, in
+ * every cell and for every integral of the cells), with the whole cache's slopes, so that
+ * the camera march applies to it the very linear reconstruction it applies to phi. Frees
+ * r->cache_half; NULL if it is not there or memory is short. */
+float *fs_cache_noise_rows(FsRenderer *r) {
+    float *half = r->cache_half;
+    r->cache_half = NULL;
+    if (!half || !r->cache_lin) { free(half); return NULL; }
+    const size_t n = r->grid.n_voxels;
+    float *rows = (float *)calloc(12 * n, sizeof(float));
+    if (rows)
+        for (size_t v = 0; v < n; ++v) {
+            const float *lin = r->cache_lin + 12 * v;
+            float *row = rows + 12 * v;
+            for (int f = 0; f < 2; ++f) {
+                /* the whole is even + odd (the halves' sums), so even - odd = whole - 2 odd */
+                row[6 * f] = (float)(fs_luminance(lin + 6 * f) - 2.0 * half[2 * v + f]);
+                for (int a = 0; a < 3; ++a) row[6 * f + 3 + a] = lin[6 * f + 3 + a];
+            }
+        }
+    free(half);
+    return rows;
+}
+
 /* The cached phi / (4 pi) (W/(m2 sr), RGB, single and multiple orders) at p in cell v, the
  * function the camera march integrates against sigma_s T (linear about the cell's centre).
  * The control variate of mode "cache_unbiased" subtracts it at a collision (docs/theory.md,
@@ -137,11 +164,14 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
             break;
         }
         const double len = seg.tb - seg.ta, x = st * len, ex = exp(-x);
-        const double I0 = transmittance_integral(st, len); /* the one segment-emission integral */
+        /* transmittance_integral's I0 from the exp already formed (one exp per cell, not
+         * two, and one division): 1 - ex loses at most 1e-12 relative for x > 1e-4 */
+        const double inv_st = x > 1e-4 ? 1.0 / st : 0.0;
+        const double I0 = x > 1e-4 ? (1.0 - ex) * inv_st : len * (1.0 - 0.5 * x);
         if (emission && g->emits[v])
             for (int a = 0; a < 3; ++a) e[a] += T * I0 * emission[3 * v + a];
         if (lin && sigma_s[v] > 0.0f) {
-            const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) / (st * st) : len * len * (0.5 - x / 3.0);
+            const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) * inv_st * inv_st : len * len * (0.5 - x / 3.0);
             /* the entry point from the cell's centre */
             const double rx = o[0] + seg.ta * dir[0] - (seg.b->lo[0] + (ci + 0.5) * g->d[0]);
             const double ry = o[1] + seg.ta * dir[1] - (seg.b->lo[1] + (cj + 0.5) * g->d[1]);
@@ -366,4 +396,15 @@ void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3]
     if (r->grid.interpolation == FS_INTERP_TRILINEAR) march_cached_trilinear(r, o, dir, t0, t1, with_emission, out);
     else if (r->grid.skip_empty) march_cached_skip(r, o, dir, t0, t1, with_emission, out);
     else march_cached_dense(r, o, dir, t0, t1, with_emission, out);
+}
+
+/* Frees the lighting cache, built or half built: the next pass builds it again. */
+void fs_cache_free(FsRenderer *r) {
+    free(r->cache_single);
+    free(r->cache_multiple);
+    free(r->cache_flux);
+    free(r->cache_half);
+    free(r->cache_lin);
+    free(r->cache_surface);
+    r->cache_single = r->cache_multiple = r->cache_flux = r->cache_half = r->cache_lin = r->cache_surface = NULL;
 }

@@ -79,6 +79,7 @@ struct FsRenderer {
     float *cache_single, *cache_multiple; /* cache mode: phi / (4 pi) per voxel, W/(m2 sr) RGB, by order */
     float *cache_lin;        /* cache mode: phi/4pi and its slopes per voxel (fs_cache_linearise), read by camera rays */
     float *cache_flux;       /* cache mode, while building: the net flux / 4pi of the luminance per voxel */
+    float *cache_half;       /* cache mode, while building: phi / 4pi's luminance (single, multiple) from half the photons */
     float *cache_surface;    /* cache mode: phi / 4pi (RGB) and the flux / 4pi per voxel, smoothed, for surfaces (Eq. C.5) */
 };
 
@@ -274,8 +275,10 @@ void fs_shade_surface_thesis(const FsRenderer *r, FsSampler *sp, const double p[
 void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], const double dir[3], int depth,
                      double t_max, FsMarch *out);
 /* fs_cache.c, fs_cache_read.c: the lighting cache. Build: 0, 1 cancelled (nothing kept), -1 out of memory. */
-int fs_build_cache(FsRenderer *r);
+int fs_build_cache(FsRenderer *r, uint64_t photons);
 int fs_cache_linearise(FsRenderer *r);
+float *fs_cache_noise_rows(FsRenderer *r);
+void fs_cache_free(FsRenderer *r);
 void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, int with_emission,
                      FsMarch *out);
 void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const double n[3], int tri, double out[3]);

@@ -899,11 +899,12 @@ static PyObject *py_stats(PyObject *self, PyObject *args) {
     Handle *h = get_handle(cap);
     if (!h) return NULL;
     FsStats s = fs_renderer_stats(h->renderer);
-    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K,s:d,s:K,s:K,s:K}", "samples", (unsigned long long)s.samples,
+    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K,s:d,s:K,s:d,s:K,s:K,s:K}", "samples", (unsigned long long)s.samples,
                          "negative_sigma_s", (unsigned long long)s.negative_sigma_s, "empty_bricks",
                          (unsigned long long)s.empty_bricks, "total_bricks", (unsigned long long)s.total_bricks,
                          "cache_lookups", (unsigned long long)s.cache_lookups, "cache_hits",
                          (unsigned long long)s.cache_hits, "cache_build_seconds", s.cache_build_seconds,
+                         "cache_photons", (unsigned long long)s.cache_photons, "cache_noise", s.cache_noise,
                          "grid_blocks", (unsigned long long)s.grid_blocks, "grid_cells",
                          (unsigned long long)s.grid_cells, "grid_bytes", (unsigned long long)s.grid_bytes);
 }

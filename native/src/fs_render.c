@@ -22,12 +22,24 @@ typedef struct {
     const int32_t *per_pixel; /* or NULL */
 } FsPassJob;
 
+/* The camera ray through the image point (px, py), in pixels from the top left corner. */
+static void camera_ray(const FsRenderer *r, double px, double py, double o[3], double dir[3]) {
+    const FsCamera *c = &r->cam;
+    const double aspect = (double)c->width / c->height;
+    const double sx = (2.0 * px / c->width - 1.0) * r->tan_half * aspect;
+    const double sy = (1.0 - 2.0 * py / c->height) * r->tan_half;
+    for (int a = 0; a < 3; ++a) {
+        o[a] = c->position[a];
+        dir[a] = r->fwd[a] + sx * r->right[a] + sy * r->up[a];
+    }
+    normalize3(dir);
+}
+
 static void render_row(void *context, int row, int thread) {
     (void)thread;
     FsPassJob *job = (FsPassJob *)context;
     FsRenderer *r = job->r;
     const FsCamera *c = &r->cam;
-    double aspect = (double)c->width / c->height;
     uint64_t lookups = 0, hits = 0;
     /* A ray crosses at most nx + ny + nz cells (twice as many half cells in trilinear mode). */
     const int shift = r->grid.interpolation == FS_INTERP_TRILINEAR ? 1 : 0;
@@ -60,11 +72,8 @@ static void render_row(void *context, int row, int thread) {
              * random digital shift per pixel: stratified in every elementary interval. */
             float jx = fs_u32_to_unit(fs_van_der_corput(sample) ^ scramble_x);
             float jy = fs_u32_to_unit(fs_sobol2(sample) ^ scramble_y);
-            double sx = (2.0 * (x + jx) / c->width - 1.0) * r->tan_half * aspect;
-            double sy = (1.0 - 2.0 * (row + jy) / c->height) * r->tan_half;
-            double dir[3], o[3] = {c->position[0], c->position[1], c->position[2]};
-            for (int a = 0; a < 3; ++a) dir[a] = r->fwd[a] + sx * r->right[a] + sy * r->up[a];
-            normalize3(dir);
+            double dir[3], o[3];
+            camera_ray(r, x + jx, row + jy, o, dir);
             FsMarch m;
             if (path_traced) {
                 fs_trace_reference(r, &sp, o, dir, &m);
@@ -129,15 +138,78 @@ static void render_row(void *context, int row, int thread) {
     }
 }
 
+#define FS_PROBE_SIDE 32  /* the cache's noise is measured on at most 32 x 32 rays through pixel centres */
+#define FS_CACHE_GROWTH 16 /* the photons may grow to 16 x cache_photons to meet cache_noise */
+
+/* The lighting cache's own noise in this camera's image, relative to the image (as the
+ * relative L2 errors of the accuracy report): sqrt(sum D^2 / sum L^2) over a lattice of
+ * rays through pixel centres, D the cached light's noise along the ray (the march of the
+ * halves' difference, fs_cache_noise_rows, whose variance is the cache's) and L the ray's
+ * whole medium light (emission, cached scattering, the world behind). Surfaces are not
+ * counted (their light is smoothed along them). 0 where nothing is seen. */
+static double cache_image_noise(FsRenderer *r, const float *noise_rows) {
+    const int nx = r->cam.width < FS_PROBE_SIDE ? r->cam.width : FS_PROBE_SIDE;
+    const int ny = r->cam.height < FS_PROBE_SIDE ? r->cam.height : FS_PROBE_SIDE;
+    double noise2 = 0.0, light2 = 0.0;
+    float *rows = r->cache_lin;
+    for (int j = 0; j < ny; ++j)
+        for (int i = 0; i < nx; ++i) {
+            double o[3], dir[3];
+            camera_ray(r, (i + 0.5) * r->cam.width / nx, (j + 0.5) * r->cam.height / ny, o, dir);
+            int tri = -1;
+            const double t_surf = r->bvh ? surface_distance(r, o, dir, &tri) : DBL_MAX;
+            FsMarch m, d;
+            fs_march_cached(r, o, dir, t_surf, 1, &m);
+            r->cache_lin = (float *)noise_rows; /* the same march over the noise field */
+            fs_march_cached(r, o, dir, t_surf, 0, &d);
+            r->cache_lin = rows;
+            const double bg = m.blocked || tri >= 0 ? 0.0 : m.transmittance;
+            double light[3];
+            for (int a = 0; a < 3; ++a) light[a] = m.emission[a] + m.single[a] + m.multiple[a] + bg * r->s.background[a];
+            const double l = fs_luminance_rgb(light), n = d.single[0] + d.multiple[0];
+            noise2 += n * n;
+            light2 += l * l;
+        }
+    return light2 > 0 ? sqrt(noise2 / light2) : 0.0;
+}
+
+/* Builds the lighting cache from cache_photons photons, measures its noise in this
+ * camera's image and, above cache_noise, builds it once more from the photons that the
+ * noise's 1 / sqrt(photons) asks for (at most FS_CACHE_GROWTH times as many). 0: built,
+ * 1: cancelled or out of memory (nothing kept). */
+static int build_cache(FsRenderer *r) {
+    const double started = fs_seconds();
+    uint64_t photons = (uint64_t)r->s.cache_photons;
+    const uint64_t most = photons * FS_CACHE_GROWTH;
+    for (;;) {
+        int status = fs_build_cache(r, photons);
+        if (status == 0 && fs_cache_linearise(r)) status = -1;
+        float *noise_rows = status == 0 ? fs_cache_noise_rows(r) : NULL;
+        free(r->cache_half);
+        r->cache_half = NULL;
+        if (status != 0) return 1;
+        const double noise = noise_rows ? cache_image_noise(r, noise_rows) : 0.0;
+        free(noise_rows);
+        r->stats.cache_photons = photons;
+        r->stats.cache_noise = noise;
+        r->stats.cache_build_seconds = fs_seconds() - started;
+        const double target = r->s.cache_noise;
+        if (!(target > 0) || noise <= target || photons >= most || fs_cancelled(r)) return fs_cancelled(r) ? 1 : 0;
+        /* noise falls as 1 / sqrt(photons): the count for the target, a power of two */
+        double wanted = (double)photons * (noise / target) * (noise / target);
+        uint64_t next = photons;
+        while ((double)next < wanted && next < most) next *= 2;
+        if (next > most) next = most;
+        fs_cache_free(r);
+        photons = next;
+    }
+}
+
 static int renderer_pass(FsRenderer *r, int samples, const int32_t *per_pixel) {
     if ((r->s.mode == FS_MODE_CACHE || r->s.mode == FS_MODE_CACHE_UNBIASED) && r->s.single_scattering &&
         !r->cache_lin) {
         /* the first pass builds the lighting cache (cancel leaves it unbuilt) */
-        double started = fs_seconds();
-        int status = fs_build_cache(r);
-        if (status == 0 && fs_cache_linearise(r)) status = -1;
-        r->stats.cache_build_seconds = fs_seconds() - started;
-        if (status != 0) return 1;
+        if (build_cache(r)) return 1;
     }
     FsPassJob job = {r, samples, per_pixel};
     int threads = r->s.threads > 0 ? r->s.threads : fs_cpu_count();
@@ -248,11 +320,7 @@ void fs_renderer_destroy(FsRenderer *r) {
     free(r->emit_cdf);
     free((void *)r->cache_state);
     free(r->cache_value);
-    free(r->cache_single);
-    free(r->cache_multiple);
-    free(r->cache_lin);
-    free(r->cache_flux);
-    free(r->cache_surface);
+    fs_cache_free(r);
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r->pixel_samples);
     free(r->pixel_seconds);

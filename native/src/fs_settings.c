@@ -133,6 +133,10 @@ static const FsSettingSpec SETTINGS[] = {
      "Cache mode: photons traced from the fire, lamps and world to build the lighting cache (more: less noise in "
      "the cache, a longer build)",
      NULL},
+    {FIELD(cache_noise), FS_SETTING_FLOAT, {0.01}, 0.0, 1.0, "",
+     "Cache modes: the photons' noise allowed in the image (relative to it, measured after the build from two "
+     "halves of the photons); above it the cache is built again from up to 16 x Cache Photons. 0: never",
+     NULL},
     {FIELD(background), FS_SETTING_VEC3, {0.0, 0.0, 0.0}, 0.0, 1e20, "W/(m2 sr)",
      "Radiance of the world behind the smoke (W/(m2 sr))", NULL},
     {FIELD(voxel_cache), FS_SETTING_BOOL, {0}, 0, 1, "",
