@@ -168,22 +168,37 @@ METHODS = [
         3,
     ),
     Method("thesis", "thesis defaults", "firesmoke", {"mode": "thesis"}, points(samples=(15,))),
+    # cache_noise 0: the photons as given (at the default the build may take more, below)
     Method(
         "cache",
         "lighting cache",
         "firesmoke",
-        {"mode": "cache"},
+        {"mode": "cache", "cache_noise": 0.0},
         points(cache_photons=PHOTONS, samples=(1, 4, 16, 64)),
         3,
     ),
+    Method(
+        "cache_default",
+        "lighting cache at its defaults",
+        "firesmoke",
+        {"mode": "cache"},
+        points(samples=(4, 16, 64)),
+        3,
+    ),
     Method("reference", "reference estimator", "firesmoke", {"mode": "reference"}, points(samples=(4, 16, 64, 256))),
-    Method("cache_unbiased", "lighting cache corrected by the reference (control variate)", "firesmoke",
-           {"mode": "cache_unbiased"}, points(samples=(4, 16, 64, 256))),
+    Method(
+        "cache_unbiased",
+        "lighting cache corrected by the reference (control variate)",
+        "firesmoke",
+        {"mode": "cache_unbiased"},
+        points(samples=(4, 16, 64, 256)),
+    ),
     Method("mitsuba", "Mitsuba 3", "mitsuba", {}, points(samples=(64, 256, 1024))),
     Method("cycles", "Cycles", "cycles", {}, points(samples=(32, 128, 512))),
 ]
 BASELINE = "ea"  # every view's "seconds / baseline" is against this method's first run
 CACHE = "cache"  # the method the ratios are about
+CACHE_DEFAULT = "cache_default"  # its runs name the photons the build took
 RATIO_AGAINST = ("reference", "mitsuba", "cycles")  # the methods the cache's time to a target is compared with
 # What a point's setting reads as in a run's name.
 POINT_WORDS = {"samples": "{} spp", "cache_photons": "{} photons"}
@@ -376,7 +391,11 @@ def render_firesmoke(method: Method, point: dict, scene, camera: Camera) -> dict
     m = Marcher(scene, camera, **settings)
     m.render(point["samples"], samples_per_pass=point["samples"])
     seconds = time.perf_counter() - started
-    return {"seconds": seconds, "image": m.image()[..., :3], "build_seconds": m.stats().get("cache_build_seconds", 0.0)}
+    stats = m.stats()
+    out = {"seconds": seconds, "image": m.image()[..., :3], "build_seconds": stats.get("cache_build_seconds", 0.0)}
+    if stats.get("cache_photons"):  # what the cache was built from, and its own noise as it measured it
+        out.update(cache_photons=stats["cache_photons"], cache_noise=stats["cache_noise"])
+    return out
 
 
 _MITSUBA_WARM = []
@@ -578,8 +597,12 @@ def bench_view(view: View, methods: list[Method], size: int, quick: bool) -> dic
                 "rel_l2": error,
                 "rel_l2_less_reference_noise": float(np.sqrt(max(error**2 - ref["noise_rel_l2"] ** 2, 0.0))),
                 "own_noise_rel_l2": best.get("own_noise_rel_l2"),
-                **{k: best[k] for k in ("seconds_with_setup", "blender") if k in best},
+                **{k: best[k] for k in ("seconds_with_setup", "blender", "cache_photons", "cache_noise") if k in best},
             }
+            if method.key == CACHE_DEFAULT and "cache_photons" in best:
+                record["method"] += (
+                    f" (built from {best['cache_photons']} photons, its noise {pct(best['cache_noise'])})"
+                )
             records.append(record)
             own = (
                 f"  own noise {100 * record['own_noise_rel_l2']:5.2f}%"
@@ -773,7 +796,7 @@ def scale_child(cells: int, pad: int) -> dict:
     one sample: the build is nearly all of the pass), its time and the peak resident memory
     it added over the process before the pass."""
     scene = resampled_scene(cells, pad)
-    m = Marcher(scene, Camera(width=16, height=16, **DEFAULT_CAMERA), mode="cache")
+    m = Marcher(scene, Camera(width=16, height=16, **DEFAULT_CAMERA), mode="cache", cache_noise=0.0)
     before = _memory_kib("VmRSS")
     with open("/proc/self/clear_refs", "w") as fh:  # the peak (VmHWM) starts again from here
         fh.write("5")

@@ -83,8 +83,9 @@ def main(argv=None) -> int:
     with open(os.path.join(args.out, f"{tag}_stats.json"), "w") as fh:
         json.dump(stats, fh, indent=1)
     print(f"{case.chid} at t = {args.time:g} s: {len(scene.lights)} emitting voxels, imported in {import_s:.3f} s")
-    build_s = default.stats()["cache_build_seconds"]
-    print(f"firesmoke default (lighting cache, {default.settings['cache_photons']} photons built in {build_s:.2f} s, "
+    built = default.stats()
+    print(f"firesmoke default (lighting cache, {built['cache_photons']} photons built in "
+          f"{built['cache_build_seconds']:.2f} s, its own noise {100 * built['cache_noise']:.1f}%, "
           f"{args.spp} spp, {args.size}x{args.size}): {default_s:.2f} s in all")
     print(f"reference estimator ({args.reference_spp} spp): {reference_s:.2f} s, its own noise about "
           f"{100 * reference_noise:.0f}% relative L2")

@@ -5,6 +5,7 @@ python tests/driver_artist.py NAME ARGS... prints one RESULT line of JSON."""
 from __future__ import annotations
 
 import faulthandler
+import importlib
 import os
 import sys
 
@@ -50,6 +51,8 @@ def f12(zip_path, smv, out_dir, percent):
     frame = scene.frame_current
     bpy.ops.render.render(write_still=True)
     still = display(scene.render.filepath)
+    core = importlib.import_module(module + ".blender.final").last_render.get("core", {})
+    cache = {k: core.get(k) for k in ("cache_photons", "cache_noise")}
     # A frame range as Output Properties sets it: start, end, step; Render Animation.
     first, last = scene.frame_start, scene.frame_end
     scene.frame_step = max(1, (last - first) // 2)
@@ -61,7 +64,7 @@ def f12(zip_path, smv, out_dir, percent):
               "mean": float(p.mean())} for p in [still, *sequence]]
     return {"module": module, "result": sorted(result), "frame": frame, "range": [first, last],
             "exposure": exposure, "exposure_after": scene.view_settings.exposure, "frames": frames,
-            "stats": stats, "engine": scene.render.engine, "shape": list(still.shape),
+            "stats": stats, "engine": scene.render.engine, "shape": list(still.shape), "cache": cache,
             "roles": sorted({str(o.get("firesmoke_role")) for o in scene.objects})}
 
 

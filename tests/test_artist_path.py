@@ -38,6 +38,9 @@ def test_import_and_f12_at_default_settings(extension_zip, tmp_path, name):
     assert info["module"] == "bl_ext.user_default.firesmoke" and info["result"] == ["FINISHED"]
     assert info["shape"] == [108, 192, 3] and info["engine"] == "FIRESMOKE"
     assert {"case", "volume", "fire_lights"} <= set(info["roles"])
+    # the default mode's lighting cache, built from enough photons for its noise in this view
+    photons, noise = info["cache"]["cache_photons"], info["cache"]["cache_noise"]
+    assert photons >= 1 << 16 and 0 <= noise and (noise <= 0.01 or photons == 16 << 16), info["cache"]
     still, *sequence = info["stats"]
     assert 0.1 < still["p99"] < 0.98 and still["clipped"] < 0.02, still
     assert info["exposure_after"] == info["exposure"] != 0.0

@@ -190,20 +190,30 @@ class _Job:
             # none done yet: a pass cancelled before any pixel finished (or the cache's build)
             left = f"about {elapsed / done * (total - done):.0f} s left" if done else "cancelled"
             engine.update_stats("", f"FIRESMOKE | sample {done}/{total} | {elapsed:.1f} s, {left} | "
-                                    f"{len(render_scene.lights)} fire lights{plan_text}")
+                                    f"{len(render_scene.lights)} fire lights{cache_text(marcher.stats())}{plan_text}")
             if progress_listener is not None:
                 progress_listener(done, total)
 
         done = marcher.render(samples, props.samples_per_pass, progress=show, cancel=engine.test_break)
         last_render["samples_done"] = done
         stats = marcher.stats()  # the blocks the core held the cells in, and its bytes for them
-        last_render["core"] = {k: stats[k] for k in ("grid_blocks", "grid_cells", "grid_bytes")}
+        last_render["core"] = {k: stats[k] for k in ("grid_blocks", "grid_cells", "grid_bytes", "cache_photons",
+                                                     "cache_noise")}
         if done == 0:
             self.end_black()
             return
         write(wanted)
         engine.end_result(self.result)
         self.ended = True
+
+
+def cache_text(stats: dict) -> str:
+    """The lighting cache in the render's status line: the photons it was built from and its
+    own noise in the image (it takes more photons, up to 16x, while that is above Cache
+    Noise; what is left shows where few photons reach what the camera sees)."""
+    if not stats.get("cache_photons"):
+        return ""
+    return f" | lighting cache {stats['cache_photons']:,} photons, its noise {100 * stats['cache_noise']:.1f}%"
 
 
 DENOISE_NODE = "FIRESMOKE Denoise"

@@ -30,7 +30,8 @@
  * BIASED: phi is each voxel's mean, so S is constant over a voxel (the light's variation
  * inside a voxel is lost, as in the thesis's voxel cache); with g != 0 the phase function's
  * dependence on the view direction is dropped (the isotropic average); noise of the
- * photons stays in the cache (a frozen pattern, not a per-pixel grain). */
+ * photons stays in the cache (a frozen pattern, not a per-pixel grain; measured after the
+ * build, fs_render.c build_cache, which takes more photons where it is above cache_noise). */
 
 #define FS_CACHE_BATCH 1024   /* photons per work item */
 #define FS_CACHE_BITS 40      /* fixed point: the largest possible deposit is at most 2^40 quanta */

@@ -141,7 +141,7 @@ static void render_row(void *context, int row, int thread) {
 #define FS_PROBE_SIDE 32  /* the cache's noise is measured on at most 32 x 32 rays through pixel centres */
 #define FS_CACHE_GROWTH 16 /* the photons may grow to 16 x cache_photons to meet cache_noise */
 
-/* The lighting cache's own noise in this camera's image, relative to the image (as the
+/* The lighting cache's own noise in this camera's image (Eq. C.6), relative to the image (as the
  * relative L2 errors of the accuracy report): sqrt(sum D^2 / sum L^2) over a lattice of
  * rays through pixel centres, D the cached light's noise along the ray (the march of the
  * halves' difference, fs_cache_noise_rows, whose variance is the cache's) and L the ray's
