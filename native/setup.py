@@ -22,7 +22,7 @@ else:
 
 core = Extension(
     "firesmoke_native._core",
-    sources=["src/fs_module.c", "src/fs_render.c", "src/fs_grid.c", "src/fs_lights.c", "src/fs_thesis.c", "src/fs_reference.c", "src/fs_cache.c", "src/fs_cache_read.c", "src/fs_bvh.c", "src/fs_sample.c", "src/fs_platform.c",
+    sources=["src/fs_module.c", "src/fs_render.c", "src/fs_grid.c", "src/fs_lights.c", "src/fs_light_tables.c", "src/fs_thesis.c", "src/fs_reference.c", "src/fs_cache.c", "src/fs_cache_read.c", "src/fs_bvh.c", "src/fs_sample.c", "src/fs_platform.c",
              "src/fs_settings.c"],
     include_dirs=["include"],
     define_macros=[("Py_LIMITED_API", "0x030B0000")],

@@ -5,7 +5,8 @@
  * (FsMarch), and the small vector and sampling helpers every estimator uses. The files,
  * along pbrt-v4's seams (Pharr, Jakob & Humphreys, Physically Based Rendering, 4th ed.):
  *   fs_grid.c       the medium: voxel grid, majorant bricks, the ray walker, transmittance
- *   fs_lights.c     lamps, fire lights, the importance mixture (light sampling)
+ *   fs_lights.c     lamps, fire lights, light selection: the direct light at a point
+ *   fs_light_tables.c the importance mixture and the light-sampling tables
  *   fs_thesis.c     the thesis estimators (Shin 2013, Chapter 3)
  *   fs_reference.c  the unbiased reference estimator (collision and light sampling)
  *   fs_cache.c      the lighting cache: photons into a fluence per voxel
@@ -257,13 +258,14 @@ double fs_transmittance(const FsRenderer *r, const double o_in[3], const double 
 void fs_lamps_inscatter(const FsRenderer *r, const double p[3], const double dir[3], double out[3], double g,
                         const double *normal);
 int fs_light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]);
+void fs_inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                         double g, int selection, const double *normal, double out[3]);
+/* fs_light_tables.c */
 void fs_mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c);
 int fs_mixture_pick_light(const FsRenderer *r, const FsMixture *c, double u);
 double fs_mixture_light_pmf(const FsMixture *c, int l);
 int fs_build_near_fire(FsRenderer *r);
 int fs_build_importance(FsRenderer *r, char *err, size_t err_len);
-void fs_inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
-                         double g, int selection, const double *normal, double out[3]);
 int fs_build_light_cdf(FsRenderer *r);
 int fs_build_emitters(FsRenderer *r);
 double fs_nee_pmf(const FsRenderer *r, const FsMixture *c, size_t v);
