@@ -248,36 +248,20 @@ void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const doubl
 
 /* The same in trilinear mode, over the walker's half cells, where T, sigma_s and j vary
  * along the segment (tau cubic, Eq. M.2): the integrals of T (j + sigma_s phi / (4 pi))
- * by 4-point Gauss-Legendre on each half cell (error far below the cache's own, and the
+ * by 2-point Gauss-Legendre on each half cell (error far below the cache's own, and the
  * same function the control variate evaluates at collisions, so its mean stays zero to
  * that error), the optical depth at each node exact. */
 #define FS_GL_N 2
 static const double FS_GL_X[FS_GL_N] = {-0.5773502691896258, 0.5773502691896258};
 static const double FS_GL_W[FS_GL_N] = {1.0, 1.0};
 
-/* The eight centres of the interpolation cell of half-cell segment sg, for a field with
- * `stride` floats per cell (component comp), and the trilinear weights at o + ta dir and
- * o + (ta + len) dir: within a half cell the weights are linear in t (the clamped region
- * beyond the outer centres included), so every value along the segment is a blend of
- * these eight with weights wa + (wb - wa) s / len. */
+/* fs_seg_corners (the same corners and end weights the optical depth uses), as the storage
+ * indices of the eight centres. */
 static void segment_corners(const FsGrid *g, const FsSeg *sg, const double o[3], const double dir[3], double ta,
                             double len, size_t corner[8], double wa[3], double wb[3]) {
-    const FsCells b = fs_seg_cells(g, sg, g->n_blocks > 1); /* the segment's block */
-    size_t base = b.base;
-    long off[3];
-    for (int a = 0; a < 3; ++a) {
-        int c0 = (sg->c[a] + 1) / 2 - 1;
-        int i0 = c0 < 0 ? 0 : c0, i1 = c0 + 1 >= b.n[a] ? b.n[a] - 1 : c0 + 1;
-        long stride = a == 0 ? (long)b.n[1] * b.n[2] : a == 1 ? (long)b.n[2] : 1;
-        base += (size_t)i0 * (size_t)stride;
-        off[a] = (long)(i1 - i0) * stride;
-        double x0 = b.lo[a] + (c0 + 0.5) * g->d[a];
-        double xa = (o[a] + ta * dir[a] - x0) * g->inv_d[a], xb = (o[a] + (ta + len) * dir[a] - x0) * g->inv_d[a];
-        wa[a] = xa < 0.0 ? 0.0 : xa > 1.0 ? 1.0 : xa;
-        wb[a] = xb < 0.0 ? 0.0 : xb > 1.0 ? 1.0 : xb;
-    }
-    for (int c = 0; c < 8; ++c)
-        corner[c] = (size_t)((long)base + ((c >> 2) & 1) * off[0] + ((c >> 1) & 1) * off[1] + (c & 1) * off[2]);
+    FsCorners k;
+    fs_seg_corners(g, sg, o, dir, ta, len, g->n_blocks > 1, &k, wa, wb, NULL);
+    for (int c = 0; c < 8; ++c) corner[c] = fs_corner_index(&k, c);
 }
 
 static inline double blend_at(const double v[8], const double wa[3], const double wb[3], double f) {

@@ -27,6 +27,8 @@
 #include "fs_grid.h"
 #include "fs_platform.h"
 #include "fs_sample.h"
+#include "fs_segment.h"
+#include "fs_walk.h"
 
 /* In-scattering behind a transmittance below this plays Russian roulette (unbiased). At
  * 0.1 it removes a third of the shadow rays on room_fire: samples behind that much smoke
