@@ -12,8 +12,15 @@ if sys.platform == "win32":
     link_args = []
 else:
     # -fno-math-errno: sqrt and friends inline without errno bookkeeping (the core never reads errno).
-    compile_args = ["-O3", "-fno-math-errno", "-std=c11", "-Wall", "-Wextra", "-Wno-unused-parameter",
-                    "-fno-strict-aliasing"]
+    compile_args = [
+        "-O3",
+        "-fno-math-errno",
+        "-std=c11",
+        "-Wall",
+        "-Wextra",
+        "-Wno-unused-parameter",
+        "-fno-strict-aliasing",
+    ]
     link_args = ["-lm"]
     if SANITIZE:
         flags = ["-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-g", "-O1"]
@@ -22,8 +29,26 @@ else:
 
 core = Extension(
     "firesmoke_native._core",
-    sources=["src/fs_module.c", "src/fs_render.c", "src/fs_grid.c", "src/fs_lights.c", "src/fs_light_tables.c", "src/fs_thesis.c", "src/fs_reference.c", "src/fs_cache.c", "src/fs_cache_read.c", "src/fs_bvh.c", "src/fs_sample.c", "src/fs_platform.c",
-             "src/fs_settings.c"],
+    sources=[
+        # the CPython binding (fs_py.h)
+        "src/fs_module.c",
+        "src/fs_py_functions.c",
+        "src/fs_py_args.c",
+        "src/fs_py_scene.c",
+        # the core (fs_internal.h)
+        "src/fs_render.c",
+        "src/fs_grid.c",
+        "src/fs_lights.c",
+        "src/fs_light_tables.c",
+        "src/fs_thesis.c",
+        "src/fs_reference.c",
+        "src/fs_cache.c",
+        "src/fs_cache_read.c",
+        "src/fs_bvh.c",
+        "src/fs_sample.c",
+        "src/fs_platform.c",
+        "src/fs_settings.c",
+    ],
     include_dirs=["include"],
     define_macros=[("Py_LIMITED_API", "0x030B0000")],
     py_limited_api=True,

@@ -1,4 +1,4 @@
-"""The core's one grid walker (native/src/fs_grid.h) and the medium's interpolation.
+"""The core's one grid walker (native/src/fs_walk.h) and the medium's interpolation.
 
 The walker is checked through what uses it: the planner's visibility test against an
 independent dense sampling of each segment, and the transmittance of analytic media in
