@@ -373,6 +373,14 @@ def test_handle_misuse():
         core.read(handle, 0, np.zeros((2, 2, 4), np.float32))
     with pytest.raises(TypeError):
         core.read(handle, 0, np.zeros((1, 1, 4), np.float32)[..., ::1].astype(np.float64))
+    # None is "not given" to the binding's array reader; these outputs and counts are
+    # required (before, the core wrote into or read from an unset buffer).
+    with pytest.raises(TypeError, match="out must be .* not None"):
+        core.read(handle, 0, None)
+    with pytest.raises(TypeError, match="out must be .* not None"):
+        core.read_seconds(handle, None)
+    with pytest.raises(TypeError, match="samples_per_pixel must be .* not None"):
+        core.render_pixels(handle, None)
 
 
 def test_thesis_point_lights_approximate_the_reference_emission():

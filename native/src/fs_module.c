@@ -205,6 +205,10 @@ static PyObject *py_render_pixels(PyObject *self, PyObject *args) {
     Py_ssize_t shape[2] = {h->height, h->width};
     FsPyBuf b;
     if (fs_py_get_array(counts, "samples_per_pixel", 'i', 2, shape, &b, 0)) return NULL;
+    if (!b.held) {
+        PyErr_SetString(PyExc_TypeError, "samples_per_pixel must be a C-contiguous int32 array, not None");
+        return NULL;
+    }
     const int32_t *c = (const int32_t *)b.view.buf;
     for (Py_ssize_t i = 0; i < (Py_ssize_t)h->width * h->height; ++i) {
         if (c[i] < 0 || c[i] > 1 << 20) {
@@ -226,6 +230,10 @@ static Handle *begin_read(PyObject *cap, PyObject *out, int ndim, const Py_ssize
     if (!h) return NULL;
     Py_ssize_t shape[3] = {h->height, h->width, ndim > 2 ? tail[0] : 0};
     if (fs_py_get_array(out, "out", 'f', ndim, shape, b, 1)) return NULL;
+    if (!b->held) { /* None: fs_py_get_array's "not given", which a read cannot do without */
+        PyErr_SetString(PyExc_TypeError, "out must be a C-contiguous float32 array (writable), not None");
+        return NULL;
+    }
     if (h->busy) {
         fs_py_buf_release(b);
         PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
