@@ -1,4 +1,4 @@
-"""The core's cells as blocks (issue 17 item 4; native/src/fs_grid.h): disjoint dense boxes of
+"""The core's cells as blocks (issue 17 item 4; native/src/fs_grid.h, fs_walk.h): disjoint dense boxes of
 one lattice, the space between them not held.
 
 - A grid cut into blocks that tile it (touching, or with the empty cells left out) renders

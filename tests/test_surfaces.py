@@ -452,7 +452,7 @@ def test_box_surfaces_close_the_box():
 def test_without_triangles_images_are_those_before_surfaces():
     """tests/make_native_baseline.py recorded every layer in each estimator with the core
     before surfaces existed (commit 6920d53); the same renders now must match to round-off.
-    They matched bit for bit until the one grid walker (fs_grid.h): it walks in double
+    They matched bit for bit until the one grid walker (fs_walk.h): it walks in double
     precision where emission-absorption rays and shadow rays walked in float32, and the
     emission integral is the double one everywhere, which moves every image by float32
     round-off, measured at most 3e-7 relative L2; 1e-6 allows for other compilers."""

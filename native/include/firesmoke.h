@@ -4,7 +4,7 @@
  * (x slowest, z fastest), values at cell centres, on a regular grid given by its
  * minimum corner and per-axis spacing (metres); or several such grids, disjoint blocks of
  * one lattice (FsBlockDesc), so that empty space between them costs nothing. No Python,
- * no Blender here; the CPython binding (fs_module.c) validates every input before it
+ * no Blender here; the CPython binding (fs_module.c and fs_py_*.c) validates every input before it
  * reaches this API.
  *
  * Integrators (docs/theory.md):

@@ -1,6 +1,7 @@
 /* The medium's grid: building it from the scene's arrays, its majorant bricks, and the
  * transmittance of shadow rays through it (Shin 2013, Algorithm 5 line 3; docs/theory.md
- * Eq. M.2). The walker itself is inline in fs_grid.h, where its description is.
+ * Eq. M.2). The grid's layout is described in fs_grid.h; the walker is inline in fs_walk.h
+ * and what a segment holds in fs_segment.h, where their descriptions are.
  */
 #include <stdio.h>
 #include <stdlib.h>

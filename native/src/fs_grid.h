@@ -88,7 +88,7 @@ typedef struct FsBlock {
     int nb[3];             /* bricks per axis */
     uint8_t *brick_active; /* 1 where the brick (trilinear: or a cell next to it) holds anything */
     uint64_t empty_bricks;
-    int ni[3];             /* the renderer's importance cells over the block (fs_lights.c), per axis */
+    int ni[3];             /* the renderer's importance cells over the block (fs_light_tables.c), per axis */
     size_t imp_base;       /* and the number of its first one */
 } FsBlock;
 

@@ -4,7 +4,8 @@
  * accumulators), a camera sample's sampler state (FsSampler), what a ray brings back
  * (FsMarch), and the small vector and sampling helpers every estimator uses. The files,
  * along pbrt-v4's seams (Pharr, Jakob & Humphreys, Physically Based Rendering, 4th ed.):
- *   fs_grid.c       the medium: voxel grid, majorant bricks, the ray walker, transmittance
+ *   fs_grid.h/.c    the medium: voxel grid (blocks), majorant bricks, transmittance
+ *   fs_walk.h       the one ray walker; fs_segment.h what a segment holds (inline)
  *   fs_lights.c     lamps, fire lights, light selection: the direct light at a point
  *   fs_light_tables.c the importance mixture and the light-sampling tables
  *   fs_thesis.c     the thesis estimators (Shin 2013, Chapter 3)

@@ -4,11 +4,12 @@
  * One physical model, the radiative transfer equation in a grey medium (docs/theory.md,
  * Eq. 2.1) with extinction sigma_t, scattering sigma_s, a Henyey-Greenstein phase function
  * and an emission source j, solved two ways: the thesis estimators (fs_thesis.c, Shin 2013)
- * or the unbiased reference estimator (fs_reference.c). The medium and its walker are in
- * fs_grid.h/.c, the lights and their sampling in fs_lights.c, the surfaces' BVH in
- * fs_bvh.c. A pixel's samples use random streams keyed by (seed, pixel, sample) and the
- * first two Sobol dimensions for the position in the pixel, so images do not depend on the
- * thread count or how the samples are split into passes. Camera rays integrate the medium
+ * or the unbiased reference estimator (fs_reference.c). The medium is in fs_grid.h/.c,
+ * its walker in fs_walk.h and its segments in fs_segment.h, the lights in fs_lights.c and
+ * their sampling tables in fs_light_tables.c, the surfaces' BVH in fs_bvh.c. A pixel's
+ * samples use random streams keyed by (seed, pixel, sample) and the first two Sobol
+ * dimensions for the position in the pixel, so images do not depend on the thread count
+ * or how the samples are split into passes. Camera rays integrate the medium
  * up to the first surface and add its reflected light times the transmittance (Eq. S.1).
  */
 #include <stdio.h>

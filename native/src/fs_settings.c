@@ -1,7 +1,7 @@
 /* The settings table: every field of FsSettings declared once, with its kind, default,
  * accepted range, unit, one-line description and (for enums) its named items, each with
  * a description of its own. Everything else is derived from it: fs_settings_default
- * here, the binding's parsing and checking (fs_module.c), and through _core.settings()
+ * here, the binding's parsing and checking (fs_py_args.c), and through _core.settings()
  * the Python library's defaults (firesmoke_addon/core.py), the Blender properties and
  * their tooltips, the headless command's --set and the table in docs/settings.md.
  *
