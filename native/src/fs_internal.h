@@ -4,8 +4,10 @@
  * accumulators), a camera sample's sampler state (FsSampler), what a ray brings back
  * (FsMarch), and the small vector and sampling helpers every estimator uses. The files,
  * along pbrt-v4's seams (Pharr, Jakob & Humphreys, Physically Based Rendering, 4th ed.):
- *   fs_grid.c       the medium: voxel grid, majorant bricks, the ray walker, transmittance
- *   fs_lights.c     lamps, fire lights, the importance mixture (light sampling)
+ *   fs_grid.h/.c    the medium: voxel grid (blocks), majorant bricks, transmittance
+ *   fs_walk.h       the one ray walker; fs_segment.h what a segment holds (inline)
+ *   fs_lights.c     lamps, fire lights, light selection: the direct light at a point
+ *   fs_light_tables.c the importance mixture and the light-sampling tables
  *   fs_thesis.c     the thesis estimators (Shin 2013, Chapter 3)
  *   fs_reference.c  the unbiased reference estimator (collision and light sampling)
  *   fs_cache.c      the lighting cache: photons into a fluence per voxel
@@ -26,6 +28,8 @@
 #include "fs_grid.h"
 #include "fs_platform.h"
 #include "fs_sample.h"
+#include "fs_segment.h"
+#include "fs_walk.h"
 
 /* In-scattering behind a transmittance below this plays Russian roulette (unbiased). At
  * 0.1 it removes a third of the shadow rays on room_fire: samples behind that much smoke
@@ -258,13 +262,14 @@ double fs_transmittance(const FsRenderer *r, const double o_in[3], const double 
 void fs_lamps_inscatter(const FsRenderer *r, const double p[3], const double dir[3], double out[3], double g,
                         const double *normal);
 int fs_light_voxel(const FsRenderer *r, int l, size_t *v, int ijk[3]);
+void fs_inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
+                         double g, int selection, const double *normal, double out[3]);
+/* fs_light_tables.c */
 void fs_mixture_begin(const FsRenderer *r, const double p[3], FsMixture *c);
 int fs_mixture_pick_light(const FsRenderer *r, const FsMixture *c, double u);
 double fs_mixture_light_pmf(const FsMixture *c, int l);
 int fs_build_near_fire(FsRenderer *r);
 int fs_build_importance(FsRenderer *r, char *err, size_t err_len);
-void fs_inscatter_direct(const FsRenderer *r, FsSampler *sp, size_t v, const double p[3], const double dir[3],
-                         double g, int selection, const double *normal, double out[3]);
 int fs_build_light_cdf(FsRenderer *r);
 int fs_build_emitters(FsRenderer *r);
 double fs_nee_pmf(const FsRenderer *r, const FsMixture *c, size_t v);
