@@ -140,13 +140,14 @@ def test_a_real_fire_matches_the_reference(tiny):
     assert cached.stats()["cache_build_seconds"] > 0
 
 
-def test_the_cache_is_the_same_bits_for_any_thread_count(tiny):
+@pytest.mark.parametrize("refine", [1, 2])
+def test_the_cache_is_the_same_bits_for_any_thread_count(tiny, refine):
     from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     images = []
     for threads, seed in ((1, 1), (2, 1), (3, 1), (2, 2)):
-        m = Marcher(scene, cam, mode="cache", cache_photons=1 << 15, threads=threads, seed=seed)
+        m = Marcher(scene, cam, mode="cache", cache_photons=1 << 15, threads=threads, seed=seed, cache_refine=refine)
         m.render(2)
         images.append(m.image())
     np.testing.assert_array_equal(images[0], images[1])
@@ -220,6 +221,54 @@ def test_the_cache_grows_its_photons_until_its_noise_is_allowed(sample_case):
     assert grown["cache_noise"] <= 0.01 or grown["cache_photons"] == 16 << 16
     demo = build(DEFAULT_CAMERA)
     assert demo["cache_photons"] == 1 << 16 and 0 < demo["cache_noise"] < 0.01
+
+
+def _bench_cache():
+    """bench/bench_cache.py, for its views and saved references."""
+    import importlib.util
+    import os
+    import sys
+
+    if "bench_cache" not in sys.modules:
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        spec = importlib.util.spec_from_file_location("bench_cache", os.path.join(root, "bench", "bench_cache.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["bench_cache"] = module  # its dataclasses look their module up
+        spec.loader.exec_module(module)
+    return sys.modules["bench_cache"]
+
+
+def test_finer_cells_at_the_fire_lower_the_cache_bias(sample_case):
+    """The demo's view at 200x200 against its converged reference (bench/results, the
+    reference estimator at 1536 spp, noise 0.24%): the grid's cells leave a floor of about
+    1.1% (the light's change inside the cells at the flame), which 2^20 photons do not
+    lower; the cells in and beside the fire cut 4 x 4 x 4 take it to 0.8% at 2^18 photons
+    and 64 spp (measured 1.11% and 0.82%). The cut also holds in an infinite emitting
+    medium, where every cell is cut: still j / sigma_a (within 6%, as one seed above)."""
+    from firesmoke_addon.render.images import relative_l2
+    from firesmoke_addon.render.marcher import Marcher
+
+    bench_cache = _bench_cache()
+    view = bench_cache.VIEWS[0]
+    reference = bench_cache.load_reference(view, sample_case, "nearest")
+    if reference is None:
+        pytest.skip("the demo's reference is stale: make bench-cache-references")
+    errors = {}
+    for refine in (1, 4):
+        m = Marcher(sample_case, view.camera_for(), mode="cache", cache_photons=1 << 18, cache_noise=0.0,
+                    cache_refine=refine)
+        m.render(64, samples_per_pass=64)
+        errors[refine] = relative_l2(m.image()[..., :3], reference["image"])
+    assert errors[4] < 0.009 and errors[4] < errors[1] - 0.002, errors
+
+    n, d = 12, 0.2
+    st = np.full((n, n, n), 5.0, np.float32)
+    em = np.broadcast_to(np.float32([1.0, 0.5, 0.25]), (n, n, n, 3)).copy()
+    cam = camera(position=(1.2, 1.2, 1.2), forward=(0.3, 0.2, 1.0), fov=2.5, width=16, height=16)
+    out = render(st, sigma_s=st * 0.5, emission=em, spacing=(d, d, d), cam=cam, samples=2,
+                 settings={"mode": CACHE, "cache_photons": 1 << 18, "max_depth": 10000, "cache_refine": 2})
+    combined = out["combined"][..., :3].mean((0, 1)) / np.float32([1.0, 0.5, 0.25])
+    assert abs(combined[0] / 0.4 - 1) < 0.06, combined
 
 
 def test_cancel_stops_the_cache_build_at_once(tiny):
@@ -299,20 +348,21 @@ def assert_same_mean(a, b):
         assert abs(x - y) <= 4 * math.hypot(ex, ey) + 1e-9 * abs(y), (layer, x, ex, y, ey)
 
 
-@pytest.mark.parametrize("photons, interpolation", [(1 << 16, "nearest"), (1 << 6, "nearest"),
-                                                   (1 << 16, "trilinear")])
-def test_the_control_variate_keeps_the_reference_mean_on_a_real_fire(tiny, photons, interpolation):
+@pytest.mark.parametrize("photons, interpolation, refine", [(1 << 16, "nearest", 1), (1 << 6, "nearest", 1),
+                                                           (1 << 16, "trilinear", 1), (1 << 16, "nearest", 3)])
+def test_the_control_variate_keeps_the_reference_mean_on_a_real_fire(tiny, photons, interpolation, refine):
     """Mode "cache_unbiased" on tiny_burner at 4 s: its mean is the reference estimator's,
     layer by layer, with the default cache, with a cache of 64 photons (far from the
     light: an unbiased control variate must not care how good it is) and in a trilinear
     medium (where the known part is integrated by quadrature: its error would show here),
-    and its noise is lower than the reference's at the same samples with the default
+    with the cells at the fire cut 3 x 3 x 3 (the collision's value must be the sub-cell's
+    the march integrated), and its noise is lower than the reference's at the same samples with the default
     cache (measured 3x lower variance of the combined image)."""
     scene, cam = tiny
     spp = 64 if interpolation == "nearest" else 16
     reference = layer_sums(scene, cam, "reference", spp, range(1, 9), interpolation=interpolation)
     corrected = layer_sums(scene, cam, "cache_unbiased", spp, range(11, 19), cache_photons=photons,
-                           interpolation=interpolation)
+                           interpolation=interpolation, cache_refine=refine)
     assert_same_mean(corrected, reference)
     if photons == 1 << 16:
         assert corrected["combined"][1] < 0.8 * reference["combined"][1]

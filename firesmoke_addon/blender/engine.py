@@ -116,6 +116,7 @@ def setting_applies(props, name: str) -> bool:
         "max_depth": props.mode in ("reference", "cache", "cache_unbiased"),
         "cache_photons": props.mode in ("cache", "cache_unbiased"),
         "cache_noise": props.mode in ("cache", "cache_unbiased"),
+        "cache_refine": props.mode in ("cache", "cache_unbiased") and props.interpolation == "nearest",
         "ms_depth": multiple, "combine": multiple, "direction_g": multiple, "gradient_rotation": multiple,
         "gradient_adaptive": multiple, "adaptive_kw_m3": multiple and props.gradient_adaptive,
         "adaptive_max": multiple and props.gradient_adaptive,
@@ -128,7 +129,7 @@ def setting_applies(props, name: str) -> bool:
 
 class FIRESMOKE_PT_sampling(_FiresmokePanel, bpy.types.Panel):
     bl_label = "Sampling"
-    settings = ("mode", "samples", "samples_per_pass", "step_m", "cache_photons", "cache_noise", "seed")
+    settings = ("mode", "samples", "samples_per_pass", "step_m", "cache_photons", "cache_noise", "cache_refine", "seed")
 
 
 class FIRESMOKE_PT_light_paths(_FiresmokePanel, bpy.types.Panel):

@@ -53,6 +53,7 @@ UI = {
     "voxel_cache": Ui("Voxel Cache"),
     "cache_photons": Ui("Cache Photons", (1 << 14, 1 << 22)),
     "cache_noise": Ui("Cache Noise", (0.0, 0.1), "FACTOR"),
+    "cache_refine": Ui("Cache Refinement", (1, 4)),
 }
 
 

@@ -99,6 +99,7 @@ typedef struct FsSettings {
     int voxel_cache;          /* Section 4.1.1: reuse single scattering per voxel */
     int cache_photons;        /* FS_MODE_CACHE: photons traced to build the lighting cache */
     float cache_noise;        /* FS_MODE_CACHE: the cache's noise in the image it allows before more photons */
+    int cache_refine;         /* FS_MODE_CACHE: sub-cells per axis of the cache's cells in and beside the fire */
     uint32_t seed;
     int threads;
     int interpolation;        /* FS_INTERP_* */

@@ -38,6 +38,7 @@
 #define FS_CACHE_RR 0.1       /* Russian roulette below this share of the photon's first weight */
 #define FS_CACHE_SUMS 11      /* per voxel: phi single RGB, phi multiple RGB, the flux vector of the luminance, and
                                * the luminance of phi single and multiple from the odd-numbered photons alone */
+#define FS_SUB_MOST_PER_CELL 4 /* the sub-cells in all at most 4 x the grid's cells (else fewer cuts) */
 
 typedef struct {
     FsSeg seg; /* the walker's segment (a cell, or a half cell in trilinear mode) */
@@ -56,7 +57,61 @@ typedef struct {
     int n_sources;
     double radius, centre[3]; /* the grid's bounding sphere, for the sun and the world */
     uint64_t photons;
+    volatile long long *acc_sub; /* FS_CACHE_SUMS per sub-cell of the refined cells, or NULL */
 } FsCacheJob;
+
+/* The cells cut finer (fs_cache_sub.h): where the light changes fast, in and beside the
+ * fire (a cell that emits or has a face neighbour that does) where something scatters.
+ * Sets r->cache_sub_of and r->cache_n_sub; nothing in trilinear mode or at cache_refine 1.
+ * -1: out of memory. */
+static int choose_refined(FsRenderer *r) {
+    const FsGrid *g = &r->grid;
+    const int R = g->interpolation == FS_INTERP_TRILINEAR ? 1 : r->s.cache_refine;
+    free(r->cache_sub_of);
+    r->cache_sub_of = NULL;
+    r->cache_refine = R;
+    r->cache_n_sub = 0;
+    if (R <= 1 || !g->emits) return 0;
+    int32_t *sub_of = (int32_t *)malloc(g->n_voxels * sizeof(int32_t));
+    if (!sub_of) return -1;
+    size_t slots = 0;
+    for (int blk = 0; blk < g->n_blocks; ++blk) {
+        const FsBlock *b = &g->blocks[blk];
+        for (int i = 0; i < b->n[0]; ++i)
+            for (int j = 0; j < b->n[1]; ++j)
+                for (int k = 0; k < b->n[2]; ++k) {
+                    const size_t v = fs_block_index(b, i, j, k);
+                    int near = g->emits[v];
+                    const int c[3] = {i, j, k};
+                    for (int a = 0; a < 3 && !near; ++a)
+                        for (int side = -1; side <= 1 && !near; side += 2) {
+                            int n[3] = {c[0], c[1], c[2]};
+                            n[a] += side;
+                            if (n[a] >= 0 && n[a] < b->n[a]) near = g->emits[fs_block_index(b, n[0], n[1], n[2])];
+                        }
+                    const int refined = near && g->sigma_s[v] > 0 && !fs_cell_solid(g, v) &&
+                                        slots + (size_t)R * R * R < (size_t)INT32_MAX;
+                    sub_of[v] = refined ? (int32_t)slots : -1;
+                    if (refined) slots += (size_t)R * R * R;
+                }
+    }
+    /* bounded memory: at most FS_SUB_MOST_PER_CELL sub-cells per cell of the grid (and 2^20
+     * for small grids), else fewer cuts per axis */
+    const size_t refined = slots / ((size_t)R * R * R), most = FS_SUB_MOST_PER_CELL * g->n_voxels;
+    int fit = R;
+    while (fit > 1 && refined * fit * fit * fit > (most > (1u << 20) ? most : (1u << 20))) --fit;
+    if (fit != R) {
+        for (size_t v = 0; v < g->n_voxels; ++v)
+            if (sub_of[v] >= 0) sub_of[v] = (int32_t)(sub_of[v] / (R * R * R) * (fit * fit * fit));
+        r->cache_refine = fit;
+        slots = refined * fit * fit * fit;
+        if (fit == 1) { free(sub_of); sub_of = NULL; slots = 0; }
+    }
+    r->cache_sub_of = sub_of;
+    r->cache_n_sub = slots;
+    return 0;
+}
+
 
 
 static void sample_sphere(FsRng *rng, double w[3]) {
@@ -124,6 +179,33 @@ static inline void cache_deposit(volatile long long *acc, size_t v, int order, c
     if (odd) {
         long long q = llround(l);
         if (q) fs_atomic_add64(cell + 9 + (order ? 1 : 0), q);
+    }
+}
+
+/* A flight's chord [ta, tb] through refined cell v (its walker segment seg, extinction st,
+ * optical depth tau before it): the expected track length in each sub-cell it crosses
+ * (Eq. C.2, piece by piece of the cell's one medium). */
+static void deposit_sub(const FsCacheJob *job, size_t v, const FsSeg *seg, const double o[3], const double dir[3],
+                        double tau, double st, int order, const double w[3], int odd) {
+    const FsRenderer *r = job->r;
+    double lo[3];
+    for (int a = 0; a < 3; ++a) lo[a] = seg->b->lo[a] + seg->c[a] * r->grid.d[a];
+    FsSubWalk sw;
+    fs_sub_begin(lo, r->grid.d, r->cache_refine, o, dir, seg->ta, seg->tb, &sw);
+    double sa, sb;
+    int index;
+    const size_t first = (size_t)r->cache_sub_of[v];
+    while (fs_sub_next(&sw, &sa, &sb, &index)) {
+        const double track = exp(-(tau + st * (sa - seg->ta))) * transmittance_integral(st, sb - sa);
+        volatile long long *cell = job->acc_sub + FS_SUB_SUMS * (first + (size_t)index);
+        for (int a = 0; a < 3; ++a) {
+            long long q = llround(w[a] * track / job->quantum);
+            if (q) fs_atomic_add64(cell + (order ? 3 : 0) + a, q);
+        }
+        if (odd) {
+            long long q = llround(fs_luminance_rgb(w) * track / job->quantum);
+            if (q) fs_atomic_add64(cell + 6 + (order ? 1 : 0), q);
+        }
     }
 }
 
@@ -234,6 +316,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                      * in its variation across a half cell). */
                     cache_deposit(acc, v, order > 0, w, dir, exp(-tau) * transmittance_integral(tau_seg / len, len),
                                   job->quantum, (int)(index & 1));
+                    if (job->acc_sub && r->cache_sub_of[v] >= 0)
+                        deposit_sub(job, v, &seg, o, dir, tau, tau_seg / len, order > 0, w, (int)(index & 1));
                     if (tau_seg > 0) {
                         segs[n_seg++] = (FsCacheSeg){seg, seg.ta, len, tau, tau_seg};
                         tau += tau_seg;
@@ -319,8 +403,15 @@ int fs_build_cache(FsRenderer *r, uint64_t photons) {
     job.segs = (FsCacheSeg **)calloc((size_t)threads, sizeof(FsCacheSeg *));
     float *single = (float *)calloc(3 * n, sizeof(float)), *multiple = (float *)calloc(3 * n, sizeof(float));
     float *flux = (float *)calloc(3 * n, sizeof(float)), *half = (float *)calloc(2 * n, sizeof(float));
+    float *sub_phi = NULL;
     if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple || !flux || !half)
         goto done;
+    if (choose_refined(r)) goto done;
+    if (r->cache_n_sub) {
+        job.acc_sub = (volatile long long *)calloc(FS_SUB_SUMS * r->cache_n_sub, sizeof(long long));
+        sub_phi = (float *)calloc(FS_SUB_SUMS * r->cache_n_sub, sizeof(float));
+        if (!job.acc_sub || !sub_phi) goto done;
+    }
     double total = 0.0, largest = 0.0, rgb[3];
     for (int s = 0; s < job.n_sources; ++s) {
         double p = cache_source_power(&job, s, rgb);
@@ -371,6 +462,14 @@ int fs_build_cache(FsRenderer *r, uint64_t photons) {
             else half[2 * v + a - 9] = value;
         }
     }
+    /* the sub-cells: r^3 times the density of their cell's share */
+    const double k_sub = k * r->cache_refine * r->cache_refine * r->cache_refine;
+    for (size_t u = 0; u < r->cache_n_sub; ++u) {
+        const volatile long long *sums = job.acc_sub + FS_SUB_SUMS * u;
+        for (int a = 0; a < FS_SUB_SUMS; ++a) sub_phi[FS_SUB_SUMS * u + a] = (float)(k_sub * (double)sums[a]);
+    }
+    r->cache_sub_phi = sub_phi;
+    sub_phi = NULL;
 keep:
     r->cache_single = single;
     r->cache_multiple = multiple;
@@ -383,8 +482,10 @@ done:
     free(multiple);
     free(flux);
     free(half);
+    free(sub_phi);
     for (int t = 0; t < threads && job.segs; ++t) free(job.segs[t]);
     free((void *)job.acc);
+    free((void *)job.acc_sub);
     free(job.segs);
     free(job.source_cdf);
     free(job.source_rgb);

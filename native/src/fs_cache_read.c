@@ -31,6 +31,74 @@ static int cache_surface_light(FsRenderer *r) {
     return 0;
 }
 
+/* The luminance of order f (0 single, 1 multiple) beside sub-cell sc of refined cell c
+ * (block coordinates) along axis a on `side`, and the distance (m) from the sub-cell's
+ * centre to where it is taken: the next sub-cell, in this cell or a refined neighbour, or
+ * else the neighbour cell's mean at its centre. 0 past the block's edge. */
+static int sub_neighbour(const FsRenderer *r, const FsBlock *b, const int c[3], const int sc[3], int a, int side,
+                         int f, double *value, double *dist) {
+    const int R = r->cache_refine;
+    const double h = r->grid.d[a] / R;
+    int s2[3] = {sc[0], sc[1], sc[2]}, n[3] = {c[0], c[1], c[2]};
+    s2[a] += side;
+    size_t v = fs_block_index(b, c[0], c[1], c[2]);
+    if (s2[a] < 0 || s2[a] >= R) {
+        n[a] += side;
+        if (n[a] < 0 || n[a] >= b->n[a]) return 0;
+        v = fs_block_index(b, n[0], n[1], n[2]);
+        if (r->cache_sub_of[v] < 0) {
+            *value = fs_luminance((f ? r->cache_multiple : r->cache_single) + 3 * v);
+            *dist = 0.5 * (h + r->grid.d[a]);
+            return 1;
+        }
+        s2[a] = side > 0 ? 0 : R - 1;
+    }
+    const size_t u = (size_t)r->cache_sub_of[v] + (size_t)((s2[0] * R + s2[1]) * R + s2[2]);
+    *value = fs_luminance(r->cache_sub_phi + FS_SUB_SUMS * u + 3 * f);
+    *dist = h;
+    return 1;
+}
+
+/* The refined cells' sub-cells as cache_lin's rows: phi / 4pi and the relative slope of
+ * its luminance per metre, the minmod of the one-sided slopes (as fs_cache_linearise, with
+ * the distances to the neighbours, which may be sub-cells or cells). -1: out of memory. */
+static int cache_sub_linearise(FsRenderer *r) {
+    if (!r->cache_sub_phi || !r->cache_n_sub) return 0;
+    const FsGrid *g = &r->grid;
+    const int R = r->cache_refine;
+    float *lin = (float *)calloc(12 * r->cache_n_sub, sizeof(float));
+    if (!lin) return -1;
+    for (int blk = 0; blk < g->n_blocks; ++blk) {
+        const FsBlock *b = &g->blocks[blk];
+        for (int i = 0; i < b->n[0]; ++i)
+            for (int j = 0; j < b->n[1]; ++j)
+                for (int k = 0; k < b->n[2]; ++k) {
+                    const int32_t first = r->cache_sub_of[fs_block_index(b, i, j, k)];
+                    if (first < 0) continue;
+                    const int c[3] = {i, j, k};
+                    for (int index = 0; index < R * R * R; ++index) {
+                        const int sc[3] = {index / (R * R), (index / R) % R, index % R};
+                        const size_t u = (size_t)first + (size_t)index;
+                        for (int f = 0; f < 2; ++f) {
+                            const float *phi = r->cache_sub_phi + FS_SUB_SUMS * u + 3 * f;
+                            float *row = lin + 12 * u + 6 * f;
+                            const double here = fs_luminance(phi);
+                            for (int a = 0; a < 3; ++a) row[a] = phi[a];
+                            for (int a = 0; a < 3; ++a) {
+                                double up, d_up, down, d_down, slope = 0.0;
+                                if (here > 0 && sub_neighbour(r, b, c, sc, a, 1, f, &up, &d_up) &&
+                                    sub_neighbour(r, b, c, sc, a, -1, f, &down, &d_down))
+                                    slope = minmod((up - here) / d_up, (here - down) / d_down) / here;
+                                row[3 + a] = (float)slope;
+                            }
+                        }
+                    }
+                }
+    }
+    r->cache_sub_lin = lin;
+    return 0;
+}
+
 /* After the build: per voxel, for the single and the multiple orders, phi / (4 pi) (RGB)
  * at the centre and the relative slope of its luminance per metre, the minmod of the
  * one-sided differences: a limited, mean-preserving linear reconstruction, flat at a peak
@@ -70,6 +138,7 @@ int fs_cache_linearise(FsRenderer *r) {
             }
     }
     r->cache_lin = lin;
+    if (cache_sub_linearise(r)) return -1;
     if (r->bvh && cache_surface_light(r)) return -1;
     /* the camera rays, the control variate and the surfaces read only the rows and that */
     free(r->cache_single);
@@ -85,10 +154,22 @@ int fs_cache_linearise(FsRenderer *r) {
  * the photons each: the difference's mean is zero and its variance the whole cache's, in
  * every cell and for every integral of the cells), with the whole cache's slopes, so that
  * the camera march applies to it the very linear reconstruction it applies to phi. Frees
- * r->cache_half; NULL if it is not there or memory is short. */
-float *fs_cache_noise_rows(FsRenderer *r) {
+ * r->cache_half; NULL if it is not there or memory is short. The refined cells' sub-cells
+ * likewise into *sub_rows (NULL where there are none). */
+float *fs_cache_noise_rows(FsRenderer *r, float **sub_rows) {
     float *half = r->cache_half;
     r->cache_half = NULL;
+    *sub_rows = NULL;
+    if (r->cache_sub_lin && r->cache_sub_phi && (*sub_rows = (float *)calloc(12 * r->cache_n_sub, sizeof(float))))
+        for (size_t u = 0; u < r->cache_n_sub; ++u)
+            for (int f = 0; f < 2; ++f) {
+                const float *lin = r->cache_sub_lin + 12 * u;
+                const double odd = r->cache_sub_phi[FS_SUB_SUMS * u + 6 + f];
+                (*sub_rows)[12 * u + 6 * f] = (float)(fs_luminance(lin + 6 * f) - 2.0 * odd);
+                for (int a = 0; a < 3; ++a) (*sub_rows)[12 * u + 6 * f + 3 + a] = lin[6 * f + 3 + a];
+            }
+    free(r->cache_sub_phi);
+    r->cache_sub_phi = NULL;
     if (!half || !r->cache_lin) { free(half); return NULL; }
     const size_t n = r->grid.n_voxels;
     float *rows = (float *)calloc(12 * n, sizeof(float));
@@ -119,6 +200,17 @@ void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double si
     double rel[3];
     for (int a = 0; a < 3; ++a) rel[a] = p[a] - (g->lo[a] + (ijk[a] + 0.5) * g->d[a]);
     const float *row = r->cache_lin + 12 * v;
+    if (r->cache_sub_lin && r->cache_sub_of[v] >= 0) { /* the sub-cell p is in, linear about its centre */
+        const int R = r->cache_refine;
+        int sc[3];
+        for (int a = 0; a < 3; ++a) {
+            const double h = g->d[a] / R, x = rel[a] + 0.5 * g->d[a];
+            sc[a] = (int)floor(x / h);
+            sc[a] = sc[a] < 0 ? 0 : sc[a] > R - 1 ? R - 1 : sc[a];
+            rel[a] = x - (sc[a] + 0.5) * h;
+        }
+        row = r->cache_sub_lin + 12 * ((size_t)r->cache_sub_of[v] + (size_t)((sc[0] * R + sc[1]) * R + sc[2]));
+    }
     const double f1 = 1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2];
     const double f2 = 1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2];
     for (int c = 0; c < 3; ++c) {
@@ -138,6 +230,49 @@ static inline void march_result(const double e[3], const double s1[3], const dou
     out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
 }
 
+/* Eq. C.3 on one piece of a cell: the cached in-scattering, linear about the row's centre,
+ * S(s) = S (1 + g.(rel + s dir)) with S = sigma_s phi / (4 pi), so A = S (1 + g.rel) and
+ * B = S g.dir, against the transmittance; Ts the transmittance to the piece times sigma_s,
+ * I0 and I1 the piece's integrals, rel its entry point from the row's centre. */
+static inline void scatter_linear(const float *row, double Ts, double I0, double I1, const double rel[3],
+                                  const double dir[3], double s1[3], double s2[3]) {
+    const double a1 = Ts * (I0 * (1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2]) +
+                           I1 * (row[3] * dir[0] + row[4] * dir[1] + row[5] * dir[2]));
+    const double a2 = Ts * (I0 * (1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2]) +
+                           I1 * (row[9] * dir[0] + row[10] * dir[1] + row[11] * dir[2]));
+    for (int c = 0; c < 3; ++c) {
+        s1[c] += a1 * row[c];
+        s2[c] += a2 * row[6 + c];
+    }
+}
+
+/* A refined cell's segment (extinction st, Ts the transmittance to it times sigma_s) piece
+ * by piece of its sub-cells, each linear about its centre. */
+FS_NOINLINE void scatter_sub(const FsRenderer *r, size_t first, const FsSeg *seg, const double o[3],
+                                    const double dir[3], double st, double Ts, double s1[3], double s2[3]) {
+    const FsGrid *g = &r->grid;
+    const int R = r->cache_refine;
+    double lo[3], h[3];
+    for (int a = 0; a < 3; ++a) {
+        lo[a] = seg->b->lo[a] + seg->c[a] * g->d[a];
+        h[a] = g->d[a] / R;
+    }
+    FsSubWalk sw;
+    fs_sub_begin(lo, g->d, R, o, dir, seg->ta, seg->tb, &sw);
+    double sa, sb;
+    int index;
+    while (fs_sub_next(&sw, &sa, &sb, &index)) {
+        const double len = sb - sa, x = st * len, ex = exp(-x);
+        const double I0 = x > 1e-4 ? (1.0 - ex) / st : len * (1.0 - 0.5 * x);
+        const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) / (st * st) : len * len * (0.5 - x / 3.0);
+        const int sc[3] = {index / (R * R), (index / R) % R, index % R};
+        double rel[3];
+        for (int a = 0; a < 3; ++a) rel[a] = o[a] + sa * dir[a] - (lo[a] + (sc[a] + 0.5) * h[a]);
+        scatter_linear(r->cache_sub_lin + 12 * (first + (size_t)index), Ts * exp(-st * (sa - seg->ta)), I0, I1, rel,
+                       dir, s1, s2);
+    }
+}
+
 /* A camera ray in cache mode: the emission j and the cached in-scattering S (single and
  * multiple orders) integrated exactly voxel by voxel against the transmittance (Eq. C.3),
  * in the emission-absorption walker. S is linear in each voxel about its mean (limited
@@ -151,6 +286,7 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
     fs_walk_begin(g, o, dir, t0, t1, &w);
     const float *sigma_s = g->sigma_s, *emission = with_emission && r->s.emission ? g->emission : NULL;
     const float *lin = r->cache_lin;
+    const int32_t *sub_of = r->cache_sub_lin ? r->cache_sub_of : NULL;
     double tau = 0.0, T = 1.0, e[3] = {0, 0, 0}, s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
     for (;;) {
         const int ci = w.ix, cj = w.iy, ck = w.iz; /* the cell the next segment is in (nearest: walk cells) */
@@ -171,21 +307,15 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
         if (emission && g->emits[v])
             for (int a = 0; a < 3; ++a) e[a] += T * I0 * emission[3 * v + a];
         if (lin && sigma_s[v] > 0.0f) {
-            const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) * inv_st * inv_st : len * len * (0.5 - x / 3.0);
-            /* the entry point from the cell's centre */
-            const double rx = o[0] + seg.ta * dir[0] - (seg.b->lo[0] + (ci + 0.5) * g->d[0]);
-            const double ry = o[1] + seg.ta * dir[1] - (seg.b->lo[1] + (cj + 0.5) * g->d[1]);
-            const double rz = o[2] + seg.ta * dir[2] - (seg.b->lo[2] + (ck + 0.5) * g->d[2]);
-            const float *row = lin + 12 * v;
-            /* S(s) = S (1 + g.(rel + s dir)) with S = sigma_s phi / (4 pi): A = S (1 + g.rel), B = S g.dir */
-            const double Ts = T * sigma_s[v];
-            const double a1 = Ts * (I0 * (1.0 + row[3] * rx + row[4] * ry + row[5] * rz) +
-                                   I1 * (row[3] * dir[0] + row[4] * dir[1] + row[5] * dir[2]));
-            const double a2 = Ts * (I0 * (1.0 + row[9] * rx + row[10] * ry + row[11] * rz) +
-                                   I1 * (row[9] * dir[0] + row[10] * dir[1] + row[11] * dir[2]));
-            for (int c = 0; c < 3; ++c) {
-                s1[c] += a1 * row[c];
-                s2[c] += a2 * row[6 + c];
+            if (sub_of && sub_of[v] >= 0) {
+                scatter_sub(r, (size_t)sub_of[v], &seg, o, dir, st, T * sigma_s[v], s1, s2);
+            } else {
+                const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) * inv_st * inv_st : len * len * (0.5 - x / 3.0);
+                /* the entry point from the cell's centre */
+                const double rel[3] = {o[0] + seg.ta * dir[0] - (seg.b->lo[0] + (ci + 0.5) * g->d[0]),
+                                       o[1] + seg.ta * dir[1] - (seg.b->lo[1] + (cj + 0.5) * g->d[1]),
+                                       o[2] + seg.ta * dir[2] - (seg.b->lo[2] + (ck + 0.5) * g->d[2])};
+                scatter_linear(lin + 12 * v, T * sigma_s[v], I0, I1, rel, dir, s1, s2);
             }
         }
         tau += x;
@@ -390,5 +520,11 @@ void fs_cache_free(FsRenderer *r) {
     free(r->cache_half);
     free(r->cache_lin);
     free(r->cache_surface);
+    free(r->cache_sub_of);
+    free(r->cache_sub_phi);
+    free(r->cache_sub_lin);
     r->cache_single = r->cache_multiple = r->cache_flux = r->cache_half = r->cache_lin = r->cache_surface = NULL;
+    r->cache_sub_of = NULL;
+    r->cache_sub_phi = r->cache_sub_lin = NULL;
+    r->cache_n_sub = 0;
 }

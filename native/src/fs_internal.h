@@ -30,6 +30,7 @@
 #include "fs_sample.h"
 #include "fs_segment.h"
 #include "fs_walk.h"
+#include "fs_cache_sub.h"
 
 /* In-scattering behind a transmittance below this plays Russian roulette (unbiased). At
  * 0.1 it removes a third of the shadow rays on room_fire: samples behind that much smoke
@@ -84,6 +85,12 @@ struct FsRenderer {
     float *cache_lin;        /* cache mode: phi/4pi and its slopes per voxel (fs_cache_linearise), read by camera rays */
     float *cache_flux;       /* cache mode, while building: the net flux / 4pi of the luminance per voxel */
     float *cache_half;       /* cache mode, while building: phi / 4pi's luminance (single, multiple) from half the photons */
+    /* cache mode, finer cells near the fire (cache_refine; fs_cache_sub.h): per cell its first sub-cell, or -1 */
+    int32_t *cache_sub_of;
+    int cache_refine;        /* sub-cells per axis of a refined cell (1: none) */
+    size_t cache_n_sub;      /* sub-cells in all */
+    float *cache_sub_phi;    /* while building: per sub-cell phi / 4pi single RGB, multiple RGB, and the half's two */
+    float *cache_sub_lin;    /* per sub-cell, cache_lin's row: read by camera rays and fs_cache_phi_at */
     float *cache_surface;    /* cache mode: phi / 4pi (RGB) and the flux / 4pi per voxel, smoothed, for surfaces (Eq. C.5) */
 };
 
@@ -282,7 +289,7 @@ void fs_march_thesis(const FsRenderer *r, FsSampler *sp, const double o[3], cons
 /* fs_cache.c, fs_cache_read.c: the lighting cache. Build: 0, 1 cancelled (nothing kept), -1 out of memory. */
 int fs_build_cache(FsRenderer *r, uint64_t photons);
 int fs_cache_linearise(FsRenderer *r);
-float *fs_cache_noise_rows(FsRenderer *r);
+float *fs_cache_noise_rows(FsRenderer *r, float **sub_rows);
 void fs_cache_free(FsRenderer *r);
 void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, int with_emission,
                      FsMarch *out);

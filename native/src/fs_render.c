@@ -148,11 +148,11 @@ static void render_row(void *context, int row, int thread) {
  * halves' difference, fs_cache_noise_rows, whose variance is the cache's) and L the ray's
  * whole medium light (emission, cached scattering, the world behind). Surfaces are not
  * counted (their light is smoothed along them). 0 where nothing is seen. */
-static double cache_image_noise(FsRenderer *r, const float *noise_rows) {
+static double cache_image_noise(FsRenderer *r, const float *noise_rows, const float *sub_noise_rows) {
     const int nx = r->cam.width < FS_PROBE_SIDE ? r->cam.width : FS_PROBE_SIDE;
     const int ny = r->cam.height < FS_PROBE_SIDE ? r->cam.height : FS_PROBE_SIDE;
     double noise2 = 0.0, light2 = 0.0;
-    float *rows = r->cache_lin;
+    float *rows = r->cache_lin, *sub_rows = r->cache_sub_lin;
     for (int j = 0; j < ny; ++j)
         for (int i = 0; i < nx; ++i) {
             double o[3], dir[3];
@@ -162,8 +162,10 @@ static double cache_image_noise(FsRenderer *r, const float *noise_rows) {
             FsMarch m, d;
             fs_march_cached(r, o, dir, t_surf, 1, &m);
             r->cache_lin = (float *)noise_rows; /* the same march over the noise field */
+            r->cache_sub_lin = (float *)sub_noise_rows;
             fs_march_cached(r, o, dir, t_surf, 0, &d);
             r->cache_lin = rows;
+            r->cache_sub_lin = sub_rows;
             const double bg = m.blocked || tri >= 0 ? 0.0 : m.transmittance;
             double light[3];
             for (int a = 0; a < 3; ++a) light[a] = m.emission[a] + m.single[a] + m.multiple[a] + bg * r->s.background[a];
@@ -185,12 +187,14 @@ static int build_cache(FsRenderer *r) {
     for (;;) {
         int status = fs_build_cache(r, photons);
         if (status == 0 && fs_cache_linearise(r)) status = -1;
-        float *noise_rows = status == 0 ? fs_cache_noise_rows(r) : NULL;
+        float *sub_noise_rows = NULL;
+        float *noise_rows = status == 0 ? fs_cache_noise_rows(r, &sub_noise_rows) : NULL;
         free(r->cache_half);
         r->cache_half = NULL;
         if (status != 0) return 1;
-        const double noise = noise_rows ? cache_image_noise(r, noise_rows) : 0.0;
+        const double noise = noise_rows ? cache_image_noise(r, noise_rows, sub_noise_rows) : 0.0;
         free(noise_rows);
+        free(sub_noise_rows);
         r->stats.cache_photons = photons;
         r->stats.cache_noise = noise;
         r->stats.cache_build_seconds = fs_seconds() - started;
@@ -275,6 +279,8 @@ static uint64_t grid_bytes(const FsRenderer *r) {
     FS_HELD(r->cache_single, 3 * sizeof(float));
     FS_HELD(r->cache_multiple, 3 * sizeof(float));
     FS_HELD(r->cache_lin, 12 * sizeof(float));
+    FS_HELD(r->cache_sub_of, sizeof(int32_t));
+    bytes += r->cache_sub_lin ? r->cache_n_sub * 12 * sizeof(float) : 0;
 #undef FS_HELD
     bytes += (uint64_t)r->n_emit * (sizeof(size_t) + sizeof(double)); /* the emitting voxels' list */
     if (r->imp_cdf) {

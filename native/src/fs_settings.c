@@ -137,6 +137,10 @@ static const FsSettingSpec SETTINGS[] = {
      "Cache modes: the photons' noise allowed in the image (relative to it, measured after the build from two "
      "halves of the photons); above it the cache is built again from up to 16 x Cache Photons. 0: never",
      NULL},
+    {FIELD(cache_refine), FS_SETTING_INT, {1}, 1, 8, "",
+     "Cache modes, nearest interpolation: the cache's cells in and beside the fire cut this many times per axis, "
+     "where the light changes within a cell (1: the grid's cells)",
+     NULL},
     {FIELD(background), FS_SETTING_VEC3, {0.0, 0.0, 0.0}, 0.0, 1e20, "W/(m2 sr)",
      "Radiance of the world behind the smoke (W/(m2 sr))", NULL},
     {FIELD(voxel_cache), FS_SETTING_BOOL, {0}, 0, 1, "",
