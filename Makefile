@@ -63,6 +63,9 @@ sanitize: $(STAMP)
 	LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libubsan.so)" \
 	PYTHONPATH=$(SAN) $(PY) -m pytest -q -p no:cacheprovider tests/test_native.py tests/test_marcher.py tests/test_surfaces.py \
 	    tests/test_walker.py tests/test_blocks.py
+	ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+	LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libubsan.so)" \
+	PYTHONPATH=$(SAN) $(PY) -m pytest -q -p no:cacheprovider tests/test_cache.py -k "thread or cancel or lamp or world or wall or noise or grows or finer or infinite"
 
 # All benchmarks (about 30 minutes on the 2-core machine, 23 of them the accuracy report):
 # import, speed, accuracy against time, the effect planner (docs/speed.md, docs/accuracy.md,

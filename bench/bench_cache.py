@@ -178,6 +178,14 @@ METHODS = [
         3,
     ),
     Method(
+        "cache_refined",
+        "lighting cache, cells at the fire cut 4x4x4",
+        "firesmoke",
+        {"mode": "cache", "cache_noise": 0.0, "cache_refine": 4},
+        points(cache_photons=(1 << 16, 1 << 18, 1 << 20), samples=(16, 64)),
+        2,
+    ),
+    Method(
         "cache_default",
         "lighting cache at its defaults",
         "firesmoke",

@@ -262,3 +262,29 @@ def test_a_cache_too_biased_for_the_budget_is_corrected_to_the_reference(tiny_ca
     m.render(plan.samples, samples_per_pass=plan.samples)
     err = images.rms_255(m.image(), ref, images.auto_exposure(ref))
     assert err <= 1.5 * PRESETS["final"], (err, [d.as_dict() for d in plan.decisions])
+
+
+def test_a_cache_too_biased_at_its_cells_but_not_when_cut_finer_is_refined(tiny_case, monkeypatch):
+    """The decision alone, with the pilot's measure replaced: a cache whose error is above
+    half the budget with the grid's cells and within it with the cells at the fire cut
+    finer is planned refined (not corrected to the reference); above it both ways, the
+    unbiased mode, as above. The measure itself is tested above and in test_cache.py."""
+    from firesmoke_addon.render import planner
+
+    sc, cam, _ = tiny_case
+    measured = []
+
+    def cache_error(scene, pilot, settings, exposure):
+        measured.append(settings["cache_refine"])
+        return (1e3, 0.0) if settings["cache_refine"] == 1 or fails_refined else (0.0, 0.0)
+
+    monkeypatch.setattr(planner, "_cache_error", cache_error)
+    fails_refined = False
+    plan = Planner().plan(sc, cam, {"mode": "cache"}, budget="final")
+    assert measured == [1, planner.CACHE_REFINE_TRY]
+    assert plan.settings["mode"] == "cache" and plan.settings["cache_refine"] == planner.CACHE_REFINE_TRY
+    assert decided(plan, "scattering").decision.endswith("cut 4x4x4")
+    fails_refined = True
+    plan = Planner().plan(sc, cam, {"mode": "cache"}, budget="final")
+    assert plan.settings["mode"] == "cache_unbiased" and plan.settings["cache_refine"] == 1
+

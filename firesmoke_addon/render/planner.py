@@ -70,6 +70,9 @@ PRESETS = {"preview": 8.0, "final": 2.0, "reference": 0.5}
 # The modes whose mean is the transfer equation's solution (the reference estimator, alone
 # or with the lighting cache as its control variate): only their samples set their error.
 UNBIASED_MODES = ("reference", "cache_unbiased")
+# Where the lighting cache is too biased for the budget, the planner tries its cells at the
+# fire cut this many times per axis before the unbiased mode (docs/cache.md: 1.1% -> 0.8%).
+CACHE_REFINE_TRY = 4
 PILOT_PIXELS = 48 * 48
 PILOT_SAMPLES = 4
 NOISE_SAMPLES = (4, 16)  # the noise is measured at both: its fall-off with samples is fitted, not assumed
@@ -377,9 +380,19 @@ class Planner:
                 # its resolution's bias, measured here against the reference pilot (an upper
                 # bound: the pilot's own noise is in the difference).
                 cache_err, cache_noise = _cache_error(scene, pilot, settings, exposure)
+                refine = settings.get("cache_refine", 1)
+                if cache_err > half and settings.get("interpolation") == "nearest" and refine < CACHE_REFINE_TRY:
+                    # Its bias is mostly the light's change inside the cells at the flame
+                    # (docs/cache.md): the cache with those cells cut finer, if that is enough.
+                    trial = {**settings, "cache_refine": CACHE_REFINE_TRY}
+                    refined_err, refined_noise = _cache_error(scene, pilot, trial, exposure)
+                    if refined_err <= half:
+                        settings["cache_refine"] = refine = CACHE_REFINE_TRY
+                        cache_err, cache_noise = refined_err, refined_noise
                 if cache_err <= half:
                     spent += cache_err
-                    decisions.append(Decision("scattering", "lighting cache, every order",
+                    cut = f", cells at the fire cut {refine}x{refine}x{refine}" if refine > 1 else ""
+                    decisions.append(Decision("scattering", f"lighting cache, every order{cut}",
                                               f"scattered light read from a per-frame cache (no scattering noise); "
                                               f"the pilot puts it within RMS {cache_err:.2f} of the reference (its own "
                                               f"noise, RMS {cache_noise:.2f}, included)", cache_err))
