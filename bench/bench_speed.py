@@ -114,6 +114,8 @@ def main() -> int:
         ("multiple scattering, 15 directions", args.ms_spp, {**mc, "ms_directions": 15}),
         ("reference estimator, 16 spp", 16, {"mode": "reference"}),
         ("lighting cache (default), 15 spp", 15, {"mode": "cache"}),
+        # the photons as asked, without the growth to cache_noise: what that growth costs
+        ("lighting cache, 2^16 photons as given, 15 spp", 15, {"mode": "cache", "cache_noise": 0.0}),
     ]
     # The demo's view, under the hot layer: rays cross the whole room there, so every
     # estimator costs more than in the smoke (issue 16 measured 6x).
@@ -121,7 +123,8 @@ def main() -> int:
     demo_runs = [("emission and absorption", 15, {"single_scattering": False}),
                  ("single scattering, importance light selection (default)", 15, {"light_selection": "importance"}),
                  ("reference estimator, 16 spp", 16, {"mode": "reference"}),
-                 ("lighting cache (default), 15 spp", 15, {"mode": "cache"})]
+                 ("lighting cache (default), 15 spp", 15, {"mode": "cache"}),
+                 ("lighting cache, 2^16 photons as given, 15 spp", 15, {"mode": "cache", "cache_noise": 0.0})]
     records = []
     print(f"machine: {machine()}; scene: {case.chid} t = 12 s, 200x200, {len(scene.lights)} lit voxels")
     print(f"{'configuration':46s} {'spp':>4s} {'seconds':>9s} {'thesis s':>10s} {'thesis/ours':>11s} "
@@ -190,6 +193,10 @@ def write_report(records, chid, lights, one, two, quarter, demo_records) -> None
         verdict = (("met" if sec < target else "missed") + f" (< {target} s)") if target else ""
         lines.append(f"| {r['config']} | {r['spp']} | {sec:.3f} | {thesis or ''} | {ratio} | "
                      f"{f'{base:.3f}' if base else ''} | {vs_base} | {verdict} |")
+    lines += ["", "The lighting cache at its defaults measures its own noise in the image after its build and",
+              "builds again from more photons while that is above `cache_noise` (1%; docs/theory.md, Eq. C.6):",
+              "in the hot layer 2^16 photons leave it 6-10% noisy (few reach the smoke beside the camera), so",
+              "it takes 2^20 there; the line \"2^16 photons as given\" is the cache without that growth."]
     lines += ["", (f"Thread scaling (single scattering): 1 thread {one:.2f} s, 2 threads {two:.2f} s, "
               f"{one / two:.2f}x (target 1.8x). Pixels: 100x100 {quarter:.2f} s, 200x200 {two:.2f} s, "
               f"{two / quarter:.2f}x for 4x the pixels."), "",

@@ -380,7 +380,7 @@ class Planner:
                 # its resolution's bias, measured here against the reference pilot (an upper
                 # bound: the pilot's own noise is in the difference).
                 cache_err, cache_noise = _cache_error(scene, pilot, settings, exposure)
-                refine = settings.get("cache_refine", 1)
+                refine = settings["cache_refine"]
                 if cache_err > half and settings.get("interpolation") == "nearest" and refine < CACHE_REFINE_TRY:
                     # Its bias is mostly the light's change inside the cells at the flame
                     # (docs/cache.md): the cache with those cells cut finer, if that is enough.
