@@ -191,7 +191,10 @@ static int build_cache(FsRenderer *r) {
         float *noise_rows = status == 0 ? fs_cache_noise_rows(r, &sub_noise_rows) : NULL;
         free(r->cache_half);
         r->cache_half = NULL;
-        if (status != 0) return 1;
+        if (status != 0) {
+            fs_cache_free(r); /* nothing half built is kept: the next pass builds it afresh */
+            return 1;
+        }
         const double noise = noise_rows ? cache_image_noise(r, noise_rows, sub_noise_rows) : 0.0;
         free(noise_rows);
         free(sub_noise_rows);
