@@ -205,7 +205,10 @@ METHODS = [
     Method("cycles", "Cycles", "cycles", {}, points(samples=(32, 128, 512))),
 ]
 BASELINE = "ea"  # every view's "seconds / baseline" is against this method's first run
-CACHE = "cache"  # the method the ratios are about
+CACHE = "cache"  # the lighting cache's own sweep over photons and samples
+# "The cache" of the ratios and the targets: the faster of these at each target (the cells
+# at the fire cut finer cost more per photon and reach lower errors)
+CACHE_METHODS = (CACHE, "cache_refined")
 CACHE_DEFAULT = "cache_default"  # its runs name the photons the build took
 RATIO_AGAINST = ("reference", "mitsuba", "cycles")  # the methods the cache's time to a target is compared with
 # What a point's setting reads as in a run's name.
@@ -738,14 +741,22 @@ def derive(result: dict) -> None:
         times = time_to_error(v, METHODS)
         result["time_to_error"][v["view"]] = times
         result["ratios"][v["view"]] = {
-            m.key: {f"{t:g}": ratio(times, m.key, t) for t in TARGETS} for m in METHODS if m.key != CACHE
+            m.key: {f"{t:g}": ratio(times, m.key, t) for t in TARGETS} for m in METHODS if m.key not in CACHE_METHODS
         }
+
+
+def cache_time(times: dict, target: float) -> dict | None:
+    """The time to `target` of the fastest of CACHE_METHODS that reaches it (its key in
+    "method"), else the first one's why not."""
+    entries = [{**times[k][f"{target:g}"], "method": k} for k in CACHE_METHODS if f"{target:g}" in times.get(k, {})]
+    reached = [e for e in entries if "seconds" in e]
+    return min(reached, key=lambda e: e["seconds"]) if reached else (entries[0] if entries else None)
 
 
 def ratio(times: dict, other: str, target: float) -> dict:
     """How many times faster the cache reaches `target` than `other` (t_other / t_cache);
     "bound" says which way the ratio is only a bound (a time that is "at most")."""
-    a, b = times.get(CACHE, {}).get(f"{target:g}"), times.get(other, {}).get(f"{target:g}")
+    a, b = cache_time(times, target), times.get(other, {}).get(f"{target:g}")
     if not a or not b:
         return {"ratio": None, "why": "not run"}
     if "seconds" not in a or "seconds" not in b:
@@ -754,7 +765,8 @@ def ratio(times: dict, other: str, target: float) -> dict:
     if cache_bound and other_bound:
         return {"ratio": None, "why": "both under it at their fastest run"}
     bound = "at least" if cache_bound else "at most" if other_bound else None
-    return {"ratio": b["seconds"] / a["seconds"], "bound": bound, "how": f"cache {a['how']}, {other} {b['how']}"}
+    how = f"cache{'' if a['method'] == CACHE else ' cut finer'} {a['how']}, {other} {b['how']}"
+    return {"ratio": b["seconds"] / a["seconds"], "bound": bound, "how": how}
 
 
 # ----------------------------------------------------------------------------------- scale
@@ -1062,7 +1074,8 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
         "",
         (
             "Ratios of the time to reach each target, the other method's over the cache's (how many times "
-            "faster the cache is; '-' where either does not reach it, and why):"
+            "faster the cache is; the cache is the faster at that target of its sweep and its sweep with the "
+            "cells at the fire cut finer, said in the ratio's note; '-' where either does not reach it, and why):"
         ),
         "",
         "| view | " + " | ".join(f"{m.label} / cache at {t:.0%}" for m in others for t in TARGETS) + " |",
@@ -1117,7 +1130,7 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             ]
     lines += ["", "## Targets of issue 16", ""]
     for v in views:
-        cache = [r for r in v["records"] if r["method_key"] == CACHE]
+        cache = [r for r in v["records"] if r["method_key"] in CACHE_METHODS]
         if not cache:
             continue
         fast = [r for r in cache if r["seconds"] <= 0.5]
@@ -1149,7 +1162,8 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             "it on every view's curve and in every table. A method whose settings say "
             '`"interpolation": "trilinear"` is measured against trilinear references, which '
             "`make bench-cache-references` renders once (the view in the hot layer takes hours). The ratios compare "
-            f'`CACHE` ("{CACHE}") with `RATIO_AGAINST` ({", ".join(RATIO_AGAINST)}); `--views` and `--methods` '
+            f'`CACHE_METHODS` ({", ".join(CACHE_METHODS)}) with `RATIO_AGAINST` ({", ".join(RATIO_AGAINST)}); '
+            "`--views` and `--methods` "
             "take a subset (the views not taken keep their last results)."
         ),
     ]

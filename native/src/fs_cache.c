@@ -38,7 +38,8 @@
 #define FS_CACHE_RR 0.1       /* Russian roulette below this share of the photon's first weight */
 #define FS_CACHE_SUMS 11      /* per voxel: phi single RGB, phi multiple RGB, the flux vector of the luminance, and
                                * the luminance of phi single and multiple from the odd-numbered photons alone */
-#define FS_SUB_MOST_PER_CELL 4 /* the sub-cells in all at most 4 x the grid's cells (else fewer cuts) */
+#define FS_SUB_MOST_PER_CELL 1 /* the sub-cells in all at most as many as the grid's cells (else fewer cuts), */
+#define FS_SUB_MOST_SMALL (1u << 19) /* or 2^19 on small grids: at most 112 bytes a cell more, or 59 MB */
 
 typedef struct {
     FsSeg seg; /* the walker's segment (a cell, or a half cell in trilinear mode) */
@@ -95,11 +96,13 @@ static int choose_refined(FsRenderer *r) {
                     if (refined) slots += (size_t)R * R * R;
                 }
     }
-    /* bounded memory: at most FS_SUB_MOST_PER_CELL sub-cells per cell of the grid (and 2^20
-     * for small grids), else fewer cuts per axis */
-    const size_t refined = slots / ((size_t)R * R * R), most = FS_SUB_MOST_PER_CELL * g->n_voxels;
+    /* bounded memory (64 bytes a sub-cell while building, 48 after): at most
+     * FS_SUB_MOST_PER_CELL sub-cells per cell of the grid, or FS_SUB_MOST_SMALL, else fewer
+     * cuts per axis */
+    const size_t refined = slots / ((size_t)R * R * R), per_cell = FS_SUB_MOST_PER_CELL * g->n_voxels;
+    const size_t most = per_cell > FS_SUB_MOST_SMALL ? per_cell : FS_SUB_MOST_SMALL;
     int fit = R;
-    while (fit > 1 && refined * fit * fit * fit > (most > (1u << 20) ? most : (1u << 20))) --fit;
+    while (fit > 1 && refined * fit * fit * fit > most) --fit;
     if (fit != R) {
         for (size_t v = 0; v < g->n_voxels; ++v)
             if (sub_of[v] >= 0) sub_of[v] = (int32_t)(sub_of[v] / (R * R * R) * (fit * fit * fit));

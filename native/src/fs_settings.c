@@ -139,7 +139,7 @@ static const FsSettingSpec SETTINGS[] = {
      NULL},
     {FIELD(cache_refine), FS_SETTING_INT, {1}, 1, 8, "",
      "Cache modes, nearest interpolation: the cache's cells in and beside the fire cut this many times per axis, "
-     "where the light changes within a cell (1: the grid's cells)",
+     "where the light changes within a cell (1: the grid's cells; the sub-cells at most as many as the cells)",
      NULL},
     {FIELD(background), FS_SETTING_VEC3, {0.0, 0.0, 0.0}, 0.0, 1e20, "W/(m2 sr)",
      "Radiance of the world behind the smoke (W/(m2 sr))", NULL},
