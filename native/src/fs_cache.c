@@ -58,7 +58,7 @@ typedef struct {
     int n_sources;
     double radius, centre[3]; /* the grid's bounding sphere, for the sun and the world */
     uint64_t photons;
-    volatile long long *acc_sub; /* FS_CACHE_SUMS per sub-cell of the refined cells, or NULL */
+    volatile long long *acc_sub; /* FS_SUB_SUMS per sub-cell of the refined cells, or NULL */
 } FsCacheJob;
 
 /* The cells cut finer (fs_cache_sub.h): where the light changes fast, in and beside the
@@ -114,8 +114,6 @@ static int choose_refined(FsRenderer *r) {
     r->cache_n_sub = slots;
     return 0;
 }
-
-
 
 static void sample_sphere(FsRng *rng, double w[3]) {
     double z = 1.0 - 2.0 * fs_rng_float(rng), phi = 2.0 * FS_PI * fs_rng_float(rng);
