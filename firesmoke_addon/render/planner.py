@@ -73,6 +73,10 @@ UNBIASED_MODES = ("reference", "cache_unbiased")
 # Where the lighting cache is too biased for the budget, the planner tries its cells at the
 # fire cut this many times per axis before the unbiased mode (docs/cache.md: 1.1% -> 0.8%).
 CACHE_REFINE_TRY = 4
+# The pilots keep the cache's photons as given (no growth to cache_noise): one build of
+# bounded cost each (a thick, bright medium at 16x the photons took minutes); their extra
+# photon noise only makes the cache's measured error an upper bound. The render grows them.
+PILOT_CACHE = {"cache_noise": 0.0}
 PILOT_PIXELS = 48 * 48
 PILOT_SAMPLES = 4
 NOISE_SAMPLES = (4, 16)  # the noise is measured at both: its fall-off with samples is fitted, not assumed
@@ -137,7 +141,7 @@ def _cache_error(scene, pilot: Camera, settings: dict, exposure: float) -> tuple
     the samples (the second pass draws new streams from the same cache) give that noise.
     The bound is what the planner goes by: with few pilot samples the noise can hide a bias
     as large as itself (sqrt(error^2 - noise^2) is the bias's estimate)."""
-    pair = [Marcher(scene, pilot, **{**settings, "mode": mode}) for mode in ("cache", "cache_unbiased")]
+    pair = [Marcher(scene, pilot, **{**settings, **PILOT_CACHE, "mode": mode}) for mode in ("cache", "cache_unbiased")]
     half = max(1, PILOT_SAMPLES // 2)
     first = []
     for m in pair:
@@ -165,7 +169,7 @@ def _pilot_camera(camera: Camera) -> Camera:
 def _render(scene, camera, samples, **settings) -> tuple[np.ndarray, float, float]:
     """The image, the seconds to set the renderer up and the seconds to render it."""
     t = time.perf_counter()
-    m = Marcher(scene, camera, **settings)
+    m = Marcher(scene, camera, **{**settings, **PILOT_CACHE})
     setup = time.perf_counter() - t
     m.render(samples, samples_per_pass=samples)
     return m.image(), setup, time.perf_counter() - t - setup
