@@ -249,7 +249,7 @@ static inline void scatter_linear(const float *row, double Ts, double I0, double
 /* A refined cell's segment (extinction st, Ts the transmittance to it times sigma_s) piece
  * by piece of its sub-cells, each linear about its centre. */
 FS_NOINLINE void scatter_sub(const FsRenderer *r, size_t first, const FsSeg *seg, const double o[3],
-                                    const double dir[3], double st, double Ts, double s1[3], double s2[3]) {
+                             const double dir[3], double st, double Ts, double s1[3], double s2[3]) {
     const FsGrid *g = &r->grid;
     const int R = r->cache_refine;
     double lo[3], h[3];
