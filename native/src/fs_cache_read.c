@@ -230,6 +230,16 @@ static inline void march_result(const double e[3], const double s1[3], const dou
     out->transmittance = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
 }
 
+/* The integrals of Eq. C.3 over a piece of length len (m) of extinction st whose
+ * transmittance ex = e^{-st len} is already formed: I0 = (1 - ex) / st (transmittance_integral
+ * from that exp: one exp per piece, not two; 1 - ex loses at most 1e-12 relative for
+ * x > 1e-4) and I1 = (1 - ex (1 + x)) / st^2, with their series where x = st len is small. */
+static inline void piece_integrals(double st, double len, double ex, double *I0, double *I1) {
+    const double x = st * len, inv_st = x > 1e-4 ? 1.0 / st : 0.0;
+    *I0 = x > 1e-4 ? (1.0 - ex) * inv_st : len * (1.0 - 0.5 * x);
+    *I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) * inv_st * inv_st : len * len * (0.5 - x / 3.0);
+}
+
 /* Eq. C.3 on one piece of a cell: the cached in-scattering, linear about the row's centre,
  * S(s) = S (1 + g.(rel + s dir)) with S = sigma_s phi / (4 pi), so A = S (1 + g.rel) and
  * B = S g.dir, against the transmittance; Ts the transmittance to the piece times sigma_s,
@@ -262,9 +272,9 @@ FS_NOINLINE void scatter_sub(const FsRenderer *r, size_t first, const FsSeg *seg
     double sa, sb;
     int index;
     while (fs_sub_next(&sw, &sa, &sb, &index)) {
-        const double len = sb - sa, x = st * len, ex = exp(-x);
-        const double I0 = x > 1e-4 ? (1.0 - ex) / st : len * (1.0 - 0.5 * x);
-        const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) / (st * st) : len * len * (0.5 - x / 3.0);
+        const double len = sb - sa;
+        double I0, I1;
+        piece_integrals(st, len, exp(-st * len), &I0, &I1);
         const int sc[3] = {index / (R * R), (index / R) % R, index % R};
         double rel[3];
         for (int a = 0; a < 3; ++a) rel[a] = o[a] + sa * dir[a] - (lo[a] + (sc[a] + 0.5) * h[a]);
@@ -300,17 +310,14 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
             break;
         }
         const double len = seg.tb - seg.ta, x = st * len, ex = exp(-x);
-        /* transmittance_integral's I0 from the exp already formed (one exp per cell, not
-         * two, and one division): 1 - ex loses at most 1e-12 relative for x > 1e-4 */
-        const double inv_st = x > 1e-4 ? 1.0 / st : 0.0;
-        const double I0 = x > 1e-4 ? (1.0 - ex) * inv_st : len * (1.0 - 0.5 * x);
+        double I0, I1;
+        piece_integrals(st, len, ex, &I0, &I1);
         if (emission && g->emits[v])
             for (int a = 0; a < 3; ++a) e[a] += T * I0 * emission[3 * v + a];
         if (lin && sigma_s[v] > 0.0f) {
             if (sub_of && sub_of[v] >= 0) {
                 scatter_sub(r, (size_t)sub_of[v], &seg, o, dir, st, T * sigma_s[v], s1, s2);
             } else {
-                const double I1 = x > 1e-2 ? (1.0 - ex * (1.0 + x)) * inv_st * inv_st : len * len * (0.5 - x / 3.0);
                 /* the entry point from the cell's centre */
                 const double rel[3] = {o[0] + seg.ta * dir[0] - (seg.b->lo[0] + (ci + 0.5) * g->d[0]),
                                        o[1] + seg.ta * dir[1] - (seg.b->lo[1] + (cj + 0.5) * g->d[1]),

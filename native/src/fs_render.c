@@ -188,9 +188,7 @@ static int build_cache(FsRenderer *r) {
         int status = fs_build_cache(r, photons);
         if (status == 0 && fs_cache_linearise(r)) status = -1;
         float *sub_noise_rows = NULL;
-        float *noise_rows = status == 0 ? fs_cache_noise_rows(r, &sub_noise_rows) : NULL;
-        free(r->cache_half);
-        r->cache_half = NULL;
+        float *noise_rows = status == 0 ? fs_cache_noise_rows(r, &sub_noise_rows) : NULL; /* frees the halves */
         if (status != 0) {
             fs_cache_free(r); /* nothing half built is kept: the next pass builds it afresh */
             return 1;
