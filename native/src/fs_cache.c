@@ -96,7 +96,7 @@ static int choose_refined(FsRenderer *r) {
                     if (refined) slots += (size_t)R * R * R;
                 }
     }
-    /* bounded memory (64 bytes a sub-cell while building, 48 after): at most
+    /* bounded memory (48 bytes a sub-cell while building, 112 while its noise is measured): at most
      * FS_SUB_MOST_PER_CELL sub-cells per cell of the grid, or FS_SUB_MOST_SMALL, else fewer
      * cuts per axis */
     const size_t refined = slots / ((size_t)R * R * R), per_cell = FS_SUB_MOST_PER_CELL * g->n_voxels;
@@ -161,52 +161,61 @@ static double cache_source_power(const FsCacheJob *job, int s, double rgb_out[3]
     return 0.0;
 }
 
-/* Integer additions commute, so the threads' atomic adds give the same sum in any order. */
-static inline void cache_deposit(volatile long long *acc, size_t v, int order, const double w[3], const double dir[3],
-                                 double track, double quantum, int odd) {
+/* The nearest number of quanta: llround, inline (a deposit is never near 2^63). */
+static inline long long to_quanta(double x) { return (long long)(x >= 0.0 ? x + 0.5 : x - 0.5); }
+
+/* A photon's weight in quanta per metre of track: RGB and its luminance. */
+typedef struct {
+    double rgb[3], lum;
+} FsWeightQ;
+
+/* The deposits of one track length (m) in voxel v: phi of the order's RGB (single at 0,
+ * multiple at 3), the net flux F = \int L w dw (of the luminance, every order: the
+ * surfaces' irradiance) and, for the odd-numbered photons, the order's luminance at 9.
+ * Integer additions commute, so the threads' atomic adds give the same sum in any order. */
+static inline void cache_deposit(volatile long long *acc, size_t v, int order, const FsWeightQ *wq, const double dir[3],
+                                 double track, int odd) {
     volatile long long *cell = acc + FS_CACHE_SUMS * v;
     for (int a = 0; a < 3; ++a) {
-        long long q = llround(w[a] * track / quantum);
+        const long long q = to_quanta(wq->rgb[a] * track);
         if (q) fs_atomic_add64(cell + (order ? 3 : 0) + a, q);
     }
-    /* the net flux F = \int L w dw (of the luminance), every order: the surfaces' irradiance */
-    const double l = fs_luminance_rgb(w) * track / quantum;
-    for (int a = 0; a < 3; ++a) {
-        long long q = llround(l * dir[a]);
-        if (q) fs_atomic_add64(cell + 6 + a, q);
-    }
+    const double l = wq->lum * track;
     /* one half of the photons apart: the two halves' difference is the cache's own noise
      * (fs_cache_noise_rows), measured rather than modelled */
     if (odd) {
-        long long q = llround(l);
+        const long long q = to_quanta(l);
         if (q) fs_atomic_add64(cell + 9 + (order ? 1 : 0), q);
+    }
+    for (int a = 0; a < 3; ++a) {
+        const long long q = to_quanta(l * dir[a]);
+        if (q) fs_atomic_add64(cell + 6 + a, q);
     }
 }
 
 /* A flight's chord [ta, tb] through refined cell v (its walker segment seg, extinction st,
- * optical depth tau before it): the expected track length in each sub-cell it crosses
- * (Eq. C.2, piece by piece of the cell's one medium). */
+ * transmittance T_in to it): the expected track length in each sub-cell it crosses
+ * (Eq. C.2, piece by piece of the cell's one medium), the transmittance carried from piece
+ * to piece (one expm1 a piece). */
 static void deposit_sub(const FsCacheJob *job, size_t v, const FsSeg *seg, const double o[3], const double dir[3],
-                        double tau, double st, int order, const double w[3], int odd) {
+                        double T_in, double st, int order, const FsWeightQ *wq, int odd) {
     const FsRenderer *r = job->r;
     double lo[3];
     for (int a = 0; a < 3; ++a) lo[a] = seg->b->lo[a] + seg->c[a] * r->grid.d[a];
     FsSubWalk sw;
     fs_sub_begin(lo, r->grid.d, r->cache_refine, o, dir, seg->ta, seg->tb, &sw);
-    double sa, sb;
+    double sa, sb, T = T_in;
     int index;
-    const size_t first = (size_t)r->cache_sub_of[v];
+    volatile long long *first = job->acc_sub + FS_SUB_SUMS * (size_t)r->cache_sub_of[v];
     while (fs_sub_next(&sw, &sa, &sb, &index)) {
-        const double track = exp(-(tau + st * (sa - seg->ta))) * transmittance_integral(st, sb - sa);
-        volatile long long *cell = job->acc_sub + FS_SUB_SUMS * (first + (size_t)index);
-        for (int a = 0; a < 3; ++a) {
-            long long q = llround(w[a] * track / job->quantum);
-            if (q) fs_atomic_add64(cell + (order ? 3 : 0) + a, q);
+        const double len = sb - sa, x = st * len, em = expm1(-x);
+        const long long q = to_quanta(wq->lum * T * (x > 1e-4 ? -em / st : len * (1.0 - 0.5 * x)));
+        if (q) {
+            volatile long long *row = first + FS_SUB_SUMS * (size_t)index;
+            fs_atomic_add64(row + order, q);
+            if (odd) fs_atomic_add64(row + 2 + order, q);
         }
-        if (odd) {
-            long long q = llround(fs_luminance_rgb(w) * track / job->quantum);
-            if (q) fs_atomic_add64(cell + 6 + (order ? 1 : 0), q);
-        }
+        T *= 1.0 + em;
     }
 }
 
@@ -297,8 +306,10 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
             if (tri >= 0) t_surf = th;
         }
         size_t n_seg = 0;
-        double tau = 0.0;
+        double tau = 0.0, T_in = 1.0; /* T_in = e^{-tau}, carried from voxel to voxel */
         int absorbed = 0;
+        FsWeightQ wq = {{w[0] / job->quantum, w[1] / job->quantum, w[2] / job->quantum},
+                        fs_luminance_rgb(w) / job->quantum};
         if (box_hit(r->grid.lo, r->grid.hi, o, dir, &t0, &t1) && t1 > (t0 > 0 ? t0 : 0)) {
             if (t0 < 0) t0 = 0;
             if (t1 > t_surf) t1 = t_surf;
@@ -315,13 +326,16 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                      * scatters: the fluence is smooth there and camera rays interpolate it).
                      * BIASED in trilinear mode: the half cell's mean extinction (second order
                      * in its variation across a half cell). */
-                    cache_deposit(acc, v, order > 0, w, dir, exp(-tau) * transmittance_integral(tau_seg / len, len),
-                                  job->quantum, (int)(index & 1));
+                    const double em = expm1(-tau_seg);
+                    cache_deposit(acc, v, order > 0, &wq, dir,
+                                  T_in * (tau_seg > 1e-4 ? -em * len / tau_seg : len * (1.0 - 0.5 * tau_seg)),
+                                  (int)(index & 1));
                     if (job->acc_sub && r->cache_sub_of[v] >= 0)
-                        deposit_sub(job, v, &seg, o, dir, tau, tau_seg / len, order > 0, w, (int)(index & 1));
+                        deposit_sub(job, v, &seg, o, dir, T_in, tau_seg / len, order > 0, &wq, (int)(index & 1));
                     if (tau_seg > 0) {
                         segs[n_seg++] = (FsCacheSeg){seg, seg.ta, len, tau, tau_seg};
                         tau += tau_seg;
+                        T_in *= 1.0 + em;
                         if (tau > FS_TAU_MAX) break;
                     }
                 }

@@ -54,13 +54,13 @@ static int sub_neighbour(const FsRenderer *r, const FsBlock *b, const int c[3], 
         s2[a] = side > 0 ? 0 : R - 1;
     }
     const size_t u = (size_t)r->cache_sub_of[v] + (size_t)((s2[0] * R + s2[1]) * R + s2[2]);
-    *value = fs_luminance(r->cache_sub_phi + FS_SUB_SUMS * u + 3 * f);
+    *value = r->cache_sub_phi[FS_SUB_SUMS * u + f];
     *dist = h;
     return 1;
 }
 
-/* The refined cells' sub-cells as cache_lin's rows: phi / 4pi and the relative slope of
- * its luminance per metre, the minmod of the one-sided slopes (as fs_cache_linearise, with
+/* The refined cells' sub-cells as cache_lin's rows: phi / 4pi (the sub-cell's luminance in
+ * its cell's colour) and the relative slope of its luminance per metre, the minmod of the one-sided slopes (as fs_cache_linearise, with
  * the distances to the neighbours, which may be sub-cells or cells). -1: out of memory. */
 static int cache_sub_linearise(FsRenderer *r) {
     if (!r->cache_sub_phi || !r->cache_n_sub) return 0;
@@ -76,14 +76,16 @@ static int cache_sub_linearise(FsRenderer *r) {
                     const int32_t first = r->cache_sub_of[fs_block_index(b, i, j, k)];
                     if (first < 0) continue;
                     const int c[3] = {i, j, k};
+                    const size_t v = fs_block_index(b, i, j, k);
                     for (int index = 0; index < R * R * R; ++index) {
                         const int sc[3] = {index / (R * R), (index / R) % R, index % R};
                         const size_t u = (size_t)first + (size_t)index;
                         for (int f = 0; f < 2; ++f) {
-                            const float *phi = r->cache_sub_phi + FS_SUB_SUMS * u + 3 * f;
+                            /* the sub-cell's luminance in its cell's colour */
+                            const float *cell = (f ? r->cache_multiple : r->cache_single) + 3 * v;
+                            const double here = r->cache_sub_phi[FS_SUB_SUMS * u + f], whole = fs_luminance(cell);
                             float *row = lin + 12 * u + 6 * f;
-                            const double here = fs_luminance(phi);
-                            for (int a = 0; a < 3; ++a) row[a] = phi[a];
+                            for (int a = 0; a < 3; ++a) row[a] = whole > 0 ? (float)(cell[a] * (here / whole)) : 0.0f;
                             for (int a = 0; a < 3; ++a) {
                                 double up, d_up, down, d_down, slope = 0.0;
                                 if (here > 0 && sub_neighbour(r, b, c, sc, a, 1, f, &up, &d_up) &&
@@ -164,7 +166,7 @@ float *fs_cache_noise_rows(FsRenderer *r, float **sub_rows) {
         for (size_t u = 0; u < r->cache_n_sub; ++u)
             for (int f = 0; f < 2; ++f) {
                 const float *lin = r->cache_sub_lin + 12 * u;
-                const double odd = r->cache_sub_phi[FS_SUB_SUMS * u + 6 + f];
+                const double odd = r->cache_sub_phi[FS_SUB_SUMS * u + 2 + f];
                 (*sub_rows)[12 * u + 6 * f] = (float)(fs_luminance(lin + 6 * f) - 2.0 * odd);
                 for (int a = 0; a < 3; ++a) (*sub_rows)[12 * u + 6 * f + 3 + a] = lin[6 * f + 3 + a];
             }

@@ -9,7 +9,10 @@
 #include <float.h>
 #include <math.h>
 
-#define FS_SUB_SUMS 8 /* per sub-cell while building: phi single RGB, phi multiple RGB, and the odd photons' two */
+/* per sub-cell while building: the luminance of phi single and multiple, and the odd photons'
+ * two. BIASED: a sub-cell takes its cell's colour (the light's colour changes far slower
+ * than its brightness inside a cell); half the deposits and memory of RGB sums. */
+#define FS_SUB_SUMS 4
 
 typedef struct {
     int s[3], step[3], r;

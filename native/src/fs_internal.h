@@ -89,7 +89,7 @@ struct FsRenderer {
     int32_t *cache_sub_of;
     int cache_refine;        /* sub-cells per axis of a refined cell (1: none) */
     size_t cache_n_sub;      /* sub-cells in all */
-    float *cache_sub_phi;    /* while building: per sub-cell phi / 4pi single RGB, multiple RGB, and the half's two */
+    float *cache_sub_phi;    /* while building: per sub-cell the luminance of phi / 4pi single and multiple, and the half's two */
     float *cache_sub_lin;    /* per sub-cell, cache_lin's row: read by camera rays and fs_cache_phi_at */
     float *cache_surface;    /* cache mode: phi / 4pi (RGB) and the flux / 4pi per voxel, smoothed, for surfaces (Eq. C.5) */
 };
