@@ -1205,10 +1205,9 @@ def scale_report(s: dict | None) -> list[str]:
                 f"Growth (least squares over the dense grids): build {g['seconds_fixed']:.2f} s + "
                 f"{1e9 * g['seconds_per_cell']:.0f} ns per cell; peak memory {g['peak_bytes_per_cell']:.0f} bytes "
                 f"per cell (+ {max(g['peak_bytes_fixed'], 0.0) / mib:.1f} MiB), of which "
-                f"{g['kept_bytes_per_cell']:.0f} bytes per cell stay with the renderer (the fluence of both orders, "
-                "RGB, in every cell, and the in-scattering and its slopes in every scattering cell: 24 + 48 bytes; "
-                "the photons' 64-bit sums, 48 bytes per cell, are freed before the slopes are made and touch only "
-                "the cells the photons reach)."
+                f"{g['kept_bytes_per_cell']:.0f} bytes per cell stay with the renderer (the in-scattering and its "
+                "slopes, 12 floats in every scattering cell; the photons' 64-bit sums, 88 bytes in every cell they "
+                "reach, and the fluence, flux and halves as floats, 44 bytes, are freed once the slopes are made)."
             ),
         ]
     if e:
@@ -1226,7 +1225,11 @@ def scale_report(s: dict | None) -> list[str]:
                 + (
                     " nor in memory."
                     if e["peak_bytes_ratio"] < 1.15
-                    else ", and memory: the cache's arrays are dense, one entry per cell of the grid."
+                    else ", and memory. The cache's loops and the pages of its arrays that are written are only "
+                    "those of the grid's bricks (8^3 cells) that hold anything; what an empty cell still costs is the "
+                    "memory page it shares with such cells (the arrays are in the grid's storage order, z fastest, "
+                    "so an active brick's rows along z bring the rest of their pages with them) and the photons' "
+                    "walk across the empty bricks."
                 )
             ),
         ]

@@ -155,6 +155,49 @@ def test_the_cache_is_the_same_bits_for_any_thread_count(tiny, refine):
     assert not np.array_equal(images[0], images[3])  # another seed, other photons
 
 
+@pytest.mark.parametrize("refine", [1, 2])
+def test_empty_space_around_the_fire_changes_nothing_in_the_cache(refine):
+    """The cache's loops visit only the cells of bricks that hold anything (fs_runs_next):
+    tiny_burner at 4 s centred in empty space (13 and 20 cells each side, so its bricks
+    fall differently) renders the image it renders alone. Photon i takes the same voxel and
+    path either way; only the cells' corners are other floats, so a path may part at a
+    face now and then: 1e-3 relative L2 (the photons' noise here is about 1e-2). Nearest
+    only: a trilinear medium is another medium padded (its edge cells no longer clamp to
+    the grid's faces but fall off towards the empty cells: emission alone differs by 2.7%)."""
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.fds.grid import GridSpec
+    from firesmoke_addon.pipeline.importer import framing_camera
+    from firesmoke_addon.render.images import relative_l2
+    from firesmoke_addon.render.marcher import Camera, Marcher
+    from firesmoke_addon.render.scene import scene_from_fields
+
+    case = open_case(smv_path("tiny_burner"))
+    frame = case.read(4.0)
+    grid = frame.grid
+    ambient = float(np.median(frame.fields["temperature_k"][..., 0]))
+    width = [(13, 20)] * 3
+    padded = {
+        name: np.pad(values, width, constant_values=ambient if name == "temperature_k" else 0.0)
+        for name, values in frame.fields.items()
+    }
+    lo = tuple(c - 13 * d for c, d in zip(grid.min_corner_m, grid.spacing_m))
+    scenes = [
+        scene_from_fields(frame.fields, grid, frame.solid),
+        scene_from_fields(padded, GridSpec(lo, grid.spacing_m, tuple(n + 33 for n in grid.shape)),
+                          np.pad(frame.solid, width)),
+    ]
+    position, target = framing_camera(case, 4.0)
+    cam = Camera(position, target, 50.0, 24, 24)
+    images, stats = [], []
+    for scene in scenes:
+        m = Marcher(scene, cam, mode="cache", cache_photons=1 << 15, cache_noise=0.0, cache_refine=refine)
+        m.render(4)
+        images.append(m.image()[..., :3])
+        stats.append(m.stats())
+    assert stats[1]["grid_cells"] > 20 * stats[0]["grid_cells"]
+    assert images[0].mean() > 0 and relative_l2(images[1], images[0]) < 1e-3
+
+
 @pytest.fixture(scope="module")
 def sample_case():
     from firesmoke_addon.fds import open_case

@@ -73,28 +73,28 @@ static int choose_refined(FsRenderer *r) {
     r->cache_refine = R;
     r->cache_n_sub = 0;
     if (R <= 1 || !g->emits) return 0;
-    int32_t *sub_of = (int32_t *)malloc(g->n_voxels * sizeof(int32_t));
+    /* 0 where a cell is not cut: calloc's untouched pages cost nothing in empty space */
+    int32_t *sub_of = (int32_t *)calloc(g->n_voxels, sizeof(int32_t));
     if (!sub_of) return -1;
     size_t slots = 0;
-    for (int blk = 0; blk < g->n_blocks; ++blk) {
-        const FsBlock *b = &g->blocks[blk];
-        for (int i = 0; i < b->n[0]; ++i)
-            for (int j = 0; j < b->n[1]; ++j)
-                for (int k = 0; k < b->n[2]; ++k) {
-                    const size_t v = fs_block_index(b, i, j, k);
-                    int near = g->emits[v];
-                    const int c[3] = {i, j, k};
-                    for (int a = 0; a < 3 && !near; ++a)
-                        for (int side = -1; side <= 1 && !near; side += 2) {
-                            int n[3] = {c[0], c[1], c[2]};
-                            n[a] += side;
-                            if (n[a] >= 0 && n[a] < b->n[a]) near = g->emits[fs_block_index(b, n[0], n[1], n[2])];
-                        }
-                    const int refined = near && g->sigma_s[v] > 0 && !fs_cell_solid(g, v) &&
-                                        slots + (size_t)R * R * R < (size_t)INT32_MAX;
-                    sub_of[v] = refined ? (int32_t)slots : -1;
-                    if (refined) slots += (size_t)R * R * R;
+    FS_FOR_RUNS(g, rs) {
+        const FsCellRun *cr = &rs.run;
+        const FsBlock *b = &g->blocks[cr->block];
+        for (int k = cr->k; k < cr->k + cr->len; ++k) {
+            const size_t v = cr->v + (size_t)(k - cr->k);
+            int near = g->emits[v];
+            const int c[3] = {cr->i, cr->j, k};
+            for (int a = 0; a < 3 && !near; ++a)
+                for (int side = -1; side <= 1 && !near; side += 2) {
+                    int n[3] = {c[0], c[1], c[2]};
+                    n[a] += side;
+                    if (n[a] >= 0 && n[a] < b->n[a]) near = g->emits[fs_block_index(b, n[0], n[1], n[2])];
                 }
+            if (near && g->sigma_s[v] > 0 && !fs_cell_solid(g, v) && slots + (size_t)R * R * R < (size_t)INT32_MAX) {
+                sub_of[v] = (int32_t)slots + 1;
+                slots += (size_t)R * R * R;
+            }
+        }
     }
     /* bounded memory (48 bytes a sub-cell while building, 112 while its noise is measured): at most
      * FS_SUB_MOST_PER_CELL sub-cells per cell of the grid, or FS_SUB_MOST_SMALL, else fewer
@@ -104,8 +104,9 @@ static int choose_refined(FsRenderer *r) {
     int fit = R;
     while (fit > 1 && refined * fit * fit * fit > most) --fit;
     if (fit != R) {
-        for (size_t v = 0; v < g->n_voxels; ++v)
-            if (sub_of[v] >= 0) sub_of[v] = (int32_t)(sub_of[v] / (R * R * R) * (fit * fit * fit));
+        FS_FOR_RUN_CELLS(g, rs, v) {
+            if (sub_of[v]) sub_of[v] = (int32_t)((sub_of[v] - 1) / (R * R * R) * (fit * fit * fit)) + 1;
+        }
         r->cache_refine = fit;
         slots = refined * fit * fit * fit;
         if (fit == 1) { free(sub_of); sub_of = NULL; slots = 0; }
@@ -206,7 +207,7 @@ static void deposit_sub(const FsCacheJob *job, size_t v, const FsSeg *seg, const
     fs_sub_begin(lo, r->grid.d, r->cache_refine, o, dir, seg->ta, seg->tb, &sw);
     double sa, sb, T = T_in;
     int index;
-    volatile long long *first = job->acc_sub + FS_SUB_SUMS * (size_t)r->cache_sub_of[v];
+    volatile long long *first = job->acc_sub + FS_SUB_SUMS * (size_t)fs_sub_first(r, v);
     while (fs_sub_next(&sw, &sa, &sb, &index)) {
         const double len = sb - sa, x = st * len, em = expm1(-x);
         const long long q = to_quanta(wq->lum * T * (x > 1e-4 ? -em / st : len * (1.0 - 0.5 * x)));
@@ -330,7 +331,7 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                     cache_deposit(acc, v, order > 0, &wq, dir,
                                   T_in * (tau_seg > 1e-4 ? -em * len / tau_seg : len * (1.0 - 0.5 * tau_seg)),
                                   (int)(index & 1));
-                    if (job->acc_sub && r->cache_sub_of[v] >= 0)
+                    if (job->acc_sub && fs_sub_first(r, v) >= 0)
                         deposit_sub(job, v, &seg, o, dir, T_in, tau_seg / len, order > 0, &wq, (int)(index & 1));
                     if (tau_seg > 0) {
                         segs[n_seg++] = (FsCacheSeg){seg, seg.ta, len, tau, tau_seg};
@@ -468,7 +469,7 @@ int fs_build_cache(FsRenderer *r, uint64_t photons) {
      * formed along the camera ray, where phi is interpolated */
     const double volume = r->grid.d[0] * r->grid.d[1] * r->grid.d[2];
     const double k = job.quantum / (4.0 * FS_PI * volume);
-    for (size_t v = 0; v < n; ++v) {
+    FS_FOR_RUN_CELLS(&r->grid, rs, v) { /* photons deposit nowhere else; the rest stays untouched zero pages */
         for (int a = 0; a < FS_CACHE_SUMS; ++a) {
             float value = (float)(k * (double)job.acc[FS_CACHE_SUMS * v + a]);
             if (a < 3) single[3 * v + a] = value;

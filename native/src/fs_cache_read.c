@@ -17,10 +17,9 @@ static inline double minmod(double a, double b) { return a * b <= 0 ? 0.0 : fabs
  * (RGB) and the net flux / 4pi of the luminance; 0 in solid cells. */
 static int cache_surface_light(FsRenderer *r) {
     const FsGrid *g = &r->grid;
-    const size_t n = g->n_voxels;
-    float *out = (float *)calloc(6 * n, sizeof(float));
+    float *out = (float *)calloc(6 * g->n_voxels, sizeof(float));
     if (!out) return -1;
-    for (size_t v = 0; v < n; ++v) {
+    FS_FOR_RUN_CELLS(g, rs, v) {
         if (fs_cell_solid(g, v)) continue;
         for (int c = 0; c < 3; ++c) {
             out[6 * v + c] = r->cache_single[3 * v + c] + r->cache_multiple[3 * v + c];
@@ -46,56 +45,56 @@ static int sub_neighbour(const FsRenderer *r, const FsBlock *b, const int c[3], 
         n[a] += side;
         if (n[a] < 0 || n[a] >= b->n[a]) return 0;
         v = fs_block_index(b, n[0], n[1], n[2]);
-        if (r->cache_sub_of[v] < 0) {
+        if (fs_sub_first(r, v) < 0) {
             *value = fs_luminance((f ? r->cache_multiple : r->cache_single) + 3 * v);
             *dist = 0.5 * (h + r->grid.d[a]);
             return 1;
         }
         s2[a] = side > 0 ? 0 : R - 1;
     }
-    const size_t u = (size_t)r->cache_sub_of[v] + (size_t)((s2[0] * R + s2[1]) * R + s2[2]);
+    const size_t u = (size_t)fs_sub_first(r, v) + (size_t)((s2[0] * R + s2[1]) * R + s2[2]);
     *value = r->cache_sub_phi[FS_SUB_SUMS * u + f];
     *dist = h;
     return 1;
 }
 
 /* The refined cells' sub-cells as cache_lin's rows: phi / 4pi (the sub-cell's luminance in
- * its cell's colour) and the relative slope of its luminance per metre, the minmod of the one-sided slopes (as fs_cache_linearise, with
- * the distances to the neighbours, which may be sub-cells or cells). -1: out of memory. */
+ * its cell's colour) and the relative slope of its luminance per metre, the minmod of the
+ * one-sided slopes (as fs_cache_linearise, with the distances to the neighbours, which may
+ * be sub-cells or cells). -1: out of memory. */
 static int cache_sub_linearise(FsRenderer *r) {
     if (!r->cache_sub_phi || !r->cache_n_sub) return 0;
     const FsGrid *g = &r->grid;
     const int R = r->cache_refine;
     float *lin = (float *)calloc(12 * r->cache_n_sub, sizeof(float));
     if (!lin) return -1;
-    for (int blk = 0; blk < g->n_blocks; ++blk) {
-        const FsBlock *b = &g->blocks[blk];
-        for (int i = 0; i < b->n[0]; ++i)
-            for (int j = 0; j < b->n[1]; ++j)
-                for (int k = 0; k < b->n[2]; ++k) {
-                    const int32_t first = r->cache_sub_of[fs_block_index(b, i, j, k)];
-                    if (first < 0) continue;
-                    const int c[3] = {i, j, k};
-                    const size_t v = fs_block_index(b, i, j, k);
-                    for (int index = 0; index < R * R * R; ++index) {
-                        const int sc[3] = {index / (R * R), (index / R) % R, index % R};
-                        const size_t u = (size_t)first + (size_t)index;
-                        for (int f = 0; f < 2; ++f) {
-                            /* the sub-cell's luminance in its cell's colour */
-                            const float *cell = (f ? r->cache_multiple : r->cache_single) + 3 * v;
-                            const double here = r->cache_sub_phi[FS_SUB_SUMS * u + f], whole = fs_luminance(cell);
-                            float *row = lin + 12 * u + 6 * f;
-                            for (int a = 0; a < 3; ++a) row[a] = whole > 0 ? (float)(cell[a] * (here / whole)) : 0.0f;
-                            for (int a = 0; a < 3; ++a) {
-                                double up, d_up, down, d_down, slope = 0.0;
-                                if (here > 0 && sub_neighbour(r, b, c, sc, a, 1, f, &up, &d_up) &&
-                                    sub_neighbour(r, b, c, sc, a, -1, f, &down, &d_down))
-                                    slope = minmod((up - here) / d_up, (here - down) / d_down) / here;
-                                row[3 + a] = (float)slope;
-                            }
-                        }
+    FS_FOR_RUNS(g, rs) {
+        const FsCellRun *cr = &rs.run;
+        const FsBlock *b = &g->blocks[cr->block];
+        for (int k = cr->k; k < cr->k + cr->len; ++k) {
+            const size_t v = cr->v + (size_t)(k - cr->k);
+            const long first = fs_sub_first(r, v);
+            if (first < 0) continue;
+            const int c[3] = {cr->i, cr->j, k};
+            for (int index = 0; index < R * R * R; ++index) {
+                const int sc[3] = {index / (R * R), (index / R) % R, index % R};
+                const size_t u = (size_t)first + (size_t)index;
+                for (int f = 0; f < 2; ++f) {
+                    /* the sub-cell's luminance in its cell's colour */
+                    const float *cell = (f ? r->cache_multiple : r->cache_single) + 3 * v;
+                    const double here = r->cache_sub_phi[FS_SUB_SUMS * u + f], whole = fs_luminance(cell);
+                    float *row = lin + 12 * u + 6 * f;
+                    for (int a = 0; a < 3; ++a) row[a] = whole > 0 ? (float)(cell[a] * (here / whole)) : 0.0f;
+                    for (int a = 0; a < 3; ++a) {
+                        double up, d_up, down, d_down, slope = 0.0;
+                        if (here > 0 && sub_neighbour(r, b, c, sc, a, 1, f, &up, &d_up) &&
+                            sub_neighbour(r, b, c, sc, a, -1, f, &down, &d_down))
+                            slope = minmod((up - here) / d_up, (here - down) / d_down) / here;
+                        row[3 + a] = (float)slope;
                     }
                 }
+            }
+        }
     }
     r->cache_sub_lin = lin;
     return 0;
@@ -113,31 +112,30 @@ int fs_cache_linearise(FsRenderer *r) {
     const int every_cell = r->grid.interpolation == FS_INTERP_TRILINEAR;
     float *lin = (float *)calloc(12 * n, sizeof(float));
     if (!lin) return -1;
-    for (int blk = 0; blk < r->grid.n_blocks; ++blk) { /* each block's cells: slopes within the block */
-    const FsBlock *b = &r->grid.blocks[blk];
-    const long stride[3] = {(long)b->n[1] * b->n[2], b->n[2], 1};
-    for (int i = 0; i < b->n[0]; ++i)
-        for (int j = 0; j < b->n[1]; ++j)
-            for (int k = 0; k < b->n[2]; ++k) {
-                size_t v = fs_block_index(b, i, j, k);
-                if (!every_cell && !(r->grid.sigma_s[v] > 0)) continue;
-                int ijk[3] = {i, j, k};
-                const float *fields[2] = {r->cache_single, r->cache_multiple};
-                for (int f = 0; f < 2; ++f) {
-                    const float *phi = fields[f];
-                    float *row = lin + 12 * v + 6 * f;
-                    double here = fs_luminance(phi + 3 * v);
-                    for (int c = 0; c < 3; ++c) row[c] = phi[3 * v + c];
-                    for (int a = 0; a < 3; ++a) {
-                        double slope = 0.0;
-                        if (here > 0 && ijk[a] > 0 && ijk[a] < b->n[a] - 1) {
-                            double up = fs_luminance(phi + 3 * (v + stride[a])), down = fs_luminance(phi + 3 * (v - stride[a]));
-                            slope = minmod(up - here, here - down) * r->grid.inv_d[a] / here;
-                        }
-                        row[3 + a] = (float)slope;
+    FS_FOR_RUNS(&r->grid, rs) { /* each block's cells: slopes within the block */
+        const FsCellRun *cr = &rs.run;
+        const FsBlock *b = &r->grid.blocks[cr->block];
+        const long stride[3] = {(long)b->n[1] * b->n[2], b->n[2], 1};
+        for (int k = cr->k; k < cr->k + cr->len; ++k) {
+            size_t v = cr->v + (size_t)(k - cr->k);
+            if (!every_cell && !(r->grid.sigma_s[v] > 0)) continue;
+            int ijk[3] = {cr->i, cr->j, k};
+            const float *fields[2] = {r->cache_single, r->cache_multiple};
+            for (int f = 0; f < 2; ++f) {
+                const float *phi = fields[f];
+                float *row = lin + 12 * v + 6 * f;
+                double here = fs_luminance(phi + 3 * v);
+                for (int c = 0; c < 3; ++c) row[c] = phi[3 * v + c];
+                for (int a = 0; a < 3; ++a) {
+                    double slope = 0.0;
+                    if (here > 0 && ijk[a] > 0 && ijk[a] < b->n[a] - 1) {
+                        double up = fs_luminance(phi + 3 * (v + stride[a])), down = fs_luminance(phi + 3 * (v - stride[a]));
+                        slope = minmod(up - here, here - down) * r->grid.inv_d[a] / here;
                     }
+                    row[3 + a] = (float)slope;
                 }
             }
+        }
     }
     r->cache_lin = lin;
     if (cache_sub_linearise(r)) return -1;
@@ -173,10 +171,10 @@ float *fs_cache_noise_rows(FsRenderer *r, float **sub_rows) {
     free(r->cache_sub_phi);
     r->cache_sub_phi = NULL;
     if (!half || !r->cache_lin) { free(half); return NULL; }
-    const size_t n = r->grid.n_voxels;
-    float *rows = (float *)calloc(12 * n, sizeof(float));
+    const FsGrid *g = &r->grid;
+    float *rows = (float *)calloc(12 * g->n_voxels, sizeof(float));
     if (rows)
-        for (size_t v = 0; v < n; ++v) {
+        FS_FOR_RUN_CELLS(g, rs, v) {
             const float *lin = r->cache_lin + 12 * v;
             float *row = rows + 12 * v;
             for (int f = 0; f < 2; ++f) {
@@ -202,7 +200,7 @@ void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double si
     double rel[3];
     for (int a = 0; a < 3; ++a) rel[a] = p[a] - (g->lo[a] + (ijk[a] + 0.5) * g->d[a]);
     const float *row = r->cache_lin + 12 * v;
-    if (r->cache_sub_lin && r->cache_sub_of[v] >= 0) { /* the sub-cell p is in, linear about its centre */
+    if (r->cache_sub_lin && fs_sub_first(r, v) >= 0) { /* the sub-cell p is in, linear about its centre */
         const int R = r->cache_refine;
         int sc[3];
         for (int a = 0; a < 3; ++a) {
@@ -211,7 +209,7 @@ void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double si
             sc[a] = sc[a] < 0 ? 0 : sc[a] > R - 1 ? R - 1 : sc[a];
             rel[a] = x - (sc[a] + 0.5) * h;
         }
-        row = r->cache_sub_lin + 12 * ((size_t)r->cache_sub_of[v] + (size_t)((sc[0] * R + sc[1]) * R + sc[2]));
+        row = r->cache_sub_lin + 12 * ((size_t)fs_sub_first(r, v) + (size_t)((sc[0] * R + sc[1]) * R + sc[2]));
     }
     const double f1 = 1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2];
     const double f2 = 1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2];
@@ -317,8 +315,8 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
         if (emission && g->emits[v])
             for (int a = 0; a < 3; ++a) e[a] += T * I0 * emission[3 * v + a];
         if (lin && sigma_s[v] > 0.0f) {
-            if (sub_of && sub_of[v] >= 0) {
-                scatter_sub(r, (size_t)sub_of[v], &seg, o, dir, st, T * sigma_s[v], s1, s2);
+            if (sub_of && sub_of[v]) {
+                scatter_sub(r, (size_t)sub_of[v] - 1, &seg, o, dir, st, T * sigma_s[v], s1, s2);
             } else {
                 /* the entry point from the cell's centre */
                 const double rel[3] = {o[0] + seg.ta * dir[0] - (seg.b->lo[0] + (ci + 0.5) * g->d[0]),

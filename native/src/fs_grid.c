@@ -232,6 +232,36 @@ oom:
     return -1;
 }
 
+int fs_runs_next(const FsGrid *g, FsRuns *rs) {
+    while (rs->block < g->n_blocks) {
+        const FsBlock *b = &g->blocks[rs->block];
+        if (rs->i >= b->n[0]) {
+            ++rs->block;
+            rs->i = rs->j = rs->k = 0;
+            continue;
+        }
+        if (rs->k >= b->n[2]) {
+            rs->k = 0;
+            if (++rs->j >= b->n[1]) rs->j = 0, ++rs->i;
+            continue;
+        }
+        /* the row's bricks along z: skip the empty ones, then take the active ones that follow */
+        const uint8_t *bricks = b->brick_active + ((size_t)(rs->i >> FS_BRICK_LOG2) * b->nb[1] + (rs->j >> FS_BRICK_LOG2)) * b->nb[2];
+        if (b->empty_bricks && !bricks[rs->k >> FS_BRICK_LOG2]) {
+            rs->k = ((rs->k >> FS_BRICK_LOG2) + 1) << FS_BRICK_LOG2;
+            continue;
+        }
+        int end = b->n[2];
+        if (b->empty_bricks)
+            for (end = rs->k; end < b->n[2] && bricks[end >> FS_BRICK_LOG2];) end = ((end >> FS_BRICK_LOG2) + 1) << FS_BRICK_LOG2;
+        if (end > b->n[2]) end = b->n[2];
+        rs->run = (FsCellRun){fs_block_index(b, rs->i, rs->j, rs->k), rs->block, rs->i, rs->j, rs->k, end - rs->k};
+        rs->k = end;
+        return 1;
+    }
+    return 0;
+}
+
 void *fs_grid_gather(const FsGrid *g, const FsSceneDesc *sc, size_t field, size_t cell_bytes, int fill, int *oom) {
     FsBlockDesc one;
     int n_blocks, any = 0;

@@ -92,6 +92,29 @@ typedef struct FsBlock {
     size_t imp_base;       /* and the number of its first one */
 } FsBlock;
 
+/* A run of cells next to each other in storage: block `block`'s cells (i, j, k ..
+ * k + len - 1), storage indices v .. v + len - 1. The grid's runs (fs_runs_next) cover
+ * exactly the cells of its bricks that hold anything, whole rows along z where a block has
+ * no empty brick, so a loop over every cell that may matter (the lighting cache's) touches
+ * nothing of empty space and costs no table. */
+typedef struct {
+    size_t v;
+    int block, i, j, k, len;
+} FsCellRun;
+
+typedef struct {
+    FsCellRun run;     /* the current run */
+    int block, i, j, k; /* where the next one is looked for */
+} FsRuns;
+
+/* For every run of grid g in rs.run (rs declared by the loop); `break` leaves the loop. */
+#define FS_FOR_RUNS(g, rs) for (FsRuns rs = {{0, 0, 0, 0, 0, 0}, 0, 0, 0, 0}; fs_runs_next((g), &rs);)
+
+/* For every storage index v of the grid's runs; `break` leaves only the run. */
+#define FS_FOR_RUN_CELLS(g, rs, v)                                                                                    \
+    FS_FOR_RUNS(g, rs)                                                                                                \
+    for (size_t v = rs.run.v; v < rs.run.v + (size_t)rs.run.len; ++v)
+
 typedef struct FsGrid {
     int n[3];            /* lattice cells per axis: the box from lo to the far corner of every block */
     size_t n_voxels;     /* cells stored: the blocks' */
@@ -282,6 +305,8 @@ int fs_grid_build(FsGrid *g, const FsSceneDesc *sc, int interpolation, uint64_t 
  * it are filled with the byte `fill`. NULL when no block has it, or (*oom set) out of memory. */
 void *fs_grid_gather(const FsGrid *g, const FsSceneDesc *sc, size_t field, size_t cell_bytes, int fill, int *oom);
 void fs_grid_free(FsGrid *g);
+/* The next run of g's cells after rs (FS_FOR_RUNS); 0 after the last. */
+int fs_runs_next(const FsGrid *g, FsRuns *rs);
 double fs_grid_transmittance(const FsGrid *g, const double o[3], const double dir[3], double dist);
 void fs_grid_segments_blocked(const FsGrid *g, const double origin[3], const double *points, size_t n_points,
                               uint8_t *blocked);

@@ -85,7 +85,8 @@ struct FsRenderer {
     float *cache_lin;        /* cache mode: phi/4pi and its slopes per voxel (fs_cache_linearise), read by camera rays */
     float *cache_flux;       /* cache mode, while building: the net flux / 4pi of the luminance per voxel */
     float *cache_half;       /* cache mode, while building: phi / 4pi's luminance (single, multiple) from half the photons */
-    /* cache mode, finer cells near the fire (cache_refine; fs_cache_sub.h): per cell its first sub-cell, or -1 */
+    /* cache mode, finer cells near the fire (cache_refine; fs_cache_sub.h): per cell its first sub-cell + 1, or 0
+     * (fs_sub_first) */
     int32_t *cache_sub_of;
     int cache_refine;        /* sub-cells per axis of a refined cell (1: none) */
     size_t cache_n_sub;      /* sub-cells in all */
@@ -208,6 +209,11 @@ static inline double power_heuristic(double pa, double pb) {
 /* Luminance Y of linear sRGB (Rec. 709): the one measure of a light's power. */
 static inline double fs_luminance(const float rgb[3]) { return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]; }
 static inline double fs_luminance_rgb(const double rgb[3]) { return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]; }
+
+/* The first sub-cell of cell v in the lighting cache's finer cells, or -1 where v is not cut. */
+static inline long fs_sub_first(const FsRenderer *r, size_t v) {
+    return r->cache_sub_of ? (long)r->cache_sub_of[v] - 1 : -1;
+}
 
 /* The importance table's row (cumulative over the lights) of the cell holding lattice cell
  * ijk of block b: each block has cells of its own, from its cell (0, 0, 0). */
