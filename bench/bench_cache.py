@@ -121,7 +121,9 @@ VIEWS = [
         IN_SMOKE_CAMERA,
         64,
         reference_noise=0.005,
-        reference_max_spp=131072,
+        # 98304 samples took 40 min on 2 cores (shared) for 1.7%: past 8192 its noise falls as
+        # 1 / sqrt(samples), so 0.5% would take about 13 hours
+        reference_max_spp=98304,
     ),
     View("room_t5", "room_fire t = 5 s (growing), demo camera", ROOM_CASE, 5.0, DEFAULT_CAMERA, 200),
     View("room_t15", "room_fire t = 15 s (steady), demo camera", ROOM_CASE, 15.0, DEFAULT_CAMERA, 200),
@@ -1005,9 +1007,14 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
                 else ""
             )
             + ". "
-            + "**This 2-core machine was shared with other jobs while it ran: the seconds are noisy (tens of per "
-            "cent) and to be taken again on a quiet machine; the errors are not affected.** "
-            "Times run from creating the renderer to its last pass (the cache's build included); the firesmoke "
+            + (
+                f"**The machine was not quiet (a load of {result['load_before']:.1f} before the run began, "
+                f"{os.cpu_count()} cores): the seconds are noisy (tens of per cent) and to be taken again on a quiet "
+                "machine; the errors are not affected.** "
+                if result.get("load_before", 1.0) > 0.5
+                else f"The machine was quiet (a load of {result['load_before']:.2f} before the run began). "
+            )
+            + "Times run from creating the renderer to its last pass (the cache's build included); the firesmoke "
             "runs of the cache and the baseline are the best of three, the others run once. Mitsuba 3 and Cycles "
             "render each point as two halves of half the samples (their own noise, printed), at the view's size; "
             "Cycles' time is its command's render time (Blender's start-up and the import not counted). "
@@ -1297,6 +1304,8 @@ def main() -> int:
         "machine": machine(),
         "date": time.strftime("%Y-%m-%d"),
         "quick": args.quick,
+        # what else ran on the machine: the 1-minute load average before this run began
+        "load_before": os.getloadavg()[0],
         "views": [],
         "skipped_views": skipped,
         "time_to_error": {},
