@@ -1008,10 +1008,12 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             )
             + ". "
             + (
-                f"**The machine was not quiet (a load of {result['load_before']:.1f} before the run began, "
+                "(The run's load was not recorded.) "
+                if "load_before" not in result
+                else f"**The machine was not quiet (a load of {result['load_before']:.1f} before the run began, "
                 f"{os.cpu_count()} cores): the seconds are noisy (tens of per cent) and to be taken again on a quiet "
                 "machine; the errors are not affected.** "
-                if result.get("load_before", 1.0) > 0.5
+                if result["load_before"] > 0.5
                 else f"The machine was quiet (a load of {result['load_before']:.2f} before the run began). "
             )
             + "Times run from creating the renderer to its last pass (the cache's build included); the firesmoke "
@@ -1046,8 +1048,8 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             "bright paths (light that left the thick smoke, met the flame's light in the clear lower layer "
             "and came back): there its noise falls slower than 1 / sqrt(samples) and a reference under 1% "
             "costs hours, so that view's 1% target is not resolved (a target counts at a view where the "
-            f"reference's noise is at most {RESOLVED_SHARE:g} of it). The control-variate mode, once in, "
-            "is the way to a converged reference there."
+            f"reference's noise is at most {RESOLVED_SHARE:g} of it). The control-variate mode does not help "
+            "there: its correction is the reference estimator's paths, rare bright ones included."
         ),
         "",
     ]
@@ -1100,6 +1102,13 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
         lines += [
             "",
             f"## {v['label']}, {v['size']}x{v['size']}",
+            "",
+            f"Measured {v.get('date', '?')}"
+            + (
+                f" at {v['started']}, a load of {v['load_before']:.2f} before its run began."
+                if "load_before" in v
+                else " (an earlier run: its load was not recorded)."
+            ),
             "",
             "| method | seconds | build s | rel L2 | less ref. noise | RMS 0-255 | own noise | seconds / baseline |",
             "|---|---|---|---|---|---|---|---|",
@@ -1306,6 +1315,7 @@ def main() -> int:
         "quick": args.quick,
         # what else ran on the machine: the 1-minute load average before this run began
         "load_before": os.getloadavg()[0],
+        "started": time.strftime("%H:%M"),
         "views": [],
         "skipped_views": skipped,
         "time_to_error": {},
@@ -1321,7 +1331,8 @@ def main() -> int:
                 why = "no reference (make bench-cache-references)"
                 result["skipped_views"].append({"view": view.key, "label": view.label, "case": v["case"], "why": why})
                 continue
-            v.update({"date": result["date"], "machine": result["machine"]})
+            v.update({"date": result["date"], "machine": result["machine"], "load_before": result["load_before"],
+                      "started": result["started"]})
             result["views"].append(v)
     # The views not selected this time (--views, --scale-only) keep their last results, and
     # the scale its last with --no-scale.
