@@ -210,7 +210,7 @@ static void deposit_sub(const FsCacheJob *job, size_t v, const FsSeg *seg, const
     volatile long long *first = job->acc_sub + FS_SUB_SUMS * (size_t)fs_sub_first(r, v);
     while (fs_sub_next(&sw, &sa, &sb, &index)) {
         const double len = sb - sa, x = st * len, em = expm1(-x);
-        const long long q = to_quanta(wq->lum * T * (x > 1e-4 ? -em / st : len * (1.0 - 0.5 * x)));
+        const long long q = to_quanta(wq->lum * T * transmittance_integral_em(x, len, em));
         if (q) {
             volatile long long *row = first + FS_SUB_SUMS * (size_t)index;
             fs_atomic_add64(row + order, q);
@@ -328,8 +328,7 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                      * BIASED in trilinear mode: the half cell's mean extinction (second order
                      * in its variation across a half cell). */
                     const double em = expm1(-tau_seg);
-                    cache_deposit(acc, v, order > 0, &wq, dir,
-                                  T_in * (tau_seg > 1e-4 ? -em * len / tau_seg : len * (1.0 - 0.5 * tau_seg)),
+                    cache_deposit(acc, v, order > 0, &wq, dir, T_in * transmittance_integral_em(tau_seg, len, em),
                                   (int)(index & 1));
                     if (job->acc_sub && fs_sub_first(r, v) >= 0)
                         deposit_sub(job, v, &seg, o, dir, T_in, tau_seg / len, order > 0, &wq, (int)(index & 1));

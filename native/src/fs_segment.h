@@ -21,6 +21,13 @@ static inline double transmittance_integral(double st, double len) {
     return tau > 1e-4 ? -expm1(-tau) / st : len * (1.0 - 0.5 * tau);
 }
 
+/* The same integral over a segment of optical depth tau = st len whose em = expm1(-tau)
+ * is already formed (a walk that carries the transmittance on as 1 + em: one expm1 a
+ * segment for both). */
+static inline double transmittance_integral_em(double tau, double len, double em) {
+    return tau > 1e-4 ? -em * len / tau : len * (1.0 - 0.5 * tau);
+}
+
 /* ---------------------------------------------------------------- values along a segment */
 /* The trilinear blend of the eight values v[4i + 2j + k] (i, j, k the corners along x, y, z)
  * with weights w. */
