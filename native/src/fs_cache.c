@@ -77,23 +77,19 @@ static int choose_refined(FsRenderer *r) {
     int32_t *sub_of = (int32_t *)calloc(g->n_voxels, sizeof(int32_t));
     if (!sub_of) return -1;
     size_t slots = 0;
-    FS_FOR_RUNS(g, rs) {
-        const FsCellRun *cr = &rs.run;
-        const FsBlock *b = &g->blocks[cr->block];
-        for (int k = cr->k; k < cr->k + cr->len; ++k) {
-            const size_t v = cr->v + (size_t)(k - cr->k);
-            int near = g->emits[v];
-            const int c[3] = {cr->i, cr->j, k};
-            for (int a = 0; a < 3 && !near; ++a)
-                for (int side = -1; side <= 1 && !near; side += 2) {
-                    int n[3] = {c[0], c[1], c[2]};
-                    n[a] += side;
-                    if (n[a] >= 0 && n[a] < b->n[a]) near = g->emits[fs_block_index(b, n[0], n[1], n[2])];
-                }
-            if (near && g->sigma_s[v] > 0 && !fs_cell_solid(g, v) && slots + (size_t)R * R * R < (size_t)INT32_MAX) {
-                sub_of[v] = (int32_t)slots + 1;
-                slots += (size_t)R * R * R;
+    FS_FOR_RUN_CELLS(g, rs, v) {
+        const FsBlock *b = &g->blocks[rs.run.block];
+        int near = g->emits[v];
+        const int c[3] = {rs.run.i, rs.run.j, fs_run_k(&rs.run, v)};
+        for (int a = 0; a < 3 && !near; ++a)
+            for (int side = -1; side <= 1 && !near; side += 2) {
+                int n[3] = {c[0], c[1], c[2]};
+                n[a] += side;
+                if (n[a] >= 0 && n[a] < b->n[a]) near = g->emits[fs_block_index(b, n[0], n[1], n[2])];
             }
+        if (near && g->sigma_s[v] > 0 && !fs_cell_solid(g, v) && slots + (size_t)R * R * R < (size_t)INT32_MAX) {
+            sub_of[v] = (int32_t)slots + 1;
+            slots += (size_t)R * R * R;
         }
     }
     /* bounded memory (48 bytes a sub-cell while building, 112 while its noise is measured): at most

@@ -68,30 +68,26 @@ static int cache_sub_linearise(FsRenderer *r) {
     const int R = r->cache_refine;
     float *lin = (float *)calloc(12 * r->cache_n_sub, sizeof(float));
     if (!lin) return -1;
-    FS_FOR_RUNS(g, rs) {
-        const FsCellRun *cr = &rs.run;
-        const FsBlock *b = &g->blocks[cr->block];
-        for (int k = cr->k; k < cr->k + cr->len; ++k) {
-            const size_t v = cr->v + (size_t)(k - cr->k);
-            const long first = fs_sub_first(r, v);
-            if (first < 0) continue;
-            const int c[3] = {cr->i, cr->j, k};
-            for (int index = 0; index < R * R * R; ++index) {
-                const int sc[3] = {index / (R * R), (index / R) % R, index % R};
-                const size_t u = (size_t)first + (size_t)index;
-                for (int f = 0; f < 2; ++f) {
-                    /* the sub-cell's luminance in its cell's colour */
-                    const float *cell = (f ? r->cache_multiple : r->cache_single) + 3 * v;
-                    const double here = r->cache_sub_phi[FS_SUB_SUMS * u + f], whole = fs_luminance(cell);
-                    float *row = lin + 12 * u + 6 * f;
-                    for (int a = 0; a < 3; ++a) row[a] = whole > 0 ? (float)(cell[a] * (here / whole)) : 0.0f;
-                    for (int a = 0; a < 3; ++a) {
-                        double up, d_up, down, d_down, slope = 0.0;
-                        if (here > 0 && sub_neighbour(r, b, c, sc, a, 1, f, &up, &d_up) &&
-                            sub_neighbour(r, b, c, sc, a, -1, f, &down, &d_down))
-                            slope = minmod((up - here) / d_up, (here - down) / d_down) / here;
-                        row[3 + a] = (float)slope;
-                    }
+    FS_FOR_RUN_CELLS(g, rs, v) {
+        const long first = fs_sub_first(r, v);
+        if (first < 0) continue;
+        const FsBlock *b = &g->blocks[rs.run.block];
+        const int c[3] = {rs.run.i, rs.run.j, fs_run_k(&rs.run, v)};
+        for (int index = 0; index < R * R * R; ++index) {
+            const int sc[3] = {index / (R * R), (index / R) % R, index % R};
+            const size_t u = (size_t)first + (size_t)index;
+            for (int f = 0; f < 2; ++f) {
+                /* the sub-cell's luminance in its cell's colour */
+                const float *cell = (f ? r->cache_multiple : r->cache_single) + 3 * v;
+                const double here = r->cache_sub_phi[FS_SUB_SUMS * u + f], whole = fs_luminance(cell);
+                float *row = lin + 12 * u + 6 * f;
+                for (int a = 0; a < 3; ++a) row[a] = whole > 0 ? (float)(cell[a] * (here / whole)) : 0.0f;
+                for (int a = 0; a < 3; ++a) {
+                    double up, d_up, down, d_down, slope = 0.0;
+                    if (here > 0 && sub_neighbour(r, b, c, sc, a, 1, f, &up, &d_up) &&
+                        sub_neighbour(r, b, c, sc, a, -1, f, &down, &d_down))
+                        slope = minmod((up - here) / d_up, (here - down) / d_down) / here;
+                    row[3 + a] = (float)slope;
                 }
             }
         }
@@ -112,28 +108,24 @@ int fs_cache_linearise(FsRenderer *r) {
     const int every_cell = r->grid.interpolation == FS_INTERP_TRILINEAR;
     float *lin = (float *)calloc(12 * n, sizeof(float));
     if (!lin) return -1;
-    FS_FOR_RUNS(&r->grid, rs) { /* each block's cells: slopes within the block */
-        const FsCellRun *cr = &rs.run;
-        const FsBlock *b = &r->grid.blocks[cr->block];
+    FS_FOR_RUN_CELLS(&r->grid, rs, v) { /* each block's cells: slopes within the block */
+        if (!every_cell && !(r->grid.sigma_s[v] > 0)) continue;
+        const FsBlock *b = &r->grid.blocks[rs.run.block];
         const long stride[3] = {(long)b->n[1] * b->n[2], b->n[2], 1};
-        for (int k = cr->k; k < cr->k + cr->len; ++k) {
-            size_t v = cr->v + (size_t)(k - cr->k);
-            if (!every_cell && !(r->grid.sigma_s[v] > 0)) continue;
-            int ijk[3] = {cr->i, cr->j, k};
-            const float *fields[2] = {r->cache_single, r->cache_multiple};
-            for (int f = 0; f < 2; ++f) {
-                const float *phi = fields[f];
-                float *row = lin + 12 * v + 6 * f;
-                double here = fs_luminance(phi + 3 * v);
-                for (int c = 0; c < 3; ++c) row[c] = phi[3 * v + c];
-                for (int a = 0; a < 3; ++a) {
-                    double slope = 0.0;
-                    if (here > 0 && ijk[a] > 0 && ijk[a] < b->n[a] - 1) {
-                        double up = fs_luminance(phi + 3 * (v + stride[a])), down = fs_luminance(phi + 3 * (v - stride[a]));
-                        slope = minmod(up - here, here - down) * r->grid.inv_d[a] / here;
-                    }
-                    row[3 + a] = (float)slope;
+        const int ijk[3] = {rs.run.i, rs.run.j, fs_run_k(&rs.run, v)};
+        const float *fields[2] = {r->cache_single, r->cache_multiple};
+        for (int f = 0; f < 2; ++f) {
+            const float *phi = fields[f];
+            float *row = lin + 12 * v + 6 * f;
+            double here = fs_luminance(phi + 3 * v);
+            for (int c = 0; c < 3; ++c) row[c] = phi[3 * v + c];
+            for (int a = 0; a < 3; ++a) {
+                double slope = 0.0;
+                if (here > 0 && ijk[a] > 0 && ijk[a] < b->n[a] - 1) {
+                    double up = fs_luminance(phi + 3 * (v + stride[a])), down = fs_luminance(phi + 3 * (v - stride[a]));
+                    slope = minmod(up - here, here - down) * r->grid.inv_d[a] / here;
                 }
+                row[3 + a] = (float)slope;
             }
         }
     }

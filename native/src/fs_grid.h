@@ -107,12 +107,13 @@ typedef struct {
     int block, i, j, k; /* where the next one is looked for */
 } FsRuns;
 
-/* For every run of grid g in rs.run (rs declared by the loop); `break` leaves the loop. */
-#define FS_FOR_RUNS(g, rs) for (FsRuns rs = {{0, 0, 0, 0, 0, 0}, 0, 0, 0, 0}; fs_runs_next((g), &rs);)
+/* The k (block coordinates) of the run's cell v. */
+static inline int fs_run_k(const FsCellRun *run, size_t v) { return run->k + (int)(v - run->v); }
 
-/* For every storage index v of the grid's runs; `break` leaves only the run. */
+/* For every storage index v of the grid's runs (its block's cell rs.run.i, rs.run.j,
+ * fs_run_k(&rs.run, v); rs declared by the loop); `break` leaves only the run. */
 #define FS_FOR_RUN_CELLS(g, rs, v)                                                                                    \
-    FS_FOR_RUNS(g, rs)                                                                                                \
+    for (FsRuns rs = {{0, 0, 0, 0, 0, 0}, 0, 0, 0, 0}; fs_runs_next((g), &rs);)                                       \
     for (size_t v = rs.run.v; v < rs.run.v + (size_t)rs.run.len; ++v)
 
 typedef struct FsGrid {
@@ -305,7 +306,7 @@ int fs_grid_build(FsGrid *g, const FsSceneDesc *sc, int interpolation, uint64_t 
  * it are filled with the byte `fill`. NULL when no block has it, or (*oom set) out of memory. */
 void *fs_grid_gather(const FsGrid *g, const FsSceneDesc *sc, size_t field, size_t cell_bytes, int fill, int *oom);
 void fs_grid_free(FsGrid *g);
-/* The next run of g's cells after rs (FS_FOR_RUNS); 0 after the last. */
+/* The next run of g's cells after rs (FS_FOR_RUN_CELLS); 0 after the last. */
 int fs_runs_next(const FsGrid *g, FsRuns *rs);
 double fs_grid_transmittance(const FsGrid *g, const double o[3], const double dir[3], double dist);
 void fs_grid_segments_blocked(const FsGrid *g, const double origin[3], const double *points, size_t n_points,
