@@ -792,17 +792,23 @@ def resampled_scene(cells: int, pad: int = 1):
     fields = {name: np.ascontiguousarray(values[index]) for name, values in frame.fields.items()}
     solid = np.ascontiguousarray(frame.solid[index])
     spacing = tuple(span / m for span, m in zip(np.subtract(grid.max_corner_m, grid.min_corner_m), shape))
-    lo = tuple(grid.min_corner_m)
+    spec = GridSpec(tuple(grid.min_corner_m), spacing, shape)
     if pad > 1:
-        width = [((pad - 1) * m // 2, (pad - 1) * m - (pad - 1) * m // 2) for m in shape]
-        ambient = {"temperature_k": float(np.median(fields["temperature_k"][..., 0]))}  # the floor's air
-        fields = {
-            name: np.pad(values, width, constant_values=ambient.get(name, 0.0)) for name, values in fields.items()
-        }
-        solid = np.pad(solid, width)
-        lo = tuple(c - w[0] * d for c, w, d in zip(lo, width, spacing))
-        shape = solid.shape
-    return scene_from_fields(fields, GridSpec(lo, spacing, tuple(int(n) for n in shape)), solid)
+        fields, spec, solid = padded_with_empty_space(
+            fields, solid, spec, [((pad - 1) * m // 2, (pad - 1) * m - (pad - 1) * m // 2) for m in shape]
+        )
+    return scene_from_fields(fields, spec, solid)
+
+
+def padded_with_empty_space(fields: dict, solid: np.ndarray, grid: GridSpec, width) -> tuple:
+    """The fields, the grid and the solid flags (scene_from_fields' arguments) with `width`
+    ((before, after) cells per axis) of empty space around them: no smoke, no heat release,
+    the floor's air temperature."""
+    ambient = {"temperature_k": float(np.median(fields["temperature_k"][..., 0]))}
+    fields = {name: np.pad(values, width, constant_values=ambient.get(name, 0.0)) for name, values in fields.items()}
+    lo = tuple(c - w[0] * d for c, w, d in zip(grid.min_corner_m, width, grid.spacing_m))
+    solid = np.pad(solid, width)
+    return fields, GridSpec(lo, grid.spacing_m, tuple(int(n) for n in solid.shape)), solid
 
 
 def _memory_kib(field_name: str) -> int:

@@ -165,7 +165,6 @@ def test_empty_space_around_the_fire_changes_nothing_in_the_cache(refine):
     only: a trilinear medium is another medium padded (its edge cells no longer clamp to
     the grid's faces but fall off towards the empty cells: emission alone differs by 2.7%)."""
     from firesmoke_addon.fds import open_case
-    from firesmoke_addon.fds.grid import GridSpec
     from firesmoke_addon.pipeline.importer import framing_camera
     from firesmoke_addon.render.images import relative_l2
     from firesmoke_addon.render.marcher import Camera, Marcher
@@ -173,19 +172,8 @@ def test_empty_space_around_the_fire_changes_nothing_in_the_cache(refine):
 
     case = open_case(smv_path("tiny_burner"))
     frame = case.read(4.0)
-    grid = frame.grid
-    ambient = float(np.median(frame.fields["temperature_k"][..., 0]))
-    width = [(13, 20)] * 3
-    padded = {
-        name: np.pad(values, width, constant_values=ambient if name == "temperature_k" else 0.0)
-        for name, values in frame.fields.items()
-    }
-    lo = tuple(c - 13 * d for c, d in zip(grid.min_corner_m, grid.spacing_m))
-    scenes = [
-        scene_from_fields(frame.fields, grid, frame.solid),
-        scene_from_fields(padded, GridSpec(lo, grid.spacing_m, tuple(n + 33 for n in grid.shape)),
-                          np.pad(frame.solid, width)),
-    ]
+    padded = _bench_cache().padded_with_empty_space(frame.fields, frame.solid, frame.grid, [(13, 20)] * 3)
+    scenes = [scene_from_fields(frame.fields, frame.grid, frame.solid), scene_from_fields(*padded)]
     position, target = framing_camera(case, 4.0)
     cam = Camera(position, target, 50.0, 24, 24)
     images, stats = [], []
