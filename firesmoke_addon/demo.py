@@ -56,7 +56,7 @@ def main(argv=None) -> int:
 
     t = time.perf_counter()
     default = Marcher(scene, camera)
-    default.render(args.spp, samples_per_pass=args.spp)
+    default.render_adaptive(args.spp, samples_per_pass=args.spp)  # as Blender's F12 at its defaults
     default_s = time.perf_counter() - t
     t = time.perf_counter()
     # Two independent halves: their difference measures the reference's noise.
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     built = default.stats()
     print(f"firesmoke default (lighting cache, {built['cache_photons']} photons built in "
           f"{built['cache_build_seconds']:.2f} s, its own noise {100 * built['cache_noise']:.1f}%, "
-          f"{args.spp} spp, {args.size}x{args.size}): {default_s:.2f} s in all")
+          f"{args.spp} spp adaptive, {args.size}x{args.size}): {default_s:.2f} s in all")
     print(f"reference estimator ({args.reference_spp} spp): {reference_s:.2f} s, its own noise about "
           f"{100 * reference_noise:.0f}% relative L2")
     print(f"error of the default against the reference: RMS {stats['rms_255']:.2f} / 255 (sRGB), "

@@ -147,6 +147,7 @@ def cancel_mid_render(smv, out_dir):
     # Thesis mode: its passes here are shorter than the core's 0.05 s cancel poll, so the
     # checks count passes (the cache mode's first pass, its build, is polled inside too).
     scene.firesmoke.mode = "thesis"
+    scene.firesmoke.adaptive_samples = False  # uniform passes, so that the checks count them
     checks = []
     plain = final.Marcher
 

@@ -383,7 +383,7 @@ def _sequence(args, scene, frames, warnings) -> int:
             bool(scene.render.film_transparent), props.budget(),
             ViewSettings(view.exposure, view.view_transform, view.look, view.gamma,
                          scene.display_settings.display_device),
-            warnings=list(dict.fromkeys(warnings)))
+            warnings=list(dict.fromkeys(warnings)), adaptive_samples=props.adaptive_samples)
         for line in job.warnings:
             print(f"warning: {line}", file=sys.stderr, flush=True)
         where = (f"the Dask cluster at {args.scheduler}" if args.scheduler else

@@ -129,7 +129,7 @@ def setting_applies(props, name: str) -> bool:
 
 class FIRESMOKE_PT_sampling(_FiresmokePanel, bpy.types.Panel):
     bl_label = "Sampling"
-    settings = ("mode", "samples", "samples_per_pass", "step_m", "cache_photons", "cache_noise", "cache_refine", "seed")
+    settings = ("mode", "samples", "adaptive_samples", "samples_per_pass", "step_m", "cache_photons", "cache_noise", "cache_refine", "seed")
 
 
 class FIRESMOKE_PT_light_paths(_FiresmokePanel, bpy.types.Panel):

@@ -194,7 +194,8 @@ class _Job:
             if progress_listener is not None:
                 progress_listener(done, total)
 
-        done = marcher.render(samples, props.samples_per_pass, progress=show, cancel=engine.test_break)
+        render = marcher.render_adaptive if props.adaptive_samples else marcher.render
+        done = render(samples, props.samples_per_pass, progress=show, cancel=engine.test_break)
         last_render["samples_done"] = done
         stats = marcher.stats()  # the blocks the core held the cells in, and its bytes for them
         last_render["core"] = {k: stats[k] for k in ("grid_blocks", "grid_cells", "grid_bytes", "cache_photons",

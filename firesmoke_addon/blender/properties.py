@@ -93,6 +93,11 @@ class FiresmokeSceneSettings(bpy.types.PropertyGroup):
         "samples_per_pass": bpy.props.IntProperty(
             name="Samples per Pass", default=1, min=1, max=4096, soft_max=64,
             description="Samples added before the image is updated and Esc is checked"),
+        "adaptive_samples": bpy.props.BoolProperty(
+            name="Adaptive Samples", default=True,
+            description="Take a quarter of the samples in every pixel, then the rest where those differ most (the "
+                        "edges of the flames and of solids): the same samples in all, several times less error "
+                        "(docs/theory.md)"),
         "medium_model": bpy.props.EnumProperty(
             name="Smoke Model", default="soot",
             items=[("soot", "Soot", "Scattering = soot albedo x extinction (physical, default)"),

@@ -188,6 +188,7 @@ class SequenceJob:
     view: ViewSettings = field(default_factory=ViewSettings)
     source: str = "auto"
     warnings: list[str] = field(default_factory=list)
+    adaptive_samples: bool = True  # Marcher.render_adaptive, as Blender's final render
 
     def __post_init__(self):
         self.smv = os.path.abspath(self.smv)
@@ -225,6 +226,7 @@ class SequenceJob:
                 asdict(self.camera),
                 settings,
                 self.samples,
+                self.adaptive_samples,
                 self.scene_options,
                 [asdict(lamp) for lamp in self.lamps],
                 self.transparent,
@@ -325,7 +327,7 @@ def render_image(job: SequenceJob, time_s: float) -> tuple[np.ndarray, dict]:
         scene, settings, samples = plan.scene, plan.settings, plan.samples
         decisions = [d.as_dict() for d in plan.decisions]
     marcher = Marcher(scene, job.camera, **settings)
-    done = marcher.render(samples, job.samples_per_pass)
+    done = (marcher.render_adaptive if job.adaptive_samples else marcher.render)(samples, job.samples_per_pass)
     combined = next(p for p in passes() if p.layer == "combined")
     flat = pass_pixels(combined, marcher.image, job.transparent, tuple(settings["background"]))
     h, w = job.camera.height, job.camera.width

@@ -18,6 +18,7 @@ import numpy as np
 
 from .. import core
 from ..core import _core
+from . import adaptive
 from .scene import BlockScene, RenderScene
 
 # Above this many shadow-ray walks per camera-ray step the thesis estimators take minutes
@@ -164,6 +165,46 @@ class Marcher:
                 progress(min(done, total), total)
         return self.samples
 
+    def render_adaptive(self, samples: int, samples_per_pass: int = 1, progress=None, cancel=None) -> int:
+        """Add `samples` camera samples per pixel on average, placed where they lower the
+        image's error most (render/adaptive.py): a uniform pilot of a quarter of them (at least
+        2; all of them below 4), then the rest in proportion to each pixel's measured noise.
+        progress(done, total) and cancel() as in render(), done and total in samples per pixel
+        on average. Returns the samples per pixel taken, on average (whole samples; what
+        render() returns where every pixel has as many).
+
+        Slightly biased where a pixel's noise is rare bright samples (one the pilot missed
+        leaves the pixel fewer samples); not in the lighting cache's images, whose noise is
+        the pixel's area (docs/theory.md, "Adaptive camera samples")."""
+        if samples < 1 or samples_per_pass < 1:
+            raise ValueError("samples and samples_per_pass must be >= 1")
+        pilot = adaptive.pilot_samples(samples)
+
+        def pilot_progress(done, _total):
+            if progress is not None:
+                progress(done, samples)
+
+        start = self.samples
+        self.render(pilot, samples_per_pass, progress=pilot_progress, cancel=cancel)
+        if pilot == samples or self.samples < start + pilot:  # nothing to place, or cancelled
+            return self.mean_samples()
+        pixels = self.camera.width * self.camera.height
+        spent = np.full((self.camera.height, self.camera.width), pilot, np.int64)
+        extra = adaptive.allocate(adaptive.spread(np.sqrt(self.pixel_variance())), spent,
+                                  (samples - pilot) * pixels)
+
+        def rest_progress(done, _total):
+            if progress is not None:  # the extra samples placed so far, per pixel on average
+                progress(pilot + int(np.minimum(extra, done).sum()) // pixels, samples)
+
+        self.render_pixels(extra, max(samples_per_pass, -(-int(extra.max(initial=0)) // 64)),
+                           progress=rest_progress, cancel=cancel)
+        return self.mean_samples()
+
+    def mean_samples(self) -> int:
+        """The camera samples per pixel so far, on average over the pixels (whole samples)."""
+        return int(self.stats()["samples_mean"] + 1e-9)
+
     def image(self, layer: str = "combined") -> np.ndarray:
         """A layer's mean so far, float32 (height, width, 4). "depth": metres along the camera
         ray to the first surface (mean over the samples that hit one, 1e10 where none did),
@@ -179,6 +220,13 @@ class Marcher:
         """Wall seconds spent on each pixel's samples so far, (H, W): where the time goes."""
         out = np.zeros((self.camera.height, self.camera.width), np.float32)
         self._core.read_seconds(self._handle, out)
+        return out
+
+    def pixel_variance(self) -> np.ndarray:
+        """The variance of one camera sample's combined luminance in each pixel, (H, W)
+        float32 (0 where a pixel has fewer than two samples)."""
+        out = np.zeros((self.camera.height, self.camera.width), np.float32)
+        self._core.read_variance(self._handle, out)
         return out
 
     def stats(self) -> dict:

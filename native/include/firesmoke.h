@@ -154,6 +154,7 @@ typedef struct FsRenderer FsRenderer;
 
 typedef struct FsStats {
     uint64_t samples;              /* camera samples per pixel so far (the fewest any pixel has) */
+    double samples_mean;           /* and their mean over the pixels (adaptive passes differ) */
     uint64_t negative_sigma_s;     /* voxels whose scattering coefficient was clamped */
     uint64_t empty_bricks;         /* majorant bricks with nothing in them */
     uint64_t total_bricks;
@@ -194,6 +195,9 @@ void fs_renderer_cancel(FsRenderer *r, int cancel);
 void fs_renderer_read(const FsRenderer *r, int layer, float *out);
 /* Wall seconds spent on each pixel so far (width*height floats): where the time goes. */
 void fs_renderer_read_seconds(const FsRenderer *r, float *out);
+/* The variance of one camera sample's combined luminance in each pixel (width*height floats;
+ * 0 below two samples): where adaptive sampling places its samples. */
+void fs_renderer_read_variance(const FsRenderer *r, float *out);
 FsStats fs_renderer_stats(const FsRenderer *r);
 
 /* ---------------------------------------------------------------- the settings table

@@ -78,6 +78,7 @@ struct FsRenderer {
     double *accum[FS_LAYER_COUNT];
     uint32_t *pixel_samples; /* camera samples so far, per pixel (adaptive passes differ) */
     double *pixel_seconds;   /* wall time spent on each pixel's samples */
+    double *pixel_lum2;      /* the sum of the squared luminance of each pixel's combined samples */
     uint64_t samples;        /* the fewest of them */
     FsStats stats;
     volatile long cancel;    /* fs_renderer_cancel: while set, a pass's threads stop (fs_cancelled) */

@@ -3,7 +3,7 @@
  *
  * This file is the module _core: the renderer handle (a capsule holding an FsRenderer) and
  * its functions, create(), render_pass(), render_pixels(), set_camera(), read(),
- * read_seconds() and stats(), the module's definition and its init, which also adds the
+ * read_seconds(), read_variance() and stats(), the module's definition and its init, which also adds the
  * functions without a renderer (fs_py_functions.c). create()'s arguments are checked and
  * converted by fs_py_scene.c and fs_py_args.c before the core sees them (fs_py.h): a bad
  * input is a Python exception (TypeError, ValueError, MemoryError), never a crash of the
@@ -273,16 +273,26 @@ static PyObject *py_read(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
-static PyObject *py_read_seconds(PyObject *self, PyObject *args) {
-    (void)self;
+/* read_seconds and read_variance: one float per pixel into out (H, W) float32. */
+static PyObject *read_per_pixel(PyObject *args, void (*read)(const FsRenderer *, float *)) {
     PyObject *cap, *out;
     if (!PyArg_ParseTuple(args, "OO", &cap, &out)) return NULL;
     FsPyBuf b;
     Handle *h = begin_read(cap, out, 2, NULL, &b);
     if (!h) return NULL;
-    fs_renderer_read_seconds(h->renderer, (float *)b.view.buf);
+    read(h->renderer, (float *)b.view.buf);
     fs_py_buf_release(&b);
     Py_RETURN_NONE;
+}
+
+static PyObject *py_read_seconds(PyObject *self, PyObject *args) {
+    (void)self;
+    return read_per_pixel(args, fs_renderer_read_seconds);
+}
+
+static PyObject *py_read_variance(PyObject *self, PyObject *args) {
+    (void)self;
+    return read_per_pixel(args, fs_renderer_read_variance);
 }
 
 static PyObject *py_stats(PyObject *self, PyObject *args) {
@@ -292,7 +302,8 @@ static PyObject *py_stats(PyObject *self, PyObject *args) {
     Handle *h = get_handle(cap);
     if (!h) return NULL;
     FsStats s = fs_renderer_stats(h->renderer);
-    return Py_BuildValue("{s:K,s:K,s:K,s:K,s:K,s:K,s:d,s:K,s:d,s:K,s:K,s:K}", "samples", (unsigned long long)s.samples,
+    return Py_BuildValue("{s:K,s:d,s:K,s:K,s:K,s:K,s:K,s:d,s:K,s:d,s:K,s:K,s:K}", "samples",
+                         (unsigned long long)s.samples, "samples_mean", s.samples_mean,
                          "negative_sigma_s", (unsigned long long)s.negative_sigma_s, "empty_bricks",
                          (unsigned long long)s.empty_bricks, "total_bricks", (unsigned long long)s.total_bricks,
                          "cache_lookups", (unsigned long long)s.cache_lookups, "cache_hits",
@@ -319,6 +330,9 @@ static PyMethodDef METHODS[] = {
     {"read", py_read, METH_VARARGS, "read(handle, layer, out) copies a layer's mean into out (H, W, 4) float32"},
     {"read_seconds", py_read_seconds, METH_VARARGS,
      "read_seconds(handle, out) copies the wall seconds spent on each pixel into out (H, W) float32"},
+    {"read_variance", py_read_variance, METH_VARARGS,
+     "read_variance(handle, out) copies the variance of one sample's combined luminance in each pixel into out "
+     "(H, W) float32 (0 below two samples)"},
     {"stats", py_stats, METH_VARARGS, "stats(handle) -> dict"},
     {NULL, NULL, 0, NULL},
 };

@@ -55,7 +55,7 @@ static void render_row(void *context, int row, int thread) {
         const double started = count > 0 ? fs_seconds() : 0.0;
         uint32_t scramble_x = fs_hash32(r->s.seed * 0x68bc21ebu ^ fs_hash32(pixel * 2u + 1u));
         uint32_t scramble_y = fs_hash32(r->s.seed * 0x02e5be93u ^ fs_hash32(pixel * 2u + 2u));
-        double sum[FS_LAYER_COUNT][4];
+        double sum[FS_LAYER_COUNT][4], lum2 = 0.0;
         memset(sum, 0, sizeof(sum));
         for (int si = 0; si < count && !fs_cancelled(r); ++si) {
             uint32_t sample = first + (uint32_t)si;
@@ -103,17 +103,19 @@ static void render_row(void *context, int row, int thread) {
                     m.transmittance = 0.0;
                 }
             }
-            double bg = m.blocked ? 0.0 : m.transmittance;
+            double bg = m.blocked ? 0.0 : m.transmittance, total[3];
             for (int a = 0; a < 3; ++a) {
-                double total = m.emission[a] + m.single[a] + m.multiple[a] + bg * r->s.background[a];
-                if (r->bvh) total += m.surface[a]; /* without surfaces, the sum's bits as before */
-                sum[FS_LAYER_COMBINED][a] += total;
+                total[a] = m.emission[a] + m.single[a] + m.multiple[a] + bg * r->s.background[a];
+                if (r->bvh) total[a] += m.surface[a]; /* without surfaces, the sum's bits as before */
+                sum[FS_LAYER_COMBINED][a] += total[a];
                 sum[FS_LAYER_TRANSMITTANCE][a] += m.transmittance;
                 sum[FS_LAYER_EMISSION][a] += m.emission[a];
                 sum[FS_LAYER_SINGLE][a] += m.single[a];
                 sum[FS_LAYER_MULTIPLE][a] += m.multiple[a];
                 sum[FS_LAYER_SURFACE][a] += m.surface[a];
             }
+            const double lum = fs_luminance_rgb(total);
+            lum2 += lum * lum;
             lookups += sp.cache_lookups;
             hits += sp.cache_hits;
             sum[FS_LAYER_COMBINED][3] += 1.0 - m.transmittance; /* 1 on a surface: transmittance 0 there */
@@ -129,6 +131,7 @@ static void render_row(void *context, int row, int thread) {
         size_t base = 4 * (size_t)pixel;
         for (int l = 0; l < FS_LAYER_COUNT; ++l)
             for (int a = 0; a < 4; ++a) r->accum[l][base + a] += sum[l][a];
+        r->pixel_lum2[pixel] += lum2;
         r->pixel_samples[pixel] = first + (uint32_t)count;
         if (count > 0) r->pixel_seconds[pixel] += fs_seconds() - started;
     }
@@ -222,10 +225,14 @@ static int renderer_pass(FsRenderer *r, int samples, const int32_t *per_pixel) {
     fs_parallel_for(r->cam.height, threads, render_row, &job);
     size_t n = (size_t)r->cam.width * r->cam.height;
     uint32_t fewest = r->pixel_samples[0];
-    for (size_t i = 1; i < n; ++i)
+    double total = 0.0;
+    for (size_t i = 0; i < n; ++i) {
         if (r->pixel_samples[i] < fewest) fewest = r->pixel_samples[i];
+        total += r->pixel_samples[i];
+    }
     r->samples = fewest;
     r->stats.samples = r->samples;
+    r->stats.samples_mean = total / (double)n;
     r->stats.cache_lookups = (uint64_t)r->cache_lookups;
     r->stats.cache_hits = (uint64_t)r->cache_hits;
     return fs_atomic_load(&r->cancel) ? 1 : 0;
@@ -263,6 +270,17 @@ void fs_renderer_read(const FsRenderer *r, int layer, float *out) {
 void fs_renderer_read_seconds(const FsRenderer *r, float *out) {
     size_t n = (size_t)r->cam.width * r->cam.height;
     for (size_t p = 0; p < n; ++p) out[p] = (float)r->pixel_seconds[p];
+}
+
+void fs_renderer_read_variance(const FsRenderer *r, float *out) {
+    size_t n = (size_t)r->cam.width * r->cam.height;
+    for (size_t p = 0; p < n; ++p) {
+        const double count = r->pixel_samples[p];
+        if (count < 2) { out[p] = 0.0f; continue; }
+        const double mean = fs_luminance_rgb(r->accum[FS_LAYER_COMBINED] + 4 * p) / count;
+        const double var = (r->pixel_lum2[p] - count * mean * mean) / (count - 1.0);
+        out[p] = var > 0 ? (float)var : 0.0f; /* rounding can take a constant pixel's below 0 */
+    }
 }
 
 /* The bytes the renderer holds for the grid's cells: the medium and every per-cell table. */
@@ -332,6 +350,7 @@ void fs_renderer_destroy(FsRenderer *r) {
     for (int l = 0; l < FS_LAYER_COUNT; ++l) free(r->accum[l]);
     free(r->pixel_samples);
     free(r->pixel_seconds);
+    free(r->pixel_lum2);
     free(r);
 }
 
@@ -352,23 +371,28 @@ int fs_renderer_set_camera(FsRenderer *r, const FsCamera *cam, char *err, size_t
         double *accum[FS_LAYER_COUNT] = {NULL};
         uint32_t *samples = (uint32_t *)calloc(npix / 4, sizeof(uint32_t));
         double *seconds = (double *)calloc(npix / 4, sizeof(double));
-        int ok = samples && seconds;
+        double *lum2 = (double *)calloc(npix / 4, sizeof(double));
+        int ok = samples && seconds && lum2;
         for (int l = 0; l < FS_LAYER_COUNT && ok; ++l) ok = (accum[l] = (double *)malloc(npix * sizeof(double))) != NULL;
         if (!ok) {
             for (int l = 0; l < FS_LAYER_COUNT; ++l) free(accum[l]);
             free(samples);
             free(seconds);
+            free(lum2);
             snprintf(err, err_len, "out of memory for the image");
             return -1;
         }
         for (int l = 0; l < FS_LAYER_COUNT; ++l) { free(r->accum[l]); r->accum[l] = accum[l]; }
         free(r->pixel_samples);
         free(r->pixel_seconds);
+        free(r->pixel_lum2);
         r->pixel_samples = samples;
         r->pixel_seconds = seconds;
+        r->pixel_lum2 = lum2;
     } else {
         memset(r->pixel_samples, 0, npix / 4 * sizeof(uint32_t));
         memset(r->pixel_seconds, 0, npix / 4 * sizeof(double));
+        memset(r->pixel_lum2, 0, npix / 4 * sizeof(double));
     }
     /* Written rather than left to calloc's lazy zero pages: the first pass would otherwise
      * pay a page fault (and, with threads, a TLB shootdown) per 4 KiB. */
@@ -378,6 +402,7 @@ int fs_renderer_set_camera(FsRenderer *r, const FsCamera *cam, char *err, size_t
     r->tan_half = tan(0.5 * cam->fov_y);
     r->samples = 0;
     r->stats.samples = 0;
+    r->stats.samples_mean = 0.0;
     return 0;
 }
 
