@@ -15,7 +15,8 @@ those views are skipped and the report says so) at t = 5 s (the fire growing), 1
 
 The methods (METHODS, one line each; a new line puts a method on every view's curve and in
 every table): emission and absorption alone (the baseline every ratio is against), the
-thesis defaults, the lighting cache over photons and samples, the reference estimator,
+thesis defaults, the lighting cache over photons and samples (adaptive samples, as
+Blender's final render takes them; one line with uniform ones), the reference estimator,
 Mitsuba 3 (tests/mitsuba_reference.py, an independent integrator) and Cycles (Blender
 5.3 from .venv313 when `make venv313` made it, else this venv's bpy), each over samples.
 
@@ -142,7 +143,9 @@ def points(**axes) -> tuple[dict, ...]:
 class Method:
     """One way to render a view: `engine` "firesmoke" (the core, `settings` by name),
     "mitsuba" or "cycles" (each point as two halves, its own noise measured); `sweep` the
-    runs, each its samples per pixel and any settings that vary; the best of `repeat`."""
+    runs, each its samples per pixel and any settings that vary; the best of `repeat`.
+    firesmoke's samples are adaptive (Marcher.render_adaptive), as Blender's final render
+    takes them at its defaults, unless `adaptive` is false."""
 
     key: str
     label: str
@@ -150,6 +153,7 @@ class Method:
     settings: dict = field(default_factory=dict)
     sweep: tuple[dict, ...] = ()
     repeat: int = 1
+    adaptive: bool = True
 
     @property
     def interpolation(self) -> str:
@@ -158,6 +162,7 @@ class Method:
 
 
 PHOTONS = (1 << 14, 1 << 16, 1 << 18, 1 << 20)
+SAMPLES = (4, 8, 16, 64)  # adaptive: a quarter in every pixel (at least 2), the rest where the pixels differ
 # The methods, one line each. A trilinear one (e.g. {"mode": "cache", "interpolation":
 # "trilinear"}) is one line too, and brings a trilinear reference per view with it.
 METHODS = [
@@ -176,15 +181,25 @@ METHODS = [
         "lighting cache",
         "firesmoke",
         {"mode": "cache", "cache_noise": 0.0},
-        points(cache_photons=PHOTONS, samples=(1, 4, 16, 64)),
+        points(cache_photons=PHOTONS, samples=SAMPLES),
         3,
+    ),
+    # What the adaptive samples gain: the same cache with every pixel sampled alike
+    Method(
+        "cache_uniform",
+        "lighting cache, uniform samples",
+        "firesmoke",
+        {"mode": "cache", "cache_noise": 0.0},
+        points(cache_photons=(1 << 16, 1 << 18), samples=(1, 4, 16, 64)),
+        3,
+        adaptive=False,
     ),
     Method(
         "cache_refined",
         "lighting cache, cells at the fire cut 4x4x4",
         "firesmoke",
         {"mode": "cache", "cache_noise": 0.0, "cache_refine": 4},
-        points(cache_photons=(1 << 16, 1 << 18, 1 << 20), samples=(16, 64)),
+        points(cache_photons=(1 << 16, 1 << 17, 1 << 18, 1 << 20), samples=(4, 16, 64)),
         2,
     ),
     Method(
@@ -192,7 +207,7 @@ METHODS = [
         "lighting cache at its defaults",
         "firesmoke",
         {"mode": "cache"},
-        points(samples=(4, 16, 64)),
+        points(samples=SAMPLES),
         3,
     ),
     Method("reference", "reference estimator", "firesmoke", {"mode": "reference"}, points(samples=(4, 16, 64, 256))),
@@ -402,7 +417,7 @@ def render_firesmoke(method: Method, point: dict, scene, camera: Camera) -> dict
     settings = {**method.settings, **{k: v for k, v in point.items() if k != "samples"}}
     started = time.perf_counter()
     m = Marcher(scene, camera, **settings)
-    m.render(point["samples"], samples_per_pass=point["samples"])
+    (m.render_adaptive if method.adaptive else m.render)(point["samples"], samples_per_pass=point["samples"])
     seconds = time.perf_counter() - started
     stats = m.stats()
     out = {"seconds": seconds, "image": m.image()[..., :3], "build_seconds": stats.get("cache_build_seconds", 0.0)}
@@ -1026,7 +1041,9 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             "runs of the cache and the baseline are the best of three, the others run once. Mitsuba 3 and Cycles "
             "render each point as two halves of half the samples (their own noise, printed), at the view's size; "
             "Cycles' time is its command's render time (Blender's start-up and the import not counted). "
-            "Errors: relative L2 over the RGB pixels against the view's RTE reference (the reference estimator "
+            "firesmoke's samples per pixel are adaptive, as Blender's final render takes them at its defaults "
+            "(a quarter in every pixel, at least 2, the rest in proportion to each pixel's measured noise; "
+            "docs/theory.md), except the line 'uniform samples'. Errors: relative L2 over the RGB pixels against the view's RTE reference (the reference estimator "
             "at many samples, two independent halves; its noise is the halves' relative difference over 2)."
         ),
         "",

@@ -52,7 +52,7 @@ def f12(zip_path, smv, out_dir, percent):
     bpy.ops.render.render(write_still=True)
     still = display(scene.render.filepath)
     core = importlib.import_module(module + ".blender.final").last_render.get("core", {})
-    cache = {k: core.get(k) for k in ("cache_photons", "cache_noise")}
+    cache = {k: core.get(k) for k in ("cache_photons", "cache_noise", "samples", "samples_mean")}
     # A frame range as Output Properties sets it: start, end, step; Render Animation.
     first, last = scene.frame_start, scene.frame_end
     scene.frame_step = max(1, (last - first) // 2)

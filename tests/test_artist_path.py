@@ -41,6 +41,8 @@ def test_import_and_f12_at_default_settings(extension_zip, tmp_path, name):
     # the default mode's lighting cache, built from enough photons for its noise in this view
     photons, noise = info["cache"]["cache_photons"], info["cache"]["cache_noise"]
     assert photons >= 1 << 16 and 0 <= noise and (noise <= 0.01 or photons == 16 << 16), info["cache"]
+    # adaptive samples at the defaults: 15 per pixel on average, the pilot's 3 the fewest
+    assert info["cache"]["samples_mean"] == pytest.approx(15) and info["cache"]["samples"] == 3, info["cache"]
     still, *sequence = info["stats"]
     assert 0.1 < still["p99"] < 0.98 and still["clipped"] < 0.02, still
     assert info["exposure_after"] == info["exposure"] != 0.0

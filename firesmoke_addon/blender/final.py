@@ -199,7 +199,7 @@ class _Job:
         last_render["samples_done"] = done
         stats = marcher.stats()  # the blocks the core held the cells in, and its bytes for them
         last_render["core"] = {k: stats[k] for k in ("grid_blocks", "grid_cells", "grid_bytes", "cache_photons",
-                                                     "cache_noise")}
+                                                     "cache_noise", "samples", "samples_mean")}
         if done == 0:
             self.end_black()
             return
