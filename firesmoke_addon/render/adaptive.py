@@ -33,16 +33,16 @@ def spread(sigma: np.ndarray) -> np.ndarray:
     """sigma, each pixel the largest of its 3x3 neighbourhood: an edge that the pilot's few
     samples happened not to straddle in one pixel is seen in its neighbour's."""
     padded = np.pad(sigma, 1, mode="edge")
-    h, w = sigma.shape
-    return np.max([padded[i:i + h, j:j + w] for i in range(3) for j in range(3)], axis=0)
+    rows = np.maximum(np.maximum(padded[:-2], padded[1:-1]), padded[2:])  # the 3x3 maximum is separable
+    return np.maximum(np.maximum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
 
 
 def allocate(sigma: np.ndarray, spent: np.ndarray, budget: int) -> np.ndarray:
     """Extra samples per pixel, summing to `budget`, so that each pixel's total is
     max(spent, c x sigma) with one c for the image (the least squared error, see above).
     sigma: per-sample standard deviation per pixel (>= 0); spent: samples it has. Integers
-    by the largest remainders, so the result is deterministic. Where sigma is 0 everywhere the
-    budget is spread evenly."""
+    by the largest remainders (deterministic: the same answer for the same input). Where sigma
+    is 0 everywhere the budget is spread evenly."""
     sigma = np.asarray(sigma, np.float64)
     spent = np.asarray(spent, np.float64)
     if sigma.shape != spent.shape:
@@ -54,22 +54,26 @@ def allocate(sigma: np.ndarray, spent: np.ndarray, budget: int) -> np.ndarray:
     if sigma.max(initial=0.0) <= 0.0:
         sigma = np.ones_like(sigma)
 
-    def extra(c: float) -> np.ndarray:
-        return np.maximum(c * sigma - spent, 0.0)
-
-    # at high, sum(c sigma) = budget + sum(spent): the extras sum to at least the budget
-    low, high = 0.0, (budget + spent.sum()) / sigma.sum()
-    for _ in range(64):  # bisection on c: extra(c).sum() grows with c
-        middle = 0.5 * (low + high)
-        if extra(middle).sum() < budget:
-            low = middle
-        else:
-            high = middle
-    want = extra(high)
+    # The extras' sum f(c) = sum over the pixels with c > spent / sigma of (c sigma - spent):
+    # piecewise linear and growing in c, each pixel joining at its threshold spent / sigma.
+    # In the order of the thresholds, f at the k-th is c_k S_k - P_k (S, P: the running sums
+    # of sigma and spent of the pixels below it); c is where f reaches the budget.
+    flat_sigma, flat_spent = sigma.ravel(), spent.ravel()
+    noisy = flat_sigma > 0
+    threshold = flat_spent[noisy] / flat_sigma[noisy]
+    order = np.argsort(threshold)
+    threshold = threshold[order]
+    sum_sigma = np.cumsum(flat_sigma[noisy][order])
+    sum_spent = np.cumsum(flat_spent[noisy][order])
+    at_threshold = np.concatenate([threshold[1:] * sum_sigma[:-1] - sum_spent[:-1], [np.inf]])
+    k = int(np.searchsorted(at_threshold, budget))  # pixels 0..k take extras at c
+    c = (budget + sum_spent[k]) / sum_sigma[k]
+    want = np.maximum(c * sigma - spent, 0.0)
     whole = np.floor(want)
-    # want sums to the budget (to the bisection's last bit), so the floors leave fewer than
-    # one sample per pixel: the largest remainders take one more each (ties in raster order)
-    left = max(0, int(round(budget - whole.sum())))
-    order = np.argsort(-(want - whole).ravel(), kind="stable")[:left]
-    whole.ravel()[order] += 1.0
+    # want sums to the budget (to rounding), so the floors leave fewer than one sample per
+    # pixel: the largest remainders take one more each
+    left = min(max(0, int(round(budget - whole.sum()))), whole.size)
+    if left:
+        largest = np.argpartition(-(want - whole).ravel(), left - 1)[:left]
+        whole.ravel()[largest] += 1.0
     return whole.astype(np.int32)
