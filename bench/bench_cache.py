@@ -595,6 +595,7 @@ def bench_view(view: View, methods: list[Method], size: int, quick: bool) -> dic
             if best is None:
                 break
             error = images.relative_l2(best["image"], ref["image"])
+            agreement = pixel_agreement(best["image"], ref["image"])
             record = {
                 "view": view.key,
                 "scene": f"{view.label}, {camera.width}x{camera.height}",
@@ -610,6 +611,7 @@ def bench_view(view: View, methods: list[Method], size: int, quick: bool) -> dic
                 "rel_l2": error,
                 "rel_l2_less_reference_noise": float(np.sqrt(max(error**2 - ref["noise_rel_l2"] ** 2, 0.0))),
                 "own_noise_rel_l2": best.get("own_noise_rel_l2"),
+                **agreement,
                 **{k: best[k] for k in ("seconds_with_setup", "blender", "cache_photons", "cache_noise") if k in best},
             }
             if method.key == CACHE_DEFAULT and "cache_photons" in best:
@@ -996,6 +998,50 @@ def ratio_text(r: dict) -> str:
     return f"{sign}{r['ratio']:.3g}x{fit}"
 
 
+HEAVY_TAILED = 0.8  # a typical pixel below this share of the image's mean ratio: heavy-tailed noise
+
+
+def pixel_agreement(image: np.ndarray, reference: np.ndarray) -> dict:
+    """The image's mean over the reference's, and its typical pixel's ratio to the reference:
+    the pixels taken by increasing ratio (RGB summed), the ratio of the one that brings the
+    count to half of the reference's light. Noise spread over every pixel leaves the two
+    alike; an estimator whose light comes by rare bright paths has the right mean while
+    most of the light's pixels have not yet met one (the typical pixel far below the mean),
+    and its two halves, both missing those paths, agree better than either does with the truth."""
+    a = np.asarray(image, np.float64)[..., :3].sum(-1).ravel()
+    b = np.asarray(reference, np.float64)[..., :3].sum(-1).ravel()
+    lit = b > 0
+    if not lit.any():
+        return {"mean_ratio": None, "typical_pixel_ratio": None}
+    ratio, light = a[lit] / b[lit], b[lit]
+    order = np.argsort(ratio)
+    half = np.searchsorted(np.cumsum(light[order]), 0.5 * light.sum())
+    return {"mean_ratio": float(a.mean() / b.mean()), "typical_pixel_ratio": float(ratio[order][half])}
+
+
+def unexplained_error(record: dict, ref_noise: float) -> str:
+    """The sentence on what of an engine's error is neither its own noise nor the reference's,
+    unless its noise is heavy-tailed (pixel_agreement), where its own noise from two halves
+    understates it and the rest tells nothing of the model."""
+    rest = np.sqrt(max(record["rel_l2"] ** 2 - record["own_noise_rel_l2"] ** 2 - ref_noise**2, 0.0))
+    head = (
+        f"{record['method']}: {pct(record['rel_l2'])} from the reference, its own noise "
+        f"{pct(record['own_noise_rel_l2'])} and the reference's {pct(ref_noise)}, "
+    )
+    typical, mean = record.get("typical_pixel_ratio"), record.get("mean_ratio")
+    if typical is not None and mean and typical < HEAVY_TAILED * mean:
+        return head + (
+            f"but its noise is heavy-tailed: its typical pixel (by the reference's light) is {typical:.2g} of the "
+            f"reference's while its image's mean is {mean:.2f} of it (most pixels have not yet met the rare bright "
+            "paths that carry their light, and a few have met one), so the two halves, alike in missing them, "
+            "understate its noise, and the rest of its error is not to be read as a difference of model."
+        )
+    return head + (
+        f"so about {pct(rest)} is neither (a difference of model or a bias; none is expected of Mitsuba, whose "
+        "medium is the core's, while Cycles reads the voxels repeated 4x4x4 and interpolated)."
+    )
+
+
 def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> None:
     """docs/cache.md and its plot (in `folder` and folder/images)."""
     views = result["views"]
@@ -1131,16 +1177,7 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
                 continue
             last = max(own, key=lambda r: r["settings"]["samples"])
             ref_noise = v["references"][last["interpolation"]]["noise_rel_l2"]
-            rest = np.sqrt(max(last["rel_l2"] ** 2 - last["own_noise_rel_l2"] ** 2 - ref_noise**2, 0.0))
-            lines += [
-                "",
-                (
-                    f"{last['method']}: {pct(last['rel_l2'])} from the reference, its own noise "
-                    f"{pct(last['own_noise_rel_l2'])} and the reference's {pct(ref_noise)}, so about {pct(rest)} is "
-                    "neither (a difference of model or a bias; none is expected of Mitsuba, whose medium is the "
-                    "core's, while Cycles reads the voxels repeated 4x4x4 and interpolated)."
-                ),
-            ]
+            lines += ["", unexplained_error(last, ref_noise)]
         if v.get("viewport"):
             vp = v["viewport"]
             lines += [

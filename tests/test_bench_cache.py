@@ -89,3 +89,26 @@ def test_resampled_and_padded_grids_hold_the_same_fire(bench):
     assert padded.grid.min_corner_m[0] == pytest.approx(
         coarse.grid.min_corner_m[0] - (nx // 2) * coarse.grid.spacing_m[0]
     )
+
+
+def test_heavy_tailed_noise_is_not_called_a_difference_of_model(bench):
+    """Rare bright pixels on a dark image (the right mean, the typical pixel far below the
+    reference) are named as heavy-tailed noise; noise spread over the pixels, or an image
+    darker everywhere (a difference of model), keeps the sentence on what is neither noise."""
+    rng = np.random.default_rng(1)
+    reference = np.full((32, 32, 3), 1.0, np.float32)
+    reference[:4] = 50.0  # a bright flame: the light's typical pixel is one of these
+    fireflies = np.zeros_like(reference)
+    fireflies.reshape(-1, 3)[rng.choice(32 * 32, 8, replace=False)] = reference.sum() / 3 / 8
+    even = reference * rng.uniform(0.9, 1.1, reference.shape[:2])[..., None]
+    dark = 0.6 * even
+    tail, spread, darker = (bench.pixel_agreement(a, reference) for a in (fireflies, even, dark))
+    assert tail["mean_ratio"] == pytest.approx(1.0) and tail["typical_pixel_ratio"] == 0.0
+    assert spread["typical_pixel_ratio"] == pytest.approx(1.0, abs=0.05)
+    assert darker["typical_pixel_ratio"] == pytest.approx(0.6 * spread["typical_pixel_ratio"])
+    record = {"method": "Mitsuba 3, 1024 spp", "rel_l2": 2.26, "own_noise_rel_l2": 0.56, **tail}
+    assert "heavy-tailed" in bench.unexplained_error(record, 0.017)
+    assert "is neither" not in bench.unexplained_error(record, 0.017)
+    for agreement in (spread, darker, {}):  # {}: a record from before these were kept
+        record = {"method": "Cycles, 512 spp", "rel_l2": 0.05, "own_noise_rel_l2": 0.03, **agreement}
+        assert "so about 3.87% is neither" in bench.unexplained_error(record, 0.01)
