@@ -140,6 +140,30 @@ def test_a_real_fire_matches_the_reference(tiny):
     assert cached.stats()["cache_build_seconds"] > 0
 
 
+def test_max_depth_counts_the_paths_segments_as_the_reference_does(tiny):
+    """max_depth is the longest path in segments, the camera's included, in the cache as in
+    the reference estimator (and Mitsuba): 2 is single scattering alone, the very first
+    flights of the photons the cache takes at any depth (the same bits), and 1 is emission and
+    absorption alone. Against the reference at max_depth 2, the single order within 3% (as
+    test_a_real_fire_matches_the_reference) and no multiple order in either."""
+    from firesmoke_addon.render.marcher import Marcher
+
+    scene, cam = tiny
+    layers = {}
+    for depth in (1, 2, 64):
+        m = Marcher(scene, cam, mode="cache", cache_photons=1 << 16, cache_noise=0.0, max_depth=depth)
+        m.render(4, samples_per_pass=4)
+        layers[depth] = {name: m.image(name)[..., :3] for name in ("emission", "single", "multiple")}
+    assert layers[64]["multiple"].any()  # the comparisons below can fail
+    assert not layers[2]["multiple"].any() and not layers[1]["single"].any() and not layers[1]["multiple"].any()
+    np.testing.assert_array_equal(layers[2]["single"], layers[64]["single"])
+    np.testing.assert_array_equal(layers[1]["emission"], layers[64]["emission"])
+    ref = Marcher(scene, cam, mode="reference", max_depth=2)
+    ref.render(512, samples_per_pass=128)
+    assert not ref.image("multiple")[..., :3].any()
+    assert abs(layers[2]["single"].sum() / ref.image("single")[..., :3].sum() - 1) < 0.03
+
+
 @pytest.mark.parametrize("refine", [1, 2])
 def test_the_cache_is_the_same_bits_for_any_thread_count(tiny, refine):
     from firesmoke_addon.render.marcher import Marcher

@@ -106,8 +106,10 @@ def _diffuse_twins(materials) -> list:
     return [_diffuse_material(f"{m.name if m else 'none'} (Cycles diffuse)", base_colour(m)) for m in materials]
 
 
-def _settings(scene, samples: int, max_bounces: int) -> None:
-    """Cycles settings for an unbiased, converging volume render comparable pixel for pixel."""
+def _settings(scene, samples: int, max_depth: int) -> None:
+    """Cycles settings for an unbiased, converging volume render comparable pixel for pixel.
+    max_depth: FIRESMOKE's, the path's segments; Cycles counts bounces after the first
+    scattering or surface (0: direct light alone), two fewer."""
     c = scene.cycles
     c.device = "CPU"
     c.samples = samples
@@ -115,9 +117,8 @@ def _settings(scene, samples: int, max_bounces: int) -> None:
     c.use_denoising = False
     c.sample_clamp_direct = 0.0   # clamping is a bias
     c.sample_clamp_indirect = 0.0
-    c.volume_bounces = max_bounces
-    c.max_bounces = max_bounces
-    c.transparent_max_bounces = max_bounces
+    c.volume_bounces = c.max_bounces = max(0, max_depth - 2)
+    c.transparent_max_bounces = max(max_depth, 64)  # volume boundaries are not light bounces
     c.pixel_filter_type = "BOX"   # FIRESMOKE samples each pixel uniformly
     c.filter_width = 1.0
     c.seed = scene.firesmoke.seed

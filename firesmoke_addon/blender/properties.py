@@ -46,7 +46,7 @@ UI = {
     "adaptive_kw_m3": Ui("Gradient per Direction (kW/m\u00b3)", (1.0, 1000.0)),
     "adaptive_max": Ui("Max Directions", (1, 32)),
     "combine": Ui("Combine Directions"),
-    "max_depth": Ui("Max Path Bounces", (1, 256)),
+    "max_depth": Ui("Max Path Length", (1, 256)),
     "seed": Ui("Seed", (0, 1000)),
     "threads": Ui("Threads", (0, 64)),
     "interpolation": Ui("Interpolation"),

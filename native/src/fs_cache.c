@@ -293,7 +293,9 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
         for (int a = 0; a < 3; ++a) { o[a] -= 1.01 * job->radius * dir[a]; w[a] = power[a] * per_photon; }
     }
     const double w_first = fs_luminance_rgb(w) > 0 ? fs_luminance_rgb(w) : 1.0;
-    for (int order = 0; order < r->s.max_depth && !fs_cancelled(r); ++order) {
+    /* flight k is the light after k scatterings; the camera's read scatters it once more: a
+     * path of k + 2 segments, within max_depth as the reference estimator counts them */
+    for (int order = 0; order + 2 <= r->s.max_depth && !fs_cancelled(r); ++order) {
         double t0, t1;
         int tri = -1;
         double t_surf = DBL_MAX;

@@ -128,7 +128,9 @@ static const FsSettingSpec SETTINGS[] = {
      "How multiple-scattering directions are combined: unbiased importance weights, or the thesis's Eq. 3.20",
      COMBINE_ITEMS},
     {FIELD(max_depth), FS_SETTING_INT, {64}, 1, 100000, "",
-     "Reference and cache modes: longest light path (scattering events)", NULL},
+     "Reference and cache modes: the longest light path in segments, the camera's included (Mitsuba's max_depth): "
+     "1 emission and absorption alone, 2 single scattering, 3 two scatterings or bounces",
+     NULL},
     {FIELD(cache_photons), FS_SETTING_INT, {1 << 16}, 1, 1 << 30, "",
      "Cache mode: photons traced from the fire, lamps and world to build the lighting cache (more: less noise in "
      "the cache, a longer build)",
