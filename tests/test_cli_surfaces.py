@@ -64,11 +64,11 @@ def headless(smv: str, out: str, surfaces: str) -> np.ndarray:
 def test_black_surfaces_render_the_library_scene(tmp_path):
     smv = smv_path("room_fire_small")
     library = Marcher(scene_from_frame(open_case(smv).read(12.0)), Camera(width=SIZE, height=SIZE, **DEFAULT_CAMERA))
-    library.render(SPP, samples_per_pass=SPP)
+    library.render_adaptive(SPP, samples_per_pass=SPP)  # as the headless render at its defaults
     expected = library.image()[..., :3]
     black = headless(smv, str(tmp_path / "black.npy"), "black")
     imported = headless(smv, str(tmp_path / "imported.npy"), "imported")
-    # The same core, settings, seed and medium: only float rounding between the two paths
+    # The same core, settings, seed, medium and samples: only float rounding between the two paths
     # (measured 3e-6); the walls and the floor of the import add light the library has not
     # (measured 2.9% relative L2, 7% more light), so each bound could fail the other way.
     assert images.relative_l2(black, expected) < 1e-4
