@@ -235,19 +235,21 @@ def _scattered_spread(scene, cam, seeds, **settings):
     return math.sqrt(np.mean(measured)), float(np.mean(reported))
 
 
-@pytest.mark.parametrize("photons", [1 << 14, 1 << 16])
-def test_the_cache_measures_its_own_noise_in_the_image(sample_case, photons):
+@pytest.mark.parametrize("photons, refine", [(1 << 14, 1), (1 << 16, 1), (1 << 16, 4)])
+def test_the_cache_measures_its_own_noise_in_the_image(sample_case, photons, refine):
     """The sample case from the demo's camera: the noise a build reports of itself (the
     march of its two halves' difference) against the noise measured between five builds
     of other seeds. Measured here 1.10% against 1.27% (2^14 photons) and 0.63% against
-    0.63% (2^16); one build's report varies by about 30% from seed to seed, so their mean
-    is held within 35%. A report off by its factor (the halves' variance is the whole
-    cache's, not half or twice it) fails."""
+    0.63% (2^16); with the cells at the fire cut 4x4x4, whose sub-cells are shrunk towards
+    their cell's linear light and carry their halves along, 0.60% against 0.74%. One
+    build's report varies by about 30% from seed to seed, so their mean is held within
+    35%. A report off by its factor (the halves' variance is the whole cache's, not half
+    or twice it) fails."""
     from firesmoke_addon.demo import DEFAULT_CAMERA
     from firesmoke_addon.render.marcher import Camera
 
     measured, reported = _scattered_spread(sample_case, Camera(width=48, height=48, **DEFAULT_CAMERA), range(1, 6),
-                                           cache_photons=photons)
+                                           cache_photons=photons, cache_refine=refine)
     assert 0.002 < measured < 0.03
     assert abs(reported / measured - 1) < 0.35, (reported, measured)
 
@@ -297,8 +299,10 @@ def test_finer_cells_at_the_fire_lower_the_cache_bias(sample_case):
     """The demo's view at 200x200 against its converged reference (bench/results, the
     reference estimator at 1536 spp, noise 0.24%): the grid's cells leave a floor of about
     1.1% (the light's change inside the cells at the flame), which 2^20 photons do not
-    lower; the cells in and beside the fire cut 4 x 4 x 4 take it to 0.8% at 2^18 photons
-    and 64 spp (measured 1.11% and 0.82%). The cut also holds in an infinite emitting
+    lower; the cells in and beside the fire cut 4 x 4 x 4 take it to 0.75% at 2^18 photons
+    and 64 spp (measured 1.11% and 0.75%), and at 2^16, where the sub-cells' own noise is
+    most of it, their shrinking towards the cell's linear light takes it under 1.15%
+    (measured 1.07%; 1.32% unshrunk). The cut also holds in an infinite emitting
     medium, where every cell is cut: still j / sigma_a (within 6%, as one seed above)."""
     from firesmoke_addon.render.images import relative_l2
     from firesmoke_addon.render.marcher import Marcher
@@ -309,12 +313,13 @@ def test_finer_cells_at_the_fire_lower_the_cache_bias(sample_case):
     if reference is None:
         pytest.skip("the demo's reference is stale: make bench-cache-references")
     errors = {}
-    for refine in (1, 4):
-        m = Marcher(sample_case, view.camera_for(), mode="cache", cache_photons=1 << 18, cache_noise=0.0,
+    for refine, photons in ((1, 1 << 18), (4, 1 << 18), (4, 1 << 16)):
+        m = Marcher(sample_case, view.camera_for(), mode="cache", cache_photons=photons, cache_noise=0.0,
                     cache_refine=refine)
         m.render(64, samples_per_pass=64)
-        errors[refine] = relative_l2(m.image()[..., :3], reference["image"])
-    assert errors[4] < 0.009 and errors[4] < errors[1] - 0.002, errors
+        errors[refine, photons] = relative_l2(m.image()[..., :3], reference["image"])
+    assert errors[4, 1 << 18] < 0.009 and errors[4, 1 << 18] < errors[1, 1 << 18] - 0.002, errors
+    assert errors[4, 1 << 16] < 0.0115, errors
 
     n, d = 12, 0.2
     st = np.full((n, n, n), 5.0, np.float32)

@@ -62,8 +62,67 @@ static int sub_neighbour(const FsRenderer *r, const FsBlock *b, const int c[3], 
  * its cell's colour) and the relative slope of its luminance per metre, the minmod of the
  * one-sided slopes (as fs_cache_linearise, with the distances to the neighbours, which may
  * be sub-cells or cells). -1: out of memory. */
+/* The share of a sub-cell's noise variance that its shrinking counts (cache_sub_shrink). The
+ * rule below with all of it (1) is the least squared error per sub-cell; a camera ray
+ * crosses several sub-cells of a cell, where their noise partly cancels and a structure
+ * shrunk away does not, so the image asks for less. Measured on the demo's view and
+ * room_fire at 15 s, 2^16 to 2^20 photons: 0.5 was never worse than no shrinking, 1 was
+ * at 2^18 on room_fire (docs/theory.md). */
+#define FS_SUB_SHRINK_VARIANCE 0.5
+
+/* Each refined cell's sub-cells, per order, shrunk towards the cell's own linear
+ * reconstruction (its row of cache_lin at the sub-cell's centre) where they differ from it
+ * by little against their noise: value = lin + s (raw - lin), s = max(0, 1 - var / (raw -
+ * lin)^2) (the positive-part shrinkage rule). var is the sub-cell's noise variance, k raw
+ * with k pooled over the cell's sub-cells from the two halves of the photons (var(raw) =
+ * var(even - odd), and a track-length tally's variance grows as its mean); then the cell's
+ * sum is restored (scaled back to the raw sum), so its mean is its own photons'. The odd
+ * half is carried along so that even - odd is s times what it was: the noise measurement
+ * (C.6) sees the shrunk cache's noise. */
+static void cache_sub_shrink(FsRenderer *r) {
+    const FsGrid *g = &r->grid;
+    const int R = r->cache_refine, n = R * R * R;
+    FS_FOR_RUN_CELLS(g, rs, v) {
+        const long first = fs_sub_first(r, v);
+        if (first < 0) continue;
+        const float *row = r->cache_lin + 12 * v;
+        float *phi = r->cache_sub_phi + FS_SUB_SUMS * (size_t)first;
+        for (int f = 0; f < 2; ++f) {
+            double d2 = 0.0, raw_sum = 0.0, new_sum = 0.0;
+            for (int i = 0; i < n; ++i) {
+                const double raw = phi[FS_SUB_SUMS * i + f], diff = raw - 2.0 * phi[FS_SUB_SUMS * i + 2 + f];
+                d2 += diff * diff;
+                raw_sum += raw;
+            }
+            if (!(raw_sum > 0)) continue;
+            const double k = FS_SUB_SHRINK_VARIANCE * d2 / raw_sum, centre = fs_luminance(row + 6 * f);
+            for (int i = 0; i < n; ++i) {
+                const int sc[3] = {i / (R * R), (i / R) % R, i % R};
+                double lin = 1.0;
+                for (int a = 0; a < 3; ++a) lin += row[6 * f + 3 + a] * ((sc[a] + 0.5) / R - 0.5) * g->d[a];
+                lin *= centre;
+                float *raw = phi + FS_SUB_SUMS * i + f, *odd = phi + FS_SUB_SUMS * i + 2 + f;
+                const double delta = *raw - lin, var = k * *raw;
+                const double s = delta * delta > var ? 1.0 - var / (delta * delta) : 0.0;
+                const double value = lin + s * delta, diff = s * (*raw - 2.0 * *odd);
+                *raw = (float)value;
+                *odd = (float)(0.5 * (value - diff));
+                new_sum += value;
+            }
+            if (new_sum > 0) {
+                const double back = raw_sum / new_sum;
+                for (int i = 0; i < n; ++i) {
+                    phi[FS_SUB_SUMS * i + f] = (float)(phi[FS_SUB_SUMS * i + f] * back);
+                    phi[FS_SUB_SUMS * i + 2 + f] = (float)(phi[FS_SUB_SUMS * i + 2 + f] * back);
+                }
+            }
+        }
+    }
+}
+
 static int cache_sub_linearise(FsRenderer *r) {
     if (!r->cache_sub_phi || !r->cache_n_sub) return 0;
+    cache_sub_shrink(r);
     const FsGrid *g = &r->grid;
     const int R = r->cache_refine;
     float *lin = (float *)calloc(12 * r->cache_n_sub, sizeof(float));
