@@ -308,7 +308,8 @@ static inline void scatter_linear(const float *row, double Ts, double I0, double
 }
 
 /* A refined cell's segment (extinction st, Ts the transmittance to it times sigma_s) piece
- * by piece of its sub-cells, each linear about its centre. */
+ * by piece of its sub-cells, each linear about its centre; the transmittance carried from
+ * piece to piece (one exp a piece). */
 FS_NOINLINE void scatter_sub(const FsRenderer *r, size_t first, const FsSeg *seg, const double o[3],
                              const double dir[3], double st, double Ts, double s1[3], double s2[3]) {
     const FsGrid *g = &r->grid;
@@ -320,17 +321,17 @@ FS_NOINLINE void scatter_sub(const FsRenderer *r, size_t first, const FsSeg *seg
     }
     FsSubWalk sw;
     fs_sub_begin(lo, g->d, R, o, dir, seg->ta, seg->tb, &sw);
-    double sa, sb;
+    double sa, sb, T = Ts;
     int index;
     while (fs_sub_next(&sw, &sa, &sb, &index)) {
-        const double len = sb - sa;
+        const double len = sb - sa, ex = exp(-st * len);
         double I0, I1;
-        piece_integrals(st, len, exp(-st * len), &I0, &I1);
+        piece_integrals(st, len, ex, &I0, &I1);
         const int sc[3] = {index / (R * R), (index / R) % R, index % R};
         double rel[3];
         for (int a = 0; a < 3; ++a) rel[a] = o[a] + sa * dir[a] - (lo[a] + (sc[a] + 0.5) * h[a]);
-        scatter_linear(r->cache_sub_lin + 12 * (first + (size_t)index), Ts * exp(-st * (sa - seg->ta)), I0, I1, rel,
-                       dir, s1, s2);
+        scatter_linear(r->cache_sub_lin + 12 * (first + (size_t)index), T, I0, I1, rel, dir, s1, s2);
+        T *= ex;
     }
 }
 
