@@ -202,6 +202,15 @@ METHODS = [
         points(cache_photons=(1 << 16, 1 << 17, 1 << 18, 1 << 20), samples=(4, 16, 64)),
         2,
     ),
+    # Cut 2x2x2: the cheapest cut, for the targets' short times
+    Method(
+        "cache_refined2",
+        "lighting cache, cells at the fire cut 2x2x2",
+        "firesmoke",
+        {"mode": "cache", "cache_noise": 0.0, "cache_refine": 2},
+        points(cache_photons=(1 << 16, 1 << 17), samples=(4, 8, 16)),
+        2,
+    ),
     Method(
         "cache_default",
         "lighting cache at its defaults",
@@ -225,7 +234,7 @@ BASELINE = "ea"  # every view's "seconds / baseline" is against this method's fi
 CACHE = "cache"  # the lighting cache's own sweep over photons and samples
 # "The cache" of the ratios and the targets: the faster of these at each target (the cells
 # at the fire cut finer cost more per photon and reach lower errors)
-CACHE_METHODS = (CACHE, "cache_refined")
+CACHE_METHODS = (CACHE, "cache_refined", "cache_refined2")
 CACHE_DEFAULT = "cache_default"  # its runs name the photons the build took
 RATIO_AGAINST = ("reference", "mitsuba", "cycles")  # the methods the cache's time to a target is compared with
 # What a point's setting reads as in a run's name.
