@@ -4,6 +4,8 @@ case the same samples in all give a smaller error than a uniform render, with th
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -74,13 +76,13 @@ def test_the_pilot_takes_a_quarter_and_at_least_two():
 
 pytest.importorskip("firesmoke_native._core", reason="the native core is built by `make test`")
 
-from conftest import smv_path  # noqa: E402
+from conftest import smv_path
 
-from firesmoke_addon.demo import DEFAULT_CAMERA  # noqa: E402
-from firesmoke_addon.fds import open_case  # noqa: E402
-from firesmoke_addon.render import images  # noqa: E402
-from firesmoke_addon.render.marcher import Camera, Marcher  # noqa: E402
-from firesmoke_addon.render.scene import scene_from_frame  # noqa: E402
+from firesmoke_addon.demo import DEFAULT_CAMERA
+from firesmoke_addon.fds import open_case
+from firesmoke_addon.render import images
+from firesmoke_addon.render.marcher import Camera, Marcher
+from firesmoke_addon.render.scene import scene_from_frame
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
@@ -124,7 +126,7 @@ def test_adaptive_samples_report_progress_and_stop_when_cancelled(tiny):
     assert m.render_adaptive(16, 2, progress=lambda d, t: calls.append((d, t))) == 16  # on average
     assert m.stats()["samples_mean"] == 16 and m.stats()["samples"] == 4  # the fewest: the pilot's
     assert calls[:2] == [(2, 16), (4, 16)] and calls[-1] == (16, 16)
-    assert all(a[0] <= b[0] for a, b in zip(calls, calls[1:]))  # never backwards
+    assert all(a[0] <= b[0] for a, b in itertools.pairwise(calls))  # never backwards
     stopped = Marcher(tiny, TINY_CAMERA, mode="reference")
     assert stopped.render_adaptive(16, 1, cancel=lambda: True) == 0
     assert stopped.stats()["samples"] == 0

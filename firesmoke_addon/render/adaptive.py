@@ -6,7 +6,7 @@ pixel's count is proportional to its sigma: minimise sum(sigma^2 / n) subject to
 (Lagrange: n proportional to sigma). The pilot's samples estimate sigma; the rest go where it
 is large. In the lighting cache's images sigma is nearly all the pixel's area: a pixel that
 an edge of the flame or of a solid crosses, where a sample sees one side or the other
-(docs/cache.md: on the demo's view a hundred of the 40,000 pixels hold 85-90% of the squared
+(docs/cache.md: on the demo's view a hundred of the 40,000 pixels hold 84-92% of the squared
 error of a uniform 4-64 spp render).
 
 Pure numpy, no Blender: Marcher.render_adaptive renders, this decides.
@@ -72,7 +72,7 @@ def allocate(sigma: np.ndarray, spent: np.ndarray, budget: int) -> np.ndarray:
     whole = np.floor(want)
     # want sums to the budget (to rounding), so the floors leave fewer than one sample per
     # pixel: the largest remainders take one more each
-    left = min(max(0, int(round(budget - whole.sum()))), whole.size)
+    left = min(max(0, round(budget - whole.sum())), whole.size)
     if left:
         largest = np.argpartition(-(want - whole).ravel(), left - 1)[:left]
         whole.ravel()[largest] += 1.0

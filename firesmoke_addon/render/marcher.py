@@ -175,7 +175,7 @@ class Marcher:
 
         Slightly biased where a pixel's noise is rare bright samples (one the pilot missed
         leaves the pixel fewer samples); not in the lighting cache's images, whose noise is
-        the pixel's area (docs/theory.md, "Adaptive camera samples")."""
+        the pixel's area (docs/theory.md, "Camera samples: where they go")."""
         if samples < 1 or samples_per_pass < 1:
             raise ValueError("samples and samples_per_pass must be >= 1")
         pilot = adaptive.pilot_samples(samples)

@@ -58,10 +58,6 @@ static int sub_neighbour(const FsRenderer *r, const FsBlock *b, const int c[3], 
     return 1;
 }
 
-/* The refined cells' sub-cells as cache_lin's rows: phi / 4pi (the sub-cell's luminance in
- * its cell's colour) and the relative slope of its luminance per metre, the minmod of the
- * one-sided slopes (as fs_cache_linearise, with the distances to the neighbours, which may
- * be sub-cells or cells). -1: out of memory. */
 /* The share of a sub-cell's noise variance that its shrinking counts (cache_sub_shrink). The
  * rule below with all of it (1) is the least squared error per sub-cell; a camera ray
  * crosses several sub-cells of a cell, where their noise partly cancels and a structure
@@ -120,6 +116,10 @@ static void cache_sub_shrink(FsRenderer *r) {
     }
 }
 
+/* The refined cells' sub-cells as cache_lin's rows: phi / 4pi (the sub-cell's luminance in
+ * its cell's colour) and the relative slope of its luminance per metre, the minmod of the
+ * one-sided slopes (as fs_cache_linearise, with the distances to the neighbours, which may
+ * be sub-cells or cells). -1: out of memory. */
 static int cache_sub_linearise(FsRenderer *r) {
     if (!r->cache_sub_phi || !r->cache_n_sub) return 0;
     cache_sub_shrink(r);
