@@ -80,11 +80,10 @@ from conftest import smv_path
 
 from firesmoke_addon.demo import DEFAULT_CAMERA
 from firesmoke_addon.fds import open_case
+from firesmoke_addon.optics.colour import LUMINANCE_WEIGHTS
 from firesmoke_addon.render import images
 from firesmoke_addon.render.marcher import Camera, Marcher
 from firesmoke_addon.render.scene import scene_from_frame
-
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +109,7 @@ def test_pixel_variance_is_the_variance_of_the_pixels_samples(tiny, mode):
     previous, values = np.zeros((TINY_CAMERA.height, TINY_CAMERA.width)), []
     for k in range(1, 9):
         m.render(1)
-        mean = m.image()[..., :3].astype(np.float64) @ LUMINANCE
+        mean = m.image()[..., :3].astype(np.float64) @ LUMINANCE_WEIGHTS
         values.append(k * mean - (k - 1) * previous)
         previous = mean
     expected = np.var(np.array(values), axis=0, ddof=1)
