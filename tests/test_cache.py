@@ -470,11 +470,13 @@ def test_a_new_camera_keeps_the_cache(tiny):
 
 def test_surfaces_lit_by_the_photons_match_the_reference_on_the_sample_case():
     """room_fire_small at 12 s with its walls and obstructions as surfaces, the demo's
-    camera at 32x32: in cache mode the surfaces' light is the photons' (Eq. C.5), every
-    order and noise-free. Against the reference estimator the surfaces' layer is measured
-    16% bright (the first-moment reconstruction near the flame; 30% allowed) and the whole
-    image 3% off (5% allowed, the reference's own noise included); thesis-style shading,
-    which the cache replaced, was 28% dark with fireflies (16% off)."""
+    camera at 32x32: in cache mode the surfaces' light is the photons' (Eq. C.5, the
+    half-range fluxes), every order and noise-free. Against the reference estimator the
+    surfaces' layer is measured 7% dark (the cell's light rather than the surface's, and
+    2^16 photons' noise; 15% dark to 8% bright allowed: the first-moment reconstruction it
+    replaced was 15% bright here) and the whole image 3.8% off (5% allowed, the reference's
+    own noise included); thesis-style shading, which the cache replaced, was 28% dark with
+    fireflies (16% off)."""
     from firesmoke_addon.demo import DEFAULT_CAMERA
     from firesmoke_addon.render.images import relative_l2
     from firesmoke_addon.render.marcher import Camera, Marcher
@@ -486,7 +488,7 @@ def test_surfaces_lit_by_the_photons_match_the_reference_on_the_sample_case():
     cached = Marcher(scene, cam, mode="cache")
     cached.render(16, samples_per_pass=16)
     ratio = cached.image("surface")[..., :3].sum() / ref.image("surface")[..., :3].sum()
-    assert 0.8 < ratio < 1.3, ratio
+    assert 0.85 < ratio < 1.08, ratio
     assert relative_l2(cached.image(), ref.image()) < 0.05
     black = Marcher(scene, cam, mode="cache", single_scattering=False)  # no cache: the thesis's shading
     black.render(1)

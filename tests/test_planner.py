@@ -267,24 +267,123 @@ def test_a_cache_too_biased_for_the_budget_is_corrected_to_the_reference(tiny_ca
 def test_a_cache_too_biased_at_its_cells_but_not_when_cut_finer_is_refined(tiny_case, monkeypatch):
     """The decision alone, with the pilot's measure replaced: a cache whose error is above
     half the budget with the grid's cells and within it with the cells at the fire cut
-    finer is planned refined (not corrected to the reference); above it both ways, the
-    unbiased mode, as above. The measure itself is tested above and in test_cache.py."""
+    finer is planned refined (not corrected to the reference), at the cheapest cut that is
+    within it; above it at every cut, the unbiased mode, as above. The measure itself is
+    tested above and in test_cache.py."""
     from firesmoke_addon.render import planner
 
     sc, cam, _ = tiny_case
     measured = []
+    within_from = None  # the least cut whose error is within the budget (None: none is)
 
-    def cache_error(scene, pilot, settings, exposure):
+    def cache_error(scene, pilot, settings, exposure, within=None):
         measured.append(settings["cache_refine"])
-        return (1e3, 0.0) if settings["cache_refine"] == 1 or fails_refined else (0.0, 0.0)
+        within = within_from is not None and settings["cache_refine"] >= within_from
+        return (0.0, 0.0) if within else (1e3, 0.0)
 
     monkeypatch.setattr(planner, "_cache_error", cache_error)
-    fails_refined = False
+    assert planner.CACHE_REFINE_TRY == tuple(sorted(planner.CACHE_REFINE_TRY)), "the cheaper cut is tried first"
+    for within_from in planner.CACHE_REFINE_TRY:
+        measured.clear()
+        plan = Planner().plan(sc, cam, {"mode": "cache"}, budget="final")
+        tried = [1, *(r for r in planner.CACHE_REFINE_TRY if r <= within_from)]
+        assert measured == tried, "every cut up to the first within the budget, no further"
+        assert plan.settings["mode"] == "cache" and plan.settings["cache_refine"] == within_from
+        assert decided(plan, "scattering").decision.endswith(f"cut {within_from}x{within_from}x{within_from}")
+    within_from = None
+    measured.clear()
     plan = Planner().plan(sc, cam, {"mode": "cache"}, budget="final")
-    assert measured == [1, planner.CACHE_REFINE_TRY]
-    assert plan.settings["mode"] == "cache" and plan.settings["cache_refine"] == planner.CACHE_REFINE_TRY
-    assert decided(plan, "scattering").decision.endswith("cut 4x4x4")
-    fails_refined = True
-    plan = Planner().plan(sc, cam, {"mode": "cache"}, budget="final")
+    assert measured == [1, *planner.CACHE_REFINE_TRY]
     assert plan.settings["mode"] == "cache_unbiased" and plan.settings["cache_refine"] == 1
 
+
+
+@pytest.fixture(scope="module")
+def demo_view():
+    """room_fire_small at 12 s from the demo's camera, at the size of the planner's pilot."""
+    from firesmoke_addon.demo import DEFAULT_CAMERA
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.render.scene import scene_from_frame
+
+    sc = scene_from_frame(open_case(smv_path("room_fire_small")).read(12.0))
+    return sc, Camera(width=48, height=48, **DEFAULT_CAMERA)
+
+
+def test_srgb8_slope_is_the_derivative_of_the_encoding():
+    """Central differences of to_srgb8 on both sides of the linear toe and of the clip."""
+    x = np.array([[[1e-4, 2e-3, 0.02], [0.2, 0.6, 0.95]], [[1.5, 5e-5, 0.3], [4e-3, 0.5, 0.9]]])
+    exposure, h = 0.8, 1e-7
+    numeric = (images.to_srgb8(x + h, exposure) - images.to_srgb8(x - h, exposure)) / (2 * h)
+    assert np.allclose(images.srgb8_slope(x, exposure), numeric, rtol=1e-5), (images.srgb8_slope(x, exposure), numeric)
+    assert images.srgb8_slope(x, exposure)[1, 0, 0] == 0.0  # clipped: a small change does not show
+
+
+def test_the_caches_bias_is_bounded_without_the_pilots_noise(demo_view):
+    """The cache's error as the planner measures it, on the demo's view: the bound from its
+    pilot samples holds the bias that 16x the samples measure (the squared mean difference
+    less the squared half difference, over its standard error), yet lies below the pilot's
+    raw RMS difference, which counts the correction's noise as bias (the planner's measure
+    before: RMS 2.2 at 4 spp against a bias of 0.5, so a budget of 2 got the unbiased mode
+    at 71 spp instead of the cache)."""
+    from firesmoke_addon.render import planner
+
+    sc, cam = demo_view
+    probe = Marcher(sc, cam, mode="reference")
+    probe.render(4, samples_per_pass=4)
+    exposure = images.auto_exposure(probe.image())
+    settings = {"mode": "cache"}
+    bound, _ = planner._cache_error(sc, cam, settings, exposure)
+
+    samples = 16 * planner.CACHE_PILOT_SAMPLES
+    pair = [Marcher(sc, cam, mode=mode, cache_noise=0.0, seed=5) for mode in ("cache", "cache_unbiased")]
+    first = []
+    for m in pair:
+        m.render(samples // 2, samples_per_pass=samples // 2)
+        first.append(m.image())
+        m.render(samples // 2, samples_per_pass=samples // 2)
+    both = [m.image() for m in pair]
+    slope = images.srgb8_slope(both[0], exposure)
+    difference = slope * (both[1] - both[0])[..., :3]
+    halves = slope * (2.0 * (first[1] - first[0]) - (both[1] - both[0]))[..., :3] / 2.0  # (h1 - h2) / 2
+    x = (difference ** 2 - halves ** 2).ravel()
+    bias = np.sqrt(max(x.mean(), 0.0))
+    bias_low = np.sqrt(max(x.mean() - 2 * x.std() / np.sqrt(x.size), 0.0))
+    assert bias > 0.1, bias  # there is a bias to bound (measured 0.46)
+    assert bound >= bias_low, (bound, bias, bias_low)
+
+    raw = [Marcher(sc, cam, mode=mode, cache_noise=0.0) for mode in ("cache", "cache_unbiased")]
+    for m in raw:
+        m.render(planner.CACHE_PILOT_SAMPLES, samples_per_pass=planner.CACHE_PILOT_SAMPLES)
+    raw_rms = images.rms_255(raw[1].image(), raw[0].image(), exposure)
+    assert bound < raw_rms, (bound, raw_rms)  # measured 0.74 against 1.7
+    assert bound < 2.5 * bias, (bound, bias)  # measured 0.74 against 0.43
+
+
+def test_the_caches_noise_model_is_one_caches_and_predicts_its_noise(demo_view):
+    """In cache mode the pilots render two passes over one cache at NOISE_SAMPLES_CACHE
+    (the noise that more samples lower; two seeds would be two caches, whose photons'
+    difference does not fall); the noise it predicts at 64 spp is that of a 64-spp image of
+    the same cache against 16x the samples (the first 64 are shared: 0.97x the noise), within
+    a factor of 2 either way."""
+    from firesmoke_addon.render import planner
+
+    sc, cam = demo_view
+    model = planner._noise_model(sc, cam, {**planner.core.defaults(), "mode": "cache"})
+    assert model.samples == planner.NOISE_SAMPLES_CACHE
+    m = Marcher(sc, cam, mode="cache", cache_noise=0.0, seed=3)
+    m.render(64, samples_per_pass=64)
+    few = m.image()
+    m.render(15 * 64, samples_per_pass=256)
+    exposure = images.auto_exposure(m.image())
+    measured = images.rms_255(few, m.image(), exposure) / 0.97
+    assert 0.5 * measured <= model.noise_at(64) <= 2.0 * measured, (model.noise_at(64), measured)  # 0.84, 0.63
+
+
+def test_a_final_budget_on_the_demos_view_keeps_the_cache(demo_view):
+    """The artist's path: Error Budget 'Final' (RMS 2) in the default mode plans the lighting
+    cache itself (its bias, RMS about 0.5 here, is within half the budget) with tens of samples,
+    not the unbiased mode at hundreds."""
+    sc, cam = demo_view
+    plan = Planner().plan(sc, cam, budget="final")
+    assert plan.settings["mode"] == "cache", [d.as_dict() for d in plan.decisions]
+    assert plan.samples <= 128, [d.as_dict() for d in plan.decisions]

@@ -95,6 +95,24 @@ def test_sun_over_a_diffuse_square(mode):
     np.testing.assert_allclose(out["surface"][0, 0, :3], rho / math.pi * irradiance * 0.5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("zenith_deg", [0.0, 75.0])
+def test_sun_over_a_diffuse_square_lit_by_the_photons(zenith_deg):
+    """Cache mode, where the floor's light is the photons' (Eq. C.5): the half-range flux
+    towards the floor in the cell in front of it is the sun's irradiance E cos(zenith),
+    whatever the angle, and the light the floor sends back up is not counted. The
+    first-moment (P1) reconstruction it replaced read 0.75 of it overhead and 1.46x at 75
+    degrees. Within 2% (2^20 photons; their noise over the cells the surface reads is
+    below 1%)."""
+    rho, irradiance = 0.5, 4.0
+    zenith = math.radians(zenith_deg)
+    d = (math.sin(zenith), 0.0, -math.cos(zenith))
+    lamps = np.array([lamp_row(2, (0, 0, 0), d, irradiance)], np.float32)
+    haze = np.full(CUBE, 1e-4, np.float32)  # (the cache is built where something scatters)
+    out = render(haze, sigma_s=haze, triangles=square(), albedo=rho, lamps=lamps,
+                 settings={"mode": 2, "cache_photons": 1 << 20})
+    np.testing.assert_allclose(out["surface"][0, 0, :3], rho / math.pi * irradiance * math.cos(zenith), rtol=0.02)
+
+
 @pytest.mark.parametrize("mode", [0, 1])
 def test_area_lamp_is_a_cosine_emitter(mode):
     """An area lamp above the point, tilted 60 degrees: I0 cos 60 / h^2 reaches it; turned

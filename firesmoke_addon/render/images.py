@@ -15,6 +15,15 @@ def to_srgb8(linear_rgb: np.ndarray, exposure: float = 1.0) -> np.ndarray:
     return srgb * 255.0
 
 
+def srgb8_slope(linear_rgb: np.ndarray, exposure: float = 1.0) -> np.ndarray:
+    """The derivative of to_srgb8 with respect to the linear value (0..255 per W/(m2 sr)),
+    per pixel and channel: how a small change of the linear image shows in 8-bit sRGB (0
+    where the exposure clips)."""
+    x = np.asarray(linear_rgb, dtype=np.float64)[..., :3] * exposure
+    power = 1.055 / 2.4 * np.power(np.clip(x, 0.0031308, 1.0), 1 / 2.4 - 1)
+    return np.where(x <= 0.0031308, 12.92, np.where(x < 1.0, power, 0.0)) * 255.0 * exposure
+
+
 def rms_255(image: np.ndarray, reference: np.ndarray, exposure: float) -> float:
     """RMS difference in 0-255 sRGB per channel, averaged (the thesis's measure)."""
     return float(np.sqrt(np.mean((to_srgb8(image, exposure) - to_srgb8(reference, exposure)) ** 2)))

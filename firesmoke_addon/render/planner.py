@@ -71,15 +71,29 @@ PRESETS = {"preview": 8.0, "final": 2.0, "reference": 0.5}
 # or with the lighting cache as its control variate): only their samples set their error.
 UNBIASED_MODES = ("reference", "cache_unbiased")
 # Where the lighting cache is too biased for the budget, the planner tries its cells at the
-# fire cut this many times per axis before the unbiased mode (docs/cache.md: 1.1% -> 0.8%).
-CACHE_REFINE_TRY = 4
+# fire cut these many times per axis, the cheaper cut first, before the unbiased mode
+# (docs/cache.md, the demo's view: 1.1% uncut, 1.0% at 2x2x2 for 1.5x the time, 0.5-0.7%
+# at 4x4x4 for 2-4x).
+CACHE_REFINE_TRY = (2, 4)
 # The pilots keep the cache's photons as given (no growth to cache_noise): one build of
 # bounded cost each (a thick, bright medium at 16x the photons took minutes); their extra
 # photon noise only makes the cache's measured error an upper bound. The render grows them.
 PILOT_CACHE = {"cache_noise": 0.0}
+# The cache's bias is bounded by its pilot estimate plus this many standard errors (one-sided
+# 98% for a normal spread), from this many samples of the cache and of its correction, and 4x
+# as many up to the most where that does not decide: on the demo's view (bias RMS 0.45-0.49)
+# 4 spp bound it by 1.69, 16 by 0.93, 64 by 0.51, each in 0.4-0.8 s with the cache's two builds.
+CACHE_BIAS_SIGMAS = 2.0
+CACHE_PILOT_SAMPLES = 32
+CACHE_PILOT_MAX = 128
 PILOT_PIXELS = 48 * 48
 PILOT_SAMPLES = 4
 NOISE_SAMPLES = (4, 16)  # the noise is measured at both: its fall-off with samples is fitted, not assumed
+# The lighting cache's pilots sample more: its images' noise is the pixels' area (the flame's
+# edges), which the camera's stratified positions resolve only past 16 spp (on the demo's
+# view at 48x48: RMS 4-6 at 4, 8 and 16 spp, 1.2 at 32, 0.84 at 64, 0.2 at 128), so a fit
+# between 4 and 16 asked for thousands of samples; the cache's samples cost little.
+NOISE_SAMPLES_CACHE = (16, 64)
 MAX_SAMPLES = 4096  # beyond this the planner says the budget is out of reach instead
 
 
@@ -131,31 +145,49 @@ def budget_rms(budget) -> float:
     return value
 
 
-def _cache_error(scene, pilot: Camera, settings: dict, exposure: float) -> tuple[float, float]:
-    """(error, noise): RMS (on 255) of the lighting cache's error against the transfer
-    equation on the pilot view, an upper bound, and the noise of that measure in it. The
-    error is measured as the cache corrected by the reference estimator (mode cache_unbiased) less
-    the cache alone. With the same seed both read the same cache (the one the render will
-    use) at the same pixel positions, so their difference is the correction alone, whose
-    mean is the cache's error and whose noise is far below the reference's; two halves of
-    the samples (the second pass draws new streams from the same cache) give that noise.
-    The bound is what the planner goes by: with few pilot samples the noise can hide a bias
-    as large as itself (sqrt(error^2 - noise^2) is the bias's estimate)."""
+def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
+                 within: float | None = None) -> tuple[float, float]:
+    """(bias, noise): RMS (on 255) of the lighting cache's error against the transfer
+    equation on the pilot view, an upper bound, and the pilot's noise in measuring it.
+    The error is measured as the cache corrected by the reference estimator (mode
+    cache_unbiased) less the cache alone. With the same seed both read the same cache (the
+    one the render will use) at the same pixel positions, so their difference is the
+    correction alone, whose mean is the cache's error and whose noise is far below the
+    reference's; two halves of the samples (the second pass draws new streams from the same
+    cache) give that noise.
+
+    The pilot's samples leave the mean difference noisier than the cache's bias (on the
+    demo's view at 4 spp, RMS 2.2 where the bias is about 0.5), and that noise is no part of
+    the render's error: per pixel and channel the squared mean difference less the squared
+    half difference of the halves has the bias squared as its mean (the halves are
+    independent), so the bias is bounded by that mean plus CACHE_BIAS_SIGMAS of its standard
+    errors, which the pixels' spread sets (a few noisy pixels widen it). Where the bound is
+    above `within` and the estimate below it, the pilots take 4x the samples (up to
+    CACHE_PILOT_MAX) to decide."""
     pair = [Marcher(scene, pilot, **{**settings, **PILOT_CACHE, "mode": mode}) for mode in ("cache", "cache_unbiased")]
-    half = max(1, PILOT_SAMPLES // 2)
-    first = []
-    for m in pair:
-        m.render(half, samples_per_pass=half)
-        first.append(m.image())
-        m.render(half, samples_per_pass=half)
-    both = [m.image() for m in pair]
-    second = [2.0 * b - a for a, b in zip(first, both)]
-    # In 8-bit sRGB (the budget's measure), about the cache's image: the error of the mean
-    # difference, and the noise of that mean (half the halves' difference).
-    base = both[0]
-    error = images.rms_255(both[1], base, exposure)
-    noise = 0.5 * images.rms_255(base + first[1] - first[0], base + second[1] - second[0], exposure)
-    return error, noise
+    samples = CACHE_PILOT_SAMPLES
+    while True:
+        first = []
+        for m in pair:  # the first half of the samples, then the second
+            m.render(samples // 2 - m.samples, samples_per_pass=samples // 2 - m.samples)
+            first.append(m.image())
+            m.render(samples // 2, samples_per_pass=samples // 2)
+        both = [m.image() for m in pair]
+        second = [2.0 * b - a for a, b in zip(first, both)]
+        # In 8-bit sRGB (the budget's measure) about the cache's image, to first order: a
+        # rare bright sample saturates sRGB in one half and its mean alike, which would count
+        # as bias (at 32 spp on room_fire at 20 s 1.05 where 128 and 512 spp measure 0.6).
+        slope = images.srgb8_slope(both[0], exposure)
+        mean_difference = slope * (both[1] - both[0])[..., :3]
+        half_difference = slope * (0.5 * ((first[1] - first[0]) - (second[1] - second[0])))[..., :3]
+        bias_squared = (mean_difference ** 2 - half_difference ** 2).ravel()
+        estimate = bias_squared.mean()
+        bound = math.sqrt(max(estimate + CACHE_BIAS_SIGMAS * bias_squared.std() / math.sqrt(bias_squared.size), 0.0))
+        noise = float(np.sqrt(np.mean(half_difference ** 2)))
+        undecided = within is not None and bound > within and estimate < within ** 2
+        if not undecided or samples >= CACHE_PILOT_MAX:
+            return bound, noise
+        samples *= 4
 
 
 def _pilot_camera(camera: Camera) -> Camera:
@@ -183,34 +215,52 @@ class NoiseModel:
     light that is rarely found (a flame seen through smoke) falls as slowly as spp^-0.25
     (room_fire at t = 10 s: RMS 10 at 4 spp, 3.9 at 256), because a firefly saturates its
     pixel until enough samples dilute it."""
-    noise: float  # at NOISE_SAMPLES[1] spp
+    noise: float  # at samples[1] spp
     falloff: float
     setup_s: float
     seconds_per_sample_pixel: float
+    samples: tuple[int, int] = NOISE_SAMPLES  # the pilots' samples per pixel
 
     def samples_for(self, rms: float) -> float:
         """Never fewer than the pilot's least (below it the fit is not measured: at 1 spp
         the flame's edges alias), unless the image has no noise at all."""
         if self.noise <= 0:
             return 1.0
-        return max(NOISE_SAMPLES[0], NOISE_SAMPLES[1] * (self.noise / rms) ** (1.0 / self.falloff))
+        return max(self.samples[0], self.samples[1] * (self.noise / rms) ** (1.0 / self.falloff))
 
     def noise_at(self, samples: int) -> float:
-        return self.noise * (NOISE_SAMPLES[1] / samples) ** self.falloff
+        return self.noise * (self.samples[1] / samples) ** self.falloff
 
 
 def _noise_model(scene, pilot: Camera, settings: dict) -> NoiseModel:
     noise, seconds, setup = [], 0.0, 0.0
-    for k, spp in enumerate(NOISE_SAMPLES):
-        a, setup, ta = _render(scene, pilot, spp, **{**settings, "seed": 11 + 2 * k})
-        b, _, tb = _render(scene, pilot, spp, **{**settings, "seed": 12 + 2 * k})
+    pilot_samples = NOISE_SAMPLES_CACHE if settings["mode"] == "cache" else NOISE_SAMPLES
+    for k, spp in enumerate(pilot_samples):
+        if settings["mode"] == "cache":
+            # Two passes over one cache: the noise that falls with the samples. Two seeds
+            # would be two caches, whose photons' difference (frozen into each, and counted
+            # in its error by _cache_error) does not fall, and would ask for samples in vain.
+            t = time.perf_counter()
+            m = Marcher(scene, pilot, **{**settings, **PILOT_CACHE, "seed": 11 + 2 * k})
+            m.render(spp, samples_per_pass=spp)
+            a = m.image()
+            ta = time.perf_counter() - t
+            t = time.perf_counter()
+            m.render(spp, samples_per_pass=spp)
+            tb = time.perf_counter() - t
+            b = 2.0 * m.image() - a
+            setup = ta - tb  # the first pass's time beyond the second's: the cache's build
+        else:
+            a, setup, ta = _render(scene, pilot, spp, **{**settings, "seed": 11 + 2 * k})
+            b, _, tb = _render(scene, pilot, spp, **{**settings, "seed": 12 + 2 * k})
         noise.append(images.rms_255(a, b, images.auto_exposure(0.5 * (a + b))) / math.sqrt(2.0))
         seconds = 0.5 * (ta + tb)  # the time per sample comes from the larger pilot
     ratio = noise[0] / noise[1] if noise[1] > 0 else 2.0
     # Between 0.2 (slower would ask for more samples than any budget allows) and 0.5 (noise
     # without fireflies; faster is pilot noise).
-    falloff = min(0.5, max(0.2, math.log(max(ratio, 1.0)) / math.log(NOISE_SAMPLES[1] / NOISE_SAMPLES[0])))
-    return NoiseModel(noise[1], falloff, setup, seconds / (NOISE_SAMPLES[1] * pilot.width * pilot.height))
+    falloff = min(0.5, max(0.2, math.log(max(ratio, 1.0)) / math.log(pilot_samples[1] / pilot_samples[0])))
+    return NoiseModel(noise[1], falloff, setup, seconds / (pilot_samples[1] * pilot.width * pilot.height),
+                      pilot_samples)
 
 
 def _blocked(scene: RenderScene, origin, points: np.ndarray) -> np.ndarray:
@@ -383,15 +433,17 @@ class Planner:
                 # The lighting cache holds every order for the cost of one build: its error is
                 # its resolution's bias, measured here against the reference pilot (an upper
                 # bound: the pilot's own noise is in the difference).
-                cache_err, cache_noise = _cache_error(scene, pilot, settings, exposure)
+                cache_err, cache_noise = _cache_error(scene, pilot, settings, exposure, half)
                 refine = settings["cache_refine"]
-                if cache_err > half and settings.get("interpolation") == "nearest" and refine < CACHE_REFINE_TRY:
+                for finer in CACHE_REFINE_TRY:
+                    if cache_err <= half or settings.get("interpolation") != "nearest" or finer <= refine:
+                        continue
                     # Its bias is mostly the light's change inside the cells at the flame
                     # (docs/cache.md): the cache with those cells cut finer, if that is enough.
-                    trial = {**settings, "cache_refine": CACHE_REFINE_TRY}
-                    refined_err, refined_noise = _cache_error(scene, pilot, trial, exposure)
+                    refined_err, refined_noise = _cache_error(scene, pilot, {**settings, "cache_refine": finer},
+                                                              exposure, half)
                     if refined_err <= half:
-                        settings["cache_refine"] = refine = CACHE_REFINE_TRY
+                        settings["cache_refine"] = refine = finer
                         cache_err, cache_noise = refined_err, refined_noise
                 if cache_err <= half:
                     spent += cache_err
@@ -471,7 +523,7 @@ class Planner:
         left = max(budget - spent, 1e-3)
         wanted = max(1, math.ceil(model.samples_for(left)))
         samples = int(min(MAX_SAMPLES, wanted))
-        reason = (f"pilot noise RMS {model.noise:.2f} at {NOISE_SAMPLES[1]} spp, falling as spp^-{model.falloff:.2f} "
+        reason = (f"pilot noise RMS {model.noise:.2f} at {model.samples[1]} spp, falling as spp^-{model.falloff:.2f} "
                   "(measured)")
         if reuse:
             reason += " (calibration of an earlier frame)"

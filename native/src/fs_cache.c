@@ -36,8 +36,13 @@
 #define FS_CACHE_BATCH 1024   /* photons per work item */
 #define FS_CACHE_BITS 40      /* fixed point: the largest possible deposit is at most 2^40 quanta */
 #define FS_CACHE_RR 0.1       /* Russian roulette below this share of the photon's first weight */
-#define FS_CACHE_SUMS 11      /* per voxel: phi single RGB, phi multiple RGB, the flux vector of the luminance, and
-                               * the luminance of phi single and multiple from the odd-numbered photons alone */
+/* The sums per voxel: phi single RGB, phi multiple RGB, the luminance of phi single and
+ * multiple from the odd-numbered photons alone, and where there are surfaces the luminance's
+ * half-range fluxes (+x, -x, +y, -y, +z, -z: what a surface facing each way receives). */
+#define FS_SUM_ODD 6
+#define FS_SUM_FLUX 8
+#define FS_CACHE_SUMS_BARE 8
+#define FS_CACHE_SUMS_LIT 14
 #define FS_SUB_MOST_PER_CELL 1 /* the sub-cells in all at most as many as the grid's cells (else fewer cuts), */
 #define FS_SUB_MOST_SMALL (1u << 19) /* or 2^19 on small grids: at most 112 bytes a cell more, or 59 MB */
 
@@ -48,8 +53,8 @@ typedef struct {
 
 typedef struct {
     FsRenderer *r;
-    volatile long long *acc;  /* FS_CACHE_SUMS per voxel (single RGB, multiple RGB, the luminance's flux
-                               * vector) in quanta, added atomically */
+    volatile long long *acc;  /* sums per voxel (FS_SUM_*) in quanta, added atomically */
+    int sums;                 /* FS_CACHE_SUMS_LIT with surfaces, else FS_CACHE_SUMS_BARE */
     FsCacheSeg **segs;        /* per thread: one flight's voxels */
     size_t max_segs;
     double quantum;           /* W m per quantum */
@@ -167,12 +172,14 @@ typedef struct {
 } FsWeightQ;
 
 /* The deposits of one track length (m) in voxel v: phi of the order's RGB (single at 0,
- * multiple at 3), the net flux F = \int L w dw (of the luminance, every order: the
- * surfaces' irradiance) and, for the odd-numbered photons, the order's luminance at 9.
- * Integer additions commute, so the threads' atomic adds give the same sum in any order. */
-static inline void cache_deposit(volatile long long *acc, size_t v, int order, const FsWeightQ *wq, const double dir[3],
-                                 double track, int odd) {
-    volatile long long *cell = acc + FS_CACHE_SUMS * v;
+ * multiple at 3); for the odd-numbered photons, the order's luminance (FS_SUM_ODD); with
+ * surfaces, the half-range fluxes H = \int L max(0, +-w_a) dw of the luminance (every order;
+ * FS_SUM_FLUX, two per axis, the one the direction's sign picks), the irradiance of a
+ * surface facing the other way (Eq. C.5). Integer additions commute, so the threads'
+ * atomic adds give the same sum in any order. */
+static inline void cache_deposit(volatile long long *acc, int sums, size_t v, int order, const FsWeightQ *wq,
+                                 const double dir[3], double track, int odd) {
+    volatile long long *cell = acc + (size_t)sums * v;
     for (int a = 0; a < 3; ++a) {
         const long long q = to_quanta(wq->rgb[a] * track);
         if (q) fs_atomic_add64(cell + (order ? 3 : 0) + a, q);
@@ -182,12 +189,13 @@ static inline void cache_deposit(volatile long long *acc, size_t v, int order, c
      * (fs_cache_noise_rows), measured rather than modelled */
     if (odd) {
         const long long q = to_quanta(l);
-        if (q) fs_atomic_add64(cell + 9 + (order ? 1 : 0), q);
+        if (q) fs_atomic_add64(cell + FS_SUM_ODD + (order ? 1 : 0), q);
     }
-    for (int a = 0; a < 3; ++a) {
-        const long long q = to_quanta(l * dir[a]);
-        if (q) fs_atomic_add64(cell + 6 + a, q);
-    }
+    if (sums > FS_SUM_FLUX)
+        for (int a = 0; a < 3; ++a) {
+            const long long q = to_quanta(l * fabs(dir[a]));
+            if (q) fs_atomic_add64(cell + FS_SUM_FLUX + 2 * a + (dir[a] < 0.0), q);
+        }
 }
 
 /* A flight's chord [ta, tb] through refined cell v (its walker segment seg, extinction st,
@@ -326,8 +334,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                      * BIASED in trilinear mode: the half cell's mean extinction (second order
                      * in its variation across a half cell). */
                     const double em = expm1(-tau_seg);
-                    cache_deposit(acc, v, order > 0, &wq, dir, T_in * transmittance_integral_em(tau_seg, len, em),
-                                  (int)(index & 1));
+                    cache_deposit(acc, job->sums, v, order > 0, &wq, dir,
+                                  T_in * transmittance_integral_em(tau_seg, len, em), (int)(index & 1));
                     if (job->acc_sub && fs_sub_first(r, v) >= 0)
                         deposit_sub(job, v, &seg, o, dir, T_in, tau_seg / len, order > 0, &wq, (int)(index & 1));
                     if (tau_seg > 0) {
@@ -412,12 +420,14 @@ int fs_build_cache(FsRenderer *r, uint64_t photons) {
     int status = -1;
     job.source_cdf = (double *)malloc((size_t)job.n_sources * sizeof(double));
     job.source_rgb = (double *)malloc(3 * (size_t)job.n_sources * sizeof(double));
-    job.acc = (volatile long long *)calloc(FS_CACHE_SUMS * n, sizeof(long long));
+    job.sums = r->bvh ? FS_CACHE_SUMS_LIT : FS_CACHE_SUMS_BARE; /* no surfaces, no fluxes to read */
+    job.acc = (volatile long long *)calloc((size_t)job.sums * n, sizeof(long long));
     job.segs = (FsCacheSeg **)calloc((size_t)threads, sizeof(FsCacheSeg *));
     float *single = (float *)calloc(3 * n, sizeof(float)), *multiple = (float *)calloc(3 * n, sizeof(float));
-    float *flux = (float *)calloc(3 * n, sizeof(float)), *half = (float *)calloc(2 * n, sizeof(float));
+    float *flux = r->bvh ? (float *)calloc(6 * n, sizeof(float)) : NULL, *half = (float *)calloc(2 * n, sizeof(float));
     float *sub_phi = NULL;
-    if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple || !flux || !half)
+    if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple || (r->bvh && !flux) ||
+        !half)
         goto done;
     if (choose_refined(r)) goto done;
     if (r->cache_n_sub) {
@@ -467,12 +477,13 @@ int fs_build_cache(FsRenderer *r, uint64_t photons) {
     const double volume = r->grid.d[0] * r->grid.d[1] * r->grid.d[2];
     const double k = job.quantum / (4.0 * FS_PI * volume);
     FS_FOR_RUN_CELLS(&r->grid, rs, v) { /* photons deposit nowhere else; the rest stays untouched zero pages */
-        for (int a = 0; a < FS_CACHE_SUMS; ++a) {
-            float value = (float)(k * (double)job.acc[FS_CACHE_SUMS * v + a]);
+        const volatile long long *sums = job.acc + (size_t)job.sums * v;
+        for (int a = 0; a < job.sums; ++a) {
+            float value = (float)(k * (double)sums[a]);
             if (a < 3) single[3 * v + a] = value;
-            else if (a < 6) multiple[3 * v + a - 3] = value;
-            else if (a < 9) flux[3 * v + a - 6] = value;
-            else half[2 * v + a - 9] = value;
+            else if (a < FS_SUM_ODD) multiple[3 * v + a - 3] = value;
+            else if (a < FS_SUM_FLUX) half[2 * v + a - FS_SUM_ODD] = value;
+            else flux[6 * v + a - FS_SUM_FLUX] = value;
         }
     }
     /* the sub-cells: r^3 times the density of their cell's share */

@@ -14,17 +14,17 @@
 static inline double minmod(double a, double b) { return a * b <= 0 ? 0.0 : fabs(a) < fabs(b) ? a : b; }
 
 /* The light the surfaces read (Eq. C.5): per cell the fluence phi / 4pi of every order
- * (RGB) and the net flux / 4pi of the luminance; 0 in solid cells. */
+ * (RGB) and the six half-range fluxes / 4pi of the luminance; 0 in solid cells. */
+#define FS_SURFACE_ROW 9
 static int cache_surface_light(FsRenderer *r) {
     const FsGrid *g = &r->grid;
-    float *out = (float *)calloc(6 * g->n_voxels, sizeof(float));
+    float *out = (float *)calloc(FS_SURFACE_ROW * g->n_voxels, sizeof(float));
     if (!out) return -1;
     FS_FOR_RUN_CELLS(g, rs, v) {
         if (fs_cell_solid(g, v)) continue;
-        for (int c = 0; c < 3; ++c) {
-            out[6 * v + c] = r->cache_single[3 * v + c] + r->cache_multiple[3 * v + c];
-            out[6 * v + 3 + c] = r->cache_flux[3 * v + c];
-        }
+        float *row = out + FS_SURFACE_ROW * v;
+        for (int c = 0; c < 3; ++c) row[c] = r->cache_single[3 * v + c] + r->cache_multiple[3 * v + c];
+        for (int c = 0; c < 6; ++c) row[3 + c] = r->cache_flux[6 * v + c];
     }
     r->cache_surface = out;
     return 0;
@@ -385,19 +385,21 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
 }
 
 /* A surface's reflected radiance in cache mode (Eq. S.2) from the photons: the incident
- * irradiance on a surface of normal n (facing the camera) by the P1 (first-moment)
- * reconstruction of the radiance in the medium cell in front of it,
- *   E = phi / 4 - F . n / 2   (Eq. C.5),
- * with phi the cell's fluence (every order, linear in the cell) and F its net flux (the
- * photons' tracks times their directions), so L_r = rho E / pi = rho (phi/4pi) (1 - 2 F.n
- * / phi) with the colour of phi. Every light the photons carry (fire, lamps, world, other
- * surfaces) and no Monte-Carlo noise. BIASED: the cells' light, linear in angle (exact for
- * an isotropic field and for light crossing a cell evenly; a beam straight onto the
- * surface reads 3/4 of it), clamped to [0, 4] phi/4pi (at most a collimated beam), and
- * blended between the cells' centres and over a cell along the surface. */
-/* The irradiance factor phi (1 - 2 F.n / phi) (RGB) at q, blended trilinearly between
- * the eight cells' centres about it, cells without light (behind the surface, where no
- * photon goes, or solid) left out and the weights renormalised; the weight found. */
+ * irradiance on a surface of normal n (facing the camera) from the half-range fluxes of the
+ * medium cell in front of it, H_a+- = \int L max(0, +-w_a) dw, the light crossing it in
+ * each direction along each axis (the photons' tracks times |w_a|, by the sign of w_a):
+ *   E = sum_a n_a^2 H_a(towards the surface)   (Eq. C.5),
+ * exact for a surface facing along an axis (FDS's obstructions and walls) whatever the
+ * light's directions, and for any n in isotropic light (H = phi / 4); the light the
+ * surface sends back (moving away from it) is not counted. L_r = rho E / pi, with the colour
+ * of phi: every light the photons carry (fire, lamps, world, other surfaces) and no Monte-
+ * Carlo noise. BIASED: the cell's light over its volume rather than at the surface, blended
+ * between the cells' centres and over a cell along the surface; for a tilted surface the
+ * weights n_a^2 (a beam along an axis onto a surface at 45 degrees reads 0.71 of its
+ * irradiance, 0.5 with this weighting). */
+/* The irradiance factor (4 E / phi) phi (RGB) at q, blended trilinearly between the eight
+ * cells' centres about it, cells without light (behind the surface, where no photon goes,
+ * or solid) left out and the weights renormalised; the weight found. */
 static double surface_light_at(const FsRenderer *r, const double q[3], const double n[3], double e[3]) {
     const FsGrid *g = &r->grid;
     double w[3];
@@ -420,11 +422,14 @@ static double surface_light_at(const FsRenderer *r, const double q[3], const dou
         if (!(wc > 0)) continue;
         const size_t v = fs_cell_index(g, ijk);
         if (v == FS_NO_VOXEL) continue; /* between blocks: no cell, no light */
-        const float *light = r->cache_surface + 6 * v;
+        const float *light = r->cache_surface + FS_SURFACE_ROW * v;
         const double phi[3] = {light[0], light[1], light[2]};
         const double lum = fs_luminance_rgb(phi);
         if (!(lum > 0)) continue;
-        double factor = 1.0 - 2.0 * (light[3] * n[0] + light[4] * n[1] + light[5] * n[2]) / lum;
+        /* light reaching a surface facing +a moves along -a: the second of the axis's pair */
+        double incident = 0.0;
+        for (int a = 0; a < 3; ++a) incident += n[a] * n[a] * light[3 + 2 * a + (n[a] > 0.0)];
+        double factor = 4.0 * incident / lum; /* 1 in isotropic light, 4 for a beam onto the surface */
         factor = factor < 0.0 ? 0.0 : factor > 4.0 ? 4.0 : factor;
         for (int a = 0; a < 3; ++a) e[a] += wc * phi[a] * factor;
         wsum += wc;

@@ -84,7 +84,8 @@ struct FsRenderer {
     volatile long cancel;    /* fs_renderer_cancel: while set, a pass's threads stop (fs_cancelled) */
     float *cache_single, *cache_multiple; /* cache mode: phi / (4 pi) per voxel, W/(m2 sr) RGB, by order */
     float *cache_lin;        /* cache mode: phi/4pi and its slopes per voxel (fs_cache_linearise), read by camera rays */
-    float *cache_flux;       /* cache mode, while building: the net flux / 4pi of the luminance per voxel */
+    float *cache_flux;       /* cache mode with surfaces, while building: the six half-range fluxes / 4pi of the
+                              * luminance per voxel (+x, -x, +y, -y, +z, -z) */
     float *cache_half;       /* cache mode, while building: phi / 4pi's luminance (single, multiple) from half the photons */
     /* cache mode, finer cells near the fire (cache_refine; fs_cache_sub.h): per cell its first sub-cell + 1, or 0
      * (fs_sub_first) */
@@ -93,7 +94,8 @@ struct FsRenderer {
     size_t cache_n_sub;      /* sub-cells in all */
     float *cache_sub_phi;    /* while building: per sub-cell the luminance of phi / 4pi single and multiple, and the half's two */
     float *cache_sub_lin;    /* per sub-cell, cache_lin's row: read by camera rays and fs_cache_phi_at */
-    float *cache_surface;    /* cache mode: phi / 4pi (RGB) and the flux / 4pi per voxel, smoothed, for surfaces (Eq. C.5) */
+    float *cache_surface;    /* cache mode with surfaces: phi / 4pi (RGB) and the six half-range fluxes / 4pi per
+                              * voxel, for the surfaces' irradiance (Eq. C.5) */
 };
 
 typedef struct {
