@@ -16,6 +16,7 @@ import json
 import os
 import sys
 import time
+from collections import Counter
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -177,7 +178,10 @@ def write_report(records) -> None:
     within = sum(r["rms_vs_all_effects"] <= allowed(r) + r["all_effects_rms_vs_rte"] for r in ran)
     within_rte = sum(r["rms_vs_rte"] <= allowed(r) + r["rte_noise_rms"] for r in ran)
     capped = [r for r in ran if r["estimated_rms"] > r["budget_rms"]]
-    modes = {m: sum(r["mode"] == m for r in ran) for m in ("thesis", "reference")}
+    mode_names = {"thesis": "thesis mode (single scattering)", "reference": "the reference estimator",
+                  "cache": "the lighting cache", "cache_unbiased": "the cache corrected to the reference (unbiased)"}
+    chosen = ", ".join(f"{mode_names.get(m, m)} in {n}" for m, n in
+                       sorted(Counter(r["mode"] for r in ran).items(), key=lambda kv: -kv[1]))
     faster = [r for r in ran if r["speedup"] > 1]
     ratio = sum(r["thesis_all_effects_seconds"] for r in ran) / sum(r["seconds"] for r in ran)
     lines += ["", (f"Within budget against the all-effects render (RMS at most the budget plus that render's own "
@@ -187,15 +191,15 @@ def write_report(records) -> None:
                    "time, said so, and are held to the error they stated instead. "
                    f"{len(records) - len(ran)} plans not run because the planner estimated them above "
                    f"{MAX_SECONDS:.0f} s."),
-              "", (f"Modes chosen: thesis mode (single scattering) in {modes['thesis']} runs, the reference "
-                   f"estimator (multiple scattering kept) in {modes['reference']}. The planner was faster than the "
+              "", (f"Modes chosen (runs): {chosen}. The planner was faster than the "
                    f"all-effects render in {len(faster)} of {len(ran)} runs: where it drops scattering, crops the "
                    "grid or needs fewer samples. Where it keeps every effect its image is the all-effects render "
                    "plus the pilots' time, so its speed-up is below 1 by what planning costs. The thesis's own "
                    "way to every effect, its multiple scattering with 5 directions, would take the 'thesis all "
                    f"effects' column at the plan's samples (timed in the same run at {THESIS_SAMPLES} spp; time is "
                    f"linear in samples): {ratio:.0f} times the planner's time over all runs. That is the time "
-                   "the planner's choice of the reference estimator for multiple scattering saves."), ""]
+                   "the planner's choice of an estimator of every order (the lighting cache or the reference estimator) "
+                   "saves."), ""]
     with open(os.path.join(ROOT, "docs", "planner.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
 

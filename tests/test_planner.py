@@ -387,3 +387,24 @@ def test_a_final_budget_on_the_demos_view_keeps_the_cache(demo_view):
     plan = Planner().plan(sc, cam, budget="final")
     assert plan.settings["mode"] == "cache", [d.as_dict() for d in plan.decisions]
     assert plan.samples <= 128, [d.as_dict() for d in plan.decisions]
+
+
+def test_the_caches_planned_samples_meet_their_noise_at_the_frames_size(demo_view):
+    """The cache's noise is measured on the frame's own pixels (a random pilot's worth of
+    them), not on a smaller image: on the demo's view at 48x48 the pilot would be 17x17,
+    whose noise at 16 spp (RMS 2.0) is half the frame's (3.8), and the plan took 16 spp for
+    an image RMS 3.7 from the reference under a budget of 2. The planned render's noise,
+    against the same cache at 1024 spp, is within 1.5x what the plan predicts (measured 0.67
+    against 1.18 at 70 spp), and with the bias it states within the budget."""
+    sc, cam = demo_view
+    plan = Planner().plan(sc, cam, budget="final")
+    assert plan.settings["mode"] == "cache", [d.as_dict() for d in plan.decisions]
+    predicted = decided(plan, "samples").estimated_error
+    m = Marcher(plan.scene, cam, **plan.settings)
+    m.render(plan.samples, samples_per_pass=plan.samples)
+    planned = m.image()
+    m.render(1024, samples_per_pass=256)
+    noise = images.rms_255(planned, m.image(), images.auto_exposure(m.image()))
+    assert noise <= 1.5 * predicted, (noise, predicted, plan.samples)
+    assert noise + decided(plan, "scattering").estimated_error <= 1.5 * PRESETS["final"], [d.as_dict() for d in
+                                                                                          plan.decisions]

@@ -232,23 +232,42 @@ class NoiseModel:
         return self.noise * (self.samples[1] / samples) ** self.falloff
 
 
-def _noise_model(scene, pilot: Camera, settings: dict) -> NoiseModel:
+def _frame_pixels(frame: Camera, count: int, seed: int = 7) -> np.ndarray:
+    """`count` pixels of the frame drawn at random without replacement, as a (H, W) mask."""
+    pixels = frame.width * frame.height
+    mask = np.zeros(pixels, bool)
+    mask[np.random.default_rng(seed).choice(pixels, size=min(count, pixels), replace=False)] = True
+    return mask.reshape(frame.height, frame.width)
+
+
+def _noise_model(scene, pilot: Camera, settings: dict, frame: Camera | None = None) -> NoiseModel:
+    """The noise of one image against the samples per pixel, measured at two sample counts.
+    In cache mode on pixels of the frame itself (`frame`, else the pilot), as many as the
+    pilot's drawn at random: its noise is the pixels' area where an edge crosses them (the
+    flame's foot), which depends on the pixels' size and falls unevenly with it (on the
+    demo's view at 16 spp, RMS 2.0, 6.4, 3.8, 0.25 and 0.10 at 17, 24, 48, 100 and 200
+    pixels a side), so a smaller image's noise says little about the frame's."""
     noise, seconds, setup = [], 0.0, 0.0
-    pilot_samples = NOISE_SAMPLES_CACHE if settings["mode"] == "cache" else NOISE_SAMPLES
+    cached = settings["mode"] == "cache"
+    pilot_samples = NOISE_SAMPLES_CACHE if cached else NOISE_SAMPLES
+    frame = frame or pilot
+    mask = _frame_pixels(frame, pilot.width * pilot.height) if cached else None
+    measured_pixels = int(mask.sum()) if cached else pilot.width * pilot.height
     for k, spp in enumerate(pilot_samples):
-        if settings["mode"] == "cache":
+        if cached:
             # Two passes over one cache: the noise that falls with the samples. Two seeds
             # would be two caches, whose photons' difference (frozen into each, and counted
             # in its error by _cache_error) does not fall, and would ask for samples in vain.
+            counts = mask.astype(np.int32) * spp
             t = time.perf_counter()
-            m = Marcher(scene, pilot, **{**settings, **PILOT_CACHE, "seed": 11 + 2 * k})
-            m.render(spp, samples_per_pass=spp)
-            a = m.image()
+            m = Marcher(scene, frame, **{**settings, **PILOT_CACHE, "seed": 11 + 2 * k})
+            m.render_pixels(counts, samples_per_pass=spp)
+            a = m.image()[mask]
             ta = time.perf_counter() - t
             t = time.perf_counter()
-            m.render(spp, samples_per_pass=spp)
+            m.render_pixels(counts, samples_per_pass=spp)
             tb = time.perf_counter() - t
-            b = 2.0 * m.image() - a
+            b = 2.0 * m.image()[mask] - a
             setup = ta - tb  # the first pass's time beyond the second's: the cache's build
         else:
             a, setup, ta = _render(scene, pilot, spp, **{**settings, "seed": 11 + 2 * k})
@@ -259,8 +278,7 @@ def _noise_model(scene, pilot: Camera, settings: dict) -> NoiseModel:
     # Between 0.2 (slower would ask for more samples than any budget allows) and 0.5 (noise
     # without fireflies; faster is pilot noise).
     falloff = min(0.5, max(0.2, math.log(max(ratio, 1.0)) / math.log(pilot_samples[1] / pilot_samples[0])))
-    return NoiseModel(noise[1], falloff, setup, seconds / (pilot_samples[1] * pilot.width * pilot.height),
-                      pilot_samples)
+    return NoiseModel(noise[1], falloff, setup, seconds / (pilot_samples[1] * measured_pixels), pilot_samples)
 
 
 def _blocked(scene: RenderScene, origin, points: np.ndarray) -> np.ndarray:
@@ -518,7 +536,7 @@ class Planner:
         # Samples: the pilot's noise at two sample counts, extrapolated along its fitted
         # fall-off, for what is left of the budget.
         if not (reuse and self._noise_model is not None):
-            self._noise_model = _noise_model(scene, pilot, settings)
+            self._noise_model = _noise_model(scene, pilot, settings, camera)
         model = self._noise_model
         left = max(budget - spent, 1e-3)
         wanted = max(1, math.ceil(model.samples_for(left)))
