@@ -220,15 +220,16 @@ def sample_case():
 
 def _scattered_spread(scene, cam, seeds, **settings):
     """The measured noise of the cache in the image: the RMS over pairs of seeds of their
-    scattered light's difference over sqrt(2), relative to the whole image (as the relative
-    L2 error), and the noise each build reported of itself."""
+    photons' light's difference (scattered, and on the surfaces) over sqrt(2), relative to
+    the whole image (as the relative L2 error), and the noise each build reported of itself."""
     from firesmoke_addon.render.marcher import Marcher
 
     images, reported = [], []
     for seed in seeds:
         m = Marcher(scene, cam, mode="cache", cache_noise=0.0, seed=seed, **settings)
         m.render(64, samples_per_pass=64)
-        images.append((m.image("single")[..., :3] + m.image("multiple")[..., :3], m.image()[..., :3]))
+        photons_light = sum(m.image(layer)[..., :3] for layer in ("single", "multiple", "surface"))
+        images.append((photons_light, m.image()[..., :3]))
         reported.append(m.stats()["cache_noise"])
     pairs = [(a, b) for i, a in enumerate(images) for b in images[i + 1:]]
     measured = [np.sum((a[0] - b[0]) ** 2) / (0.5 * np.sum(a[1] ** 2 + b[1] ** 2)) / 2 for a, b in pairs]
@@ -251,6 +252,21 @@ def test_the_cache_measures_its_own_noise_in_the_image(sample_case, photons, ref
     measured, reported = _scattered_spread(sample_case, Camera(width=48, height=48, **DEFAULT_CAMERA), range(1, 6),
                                            cache_photons=photons, cache_refine=refine)
     assert 0.002 < measured < 0.03
+    assert abs(reported / measured - 1) < 0.35, (reported, measured)
+
+
+def test_the_cache_measures_the_noise_on_the_surfaces_too():
+    """room_fire_small at 12 s with its walls and obstructions as surfaces, the demo's
+    camera: a ray that ends on a surface adds the surface's light from the halves' difference
+    of the half-range fluxes to the noise (Eq. C.6). At 2^16 photons the report is within 35%
+    of the noise between five builds (measured 0.99% against 1.07%); without the surfaces'
+    part it reported 0.65%, the medium's alone, and took no more photons for the walls."""
+    from firesmoke_addon.demo import DEFAULT_CAMERA
+    from firesmoke_addon.render.marcher import Camera
+
+    measured, reported = _scattered_spread(room_with_surfaces(), Camera(width=48, height=27, **DEFAULT_CAMERA),
+                                           range(1, 6))
+    assert 0.004 < measured < 0.03, measured
     assert abs(reported / measured - 1) < 0.35, (reported, measured)
 
 

@@ -38,11 +38,13 @@
 #define FS_CACHE_RR 0.1       /* Russian roulette below this share of the photon's first weight */
 /* The sums per voxel: phi single RGB, phi multiple RGB, the luminance of phi single and
  * multiple from the odd-numbered photons alone, and where there are surfaces the luminance's
- * half-range fluxes (+x, -x, +y, -y, +z, -z: what a surface facing each way receives). */
+ * half-range fluxes (+x, -x, +y, -y, +z, -z: what a surface facing each way receives), of
+ * all the photons and of the odd-numbered ones (the surfaces' noise, Eq. C.6). */
 #define FS_SUM_ODD 6
 #define FS_SUM_FLUX 8
+#define FS_SUM_FLUX_ODD 14
 #define FS_CACHE_SUMS_BARE 8
-#define FS_CACHE_SUMS_LIT 14
+#define FS_CACHE_SUMS_LIT 20
 #define FS_SUB_MOST_PER_CELL 1 /* the sub-cells in all at most as many as the grid's cells (else fewer cuts), */
 #define FS_SUB_MOST_SMALL (1u << 19) /* or 2^19 on small grids: at most 112 bytes a cell more, or 59 MB */
 
@@ -194,7 +196,10 @@ static inline void cache_deposit(volatile long long *acc, int sums, size_t v, in
     if (sums > FS_SUM_FLUX)
         for (int a = 0; a < 3; ++a) {
             const long long q = to_quanta(l * fabs(dir[a]));
-            if (q) fs_atomic_add64(cell + FS_SUM_FLUX + 2 * a + (dir[a] < 0.0), q);
+            if (!q) continue;
+            const int bin = 2 * a + (dir[a] < 0.0);
+            fs_atomic_add64(cell + FS_SUM_FLUX + bin, q);
+            if (odd) fs_atomic_add64(cell + FS_SUM_FLUX_ODD + bin, q);
         }
 }
 
@@ -424,7 +429,7 @@ int fs_build_cache(FsRenderer *r, uint64_t photons) {
     job.acc = (volatile long long *)calloc((size_t)job.sums * n, sizeof(long long));
     job.segs = (FsCacheSeg **)calloc((size_t)threads, sizeof(FsCacheSeg *));
     float *single = (float *)calloc(3 * n, sizeof(float)), *multiple = (float *)calloc(3 * n, sizeof(float));
-    float *flux = r->bvh ? (float *)calloc(6 * n, sizeof(float)) : NULL, *half = (float *)calloc(2 * n, sizeof(float));
+    float *flux = r->bvh ? (float *)calloc(12 * n, sizeof(float)) : NULL, *half = (float *)calloc(2 * n, sizeof(float));
     float *sub_phi = NULL;
     if (!job.source_cdf || !job.source_rgb || !job.acc || !job.segs || !single || !multiple || (r->bvh && !flux) ||
         !half)
@@ -483,7 +488,7 @@ int fs_build_cache(FsRenderer *r, uint64_t photons) {
             if (a < 3) single[3 * v + a] = value;
             else if (a < FS_SUM_ODD) multiple[3 * v + a - 3] = value;
             else if (a < FS_SUM_FLUX) half[2 * v + a - FS_SUM_ODD] = value;
-            else flux[6 * v + a - FS_SUM_FLUX] = value;
+            else flux[12 * v + a - FS_SUM_FLUX] = value; /* all the photons' six, then the odd ones' */
         }
     }
     /* the sub-cells: r^3 times the density of their cell's share */

@@ -14,19 +14,28 @@
 static inline double minmod(double a, double b) { return a * b <= 0 ? 0.0 : fabs(a) < fabs(b) ? a : b; }
 
 /* The light the surfaces read (Eq. C.5): per cell the fluence phi / 4pi of every order
- * (RGB) and the six half-range fluxes / 4pi of the luminance; 0 in solid cells. */
+ * (RGB) and the six half-range fluxes / 4pi of the luminance; 0 in solid cells. And the
+ * same rows with the even-numbered photons' fluxes less the odd ones' (all less twice the
+ * odd), the field of the surfaces' own noise that Eq. C.6 reads as the medium's. */
 #define FS_SURFACE_ROW 9
 static int cache_surface_light(FsRenderer *r) {
     const FsGrid *g = &r->grid;
     float *out = (float *)calloc(FS_SURFACE_ROW * g->n_voxels, sizeof(float));
-    if (!out) return -1;
+    float *noise = (float *)calloc(FS_SURFACE_ROW * g->n_voxels, sizeof(float));
+    if (!out || !noise) { free(out); free(noise); return -1; }
     FS_FOR_RUN_CELLS(g, rs, v) {
         if (fs_cell_solid(g, v)) continue;
-        float *row = out + FS_SURFACE_ROW * v;
-        for (int c = 0; c < 3; ++c) row[c] = r->cache_single[3 * v + c] + r->cache_multiple[3 * v + c];
-        for (int c = 0; c < 6; ++c) row[3 + c] = r->cache_flux[6 * v + c];
+        float *row = out + FS_SURFACE_ROW * v, *row_noise = noise + FS_SURFACE_ROW * v;
+        const float *flux = r->cache_flux + 12 * v;
+        for (int c = 0; c < 3; ++c)
+            row[c] = row_noise[c] = r->cache_single[3 * v + c] + r->cache_multiple[3 * v + c];
+        for (int c = 0; c < 6; ++c) {
+            row[3 + c] = flux[c];
+            row_noise[3 + c] = flux[c] - 2.0f * flux[6 + c];
+        }
     }
     r->cache_surface = out;
+    r->cache_surface_noise = noise;
     return 0;
 }
 
@@ -400,7 +409,8 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
 /* The irradiance factor (4 E / phi) phi (RGB) at q, blended trilinearly between the eight
  * cells' centres about it, cells without light (behind the surface, where no photon goes,
  * or solid) left out and the weights renormalised; the weight found. */
-static double surface_light_at(const FsRenderer *r, const double q[3], const double n[3], double e[3]) {
+static double surface_light_at(const FsRenderer *r, const float *rows, int clamp, const double q[3],
+                               const double n[3], double e[3]) {
     const FsGrid *g = &r->grid;
     double w[3];
     int c0[3];
@@ -422,7 +432,7 @@ static double surface_light_at(const FsRenderer *r, const double q[3], const dou
         if (!(wc > 0)) continue;
         const size_t v = fs_cell_index(g, ijk);
         if (v == FS_NO_VOXEL) continue; /* between blocks: no cell, no light */
-        const float *light = r->cache_surface + FS_SURFACE_ROW * v;
+        const float *light = rows + FS_SURFACE_ROW * v;
         const double phi[3] = {light[0], light[1], light[2]};
         const double lum = fs_luminance_rgb(phi);
         if (!(lum > 0)) continue;
@@ -430,17 +440,18 @@ static double surface_light_at(const FsRenderer *r, const double q[3], const dou
         double incident = 0.0;
         for (int a = 0; a < 3; ++a) incident += n[a] * n[a] * light[3 + 2 * a + (n[a] > 0.0)];
         double factor = 4.0 * incident / lum; /* 1 in isotropic light, 4 for a beam onto the surface */
-        factor = factor < 0.0 ? 0.0 : factor > 4.0 ? 4.0 : factor;
+        if (clamp) factor = factor < 0.0 ? 0.0 : factor > 4.0 ? 4.0 : factor; /* (the noise field is signed) */
         for (int a = 0; a < 3; ++a) e[a] += wc * phi[a] * factor;
         wsum += wc;
     }
     return wsum;
 }
 
-void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const double n[3], int tri, double out[3]) {
+static void shade_surface(const FsRenderer *r, const float *rows, int clamp, const double p[3], const double n[3],
+                          int tri, double out[3]) {
     const FsGrid *g = &r->grid;
     out[0] = out[1] = out[2] = 0.0;
-    if (!r->cache_surface) return;
+    if (!rows) return;
     /* Half a cell in front of the surface (the light that reaches it), averaged over the
      * surface's plane with a tent of a cell's half-width on a 3x3 lattice: a surface shows
      * its cells' light directly, not integrated along a ray as the smoke's, so the photons'
@@ -460,7 +471,7 @@ void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const doubl
             }
             if (!inside) continue; /* outside the grid: no photon's light there */
             const double tent = (i ? 1.0 : 2.0) * (j ? 1.0 : 2.0);
-            const double wq = surface_light_at(r, q, n, eq);
+            const double wq = surface_light_at(r, rows, clamp, q, n, eq);
             if (!(wq > 0)) continue;
             for (int a = 0; a < 3; ++a) e[a] += tent * eq[a] / wq;
             wsum += tent;
@@ -468,6 +479,16 @@ void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const doubl
     if (!(wsum > 0)) return;
     const float *rho = r->albedo + 3 * (size_t)tri;
     for (int a = 0; a < 3; ++a) out[a] = rho[a] * e[a] / wsum;
+}
+
+void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const double n[3], int tri, double out[3]) {
+    shade_surface(r, r->cache_surface, 1, p, n, tri, out);
+}
+
+double fs_shade_surface_noise(const FsRenderer *r, const double p[3], const double n[3], int tri) {
+    double out[3];
+    shade_surface(r, r->cache_surface_noise, 0, p, n, tri, out);
+    return fs_luminance_rgb(out);
 }
 
 /* The same in trilinear mode, over the walker's half cells, where T, sigma_s and j vary
@@ -584,10 +605,12 @@ void fs_cache_free(FsRenderer *r) {
     free(r->cache_half);
     free(r->cache_lin);
     free(r->cache_surface);
+    free(r->cache_surface_noise);
     free(r->cache_sub_of);
     free(r->cache_sub_phi);
     free(r->cache_sub_lin);
-    r->cache_single = r->cache_multiple = r->cache_flux = r->cache_half = r->cache_lin = r->cache_surface = NULL;
+    r->cache_single = r->cache_multiple = r->cache_flux = r->cache_half = r->cache_lin = NULL;
+    r->cache_surface = r->cache_surface_noise = NULL;
     r->cache_sub_of = NULL;
     r->cache_sub_phi = r->cache_sub_lin = NULL;
     r->cache_n_sub = 0;

@@ -85,7 +85,7 @@ struct FsRenderer {
     float *cache_single, *cache_multiple; /* cache mode: phi / (4 pi) per voxel, W/(m2 sr) RGB, by order */
     float *cache_lin;        /* cache mode: phi/4pi and its slopes per voxel (fs_cache_linearise), read by camera rays */
     float *cache_flux;       /* cache mode with surfaces, while building: the six half-range fluxes / 4pi of the
-                              * luminance per voxel (+x, -x, +y, -y, +z, -z) */
+                              * luminance per voxel (+x, -x, +y, -y, +z, -z), then the odd photons' six */
     float *cache_half;       /* cache mode, while building: phi / 4pi's luminance (single, multiple) from half the photons */
     /* cache mode, finer cells near the fire (cache_refine; fs_cache_sub.h): per cell its first sub-cell + 1, or 0
      * (fs_sub_first) */
@@ -96,6 +96,7 @@ struct FsRenderer {
     float *cache_sub_lin;    /* per sub-cell, cache_lin's row: read by camera rays and fs_cache_phi_at */
     float *cache_surface;    /* cache mode with surfaces: phi / 4pi (RGB) and the six half-range fluxes / 4pi per
                               * voxel, for the surfaces' irradiance (Eq. C.5) */
+    float *cache_surface_noise; /* the same rows with the even less the odd photons' fluxes, until the noise is measured */
 };
 
 typedef struct {
@@ -303,6 +304,8 @@ void fs_cache_free(FsRenderer *r);
 void fs_march_cached(const FsRenderer *r, const double o[3], const double dir[3], double t_max, int with_emission,
                      FsMarch *out);
 void fs_shade_surface_cached(const FsRenderer *r, const double p[3], const double n[3], int tri, double out[3]);
+/* The luminance of the same from the even less the odd photons (the surfaces' noise, Eq. C.6). */
+double fs_shade_surface_noise(const FsRenderer *r, const double p[3], const double n[3], int tri);
 void fs_cache_phi_at(const FsRenderer *r, size_t v, const double p[3], double single[3], double multiple[3]);
 /* fs_reference.c */
 void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],

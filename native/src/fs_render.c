@@ -149,8 +149,9 @@ static void render_row(void *context, int row, int thread) {
  * relative L2 errors of the accuracy report): sqrt(sum D^2 / sum L^2) over a lattice of
  * rays through pixel centres, D the cached light's noise along the ray (the march of the
  * halves' difference, fs_cache_noise_rows, whose variance is the cache's) and L the ray's
- * whole medium light (emission, cached scattering, the world behind). Surfaces are not
- * counted (their light is smoothed along them). 0 where nothing is seen. */
+ * whole light (emission, cached scattering, the world behind, or the surface it ends on);
+ * on a surface D also holds the surface's light from the halves' difference of the
+ * half-range fluxes (Eq. C.5), read as the surface's light is. 0 where nothing is seen. */
 static double cache_image_noise(FsRenderer *r, const float *noise_rows, const float *sub_noise_rows) {
     const int nx = r->cam.width < FS_PROBE_SIDE ? r->cam.width : FS_PROBE_SIDE;
     const int ny = r->cam.height < FS_PROBE_SIDE ? r->cam.height : FS_PROBE_SIDE;
@@ -170,9 +171,16 @@ static double cache_image_noise(FsRenderer *r, const float *noise_rows, const fl
             r->cache_lin = rows;
             r->cache_sub_lin = sub_rows;
             const double bg = m.blocked || tri >= 0 ? 0.0 : m.transmittance;
-            double light[3];
+            double light[3], n = d.single[0] + d.multiple[0];
             for (int a = 0; a < 3; ++a) light[a] = m.emission[a] + m.single[a] + m.multiple[a] + bg * r->s.background[a];
-            const double l = fs_luminance_rgb(light), n = d.single[0] + d.multiple[0];
+            if (tri >= 0 && !m.blocked && m.transmittance > 0.0 && r->cache_surface_noise) {
+                double p[3], normal[3], ls[3];
+                surface_point(r, o, dir, t_surf, tri, p, normal);
+                fs_shade_surface_cached(r, p, normal, tri, ls);
+                for (int a = 0; a < 3; ++a) light[a] += m.transmittance * ls[a];
+                n += m.transmittance * fs_shade_surface_noise(r, p, normal, tri);
+            }
+            const double l = fs_luminance_rgb(light);
             noise2 += n * n;
             light2 += l * l;
         }
@@ -199,6 +207,8 @@ static int build_cache(FsRenderer *r) {
         const double noise = noise_rows ? cache_image_noise(r, noise_rows, sub_noise_rows) : 0.0;
         free(noise_rows);
         free(sub_noise_rows);
+        free(r->cache_surface_noise); /* measured: the surfaces read only their light from here on */
+        r->cache_surface_noise = NULL;
         r->stats.cache_photons = photons;
         r->stats.cache_noise = noise;
         r->stats.cache_build_seconds = fs_seconds() - started;
