@@ -24,11 +24,13 @@ What the planner decides, in order:
   apart. Multiple scattering, when kept, is the reference estimator's (every order,
   unbiased): per sample it costs about what thesis-mode single scattering does, where
   the thesis's 5-direction gather costs hundreds of times more;
-- with the lighting cache (`mode = "cache"`): every order from the cache, its error
-  measured on the pilot against the reference estimator's (that pilot's noise included, so
-  an upper bound), and the whole grid (photons bring light from anywhere); where that error
-  is more than half the budget, the cache corrected by the reference estimator instead
-  (`mode = "cache_unbiased"`: the reference's mean, less noise per second than it);
+- with the lighting cache (`mode = "cache"`): every order from the cache, its bias
+  measured on the pilot against the reference estimator's (the pilot's own noise taken
+  out, the bound two standard errors above the estimate), and the whole grid (photons
+  bring light from anywhere); where that bias is more than half the budget, the cache with
+  the cells at the fire cut 2x2x2, then 4x4x4, and else the cache corrected by the
+  reference estimator (`mode = "cache_unbiased"`: the reference's mean, less noise per
+  second than it); the samples from the cache's noise on the frame's own pixels;
 - lamps: their shadow rays only when a lamp exists and something scatters;
 - light selection (thesis mode): as the settings say (the default, importance, has the least
   noise per time: docs/accuracy.md);
@@ -449,8 +451,8 @@ class Planner:
                                           0.0))
             elif settings["mode"] == "cache":
                 # The lighting cache holds every order for the cost of one build: its error is
-                # its resolution's bias, measured here against the reference pilot (an upper
-                # bound: the pilot's own noise is in the difference).
+                # its resolution's bias (and its photons' frozen noise), bounded here against
+                # the reference pilot, that pilot's own noise taken out.
                 cache_err, cache_noise = _cache_error(scene, pilot, settings, exposure, half)
                 refine = settings["cache_refine"]
                 for finer in CACHE_REFINE_TRY:
@@ -469,7 +471,7 @@ class Planner:
                     decisions.append(Decision("scattering", f"lighting cache, every order{cut}",
                                               f"scattered light read from a per-frame cache (no scattering noise); "
                                               f"the pilot puts it within RMS {cache_err:.2f} of the reference (its own "
-                                              f"noise, RMS {cache_noise:.2f}, included)", cache_err))
+                                              f"noise, RMS {cache_noise:.2f}, taken out)", cache_err))
                 else:
                     # Too biased for this budget: the cache corrected by the reference estimator
                     # converges to the reference, with less noise per second than the reference

@@ -3,11 +3,12 @@
  * (phi linear in each voxel, limited slopes: fs_cache_linearise), the camera march of
  * j + sigma_s phi / 4pi in both interpolation modes (fs_march_cached, Eq. C.3), the value
  * at a point for the control variate of mode "cache_unbiased" (fs_cache_phi_at, Eq. C.4),
- * and the surfaces' irradiance from the photons' flux (fs_shade_surface_cached, Eq. C.5).
+ * and the surfaces' irradiance from the photons' half-range fluxes (fs_shade_surface_cached,
+ * Eq. C.5; fs_shade_surface_noise, the same from the halves' difference, Eq. C.6).
  *
- * References: the limited linear reconstruction inside a cell (van Leer 1979); the P1
- * (first-moment) reconstruction of the radiance (Eq. C.5) as in the diffusion
- * approximation.
+ * References: the limited linear reconstruction inside a cell (van Leer 1979); half-range
+ * fluxes, the two-stream (Schuster-Schwarzschild) split of the radiance by the sign of each
+ * direction cosine, which replaced the P1 (first-moment) reconstruction (docs/theory.md).
  */
 #include "fs_internal.h"
 
