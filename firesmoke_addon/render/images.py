@@ -7,11 +7,16 @@ import zlib
 
 import numpy as np
 
+# The sRGB transfer function (IEC 61966-2-1): linear below the toe, a power above it.
+SRGB_TOE = 0.0031308
+SRGB_SLOPE = 12.92
+SRGB_SCALE, SRGB_OFFSET, SRGB_GAMMA = 1.055, 0.055, 2.4
+
 
 def to_srgb8(linear_rgb: np.ndarray, exposure: float = 1.0) -> np.ndarray:
     """Linear RGB (W/(m2 sr)) times `exposure`, clipped, sRGB-encoded to 0..255 floats."""
     x = np.clip(np.asarray(linear_rgb, dtype=np.float64)[..., :3] * exposure, 0.0, 1.0)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    srgb = np.where(x <= SRGB_TOE, SRGB_SLOPE * x, SRGB_SCALE * np.power(x, 1 / SRGB_GAMMA) - SRGB_OFFSET)
     return srgb * 255.0
 
 
@@ -20,8 +25,8 @@ def srgb8_slope(linear_rgb: np.ndarray, exposure: float = 1.0) -> np.ndarray:
     per pixel and channel: how a small change of the linear image shows in 8-bit sRGB (0
     where the exposure clips)."""
     x = np.asarray(linear_rgb, dtype=np.float64)[..., :3] * exposure
-    power = 1.055 / 2.4 * np.power(np.clip(x, 0.0031308, 1.0), 1 / 2.4 - 1)
-    return np.where(x <= 0.0031308, 12.92, np.where(x < 1.0, power, 0.0)) * 255.0 * exposure
+    power = SRGB_SCALE / SRGB_GAMMA * np.power(np.clip(x, SRGB_TOE, 1.0), 1 / SRGB_GAMMA - 1)
+    return np.where(x <= SRGB_TOE, SRGB_SLOPE, np.where(x < 1.0, power, 0.0)) * 255.0 * exposure
 
 
 def rms_255(image: np.ndarray, reference: np.ndarray, exposure: float) -> float:

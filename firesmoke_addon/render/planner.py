@@ -455,16 +455,17 @@ class Planner:
                 # the reference pilot, that pilot's own noise taken out.
                 cache_err, cache_noise = _cache_error(scene, pilot, settings, exposure, half)
                 refine = settings["cache_refine"]
-                for finer in CACHE_REFINE_TRY:
-                    if cache_err <= half or settings.get("interpolation") != "nearest" or finer <= refine:
-                        continue
+                if cache_err > half and settings.get("interpolation") == "nearest":
                     # Its bias is mostly the light's change inside the cells at the flame
-                    # (docs/cache.md): the cache with those cells cut finer, if that is enough.
-                    refined_err, refined_noise = _cache_error(scene, pilot, {**settings, "cache_refine": finer},
-                                                              exposure, half)
-                    if refined_err <= half:
-                        settings["cache_refine"] = refine = finer
-                        cache_err, cache_noise = refined_err, refined_noise
+                    # (docs/cache.md): the cache with those cells cut finer, the cheaper cut
+                    # first, if one is enough.
+                    for finer in (r for r in CACHE_REFINE_TRY if r > refine):
+                        refined_err, refined_noise = _cache_error(scene, pilot, {**settings, "cache_refine": finer},
+                                                                  exposure, half)
+                        if refined_err <= half:
+                            settings["cache_refine"] = refine = finer
+                            cache_err, cache_noise = refined_err, refined_noise
+                            break
                 if cache_err <= half:
                     spent += cache_err
                     cut = f", cells at the fire cut {refine}x{refine}x{refine}" if refine > 1 else ""
