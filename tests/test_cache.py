@@ -270,6 +270,39 @@ def test_the_cache_measures_the_noise_on_the_surfaces_too():
     assert abs(reported / measured - 1) < 0.35, (reported, measured)
 
 
+def test_the_caches_noise_measurement_is_kept_ray_by_ray(sample_case):
+    """Marcher.cache_probes: None before the build; after it, per ray of the noise
+    measurement (32 x 32 at most, the camera's pixels where fewer) one draw of the noise and
+    the ray's light, whose ratio of root sums of squares is the noise the build reports
+    (Eq. C.6, the same sums in double precision: 1e-4), and whose light is the image's there
+    (the probe through the centre of a pixel against that pixel's mean, whose samples spread
+    over its area: where the light is smooth, their median difference within 10%); the
+    draws have mean about zero (they are differences of independent halves)."""
+    from firesmoke_addon.demo import DEFAULT_CAMERA
+    from firesmoke_addon.render.marcher import Camera, Marcher
+
+    for width, height in ((48, 20), (16, 40)):
+        m = Marcher(sample_case, Camera(width=width, height=height, **DEFAULT_CAMERA), mode="cache",
+                    cache_noise=0.0)
+        assert m.cache_probes() is None
+        m.render(64, samples_per_pass=64)
+        probes = m.cache_probes()
+        assert probes.shape == (min(height, 32), min(width, 32), 4)
+        noise, light = probes[..., 0].astype(np.float64), probes[..., 1:4].astype(np.float64)
+        luminance = light @ np.array([0.2126, 0.7152, 0.0722])
+        reported = m.stats()["cache_noise"]
+        assert abs(np.sqrt((noise ** 2).sum() / (luminance ** 2).sum()) / reported - 1) < 1e-4
+        assert abs(noise.mean()) < 4 * noise.std() / np.sqrt(noise.size)
+        # The probe's pixel: probe (j, i) passes through ((i + 0.5) W / nx, (j + 0.5) H / ny).
+        rows = ((np.arange(probes.shape[0]) + 0.5) * height / probes.shape[0]).astype(int)
+        columns = ((np.arange(probes.shape[1]) + 0.5) * width / probes.shape[1]).astype(int)
+        image = m.image()[..., :3].astype(np.float64).mean(-1)
+        pixel = image[np.ix_(rows, columns)]
+        smooth = (np.abs(np.gradient(image, axis=1)) < 0.05 * image)[np.ix_(rows, columns)] & (pixel > 0)
+        assert smooth.sum() > 20
+        assert np.median(np.abs(light.mean(-1)[smooth] / pixel[smooth] - 1)) < 0.1  # measured 0.7-1.9%
+
+
 def test_the_cache_grows_its_photons_until_its_noise_is_allowed(sample_case):
     """Inside the hot layer (the speed benchmark's camera) 2^16 photons leave the cache 6-10%
     noisy in the image (few reach the smoke beside the camera, which fills the view): at the

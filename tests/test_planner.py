@@ -3,6 +3,8 @@ real case against the image with every effect, for each preset."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -249,15 +251,25 @@ def test_the_lighting_cache_is_planned_with_its_measured_error(preset, tiny_case
     assert err <= 1.5 * PRESETS[preset], (err, [d.as_dict() for d in plan.decisions])
 
 
-def test_a_cache_too_biased_for_the_budget_is_corrected_to_the_reference(tiny_case):
-    """A cache of 64 photons is far from the light; the pilot measures that, and the planner
-    switches to the cache corrected by the reference estimator (unbiased), whose planned
-    render meets the budget (1.5x, as above)."""
+@pytest.mark.parametrize("photons", [8, 64])
+def test_a_cache_of_too_few_photons_takes_more_or_is_corrected_to_the_reference(photons, tiny_case):
+    """A cache of 64 photons is far from the light, mostly by its photons' frozen noise:
+    the planner takes 16x as many (the most it takes), the pilot puts those within the
+    budget, and the plan keeps the cache with them (measured RMS 0.60 from the image with
+    every effect, 16 spp). A cache of 8 photons is too far even at 16x: the planner switches
+    to the cache corrected by the reference estimator (unbiased). Either planned render
+    meets the budget (1.5x, as above)."""
+    from firesmoke_addon.render import planner
+
     sc, cam, ref = tiny_case
-    plan = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": 64}, budget="final")
+    plan = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": photons}, budget="final")
     scattering = decided(plan, "scattering")
-    assert scattering.decision.startswith("lighting cache corrected"), scattering.as_dict()
-    assert plan.settings["mode"] == "cache_unbiased"
+    if photons == 8:
+        assert scattering.decision.startswith("lighting cache corrected"), scattering.as_dict()
+        assert plan.settings["mode"] == "cache_unbiased" and plan.settings["cache_photons"] == photons
+    else:
+        assert scattering.decision == "lighting cache, every order", scattering.as_dict()
+        assert plan.settings["mode"] == "cache" and plan.settings["cache_photons"] == planner.CACHE_GROWTH * photons
     m = Marcher(plan.scene, cam, **plan.settings)
     m.render(plan.samples, samples_per_pass=plan.samples)
     err = images.rms_255(m.image(), ref, images.auto_exposure(ref))
@@ -279,7 +291,7 @@ def test_a_cache_too_biased_at_its_cells_but_not_when_cut_finer_is_refined(tiny_
     def cache_error(scene, pilot, settings, exposure, within=None):
         measured.append(settings["cache_refine"])
         within = within_from is not None and settings["cache_refine"] >= within_from
-        return (0.0, 0.0) if within else (1e3, 0.0)
+        return (0.0, 0.0, 0.0) if within else (1e3, 0.0, 0.0)  # no frozen noise: no more photons
 
     monkeypatch.setattr(planner, "_cache_error", cache_error)
     assert planner.CACHE_REFINE_TRY == tuple(sorted(planner.CACHE_REFINE_TRY)), "the cheaper cut is tried first"
@@ -296,6 +308,74 @@ def test_a_cache_too_biased_at_its_cells_but_not_when_cut_finer_is_refined(tiny_
     assert measured == [1, *planner.CACHE_REFINE_TRY]
     assert plan.settings["mode"] == "cache_unbiased" and plan.settings["cache_refine"] == 1
 
+
+
+def test_a_cache_whose_error_is_its_photons_noise_takes_more_photons_first(tiny_case, monkeypatch):
+    """The decision alone, with the pilot's measure replaced by a cache whose error is a
+    resolution bias plus the photons' frozen noise (falling as 1 / sqrt(photons)): where the
+    frozen noise is over CACHE_FROZEN_SHARE of half the budget, the pilot measures the cache
+    again at the photons that bring it there (a power of 2, at most CACHE_GROWTH x), and the
+    plan keeps them when that is within half the budget, before any cut is tried; where the
+    bias alone is over it, the cuts are tried at those photons, then the unbiased mode, with
+    the photons as asked. A frozen noise below the share takes no more photons."""
+    from firesmoke_addon.render import planner
+
+    sc, cam, _ = tiny_case
+    asked = 1 << 16
+    half = 0.5 * planner.PRESETS["final"]
+    measured = []
+
+    def patch(bias, frozen_at_asked):
+        def cache_error(scene, pilot, settings, exposure, within=None):
+            photons = settings["cache_photons"]
+            measured.append((photons, settings["cache_refine"]))
+            frozen = frozen_at_asked * math.sqrt(asked / photons)
+            return math.hypot(bias, frozen), 0.0, frozen
+        monkeypatch.setattr(planner, "_cache_error", cache_error)
+
+    share = planner.CACHE_FROZEN_SHARE * half
+    patch(0.5 * half, 3 * share)  # 9x the photons for the share: 16x, a power of 2
+    measured.clear()
+    plan = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": asked}, budget="final")
+    assert measured == [(asked, 1), (16 * asked, 1)]
+    assert plan.settings["mode"] == "cache" and plan.settings["cache_photons"] == 16 * asked
+    assert "16x" in decided(plan, "scattering").reason
+
+    patch(0.5 * half, 100 * share)  # beyond the render's growth: capped, still too noisy
+    measured.clear()
+    plan = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": asked}, budget="final")
+    most = planner.CACHE_GROWTH * asked
+    assert measured == [(asked, 1), (most, 1), *((most, r) for r in planner.CACHE_REFINE_TRY)]
+    assert plan.settings["mode"] == "cache_unbiased" and plan.settings["cache_photons"] == asked
+
+    patch(2 * half, 0.9 * share)  # a bias no photons lower: no more photons
+    measured.clear()
+    plan = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": asked}, budget="final")
+    assert measured == [(asked, 1), *((asked, r) for r in planner.CACHE_REFINE_TRY)]
+
+
+def test_the_caches_frozen_noise_is_measured_by_the_cache_itself(demo_view):
+    """frozen_noise (the planner's) from the cache's own noise measurement, ray by ray,
+    against the difference of two caches from other photons read by 256 spp (over sqrt 2;
+    the camera's own noise there is about 0.1) on the demo's view: within 30% (one draw
+    over the 32 x 32 rays; measured 0.56-0.66 against 0.65 at 2^16 photons), and 4x the
+    photons about halve it (0.35-0.37 at 2^18)."""
+    from firesmoke_addon.render import planner
+
+    sc, cam = demo_view
+    probe = Marcher(sc, cam, mode="reference")
+    probe.render(4, samples_per_pass=4)
+    exposure = images.auto_exposure(probe.image())
+    reported = {}
+    for photons in (1 << 16, 1 << 18):
+        caches = [Marcher(sc, cam, mode="cache", cache_noise=0.0, cache_photons=photons, seed=seed) for seed in (1, 2)]
+        for m in caches:
+            m.render(256, samples_per_pass=256)
+        a, b = (m.image() for m in caches)
+        two_caches = float(np.sqrt(np.mean((images.srgb8_slope(a, exposure) * (a - b)[..., :3]) ** 2) / 2))
+        reported[photons] = planner.frozen_noise(caches[0].cache_probes(), exposure)
+        assert abs(reported[photons] / two_caches - 1) < 0.3, (photons, reported[photons], two_caches)
+    assert 0.35 < reported[1 << 18] / reported[1 << 16] < 0.7, reported
 
 
 @pytest.fixture(scope="module")
@@ -332,7 +412,7 @@ def test_the_caches_bias_is_bounded_without_the_pilots_noise(demo_view):
     probe.render(4, samples_per_pass=4)
     exposure = images.auto_exposure(probe.image())
     settings = {"mode": "cache"}
-    bound, _ = planner._cache_error(sc, cam, settings, exposure)
+    bound, _, _ = planner._cache_error(sc, cam, settings, exposure)
 
     samples = 16 * planner.CACHE_PILOT_SAMPLES
     pair = [Marcher(sc, cam, mode=mode, cache_noise=0.0, seed=5) for mode in ("cache", "cache_unbiased")]

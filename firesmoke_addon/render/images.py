@@ -7,6 +7,8 @@ import zlib
 
 import numpy as np
 
+from ..optics.colour import LUMINANCE_WEIGHTS
+
 # The sRGB transfer function (IEC 61966-2-1): linear below the toe, a power above it.
 SRGB_TOE = 0.0031308
 SRGB_SLOPE = 12.92
@@ -43,7 +45,7 @@ def relative_l2(image: np.ndarray, reference: np.ndarray) -> float:
 
 def auto_exposure(reference: np.ndarray, percentile: float = 99.5) -> float:
     """The exposure that maps the given percentile of the reference's luminance to 1."""
-    lum = np.asarray(reference, dtype=np.float64)[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
+    lum = np.asarray(reference, dtype=np.float64)[..., :3] @ LUMINANCE_WEIGHTS
     level = np.percentile(lum, percentile)
     return 1.0 / level if level > 0 else 1.0
 

@@ -229,6 +229,19 @@ class Marcher:
         self._core.read_variance(self._handle, out)
         return out
 
+    def cache_probes(self) -> np.ndarray | None:
+        """The lighting cache's noise measurement (Eq. C.6), ray by ray: (ny, nx, 4) float32
+        over at most 32 x 32 rays through pixel centres of the camera it was built for (rows
+        top to bottom), each one draw of the cached light's noise along the ray (its
+        luminance, W/(m2 sr); the spread of such draws is the cache's noise) and the ray's
+        light (linear RGB). None before a cache is built (cache modes build it in the first
+        pass)."""
+        probes = self._core.cache_probes(self._handle)
+        if probes is None:
+            return None
+        ny, nx, data = probes
+        return np.frombuffer(data, np.float32).reshape(ny, nx, 4).copy()
+
     def stats(self) -> dict:
         return self._core.stats(self._handle)
 

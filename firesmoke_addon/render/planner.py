@@ -64,6 +64,7 @@ import numpy as np
 from .. import core
 from ..core import _core
 from ..fds.grid import GridSpec
+from ..optics.colour import LUMINANCE_WEIGHTS
 from . import images
 from .marcher import Camera, Marcher
 from .scene import RenderScene
@@ -77,6 +78,14 @@ UNBIASED_MODES = ("reference", "cache_unbiased")
 # (docs/cache.md, the demo's view: 1.1% uncut, 1.0% at 2x2x2 for 1.5x the time, 0.5-0.7%
 # at 4x4x4 for 2-4x).
 CACHE_REFINE_TRY = (2, 4)
+# The photons' noise frozen into the cache falls as 1 / sqrt(photons); its cells' bias does
+# not. Where the cache is over half the budget and its frozen noise (measured by the cache
+# itself, `frozen_noise`) is over this share of that half, the pilots take the photons that
+# bring it to the share (powers of 2, at most CACHE_GROWTH x as many, the render's own limit)
+# before they cut its cells: in the room with its walls the cache's error is that noise on
+# the walls (RMS 2.5 at 2^16 photons, 1.3 at 2^18), which no cut lowers.
+CACHE_FROZEN_SHARE = 0.5
+CACHE_GROWTH = _core.CACHE_GROWTH
 # The pilots keep the cache's photons as given (no growth to cache_noise): one build of
 # bounded cost each (a thick, bright medium at 16x the photons took minutes); their extra
 # photon noise only makes the cache's measured error an upper bound. The render grows them.
@@ -147,10 +156,24 @@ def budget_rms(budget) -> float:
     return value
 
 
+def frozen_noise(probes: np.ndarray, exposure: float) -> float:
+    """RMS (on 255) of the photons' noise frozen into a lighting cache, in 8-bit sRGB at
+    `exposure`, from its own noise measurement ray by ray (Marcher.cache_probes): each
+    ray's draw of the noise, in its light's colour, to first order in sRGB about its light.
+    It falls as 1 / sqrt(photons). On room_fire_small with its walls, the demo's view: 2.4-2.7
+    at 2^16 photons and 1.2-1.4 at 2^18, where two caches from other photons differ by 2.7
+    and 1.3 (over sqrt 2); without the walls 0.56-0.66 and 0.35-0.37 against 0.65 and 0.36."""
+    noise, light = probes[..., 0].astype(np.float64), probes[..., 1:4].astype(np.float64)
+    luminance = light @ LUMINANCE_WEIGHTS
+    colour = np.where(luminance[..., None] > 0, light / np.maximum(luminance, 1e-30)[..., None], 1.0)
+    return float(np.sqrt(np.mean((images.srgb8_slope(light, exposure) * noise[..., None] * colour) ** 2)))
+
+
 def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
-                 within: float | None = None) -> tuple[float, float]:
-    """(bias, noise): RMS (on 255) of the lighting cache's error against the transfer
-    equation on the pilot view, an upper bound, and the pilot's noise in measuring it.
+                 within: float | None = None) -> tuple[float, float, float]:
+    """(bias, noise, frozen): RMS (on 255) of the lighting cache's error against the
+    transfer equation on the pilot view, an upper bound; the pilot's noise in measuring
+    it; and the part of the error that is the photons' frozen noise (`frozen_noise`).
     The error is measured as the cache corrected by the reference estimator (mode
     cache_unbiased) less the cache alone. With the same seed both read the same cache (the
     one the render will use) at the same pixel positions, so their difference is the
@@ -168,12 +191,16 @@ def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
     CACHE_PILOT_MAX) to decide."""
     pair = [Marcher(scene, pilot, **{**settings, **PILOT_CACHE, "mode": mode}) for mode in ("cache", "cache_unbiased")]
     samples = CACHE_PILOT_SAMPLES
+    frozen = None
     while True:
         first = []
         for m in pair:  # the first half of the samples, then the second
             m.render(samples // 2 - m.samples, samples_per_pass=samples // 2 - m.samples)
             first.append(m.image())
             m.render(samples // 2, samples_per_pass=samples // 2)
+        if frozen is None:
+            probes = pair[0].cache_probes()
+            frozen = frozen_noise(probes, exposure) if probes is not None else 0.0
         both = [m.image() for m in pair]
         second = [2.0 * b - a for a, b in zip(first, both)]
         # In 8-bit sRGB (the budget's measure) about the cache's image, to first order: a
@@ -188,8 +215,18 @@ def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
         noise = float(np.sqrt(np.mean(half_difference ** 2)))
         undecided = within is not None and bound > within and estimate < within ** 2
         if not undecided or samples >= CACHE_PILOT_MAX:
-            return bound, noise
+            return bound, noise, frozen
         samples *= 4
+
+
+def _photons_for(photons: int, frozen: float, target: float) -> int:
+    """The photons (powers of 2 above `photons`, at most CACHE_GROWTH x as many) that
+    bring a frozen noise of `frozen` at `photons` to `target`, as the render's own growth
+    to cache_noise takes them."""
+    wanted, more = photons * (frozen / target) ** 2, photons
+    while more < wanted and more < photons * CACHE_GROWTH:
+        more *= 2
+    return more
 
 
 def _pilot_camera(camera: Camera) -> Camera:
@@ -453,26 +490,34 @@ class Planner:
                 # The lighting cache holds every order for the cost of one build: its error is
                 # its resolution's bias (and its photons' frozen noise), bounded here against
                 # the reference pilot, that pilot's own noise taken out.
-                cache_err, cache_noise = _cache_error(scene, pilot, settings, exposure, half)
-                refine = settings["cache_refine"]
+                cache_err, cache_noise, frozen = _cache_error(scene, pilot, settings, exposure, half)
+                refine, photons = settings["cache_refine"], settings["cache_photons"]
+                more = _photons_for(photons, frozen, CACHE_FROZEN_SHARE * half) if cache_err > half else photons
+                if more > photons:
+                    # Its error is partly the photons' frozen noise: more photons first.
+                    cache_err, cache_noise, frozen = _cache_error(scene, pilot, {**settings, "cache_photons": more},
+                                                                  exposure, half)
                 if cache_err > half and settings.get("interpolation") == "nearest":
                     # Its bias is mostly the light's change inside the cells at the flame
                     # (docs/cache.md): the cache with those cells cut finer, the cheaper cut
                     # first, if one is enough.
                     for finer in (r for r in CACHE_REFINE_TRY if r > refine):
-                        refined_err, refined_noise = _cache_error(scene, pilot, {**settings, "cache_refine": finer},
-                                                                  exposure, half)
-                        if refined_err <= half:
-                            settings["cache_refine"] = refine = finer
-                            cache_err, cache_noise = refined_err, refined_noise
+                        measured = _cache_error(scene, pilot, {**settings, "cache_photons": more, "cache_refine": finer},
+                                                exposure, half)
+                        if measured[0] <= half:
+                            refine = finer
+                            cache_err, cache_noise, frozen = measured
                             break
                 if cache_err <= half:
                     spent += cache_err
+                    settings["cache_refine"], settings["cache_photons"] = refine, more
                     cut = f", cells at the fire cut {refine}x{refine}x{refine}" if refine > 1 else ""
+                    grown = (f"; {more} photons ({more // photons}x), for their frozen noise (RMS {frozen:.2f})"
+                             if more > photons else "")
                     decisions.append(Decision("scattering", f"lighting cache, every order{cut}",
                                               f"scattered light read from a per-frame cache (no scattering noise); "
                                               f"the pilot puts it within RMS {cache_err:.2f} of the reference (its own "
-                                              f"noise, RMS {cache_noise:.2f}, taken out)", cache_err))
+                                              f"noise, RMS {cache_noise:.2f}, taken out){grown}", cache_err))
                 else:
                     # Too biased for this budget: the cache corrected by the reference estimator
                     # converges to the reference, with less noise per second than the reference

@@ -97,6 +97,9 @@ struct FsRenderer {
     float *cache_surface;    /* cache mode with surfaces: phi / 4pi (RGB) and the six half-range fluxes / 4pi per
                               * voxel, for the surfaces' irradiance (Eq. C.5) */
     float *cache_surface_noise; /* the same rows with the even less the odd photons' fluxes, until the noise is measured */
+    /* the last build's noise measurement, ray by ray (fs_renderer_cache_probes); nx 0 before a build */
+    float cache_probe[FS_PROBE_SIDE * FS_PROBE_SIDE * FS_PROBE_FLOATS];
+    int cache_probe_nx, cache_probe_ny;
 };
 
 typedef struct {

@@ -313,6 +313,23 @@ static PyObject *py_stats(PyObject *self, PyObject *args) {
                          (unsigned long long)s.grid_cells, "grid_bytes", (unsigned long long)s.grid_bytes);
 }
 
+static PyObject *py_cache_probes(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    Handle *h = get_handle(cap);
+    if (!h) return NULL;
+    if (h->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
+        return NULL;
+    }
+    int nx = 0, ny = 0;
+    const float *probes = fs_renderer_cache_probes(h->renderer, &nx, &ny);
+    if (!probes) Py_RETURN_NONE;
+    return Py_BuildValue("(iiy#)", ny, nx, (const char *)probes,
+                         (Py_ssize_t)((size_t)nx * ny * FS_PROBE_FLOATS * sizeof(float)));
+}
+
 static PyMethodDef METHODS[] = {
     {"create", (PyCFunction)(void (*)(void))py_create, METH_VARARGS | METH_KEYWORDS,
      "create(sigma_t, sigma_s=None, emission=None, solid=None, gradient=None, light_index=None, lights=None, "
@@ -334,6 +351,10 @@ static PyMethodDef METHODS[] = {
      "read_variance(handle, out) copies the variance of one sample's combined luminance in each pixel into out "
      "(H, W) float32 (0 below two samples)"},
     {"stats", py_stats, METH_VARARGS, "stats(handle) -> dict"},
+    {"cache_probes", py_cache_probes, METH_VARARGS,
+     "cache_probes(handle) -> None before a lighting cache is built, else (ny, nx, bytes): per ray of the cache's "
+     "noise measurement (rows top to bottom) 4 float32, one draw of the cached light's noise along it (luminance) "
+     "and the ray's light (linear RGB)"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -345,7 +366,8 @@ PyMODINIT_FUNC PyInit__core(void) {
     if (!m) return NULL;
     if (PyModule_AddFunctions(m, fs_py_function_table) || PyModule_AddIntConstant(m, "LAYER_COUNT", FS_LAYER_COUNT) ||
         PyModule_AddIntConstant(m, "LIGHT_FLOATS", FS_LIGHT_FLOATS) ||
-        PyModule_AddIntConstant(m, "LAMP_FLOATS", FS_LAMP_FLOATS)) {
+        PyModule_AddIntConstant(m, "LAMP_FLOATS", FS_LAMP_FLOATS) ||
+        PyModule_AddIntConstant(m, "CACHE_GROWTH", FS_CACHE_GROWTH)) {
         Py_DECREF(m);
         return NULL;
     }

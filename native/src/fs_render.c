@@ -142,8 +142,6 @@ static void render_row(void *context, int row, int thread) {
     }
 }
 
-#define FS_PROBE_SIDE 32  /* the cache's noise is measured on at most 32 x 32 rays through pixel centres */
-#define FS_CACHE_GROWTH 16 /* the photons may grow to 16 x cache_photons to meet cache_noise */
 
 /* The lighting cache's own noise in this camera's image (Eq. C.6), relative to the image (as the
  * relative L2 errors of the accuracy report): sqrt(sum D^2 / sum L^2) over a lattice of
@@ -183,7 +181,12 @@ static double cache_image_noise(FsRenderer *r, const float *noise_rows, const fl
             const double l = fs_luminance_rgb(light);
             noise2 += n * n;
             light2 += l * l;
+            float *probe = r->cache_probe + (size_t)FS_PROBE_FLOATS * (j * nx + i);
+            probe[0] = (float)n;
+            for (int a = 0; a < 3; ++a) probe[1 + a] = (float)light[a];
         }
+    r->cache_probe_nx = nx;
+    r->cache_probe_ny = ny;
     return light2 > 0 ? sqrt(noise2 / light2) : 0.0;
 }
 
@@ -195,6 +198,7 @@ static int build_cache(FsRenderer *r) {
     const double started = fs_seconds();
     uint64_t photons = (uint64_t)r->s.cache_photons;
     const uint64_t most = photons * FS_CACHE_GROWTH;
+    r->cache_probe_nx = r->cache_probe_ny = 0; /* nothing measured until a build is */
     for (;;) {
         int status = fs_build_cache(r, photons);
         if (status == 0 && fs_cache_linearise(r)) status = -1;
@@ -319,6 +323,12 @@ static uint64_t grid_bytes(const FsRenderer *r) {
         bytes += (uint64_t)cells * (size_t)r->n_lights * sizeof(float);
     }
     return bytes;
+}
+
+const float *fs_renderer_cache_probes(const FsRenderer *r, int *nx, int *ny) {
+    *nx = r->cache_probe_nx;
+    *ny = r->cache_probe_ny;
+    return r->cache_probe_nx > 0 ? r->cache_probe : NULL;
 }
 
 FsStats fs_renderer_stats(const FsRenderer *r) {
