@@ -164,14 +164,15 @@ def test_max_depth_counts_the_paths_segments_as_the_reference_does(tiny):
     assert abs(layers[2]["single"].sum() / ref.image("single")[..., :3].sum() - 1) < 0.03
 
 
-@pytest.mark.parametrize("refine", [1, 2])
-def test_the_cache_is_the_same_bits_for_any_thread_count(tiny, refine):
+@pytest.mark.parametrize("refine, interpolation", [(1, "nearest"), (2, "nearest"), (3, "trilinear")])
+def test_the_cache_is_the_same_bits_for_any_thread_count(tiny, refine, interpolation):
     from firesmoke_addon.render.marcher import Marcher
 
     scene, cam = tiny
     images = []
     for threads, seed in ((1, 1), (2, 1), (3, 1), (2, 2)):
-        m = Marcher(scene, cam, mode="cache", cache_photons=1 << 15, threads=threads, seed=seed, cache_refine=refine)
+        m = Marcher(scene, cam, mode="cache", cache_photons=1 << 15, threads=threads, seed=seed, cache_refine=refine,
+                    interpolation=interpolation)
         m.render(2)
         images.append(m.image())
     np.testing.assert_array_equal(images[0], images[1])
@@ -380,6 +381,33 @@ def test_finer_cells_at_the_fire_lower_the_cache_bias(sample_case):
     assert abs(combined[0] / 0.4 - 1) < 0.06, combined
 
 
+def test_finer_cells_at_the_fire_lower_the_cache_bias_in_trilinear_mode(sample_case):
+    """The demo's view in a trilinear medium at 32x32 against the reference estimator in the
+    same mode (2048 spp in two halves: noise 0.26%): the cells cut 2 x 2 x 2 (in trilinear
+    mode the walker's half cells) take the cache at 2^18 photons from the grid's cells' floor
+    to about half, as in nearest mode (measured 1.28% and 0.67%; at 64x64 1.21% and 0.62%)."""
+    from firesmoke_addon.demo import DEFAULT_CAMERA
+    from firesmoke_addon.render.images import relative_l2
+    from firesmoke_addon.render.marcher import Camera, Marcher
+
+    cam = Camera(width=32, height=32, **DEFAULT_CAMERA)
+    halves = []
+    for seed in (1, 2):
+        m = Marcher(sample_case, cam, mode="reference", interpolation="trilinear", seed=seed)
+        m.render(1024, samples_per_pass=256)
+        halves.append(m.image()[..., :3].astype(np.float64))
+    reference = 0.5 * (halves[0] + halves[1])
+    noise = relative_l2(halves[0], halves[1]) / 2
+    errors = {}
+    for refine in (1, 2):
+        m = Marcher(sample_case, cam, mode="cache", interpolation="trilinear", cache_photons=1 << 18,
+                    cache_noise=0.0, cache_refine=refine)
+        m.render(64, samples_per_pass=64)
+        errors[refine] = relative_l2(m.image()[..., :3], reference)
+    assert noise < 0.004, noise
+    assert errors[1] > 0.01 and errors[2] < 0.65 * errors[1], errors
+
+
 def test_cancel_stops_the_cache_build_at_once(tiny):
     """2^30 photons (minutes): cancelled 0.2 s in, the pass returns within 0.1 s with no
     samples, the cache is not kept, and the next pass builds it afresh."""
@@ -458,14 +486,16 @@ def assert_same_mean(a, b):
 
 
 @pytest.mark.parametrize("photons, interpolation, refine", [(1 << 16, "nearest", 1), (1 << 6, "nearest", 1),
-                                                           (1 << 16, "trilinear", 1), (1 << 16, "nearest", 3)])
+                                                           (1 << 16, "trilinear", 1), (1 << 16, "nearest", 3),
+                                                           (1 << 16, "trilinear", 3)])
 def test_the_control_variate_keeps_the_reference_mean_on_a_real_fire(tiny, photons, interpolation, refine):
     """Mode "cache_unbiased" on tiny_burner at 4 s: its mean is the reference estimator's,
     layer by layer, with the default cache, with a cache of 64 photons (far from the
     light: an unbiased control variate must not care how good it is) and in a trilinear
     medium (where the known part is integrated by quadrature: its error would show here),
-    with the cells at the fire cut 3 x 3 x 3 (the collision's value must be the sub-cell's
-    the march integrated), and its noise is lower than the reference's at the same samples with the default
+    with the cells at the fire cut 3 x 3 x 3 in either mode (the collision's value must be
+    the sub-cell's the march integrated, in trilinear mode by quadrature on each sub-cell's
+    piece of the half cell), and its noise is lower than the reference's at the same samples with the default
     cache (measured 3x lower variance of the combined image)."""
     scene, cam = tiny
     spp = 64 if interpolation == "nearest" else 16

@@ -116,7 +116,7 @@ def setting_applies(props, name: str) -> bool:
         "max_depth": props.mode in ("reference", "cache", "cache_unbiased"),
         "cache_photons": props.mode in ("cache", "cache_unbiased"),
         "cache_noise": props.mode in ("cache", "cache_unbiased"),
-        "cache_refine": props.mode in ("cache", "cache_unbiased") and props.interpolation == "nearest",
+        "cache_refine": props.mode in ("cache", "cache_unbiased"),
         "ms_depth": multiple, "combine": multiple, "direction_g": multiple, "gradient_rotation": multiple,
         "gradient_adaptive": multiple, "adaptive_kw_m3": multiple and props.gradient_adaptive,
         "adaptive_max": multiple and props.gradient_adaptive,

@@ -497,7 +497,7 @@ class Planner:
                     # Its error is partly the photons' frozen noise: more photons first.
                     cache_err, cache_noise, frozen = _cache_error(scene, pilot, {**settings, "cache_photons": more},
                                                                   exposure, half)
-                if cache_err > half and settings.get("interpolation") == "nearest":
+                if cache_err > half:
                     # Its bias is mostly the light's change inside the cells at the flame
                     # (docs/cache.md): the cache with those cells cut finer, the cheaper cut
                     # first, if one is enough.

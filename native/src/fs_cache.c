@@ -70,11 +70,10 @@ typedef struct {
 
 /* The cells cut finer (fs_cache_sub.h): where the light changes fast, in and beside the
  * fire (a cell that emits or has a face neighbour that does) where something scatters.
- * Sets r->cache_sub_of and r->cache_n_sub; nothing in trilinear mode or at cache_refine 1.
- * -1: out of memory. */
+ * Sets r->cache_sub_of and r->cache_n_sub; nothing at cache_refine 1. -1: out of memory. */
 static int choose_refined(FsRenderer *r) {
     const FsGrid *g = &r->grid;
-    const int R = g->interpolation == FS_INTERP_TRILINEAR ? 1 : r->s.cache_refine;
+    const int R = r->s.cache_refine;
     free(r->cache_sub_of);
     r->cache_sub_of = NULL;
     r->cache_refine = R;
@@ -205,13 +204,14 @@ static inline void cache_deposit(volatile long long *acc, int sums, size_t v, in
 
 /* A flight's chord [ta, tb] through refined cell v (its walker segment seg, extinction st,
  * transmittance T_in to it): the expected track length in each sub-cell it crosses
- * (Eq. C.2, piece by piece of the cell's one medium), the transmittance carried from piece
- * to piece (one expm1 a piece). */
+ * (Eq. C.2, piece by piece of the cell's one medium; in trilinear mode of the half cell's
+ * mean extinction, as the cell's own deposit), the transmittance carried from piece to
+ * piece (one expm1 a piece). */
 static void deposit_sub(const FsCacheJob *job, size_t v, const FsSeg *seg, const double o[3], const double dir[3],
                         double T_in, double st, int order, const FsWeightQ *wq, int odd) {
     const FsRenderer *r = job->r;
     double lo[3];
-    for (int a = 0; a < 3; ++a) lo[a] = seg->b->lo[a] + seg->c[a] * r->grid.d[a];
+    fs_seg_cell_lo(&r->grid, seg, lo);
     FsSubWalk sw;
     fs_sub_begin(lo, r->grid.d, r->cache_refine, o, dir, seg->ta, seg->tb, &sw);
     double sa, sb, T = T_in;

@@ -325,10 +325,8 @@ FS_NOINLINE void scatter_sub(const FsRenderer *r, size_t first, const FsSeg *seg
     const FsGrid *g = &r->grid;
     const int R = r->cache_refine;
     double lo[3], h[3];
-    for (int a = 0; a < 3; ++a) {
-        lo[a] = seg->b->lo[a] + seg->c[a] * g->d[a];
-        h[a] = g->d[a] / R;
-    }
+    fs_seg_cell_lo(g, seg, lo);
+    for (int a = 0; a < 3; ++a) h[a] = g->d[a] / R;
     FsSubWalk sw;
     fs_sub_begin(lo, g->d, R, o, dir, seg->ta, seg->tb, &sw);
     double sa, sb, T = Ts;
@@ -522,6 +520,7 @@ FS_NOINLINE void march_cached_trilinear(const FsRenderer *r, const double o[3], 
     FsSeg seg;
     fs_walk_begin(g, o, dir, t0, t1, &w);
     const float *emission = with_emission && r->s.emission ? g->emission : NULL;
+    const int32_t *sub_of = r->cache_sub_lin ? r->cache_sub_of : NULL;
     double tau = 0.0, e[3] = {0, 0, 0}, s1[3] = {0, 0, 0}, s2[3] = {0, 0, 0};
     while (fs_walk_next(g, o, dir, &w, &seg)) {
         if (seg.v == FS_NO_VOXEL) continue;
@@ -540,30 +539,43 @@ FS_NOINLINE void march_cached_trilinear(const FsRenderer *r, const double o[3], 
         if (emits)
             for (int c = 0; c < 8; ++c)
                 for (int a = 0; a < 3; ++a) j8[a][c] = emission[3 * corner[c] + a];
-        const float *row = r->cache_lin + 12 * v;
-        /* the cell's centre, for the cache's linear phi */
-        double centre[3];
-        const FsCells cells = fs_seg_cells(g, &seg, g->n_blocks > 1);
-        for (int a = 0; a < 3; ++a) centre[a] = cells.lo[a] + ((seg.c[a] >> 1) + 0.5) * g->d[a];
+        /* the cell's lower corner, for the cache's linear phi about its centre */
+        double lo[3];
+        fs_seg_cell_lo(g, &seg, lo);
         const double st0 = fs_trilerp(st8, wa);
         int scatters = 0;
         for (int c = 0; c < 8; ++c) scatters |= ss8[c] > 0;
-        for (int q = 0; q < FS_GL_N && (emits || scatters); ++q) {
-            const double f = 0.5 * (1.0 + FS_GL_X[q]), s_q = f * len, t = seg.ta + s_q;
-            /* Eq. M.2 over [0, s_q]: Simpson's rule, exact for the cubic */
-            const double tau_q = s_q * (st0 + 4.0 * blend_at(st8, wa, wb, 0.5 * f) + blend_at(st8, wa, wb, f)) / 6.0;
-            const double wT = 0.5 * len * FS_GL_W[q] * exp(-tau - tau_q);
-            if (emits)
-                for (int a = 0; a < 3; ++a) e[a] += wT * blend_at(j8[a], wa, wb, f);
-            const double ss = blend_at(ss8, wa, wb, f);
-            if (ss > 0) {
-                const double rel[3] = {o[0] + t * dir[0] - centre[0], o[1] + t * dir[1] - centre[1],
-                                       o[2] + t * dir[2] - centre[2]};
-                const double f1 = wT * ss * (1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2]);
-                const double f2 = wT * ss * (1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2]);
-                for (int c = 0; c < 3; ++c) {
-                    s1[c] += f1 * row[c];
-                    s2[c] += f2 * row[6 + c];
+        /* The half cell whole, or in a refined cell piece by piece of its sub-cells (each linear
+         * about its own centre, the function fs_cache_phi_at reads at a collision), with the
+         * nodes on each piece: phi jumps between sub-cells. */
+        const int R = sub_of && sub_of[v] ? r->cache_refine : 1;
+        FsSubWalk sw;
+        if (R > 1) fs_sub_begin(lo, g->d, R, o, dir, seg.ta, seg.tb, &sw);
+        double pa = seg.ta, pb = seg.tb;
+        int index = 0, whole = 1;
+        while ((emits || scatters) && (R > 1 ? fs_sub_next(&sw, &pa, &pb, &index) : whole--)) {
+            const int sc[3] = {index / (R * R), (index / R) % R, index % R};
+            const float *row = R > 1 ? r->cache_sub_lin + 12 * ((size_t)sub_of[v] - 1 + (size_t)index)
+                                     : r->cache_lin + 12 * v;
+            double centre[3];
+            for (int a = 0; a < 3; ++a) centre[a] = lo[a] + (sc[a] + 0.5) * g->d[a] / R;
+            for (int q = 0; q < FS_GL_N; ++q) {
+                const double t = pa + 0.5 * (1.0 + FS_GL_X[q]) * (pb - pa), s_q = t - seg.ta, f = s_q / len;
+                /* Eq. M.2 over [0, s_q]: Simpson's rule, exact for the cubic */
+                const double tau_q = s_q * (st0 + 4.0 * blend_at(st8, wa, wb, 0.5 * f) + blend_at(st8, wa, wb, f)) / 6.0;
+                const double wT = 0.5 * (pb - pa) * FS_GL_W[q] * exp(-tau - tau_q);
+                if (emits)
+                    for (int a = 0; a < 3; ++a) e[a] += wT * blend_at(j8[a], wa, wb, f);
+                const double ss = blend_at(ss8, wa, wb, f);
+                if (ss > 0) {
+                    const double rel[3] = {o[0] + t * dir[0] - centre[0], o[1] + t * dir[1] - centre[1],
+                                           o[2] + t * dir[2] - centre[2]};
+                    const double f1 = wT * ss * (1.0 + row[3] * rel[0] + row[4] * rel[1] + row[5] * rel[2]);
+                    const double f2 = wT * ss * (1.0 + row[9] * rel[0] + row[10] * rel[1] + row[11] * rel[2]);
+                    for (int c = 0; c < 3; ++c) {
+                        s1[c] += f1 * row[c];
+                        s2[c] += f2 * row[6 + c];
+                    }
                 }
             }
         }

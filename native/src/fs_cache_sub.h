@@ -1,13 +1,16 @@
 /* The lighting cache's finer cells near the fire (setting cache_refine, docs/theory.md
  * "Finer cells where the light changes fast"): each refined cell is cut into r x r x r
- * sub-cells of its own constant medium, which the photons' deposits and the camera's
- * march cross with this small walker. Nearest mode only: the medium is one value over
- * the cell, so the chords of the sub-cells are exact pieces of the cell's. */
+ * sub-cells, which the photons' deposits and the camera's march cross with this small
+ * walker. In nearest mode the medium is one value over the cell, so the chords of the
+ * sub-cells are exact pieces of the cell's; in trilinear mode they are pieces of the
+ * walker's half cells (at R = 2 a sub-cell is a half cell). */
 #ifndef FS_CACHE_SUB_H
 #define FS_CACHE_SUB_H
 
 #include <float.h>
 #include <math.h>
+
+#include "fs_grid.h"
 
 /* per sub-cell while building: the luminance of phi single and multiple, and the odd photons'
  * two. BIASED: a sub-cell takes its cell's colour (the light's colour changes far slower
@@ -19,6 +22,13 @@ typedef struct {
     double next[3], delta[3]; /* ray parameter of the next sub-cell face per axis, and between faces */
     double t, tb;
 } FsSubWalk;
+
+/* The lower corner (m) of the cell a walker segment lies in (in trilinear mode its walk
+ * cell is a half cell). */
+static inline void fs_seg_cell_lo(const FsGrid *g, const FsSeg *seg, double lo[3]) {
+    const int half = g->interpolation == FS_INTERP_TRILINEAR;
+    for (int a = 0; a < 3; ++a) lo[a] = seg->b->lo[a] + (half ? seg->c[a] >> 1 : seg->c[a]) * g->d[a];
+}
 
 /* The walk of [ta, tb] of the ray o + t dir inside the cell whose lower corner is lo (m),
  * of size d (m), cut r times per axis. */

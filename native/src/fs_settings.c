@@ -140,7 +140,7 @@ static const FsSettingSpec SETTINGS[] = {
      "halves of the photons); above it the cache is built again from up to 16 x Cache Photons. 0: never",
      NULL},
     {FIELD(cache_refine), FS_SETTING_INT, {1}, 1, 8, "",
-     "Cache modes, nearest interpolation: the cache's cells in and beside the fire cut this many times per axis, "
+     "Cache modes: the cache's cells in and beside the fire cut this many times per axis, "
      "where the light changes within a cell (1: the grid's cells; the sub-cells at most as many as the cells)",
      NULL},
     {FIELD(background), FS_SETTING_VEC3, {0.0, 0.0, 0.0}, 0.0, 1e20, "W/(m2 sr)",
