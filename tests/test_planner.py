@@ -254,8 +254,8 @@ def test_the_lighting_cache_is_planned_with_its_measured_error(preset, tiny_case
 @pytest.mark.parametrize("photons", [8, 64])
 def test_a_cache_of_too_few_photons_takes_more_or_is_corrected_to_the_reference(photons, tiny_case):
     """A cache of 64 photons is far from the light, mostly by its photons' frozen noise:
-    the planner takes 16x as many (the most it takes), the pilot puts those within the
-    budget, and the plan keeps the cache with them (measured RMS 0.60 from the image with
+    the planner takes more (at most 16x; measured 4x), the pilot puts those within the
+    budget, and the plan keeps the cache with them (measured RMS 0.55 from the image with
     every effect, 16 spp). A cache of 8 photons is too far even at 16x: the planner switches
     to the cache corrected by the reference estimator (unbiased). Either planned render
     meets the budget (1.5x, as above)."""
@@ -269,7 +269,7 @@ def test_a_cache_of_too_few_photons_takes_more_or_is_corrected_to_the_reference(
         assert plan.settings["mode"] == "cache_unbiased" and plan.settings["cache_photons"] == photons
     else:
         assert scattering.decision == "lighting cache, every order", scattering.as_dict()
-        assert plan.settings["mode"] == "cache" and plan.settings["cache_photons"] == planner.CACHE_GROWTH * photons
+        assert plan.settings["mode"] == "cache" and photons < plan.settings["cache_photons"] <= planner.CACHE_GROWTH * photons
     m = Marcher(plan.scene, cam, **plan.settings)
     m.render(plan.samples, samples_per_pass=plan.samples)
     err = images.rms_255(m.image(), ref, images.auto_exposure(ref))
@@ -291,7 +291,8 @@ def test_a_cache_too_biased_at_its_cells_but_not_when_cut_finer_is_refined(tiny_
     def cache_error(scene, pilot, settings, exposure, within=None):
         measured.append(settings["cache_refine"])
         within = within_from is not None and settings["cache_refine"] >= within_from
-        return (0.0, 0.0, 0.0) if within else (1e3, 0.0, 0.0)  # no frozen noise: no more photons
+        # no frozen noise: no more photons
+        return planner.CacheError(0.0, 0.0, 0.0, 0.0) if within else planner.CacheError(1e6, 0.0, 0.0, 0.0)
 
     monkeypatch.setattr(planner, "_cache_error", cache_error)
     assert planner.CACHE_REFINE_TRY == tuple(sorted(planner.CACHE_REFINE_TRY)), "the cheaper cut is tried first"
@@ -312,12 +313,14 @@ def test_a_cache_too_biased_at_its_cells_but_not_when_cut_finer_is_refined(tiny_
 
 def test_a_cache_whose_error_is_its_photons_noise_takes_more_photons_first(tiny_case, monkeypatch):
     """The decision alone, with the pilot's measure replaced by a cache whose error is a
-    resolution bias plus the photons' frozen noise (falling as 1 / sqrt(photons)): where the
-    frozen noise is over CACHE_FROZEN_SHARE of half the budget, the pilot measures the cache
-    again at the photons that bring it there (a power of 2, at most CACHE_GROWTH x), and the
-    plan keeps them when that is within half the budget, before any cut is tried; where the
-    bias alone is over it, the cuts are tried at those photons, then the unbiased mode, with
-    the photons as asked. A frozen noise below the share takes no more photons."""
+    bias of its cells plus the photons' frozen noise (falling as 1 / sqrt(photons)): the plan
+    takes the fewest more photons (a power of 2, at most CACHE_GROWTH x) whose predicted error
+    is within half the budget, after a pilot at those photons says so, before any cut; where
+    no growth is predicted to be enough (the frozen noise too large, or the bias alone over
+    half), none is measured and the cuts are tried at the photons asked for; where the pilot
+    at the grown photons does not bear the prediction out, it predicts again from there (up
+    to 16x in all), then the cuts, each with its own growth; with none within, the unbiased
+    mode with the photons as asked."""
     from firesmoke_addon.render import planner
 
     sc, cam, _ = tiny_case
@@ -325,33 +328,38 @@ def test_a_cache_whose_error_is_its_photons_noise_takes_more_photons_first(tiny_
     half = 0.5 * planner.PRESETS["final"]
     measured = []
 
-    def patch(bias, frozen_at_asked):
+    def patch(bias, frozen_at_asked, falls=True):
         def cache_error(scene, pilot, settings, exposure, within=None):
             photons = settings["cache_photons"]
-            measured.append((photons, settings["cache_refine"]))
-            frozen = frozen_at_asked * math.sqrt(asked / photons)
-            return math.hypot(bias, frozen), 0.0, frozen
+            measured.append((photons // asked, settings["cache_refine"]))
+            frozen = frozen_at_asked * math.sqrt(asked / photons) if falls else frozen_at_asked
+            return planner.CacheError(bias ** 2 + frozen ** 2, 0.0, 0.0, frozen)
         monkeypatch.setattr(planner, "_cache_error", cache_error)
 
-    share = planner.CACHE_FROZEN_SHARE * half
-    patch(0.5 * half, 3 * share)  # 9x the photons for the share: 16x, a power of 2
-    measured.clear()
-    plan = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": asked}, budget="final")
-    assert measured == [(asked, 1), (16 * asked, 1)]
-    assert plan.settings["mode"] == "cache" and plan.settings["cache_photons"] == 16 * asked
-    assert "16x" in decided(plan, "scattering").reason
+    def plan():
+        measured.clear()
+        return Planner().plan(sc, cam, {"mode": "cache", "cache_photons": asked}, budget="final")
 
-    patch(0.5 * half, 100 * share)  # beyond the render's growth: capped, still too noisy
-    measured.clear()
-    plan = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": asked}, budget="final")
-    most = planner.CACHE_GROWTH * asked
-    assert measured == [(asked, 1), (most, 1), *((most, r) for r in planner.CACHE_REFINE_TRY)]
-    assert plan.settings["mode"] == "cache_unbiased" and plan.settings["cache_photons"] == asked
+    cuts = planner.CACHE_REFINE_TRY
+    patch(0.5 * half, 1.5 * half)  # 4x the photons: 0.5^2 + 0.75^2 < 1
+    p = plan()
+    assert measured == [(1, 1), (4, 1)]
+    assert p.settings["mode"] == "cache" and p.settings["cache_photons"] == 4 * asked
+    assert p.settings["cache_refine"] == 1 and "4x" in decided(p, "scattering").reason
 
-    patch(2 * half, 0.9 * share)  # a bias no photons lower: no more photons
-    measured.clear()
-    plan = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": asked}, budget="final")
-    assert measured == [(asked, 1), *((asked, r) for r in planner.CACHE_REFINE_TRY)]
+    patch(0.5 * half, 50 * half)  # beyond the render's growth: nothing built
+    p = plan()
+    assert measured == [(1, 1), *((1, r) for r in cuts)]
+    assert p.settings["mode"] == "cache_unbiased" and p.settings["cache_photons"] == asked
+
+    patch(1.2 * half, 0.3 * half)  # a bias no photons lower
+    p = plan()
+    assert measured == [(1, 1), *((1, r) for r in cuts)]
+
+    patch(0.5 * half, 1.5 * half, falls=False)  # the grown cache is no better than predicted
+    p = plan()
+    assert measured == [(g, r) for r in (1, *cuts) for g in (1, 4, 16)]  # predicted again, up to 16x
+    assert p.settings["mode"] == "cache_unbiased" and p.settings["cache_photons"] == asked
 
 
 def test_the_caches_frozen_noise_is_measured_by_the_cache_itself(demo_view):
@@ -412,7 +420,7 @@ def test_the_caches_bias_is_bounded_without_the_pilots_noise(demo_view):
     probe.render(4, samples_per_pass=4)
     exposure = images.auto_exposure(probe.image())
     settings = {"mode": "cache"}
-    bound, _, _ = planner._cache_error(sc, cam, settings, exposure)
+    bound = planner._cache_error(sc, cam, settings, exposure).bound()
 
     samples = 16 * planner.CACHE_PILOT_SAMPLES
     pair = [Marcher(sc, cam, mode=mode, cache_noise=0.0, seed=5) for mode in ("cache", "cache_unbiased")]

@@ -79,12 +79,13 @@ UNBIASED_MODES = ("reference", "cache_unbiased")
 # at 4x4x4 for 2-4x).
 CACHE_REFINE_TRY = (2, 4)
 # The photons' noise frozen into the cache falls as 1 / sqrt(photons); its cells' bias does
-# not. Where the cache is over half the budget and its frozen noise (measured by the cache
-# itself, `frozen_noise`) is over this share of that half, the pilots take the photons that
-# bring it to the share (powers of 2, at most CACHE_GROWTH x as many, the render's own limit)
-# before they cut its cells: in the room with its walls the cache's error is that noise on
-# the walls (RMS 2.5 at 2^16 photons, 1.3 at 2^18), which no cut lowers.
-CACHE_FROZEN_SHARE = 0.5
+# not. The pilot measures both at the photons asked for (the error against the reference,
+# and the frozen noise from the cache's own measurement, `frozen_noise`) and the plan takes
+# the fewest more photons (powers of 2, at most CACHE_GROWTH x as many, the render's own
+# limit) whose predicted error is within half the budget, verified by a pilot at those
+# photons: in the room with its walls the cache's error is that noise on the walls (RMS 2.5
+# at 2^16 photons, 1.3 at 2^18), which no cut lowers. Where no growth is predicted to be
+# enough (the cells' bias alone over it), none is built.
 CACHE_GROWTH = _core.CACHE_GROWTH
 # The pilots keep the cache's photons as given (no growth to cache_noise): one build of
 # bounded cost each (a thick, bright medium at 16x the photons took minutes); their extra
@@ -169,11 +170,38 @@ def frozen_noise(probes: np.ndarray, exposure: float) -> float:
     return float(np.sqrt(np.mean((images.srgb8_slope(light, exposure) * noise[..., None] * colour) ** 2)))
 
 
+@dataclass(frozen=True)
+class CacheError:
+    """The lighting cache's error against the transfer equation on the pilot view, in RMS
+    0-255 sRGB, as `_cache_error` measures it at the photons it was given."""
+    squared: float     # the estimate of the squared error (bias and frozen noise), per pixel and channel
+    squared_se: float  # its standard error
+    noise: float       # the pilot's own noise in measuring it (taken out)
+    frozen: float      # the photons' frozen noise, part of the error (`frozen_noise`)
+
+    def bound(self, growth: int = 1) -> float:
+        """The error bound (CACHE_BIAS_SIGMAS standard errors above the estimate) of the
+        cache built from `growth` x the photons: the frozen noise's share falls as 1 / growth."""
+        return math.sqrt(max(self.predicted_squared(growth) + CACHE_BIAS_SIGMAS * self.squared_se, 0.0))
+
+    def predicted_squared(self, growth: int = 1) -> float:
+        return self.squared - self.frozen ** 2 * (1.0 - 1.0 / growth)
+
+    def growth_within(self, within: float, most: int = CACHE_GROWTH) -> int | None:
+        """The least growth of the photons (1, 2, 4 ... most) whose bound is within, or None."""
+        growth = 1
+        while self.bound(growth) > within:
+            if growth >= most:
+                return None
+            growth *= 2
+        return growth
+
+
 def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
-                 within: float | None = None) -> tuple[float, float, float]:
-    """(bias, noise, frozen): RMS (on 255) of the lighting cache's error against the
-    transfer equation on the pilot view, an upper bound; the pilot's noise in measuring
-    it; and the part of the error that is the photons' frozen noise (`frozen_noise`).
+                 within: float | None = None) -> CacheError:
+    """The lighting cache's error against the transfer equation on the pilot view, with its
+    standard error, the pilot's noise in measuring it, and the part of it that is the
+    photons' frozen noise (`frozen_noise`).
     The error is measured as the cache corrected by the reference estimator (mode
     cache_unbiased) less the cache alone. With the same seed both read the same cache (the
     one the render will use) at the same pixel positions, so their difference is the
@@ -186,9 +214,9 @@ def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
     the render's error: per pixel and channel the squared mean difference less the squared
     half difference of the halves has the bias squared as its mean (the halves are
     independent), so the bias is bounded by that mean plus CACHE_BIAS_SIGMAS of its standard
-    errors, which the pixels' spread sets (a few noisy pixels widen it). Where the bound is
-    above `within` and the estimate below it, the pilots take 4x the samples (up to
-    CACHE_PILOT_MAX) to decide."""
+    errors, which the pixels' spread sets (a few noisy pixels widen it). Where no growth of
+    the photons brings the bound within `within` but the estimate says one would, the
+    pilots take 4x the samples (up to CACHE_PILOT_MAX) to decide."""
     pair = [Marcher(scene, pilot, **{**settings, **PILOT_CACHE, "mode": mode}) for mode in ("cache", "cache_unbiased")]
     samples = CACHE_PILOT_SAMPLES
     frozen = None
@@ -210,23 +238,13 @@ def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
         mean_difference = slope * (both[1] - both[0])[..., :3]
         half_difference = slope * (0.5 * ((first[1] - first[0]) - (second[1] - second[0])))[..., :3]
         bias_squared = (mean_difference ** 2 - half_difference ** 2).ravel()
-        estimate = bias_squared.mean()
-        bound = math.sqrt(max(estimate + CACHE_BIAS_SIGMAS * bias_squared.std() / math.sqrt(bias_squared.size), 0.0))
-        noise = float(np.sqrt(np.mean(half_difference ** 2)))
-        undecided = within is not None and bound > within and estimate < within ** 2
+        error = CacheError(float(bias_squared.mean()), float(bias_squared.std() / math.sqrt(bias_squared.size)),
+                           float(np.sqrt(np.mean(half_difference ** 2))), frozen)
+        undecided = (within is not None and error.growth_within(within) is None
+                     and error.predicted_squared(CACHE_GROWTH) < within ** 2)
         if not undecided or samples >= CACHE_PILOT_MAX:
-            return bound, noise, frozen
+            return error
         samples *= 4
-
-
-def _photons_for(photons: int, frozen: float, target: float) -> int:
-    """The photons (powers of 2 above `photons`, at most CACHE_GROWTH x as many) that
-    bring a frozen noise of `frozen` at `photons` to `target`, as the render's own growth
-    to cache_noise takes them."""
-    wanted, more = photons * (frozen / target) ** 2, photons
-    while more < wanted and more < photons * CACHE_GROWTH:
-        more *= 2
-    return more
 
 
 def _pilot_camera(camera: Camera) -> Camera:
@@ -490,25 +508,31 @@ class Planner:
                 # The lighting cache holds every order for the cost of one build: its error is
                 # its resolution's bias (and its photons' frozen noise), bounded here against
                 # the reference pilot, that pilot's own noise taken out.
-                cache_err, cache_noise, frozen = _cache_error(scene, pilot, settings, exposure, half)
                 refine, photons = settings["cache_refine"], settings["cache_photons"]
-                more = _photons_for(photons, frozen, CACHE_FROZEN_SHARE * half) if cache_err > half else photons
-                if more > photons:
-                    # Its error is partly the photons' frozen noise: more photons first.
-                    cache_err, cache_noise, frozen = _cache_error(scene, pilot, {**settings, "cache_photons": more},
-                                                                  exposure, half)
-                if cache_err > half:
-                    # Its bias is mostly the light's change inside the cells at the flame
-                    # (docs/cache.md): the cache with those cells cut finer, the cheaper cut
-                    # first, if one is enough.
-                    for finer in (r for r in CACHE_REFINE_TRY if r > refine):
-                        measured = _cache_error(scene, pilot, {**settings, "cache_photons": more, "cache_refine": finer},
-                                                exposure, half)
-                        if measured[0] <= half:
-                            refine = finer
-                            cache_err, cache_noise, frozen = measured
-                            break
-                if cache_err <= half:
+                chosen, asked = None, None
+                for finer in (refine, *(r for r in CACHE_REFINE_TRY if r > refine)):
+                    # As asked, then (its bias mostly the light's change inside the cells at the
+                    # flame: docs/cache.md) with those cells cut finer, the cheaper cut first;
+                    # each with the fewest more photons its frozen noise asks for, if any are
+                    # enough, verified at those photons.
+                    trial = {**settings, "cache_refine": finer}
+                    measured = _cache_error(scene, pilot, trial, exposure, half)
+                    asked, grown = asked or measured, 1
+                    # (a pilot at the grown photons that does not bear its prediction out,
+                    # the frozen noise being one draw, predicts again from there)
+                    while (more := measured.growth_within(half, CACHE_GROWTH // grown)) not in (None, 1):
+                        grown *= more
+                        measured = _cache_error(scene, pilot, {**trial, "cache_photons": grown * photons}, exposure,
+                                                half)
+                    if more == 1:
+                        chosen = (finer, grown * photons, measured)
+                        break
+                if chosen:
+                    refine, more, measured = chosen
+                else:
+                    more, measured = photons, asked
+                cache_err, cache_noise, frozen = measured.bound(), measured.noise, measured.frozen
+                if chosen:
                     spent += cache_err
                     settings["cache_refine"], settings["cache_photons"] = refine, more
                     cut = f", cells at the fire cut {refine}x{refine}x{refine}" if refine > 1 else ""
