@@ -27,10 +27,12 @@ What the planner decides, in order:
 - with the lighting cache (`mode = "cache"`): every order from the cache, its bias
   measured on the pilot against the reference estimator's (the pilot's own noise taken
   out, the bound two standard errors above the estimate), and the whole grid (photons
-  bring light from anywhere); where that bias is more than half the budget, the cache with
-  the cells at the fire cut 2x2x2, then 4x4x4, and else the cache corrected by the
-  reference estimator (`mode = "cache_unbiased"`: the reference's mean, less noise per
-  second than it); the samples from the cache's noise on the frame's own pixels;
+  bring light from anywhere); where that bias is more than half the budget, the cache from
+  more photons where its frozen photon noise (which the cache measures itself) is what
+  puts it over, the cache with the cells at the fire cut 2x2x2, then 4x4x4 (each with its
+  own photons), and else the cache corrected by the reference estimator (`mode =
+  "cache_unbiased"`: the reference's mean, less noise per second than it); the samples
+  from the cache's noise on the frame's own pixels;
 - lamps: their shadow rays only when a lamp exists and something scatters;
 - light selection (thesis mode): as the settings say (the default, importance, has the least
   noise per time: docs/accuracy.md);
