@@ -199,12 +199,12 @@ void fs_renderer_read_seconds(const FsRenderer *r, float *out);
  * 0 below two samples): where adaptive sampling places its samples. */
 void fs_renderer_read_variance(const FsRenderer *r, float *out);
 FsStats fs_renderer_stats(const FsRenderer *r);
+#define FS_CACHE_GROWTH 16 /* cache mode: the photons may grow to 16 x cache_photons to meet cache_noise */
 /* Cache mode: the rays of the cache's noise measurement (Eq. C.6; at most FS_PROBE_SIDE a
  * side, through pixel centres of the camera it was built for), FS_PROBE_FLOATS floats each,
  * rows top to bottom: one draw of the cached light's noise along the ray (the luminance
  * marched through the halves' difference, W/(m2 sr); its spread is the cache's noise), then
  * the ray's light (linear RGB, W/(m2 sr)). NULL before a build; *nx and *ny the lattice. */
-#define FS_CACHE_GROWTH 16 /* the photons may grow to 16 x cache_photons to meet cache_noise */
 #define FS_PROBE_SIDE 32
 #define FS_PROBE_FLOATS 4
 const float *fs_renderer_cache_probes(const FsRenderer *r, int *nx, int *ny);
