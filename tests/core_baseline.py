@@ -69,7 +69,8 @@ CONFIGS = {
     "reference_noemission": {"mode": "reference", "emission": False, "lamps": True},
     "cache": {"mode": "cache"},
     "cache_lamps_world": {"mode": "cache", "lamps": True, "background": (0.2, 0.3, 0.4), "cache_photons": 4096},
-    # trilinear interpolation (the lighting cache reads FDS's cells: nearest only)
+    "cache_refined": {"mode": "cache", "cache_refine": 3, "cache_photons": 1 << 14},
+    # trilinear interpolation
     "trilinear_emission_absorption": {"interpolation": "trilinear", "single_scattering": False},
     "trilinear_thesis_default": {"interpolation": "trilinear"},
     "trilinear_thesis_ms": {"interpolation": "trilinear", "ms_directions": 2, "light_selection": "importance"},
@@ -77,6 +78,11 @@ CONFIGS = {
     "trilinear_reference": {"interpolation": "trilinear", "mode": "reference"},
     "trilinear_reference_lamps_world": {"interpolation": "trilinear", "mode": "reference", "lamps": True,
                                         "background": (0.2, 0.3, 0.4)},
+    "trilinear_cache": {"interpolation": "trilinear", "mode": "cache", "cache_photons": 1 << 14},
+    "trilinear_cache_refined": {"interpolation": "trilinear", "mode": "cache", "cache_refine": 3,
+                                "cache_photons": 1 << 14},
+    "trilinear_cache_unbiased": {"interpolation": "trilinear", "mode": "cache_unbiased", "cache_refine": 2,
+                                 "cache_photons": 1 << 14},
 }
 SCENES = {
     # name: (case, time s, camera, configs), the room seen from outside it (as the demo)

@@ -255,8 +255,8 @@ def test_the_lighting_cache_is_planned_with_its_measured_error(preset, tiny_case
 def test_a_cache_of_too_few_photons_takes_more_or_is_corrected_to_the_reference(photons, tiny_case):
     """A cache of 64 photons is far from the light, mostly by its photons' frozen noise:
     the planner takes more (at most 16x; measured 4x), the pilot puts those within the
-    budget, and the plan keeps the cache with them (measured RMS 0.55 from the image with
-    every effect, 16 spp). A cache of 8 photons is too far even at 16x: the planner switches
+    budget, and the plan keeps the cache with them, no more (cache_noise 0; measured RMS 0.55
+    from the image with every effect, 16 spp). A cache of 8 photons is too far even at 16x: the planner switches
     to the cache corrected by the reference estimator (unbiased). Either planned render
     meets the budget (1.5x, as above)."""
     from firesmoke_addon.render import planner
@@ -270,6 +270,7 @@ def test_a_cache_of_too_few_photons_takes_more_or_is_corrected_to_the_reference(
     else:
         assert scattering.decision == "lighting cache, every order", scattering.as_dict()
         assert plan.settings["mode"] == "cache" and photons < plan.settings["cache_photons"] <= planner.CACHE_GROWTH * photons
+        assert plan.settings["cache_noise"] == 0.0
     m = Marcher(plan.scene, cam, **plan.settings)
     m.render(plan.samples, samples_per_pass=plan.samples)
     err = images.rms_255(m.image(), ref, images.auto_exposure(ref))
@@ -288,7 +289,7 @@ def test_a_cache_too_biased_at_its_cells_but_not_when_cut_finer_is_refined(tiny_
     measured = []
     within_from = None  # the least cut whose error is within the budget (None: none is)
 
-    def cache_error(scene, pilot, settings, exposure, within=None):
+    def cache_error(scene, pilot, settings, exposure, within=None, most=None):
         measured.append(settings["cache_refine"])
         within = within_from is not None and settings["cache_refine"] >= within_from
         # no frozen noise: no more photons
@@ -329,7 +330,7 @@ def test_a_cache_whose_error_is_its_photons_noise_takes_more_photons_first(tiny_
     measured = []
 
     def patch(bias, frozen_at_asked, falls=True):
-        def cache_error(scene, pilot, settings, exposure, within=None):
+        def cache_error(scene, pilot, settings, exposure, within=None, most=None):
             photons = settings["cache_photons"]
             measured.append((photons // asked, settings["cache_refine"]))
             frozen = frozen_at_asked * math.sqrt(asked / photons) if falls else frozen_at_asked
@@ -345,6 +346,7 @@ def test_a_cache_whose_error_is_its_photons_noise_takes_more_photons_first(tiny_
     p = plan()
     assert measured == [(1, 1), (4, 1)]
     assert p.settings["mode"] == "cache" and p.settings["cache_photons"] == 4 * asked
+    assert p.settings["cache_noise"] == 0.0  # the render builds the photons measured, no more
     assert p.settings["cache_refine"] == 1 and "4x" in decided(p, "scattering").reason
 
     patch(0.5 * half, 50 * half)  # beyond the render's growth: nothing built
@@ -355,6 +357,7 @@ def test_a_cache_whose_error_is_its_photons_noise_takes_more_photons_first(tiny_
     patch(1.2 * half, 0.3 * half)  # a bias no photons lower
     p = plan()
     assert measured == [(1, 1), *((1, r) for r in cuts)]
+    assert p.settings["mode"] == "cache_unbiased" and p.settings["cache_photons"] == asked
 
     patch(0.5 * half, 1.5 * half, falls=False)  # the grown cache is no better than predicted
     p = plan()

@@ -83,9 +83,9 @@ CACHE_REFINE_TRY = (2, 4)
 # The photons' noise frozen into the cache falls as 1 / sqrt(photons); its cells' bias does
 # not. The pilot measures both at the photons asked for (the error against the reference,
 # and the frozen noise from the cache's own measurement, `frozen_noise`) and the plan takes
-# the fewest more photons (powers of 2, at most CACHE_GROWTH x as many, the render's own
-# limit) whose predicted error is within half the budget, verified by a pilot at those
-# photons: in the room with its walls the cache's error is that noise on the walls (RMS 2.5
+# the fewest more photons (powers of 2, at most CACHE_GROWTH x as many, as far as the
+# render's own growth goes) whose predicted error is within half the budget, verified by a
+# pilot at those photons, and the render builds those and no more (cache_noise 0): in the room with its walls the cache's error is that noise on the walls (RMS 2.5
 # at 2^16 photons, 1.3 at 2^18), which no cut lowers. Where no growth is predicted to be
 # enough (the cells' bias alone over it), none is built.
 CACHE_GROWTH = _core.CACHE_GROWTH
@@ -200,7 +200,7 @@ class CacheError:
 
 
 def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
-                 within: float | None = None) -> CacheError:
+                 within: float | None = None, most: int = CACHE_GROWTH) -> CacheError:
     """The lighting cache's error against the transfer equation on the pilot view, with its
     standard error, the pilot's noise in measuring it, and the part of it that is the
     photons' frozen noise (`frozen_noise`).
@@ -217,8 +217,8 @@ def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
     half difference of the halves has the bias squared as its mean (the halves are
     independent), so the bias is bounded by that mean plus CACHE_BIAS_SIGMAS of its standard
     errors, which the pixels' spread sets (a few noisy pixels widen it). Where no growth of
-    the photons brings the bound within `within` but the estimate says one would, the
-    pilots take 4x the samples (up to CACHE_PILOT_MAX) to decide."""
+    the photons (up to `most` x these) brings the bound within `within` but the estimate
+    says one would, the pilots take 4x the samples (up to CACHE_PILOT_MAX) to decide."""
     pair = [Marcher(scene, pilot, **{**settings, **PILOT_CACHE, "mode": mode}) for mode in ("cache", "cache_unbiased")]
     samples = CACHE_PILOT_SAMPLES
     frozen = None
@@ -242,8 +242,8 @@ def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
         bias_squared = (mean_difference ** 2 - half_difference ** 2).ravel()
         error = CacheError(float(bias_squared.mean()), float(bias_squared.std() / math.sqrt(bias_squared.size)),
                            float(np.sqrt(np.mean(half_difference ** 2))), frozen)
-        undecided = (within is not None and error.growth_within(within) is None
-                     and error.predicted_squared(CACHE_GROWTH) < within ** 2)
+        undecided = (within is not None and error.growth_within(within, most) is None
+                     and error.predicted_squared(most) < within ** 2)
         if not undecided or samples >= CACHE_PILOT_MAX:
             return error
         samples *= 4
@@ -518,28 +518,33 @@ class Planner:
                     # each with the fewest more photons its frozen noise asks for, if any are
                     # enough, verified at those photons.
                     trial = {**settings, "cache_refine": finer}
-                    measured = _cache_error(scene, pilot, trial, exposure, half)
-                    asked, grown = asked or measured, 1
+                    measured = first = _cache_error(scene, pilot, trial, exposure, half)
+                    asked, factor = asked or measured, 1
                     # (a pilot at the grown photons that does not bear its prediction out,
                     # the frozen noise being one draw, predicts again from there)
-                    while (more := measured.growth_within(half, CACHE_GROWTH // grown)) not in (None, 1):
-                        grown *= more
-                        measured = _cache_error(scene, pilot, {**trial, "cache_photons": grown * photons}, exposure,
-                                                half)
+                    while (more := measured.growth_within(half, CACHE_GROWTH // factor)) not in (None, 1):
+                        factor *= more
+                        measured = _cache_error(scene, pilot, {**trial, "cache_photons": factor * photons}, exposure,
+                                                half, CACHE_GROWTH // factor)
                     if more == 1:
-                        chosen = (finer, grown * photons, measured)
+                        chosen = (finer, factor, first, measured)
                         break
                 if chosen:
-                    refine, more, measured = chosen
+                    refine, factor, first, measured = chosen
                 else:
-                    more, measured = photons, asked
-                cache_err, cache_noise, frozen = measured.bound(), measured.noise, measured.frozen
+                    factor, first, measured = 1, asked, asked
+                cache_err, cache_noise = measured.bound(), measured.noise
                 if chosen:
                     spent += cache_err
-                    settings["cache_refine"], settings["cache_photons"] = refine, more
+                    settings["cache_refine"] = refine
+                    grown = ""
+                    if factor > 1:
+                        # The photons are the plan's: the render builds these and no more (its
+                        # own growth to cache_noise would add photons the plan did not measure).
+                        settings["cache_photons"], settings["cache_noise"] = factor * photons, 0.0
+                        grown = (f"; {factor * photons} photons ({factor}x), for their frozen noise (RMS "
+                                 f"{first.frozen:.2f} at {photons}, {measured.frozen:.2f} at these)")
                     cut = f", cells at the fire cut {refine}x{refine}x{refine}" if refine > 1 else ""
-                    grown = (f"; {more} photons ({more // photons}x), for their frozen noise (RMS {frozen:.2f})"
-                             if more > photons else "")
                     decisions.append(Decision("scattering", f"lighting cache, every order{cut}",
                                               f"scattered light read from a per-frame cache (no scattering noise); "
                                               f"the pilot puts it within RMS {cache_err:.2f} of the reference (its own "

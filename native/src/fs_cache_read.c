@@ -517,7 +517,7 @@ FS_NOINLINE void march_cached_trilinear(const FsRenderer *r, const double o[3], 
                                         double t1, int with_emission, FsMarch *out) {
     const FsGrid *g = &r->grid;
     FsWalk w;
-    FsSeg seg;
+    FsSeg seg = {0};
     fs_walk_begin(g, o, dir, t0, t1, &w);
     const float *emission = with_emission && r->s.emission ? g->emission : NULL;
     const int32_t *sub_of = r->cache_sub_lin ? r->cache_sub_of : NULL;
@@ -549,7 +549,7 @@ FS_NOINLINE void march_cached_trilinear(const FsRenderer *r, const double o[3], 
          * about its own centre, the function fs_cache_phi_at reads at a collision), with the
          * nodes on each piece: phi jumps between sub-cells. */
         const int R = sub_of && sub_of[v] ? r->cache_refine : 1;
-        FsSubWalk sw;
+        FsSubWalk sw = {0};
         if (R > 1) fs_sub_begin(lo, g->d, R, o, dir, seg.ta, seg.tb, &sw);
         double pa = seg.ta, pb = seg.tb;
         int index = 0, whole = 1;

@@ -3,7 +3,7 @@
  *
  * This file is the module _core: the renderer handle (a capsule holding an FsRenderer) and
  * its functions, create(), render_pass(), render_pixels(), set_camera(), read(),
- * read_seconds(), read_variance() and stats(), the module's definition and its init, which also adds the
+ * read_seconds(), read_variance(), stats() and cache_probes(), the module's definition and its init, which also adds the
  * functions without a renderer (fs_py_functions.c). create()'s arguments are checked and
  * converted by fs_py_scene.c and fs_py_args.c before the core sees them (fs_py.h): a bad
  * input is a Python exception (TypeError, ValueError, MemoryError), never a crash of the

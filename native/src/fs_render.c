@@ -198,8 +198,8 @@ static int build_cache(FsRenderer *r) {
     const double started = fs_seconds();
     uint64_t photons = (uint64_t)r->s.cache_photons;
     const uint64_t most = photons * FS_CACHE_GROWTH;
-    r->cache_probe_nx = r->cache_probe_ny = 0; /* nothing measured until a build is */
     for (;;) {
+        r->cache_probe_nx = r->cache_probe_ny = 0; /* nothing measured until this build is */
         int status = fs_build_cache(r, photons);
         if (status == 0 && fs_cache_linearise(r)) status = -1;
         float *sub_noise_rows = NULL;
