@@ -271,6 +271,63 @@ def test_the_cache_measures_the_noise_on_the_surfaces_too():
     assert abs(reported / measured - 1) < 0.35, (reported, measured)
 
 
+@pytest.mark.parametrize("interpolation", ["nearest", "trilinear"])
+def test_the_camera_march_integrates_the_light_the_cache_holds(interpolation):
+    """tiny_burner at 4 s, one camera ray through the flame (a 1-pixel camera of a 0.006
+    degree field, the emission off): the cached march (Eq. C.3; in trilinear mode the
+    Gauss-Legendre nodes on each half cell or each sub-cell's piece of it) equals the integral
+    of T sigma_s phi / 4pi along the ray, with phi / 4pi read point by point
+    (Marcher.cache_light_at, the value the control variate subtracts at a collision) and the
+    medium interpolated by scipy, by 20,000-step midpoint quadrature: within 1% for each
+    order, with the grid's cells and with the cells at the fire cut 3x3x3 (measured
+    0.002-0.5%). A march that ignored the sub-cells was 3.6-4.1% off here, and passed the
+    control variate's test above."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.pipeline.importer import framing_camera
+    from firesmoke_addon.render.marcher import Camera, Marcher
+    from firesmoke_addon.render.scene import scene_from_frame
+
+    case = open_case(smv_path("tiny_burner"))
+    position, _ = framing_camera(case, 4.0)
+    scene = scene_from_frame(case.read(4.0))
+    g = scene.grid
+    lo, h, shape = np.asarray(g.min_corner_m), np.asarray(g.spacing_m), np.asarray(g.shape)
+    hi = lo + h * shape
+    assert scene.solid is None or not np.any(scene.solid > 0)
+    emission = scene.emission.max(-1)
+    flame = lo + (np.argwhere(emission > 0.3 * emission.max()).mean(0) + 0.5) * h
+    origin = np.asarray(position, float)
+    direction = (flame - origin) / np.linalg.norm(flame - origin)
+    with np.errstate(divide="ignore"):
+        ends = np.stack([(lo - origin) / direction, (hi - origin) / direction])
+    t0, t1 = max(ends.min(0).max(), 0.0), ends.max(0).min()
+    steps = 20000
+    dt = (t1 - t0) / steps
+    x = origin + (t0 + (np.arange(steps) + 0.5) * dt)[:, None] * direction
+    if interpolation == "trilinear":  # between the cells' centres, clamped at the outer ones
+        centres = [lo[a] + (np.arange(shape[a]) + 0.5) * h[a] for a in range(3)]
+        inside = np.clip(x, lo + 0.5 * h, hi - 0.5 * h)
+        sigma_t, sigma_s = (RegularGridInterpolator(centres, f)(inside) for f in (scene.sigma_t, scene.sigma_s))
+    else:
+        cell = tuple(np.clip(np.floor((x - lo) / h).astype(int), 0, shape - 1).T)
+        sigma_t, sigma_s = scene.sigma_t[cell], scene.sigma_s[cell]
+    weight = np.exp(-(np.cumsum(sigma_t * dt) - 0.5 * sigma_t * dt)) * sigma_s * dt
+    for refine in (1, 3):
+        m = Marcher(scene, Camera(tuple(origin), tuple(flame), 0.006, 1, 1), mode="cache", emission=False,
+                    interpolation=interpolation, cache_refine=refine, cache_photons=1 << 15, cache_noise=0.0)
+        assert m.cache_light_at(x[:2]) is None  # not built yet
+        m.render(4, samples_per_pass=4)
+        light = m.cache_light_at(x).astype(np.float64)
+        integral = (weight[:, None, None] * light).sum(0)
+        for k, layer in enumerate(("single", "multiple")):
+            marched = m.image(layer)[0, 0, :3]
+            assert integral[k].max() > 0
+            np.testing.assert_allclose(marched, integral[k], rtol=0.01, atol=1e-6 * integral[k].max(),
+                                       err_msg=f"{layer}, cut {refine}")
+
+
 def test_the_caches_noise_measurement_is_kept_ray_by_ray(sample_case):
     """Marcher.cache_probes: None before the build; after it, per ray of the noise
     measurement (32 x 32 at most, the camera's pixels where fewer) one draw of the noise and

@@ -229,6 +229,15 @@ class Marcher:
         self._core.read_variance(self._handle, out)
         return out
 
+    def cache_light_at(self, points) -> np.ndarray | None:
+        """The lighting cache's in-scattered radiance per unit scattering coefficient, phi /
+        (4 pi) (W/(m2 sr)), at points (n, 3) in metres: (n, 2, 3) float32, the single then
+        the multiple order in linear RGB; what camera rays integrate against sigma_s T (0
+        outside the grid and in solid cells). None before a cache is built."""
+        points = np.ascontiguousarray(points, np.float32).reshape(-1, 3)
+        light = self._core.cache_light_at(self._handle, points)
+        return None if light is None else np.frombuffer(light, np.float32).reshape(-1, 2, 3).copy()
+
     def cache_probes(self) -> np.ndarray | None:
         """The lighting cache's noise measurement (Eq. C.6), ray by ray: (ny, nx, 4) float32
         over at most 32 x 32 rays through pixel centres of the camera it was built for (rows

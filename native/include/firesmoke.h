@@ -208,6 +208,11 @@ FsStats fs_renderer_stats(const FsRenderer *r);
 #define FS_PROBE_SIDE 32
 #define FS_PROBE_FLOATS 4
 const float *fs_renderer_cache_probes(const FsRenderer *r, int *nx, int *ny);
+/* Cache mode: the cached in-scattered radiance per unit scattering coefficient, phi / (4 pi)
+ * (W/(m2 sr), linear RGB, the single then the multiple order), at n points (m): what camera
+ * rays integrate against sigma_s T and the control variate reads at a collision (0 outside
+ * the grid and in solid cells). out: 6 n floats. 0, or -1 before a cache is built. */
+int fs_renderer_cache_light_at(const FsRenderer *r, const float *points, size_t n, float *out);
 
 /* ---------------------------------------------------------------- the settings table
  * Every field of FsSettings declared once (fs_settings.c): kind, default, range, unit,

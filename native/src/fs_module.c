@@ -3,7 +3,7 @@
  *
  * This file is the module _core: the renderer handle (a capsule holding an FsRenderer) and
  * its functions, create(), render_pass(), render_pixels(), set_camera(), read(),
- * read_seconds(), read_variance(), stats() and cache_probes(), the module's definition and its init, which also adds the
+ * read_seconds(), read_variance(), stats(), cache_probes() and cache_light_at(), the module's definition and its init, which also adds the
  * functions without a renderer (fs_py_functions.c). create()'s arguments are checked and
  * converted by fs_py_scene.c and fs_py_args.c before the core sees them (fs_py.h): a bad
  * input is a Python exception (TypeError, ValueError, MemoryError), never a crash of the
@@ -330,6 +330,35 @@ static PyObject *py_cache_probes(PyObject *self, PyObject *args) {
                          (Py_ssize_t)((size_t)nx * ny * FS_PROBE_FLOATS * sizeof(float)));
 }
 
+static PyObject *py_cache_light_at(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *cap, *o_points;
+    if (!PyArg_ParseTuple(args, "OO", &cap, &o_points)) return NULL;
+    Handle *h = get_handle(cap);
+    if (!h) return NULL;
+    if (h->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
+        return NULL;
+    }
+    FsPyBuf points = {0};
+    Py_ssize_t shape[2] = {-1, 3};
+    if (fs_py_get_array(o_points, "points", 'f', 2, shape, &points, 0)) return NULL;
+    if (!points.held) {
+        PyErr_SetString(PyExc_TypeError, "points must be an (n, 3) float32 array");
+        return NULL;
+    }
+    const size_t n = (size_t)points.view.shape[0];
+    PyObject *result = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)(6 * n * sizeof(float)));
+    if (result && fs_renderer_cache_light_at(h->renderer, (const float *)points.view.buf, n,
+                                             (float *)PyBytes_AsString(result))) {
+        Py_DECREF(result);
+        result = Py_None;
+        Py_INCREF(result);
+    }
+    fs_py_buf_release(&points);
+    return result;
+}
+
 static PyMethodDef METHODS[] = {
     {"create", (PyCFunction)(void (*)(void))py_create, METH_VARARGS | METH_KEYWORDS,
      "create(sigma_t, sigma_s=None, emission=None, solid=None, gradient=None, light_index=None, lights=None, "
@@ -351,6 +380,10 @@ static PyMethodDef METHODS[] = {
      "read_variance(handle, out) copies the variance of one sample's combined luminance in each pixel into out "
      "(H, W) float32 (0 below two samples)"},
     {"stats", py_stats, METH_VARARGS, "stats(handle) -> dict"},
+    {"cache_light_at", py_cache_light_at, METH_VARARGS,
+     "cache_light_at(handle, points (n, 3) float32 m) -> None before a lighting cache is built, else bytes of "
+     "(n, 2, 3) float32: phi / 4pi (W/(m2 sr)) of the single and the multiple order at each point, what camera rays "
+     "integrate against sigma_s T"},
     {"cache_probes", py_cache_probes, METH_VARARGS,
      "cache_probes(handle) -> None before a lighting cache is built, else (ny, nx, bytes): per ray of the cache's "
      "noise measurement (rows top to bottom) 4 float32, one draw of the cached light's noise along it (luminance) "
