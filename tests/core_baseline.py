@@ -125,8 +125,14 @@ def main() -> int:
         return 0
     differ = 0
     names = layers()
+    new = 0
     for key, img in images.items():
-        base = np.load(os.path.join(folder, key + ".npy"))
+        path = os.path.join(folder, key + ".npy")
+        if not os.path.exists(path):  # a configuration added since the baseline was saved
+            print(f"new      {key}")
+            new += 1
+            continue
+        base = np.load(path)
         if np.array_equal(img, base):
             print(f"same     {key}")
             continue
@@ -139,7 +145,7 @@ def main() -> int:
             rel = np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-30)
             parts.append(f"{layer} max|d| {np.abs(a - b).max():.3g} relL2 {rel:.3g}")
         print(f"DIFFERS  {key}: " + "; ".join(parts))
-    print(f"{len(images) - differ} same, {differ} differ")
+    print(f"{len(images) - differ - new} same, {differ} differ, {new} new")
     return 0
 
 
