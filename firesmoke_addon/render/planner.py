@@ -85,9 +85,10 @@ CACHE_REFINE_TRY = (2, 4)
 # and the frozen noise from the cache's own measurement, `frozen_noise`) and the plan takes
 # the fewest more photons (powers of 2, at most CACHE_GROWTH x as many, as far as the
 # render's own growth goes) whose predicted error is within half the budget, verified by a
-# pilot at those photons, and the render builds those and no more (cache_noise 0): in the room with its walls the cache's error is that noise on the walls (RMS 2.5
-# at 2^16 photons, 1.3 at 2^18), which no cut lowers. Where no growth is predicted to be
-# enough (the cells' bias alone over it), none is built.
+# pilot at those photons; the render then builds those and no more (cache_noise 0). In the
+# room with its walls the cache's error is that noise on the walls (RMS 2.5 at 2^16
+# photons, 1.3 at 2^18), which no cut lowers. Where no growth is predicted to be enough
+# (the cells' bias alone over it), none is built.
 CACHE_GROWTH = _core.CACHE_GROWTH
 # The pilots keep the cache's photons as given (no growth to cache_noise): one build of
 # bounded cost each (a thick, bright medium at 16x the photons took minutes); their extra
