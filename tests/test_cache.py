@@ -550,9 +550,10 @@ def test_the_control_variate_keeps_the_reference_mean_on_a_real_fire(tiny, photo
     layer by layer, with the default cache, with a cache of 64 photons (far from the
     light: an unbiased control variate must not care how good it is) and in a trilinear
     medium (where the known part is integrated by quadrature: its error would show here),
-    with the cells at the fire cut 3 x 3 x 3 in either mode (the collision's value must be
-    the sub-cell's the march integrated, in trilinear mode by quadrature on each sub-cell's
-    piece of the half cell), and its noise is lower than the reference's at the same samples with the default
+    with the cells at the fire cut 3 x 3 x 3 in either mode (the collision's value is the
+    sub-cell's; at these samples a march that ignored the sub-cells still passed: that the
+    march integrates what the collision reads is tested deterministically, in
+    test_the_camera_march_integrates_the_light_the_cache_holds), and its noise is lower than the reference's at the same samples with the default
     cache (measured 3x lower variance of the combined image)."""
     scene, cam = tiny
     spp = 64 if interpolation == "nearest" else 16
