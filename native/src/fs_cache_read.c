@@ -398,7 +398,8 @@ FS_ALWAYS_INLINE void march_cached_k(const FsRenderer *r, const double o[3], con
  * each direction along each axis (the photons' tracks times |w_a|, by the sign of w_a):
  *   E = sum_a n_a^2 H_a(towards the surface)   (Eq. C.5),
  * exact for a surface facing along an axis (FDS's obstructions and walls) whatever the
- * light's directions, and for any n in isotropic light (H = phi / 4); the light the
+ * light's directions where it does not change along the surface within a cell (beside the
+ * flame it does: docs/theory.md), and for any n in isotropic light (H = phi / 4); the light the
  * surface sends back (moving away from it) is not counted. L_r = rho E / pi, with the colour
  * of phi: every light the photons carry (fire, lamps, world, other surfaces) and no Monte-
  * Carlo noise. BIASED: the cell's light over its volume rather than at the surface, blended
