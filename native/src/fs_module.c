@@ -313,16 +313,22 @@ static PyObject *py_stats(PyObject *self, PyObject *args) {
                          (unsigned long long)s.grid_cells, "grid_bytes", (unsigned long long)s.grid_bytes);
 }
 
+/* The handle, or NULL with the error set where it is not one or a pass is rendering. */
+static Handle *idle_handle(PyObject *cap) {
+    Handle *h = get_handle(cap);
+    if (h && h->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
+        return NULL;
+    }
+    return h;
+}
+
 static PyObject *py_cache_probes(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap;
     if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
-    Handle *h = get_handle(cap);
+    Handle *h = idle_handle(cap);
     if (!h) return NULL;
-    if (h->busy) {
-        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
-        return NULL;
-    }
     int nx = 0, ny = 0;
     const float *probes = fs_renderer_cache_probes(h->renderer, &nx, &ny);
     if (!probes) Py_RETURN_NONE;
@@ -334,12 +340,8 @@ static PyObject *py_cache_light_at(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap, *o_points;
     if (!PyArg_ParseTuple(args, "OO", &cap, &o_points)) return NULL;
-    Handle *h = get_handle(cap);
+    Handle *h = idle_handle(cap);
     if (!h) return NULL;
-    if (h->busy) {
-        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
-        return NULL;
-    }
     FsPyBuf points = {0};
     Py_ssize_t shape[2] = {-1, 3};
     if (fs_py_get_array(o_points, "points", 'f', 2, shape, &points, 0)) return NULL;

@@ -332,12 +332,8 @@ int fs_renderer_cache_light_at(const FsRenderer *r, const float *points, size_t 
         const double p[3] = {points[3 * i], points[3 * i + 1], points[3 * i + 2]};
         double single[3] = {0, 0, 0}, multiple[3] = {0, 0, 0};
         int ijk[3], inside = 1;
-        for (int a = 0; a < 3; ++a) {
-            const double x = (p[a] - g->lo[a]) * g->inv_d[a];
-            inside &= x >= 0.0 && x < g->n[a];
-            ijk[a] = inside ? (int)x : 0;
-        }
-        const size_t v = inside ? fs_cell_index(g, ijk) : FS_NO_VOXEL;
+        for (int a = 0; a < 3; ++a) inside &= p[a] >= g->lo[a] && p[a] < g->hi[a];
+        const size_t v = inside ? fs_voxel_in_block(g, p, ijk) : FS_NO_VOXEL;
         if (v != FS_NO_VOXEL && !fs_cell_solid(g, v)) fs_cache_phi_at(r, v, p, single, multiple);
         for (int a = 0; a < 3; ++a) {
             out[6 * i + a] = (float)single[a];
