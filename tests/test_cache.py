@@ -241,12 +241,15 @@ def _scattered_spread(scene, cam, seeds, **settings):
 def test_the_cache_measures_its_own_noise_in_the_image(sample_case, photons, refine):
     """The sample case from the demo's camera: the noise a build reports of itself (the
     march of its two halves' difference) against the noise measured between five builds
-    of other seeds. Measured here 1.10% against 1.27% (2^14 photons) and 0.63% against
-    0.63% (2^16); with the cells at the fire cut 4x4x4, whose sub-cells are shrunk towards
-    their cell's linear light and carry their halves along, 0.60% against 0.74%. One
+    of other seeds. Measured here 0.68% against 0.64% (2^14 photons) and 0.31% against
+    0.30% (2^16); with the cells at the fire cut 4x4x4, whose sub-cells are shrunk towards
+    their cell's linear light and carry their halves along, 0.48% against 0.38%. One
     build's report varies by about 30% from seed to seed, so their mean is held within
     35%. A report off by its factor (the halves' variance is the whole cache's, not half
-    or twice it) fails."""
+    or twice it) fails; so would halves that were not independent (the photons' Sobol'
+    points are two scramblings, one per half, for this). The photons drawn from their own
+    random streams alone (before 2026-12-25) gave 1.27% and 0.63% here: the Sobol' points
+    must keep 2^16 photons under 0.45%."""
     from firesmoke_addon.demo import DEFAULT_CAMERA
     from firesmoke_addon.render.marcher import Camera
 
@@ -254,14 +257,18 @@ def test_the_cache_measures_its_own_noise_in_the_image(sample_case, photons, ref
                                            cache_photons=photons, cache_refine=refine)
     assert 0.002 < measured < 0.03
     assert abs(reported / measured - 1) < 0.35, (reported, measured)
+    if (photons, refine) == (1 << 16, 1):
+        assert measured < 0.0045, measured
 
 
 def test_the_cache_measures_the_noise_on_the_surfaces_too():
     """room_fire_small at 12 s with its walls and obstructions as surfaces, the demo's
     camera: a ray that ends on a surface adds the surface's light from the halves' difference
     of the half-range fluxes to the noise (Eq. C.6). At 2^16 photons the report is within 35%
-    of the noise between five builds (measured 0.99% against 1.07%); without the surfaces'
-    part it reported 0.65%, the medium's alone, and took no more photons for the walls."""
+    of the noise between five builds (measured 0.78% against 0.86%; with the photons'
+    random streams alone, before their Sobol' points, 0.99% against 1.07%); without the
+    surfaces' part it reported 0.65% (of 1.07%), the medium's alone, and took no more
+    photons for the walls."""
     from firesmoke_addon.demo import DEFAULT_CAMERA
     from firesmoke_addon.render.marcher import Camera
 
@@ -362,12 +369,14 @@ def test_the_caches_noise_measurement_is_kept_ray_by_ray(sample_case):
 
 
 def test_the_cache_grows_its_photons_until_its_noise_is_allowed(sample_case):
-    """Inside the hot layer (the speed benchmark's camera) 2^16 photons leave the cache 6-10%
+    """Inside the hot layer (the speed benchmark's camera) 2^16 photons leave the cache 4-60%
     noisy in the image (few reach the smoke beside the camera, which fills the view): at the
     default cache_noise (1%) the build is done again from more photons, at most 16 x, and
-    the second build's noise is lower in proportion to 1 / sqrt(photons) (within 50%: one
-    build's report varies by about 30%). cache_noise 0 keeps the photons asked for; the
-    demo's view (0.6%) needs no more."""
+    the second build's noise is at most half the first's (16 x the photons would quarter
+    it, but here the noise is a few rare deposits beside the camera: between seeds one
+    build's report varies 2-10x, measured 4.2 / 16 / 64% at 2^16 photons and 1.5 / 1.8 /
+    6.5% at 2^20). cache_noise 0 keeps the photons asked for; the demo's view (0.6%) needs
+    no more."""
     from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
     from firesmoke_addon.render.marcher import Camera, Marcher
 
@@ -380,8 +389,7 @@ def test_the_cache_grows_its_photons_until_its_noise_is_allowed(sample_case):
     assert fixed["cache_photons"] == 1 << 16 and fixed["cache_noise"] > 0.03
     grown = build(IN_SMOKE_CAMERA)
     assert 1 << 16 < grown["cache_photons"] <= 16 << 16
-    expected = fixed["cache_noise"] * math.sqrt((1 << 16) / grown["cache_photons"])
-    assert grown["cache_noise"] < 1.5 * expected and grown["cache_noise"] < fixed["cache_noise"] / 2
+    assert grown["cache_noise"] < fixed["cache_noise"] / 2
     assert grown["cache_noise"] <= 0.01 or grown["cache_photons"] == 16 << 16
     demo = build(DEFAULT_CAMERA)
     assert demo["cache_photons"] == 1 << 16 and 0 < demo["cache_noise"] < 0.01

@@ -239,6 +239,32 @@ def test_sobol_and_van_der_corput_match_scipy():
     np.testing.assert_array_equal(ours >> 2, np.round(sobol * 2**30).astype(np.int64))
 
 
+def test_the_photons_sobol_points_match_scipy_and_stay_nets_when_scrambled():
+    """The cache's photons draw their first 16 numbers from Sobol' points (Joe & Kuo's
+    direction numbers, which scipy uses): all 16 dimensions equal scipy's points (Gray-code
+    order, 30 bits). Owen scrambling must keep each point uniform and the points a net: of
+    2^10 scrambled points, every dimension has one point in each interval of 1/1024, and the
+    first two dimensions (a (0,2)-sequence) one in each box of 1/2^i x 1/2^(10-i); other
+    seeds give other points."""
+    n, dims = 1 << 10, 16
+    sobol = stats.qmc.Sobol(d=dims, scramble=False).random_base2(10)
+    ours = np.array([[core.sequence("sobol", k ^ (k >> 1), d) for d in range(dims)] for k in range(n)])
+    np.testing.assert_array_equal(ours >> 2, np.round(sobol * 2**30).astype(np.int64))
+    for seed in (1, 0x9E3779B9):
+        x = np.array([[core.sequence("sobol_owen", k, d, seed + d) for d in range(dims)] for k in range(n)]) / 2.0**32
+        for d in range(dims):
+            assert sorted((x[:, d] * n).astype(int)) == list(range(n)), d
+        for i in range(11):
+            boxes = (x[:, 0] * 2**i).astype(int) * 2 ** (10 - i) + (x[:, 1] * 2 ** (10 - i)).astype(int)
+            assert len(set(boxes)) == n, i
+        plain = np.array([[core.sequence("sobol", k, d) for d in range(dims)] for k in range(n)]) / 2.0**32
+        assert np.mean(np.abs(x - plain)) > 0.2  # a scrambling, not the identity (1/3 for independent points)
+    other = np.array([core.sequence("sobol_owen", k, 3, 7) for k in range(n)])
+    assert not np.array_equal(other, np.array([core.sequence("sobol_owen", k, 3, 8) for k in range(n)]))
+    with pytest.raises(ValueError, match="dimension 16"):
+        core.sequence("sobol", 1, 16)
+
+
 # ------------------------------------------------------------------ hard cases
 def test_optical_depth_over_a_thousand():
     img, _ = render(np.full(SLAB, 5000.0, np.float32), spacing=SPACING,

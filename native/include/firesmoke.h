@@ -289,6 +289,12 @@ void fs_sample_hg(float g, float u, float v, float out[3]);
 float fs_hg_pdf(float g, float cos_theta);
 uint32_t fs_sobol2(uint32_t index);          /* second Sobol dimension, unscrambled */
 uint32_t fs_van_der_corput(uint32_t index);  /* first Sobol dimension (bit reversal) */
+/* Sobol' points in FS_SOBOL_DIMS dimensions: the direction numbers of each (v[d][k], bit k
+ * of the index), a point's coordinate in one dimension, and Owen scrambling by a seed. */
+#define FS_SOBOL_DIMS 16
+void fs_sobol_matrices(uint32_t v[FS_SOBOL_DIMS][32]);
+uint32_t fs_sobol(const uint32_t v[32], uint32_t index);
+uint32_t fs_owen_scramble(uint32_t x, uint32_t seed);
 /* Spherical placement (Section 3.3.3): a uniform point in the unit ball, by rejection,
  * from the stream (seed, stream, index). */
 void fs_sample_ball(uint32_t seed, uint32_t stream, uint32_t index, float out[3]);

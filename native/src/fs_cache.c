@@ -66,7 +66,33 @@ typedef struct {
     double radius, centre[3]; /* the grid's bounding sphere, for the sun and the world */
     uint64_t photons;
     volatile long long *acc_sub; /* FS_SUB_SUMS per sub-cell of the refined cells, or NULL */
+    uint32_t sobol[FS_SOBOL_DIMS][32]; /* the photons' first draws (FsPhotonDraws) */
 } FsCacheJob;
+
+/* A photon's random numbers. Its first FS_SOBOL_DIMS draws (the source, the point and the
+ * direction it leaves in, its first collisions and scatterings) are a Sobol' point's,
+ * Owen-scrambled per dimension; the rest come from its own PCG stream. The even- and
+ * odd-numbered photons are two independent scramblings of the points 0 .. N/2 - 1 (photon
+ * i is point i / 2 of half i % 2), so the two halves stay independent estimates and their
+ * difference still measures the whole cache's noise (Eq. C.6). Each point is uniform, so
+ * the cache's mean is the same; the points fill the emitters and directions evenly, which
+ * is what lowers the frozen noise. */
+typedef struct {
+    FsRng rng;
+    const uint32_t (*v)[32];
+    uint32_t index, scramble;
+    int dim;
+} FsPhotonDraws;
+
+static inline double photon_u(FsPhotonDraws *p) {
+    if (p->dim < FS_SOBOL_DIMS) {
+        const uint32_t x = fs_sobol(p->v[p->dim], p->index);
+        const uint32_t seed = fs_hash32(p->scramble ^ fs_hash32((uint32_t)p->dim + 0x9e3779b9u));
+        ++p->dim;
+        return fs_u32_to_unit(fs_owen_scramble(x, seed));
+    }
+    return fs_rng_float(&p->rng);
+}
 
 /* The cells cut finer (fs_cache_sub.h): where the light changes fast, in and beside the
  * fire (a cell that emits or has a face neighbour that does) where something scatters.
@@ -118,17 +144,17 @@ static int choose_refined(FsRenderer *r) {
     return 0;
 }
 
-static void sample_sphere(FsRng *rng, double w[3]) {
-    double z = 1.0 - 2.0 * fs_rng_float(rng), phi = 2.0 * FS_PI * fs_rng_float(rng);
+static void sample_sphere(FsPhotonDraws *rng, double w[3]) {
+    double z = 1.0 - 2.0 * photon_u(rng), phi = 2.0 * FS_PI * photon_u(rng);
     double s = sqrt(fmax(0.0, 1.0 - z * z));
     w[0] = s * cos(phi), w[1] = s * sin(phi), w[2] = z;
 }
 
 /* A uniform point on the disc of radius R perpendicular to w through c. */
-static void sample_disc(FsRng *rng, const double c[3], const double w[3], double R, double out[3]) {
+static void sample_disc(FsPhotonDraws *rng, const double c[3], const double w[3], double R, double out[3]) {
     double b1[3], b2[3];
     basis_from(w, b1, b2);
-    double rad = R * sqrt(fs_rng_float(rng)), phi = 2.0 * FS_PI * fs_rng_float(rng);
+    double rad = R * sqrt(photon_u(rng)), phi = 2.0 * FS_PI * photon_u(rng);
     for (int a = 0; a < 3; ++a) out[a] = c[a] + rad * (cos(phi) * b1[a] + sin(phi) * b2[a]);
 }
 
@@ -234,23 +260,25 @@ static void deposit_sub(const FsCacheJob *job, size_t v, const FsSeg *seg, const
  * (the sum of two uniforms), whose part beyond an outer centre of its block is the clamped edge value:
  * uniform between that centre and the grid's face (the same mass, d / 2). Exact: the
  * trilinear emission field is the sum of each cell's j times its basis function. */
-static double emission_point(const FsGrid *g, const FsBlock *b, int c, int a, FsRng *rng) {
+static double emission_point(const FsGrid *g, const FsBlock *b, int c, int a, FsPhotonDraws *rng) {
     const double lo = g->lo[a], d = g->d[a];
-    if (g->interpolation != FS_INTERP_TRILINEAR) return lo + (c + fs_rng_float(rng)) * d;
-    double x = fs_rng_float(rng) + fs_rng_float(rng) - 1.0; /* the tent on [-1, 1] */
+    if (g->interpolation != FS_INTERP_TRILINEAR) return lo + (c + photon_u(rng)) * d;
+    double x = photon_u(rng) + photon_u(rng) - 1.0; /* the tent on [-1, 1] */
     /* the clamped edges are the cell's block's (the interpolation stays within a block) */
-    if (c == b->offset[a] && x < 0.0) x = -0.5 * fs_rng_float(rng);
-    if (c == b->offset[a] + b->n[a] - 1 && x > 0.0) x = 0.5 * fs_rng_float(rng);
+    if (c == b->offset[a] && x < 0.0) x = -0.5 * photon_u(rng);
+    if (c == b->offset[a] + b->n[a] - 1 && x > 0.0) x = 0.5 * photon_u(rng);
     return lo + (c + 0.5 + x) * d;
 }
 
 /* One photon: its source, then flights until it leaves, is absorbed or dies by roulette. */
 static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long long *acc, FsCacheSeg *segs) {
     const FsRenderer *r = job->r;
-    FsRng rng;
-    fs_rng_seed(&rng, r->s.seed ^ 0xcace5eedu, (uint32_t)index, (uint32_t)(index >> 32));
+    FsPhotonDraws rng = {.v = job->sobol,
+                         .index = (uint32_t)(index >> 1),
+                         .scramble = fs_hash32(r->s.seed ^ 0x50b01u ^ fs_hash32((uint32_t)(index & 1)))};
+    fs_rng_seed(&rng.rng, r->s.seed ^ 0xcace5eedu, (uint32_t)index, (uint32_t)(index >> 32));
     /* the source, by luminance power */
-    double total = job->source_cdf[job->n_sources - 1], u = fs_rng_float(&rng) * total;
+    double total = job->source_cdf[job->n_sources - 1], u = photon_u(&rng) * total;
     int s = 0;
     while (s < job->n_sources - 1 && job->source_cdf[s] <= u) ++s;
     double pmf = (job->source_cdf[s] - (s ? job->source_cdf[s - 1] : 0.0)) / total;
@@ -259,7 +287,7 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
     const double per_photon = 1.0 / ((double)job->photons * pmf);
     if (s == 0) {
         /* an emitting voxel by luminance, a uniform point in it, a uniform direction */
-        double ue = fs_rng_float(&rng) * r->emit_cdf[r->n_emit - 1];
+        double ue = photon_u(&rng) * r->emit_cdf[r->n_emit - 1];
         size_t e = cdf_search(r->emit_cdf, r->n_emit, ue / r->emit_cdf[r->n_emit - 1]);
         size_t v = r->emit_voxel[e];
         double y = r->emit_cdf[e] - (e ? r->emit_cdf[e - 1] : 0.0);
@@ -285,8 +313,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                 sample_sphere(&rng, dir);
             } else if (lamp->type == FS_LAMP_SPOT) {
                 /* uniform in the cone, the blend as a weight (as lamps_inscatter) */
-                double c = 1.0 - fs_rng_float(&rng) * (1.0 - lamp->cos_outer);
-                double sn = sqrt(fmax(0.0, 1.0 - c * c)), phi = 2.0 * FS_PI * fs_rng_float(&rng);
+                double c = 1.0 - photon_u(&rng) * (1.0 - lamp->cos_outer);
+                double sn = sqrt(fmax(0.0, 1.0 - c * c)), phi = 2.0 * FS_PI * photon_u(&rng);
                 double b1[3], b2[3];
                 basis_from(axis, b1, b2);
                 for (int a = 0; a < 3; ++a) dir[a] = c * axis[a] + sn * (cos(phi) * b1[a] + sin(phi) * b2[a]);
@@ -295,7 +323,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                     falloff = x * x * (3.0 - 2.0 * x);
                 }
             } else {
-                cosine_direction(&rng, axis, dir); /* area: I0 cos theta, so weight pi I0 */
+                const double u = photon_u(&rng); /* area: I0 cos theta, so weight pi I0 */
+                cosine_direction_uv(u, photon_u(&rng), axis, dir);
             }
         }
         for (int a = 0; a < 3; ++a) w[a] = falloff * power[a] * per_photon;
@@ -354,7 +383,7 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
         }
         double T = tau > FS_TAU_MAX ? 0.0 : exp(-tau);
         /* the event at the end of this flight: a collision, the surface, or gone */
-        double uc = fs_rng_float(&rng);
+        double uc = photon_u(&rng);
         if (uc < 1.0 - T && n_seg > 0) {
             /* a collision at the optical depth -ln(1 - uc) (uc < 1 - T: inside the flight) */
             double tau_c = -log1p(-uc);
@@ -371,7 +400,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
             if (!(albedo > 0)) return;
             for (int a = 0; a < 3; ++a) { o[a] += t * dir[a]; w[a] *= albedo; }
             float local[3];
-            fs_sample_hg(r->s.g, fs_rng_float(&rng), fs_rng_float(&rng), local);
+            const float u = (float)photon_u(&rng); /* two statements: the draws' order is fixed */
+            fs_sample_hg(r->s.g, u, (float)photon_u(&rng), local);
             double nd[3];
             to_world(local, dir, nd);
             for (int a = 0; a < 3; ++a) dir[a] = nd[a];
@@ -381,7 +411,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
             const float *rho = r->albedo + 3 * (size_t)tri;
             for (int a = 0; a < 3; ++a) { o[a] = p[a]; w[a] *= rho[a]; }
             /* Lambertian: a cosine direction about the normal facing the photon, weight x albedo */
-            cosine_direction(&rng, n, dir);
+            const double u = photon_u(&rng);
+            cosine_direction_uv(u, photon_u(&rng), n, dir);
         } else {
             return;
         }
@@ -390,7 +421,7 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
         if (!(l > 0)) return;
         if (l < FS_CACHE_RR * w_first) {
             double q = l / (FS_CACHE_RR * w_first);
-            if (fs_rng_float(&rng) >= q) return;
+            if (photon_u(&rng) >= q) return;
             for (int a = 0; a < 3; ++a) w[a] /= q;
         }
     }
@@ -413,6 +444,7 @@ int fs_build_cache(FsRenderer *r, uint64_t photons) {
     memset(&job, 0, sizeof(job));
     job.r = r;
     job.photons = photons;
+    fs_sobol_matrices(job.sobol);
     /* a flight crosses at most nx + ny + nz cells (twice as many half cells in trilinear mode) */
     job.max_segs = (((size_t)r->grid.n[0] + r->grid.n[1] + r->grid.n[2]) << (r->grid.interpolation == FS_INTERP_TRILINEAR)) + 4;
     job.n_sources = r->n_lamps + 2;

@@ -182,10 +182,15 @@ static inline double surface_distance(const FsRenderer *r, const double o[3], co
 
 /* A direction about n with density cos / pi (Malley's method: a uniform point in the
  * unit disc lifted to the hemisphere). */
-static inline void cosine_direction(FsRng *rng, const double n[3], double out[3]) {
-    double u = fs_rng_float(rng), phi = 2.0 * FS_PI * fs_rng_float(rng), rad = sqrt(u);
+static inline void cosine_direction_uv(double u, double v, const double n[3], double out[3]) {
+    double phi = 2.0 * FS_PI * v, rad = sqrt(u);
     float local[3] = {(float)(rad * cos(phi)), (float)(rad * sin(phi)), (float)sqrt(1.0 - u)};
     to_world(local, n, out);
+}
+
+static inline void cosine_direction(FsRng *rng, const double n[3], double out[3]) {
+    double u = fs_rng_float(rng);
+    cosine_direction_uv(u, fs_rng_float(rng), n, out);
 }
 
 static inline void sample_cosine(FsSampler *sp, const double n[3], double out[3]) { cosine_direction(&sp->rng, n, out); }

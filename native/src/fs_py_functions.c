@@ -34,10 +34,20 @@ static PyObject *py_hg_pdf(PyObject *self, PyObject *args) {
 static PyObject *py_sequence(PyObject *self, PyObject *args) {
     (void)self;
     const char *name;
-    unsigned int index;
-    if (!PyArg_ParseTuple(args, "sI", &name, &index)) return NULL;
+    unsigned int index, dim = 0, seed = 0;
+    if (!PyArg_ParseTuple(args, "sI|II", &name, &index, &dim, &seed)) return NULL;
     if (strcmp(name, "sobol2") == 0) return PyLong_FromUnsignedLong(fs_sobol2(index));
     if (strcmp(name, "van_der_corput") == 0) return PyLong_FromUnsignedLong(fs_van_der_corput(index));
+    if (strcmp(name, "sobol") == 0 || strcmp(name, "sobol_owen") == 0) {
+        if (dim >= FS_SOBOL_DIMS) {
+            PyErr_Format(PyExc_ValueError, "Sobol dimension %u: there are %d", dim, FS_SOBOL_DIMS);
+            return NULL;
+        }
+        uint32_t v[FS_SOBOL_DIMS][32];
+        fs_sobol_matrices(v);
+        uint32_t x = fs_sobol(v[dim], index);
+        return PyLong_FromUnsignedLong(name[5] ? fs_owen_scramble(x, seed) : x);
+    }
     PyErr_Format(PyExc_ValueError, "unknown sequence %s", name);
     return NULL;
 }
@@ -345,6 +355,6 @@ PyMethodDef fs_py_function_table[] = {
     {"select_light", py_select_light, METH_VARARGS, "select_light(counter, rotation, n) -> light number"},
     {"sample_hg", py_sample_hg, METH_VARARGS, "sample_hg(g, u, v) -> direction about +z (Eqs. 3.14-3.18)"},
     {"hg_pdf", py_hg_pdf, METH_VARARGS, "hg_pdf(g, cos_theta) -> pdf per steradian (Eq. 3.19 / 2 pi)"},
-    {"sequence", py_sequence, METH_VARARGS, "sequence(name, index) -> uint32 ('sobol2' or 'van_der_corput')"},
+    {"sequence", py_sequence, METH_VARARGS, "sequence(name, index, dim=0, seed=0) -> uint32 ('sobol2', 'van_der_corput', 'sobol' in dimension dim, 'sobol_owen' scrambled by seed)"},
     {NULL, NULL, 0, NULL},
 };

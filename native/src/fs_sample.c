@@ -53,6 +53,59 @@ uint32_t fs_sobol2(uint32_t i) {
     return r;
 }
 
+/* Sobol' points (Joe & Kuo 2008, the direction numbers of new-joe-kuo-6.21201, the table
+ * scipy.stats.qmc.Sobol uses): per dimension its primitive polynomial's bits (the leading
+ * and trailing ones included; dimension 0 is the van der Corput sequence) and the initial
+ * m_k. */
+static const struct {
+    uint32_t poly, m[6];
+} SOBOL_PARAMS[FS_SOBOL_DIMS] = {
+    {1, {1}},           {3, {1}},           {7, {1, 3}},          {11, {1, 3, 1}},
+    {13, {1, 1, 1}},    {19, {1, 1, 3, 3}}, {25, {1, 3, 5, 13}},  {37, {1, 1, 5, 5, 17}},
+    {41, {1, 1, 5, 5, 5}}, {47, {1, 1, 7, 11, 19}}, {55, {1, 1, 5, 1, 1}}, {59, {1, 1, 1, 3, 11}},
+    {61, {1, 3, 5, 5, 31}}, {67, {1, 3, 3, 9, 7, 49}}, {91, {1, 1, 1, 15, 21, 21}}, {97, {1, 3, 1, 13, 27, 49}},
+};
+
+void fs_sobol_matrices(uint32_t v[FS_SOBOL_DIMS][32]) {
+    for (int d = 0; d < FS_SOBOL_DIMS; ++d) {
+        const uint32_t poly = SOBOL_PARAMS[d].poly;
+        int s = 0; /* the polynomial's degree */
+        while (poly >> (s + 1)) ++s;
+        uint32_t m[32];
+        for (int k = 0; k < 32; ++k) {
+            if (d == 0 || k < s) {
+                m[k] = d == 0 ? 1u : SOBOL_PARAMS[d].m[k];
+                continue;
+            }
+            /* m_k = 2 a_1 m_{k-1} ^ 4 a_2 m_{k-2} ^ ... ^ 2^s m_{k-s} ^ m_{k-s} (Bratley & Fox 1988) */
+            m[k] = m[k - s] ^ (m[k - s] << s);
+            for (int j = 1; j < s; ++j)
+                if ((poly >> (s - j)) & 1u) m[k] ^= m[k - j] << j;
+        }
+        for (int k = 0; k < 32; ++k) v[d][k] = m[k] << (31 - k);
+    }
+}
+
+uint32_t fs_sobol(const uint32_t v[32], uint32_t index) {
+    uint32_t x = 0;
+    for (int k = 0; index; index >>= 1, ++k)
+        if (index & 1u) x ^= v[k];
+    return x;
+}
+
+uint32_t fs_owen_scramble(uint32_t x, uint32_t seed) {
+    /* base-2 Owen scrambling as a hash of the reversed bits (Burley 2020; this hash is
+     * Vegdahl's, as in Cycles' reversed_bit_owen): every point stays uniform, the net stays
+     * a net */
+    x = fs_van_der_corput(x);
+    x ^= x * 0x3d20adeau;
+    x += seed;
+    x *= (seed >> 16) | 1u;
+    x ^= x * 0x05526c56u;
+    x ^= x * 0x53a22864u;
+    return fs_van_der_corput(x);
+}
+
 float fs_hg_pdf(float g, float cos_theta) {
     /* Eq. 3.19 is the pdf in mu = cos(theta); per solid angle it is divided by 2 pi. */
     double denom = 1.0 + (double)g * g - 2.0 * g * cos_theta;
