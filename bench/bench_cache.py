@@ -51,6 +51,7 @@ import argparse
 import hashlib
 import itertools
 import json
+import math
 import os
 import subprocess
 import sys
@@ -84,7 +85,8 @@ DOCS = os.path.join(ROOT, "docs")
 SMALL_CASE = os.path.join(ROOT, "tests", "data", "fds", "room_fire_small", "room_fire_small.smv")
 SHARED_CASES = os.environ.get("FIRESMOKE_FDS_CASES", os.path.join(ROOT, "..", "shared", "fds_cases"))
 ROOM_CASE = os.path.join(SHARED_CASES, "room_fire", "room_fire.smv")
-TARGETS = (0.01, 0.03)  # relative L2 targets of the time-to-error tables
+TARGETS = (0.003, 0.01, 0.03)  # relative L2 targets of the time-to-error tables (the issue's 0.3% in 5 s, 1% in 0.5 s)
+FIT_TARGET = 0.01  # the picture draws a method's fit up to the time it predicts for this target
 RESOLVED_SHARE = 0.5  # a target is measured where the reference's noise is at most this share of it
 QUICK = bool(os.environ.get("FIRESMOKE_BENCH_QUICK"))
 
@@ -109,7 +111,17 @@ class View:
 
 
 VIEWS = [
-    View("demo", "room_fire_small t = 12 s, demo camera", SMALL_CASE, 12.0, DEFAULT_CAMERA, 200, viewport=True),
+    # The demo's view carries the issue's 0.3% target, so its reference is quieter (0.15%)
+    View(
+        "demo",
+        "room_fire_small t = 12 s, demo camera",
+        SMALL_CASE,
+        12.0,
+        DEFAULT_CAMERA,
+        200,
+        reference_noise=0.0015,
+        viewport=True,
+    ),
     # Inside the hot layer the reference estimator's noise is rare bright paths (light that
     # left the smoke, met the flame's light in the clear lower layer and came back): it falls
     # slower than 1 / sqrt(samples) until about 2000 samples, 11% there. At 64x64 its
@@ -199,7 +211,7 @@ METHODS = [
         "lighting cache, cells at the fire cut 4x4x4",
         "firesmoke",
         {"mode": "cache", "cache_noise": 0.0, "cache_refine": 4},
-        points(cache_photons=(1 << 16, 1 << 17, 1 << 18, 1 << 20), samples=(4, 16, 64)),
+        points(cache_photons=(1 << 16, 1 << 17, 1 << 18, 1 << 19, 1 << 20), samples=(4, 8, 16, 64)),
         2,
     ),
     # Cut 2x2x2: the cheapest cut, for the targets' short times
@@ -347,50 +359,78 @@ def render_reference(
     max_spp: int | None = None,
     round_spp: int = REFERENCE_ROUND_SPP,
     save: bool = True,
+    extend: dict | None = None,
 ) -> dict:
     """The reference estimator in rounds of `round_spp` samples per half (each round a new
     renderer with its own seed), until the mean's noise is at most `noise` (after two rounds)
     or it has `max_spp` samples. With `save`, every round goes to build/bench/ (a cut-off
-    run continues from there) and the result to bench/results/ as float16 RGB."""
+    run continues from there) and the result to bench/results/ as float16 RGB.
+
+    `extend`: a saved reference (load_reference) to make quieter. Its rounds' seeds are not
+    drawn again; the new samples' two halves give their own noise b, and the whole is the
+    mean weighted by samples, of noise sqrt((n_old a)^2 + (n_new b)^2) / (n_old + n_new)."""
     camera = camera or view.camera_for()
     noise = view.reference_noise if noise is None else noise
     max_spp = view.reference_max_spp if max_spp is None else max_spp
     fingerprint = reference_fingerprint(view, scene, interpolation)
     partial = reference_name(view, interpolation).replace(".npz", ".partial.npz")
     shape = (camera.height, camera.width, 3)
-    sums, rounds, seconds = np.zeros((2, *shape)), 0, 0.0
+    old_spp = extend["samples"] if extend else 0
+    first_round = old_spp // (2 * round_spp)  # the seeds the saved reference used
+    sums, rounds, seconds = np.zeros((2, *shape)), 0, extend["seconds"] if extend else 0.0
     if save and os.path.exists(os.path.join(WORK, partial)):
         saved = np.load(os.path.join(WORK, partial))
-        if str(saved["fingerprint"]) == fingerprint and int(saved["round_spp"]) == round_spp:
+        if (
+            str(saved["fingerprint"]) == fingerprint
+            and int(saved["round_spp"]) == round_spp
+            and int(saved.get("extends", 0)) == old_spp
+        ):
             sums, rounds, seconds = saved["sums"], int(saved["rounds"]), float(saved["seconds"])
-            print(f"  {view.key}: continuing from {2 * rounds * round_spp} samples", flush=True)
+            print(f"  {view.key}: continuing from {old_spp + 2 * rounds * round_spp} samples", flush=True)
+
+    def whole() -> tuple[np.ndarray, float]:
+        """The mean of every sample so far and its noise (relative L2)."""
+        halves = sums / (rounds * round_spp)
+        new_spp = 2 * rounds * round_spp
+        b = 0.5 * images.relative_l2(halves[0], halves[1])
+        mean = 0.5 * (halves[0] + halves[1])
+        if not extend:
+            return mean, b
+        total = old_spp + new_spp
+        a = extend["noise_rel_l2"]
+        return (old_spp * extend["image"] + new_spp * mean) / total, math.hypot(old_spp * a, new_spp * b) / total
+
     settings = reference_settings(interpolation)
     while True:
-        done = 2 * rounds * round_spp
+        done = old_spp + 2 * rounds * round_spp
         if rounds >= 2:
-            halves = sums / (rounds * round_spp)
-            measured = 0.5 * images.relative_l2(halves[0], halves[1])
+            image, measured = whole()
             if measured <= noise or done >= max_spp:
                 break
         started = time.perf_counter()
         for h, seed in enumerate(REFERENCE_SEEDS):
-            m = Marcher(scene, camera, seed=seed + 7919 * rounds, **settings)
+            m = Marcher(scene, camera, seed=seed + 7919 * (first_round + rounds), **settings)
             m.render(round_spp, samples_per_pass=32)
             sums[h] += m.image()[..., :3] * round_spp
         rounds += 1
         seconds += time.perf_counter() - started
         if save:
             save_npz(
-                WORK, partial, sums=sums, rounds=rounds, seconds=seconds, round_spp=round_spp, fingerprint=fingerprint
+                WORK,
+                partial,
+                sums=sums,
+                rounds=rounds,
+                seconds=seconds,
+                round_spp=round_spp,
+                fingerprint=fingerprint,
+                extends=old_spp,
             )
         if rounds >= 2:
-            halves = sums / (rounds * round_spp)
             print(
-                f"  {view.key} reference ({interpolation}): {2 * rounds * round_spp} spp, {seconds:.0f} s, noise "
-                f"{100 * 0.5 * images.relative_l2(halves[0], halves[1]):.2f}%",
+                f"  {view.key} reference ({interpolation}): {old_spp + 2 * rounds * round_spp} spp, {seconds:.0f} s,"
+                f" noise {100 * whole()[1]:.2f}%",
                 flush=True,
             )
-    image = 0.5 * (halves[0] + halves[1])
     ref = {
         "image": image.astype(np.float32),
         "noise_rel_l2": measured,
@@ -933,6 +973,11 @@ def scale(quick: bool) -> dict:
 # ---------------------------------------------------------------------------------- report
 
 
+def target_text(target: float) -> str:
+    """0.003 -> '0.3%', 0.01 -> '1%'."""
+    return f"{100 * target:g}%"
+
+
 def plot(results: list[dict], methods: list[Method], picture: str, times: dict | None = None) -> str:
     """One figure, a panel per view: seconds against relative L2 (log-log), each method's
     runs as points and its Pareto front as a line, the reference's noise dashed, and where a
@@ -964,7 +1009,7 @@ def plot(results: list[dict], methods: list[Method], picture: str, times: dict |
                 color=colour,
                 label=method.label,
             )
-            fit = (times or {}).get(result["view"], {}).get(method.key, {}).get(f"{min(TARGETS):g}", {})
+            fit = (times or {}).get(result["view"], {}).get(method.key, {}).get(f"{FIT_TARGET:g}", {})
             if fit.get("how") == "extrapolated":  # e = sqrt(a^2 + c / t), from the last run to the target
                 t = np.geomspace(front[-1]["seconds"], fit["seconds"], 32)
                 ref_noise = result["references"][method.interpolation]["noise_rel_l2"]
@@ -1127,12 +1172,15 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             "and came back): there its noise falls slower than 1 / sqrt(samples) and a reference under 1% "
             "costs hours, so that view's 1% target is not resolved (a target counts at a view where the "
             f"reference's noise is at most {RESOLVED_SHARE:g} of it). The control-variate mode does not help "
-            "there: its correction is the reference estimator's paths, rare bright ones included."
+            "there: its correction is the reference estimator's paths, rare bright ones included. The 0.3% "
+            "target needs a reference of 0.15%: the demo's view has one (rendered in two runs, the second "
+            "made it quieter with samples of new seeds, `make bench-cache-references`); at the other views "
+            "0.3% is not resolved."
         ),
         "",
     ]
     lines += [
-        "## Time to reach 1% and 3%",
+        "## Time to reach " + ", ".join(target_text(t) for t in TARGETS),
         "",
         (
             "On each method's Pareto front, errors less the reference's noise: measured (interpolated in "
@@ -1141,8 +1189,8 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             "below three runs."
         ),
         "",
-        "| view | method | to 3% | to 1% | least error | fit: floor a, c |",
-        "|---|---|---|---|---|---|",
+        "| view | method | " + " | ".join(f"to {target_text(t)}" for t in reversed(TARGETS)) + " | least error | fit: floor a, c |",
+        "|---|---|" + "---|" * len(TARGETS) + "---|---|",
     ]
     for v in views:
         for key, per_target in result["time_to_error"][v["view"]].items():
@@ -1151,9 +1199,9 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             best = min(runs, key=lambda r: r["rel_l2"])
             fits = [t for t in per_target.values() if "floor" in t]
             fit = f"{pct(fits[0]['floor'])}, {fits[0]['c']:.3g}" if fits else "-"
+            reached = " | ".join(when(per_target.get(f"{t:g}", {})) for t in reversed(TARGETS))
             lines.append(
-                f"| {v['view']} | {method.label} | {when(per_target.get('0.03', {}))} | "
-                f"{when(per_target.get('0.01', {}))} | {pct(best['rel_l2'])} in {best['seconds']:.2f} s | "
+                f"| {v['view']} | {method.label} | {reached} | {pct(best['rel_l2'])} in {best['seconds']:.2f} s | "
                 f"{fit} |"
             )
     others = [m for m in methods if m.key in RATIO_AGAINST]
@@ -1165,7 +1213,7 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
             "cells at the fire cut finer, said in the ratio's note; '-' where either does not reach it, and why):"
         ),
         "",
-        "| view | " + " | ".join(f"{m.label} / cache at {t:.0%}" for m in others for t in TARGETS) + " |",
+        "| view | " + " | ".join(f"{m.label} / cache at {target_text(t)}" for m in others for t in TARGETS) + " |",
         "|---|" + "---|" * (len(others) * len(TARGETS)),
     ]
     for v in views:
@@ -1373,9 +1421,17 @@ def main() -> int:
         for view in present:
             scene = view_scene(view)
             for interpolation in dict.fromkeys(m.interpolation for m in METHODS):
-                if args.fresh or load_reference(view, scene, interpolation) is None:
+                saved = None if args.fresh else load_reference(view, scene, interpolation)
+                if saved is None:
                     print(f"rendering the reference of {view.key} ({interpolation})...", flush=True)
                     render_reference(view, scene, interpolation)
+                elif saved["noise_rel_l2"] > view.reference_noise and saved["samples"] < view.reference_max_spp:
+                    print(
+                        f"making the reference of {view.key} ({interpolation}) quieter: "
+                        f"{100 * saved['noise_rel_l2']:.2f}% at {saved['samples']} spp...",
+                        flush=True,
+                    )
+                    render_reference(view, scene, interpolation, extend=saved)
         return 0
     started = time.perf_counter()
     result = {

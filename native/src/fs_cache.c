@@ -7,7 +7,10 @@
  * fs_cache_read.c turns their sums into what camera rays and surfaces read.
  *
  * References: the expected-value track-length estimator (Spanier & Gelbard 1969; as in
- * Jarosz et al. 2011, "A comprehensive theory of volumetric radiance estimation").
+ * Jarosz et al. 2011, "A comprehensive theory of volumetric radiance estimation");
+ * quasi-random photons (Keller 1996, "Quasi-Monte Carlo methods in computer graphics: the
+ * global illumination problem"), Owen-scrambled Sobol' points (Burley 2020, "Practical
+ * hash-based Owen scrambling").
  */
 #include "fs_internal.h"
 
@@ -25,7 +28,8 @@
  *
  * Deposits are added atomically as 64-bit fixed point (a quantum far below any deposit
  * that matters), and integer sums do not depend on the order the threads add in: the
- * cache is the same bits for any thread count. Photon i draws from its own stream (seed, i).
+ * cache is the same bits for any thread count. Photon i's numbers depend on (seed, i) alone:
+ * its first ones a scrambled Sobol' point, the rest its own stream (FsPhotonDraws).
  *
  * BIASED: phi is each voxel's mean, so S is constant over a voxel (the light's variation
  * inside a voxel is lost, as in the thesis's voxel cache); with g != 0 the phase function's
@@ -323,8 +327,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
                     falloff = x * x * (3.0 - 2.0 * x);
                 }
             } else {
-                const double u = photon_u(&rng); /* area: I0 cos theta, so weight pi I0 */
-                cosine_direction_uv(u, photon_u(&rng), axis, dir);
+                const double radial = photon_u(&rng); /* area: I0 cos theta, so weight pi I0 */
+                cosine_direction_uv(radial, photon_u(&rng), axis, dir);
             }
         }
         for (int a = 0; a < 3; ++a) w[a] = falloff * power[a] * per_photon;
@@ -400,8 +404,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
             if (!(albedo > 0)) return;
             for (int a = 0; a < 3; ++a) { o[a] += t * dir[a]; w[a] *= albedo; }
             float local[3];
-            const float u = (float)photon_u(&rng); /* two statements: the draws' order is fixed */
-            fs_sample_hg(r->s.g, u, (float)photon_u(&rng), local);
+            const float cosine_draw = (float)photon_u(&rng); /* two statements: the draws' order is fixed */
+            fs_sample_hg(r->s.g, cosine_draw, (float)photon_u(&rng), local);
             double nd[3];
             to_world(local, dir, nd);
             for (int a = 0; a < 3; ++a) dir[a] = nd[a];
@@ -411,8 +415,8 @@ static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long lo
             const float *rho = r->albedo + 3 * (size_t)tri;
             for (int a = 0; a < 3; ++a) { o[a] = p[a]; w[a] *= rho[a]; }
             /* Lambertian: a cosine direction about the normal facing the photon, weight x albedo */
-            const double u = photon_u(&rng);
-            cosine_direction_uv(u, photon_u(&rng), n, dir);
+            const double radial = photon_u(&rng);
+            cosine_direction_uv(radial, photon_u(&rng), n, dir);
         } else {
             return;
         }
