@@ -450,7 +450,8 @@ def test_finer_cells_at_the_fire_lower_the_cache_bias_in_trilinear_mode(sample_c
     """The demo's view in a trilinear medium at 32x32 against the reference estimator in the
     same mode (2048 spp in two halves: noise 0.26%): the cells cut 2 x 2 x 2 (in trilinear
     mode the walker's half cells) take the cache at 2^18 photons from the grid's cells' floor
-    to about half, as in nearest mode (measured 1.28% and 0.67%; at 64x64 1.21% and 0.62%)."""
+    to about half, as in nearest mode (measured 1.21% and 0.60%; with the photons' random
+    streams before their Sobol' points 1.28% and 0.67%)."""
     from firesmoke_addon.demo import DEFAULT_CAMERA
     from firesmoke_addon.render.images import relative_l2
     from firesmoke_addon.render.marcher import Camera, Marcher

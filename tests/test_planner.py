@@ -365,12 +365,53 @@ def test_a_cache_whose_error_is_its_photons_noise_takes_more_photons_first(tiny_
     assert p.settings["mode"] == "cache_unbiased" and p.settings["cache_photons"] == asked
 
 
+def test_a_pilot_that_cannot_decide_is_undecided_and_measures_more_photons(tiny_case, monkeypatch):
+    """CacheError.undecided: no growth's bound is within, yet the estimate less its two
+    standard errors at the most growth is. Then the pilot takes more samples, and if at its
+    most it still cannot decide, the plan measures the cache at FROZEN_TRY_GROWTH x the
+    photons rather than predicting from one draw of their frozen noise (on room_fire_small
+    with its walls at 2^16 photons: squared 6.3 +- 0.7, frozen 2.1, so 16x was predicted at
+    2.1 +- 0.7 for a budget of 2.25; at 2^18 the pilot measured 1.8, and 2^19 was within)."""
+    from firesmoke_addon.render import planner
+
+    E = planner.CacheError
+    within = 1.5
+    assert not E(1.0, 0.1, 0.0, 0.5).undecided(within)  # within as it is
+    assert not E(100.0, 1.0, 0.0, 1.0).undecided(within)  # far above at any growth
+    assert E(6.3, 0.71, 0.0, 2.11).undecided(within)  # the walls' pilot: 2.13 +- 1.43 at 16x
+    assert not E(6.3, 0.71, 0.0, 2.11).undecided(within, most=1)  # no growth left to decide on
+    biased = E(4.0, 0.1, 0.0, 1.0)  # a bias no growth lowers enough, measured closely: 3.06 +- 0.2 at 16x
+    assert biased.growth_within(within) is None and not biased.undecided(within)
+    assert E(3.0, 0.1, 0.0, 1.0).undecided(within)  # 2.06 +- 0.2 at 16x against 2.25: either way
+
+    sc, cam, _ = tiny_case
+    asked, half = 1 << 16, 0.5 * planner.PRESETS["final"]
+    measured = []
+
+    def cache_error(scene, pilot, settings, exposure, within=None, most=None):
+        # at the photons asked for: undecided (the bound over half the budget at any growth,
+        # the estimate under it); at 4x: within half the budget
+        photons = settings["cache_photons"]
+        measured.append(photons // asked)
+        if photons == asked:
+            return E(1.2 * half**2, 0.4 * half**2, 0.0, 1.0 * half)
+        return E(0.5 * half**2, 0.0, 0.0, 0.5 * half)
+
+    monkeypatch.setattr(planner, "_cache_error", cache_error)
+    assert cache_error(None, None, {"cache_photons": asked}, 1.0).undecided(half)
+    measured.clear()
+    p = Planner().plan(sc, cam, {"mode": "cache", "cache_photons": asked}, budget="final")
+    assert measured == [1, planner.FROZEN_TRY_GROWTH]
+    assert p.settings["mode"] == "cache" and p.settings["cache_photons"] == planner.FROZEN_TRY_GROWTH * asked
+
+
 def test_the_caches_frozen_noise_is_measured_by_the_cache_itself(demo_view):
     """frozen_noise (the planner's) from the cache's own noise measurement, ray by ray,
     against the difference of two caches from other photons read by 256 spp (over sqrt 2;
     the camera's own noise there is about 0.1) on the demo's view: within 30% (one draw
-    over the 32 x 32 rays; measured 0.56-0.66 against 0.65 at 2^16 photons), and 4x the
-    photons about halve it (0.35-0.37 at 2^18)."""
+    over the 32 x 32 rays; measured 0.39-0.51 against 0.36-0.43 at 2^16 photons, and with
+    the photons' random streams before their Sobol' points 0.56-0.66 against 0.65), and 4x
+    the photons about halve it (0.20-0.24 at 2^18)."""
     from firesmoke_addon.render import planner
 
     sc, cam = demo_view

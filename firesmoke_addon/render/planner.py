@@ -99,6 +99,9 @@ PILOT_CACHE = {"cache_noise": 0.0}
 # as many up to the most where that does not decide: on the demo's view (bias RMS 0.45-0.49)
 # 4 spp bound it by 1.69, 16 by 0.93, 64 by 0.51, each in 0.4-0.8 s with the cache's two builds.
 CACHE_BIAS_SIGMAS = 2.0
+# Where the pilot cannot decide whether growing the photons is enough (CacheError.undecided,
+# at its most samples), it measures the cache at this many times the photons.
+FROZEN_TRY_GROWTH = 4
 CACHE_PILOT_SAMPLES = 32
 CACHE_PILOT_MAX = 128
 PILOT_PIXELS = 48 * 48
@@ -164,9 +167,10 @@ def frozen_noise(probes: np.ndarray, exposure: float) -> float:
     """RMS (on 255) of the photons' noise frozen into a lighting cache, in 8-bit sRGB at
     `exposure`, from its own noise measurement ray by ray (Marcher.cache_probes): each
     ray's draw of the noise, in its light's colour, to first order in sRGB about its light.
-    It falls as 1 / sqrt(photons). On room_fire_small with its walls, the demo's view: 2.4-2.7
-    at 2^16 photons and 1.2-1.4 at 2^18, where two caches from other photons differ by 2.7
-    and 1.3 (over sqrt 2); without the walls 0.56-0.66 and 0.35-0.37 against 0.65 and 0.36."""
+    It falls about as 1 / sqrt(photons). On room_fire_small with its walls, the demo's view:
+    2.1 at 2^16 photons and 1.0-1.2 at 2^18, where two caches from other photons differ by
+    2.1-2.4 and 0.9-1.0 (over sqrt 2); without the walls 0.39-0.51 and 0.20-0.24 against
+    0.36-0.43 and 0.23."""
     noise, light = probes[..., 0].astype(np.float64), probes[..., 1:4].astype(np.float64)
     luminance = light @ LUMINANCE_WEIGHTS
     colour = np.where(luminance[..., None] > 0, light / np.maximum(luminance, 1e-30)[..., None], 1.0)
@@ -199,6 +203,13 @@ class CacheError:
             growth *= 2
         return growth
 
+    def undecided(self, within: float, most: int = CACHE_GROWTH) -> bool:
+        """No growth up to `most` brings the bound within `within`, yet the estimate could be
+        within at `most`: less its CACHE_BIAS_SIGMAS standard errors, it is. More samples of
+        the pilot decide (the estimate's own noise, not the cache, is what the bound is then)."""
+        lowest = self.predicted_squared(most) - CACHE_BIAS_SIGMAS * self.squared_se
+        return self.growth_within(within, most) is None and lowest < within ** 2
+
 
 def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
                  within: float | None = None, most: int = CACHE_GROWTH) -> CacheError:
@@ -219,7 +230,9 @@ def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
     independent), so the bias is bounded by that mean plus CACHE_BIAS_SIGMAS of its standard
     errors, which the pixels' spread sets (a few noisy pixels widen it). Where no growth of
     the photons (up to `most` x these) brings the bound within `within` but the estimate
-    says one would, the pilots take 4x the samples (up to CACHE_PILOT_MAX) to decide."""
+    could be within (`CacheError.undecided`), the pilots take 4x the samples (up to
+    CACHE_PILOT_MAX) to decide: on room_fire_small with its walls at 2^16 photons the
+    estimate at 32 spp was RMS 2.9 +- 0.7 (squared 8.2 +- 2.1) where 256 spp measure 2.4."""
     pair = [Marcher(scene, pilot, **{**settings, **PILOT_CACHE, "mode": mode}) for mode in ("cache", "cache_unbiased")]
     samples = CACHE_PILOT_SAMPLES
     frozen = None
@@ -243,9 +256,7 @@ def _cache_error(scene, pilot: Camera, settings: dict, exposure: float,
         bias_squared = (mean_difference ** 2 - half_difference ** 2).ravel()
         error = CacheError(float(bias_squared.mean()), float(bias_squared.std() / math.sqrt(bias_squared.size)),
                            float(np.sqrt(np.mean(half_difference ** 2))), frozen)
-        undecided = (within is not None and error.growth_within(within, most) is None
-                     and error.predicted_squared(most) < within ** 2)
-        if not undecided or samples >= CACHE_PILOT_MAX:
+        if within is None or not error.undecided(within, most) or samples >= CACHE_PILOT_MAX:
             return error
         samples *= 4
 
@@ -523,7 +534,14 @@ class Planner:
                     asked, factor = asked or measured, 1
                     # (a pilot at the grown photons that does not bear its prediction out,
                     # the frozen noise being one draw, predicts again from there)
-                    while (more := measured.growth_within(half, CACHE_GROWTH // factor)) not in (None, 1):
+                    while True:
+                        more = measured.growth_within(half, CACHE_GROWTH // factor)
+                        if factor == 1 and measured.undecided(half, CACHE_GROWTH):
+                            # the pilot's samples (at their most) could not decide whether more
+                            # photons are enough: measured at a few times the photons instead
+                            more = min(FROZEN_TRY_GROWTH, CACHE_GROWTH)
+                        if more in (None, 1):
+                            break
                         factor *= more
                         measured = _cache_error(scene, pilot, {**trial, "cache_photons": factor * photons}, exposure,
                                                 half, CACHE_GROWTH // factor)
