@@ -375,7 +375,7 @@ def test_the_cache_grows_its_photons_until_its_noise_is_allowed(sample_case):
     the second build's noise is at most half the first's (16 x the photons would quarter
     it, but here the noise is a few rare deposits beside the camera: between seeds one
     build's report varies 2-10x, measured 4.2 / 16 / 64% at 2^16 photons and 1.5 / 1.8 /
-    6.5% at 2^20). cache_noise 0 keeps the photons asked for; the demo's view (0.6%) needs
+    6.5% at 2^20). cache_noise 0 keeps the photons asked for; the demo's view (0.3%) needs
     no more."""
     from firesmoke_addon.demo import DEFAULT_CAMERA, IN_SMOKE_CAMERA
     from firesmoke_addon.render.marcher import Camera, Marcher
