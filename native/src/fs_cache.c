@@ -71,6 +71,7 @@ typedef struct {
     uint64_t photons;
     volatile long long *acc_sub; /* FS_SUB_SUMS per sub-cell of the refined cells, or NULL */
     uint32_t sobol[FS_SOBOL_DIMS][32]; /* the photons' first draws (FsPhotonDraws) */
+    uint32_t scramble[2][FS_SOBOL_DIMS]; /* their Owen scrambling's seed, per half and dimension */
 } FsCacheJob;
 
 /* A photon's random numbers. Its first FS_SOBOL_DIMS draws (the source, the point and the
@@ -84,16 +85,16 @@ typedef struct {
 typedef struct {
     FsRng rng;
     const uint32_t (*v)[32];
-    uint32_t index, scramble;
+    const uint32_t *scramble; /* the half's seeds, one per dimension */
+    uint32_t index;
     int dim;
 } FsPhotonDraws;
 
 static inline double photon_u(FsPhotonDraws *p) {
     if (p->dim < FS_SOBOL_DIMS) {
-        const uint32_t x = fs_sobol(p->v[p->dim], p->index);
-        const uint32_t seed = fs_hash32(p->scramble ^ fs_hash32((uint32_t)p->dim + 0x9e3779b9u));
+        const uint32_t x = fs_owen_scramble(fs_sobol(p->v[p->dim], p->index), p->scramble[p->dim]);
         ++p->dim;
-        return fs_u32_to_unit(fs_owen_scramble(x, seed));
+        return fs_u32_to_unit(x);
     }
     return fs_rng_float(&p->rng);
 }
@@ -277,9 +278,7 @@ static double emission_point(const FsGrid *g, const FsBlock *b, int c, int a, Fs
 /* One photon: its source, then flights until it leaves, is absorbed or dies by roulette. */
 static void cache_photon(const FsCacheJob *job, uint64_t index, volatile long long *acc, FsCacheSeg *segs) {
     const FsRenderer *r = job->r;
-    FsPhotonDraws rng = {.v = job->sobol,
-                         .index = (uint32_t)(index >> 1),
-                         .scramble = fs_hash32(r->s.seed ^ 0x50b01u ^ fs_hash32((uint32_t)(index & 1)))};
+    FsPhotonDraws rng = {.v = job->sobol, .scramble = job->scramble[index & 1], .index = (uint32_t)(index >> 1)};
     fs_rng_seed(&rng.rng, r->s.seed ^ 0xcace5eedu, (uint32_t)index, (uint32_t)(index >> 32));
     /* the source, by luminance power */
     double total = job->source_cdf[job->n_sources - 1], u = photon_u(&rng) * total;
@@ -449,6 +448,10 @@ int fs_build_cache(FsRenderer *r, uint64_t photons) {
     job.r = r;
     job.photons = photons;
     fs_sobol_matrices(job.sobol);
+    for (uint32_t half = 0; half < 2; ++half) {
+        const uint32_t base = fs_hash32(r->s.seed ^ 0x50b01u ^ fs_hash32(half));
+        for (uint32_t d = 0; d < FS_SOBOL_DIMS; ++d) job.scramble[half][d] = fs_hash32(base ^ fs_hash32(d + 0x9e3779b9u));
+    }
     /* a flight crosses at most nx + ny + nz cells (twice as many half cells in trilinear mode) */
     job.max_segs = (((size_t)r->grid.n[0] + r->grid.n[1] + r->grid.n[2]) << (r->grid.interpolation == FS_INTERP_TRILINEAR)) + 4;
     job.n_sources = r->n_lamps + 2;

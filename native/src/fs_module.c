@@ -174,16 +174,23 @@ static PyObject *py_render_pass(PyObject *self, PyObject *args) {
     return run_pass(h, samples, NULL, cancel);
 }
 
+/* The handle, or NULL with the error set where it is not one or a pass is rendering (the
+ * RuntimeError says `refusal`). */
+static Handle *idle_handle(PyObject *cap, const char *refusal) {
+    Handle *h = get_handle(cap);
+    if (h && h->busy) {
+        PyErr_SetString(PyExc_RuntimeError, refusal);
+        return NULL;
+    }
+    return h;
+}
+
 static PyObject *py_set_camera(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap, *o_cam;
     if (!PyArg_ParseTuple(args, "OO", &cap, &o_cam)) return NULL;
-    Handle *h = get_handle(cap);
+    Handle *h = idle_handle(cap, "this renderer is rendering a pass in another thread");
     if (!h) return NULL;
-    if (h->busy) {
-        PyErr_SetString(PyExc_RuntimeError, "this renderer is rendering a pass in another thread");
-        return NULL;
-    }
     FsCamera camera;
     if (fs_py_parse_camera(o_cam, &camera)) return NULL;
     char err[256] = "";
@@ -313,21 +320,11 @@ static PyObject *py_stats(PyObject *self, PyObject *args) {
                          (unsigned long long)s.grid_cells, "grid_bytes", (unsigned long long)s.grid_bytes);
 }
 
-/* The handle, or NULL with the error set where it is not one or a pass is rendering. */
-static Handle *idle_handle(PyObject *cap) {
-    Handle *h = get_handle(cap);
-    if (h && h->busy) {
-        PyErr_SetString(PyExc_RuntimeError, "cannot read while a pass is rendering");
-        return NULL;
-    }
-    return h;
-}
-
 static PyObject *py_cache_probes(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap;
     if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
-    Handle *h = idle_handle(cap);
+    Handle *h = idle_handle(cap, "cannot read while a pass is rendering");
     if (!h) return NULL;
     int nx = 0, ny = 0;
     const float *probes = fs_renderer_cache_probes(h->renderer, &nx, &ny);
@@ -340,7 +337,7 @@ static PyObject *py_cache_light_at(PyObject *self, PyObject *args) {
     (void)self;
     PyObject *cap, *o_points;
     if (!PyArg_ParseTuple(args, "OO", &cap, &o_points)) return NULL;
-    Handle *h = idle_handle(cap);
+    Handle *h = idle_handle(cap, "cannot read while a pass is rendering");
     if (!h) return NULL;
     FsPyBuf points = {0};
     Py_ssize_t shape[2] = {-1, 3};
