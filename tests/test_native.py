@@ -615,3 +615,29 @@ def test_reference_guided_collisions_keep_the_answer():
     assert plain.min() > 0
     assert np.all(np.abs(guided - plain) < 4 * np.sqrt(plain_se ** 2 + guided_se ** 2))
     assert guided_se.sum() < plain_se.sum()
+
+
+def test_reference_in_the_hot_layer_is_not_ruled_by_fireflies():
+    """From the camera in room_fire_small's hot layer the reference estimator's light comes
+    by rare paths that reach the flame's neighbourhood, weak by then: the plain roulette
+    killed most and made the survivors fireflies (two seeds at 24x24 and 128 spp differed by
+    0.35-0.40 relative L2 over three pairs); sparing them by the light there measured
+    0.08-0.18. Asserted: the mean of three pairs below 0.25. (The roulette only changes
+    chances, and divides a survivor's weight by its own, so the mean stays: the reference's
+    tests against Mitsuba 3 and the analytic cases check it.)"""
+    from firesmoke_addon.demo import IN_SMOKE_CAMERA
+    from firesmoke_addon.fds import open_case
+    from firesmoke_addon.render.marcher import Camera, Marcher
+    from firesmoke_addon.render.scene import scene_from_frame
+    from conftest import smv_path
+
+    scene = scene_from_frame(open_case(smv_path("room_fire_small")).read(12.0))
+    differences = []
+    for pair in ((1, 2), (3, 4), (5, 6)):
+        a, b = (Marcher(scene, Camera(width=24, height=24, **IN_SMOKE_CAMERA), mode="reference", seed=s)
+                for s in pair)
+        for m in (a, b):
+            m.render(128, samples_per_pass=128)
+        ia, ib = a.image()[..., :3].astype(float), b.image()[..., :3].astype(float)
+        differences.append(np.linalg.norm(ia - ib) / np.linalg.norm(ia + ib) * np.sqrt(2))
+    assert np.mean(differences) < 0.25, differences

@@ -45,6 +45,13 @@
  * of the image: measured on room_fire_small at 100x100, noise^2 x time was 1.5x lower
  * than at 1e-3 (plateau 2e-2 to 5e-2; at 1e-1 the survivors' fireflies win). */
 #define FS_RR_BETA 3e-2
+/* ... unless its weight times the importance table's light where it is, over the light where
+ * the camera ray scattered, is larger than beta / FS_RR_BETA x FS_RR_LIGHT: then it survives
+ * with that product over FS_RR_LIGHT (fs_reference.c, roulette_survives). From the camera in
+ * the hot layer (IN_SMOKE_CAMERA, 64x64, 256 spp) the noise fell 3.7x for 1.25x the render's
+ * time; on the demo's view, whose noise it leaves alone, 1.13x the time. At 0.03 the same
+ * noise took 1.17x the time; at 2 the noise was 1.08x, at 8 1.6x. */
+#define FS_RR_LIGHT 0.5
 
 struct FsRenderer {
     FsSettings s;

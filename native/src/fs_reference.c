@@ -94,6 +94,8 @@ typedef struct {
     size_t vc;               /* the cell of the collision */
     double collision_weight; /* ... with weight T sigma_s / pdf (Eq. R.5) */
     double escape_share;     /* share of the guided sampling, which never escapes */
+    double light_mean;       /* the table's light where the segment scatters, averaged over
+                              * where it scatters (sigma_s T; 0 without a table) */
 } FsFlight;
 
 /* Where within recorded segment g the optical depth from its start reaches x (0 <= x <=
@@ -134,7 +136,7 @@ FS_ALWAYS_INLINE void sample_collision_k(const FsRenderer *r, FsSampler *sp, con
     FsWalk w;
     FsSeg seg;
     fs_walk_begin(g, o, dir, t0, t1, &w);
-    double T = 1.0, guided_total = 0.0;
+    double T = 1.0, guided_total = 0.0, scatter_total = 0.0;
     size_t n_seg = 0;
     int blocked = 0, overflow = 0;
     while (fs_walk_next_k(g, o, dir, &w, &seg, sh, skip)) {
@@ -185,6 +187,7 @@ FS_ALWAYS_INLINE void sample_collision_k(const FsRenderer *r, FsSampler *sp, con
                     /* (no table, no light: the guided part has nothing to go by) */
                     sg->weight = sg->light > 0 ? sg->light * sg->ss * T * transmittance_integral(sg->st, len) : 0.0;
                     guided_total += sg->weight;
+                    if (r->imp_cdf) scatter_total += sg->ss * T * transmittance_integral(sg->st, len);
                 } else {
                     overflow = 1;
                 }
@@ -208,6 +211,7 @@ FS_ALWAYS_INLINE void sample_collision_k(const FsRenderer *r, FsSampler *sp, con
      * towards the camera: behind thick smoke next to a flame free flight almost never
      * lands, and the rare path that did carried the whole flame's light. Half the paths
      * each way; the mixture's density sets the weight (Eq. R.5). */
+    f->light_mean = scatter_total > 0 ? guided_total / scatter_total : 0.0;
     if (overflow) guided_total = 0.0;
     const double share_guided = guided_total > 0 ? 0.5 : 0.0;
     f->escape_share = share_guided;
@@ -315,6 +319,39 @@ static void sample_light(const FsRenderer *r, FsSampler *sp, const double p[3], 
 }
 
 /* ---------------------------------------------------------------- the path */
+/* The importance table's estimate of the fire's light arriving in the cell holding p (its
+ * row's total: power x transmittance / distance^2 from the cell's centre; 0 without a table). */
+static double light_estimate_at(const FsRenderer *r, const double p[3]) {
+    if (!r->imp_cdf) return 0.0;
+    int ijk[3];
+    const FsBlock *b;
+    fs_voxel_at(&r->grid, p, ijk, &b);
+    return importance_row_in(r, b, ijk)[r->n_lights - 1];
+}
+
+/* Russian roulette on a weak path (unbiased: a survivor's weight is divided by its chance).
+ * A path is weak when its weight is below FS_RR_BETA, and it survives with beta / FS_RR_BETA,
+ * unless the table says its weight times the light where it is, against the light where the
+ * camera ray scattered (light_camera), is worth more: then it survives with that ratio over
+ * FS_RR_LIGHT (surely from FS_RR_LIGHT up). So a path from a camera in thick smoke that
+ * reaches the flame's bright neighbourhood is not killed there, where the rare survivor
+ * carried the light of many and made the view's fireflies (after Vorba & Krivanek 2016,
+ * adjoint-driven roulette, with the table as the estimate of the adjoint). Returns 0 when
+ * the path ends; a path the light does not raise keeps the plain rule's random numbers. */
+static int roulette_survives(FsSampler *sp, double *beta, double light_here, double light_camera) {
+    if (*beta >= FS_RR_BETA) return 1;
+    const double by_light = light_camera > 0.0 ? *beta * light_here / (FS_RR_LIGHT * light_camera) : 0.0;
+    if (by_light > *beta / FS_RR_BETA) {
+        if (by_light >= 1.0) return 1;
+        if (fs_rng_float(&sp->rng) >= by_light) return 0;
+        *beta /= by_light;
+        return 1;
+    }
+    if (fs_rng_float(&sp->rng) * FS_RR_BETA >= *beta) return 0;
+    *beta = FS_RR_BETA;
+    return 1;
+}
+
 /* Eq. R.1, one path from the camera: each segment's emission, then a collision (light
  * sampling there and a phase-sampled continuation), a surface vertex, or escape. */
 void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3], const double d_in[3],
@@ -331,6 +368,7 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
     const FsSettings *s = &r->s;
     const int nee = s->emission && r->n_emit > 0;
     const int cv = s->mode == FS_MODE_CACHE_UNBIASED && r->cache_lin != NULL;
+    double light_camera = 0.0; /* the table's light where the camera ray scattered (roulette_survives) */
     FsMixture origin_nee; /* the NEE mixture at this segment's origin (the last scattering point) */
     memset(&origin_nee, 0, sizeof(origin_nee));
     for (int depth = 0; !fs_cancelled(r); ++depth) {
@@ -389,10 +427,8 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
             if (!(rho_max > 0.0)) break;
             beta *= rho_max;
             for (int a = 0; a < 3; ++a) tint[a] *= rho[a] / rho_max;
-            if (beta < FS_RR_BETA) {
-                if (fs_rng_float(&sp->rng) * FS_RR_BETA >= beta) break;
-                beta = FS_RR_BETA;
-            }
+            if (depth == 0) light_camera = f.light_mean > 0 ? f.light_mean : light_estimate_at(r, p);
+            if (!roulette_survives(sp, &beta, beta < FS_RR_BETA ? light_estimate_at(r, p) : 0.0, light_camera)) break;
             double nd[3];
             sample_cosine(sp, n, nd);
             phase_pdf = response(0.0, dir, n, nd);
@@ -430,13 +466,8 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
         }
         sample_light(r, sp, p, dir, NULL, NULL, beta, tint, nee, &origin_nee,
                      surface_path ? out->surface : depth == 0 ? out->single : out->multiple);
-        if (beta < FS_RR_BETA) {
-            /* Russian roulette on the path weight (unbiased): survivors carry FS_RR_BETA,
-             * which is not lower because deep paths cost more time than their light is worth,
-             * and not higher because a weak path can still pass through a bright flame. */
-            if (fs_rng_float(&sp->rng) * FS_RR_BETA >= beta) break;
-            beta = FS_RR_BETA;
-        }
+        if (depth == 0) light_camera = f.light_mean;
+        if (!roulette_survives(sp, &beta, beta < FS_RR_BETA ? light_estimate_at(r, p) : 0.0, light_camera)) break;
         double nd[3];
         sample_direction(r, sp, dir, nd);
         phase_pdf = hg_phase(s->g, dot3(nd, dir));
