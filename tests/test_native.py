@@ -625,11 +625,12 @@ def test_reference_in_the_hot_layer_is_not_ruled_by_fireflies():
     0.08-0.18. Asserted: the mean of three pairs below 0.25. (The roulette only changes
     chances, and divides a survivor's weight by its own, so the mean stays: the reference's
     tests against Mitsuba 3 and the analytic cases check it.)"""
+    from conftest import smv_path
+
     from firesmoke_addon.demo import IN_SMOKE_CAMERA
     from firesmoke_addon.fds import open_case
     from firesmoke_addon.render.marcher import Camera, Marcher
     from firesmoke_addon.render.scene import scene_from_frame
-    from conftest import smv_path
 
     scene = scene_from_frame(open_case(smv_path("room_fire_small")).read(12.0))
     differences = []
