@@ -122,10 +122,10 @@ VIEWS = [
         reference_noise=0.0015,
         viewport=True,
     ),
-    # Inside the hot layer the reference estimator's noise is rare bright paths (light that
-    # left the smoke, met the flame's light in the clear lower layer and came back): it falls
-    # slower than 1 / sqrt(samples) until about 2000 samples, 11% there. At 64x64 its
-    # samples cost a tenth of 200x200's (the relative error hardly depends on the pixel count).
+    # Inside the hot layer the reference estimator's light comes by rare paths that reach the
+    # flame's neighbourhood (weak by then: its roulette spares them by the light there, which
+    # lowered the noise 3.7x). At 64x64 its samples cost a tenth of 200x200's (the relative
+    # error hardly depends on the pixel count).
     View(
         "in_smoke",
         "room_fire_small t = 12 s, in the hot layer",
@@ -134,9 +134,9 @@ VIEWS = [
         IN_SMOKE_CAMERA,
         64,
         reference_noise=0.005,
-        # 98304 samples took 40 min on 2 cores (shared) for 1.7%: past 8192 its noise falls as
-        # 1 / sqrt(samples), so 0.5% would take about 13 hours
-        reference_max_spp=98304,
+        # before the roulette looked at the light, 98304 samples took 40 min on 2 cores for
+        # 1.7%; since, 23040 samples give 1.34% in 7 min, so 0.5% takes about 165k samples
+        reference_max_spp=172032,
     ),
     View("room_t5", "room_fire t = 5 s (growing), demo camera", ROOM_CASE, 5.0, DEFAULT_CAMERA, 200),
     View("room_t15", "room_fire t = 15 s (steady), demo camera", ROOM_CASE, 15.0, DEFAULT_CAMERA, 200),
@@ -1167,12 +1167,14 @@ def write_report(result: dict, methods: list[Method], folder: str = DOCS) -> Non
         "",
         (
             "A method's error holds the reference's own noise in squares (e^2 = e_true^2 + n^2), so the "
-            "tables also give sqrt(e^2 - n^2). Inside the hot layer the reference estimator's noise is rare "
-            "bright paths (light that left the thick smoke, met the flame's light in the clear lower layer "
-            "and came back): there its noise falls slower than 1 / sqrt(samples) and a reference under 1% "
-            "costs hours, so that view's 1% target is not resolved (a target counts at a view where the "
-            f"reference's noise is at most {RESOLVED_SHARE:g} of it). The control-variate mode does not help "
-            "there: its correction is the reference estimator's paths, rare bright ones included. The 0.3% "
+            "tables also give sqrt(e^2 - n^2). Inside the hot layer the reference estimator's light comes by rare "
+            "paths that reach the flame's neighbourhood, weak by then: since its roulette spares them by the light "
+            "there (docs/theory.md, the reference estimator) its noise falls as 1 / sqrt(samples), and that view's "
+            "reference reached 0.5% (before, 1.69% at 98304 samples in 43 minutes, falling slower; the two agree "
+            "within that noise, 1.56%). A target counts at a view where the reference's noise is at most "
+            f"{RESOLVED_SHARE:g} of it. The control-variate mode does not help there (noisier than the reference "
+            "estimator alone): the likely cause, not measured apart, is the cache's frozen noise beside the camera "
+            "(few photons reach it), which its correction must undo. The 0.3% "
             "target needs a reference of 0.15%: the demo's view has one (rendered in two runs, the second "
             "made it quieter with samples of new seeds, `make bench-cache-references`); at the other views "
             "0.3% is not resolved."
