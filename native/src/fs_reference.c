@@ -185,9 +185,10 @@ FS_ALWAYS_INLINE void sample_collision_k(const FsRenderer *r, FsSampler *sp, con
                         sg->light = importance_row_in(r, b, ijk)[r->n_lights - 1];
                     }
                     /* (no table, no light: the guided part has nothing to go by) */
-                    sg->weight = sg->light > 0 ? sg->light * sg->ss * T * transmittance_integral(sg->st, len) : 0.0;
+                    const double T_integral = r->imp_cdf ? transmittance_integral(sg->st, len) : 0.0;
+                    sg->weight = sg->light > 0 ? sg->light * sg->ss * T * T_integral : 0.0;
                     guided_total += sg->weight;
-                    if (r->imp_cdf) scatter_total += sg->ss * T * transmittance_integral(sg->st, len);
+                    scatter_total += sg->ss * T * T_integral;
                 } else {
                     overflow = 1;
                 }
@@ -329,18 +330,20 @@ static double light_estimate_at(const FsRenderer *r, const double p[3]) {
     return importance_row_in(r, b, ijk)[r->n_lights - 1];
 }
 
-/* Russian roulette on a weak path (unbiased: a survivor's weight is divided by its chance).
- * A path is weak when its weight is below FS_RR_BETA, and it survives with beta / FS_RR_BETA,
- * unless the table says its weight times the light where it is, against the light where the
+/* Russian roulette on a weak path at p (unbiased: a survivor's weight is divided by its
+ * chance). A path is weak when its weight is below FS_RR_BETA, and it survives with beta /
+ * FS_RR_BETA, unless the table says its weight times the light at p, against the light where the
  * camera ray scattered (light_camera), is worth more: then it survives with that ratio over
  * FS_RR_LIGHT (surely from FS_RR_LIGHT up). So a path from a camera in thick smoke that
  * reaches the flame's bright neighbourhood is not killed there, where the rare survivor
  * carried the light of many and made the view's fireflies (after Vorba & Krivanek 2016,
  * adjoint-driven roulette, with the table as the estimate of the adjoint). Returns 0 when
  * the path ends; a path the light does not raise keeps the plain rule's random numbers. */
-static int roulette_survives(FsSampler *sp, double *beta, double light_here, double light_camera) {
+static int roulette_survives(const FsRenderer *r, FsSampler *sp, const double p[3], double *beta,
+                             double light_camera) {
     if (*beta >= FS_RR_BETA) return 1;
-    const double by_light = light_camera > 0.0 ? *beta * light_here / (FS_RR_LIGHT * light_camera) : 0.0;
+    const double by_light =
+        light_camera > 0.0 ? *beta * light_estimate_at(r, p) / (FS_RR_LIGHT * light_camera) : 0.0;
     if (by_light > *beta / FS_RR_BETA) {
         if (by_light >= 1.0) return 1;
         if (fs_rng_float(&sp->rng) >= by_light) return 0;
@@ -428,7 +431,7 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
             beta *= rho_max;
             for (int a = 0; a < 3; ++a) tint[a] *= rho[a] / rho_max;
             if (depth == 0) light_camera = f.light_mean > 0 ? f.light_mean : light_estimate_at(r, p);
-            if (!roulette_survives(sp, &beta, beta < FS_RR_BETA ? light_estimate_at(r, p) : 0.0, light_camera)) break;
+            if (!roulette_survives(r, sp, p, &beta, light_camera)) break;
             double nd[3];
             sample_cosine(sp, n, nd);
             phase_pdf = response(0.0, dir, n, nd);
@@ -467,7 +470,7 @@ void fs_trace_reference(const FsRenderer *r, FsSampler *sp, const double o_in[3]
         sample_light(r, sp, p, dir, NULL, NULL, beta, tint, nee, &origin_nee,
                      surface_path ? out->surface : depth == 0 ? out->single : out->multiple);
         if (depth == 0) light_camera = f.light_mean;
-        if (!roulette_survives(sp, &beta, beta < FS_RR_BETA ? light_estimate_at(r, p) : 0.0, light_camera)) break;
+        if (!roulette_survives(r, sp, p, &beta, light_camera)) break;
         double nd[3];
         sample_direction(r, sp, dir, nd);
         phase_pdf = hg_phase(s->g, dot3(nd, dir));
